@@ -1,0 +1,302 @@
+"""Vehicle configuration: pydantic models of a vehicle, its devices, mounts, pipelines, control
+and recording, loaded from YAML.
+
+A bad file raises :class:`ConfigError` holding one :class:`ConfigProblem` per mistake, each
+naming the YAML path of the field (``devices.front_lidar.mount.pitch_deg``), the line, the
+value found and what was expected — so a field engineer fixes all of them in one go.
+
+Angles are degrees in YAML (people write "54.5° from vertical"), radians everywhere after
+:meth:`Mount.pose`. Device options are a free mapping here; each driver validates its own
+options with :func:`validate_options`, so this bottom-layer module never imports a driver.
+"""
+
+from __future__ import annotations
+
+import math
+from enum import StrEnum
+from pathlib import Path
+from typing import Annotated, Any, Literal, TypeVar
+from urllib.parse import urlsplit
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from agrihil.messages import Pose
+
+
+class Strict(BaseModel):
+    """Base of every config model: unknown keys are mistakes, not silently ignored."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class VehicleKind(StrEnum):
+    DIFFERENTIAL = "differential"
+    ACKERMANN = "ackermann"
+
+
+class DriverType(StrEnum):
+    HOKUYO = "hokuyo"
+    XSENS = "xsens"
+    GNSS = "gnss"
+    DEPTHAI = "depthai"
+    REALSENSE = "realsense"
+    RECORDED_CAMERA = "recorded_camera"
+    SIM_CAMERA = "sim_camera"
+    CIA402 = "cia402"
+    ROBOTEQ = "roboteq"
+
+
+URL_SCHEMES = {"serial", "tcp", "socket", "pty", "mem", "can", "file", "depthai", "realsense", "sim"}
+
+
+class Mount(Strict):
+    """Pose of a device's frame in base_link: metres and degrees (REP-103, roll-pitch-yaw)."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    z_m: float = 0.0
+    roll_deg: Annotated[float, Field(ge=-180, le=180)] = 0.0
+    pitch_deg: Annotated[float, Field(ge=-90, le=90)] = 0.0
+    yaw_deg: Annotated[float, Field(ge=-180, le=180)] = 0.0
+    parent: str = "base_link"
+
+    def pose(self) -> Pose:
+        return Pose(self.x_m, self.y_m, self.z_m, math.radians(self.roll_deg),
+                    math.radians(self.pitch_deg), math.radians(self.yaw_deg))
+
+
+class Device(Strict):
+    """One device: which driver speaks to it, where it is (a URL) and how it is mounted."""
+
+    driver: DriverType
+    url: str = Field(description="transport URL, e.g. serial:///dev/ttyACM0?baudrate=115200")
+    mount: Mount = Mount()
+    emulate: bool = Field(False, description="swap the device for its emulator")
+    options: dict[str, Any] = Field(default_factory=dict)
+
+    @field_validator("url")
+    @classmethod
+    def _url_has_known_scheme(cls, v: str) -> str:
+        scheme = urlsplit(v).scheme
+        if scheme not in URL_SCHEMES:
+            raise ValueError(
+                f"URL scheme {scheme or '(none)'!r} is not one of {', '.join(sorted(URL_SCHEMES))}")
+        return v
+
+
+class Dimensions(Strict):
+    """Vehicle geometry. base_link is on the ground under the rear (tractor) or drive axle."""
+
+    length_m: Annotated[float, Field(gt=0)]
+    width_m: Annotated[float, Field(gt=0)]
+    height_m: Annotated[float, Field(gt=0)] = 1.0
+    wheelbase_m: Annotated[float, Field(gt=0)] | None = None
+    track_m: Annotated[float, Field(gt=0)]
+    wheel_radius_m: Annotated[float, Field(gt=0)]
+    max_steer_deg: Annotated[float, Field(gt=0, le=80)] | None = None
+
+
+class DriveConfig(Strict):
+    """Which motor-controller devices move the vehicle, and the command limits."""
+
+    left: str | None = None  # differential: device names (or device:channel)
+    right: str | None = None
+    traction: str | None = None  # ackermann
+    steering: str | None = None
+    max_speed_mps: Annotated[float, Field(gt=0)] = 1.0
+    max_accel_mps2: Annotated[float, Field(gt=0)] = 0.5
+    max_yaw_rate_rad_s: Annotated[float, Field(gt=0)] = 1.0
+    max_steer_rate_deg_s: Annotated[float, Field(gt=0)] = 30.0
+
+
+class ControlMode(StrEnum):
+    NONE = "none"
+    ROW_FOLLOWING = "row_following"
+    LEADER_FOLLOWING = "leader_following"
+
+
+class ControlConfig(Strict):
+    mode: ControlMode = ControlMode.NONE
+    row_source: Literal["lidar", "gridmap", "camera", "fused"] = "camera"
+    speed_mps: Annotated[float, Field(ge=0)] = 0.5
+    lookahead_m: Annotated[float, Field(gt=0)] = 2.0  # seed 003: lateral offset 2 m ahead
+    follow_gap_m: Annotated[float, Field(gt=0)] = 10.0
+    stop_gap_m: Annotated[float, Field(gt=0)] = 4.0
+    watchdog_s: Annotated[float, Field(gt=0)] = 0.5
+
+
+class RecordingConfig(Strict):
+    out_dir: str = "runs"
+    raw: bool = True
+    compression: Literal["none", "zstd", "lz4"] = "zstd"
+    split_size_mb: Annotated[float, Field(gt=0)] | None = 1024
+    split_duration_s: Annotated[float, Field(gt=0)] | None = None
+    disk_floor_mb: Annotated[float, Field(ge=0)] = 512
+    queue_size: Annotated[int, Field(gt=0)] = 10_000
+
+
+class Projection(Strict):
+    """Local metric plane: UTM by default, or Gauss–Krüger with a central meridian (seed 001)."""
+
+    kind: Literal["utm", "gauss_kruger"] = "utm"
+    central_meridian_deg: float | None = None
+    origin_lat_deg: float | None = None
+    origin_lon_deg: float | None = None
+
+    @model_validator(mode="after")
+    def _gk_needs_meridian(self) -> Projection:
+        if self.kind == "gauss_kruger" and self.central_meridian_deg is None:
+            raise ValueError("gauss_kruger needs central_meridian_deg")
+        return self
+
+
+class Vehicle(Strict):
+    """A whole vehicle file."""
+
+    name: str
+    kind: VehicleKind
+    description: str = ""
+    dimensions: Dimensions
+    devices: dict[str, Device]
+    drive: DriveConfig | None = None
+    pipelines: list[str] = Field(default_factory=list)
+    control: ControlConfig = ControlConfig()
+    recording: RecordingConfig = RecordingConfig()
+    projection: Projection = Projection()
+
+    @field_validator("devices")
+    @classmethod
+    def _device_names_are_topic_safe(cls, v: dict[str, Device]) -> dict[str, Device]:
+        for name in v:
+            if not name.replace("_", "").isalnum() or not name[0].isalpha():
+                raise ValueError(f"device name {name!r} must be letters, digits and _ "
+                                 "(it becomes a topic /<device>/...)")
+        return v
+
+    @model_validator(mode="after")
+    def _drive_names_exist(self) -> Vehicle:
+        if self.drive is None:
+            return self
+        for role in ("left", "right", "traction", "steering"):
+            ref = getattr(self.drive, role)
+            if ref is not None and ref.split(":")[0] not in self.devices:
+                raise ValueError(f"drive.{role} names device {ref!r}, which is not in devices")
+        if self.kind == VehicleKind.ACKERMANN and self.dimensions.wheelbase_m is None:
+            raise ValueError("an ackermann vehicle needs dimensions.wheelbase_m")
+        return self
+
+
+# --------------------------------------------------------------------------- errors
+
+
+class ConfigProblem(BaseModel):
+    path: str
+    line: int | None
+    value: Any
+    expected: str
+
+    missing: bool = False
+
+    def __str__(self) -> str:
+        where = f"{self.path} (line {self.line})" if self.line else self.path
+        if self.missing:
+            return f"{where}: {self.expected}"
+        return f"{where}: got {self.value!r}; {self.expected}"
+
+
+class ConfigError(Exception):
+    """One or more problems in a config file; ``str()`` gives one line per problem."""
+
+    def __init__(self, source: str, problems: list[ConfigProblem]) -> None:
+        self.source = source
+        self.problems = problems
+        super().__init__(self.__str__())
+
+    def __str__(self) -> str:
+        head = f"{self.source}: {len(self.problems)} problem(s)"
+        return "\n".join([head] + [f"  {p}" for p in self.problems])
+
+
+def _yaml_lines(text: str) -> dict[tuple[str, ...], int]:
+    """Map each YAML path to its 1-based line, so problems can point into the file."""
+    lines: dict[tuple[str, ...], int] = {}
+
+    def walk(node: yaml.Node, path: tuple[str, ...]) -> None:
+        lines[path] = node.start_mark.line + 1
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                walk(v, path + (str(k.value),))
+                lines[path + (str(k.value),)] = k.start_mark.line + 1
+        elif isinstance(node, yaml.SequenceNode):
+            for i, v in enumerate(node.value):
+                walk(v, path + (str(i),))
+
+    try:
+        root = yaml.compose(text)
+    except yaml.YAMLError:
+        return lines
+    if root is not None:
+        walk(root, ())
+    return lines
+
+
+def problems_from(exc: ValidationError, lines: dict[tuple[str, ...], int],
+                  prefix: tuple[str, ...] = ()) -> list[ConfigProblem]:
+    out = []
+    for err in exc.errors():
+        loc = prefix + tuple(str(p) for p in err["loc"] if not str(p).startswith("function-"))
+        # drop pydantic's union/tag markers so the path is the one in the file
+        loc = tuple(p for p in loc if not p.startswith(("is-instance", "constrained-")))
+        msg = err["msg"].removeprefix("Value error, ")
+        if err["type"] == "extra_forbidden":
+            msg = "unknown field (check the spelling; see the docs for the allowed fields)"
+        elif err["type"] == "missing":
+            msg = "required field is missing"
+        value = err.get("input") if err["type"] != "missing" else None
+        if isinstance(value, dict):
+            value = "{...}"
+        line = next((lines[loc[:n]] for n in range(len(loc), -1, -1) if loc[:n] in lines), None)
+        out.append(ConfigProblem(path=".".join(loc) or "(top level)", line=line, value=value,
+                                 expected=msg, missing=err["type"] == "missing"))
+    return out
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def load_model(model: type[M], path: str | Path) -> M:
+    """Read a YAML file into ``model``; raise ConfigError with every problem found."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(str(p), [ConfigProblem(path="(file)", line=None, value=str(p),
+                                                 expected=f"a readable file ({exc.strerror})")])
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        raise ConfigError(str(p), [ConfigProblem(
+            path="(syntax)", line=mark.line + 1 if mark else None, value=None,
+            expected=f"valid YAML ({getattr(exc, 'problem', exc)})")])
+    if not isinstance(data, dict):
+        raise ConfigError(str(p), [ConfigProblem(path="(top level)", line=1, value=data,
+                                                 expected="a mapping of fields")])
+    try:
+        return model.model_validate(data)
+    except ValidationError as exc:
+        raise ConfigError(str(p), problems_from(exc, _yaml_lines(text))) from None
+
+
+def load_vehicle(path: str | Path) -> Vehicle:
+    return load_model(Vehicle, path)
+
+
+def validate_options(model: type[M], device: str, options: dict[str, Any]) -> M:
+    """Validate one device's ``options`` with the driver's own model; paths name the device."""
+    try:
+        return model.model_validate(options)
+    except ValidationError as exc:
+        raise ConfigError(f"device {device}",
+                          problems_from(exc, {}, ("devices", device, "options"))) from None

@@ -1,0 +1,422 @@
+"""Scheduler, publish/subscribe bus and components: the graph every part of the stack runs in.
+
+Two schedulers share one interface:
+
+- ``LockstepScheduler``: single-threaded on a ``SimClock``. Events are ordered by time, then
+  by a sequence number taken when they were scheduled, so a run is a pure function of its
+  inputs and seed. Time jumps from event to event: faster than real time.
+- ``LiveScheduler``: the same event loop on the ``WallClock``; other threads (blocking
+  transport reads) hand work in with ``call_soon``, which is thread-safe. Handlers always run
+  on the scheduler's own thread, so components never need locks.
+
+The bus delivers through the scheduler (``call_soon``): publishing never re-enters a
+handler, delivery order is deterministic, and a slow subscriber cannot stall a publisher's
+thread. A handler that raises is counted and reported as one line naming the component;
+it does not stop the run (``strict=True`` re-raises, for tests that want to see it).
+
+Written here rather than on asyncio because lockstep needs a virtual clock with a stable
+tie-break order and no event-loop policy, and live mode needs thread hand-off from blocking
+pyserial reads; both are a few dozen lines on ``heapq``.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import heapq
+import itertools
+import logging
+import threading
+import zlib
+from abc import ABC, abstractmethod
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from agrihil.clock import NS_PER_S, Clock, SimClock, WallClock, to_ns
+from agrihil.messages import Diagnostic, DiagnosticLevel
+
+log = logging.getLogger("agrihil")
+
+Mode = Literal["lockstep", "live"]
+DIAGNOSTICS_TOPIC = "/diagnostics"
+
+
+class Handle:
+    """A scheduled call; ``cancel()`` stops it (and, for a periodic timer, all later ones)."""
+
+    __slots__ = ("when_ns", "seq", "fn", "args", "period_ns", "cancelled", "owner")
+
+    def __init__(
+        self, when_ns: int, seq: int, fn: Callable[..., Any], args: tuple[Any, ...],
+        period_ns: int | None = None, owner: str = "",
+    ) -> None:
+        self.when_ns = when_ns
+        self.seq = seq
+        self.fn = fn
+        self.args = args
+        self.period_ns = period_ns
+        self.cancelled = False
+        self.owner = owner
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+    def __lt__(self, other: Handle) -> bool:
+        return (self.when_ns, self.seq) < (other.when_ns, other.seq)
+
+
+@dataclass(frozen=True, slots=True)
+class HandlerError:
+    when_ns: int
+    owner: str
+    error: BaseException
+
+
+class Scheduler(ABC):
+    """Calls functions at times on a clock."""
+
+    mode: Mode
+
+    def __init__(self, clock: Clock, strict: bool = False) -> None:
+        self.clock = clock
+        self.strict = strict
+        self.errors: list[HandlerError] = []
+        self.error_count = 0
+        self._heap: list[Handle] = []
+        self._seq = itertools.count()
+        self._stop = False
+
+    # -- scheduling ------------------------------------------------------------------
+    def call_at(self, t_ns: int, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
+        h = Handle(int(t_ns), next(self._seq), fn, args, owner=owner)
+        self._push(h)
+        return h
+
+    def call_later(self, delay_ns: int, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
+        return self.call_at(self.clock.now_ns() + max(0, int(delay_ns)), fn, *args, owner=owner)
+
+    def call_soon(self, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
+        return self.call_at(self.clock.now_ns(), fn, *args, owner=owner)
+
+    def call_every(
+        self, period_ns: int, fn: Callable[..., Any], *args: Any,
+        first_ns: int | None = None, owner: str = "",
+    ) -> Handle:
+        """Fixed-rate timer: the k-th call is due at first + k·period, so it never drifts."""
+        if period_ns <= 0:
+            raise ValueError(f"timer period must be positive, got {period_ns} ns")
+        start = self.clock.now_ns() + period_ns if first_ns is None else int(first_ns)
+        h = Handle(start, next(self._seq), fn, args, period_ns=int(period_ns), owner=owner)
+        self._push(h)
+        return h
+
+    def request_stop(self) -> None:
+        self._stop = True
+        self._wake()
+
+    @abstractmethod
+    def run(self, until_ns: int | None = None) -> None:
+        """Run events until ``until_ns`` (inclusive) or ``request_stop()``."""
+
+    # -- internals -------------------------------------------------------------------
+    def _push(self, h: Handle) -> None:
+        heapq.heappush(self._heap, h)
+
+    def _wake(self) -> None:
+        pass
+
+    def _dispatch(self, h: Handle) -> None:
+        if h.period_ns is not None:
+            self._reschedule(h)
+        try:
+            h.fn(*h.args)
+        except Exception as exc:  # a handler's bug must not stop the vehicle's other parts
+            self.error_count += 1
+            if len(self.errors) < 1000:
+                self.errors.append(HandlerError(h.when_ns, h.owner, exc))
+            if self.strict:
+                raise
+            log.error("%s: handler %s failed: %s", h.owner or "runtime",
+                      getattr(h.fn, "__qualname__", h.fn), exc,
+                      exc_info=log.isEnabledFor(logging.DEBUG))
+
+    def _reschedule(self, h: Handle) -> None:
+        # a periodic timer reuses its one handle, so the caller's cancel() reaches every
+        # later occurrence; it was popped before dispatch, so re-pushing keeps the heap valid
+        assert h.period_ns is not None
+        h.when_ns += h.period_ns
+        h.seq = next(self._seq)
+        self._push(h)
+
+
+class LockstepScheduler(Scheduler):
+    """Deterministic single-threaded event loop on a ``SimClock``."""
+
+    mode: Mode = "lockstep"
+
+    def __init__(self, clock: SimClock | None = None, strict: bool = False) -> None:
+        super().__init__(clock or SimClock(), strict)
+        self.sim_clock: SimClock = self.clock  # type: ignore[assignment]
+
+    def run(self, until_ns: int | None = None) -> None:
+        self._stop = False
+        heap = self._heap
+        while heap and not self._stop:
+            h = heap[0]
+            if until_ns is not None and h.when_ns > until_ns:
+                break
+            heapq.heappop(heap)
+            if h.cancelled:
+                continue
+            if h.when_ns > self.sim_clock.now_ns():
+                self.sim_clock.advance_to(h.when_ns)
+            self._dispatch(h)
+        if until_ns is not None and not self._stop and until_ns > self.sim_clock.now_ns():
+            self.sim_clock.advance_to(until_ns)
+
+    def pending(self) -> int:
+        return sum(1 for h in self._heap if not h.cancelled)
+
+
+class LiveScheduler(Scheduler):
+    """The same event loop on the wall clock; ``call_soon`` may be called from any thread."""
+
+    mode: Mode = "live"
+
+    def __init__(self, clock: WallClock | None = None, strict: bool = False) -> None:
+        super().__init__(clock or WallClock(), strict)
+        self._cv = threading.Condition()
+        self.late_count = 0
+
+    def _push(self, h: Handle) -> None:
+        with self._cv:
+            heapq.heappush(self._heap, h)
+            self._cv.notify()
+
+    def _wake(self) -> None:
+        with self._cv:
+            self._cv.notify_all()
+
+    def _reschedule(self, h: Handle) -> None:
+        assert h.period_ns is not None
+        now = self.clock.now_ns()
+        if now - h.when_ns > h.period_ns:  # fell behind by more than a period: skip, count it
+            self.late_count += 1
+            missed = (now - h.when_ns) // h.period_ns
+            h.when_ns += int(missed) * h.period_ns
+        super()._reschedule(h)
+
+    def run(self, until_ns: int | None = None) -> None:
+        self._stop = False
+        while not self._stop:
+            with self._cv:
+                h = self._next_due(until_ns)
+            if h is None:
+                if until_ns is not None and self.clock.now_ns() >= until_ns:
+                    return
+                continue
+            self._dispatch(h)
+
+    def _next_due(self, until_ns: int | None) -> Handle | None:
+        """Pop the next due event, or wait (bounded) and return None."""
+        now = self.clock.now_ns()
+        while self._heap and self._heap[0].cancelled:
+            heapq.heappop(self._heap)
+        deadline = until_ns if until_ns is not None else now + NS_PER_S
+        if self._heap and self._heap[0].when_ns <= now:
+            return heapq.heappop(self._heap)
+        if self._heap:
+            deadline = min(deadline, self._heap[0].when_ns)
+        if deadline > now and not self._stop:
+            self._cv.wait(timeout=(deadline - now) / NS_PER_S)
+        return None
+
+
+class Bus:
+    """Publish/subscribe by topic. Patterns use shell globs: ``/front_lidar/*``, ``*``."""
+
+    def __init__(self, scheduler: Scheduler) -> None:
+        self._scheduler = scheduler
+        self._exact: dict[str, list[tuple[Callable[[Any], None], str]]] = {}
+        self._patterns: list[tuple[str, Callable[[str, Any], None], str]] = []
+        self._lock = threading.Lock()
+        self.counts: Counter[str] = Counter()
+        self.types: dict[str, type] = {}
+
+    def subscribe(self, topic: str, handler: Callable[[Any], None], owner: str = "") -> None:
+        """Deliver every message on exactly ``topic`` to ``handler(msg)``."""
+        with self._lock:
+            self._exact.setdefault(topic, []).append((handler, owner))
+
+    def subscribe_pattern(
+        self, pattern: str, handler: Callable[[str, Any], None], owner: str = ""
+    ) -> None:
+        """Deliver every message on a topic matching ``pattern`` to ``handler(topic, msg)``."""
+        with self._lock:
+            self._patterns.append((pattern, handler, owner))
+
+    def unsubscribe(self, handler: Callable[..., None]) -> None:
+        with self._lock:
+            for subs in self._exact.values():
+                subs[:] = [s for s in subs if s[0] != handler]
+            self._patterns = [p for p in self._patterns if p[1] != handler]
+
+    def publish(self, topic: str, msg: Any) -> None:
+        with self._lock:
+            self.counts[topic] += 1
+            self.types.setdefault(topic, type(msg))
+            exact = list(self._exact.get(topic, ()))
+            patterns = [(h, o) for p, h, o in self._patterns if fnmatch.fnmatchcase(topic, p)]
+        call = self._scheduler.call_soon
+        for handler, owner in exact:
+            call(handler, msg, owner=owner)
+        for handler, owner in patterns:
+            call(handler, topic, msg, owner=owner)
+
+
+class Component:
+    """A part of the graph with a name, ``start``/``stop`` and message handlers.
+
+    Subclasses override ``on_start`` (subscribe, start timers) and ``on_stop``. All waiting
+    goes through ``every``/``after`` on the runtime's clock, never ``time.sleep``.
+    """
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.rt: Runtime | None = None
+        self._timers: list[Handle] = []
+        self._said: dict[str, int] = {}
+
+    # -- lifecycle -------------------------------------------------------------------
+    def start(self, rt: Runtime) -> None:
+        self.rt = rt
+        self.on_start()
+
+    def stop(self) -> None:
+        for t in self._timers:
+            t.cancel()
+        self._timers.clear()
+        self.on_stop()
+
+    def on_start(self) -> None:
+        pass
+
+    def on_stop(self) -> None:
+        pass
+
+    # -- helpers ---------------------------------------------------------------------
+    @property
+    def runtime(self) -> Runtime:
+        if self.rt is None:
+            raise RuntimeError(f"{self.name}: component used before start()")
+        return self.rt
+
+    def now_ns(self) -> int:
+        return self.runtime.clock.now_ns()
+
+    def publish(self, topic: str, msg: Any) -> None:
+        self.runtime.bus.publish(topic, msg)
+
+    def subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
+        self.runtime.bus.subscribe(topic, handler, owner=self.name)
+
+    def every(self, period_s: float, fn: Callable[..., Any], *args: Any) -> Handle:
+        h = self.runtime.scheduler.call_every(to_ns(period_s), fn, *args, owner=self.name)
+        self._timers.append(h)
+        return h
+
+    def after(self, delay_s: float, fn: Callable[..., Any], *args: Any) -> Handle:
+        h = self.runtime.scheduler.call_later(to_ns(delay_s), fn, *args, owner=self.name)
+        self._timers.append(h)
+        return h
+
+    def report(self, level: DiagnosticLevel, message: str, **values: Any) -> None:
+        """Publish a Diagnostic and log it as one line, at most once per 5 s per message."""
+        now = self.now_ns()
+        self.publish(DIAGNOSTICS_TOPIC, Diagnostic(
+            now, self.name, level, message,
+            tuple((k, str(v)) for k, v in sorted(values.items())),
+        ))
+        if level >= DiagnosticLevel.WARN:
+            last = self._said.get(message)
+            if last is None or now - last >= 5 * NS_PER_S:
+                self._said[message] = now
+                log.log(logging.ERROR if level >= DiagnosticLevel.ERROR else logging.WARNING,
+                        "%s: %s", self.name, message)
+
+
+class Runtime:
+    """One graph: a clock, its scheduler, a bus, and the components wired onto them."""
+
+    def __init__(self, mode: Mode = "lockstep", *, seed: int = 0, strict: bool = False,
+                 start_ns: int = 0) -> None:
+        self.mode: Mode = mode
+        self.seed = seed
+        if mode == "lockstep":
+            self.scheduler: Scheduler = LockstepScheduler(SimClock(start_ns), strict)
+        elif mode == "live":
+            self.scheduler = LiveScheduler(WallClock(), strict)
+        else:
+            raise ValueError(f"runtime mode must be 'lockstep' or 'live', got {mode!r}")
+        self.clock: Clock = self.scheduler.clock
+        self.bus = Bus(self.scheduler)
+        self.components: list[Component] = []
+        self._threads: list[threading.Thread] = []
+        self._started = False
+
+    def add(self, component: Component) -> Component:
+        if any(c.name == component.name for c in self.components):
+            raise ValueError(f"two components named {component.name!r}")
+        self.components.append(component)
+        if self._started:
+            component.start(self)
+        return component
+
+    def rng(self, name: str) -> np.random.Generator:
+        """A random generator owned by ``name``, derived from the run's seed alone."""
+        return np.random.default_rng([self.seed, zlib.crc32(name.encode())])
+
+    def spawn(self, target: Callable[[], None], name: str) -> threading.Thread:
+        """A daemon thread for blocking I/O (live mode only); it hands results in via call_soon."""
+        if self.mode != "live":
+            raise RuntimeError(f"{name}: blocking threads are not allowed in lockstep mode")
+        t = threading.Thread(target=target, name=name, daemon=True)
+        self._threads.append(t)
+        t.start()
+        return t
+
+    def start(self) -> None:
+        if not self._started:
+            self._started = True
+            for c in list(self.components):
+                c.start(self)
+
+    def run_for(self, seconds_: float) -> None:
+        self.start()
+        self.scheduler.run(self.clock.now_ns() + to_ns(seconds_))
+
+    def run_until(self, t_ns: int) -> None:
+        self.start()
+        self.scheduler.run(t_ns)
+
+    def stop(self) -> None:
+        if not self._started:
+            return
+        self._started = False
+        for c in reversed(self.components):
+            try:
+                c.stop()
+            except Exception as exc:
+                log.error("%s: stop failed: %s", c.name, exc)
+        self.scheduler.request_stop()
+        for t in self._threads:
+            t.join(timeout=2.0)
+
+    def __enter__(self) -> Runtime:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
