@@ -1,0 +1,597 @@
+"""Sensor models: what each device of a vehicle config would measure in the simulated field,
+as a ``SampleSource`` for its emulator (``agrihil.drivers.sources``).
+
+Time convention of every source: ``sample(t_ns)`` returns the measurement the device *completes*
+at ``t_ns`` (never later data, so motor-driven runs stay causal):
+
+- ``LidarSource``   → LaserScan whose last step is at t_ns; step i at stamp + i·time_increment,
+  each step ray-cast from the pose the vehicle had at that instant (per-step timing while
+  moving). Range noise σ = range_sigma_m up to 1 m, range_sigma_ratio·r beyond; dropouts
+  (random, and most returns from water); NaN beyond range.
+- ``CameraSource``  → RgbdFrame exposed at t_ns; pinhole intrinsics from the device options
+  (``rgb_resolution``, ``hfov_deg``) scaled by ``render_scale``; depth with stereo noise
+  σz = z²·σd/(f·b) and holes; RGB from material albedo under sunny (sun + cast shadows +
+  glare on water) / cloudy / overcast light with world-anchored texture and pixel noise.
+- ``AhrsSource``    → ImuSample at t_ns: orientation, rates (body frame), specific force,
+  free acceleration and magnetic field from the vehicle's motion (finite differences over
+  2 ms), with white noise and constant biases drawn at start.
+- ``GnssSource``    → GnssFix of the antenna (lever arm from the mount) at t_ns: fix quality
+  from the scenario's schedule and outages, Gauss–Markov position error scaled by fix type,
+  latitude/longitude through the vehicle's projection (pyproj); ``heading_source`` gives the
+  dual-antenna GnssHeading of the same receiver.
+
+Each source draws its noise from its own generator (``world.rng("<device>/<what>")``), so a run
+is reproducible and adding a sensor does not change another's noise. Sources may hand
+per-frame ground truth to ``truth(topic, msg)`` (the camera's visible plants and image rows).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agrihil.clock import NS_PER_S
+from agrihil.config import Device, DriverType, Projection, Vehicle
+from agrihil.messages import (
+    CameraIntrinsics, FixQuality, GnssFix, GnssHeading, ImuSample, LaserScan, PointCloud, Pose,
+    RgbdFrame, RowEstimate, RowLine, quat_from_rpy,
+)
+from agrihil.sim.scenario import QUALITY, Illumination, Scenario
+from agrihil.sim.vehicle import SimVehicle
+from agrihil.sim.world import Material, World
+
+TruthSink = Callable[[str, Any], None]
+G = 9.80665
+
+
+def mount_of(device: Device) -> tuple[np.ndarray, np.ndarray, Pose]:
+    pose = device.mount.pose()
+    return np.array([pose.x, pose.y, pose.z]), pose.rotation(), pose
+
+
+def _rpy_of(R: np.ndarray) -> tuple[float, float, float]:
+    """roll, pitch, yaw of R = Rz·Ry·Rx."""
+    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+# --------------------------------------------------------------------------- LiDAR
+
+
+@dataclass(frozen=True)
+class LidarSpec:
+    """A 2D LiDAR model: SCIP step grid, rotation period and range limits."""
+
+    steps_per_rev: int
+    front_step: int
+    first_step: int
+    last_step: int
+    period_s: float
+    range_min_m: float
+    range_max_m: float
+    intensity: bool = False
+
+
+LIDAR_MODELS = {
+    # URG-04LX: 1024 steps/rev, 44..725, front 384, 100 ms per scan, 20 mm – 5.6 m (seed 001)
+    "URG-04LX": LidarSpec(1024, 384, 44, 725, 0.1, 0.02, 5.6),
+    "URG-04LX-UG01": LidarSpec(1024, 384, 44, 725, 0.1, 0.02, 5.6),
+    # UTM-30LX: 1440 steps/rev, 0..1080, front 540, 25 ms, 0.1 – 30 m, intensities
+    "UTM-30LX": LidarSpec(1440, 540, 0, 1080, 0.025, 0.1, 30.0, True),
+    # UST-10LX: 1440 steps/rev, 0..1080, front 540, 25 ms, 0.06 – 10 m
+    "UST-10LX": LidarSpec(1440, 540, 0, 1080, 0.025, 0.06, 10.0, True),
+}
+
+INTENSITY = {Material.SOIL: 900, Material.WATER: 150, Material.CROP: 1600, Material.WEED: 1400,
+             Material.MOUND: 900, Material.MULCH_FOIL: 300, Material.TRACTOR_BODY: 2500,
+             Material.CAB_WINDOW: 400, Material.TYRE: 300}
+
+
+class LidarSource:
+    def __init__(self, name: str, device: Device, world: World, vehicle: SimVehicle,
+                 scenario: Scenario) -> None:
+        opts = device.options
+        model = str(opts.get("model", "URG-04LX"))
+        base = LIDAR_MODELS.get(model, LIDAR_MODELS["URG-04LX"])
+        self.spec = base
+        self.first = int(opts.get("first_step", base.first_step))
+        self.last = int(opts.get("last_step", base.last_step))
+        self.cluster = max(1, int(opts.get("cluster", 1)))
+        self.name = name
+        self.world = world
+        self.vehicle = vehicle
+        self.noise = scenario.sensors.lidar
+        self.mount_p, self.mount_R, _ = mount_of(device)
+        self.rng = world.rng(f"{name}/lidar")
+        step_angle = 2 * math.pi / base.steps_per_rev
+        n_steps = self.last - self.first + 1
+        self.n = n_steps // self.cluster
+        self.angle_min = (self.first - base.front_step) * step_angle
+        self.angle_increment = step_angle * self.cluster
+        self.step_dt = base.period_s / base.steps_per_rev  # s per step
+        sub = np.arange(self.n * self.cluster)
+        self._sub_angles = self.angle_min + sub * step_angle
+        self._sub_times = sub * self.step_dt
+        self._last: tuple[int, LaserScan] | None = None
+
+    def sample(self, t_ns: int) -> LaserScan:
+        if self._last is not None and self._last[0] == t_ns:
+            return self._last[1]
+        span = self._sub_times[-1]
+        stamp_ns = int(t_ns - round(span * NS_PER_S))
+        ranges, inten = self.ranges(stamp_ns / NS_PER_S + self._sub_times)
+        if self.cluster > 1:  # SCIP clustering reports the nearest return of each group
+            r = ranges.reshape(self.n, self.cluster)
+            ranges = np.where(np.isnan(r).all(1), np.nan, np.nanmin(np.where(np.isnan(r), np.inf, r), 1))
+            inten = inten.reshape(self.n, self.cluster).max(1)
+        scan = LaserScan(
+            stamp_ns=stamp_ns, recv_ns=t_ns, frame_id=self.name, angle_min=self.angle_min,
+            angle_increment=self.angle_increment, time_increment_s=self.step_dt * self.cluster,
+            scan_time_s=self.spec.period_s, range_min=self.spec.range_min_m,
+            range_max=self.spec.range_max_m, ranges=ranges.astype(np.float32),
+            intensities=inten.astype(np.float32) if self.spec.intensity else None)
+        self._last = (t_ns, scan)
+        return scan
+
+    def ranges(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Noisy ranges (NaN = no return) and intensities of the sub-steps at ``times_s``."""
+        P = self.vehicle.poses(times_s)
+        origin, R = P.compose(self.mount_p, self.mount_R)
+        a = self._sub_angles
+        d_s = np.stack([np.cos(a), np.sin(a), np.zeros_like(a)], 1)
+        dirs = np.einsum("nij,nj->ni", R, d_s)
+        hits = self.world.cast(origin, dirs, times_s)
+        r = np.where(np.isfinite(hits.t), hits.t, 0.0)
+        m = self.noise
+        sigma = np.where(r <= 1.0, m.range_sigma_m, m.range_sigma_ratio * r)
+        noise = self.rng.normal(0.0, 1.0, len(r))
+        drop_u = self.rng.random(len(r))
+        r = r + noise * sigma
+        lost = (drop_u < m.dropout_ratio) | (
+            (hits.material == Material.WATER) & (drop_u < m.dropout_ratio + m.water_dropout_ratio))
+        bad = ~np.isfinite(hits.t) | lost | (r < self.spec.range_min_m) | (r > self.spec.range_max_m)
+        r[bad] = np.nan
+        lut = np.zeros(16)
+        for k, v in INTENSITY.items():
+            lut[k] = v
+        inten = lut[hits.material] * np.exp(-0.05 * np.nan_to_num(r, nan=0.0))
+        inten[bad] = 0
+        return r, inten
+
+
+# --------------------------------------------------------------------------- camera
+
+# optical frame (z forward, x right, y down) in the camera body frame (REP-103)
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+ALBEDO = np.zeros((16, 3))
+for _m, _c in {
+    Material.SOIL: (0.40, 0.32, 0.24), Material.WATER: (0.30, 0.34, 0.36),
+    Material.CROP: (0.22, 0.52, 0.16), Material.WEED: (0.34, 0.50, 0.14),
+    Material.MOUND: (0.46, 0.36, 0.27), Material.MULCH_FOIL: (0.05, 0.05, 0.06),
+    Material.TRACTOR_BODY: (0.70, 0.12, 0.08), Material.CAB_WINDOW: (0.10, 0.13, 0.16),
+    Material.TYRE: (0.04, 0.04, 0.04),
+}.items():
+    ALBEDO[_m] = _c
+
+# ambient, direct (sun), shadows?, sensor gain noise factor, sky colour
+LIGHT = {
+    Illumination.SUNNY: (0.35, 0.95, True, 1.0, (0.55, 0.70, 0.95)),
+    Illumination.CLOUDY: (0.80, 0.25, False, 1.0, (0.80, 0.82, 0.85)),
+    Illumination.OVERCAST: (0.45, 0.08, False, 2.0, (0.55, 0.56, 0.58)),
+}
+
+
+def _hash_noise(x: np.ndarray, y: np.ndarray, cell: float, salt: int) -> np.ndarray:
+    """Deterministic value in [0, 1) per world cell: texture that stays put as the camera moves."""
+    i = np.floor(x / cell).astype(np.int64)
+    j = np.floor(y / cell).astype(np.int64)
+    h = (i * 73856093) ^ (j * 19349663) ^ (salt * 83492791)
+    h = (h ^ (h >> 13)) * 1274126177
+    return ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
+
+
+class CameraSource:
+    def __init__(self, name: str, device: Device, world: World, vehicle: SimVehicle,
+                 scenario: Scenario) -> None:
+        self.name = name
+        self.world = world
+        self.vehicle = vehicle
+        self.model = scenario.sensors.camera
+        self.light = LIGHT[scenario.illumination]
+        el = math.radians(scenario.sun_elevation_deg)
+        az = math.radians(scenario.sun_azimuth_deg)
+        self.sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        opts = device.options
+        w_full, h_full = opts.get("rgb_resolution", [1280, 720])
+        hfov = math.radians(self.model.hfov_deg or float(opts.get("hfov_deg", 69.0)))
+        self.f_full = (w_full / 2) / math.tan(hfov / 2)
+        s = self.model.render_scale
+        W, H = max(8, int(round(w_full * s))), max(8, int(round(h_full * s)))
+        fx = (W / 2) / math.tan(hfov / 2)
+        self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2)
+        self.max_depth = min(self.model.max_depth_m, float(opts.get("max_depth_m", 1e9)))
+        self.mount_p, self.mount_R, self.mount_pose = mount_of(device)
+        u, v = np.meshgrid(np.arange(W), np.arange(H))
+        d = np.stack([(u - self.intr.cx) / fx, (v - self.intr.cy) / fx, np.ones_like(u, float)], -1)
+        norm = np.linalg.norm(d, axis=-1, keepdims=True)
+        self.dirs_opt = (d / norm).reshape(-1, 3)
+        self.rng = world.rng(f"{name}/camera")
+        self.truth: TruthSink | None = None
+        self.seq = 0
+        self._last: tuple[int, RgbdFrame] | None = None
+
+    def camera_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, R world←optical) of the optical frame at t."""
+        P = self.vehicle.pose(t_s)
+        c, R = P.compose(self.mount_p, self.mount_R)
+        return c[0], R[0] @ R_BODY_OPTICAL
+
+    def sample(self, t_ns: int) -> RgbdFrame:
+        if self._last is not None and self._last[0] == t_ns:
+            return self._last[1]
+        t_s = t_ns / NS_PER_S
+        c, R = self.camera_pose(t_s)
+        dirs = self.dirs_opt @ R.T
+        origins = np.broadcast_to(c, dirs.shape)
+        hits = self.world.cast(origins, dirs, t_s)
+        H, W = self.intr.height, self.intr.width
+        z_true = hits.t * self.dirs_opt[:, 2]
+        depth = self._depth(z_true, hits.material)
+        rgb = self._shade(origins, dirs, hits, t_s)
+        frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
+                          rgb=rgb.reshape(H, W, 3), depth=depth.reshape(H, W).astype(np.float32),
+                          intrinsics=self.intr, mount=self.mount_pose, sequence=self.seq)
+        self.seq += 1
+        if self.truth is not None:
+            self._publish_truth(t_ns, z_true, hits, c, R)
+        self._last = (t_ns, frame)
+        return frame
+
+    def _depth(self, z: np.ndarray, material: np.ndarray) -> np.ndarray:
+        m = self.model
+        sigma = z**2 * m.disparity_sigma_px / (self.f_full * m.baseline_m)
+        zf = np.where(np.isfinite(z), z, 0.0)
+        noisy = zf + self.rng.normal(0.0, 1.0, len(z)) * np.where(np.isfinite(sigma), sigma, 0.0)
+        u = self.rng.random(len(z))
+        hole = (u < m.hole_ratio) | ((material == Material.WATER) & (u < m.hole_ratio + m.water_hole_ratio))
+        bad = ~np.isfinite(z) | hole | (z > self.max_depth) | (z < m.min_depth_m)
+        return np.where(bad, np.nan, noisy)
+
+    def _shade(self, origins: np.ndarray, dirs: np.ndarray, hits: Any, t_s: float) -> np.ndarray:
+        ambient, direct, shadows, gain, sky = self.light
+        hit = np.isfinite(hits.t)
+        n = hits.normal.copy()
+        flip = (n * dirs).sum(1) > 0
+        n[flip] *= -1  # face the camera
+        p = origins + dirs * np.where(hit, hits.t, 0.0)[:, None]
+        lam = np.clip(n @ self.sun, 0.0, 1.0)
+        lit = np.ones(len(p))
+        if shadows and hit.any():
+            idx = np.flatnonzero(hit)
+            sh = self.world.cast(p[idx] + n[idx] * 2e-3, np.broadcast_to(self.sun, (len(idx), 3)), t_s)
+            lit[idx] = np.where(np.isfinite(sh.t), 0.0, 1.0)
+        shade = ambient + direct * lam * lit
+        tex = self.model.texture_noise
+        t1 = _hash_noise(p[:, 0], p[:, 1], 0.02, 1)
+        t2 = _hash_noise(p[:, 0], p[:, 1], 0.09, 2)
+        texture = 1.0 + tex * 2.0 * (0.6 * t1 + 0.4 * t2 - 0.5)
+        col = ALBEDO[hits.material] * (shade * texture)[:, None]
+        water = hits.material == Material.WATER
+        if water.any():  # water mirrors the sky; the sun's glint when sunny
+            col[water] = 0.5 * col[water] + 0.45 * np.array(sky)
+            if shadows:
+                refl = dirs[water] - 2 * (dirs[water] * n[water]).sum(1, keepdims=True) * n[water]
+                glare = (refl @ self.sun) > math.cos(math.radians(6))
+                col[np.flatnonzero(water)[glare]] = 1.0
+        col[~hit] = sky
+        col = col + self.rng.normal(0.0, tex * 0.15 * gain, col.shape)
+        return (np.clip(col, 0, 1) * 255 + 0.5).astype(np.uint8)
+
+    def _publish_truth(self, t_ns: int, z: np.ndarray, hits: Any, c: np.ndarray,
+                       R: np.ndarray) -> None:
+        assert self.truth is not None
+        # seed 002: visible area A = Σ d²/(fx·fy) over a plant's pixels
+        inst = hits.instance
+        sel = inst >= 0
+        if sel.any():
+            area = np.bincount(inst[sel], weights=z[sel] ** 2 / (self.intr.fx * self.intr.fy))
+            ids = np.flatnonzero(area > 0)
+            plants = self.world.plants
+            self.truth(f"/truth/{self.name}/plants", PointCloud(
+                stamp_ns=t_ns, frame_id="world", points=plants.position[ids].astype(np.float32),
+                intensities=area[ids].astype(np.float32), labels=plants.cls[ids].astype(np.int32)))
+        lines = []
+        for i, pl in enumerate(self.world.row_polylines()):
+            uv = self.project(pl, c, R)
+            if uv is None:
+                continue
+            (u0, v0), (u1, v1) = uv
+            d = np.array([u1 - u0, v1 - v0])
+            norm = float(np.hypot(*d))
+            if norm < 1e-6:
+                continue
+            lines.append(RowLine(i, (float(u0), float(v0), 0.0),
+                                 (float(d[0] / norm), float(d[1] / norm), 0.0)))
+        self.truth(f"/truth/{self.name}/rows", RowEstimate(
+            stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),
+            frame_id=f"{self.name}_image"))
+
+    def project(self, pts: np.ndarray, c: np.ndarray, R: np.ndarray
+                ) -> tuple[tuple[float, float], tuple[float, float]] | None:
+        """Nearest and farthest visible pixel (u, v) of a world polyline, or None."""
+        q = (pts - c) @ R  # optical frame
+        ok = (q[:, 2] > 0.3) & (q[:, 2] < self.max_depth)
+        if ok.sum() < 2:
+            return None
+        q = q[ok]
+        u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
+        v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
+        inside = (u >= 0) & (u < self.intr.width) & (v >= 0) & (v < self.intr.height)
+        if inside.sum() < 2:
+            return None
+        u, v = u[inside], v[inside]
+        near, far = int(np.argmax(v)), int(np.argmin(v))  # bottom of the image is nearest
+        return (u[near], v[near]), (u[far], v[far])
+
+
+# --------------------------------------------------------------------------- AHRS
+
+
+def _vee(S: np.ndarray) -> np.ndarray:
+    return np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]]) / 2
+
+
+EARTH_FIELD_ENU = np.array([0.0, 0.45, -0.89])  # normalised, mid-latitude northern hemisphere
+
+
+class AhrsSource:
+    H_S = 0.002
+
+    def __init__(self, name: str, device: Device, world: World, vehicle: SimVehicle,
+                 scenario: Scenario) -> None:
+        self.name = name
+        self.vehicle = vehicle
+        self.m = scenario.sensors.ahrs
+        self.mount_p, self.mount_R, _ = mount_of(device)
+        self.rng = world.rng(f"{name}/ahrs")
+        bias_rng = world.rng(f"{name}/ahrs_bias")
+        self.gyro_bias = bias_rng.normal(0, self.m.gyro_bias_rad_s, 3)
+        self.accel_bias = bias_rng.normal(0, self.m.accel_bias_mps2, 3)
+
+    def truth(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Noise-free (R world←sensor at t, ω sensor, specific force sensor, accel world)."""
+        h = self.H_S
+        ts = np.array([t_s - 2 * h, t_s - h, t_s])
+        ts = np.maximum(ts, 0.0) if t_s >= 2 * h else np.array([t_s, t_s + h, t_s + 2 * h])
+        P = self.vehicle.poses(ts)
+        p, R = P.compose(self.mount_p, self.mount_R)
+        acc = (p[2] - 2 * p[1] + p[0]) / h**2
+        omega_w = _vee((R[2] - R[0]) @ R[1].T) / (2 * h)  # world-frame rate at the middle
+        omega_s = R[1].T @ omega_w
+        f = R[1].T @ (acc - np.array([0.0, 0.0, -G]))
+        Rnow = R[2] if t_s >= 2 * h else R[0]
+        return Rnow, omega_s, f, acc
+
+    def sample(self, t_ns: int) -> ImuSample:
+        t_s = t_ns / NS_PER_S
+        R, w, f, acc = self.truth(t_s)
+        m = self.m
+        rp = math.radians(m.roll_pitch_sigma_deg)
+        roll, pitch, yaw = _rpy_of(R)
+        n = self.rng.normal(0.0, 1.0, 9)
+        q = quat_from_rpy(roll + rp * n[0], pitch + rp * n[1], yaw + math.radians(m.yaw_sigma_deg) * n[2])
+        gyro = w + self.gyro_bias + m.gyro_noise_rad_s * n[3:6]
+        accel = f + self.accel_bias + m.accel_noise_mps2 * n[6:9]
+        mag = R.T @ EARTH_FIELD_ENU
+        return ImuSample(
+            stamp_ns=t_ns, recv_ns=t_ns, frame_id=self.name, orientation=q,
+            angular_velocity=tuple(float(v) for v in gyro),
+            linear_acceleration=tuple(float(v) for v in accel),
+            free_acceleration=tuple(float(v) for v in acc),
+            magnetic_field=tuple(float(v) for v in mag))
+
+
+# --------------------------------------------------------------------------- GNSS
+
+SATS = {FixQuality.NONE: 3, FixQuality.SINGLE: 9, FixQuality.DGPS: 12,
+        FixQuality.RTK_FLOAT: 16, FixQuality.RTK_FIXED: 18}
+HDOP = {FixQuality.NONE: 99.0, FixQuality.SINGLE: 1.4, FixQuality.DGPS: 1.0,
+        FixQuality.RTK_FLOAT: 0.9, FixQuality.RTK_FIXED: 0.7}
+UTC_START_S = 2 * 3600.0  # field time 0 is 02:00:00 UTC (10:00 in the seeds' Chinese fields)
+GPS_EPOCH_TO_START_NS = 1_403_056_818 * NS_PER_S  # 2024-06-22T02:00:00Z in GPS time (+18 s)
+
+
+class Projector:
+    """World (local ENU on the vehicle's transverse-Mercator grid) ↔ WGS-84."""
+
+    def __init__(self, projection: Projection, lat0: float, lon0: float, alt0: float) -> None:
+        from pyproj import CRS, Transformer
+
+        if projection.kind == "gauss_kruger":
+            crs = CRS.from_proj4(f"+proj=tmerc +lat_0=0 +lon_0={projection.central_meridian_deg} "
+                                 "+k=1 +x_0=500000 +y_0=0 +ellps=WGS84 +units=m +no_defs")
+        else:
+            zone = int((lon0 + 180) // 6) + 1
+            crs = CRS.from_proj4(f"+proj=utm +zone={zone} {'+south ' if lat0 < 0 else ''}"
+                                 "+ellps=WGS84 +units=m +no_defs")
+        self.crs = crs
+        self._fwd = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
+        self._inv = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
+        self.e0, self.n0 = self._fwd.transform(lon0, lat0)
+        self.alt0 = alt0
+        # grid angle of true north at the origin: headings are true, the world is grid
+        e1, n1 = self._fwd.transform(lon0, lat0 + 1e-4)
+        self.convergence = math.atan2(n1 - self.n0, e1 - self.e0) - math.pi / 2
+
+    def to_wgs84(self, x: float, y: float, z: float) -> tuple[float, float, float]:
+        lon, lat = self._inv.transform(self.e0 + x, self.n0 + y)
+        return float(lat), float(lon), self.alt0 + z
+
+    def to_world(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
+        e, n = self._fwd.transform(lon, lat)
+        return e - self.e0, n - self.n0, alt - self.alt0
+
+    def true_yaw(self, grid_yaw: float) -> float:
+        """ENU yaw from true east of a direction with ``grid_yaw`` on the projection grid."""
+        return grid_yaw - self.convergence
+
+
+class GnssSource:
+    def __init__(self, name: str, device: Device, world: World, vehicle: SimVehicle,
+                 scenario: Scenario, projection: Projection) -> None:
+        self.name = name
+        self.world = world
+        self.vehicle = vehicle
+        self.m = scenario.sensors.gnss
+        f = scenario.field
+        self.proj = Projector(projection, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m)
+        self.lever, _, _ = mount_of(device)
+        sec = device.options.get("secondary_antenna")
+        if sec is None:  # mirror a side antenna, else 1 m behind
+            sec = [self.lever[0], -self.lever[1], self.lever[2]] if abs(self.lever[1]) > 0.05 \
+                else [self.lever[0] - 1.0, self.lever[1], self.lever[2]]
+        self.secondary = np.asarray(sec, float)
+        base = self.secondary - self.lever
+        self.baseline = float(np.linalg.norm(base))
+        self.base_yaw_body = math.atan2(base[1], base[0])
+        self.has_heading = str(device.options.get("heading", "")) == "dual_antenna"
+        self.rng = world.rng(f"{name}/gnss")
+        self._err = self.rng.normal(0, 1, 3)
+        self._herr = float(self.rng.normal())
+        self._t_err: float | None = None
+        self.heading_source = _HeadingSource(self)
+        self._last_heading: GnssHeading | None = None
+
+    def quality(self, t_s: float) -> FixQuality:
+        for o in self.m.outages:
+            if o.start_s <= t_s < o.start_s + o.duration_s:
+                return FixQuality.NONE
+        q = FixQuality.NONE
+        for ph in self.m.schedule:
+            if t_s >= ph.from_s:
+                q = QUALITY[ph.quality]
+        return q
+
+    def sigma(self, q: FixQuality) -> float:
+        m = self.m
+        return {FixQuality.RTK_FIXED: m.sigma_fixed_m, FixQuality.RTK_FLOAT: m.sigma_float_m,
+                FixQuality.DGPS: m.sigma_dgps_m, FixQuality.SINGLE: m.sigma_single_m}.get(q, 0.0)
+
+    def _advance_error(self, t_s: float) -> None:
+        """Unit-variance Gauss–Markov error, stepped to t (first call: stationary draw)."""
+        if self._t_err is not None and t_s > self._t_err:
+            dt = t_s - self._t_err
+            tau = self.m.correlation_s
+            phi = math.exp(-dt / tau) if tau > 0 else 0.0
+            k = math.sqrt(max(0.0, 1 - phi**2))
+            self._err = phi * self._err + k * self.rng.normal(0, 1, 3)
+            self._herr = phi * self._herr + k * float(self.rng.normal())
+        if self._t_err is None or t_s > self._t_err:
+            self._t_err = t_s
+
+    def antenna_world(self, t_s: float, lever: np.ndarray) -> np.ndarray:
+        P = self.vehicle.pose(t_s)
+        return P.p[0] + P.R[0] @ lever
+
+    def sample(self, t_ns: int) -> GnssFix:
+        t_s = t_ns / NS_PER_S
+        self._advance_error(t_s)
+        q = self.quality(t_s)
+        utc = (UTC_START_S + t_s) % 86400.0
+        dev = GPS_EPOCH_TO_START_NS + t_ns
+        if q == FixQuality.NONE:
+            self._last_heading = None
+            return GnssFix(t_ns, t_ns, self.name, math.nan, math.nan, math.nan, q,
+                           SATS[q], HDOP[q], utc_time_s=utc, device_time=dev)
+        sig = self.sigma(q)
+        p = self.antenna_world(t_s, self.lever)
+        e = self._err * np.array([sig, sig, sig * self.m.vertical_factor])
+        lat, lon, alt = self.proj.to_wgs84(*(p + e))
+        p_prev = self.antenna_world(max(0.0, t_s - 0.1), self.lever)
+        v = (p - p_prev) / 0.1 if t_s >= 0.1 else np.zeros(3)
+        speed = float(math.hypot(v[0], v[1]))
+        track = self.proj.true_yaw(math.atan2(v[1], v[0])) if speed > 0.05 else None
+        cov = (sig**2, 0.0, 0.0, 0.0, sig**2, 0.0, 0.0, 0.0, (sig * self.m.vertical_factor) ** 2)
+        rtk = q in (FixQuality.RTK_FIXED, FixQuality.RTK_FLOAT, FixQuality.DGPS)
+        fix = GnssFix(t_ns, t_ns, self.name, lat, lon, alt, q, SATS[q], HDOP[q], cov, speed,
+                      track, 1.0 if rtk else None, 1 if rtk else None, utc, dev)
+        self._last_heading = self._heading(t_ns, t_s, q, utc, dev) if self.has_heading else None
+        return fix
+
+    def _heading(self, t_ns: int, t_s: float, q: FixQuality, utc: float, dev: int
+                 ) -> GnssHeading | None:
+        if q not in (FixQuality.RTK_FIXED, FixQuality.RTK_FLOAT):
+            return None
+        a = self.antenna_world(t_s, self.lever)
+        b = self.antenna_world(t_s, self.secondary)
+        d = b - a
+        grid = math.atan2(d[1], d[0]) - self.base_yaw_body  # vehicle yaw from the baseline
+        if self.m.heading_sigma_deg is not None:
+            sig = math.radians(self.m.heading_sigma_deg)
+        else:  # carrier-phase baseline: ~5 mm relative precision along the baseline
+            sig = 0.005 / max(self.baseline, 0.1)
+        if q == FixQuality.RTK_FLOAT:
+            sig *= 10
+        yaw = self.proj.true_yaw(grid) + sig * self._herr
+        yaw = (yaw + math.pi) % (2 * math.pi) - math.pi
+        pitch = math.atan2(d[2], math.hypot(d[0], d[1]))
+        return GnssHeading(t_ns, t_ns, self.name, yaw, pitch, None, sig, self.baseline, utc, dev)
+
+
+class _HeadingSource:
+    """The dual-antenna heading of a GnssSource, as a SampleSource of its own."""
+
+    def __init__(self, gnss: GnssSource) -> None:
+        self.gnss = gnss
+
+    def sample(self, t_ns: int) -> GnssHeading | None:
+        h = self.gnss._last_heading
+        if h is None or h.stamp_ns != t_ns:
+            self.gnss.sample(t_ns)
+            h = self.gnss._last_heading
+        return h
+
+
+# --------------------------------------------------------------------------- factory
+
+SENSOR_KINDS = {
+    DriverType.HOKUYO: "lidar", DriverType.XSENS: "ahrs", DriverType.GNSS: "gnss",
+    DriverType.DEPTHAI: "camera", DriverType.REALSENSE: "camera",
+    DriverType.RECORDED_CAMERA: "camera", DriverType.SIM_CAMERA: "camera",
+}
+
+
+def build_sources(vehicle_cfg: Vehicle, world: World, vehicle: SimVehicle, scenario: Scenario
+                  ) -> dict[str, Any]:
+    """One source per sensor device of the vehicle config (motor controllers excluded)."""
+    out: dict[str, Any] = {}
+    for name, dev in vehicle_cfg.devices.items():
+        kind = SENSOR_KINDS.get(dev.driver)
+        if kind == "lidar":
+            out[name] = LidarSource(name, dev, world, vehicle, scenario)
+        elif kind == "camera":
+            out[name] = CameraSource(name, dev, world, vehicle, scenario)
+        elif kind == "ahrs":
+            out[name] = AhrsSource(name, dev, world, vehicle, scenario)
+        elif kind == "gnss":
+            out[name] = GnssSource(name, dev, world, vehicle, scenario, vehicle_cfg.projection)
+    return out
+
+
+def device_rate_hz(device: Device) -> float:
+    """The rate a device produces samples at (options, else the model's default)."""
+    o = device.options
+    if device.driver == DriverType.HOKUYO:
+        spec = LIDAR_MODELS.get(str(o.get("model", "URG-04LX")), LIDAR_MODELS["URG-04LX"])
+        return 1.0 / spec.period_s
+    if SENSOR_KINDS.get(device.driver) == "camera":
+        return float(o.get("fps", 30))
+    return float(o.get("rate_hz", {DriverType.XSENS: 100, DriverType.GNSS: 10}.get(device.driver, 10)))
+
