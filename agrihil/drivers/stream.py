@@ -1,0 +1,318 @@
+"""What every byte-stream driver and emulator shares: link handling, error counts,
+Diagnostics, device-clock mapping and fault injection.
+
+- :class:`StreamDriver` (host side) owns a :class:`~agrihil.drivers.transport.Link` on the
+  device's URL, counts bad frames by kind (``bad_checksum``, ``truncated``, ``skipped_bytes``
+  ...), reports each kind once as one line naming device and field, and publishes a
+  Diagnostic each second with rates, errors and link state.
+- :class:`StreamEmulator` (device side) owns the other end, takes its data from a
+  ``SampleSource`` that can be swapped at any time (``set_source``), and sends every byte
+  through :class:`FaultInjector` (corruption, drops, delay/jitter, freeze, disconnect).
+  ``replay_raw`` plays recorded ``RawChunk``s back byte for byte instead of encoding samples.
+- :class:`DeviceClock` maps a wrapping device counter onto the stack's clock.
+"""
+
+from __future__ import annotations
+
+from collections import Counter, deque
+from collections.abc import Iterable
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from agrihil.clock import to_ns
+from agrihil.config import Device
+from agrihil.drivers.sources import SampleSource
+from agrihil.drivers.transport import Link, LinkState
+from agrihil.messages import DiagnosticLevel, RawChunk
+from agrihil.runtime import Component
+
+# --------------------------------------------------------------------------- options
+
+
+class Options(BaseModel):
+    """Base of every driver's options model: unknown keys are mistakes."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class Window(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    start_s: float = Field(ge=0)
+    duration_s: float = Field(gt=0)
+
+
+class FaultConfig(BaseModel):
+    """Faults an emulator injects on its output (``options.faults`` of an emulated device)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    corrupt_rate: float = Field(0.0, ge=0, le=1, description="probability per byte of a bit error")
+    drop_rate: float = Field(0.0, ge=0, le=1, description="probability per byte of losing it")
+    delay_s: float = Field(0.0, ge=0)
+    jitter_s: float = Field(0.0, ge=0)
+    freeze: list[Window] = Field(default_factory=list, description="device stops talking")
+    disconnect: list[Window] = Field(default_factory=list, description="cable pulled")
+
+
+# --------------------------------------------------------------------------- clock mapping
+
+
+class DeviceClock:
+    """Unwraps a device counter and maps it onto the stack's clock.
+
+    The offset is the smallest ``recv_ns - device_ns`` over the last ``window`` samples: the
+    sample that met the least transport delay bounds the offset from above, and a sliding
+    window follows the device oscillator's drift. ``set_offset`` pins it from an explicit
+    exchange (Hokuyo TM mode) until enough samples agree.
+    """
+
+    def __init__(self, tick_ns: float, modulus: int, window: int = 200) -> None:
+        self.tick_ns = tick_ns
+        self.modulus = modulus
+        self._last: int | None = None
+        self._wraps = 0
+        self._offsets: deque[int] = deque(maxlen=window)
+        self.pinned: int | None = None
+        self.wraps_seen = 0
+
+    def unwrap(self, raw: int) -> int:
+        """Device time in ns since the counter's zero, counting wrap-arounds."""
+        if self._last is not None and raw < self._last and self._last - raw > self.modulus // 2:
+            self._wraps += 1
+            self.wraps_seen += 1
+        self._last = raw
+        return int((raw + self._wraps * self.modulus) * self.tick_ns)
+
+    def set_offset(self, offset_ns: int) -> None:
+        self.pinned = int(offset_ns)
+
+    def stamp(self, device_ns: int, earliest_recv_ns: int) -> int:
+        """Stack time of ``device_ns``; ``earliest_recv_ns`` is the arrival minus known delays."""
+        self._offsets.append(earliest_recv_ns - device_ns)
+        offset = self.pinned if self.pinned is not None else min(self._offsets)
+        return device_ns + offset
+
+    @property
+    def offset_ns(self) -> int | None:
+        if self.pinned is not None:
+            return self.pinned
+        return min(self._offsets) if self._offsets else None
+
+
+# --------------------------------------------------------------------------- driver side
+
+
+class StreamDriver(Component):
+    """Host side of one byte-stream device."""
+
+    diag_period_s = 1.0
+
+    def __init__(self, name: str, device: Device) -> None:
+        super().__init__(name)
+        self.device = device
+        self.link = Link(device.url, name, "host")
+        self.errors: Counter[str] = Counter()
+        self.counts: Counter[str] = Counter()
+        self._rate_mark: dict[str, int] = {}
+
+    def on_start(self) -> None:
+        self.link.open(self, self.on_bytes, self._on_link_state)
+        self.every(self.diag_period_s, self._diagnose)
+
+    def on_stop(self) -> None:
+        self.link.close()
+
+    # subclasses
+    def on_bytes(self, data: bytes, recv_ns: int) -> None:
+        raise NotImplementedError
+
+    def on_link_open(self) -> None:
+        """The wire is (again) up: configure the device."""
+
+    def _on_link_state(self, state: LinkState) -> None:
+        if state == LinkState.OPEN:
+            self.on_link_open()
+
+    def write(self, data: bytes) -> bool:
+        return self.link.write(data)
+
+    def count_error(self, kind: str, field: str, detail: str = "") -> None:
+        """Count one bad input; one clear line per kind naming device and field."""
+        self.errors[kind] += 1
+        msg = f"{kind.replace('_', ' ')} in {field}"
+        self.report(DiagnosticLevel.WARN, msg + (f": {detail}" if detail else ""),
+                    count=self.errors[kind], field=field)
+
+    def add_skip_counts(self, counts: dict[str, int], field: str) -> None:
+        for kind, n in counts.items():
+            if n:
+                self.errors[kind] += n - 1
+                self.count_error(kind, field, f"{n}")
+
+    def _diagnose(self) -> None:
+        values: dict[str, Any] = {"link": self.link.state.value,
+                                  "bytes_in": self.link.bytes_in, "reconnects": self.link.reconnects}
+        for k, v in self.counts.items():
+            values[f"{k}_count"] = v
+            values[f"{k}_hz"] = f"{(v - self._rate_mark.get(k, 0)) / self.diag_period_s:.1f}"
+            self._rate_mark[k] = v
+        for k, v in self.errors.items():
+            values[f"{k}_count"] = v
+        level = DiagnosticLevel.OK if self.link.state == LinkState.OPEN else DiagnosticLevel.ERROR
+        self.report(level, "status", **values)
+
+
+# --------------------------------------------------------------------------- device side
+
+
+class FaultInjector:
+    """Turns the bytes a device meant to send into the bytes the wire carries."""
+
+    def __init__(self, config: FaultConfig, rng: np.random.Generator) -> None:
+        self.config = config
+        self.rng = rng
+        self.frozen = False
+        self.corrupted = 0
+        self.dropped = 0
+
+    def mangle(self, data: bytes) -> bytes:
+        c = self.config
+        if not data or (c.corrupt_rate == 0 and c.drop_rate == 0):
+            return data
+        arr = np.frombuffer(data, dtype=np.uint8).copy()
+        if c.corrupt_rate > 0:
+            hit = self.rng.random(arr.size) < c.corrupt_rate
+            n = int(hit.sum())
+            if n:
+                arr[hit] ^= (1 << self.rng.integers(0, 8, n)).astype(np.uint8)
+                self.corrupted += n
+        if c.drop_rate > 0:
+            keep = self.rng.random(arr.size) >= c.drop_rate
+            self.dropped += int(arr.size - keep.sum())
+            arr = arr[keep]
+        return arr.tobytes()
+
+    def delay_ns(self) -> int:
+        c = self.config
+        jitter = float(self.rng.uniform(0, c.jitter_s)) if c.jitter_s > 0 else 0.0
+        return to_ns(c.delay_s + jitter)
+
+
+class StreamEmulator(Component):
+    """Device side of one byte-stream device, fed by a SampleSource.
+
+    The component is named ``<device>/emulator`` so a driver and its emulator for the same
+    device can live in one Runtime; topics and the wire use the device name.
+    """
+
+    def __init__(self, name: str, device: Device, source: SampleSource | None,
+                 faults: FaultConfig | None = None) -> None:
+        super().__init__(f"{name}/emulator")
+        self.device_name = name
+        self.device = device
+        self.source = source
+        self.link = Link(device.url, name, "device", record=False)
+        self.fault_config = faults or FaultConfig()
+        self.faults: FaultInjector | None = None
+        self._last_send_ns = 0
+        self.sent_bytes = 0
+
+    # -- lifecycle -------------------------------------------------------------------
+    def on_start(self) -> None:
+        self.faults = FaultInjector(self.fault_config, self.runtime.rng(self.name + "/faults"))
+        self.link.open(self, self._receive)
+        t0 = self.now_ns()
+        for w in self.fault_config.freeze:
+            self.runtime.scheduler.call_at(t0 + to_ns(w.start_s), self.set_frozen, True)
+            self.runtime.scheduler.call_at(t0 + to_ns(w.start_s + w.duration_s), self.set_frozen, False)
+        for w in self.fault_config.disconnect:
+            self.runtime.scheduler.call_at(t0 + to_ns(w.start_s), self.unplug)
+            self.runtime.scheduler.call_at(t0 + to_ns(w.start_s + w.duration_s), self.replug)
+        self.on_device_start()
+
+    def on_stop(self) -> None:
+        self.link.close()
+
+    def on_device_start(self) -> None:
+        """Subclasses: boot the device model (clock, timers)."""
+
+    @property
+    def where(self) -> str:
+        """Where the driver connects (pty slave path, tcp://host:port, mem://name)."""
+        return self.link.where
+
+    # -- data source -----------------------------------------------------------------
+    def set_source(self, source: SampleSource | None) -> None:
+        """Swap what the device measures (simulator, recording, test list) while running."""
+        self.source = source
+
+    def sample(self, t_ns: int) -> Any | None:
+        return self.source.sample(t_ns) if self.source is not None else None
+
+    # -- faults ----------------------------------------------------------------------
+    @property
+    def frozen(self) -> bool:
+        return self.faults is not None and self.faults.frozen
+
+    def set_frozen(self, frozen: bool) -> None:
+        """A frozen device neither answers nor streams (firmware hang)."""
+        if self.faults is not None:
+            self.faults.frozen = frozen
+
+    def unplug(self) -> None:
+        self.link.unplug()
+
+    def replug(self) -> None:
+        self.link.replug()
+        self.on_replug()
+
+    def on_replug(self) -> None:
+        """Subclasses: a power-cycled device boots again (e.g. back to its default mode)."""
+
+    def set_faults(self, config: FaultConfig) -> None:
+        self.fault_config = config
+        if self.faults is not None:
+            self.faults.config = config
+
+    # -- wire ------------------------------------------------------------------------
+    def _receive(self, data: bytes, recv_ns: int) -> None:
+        if self.frozen:
+            return
+        self.on_command_bytes(data, recv_ns)
+
+    def on_command_bytes(self, data: bytes, recv_ns: int) -> None:
+        """Subclasses: bytes from the host (commands)."""
+
+    def send(self, data: bytes) -> None:
+        """Put device bytes on the wire, through the fault injector."""
+        if self.frozen or self.faults is None:
+            return
+        data = self.faults.mangle(data)
+        if not data:
+            return
+        delay = self.faults.delay_ns()
+        if delay <= 0 and self._last_send_ns <= self.now_ns():
+            self._write(data)
+            return
+        # keep order under jitter: a UART never reorders bytes
+        t = max(self.now_ns() + delay, self._last_send_ns)
+        self._last_send_ns = t
+        self.runtime.scheduler.call_at(t, self._write, data, owner=self.name)
+
+    def _write(self, data: bytes) -> None:
+        if self.link.write(data):
+            self.sent_bytes += len(data)
+
+    def replay_raw(self, chunks: Iterable[RawChunk], offset_ns: int = 0) -> int:
+        """Schedule recorded device-to-host chunks back onto the wire at their recorded times
+        (plus ``offset_ns``), byte for byte; host-to-device chunks are skipped. Returns how
+        many were scheduled. The device model stays silent meanwhile only if the caller
+        sets no source."""
+        n = 0
+        for c in chunks:
+            if c.from_device:
+                self.runtime.scheduler.call_at(max(self.now_ns(), c.stamp_ns + offset_ns),
+                                               self.send, c.data, owner=self.name)
+                n += 1
+        return n
