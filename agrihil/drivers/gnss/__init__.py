@@ -1,0 +1,1 @@
+"""gnss device: codec, driver (host side) and emulator (device side)."""

@@ -1,0 +1,1 @@
+"""hokuyo device: codec, driver (host side) and emulator (device side)."""

@@ -1,0 +1,468 @@
+"""SCIP 2.0 codec (Hokuyo URG/UST/UTM): character encoding, line checksums, reply framing,
+range/intensity/multi-echo data, and the encoders an emulator (or a bag re-encoder) needs.
+
+Pure functions and one incremental decoder; no I/O, no clock. Written by hand because no
+maintained Python SCIP library exists (urg_library is C, urg_node C++).
+
+Wire facts (SCIP 2.0 specification):
+
+- n-character encoding: each character carries 6 bits, ``char - 0x30``, most significant first
+  (``"CB"`` = 1234, ``"1Dh"`` = 5432, ``"m2@0"`` = 16000000).
+- every reply line after the echo ends in a checksum ``((sum of the line's bytes) & 0x3F) +
+  0x30`` and LF; in VV/PP/II lines ``NAME:value;X`` the checksum covers ``NAME:value`` (not the
+  ``;``).
+- a reply is: echo of the command, status line (2 chars + checksum), body lines, one empty line.
+  Data blocks are split into lines of at most 64 characters, each with its own checksum, and a
+  3-character value may straddle two lines.
+- status ``00`` = command accepted, ``99`` = data of a running MD/ME/MS stream.
+- the timestamp is 4-character, a 24-bit millisecond counter that wraps every 4.66 h.
+- steps increase counter-clockwise seen from above; step ``AFRT`` is straight ahead, so the
+  REP-103 angle of step ``s`` is ``(s - AFRT) * 2π / ARES`` (no axis conversion needed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrihil.messages import LaserScan
+
+LINE_MAX = 64
+TIMESTAMP_MODULUS = 1 << 24
+MAX_BUFFER = 1 << 16  # a reply longer than this is garbage: drop it rather than stall
+
+
+# --------------------------------------------------------------------------- primitives
+
+
+def checksum(data: bytes) -> int:
+    return (sum(data) & 0x3F) + 0x30
+
+
+def encode_int(value: int, chars: int) -> bytes:
+    """``value`` in ``chars`` 6-bit characters (clipped to what fits)."""
+    value = max(0, min(int(value), (1 << (6 * chars)) - 1))
+    return bytes(((value >> (6 * (chars - 1 - i))) & 0x3F) + 0x30 for i in range(chars))
+
+
+def decode_int(data: bytes) -> int:
+    v = 0
+    for b in data:
+        v = (v << 6) | ((b - 0x30) & 0x3F)
+    return v
+
+
+def line(payload: bytes) -> bytes:
+    return payload + bytes([checksum(payload)]) + b"\n"
+
+
+def decode_values(data: bytes, chars: int) -> np.ndarray:
+    """A run of ``chars``-encoded values (vectorised), as int64; a ragged tail is dropped."""
+    n = len(data) // chars
+    arr = (np.frombuffer(data[: n * chars], dtype=np.uint8).astype(np.int64) - 0x30) & 0x3F
+    arr = arr.reshape(n, chars)
+    out = np.zeros(n, dtype=np.int64)
+    for i in range(chars):
+        out = (out << 6) | arr[:, i]
+    return out
+
+
+def encode_values(values: np.ndarray, chars: int) -> bytes:
+    v = np.clip(np.asarray(values, dtype=np.int64), 0, (1 << (6 * chars)) - 1)
+    cols = [((v >> (6 * (chars - 1 - i))) & 0x3F) + 0x30 for i in range(chars)]
+    return np.stack(cols, axis=1).astype(np.uint8).tobytes()
+
+
+def data_lines(data: bytes) -> bytes:
+    """A data block as lines of at most 64 characters, each with its checksum."""
+    return b"".join(line(data[i:i + LINE_MAX]) for i in range(0, len(data), LINE_MAX))
+
+
+# --------------------------------------------------------------------------- replies
+
+
+@dataclass
+class Reply:
+    """One decoded reply block."""
+
+    echo: bytes  # the command as echoed (e.g. b"MD0044072501000")
+    status: str  # "00", "99", "0E", ...
+    body: list[bytes] = field(default_factory=list)  # body lines without checksum
+    bad_lines: int = 0
+
+    @property
+    def command(self) -> str:
+        return self.echo[:2].decode("ascii", "replace")
+
+    @property
+    def ok(self) -> bool:
+        return self.status in ("00", "99")
+
+
+@dataclass(frozen=True)
+class ScanRequest:
+    """Parameters of an MD/MS/GD/GS/ME/HE/GE/HD command, parsed from its echo."""
+
+    command: str
+    first: int
+    last: int
+    cluster: int
+    interval: int = 0
+    remaining: int = 0
+
+    @property
+    def chars(self) -> int:
+        return 2 if self.command in ("MS", "GS") else 3
+
+    @property
+    def count(self) -> int:
+        return (self.last - self.first) // max(1, self.cluster) + 1
+
+    def echo(self) -> bytes:
+        e = f"{self.command}{self.first:04d}{self.last:04d}{self.cluster:02d}"
+        if self.command in CONTINUOUS:
+            e += f"{self.interval:01d}{self.remaining:02d}"
+        return e.encode()
+
+
+SCAN_COMMANDS = ("MD", "MS", "GD", "GS", "ME", "GE", "HD", "HE", "ND", "NE")
+CONTINUOUS = ("MD", "MS", "ME", "HD", "HE", "ND", "NE")  # echo carries interval + remaining
+WITH_INTENSITY = ("ME", "GE", "HE", "NE")  # each value: 3-char range + 3-char intensity
+
+
+def parse_scan_request(echo: bytes) -> ScanRequest | None:
+    try:
+        cmd = echo[:2].decode("ascii")
+        if cmd not in SCAN_COMMANDS or len(echo) < 12:
+            return None
+        first, last, cluster = int(echo[2:6]), int(echo[6:10]), int(echo[10:12])
+        interval = remaining = 0
+        if cmd in CONTINUOUS:
+            if len(echo) < 15:
+                return None
+            interval, remaining = int(echo[12:13]), int(echo[13:15])
+        return ScanRequest(cmd, first, last, max(1, cluster), interval, remaining)
+    except (ValueError, UnicodeDecodeError):
+        return None
+
+
+def encode_reply(echo: bytes, status: str, body: list[bytes] | None = None,
+                 raw_body: bytes = b"") -> bytes:
+    """Echo, status line, body lines (each gets its checksum) or a pre-encoded body, blank line."""
+    out = echo + b"\n" + line(status.encode())
+    for b in body or ():
+        out += line(b)
+    return out + raw_body + b"\n"
+
+
+def encode_info(echo: bytes, fields: list[tuple[str, str]]) -> bytes:
+    """A VV/PP/II reply: ``NAME:value;X`` with the checksum over ``NAME:value``."""
+    out = echo + b"\n" + line(b"00")
+    for k, v in fields:
+        payload = f"{k}:{v}".encode()
+        out += payload + b";" + bytes([checksum(payload)]) + b"\n"
+    return out + b"\n"
+
+
+def parse_info(reply: Reply) -> dict[str, str]:
+    out = {}
+    for b in reply.body:
+        text = b.decode("ascii", "replace").rstrip(";")
+        k, sep, v = text.partition(":")
+        if sep:
+            out[k] = v
+    return out
+
+
+class ScipDecoder:
+    """Incremental: ``feed(bytes)`` returns complete replies; counts what it had to drop.
+
+    A reply ends at an empty line. A line with a bad checksum is counted and the whole reply is
+    dropped; decoding resumes at the next reply boundary. ``counts`` keys: ``bad_checksum``,
+    ``truncated`` (a reply too short or over-long), ``skipped_bytes``.
+    """
+
+    def __init__(self) -> None:
+        self._buf = bytearray()
+        self.counts = {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
+        self.bad_replies: list[Reply] = []
+
+    def feed(self, data: bytes) -> list[Reply]:
+        buf = self._buf
+        buf += data.replace(b"\r", b"")
+        out: list[Reply] = []
+        while True:
+            end = buf.find(b"\n\n")
+            if end < 0:
+                break
+            block = bytes(buf[:end])
+            del buf[: end + 2]
+            while buf[:1] == b"\n":  # stray blank lines between replies
+                del buf[:1]
+            reply = self._parse_block(block)
+            if reply is not None:
+                out.append(reply)
+        if len(buf) > MAX_BUFFER:
+            self.counts["truncated"] += 1
+            self.counts["skipped_bytes"] += len(buf)
+            buf.clear()
+        return out
+
+    def _parse_block(self, block: bytes) -> Reply | None:
+        lines = block.split(b"\n")
+        if len(lines) < 2 or len(lines[1]) < 2:
+            self.counts["truncated"] += 1
+            self.counts["skipped_bytes"] += len(block) + 2
+            return None
+        echo, status_line = lines[0], lines[1]
+        status = status_line[:2].decode("ascii", "replace")
+        bad = 0
+        if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
+            bad += 1
+        body = []
+        info = echo[:2] in (b"VV", b"PP", b"II")  # NAME:value;X, checksum without the ';'
+        for ln in lines[2:]:
+            if not ln:
+                continue
+            if info and len(ln) >= 3 and ln[-2] == 0x3B:
+                payload, ok = ln[:-1], ln[-1] == checksum(ln[:-2])
+            else:
+                payload, ok = ln[:-1], len(ln) >= 2 and ln[-1] == checksum(ln[:-1])
+            if not ok:
+                bad += 1
+            body.append(payload)
+        reply = Reply(echo, status, body, bad)
+        if bad:
+            self.counts["bad_checksum"] += bad
+            self.counts["skipped_bytes"] += len(block) + 2
+            if len(self.bad_replies) < 16:
+                self.bad_replies.append(reply)
+            return None
+        return reply
+
+
+# --------------------------------------------------------------------------- scan data
+
+
+@dataclass(frozen=True)
+class ScanData:
+    """A decoded scan reply in device units."""
+
+    request: ScanRequest
+    timestamp_ms: int
+    ranges_mm: np.ndarray  # (N,) first echo
+    intensities: np.ndarray | None = None
+    echoes_mm: np.ndarray | None = None  # (N, k), 0 where absent
+
+
+def _split_echoes(data: bytes, group: int) -> tuple[list[list[int]], list[list[int]]]:
+    """Multi-echo data: per step ``group``-char values, extra echoes prefixed by ``&``."""
+    ranges: list[list[int]] = []
+    intens: list[list[int]] = []
+    i, n = 0, len(data)
+    with_intensity = group == 6
+    while i + 3 <= n:
+        extra = data[i] == 0x26  # '&'
+        if extra:
+            i += 1
+            if i + group > n:
+                break
+        if i + group > n:
+            break
+        r = decode_int(data[i:i + 3])
+        it = decode_int(data[i + 3:i + 6]) if with_intensity else 0
+        i += group
+        if extra and ranges:
+            ranges[-1].append(r)
+            intens[-1].append(it)
+        else:
+            ranges.append([r])
+            intens.append([it])
+    return ranges, intens
+
+
+def decode_scan(reply: Reply) -> ScanData | None:
+    """The scan of an MD/GD/MS/GS/ME/GE/HD/HE reply, or None (not a scan, or malformed)."""
+    req = parse_scan_request(reply.echo)
+    if req is None or reply.status not in ("00", "99") or len(reply.body) < 1:
+        return None
+    if req.command in CONTINUOUS and reply.status == "00":
+        return None  # the acknowledgement of a stream request carries no data
+    ts_line = reply.body[0]
+    if len(ts_line) != 4:
+        return None
+    ts = decode_int(ts_line)
+    data = b"".join(reply.body[1:])
+    cmd = req.command
+    if cmd in ("MD", "MS", "GD", "GS"):
+        chars = req.chars
+        if len(data) != req.count * chars:
+            return None
+        return ScanData(req, ts, decode_values(data, chars))
+    group = 6 if cmd in WITH_INTENSITY else 3
+    r, it = _split_echoes(data, group)
+    if len(r) != req.count:
+        return None
+    k = max(len(x) for x in r) if r else 1
+    echoes = np.zeros((len(r), k), dtype=np.int64)
+    for j, x in enumerate(r):
+        echoes[j, : len(x)] = x
+    intens = np.array([x[0] for x in it], dtype=np.int64) if group == 6 else None
+    return ScanData(req, ts, echoes[:, 0].copy(), intens, echoes)
+
+
+def encode_scan(req: ScanRequest, status: str, timestamp_ms: int, ranges_mm: np.ndarray,
+                intensities: np.ndarray | None = None, echoes_mm: np.ndarray | None = None) -> bytes:
+    """Device side: the reply bytes of one scan for request ``req``."""
+    cmd = req.command
+    if cmd in ("MD", "MS", "GD", "GS"):
+        data = encode_values(ranges_mm, req.chars)
+    else:
+        with_int = cmd in WITH_INTENSITY
+        ech = echoes_mm if echoes_mm is not None else np.asarray(ranges_mm)[:, None]
+        inten = np.zeros(len(ech), dtype=np.int64) if intensities is None else np.asarray(intensities)
+        parts = []
+        for j in range(len(ech)):
+            vals = [v for v in ech[j] if v > 0] or [0]
+            for e, v in enumerate(vals):
+                parts.append((b"&" if e else b"") + encode_int(v, 3)
+                             + (encode_int(inten[j] if e == 0 else 0, 3) if with_int else b""))
+        data = b"".join(parts)
+    return (req.echo() + b"\n" + line(status.encode())
+            + line(encode_int(timestamp_ms % TIMESTAMP_MODULUS, 4)) + data_lines(data) + b"\n")
+
+
+# --------------------------------------------------------------------------- device model
+
+
+@dataclass(frozen=True)
+class ScannerParams:
+    """What PP reports, plus the identity VV/II report."""
+
+    model: str
+    dmin_mm: int
+    dmax_mm: int
+    ares: int
+    amin: int
+    amax: int
+    afrt: int
+    scan_rpm: int
+    vendor: str = "Hokuyo Automatic Co.,Ltd."
+    product: str = ""
+    firmware: str = ""
+    serial: str = "H0000000"
+    intensity: bool = False
+    error_below_mm: int = 20  # values below are error codes, not ranges
+
+    def angle_of(self, step: float) -> float:
+        """REP-103 angle (rad, counter-clockwise, 0 ahead) of a step."""
+        return (step - self.afrt) * 2.0 * math.pi / self.ares
+
+    @property
+    def scan_time_s(self) -> float:
+        return 60.0 / self.scan_rpm
+
+    def pp_fields(self) -> list[tuple[str, str]]:
+        return [("MODL", self.model), ("DMIN", str(self.dmin_mm)), ("DMAX", str(self.dmax_mm)),
+                ("ARES", str(self.ares)), ("AMIN", str(self.amin)), ("AMAX", str(self.amax)),
+                ("AFRT", str(self.afrt)), ("SCAN", str(self.scan_rpm))]
+
+    def vv_fields(self) -> list[tuple[str, str]]:
+        return [("VEND", self.vendor), ("PROD", self.product), ("FIRM", self.firmware),
+                ("PROT", "SCIP 2.0"), ("SERI", self.serial)]
+
+    @classmethod
+    def from_pp(cls, pp: dict[str, str], base: ScannerParams) -> ScannerParams:
+        def num(k: str, default: int) -> int:
+            try:
+                return int(pp.get(k, default))
+            except ValueError:
+                return default
+
+        return ScannerParams(
+            model=pp.get("MODL", base.model), dmin_mm=num("DMIN", base.dmin_mm),
+            dmax_mm=num("DMAX", base.dmax_mm), ares=max(1, num("ARES", base.ares)),
+            amin=num("AMIN", base.amin), amax=num("AMAX", base.amax), afrt=num("AFRT", base.afrt),
+            scan_rpm=max(1, num("SCAN", base.scan_rpm)), vendor=base.vendor,
+            product=base.product, firmware=base.firmware, serial=base.serial,
+            intensity=base.intensity, error_below_mm=base.error_below_mm)
+
+
+MODELS: dict[str, ScannerParams] = {
+    # URG-04LX: 240°, 682 readings (steps 44..725), front 384, 1024 per turn, 10 Hz
+    "URG-04LX": ScannerParams("URG-04LX", 20, 5600, 1024, 44, 725, 384, 600,
+                              product="SOKUIKI Sensor URG-04LX", firmware="3.4.03"),
+    "URG-04LX-UG01": ScannerParams("URG-04LX-UG01(Simple-URG)(Hokuyo Automatic Co.,Ltd.)", 20,
+                                   5600, 1024, 44, 725, 384, 600,
+                                   product="SOKUIKI Sensor URG-04LX-UG01", firmware="3.4.03"),
+    # UST-10LX: 270°, 1081 readings, 0.25°, 40 Hz, Ethernet 192.168.0.10:10940, intensity
+    "UST-10LX": ScannerParams("UST-10LX", 20, 30000, 1440, 0, 1080, 540, 2400,
+                              product="Scanning Laser Range Finder UST-10LX", firmware="1.0.4",
+                              intensity=True),
+    "UTM-30LX": ScannerParams("UTM-30LX", 23, 60000, 1440, 0, 1080, 540, 2400,
+                              product="SOKUIKI Sensor TOP-URG UTM-30LX", firmware="1.20",
+                              intensity=True),
+}
+
+
+def scan_to_laserscan(scan: ScanData, params: ScannerParams, *, stamp_ns: int, recv_ns: int,
+                      frame_id: str, device_time: int | None = None) -> LaserScan:
+    """Device units to a REP-103 LaserScan. ``stamp_ns`` is the time of the first reported step.
+
+    Ranges below DMIN (error codes) or above DMAX are NaN; each cluster takes the angle of
+    its first step (as urg_library does).
+    """
+    req = scan.request
+    ranges = scan.ranges_mm.astype(np.float32) / 1000.0
+    bad = (scan.ranges_mm < max(params.dmin_mm, params.error_below_mm)) | (scan.ranges_mm > params.dmax_mm)
+    ranges[bad] = np.nan
+    step_s = params.scan_time_s / params.ares
+    echoes = None
+    if scan.echoes_mm is not None and scan.echoes_mm.shape[1] > 1:
+        echoes = scan.echoes_mm.astype(np.float32) / 1000.0
+        echoes[(scan.echoes_mm < params.dmin_mm) | (scan.echoes_mm > params.dmax_mm)] = np.nan
+    return LaserScan(
+        stamp_ns=stamp_ns, recv_ns=recv_ns, frame_id=frame_id,
+        angle_min=params.angle_of(req.first),
+        angle_increment=req.cluster * 2.0 * math.pi / params.ares,
+        time_increment_s=req.cluster * step_s, scan_time_s=params.scan_time_s,
+        range_min=params.dmin_mm / 1000.0, range_max=params.dmax_mm / 1000.0,
+        ranges=ranges,
+        intensities=None if scan.intensities is None else scan.intensities.astype(np.float32),
+        echoes=echoes, device_time=device_time if device_time is not None else scan.timestamp_ms)
+
+
+def laserscan_to_steps(scan: LaserScan | None, params: ScannerParams,
+                       req: ScanRequest) -> tuple[np.ndarray, np.ndarray | None]:
+    """Device side: a LaserScan resampled onto the requested steps, in mm (0 = no return).
+
+    Works for any source scan (another scanner's angles, a foreign bag): each step takes the
+    nearest source beam; steps outside the source's field of view report no return.
+    """
+    n = req.count
+    if scan is None or len(scan.ranges) == 0:
+        return np.zeros(n, dtype=np.int64), None
+    steps = req.first + req.cluster * np.arange(n)
+    angles = (steps - params.afrt) * 2.0 * math.pi / params.ares
+    idx = np.round((angles - scan.angle_min) / scan.angle_increment).astype(np.int64)
+    inside = (idx >= 0) & (idx < len(scan.ranges))
+    r = np.full(n, np.nan)
+    r[inside] = np.asarray(scan.ranges, dtype=np.float64)[idx[inside]]
+    mm = np.where(np.isfinite(r), np.round(r * 1000.0), 0).astype(np.int64)
+    mm[(mm < params.dmin_mm) | (mm > params.dmax_mm)] = 0
+    inten = None
+    if scan.intensities is not None:
+        inten = np.zeros(n, dtype=np.int64)
+        inten[inside] = np.round(np.asarray(scan.intensities)[idx[inside]]).astype(np.int64)
+    return mm, inten
+
+
+def encode_laserscan(scan: LaserScan, params: ScannerParams, req: ScanRequest,
+                     timestamp_ms: int, status: str | None = None) -> bytes:
+    """Pure encoder for replay/re-encoding: a LaserScan as one SCIP scan reply for ``req``."""
+    mm, inten = laserscan_to_steps(scan, params, req)
+    if status is None:
+        status = "99" if req.command in CONTINUOUS else "00"
+    return encode_scan(req, status, timestamp_ms, mm, inten)

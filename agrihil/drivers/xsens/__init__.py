@@ -1,0 +1,1 @@
+"""xsens device: codec, driver (host side) and emulator (device side)."""

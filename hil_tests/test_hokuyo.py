@@ -1,0 +1,217 @@
+"""Hokuyo SCIP 2.0: codec against spec vectors and a real URG-04LX reply; driver against its
+emulator in lockstep (mem://), over a real pseudo-terminal, and a UST-10LX over loopback TCP."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from agrihil.clock import NS_PER_MS, NS_PER_S
+from agrihil.config import Device
+from agrihil.drivers.hokuyo import scip
+from agrihil.drivers.hokuyo.driver import HokuyoDriver
+from agrihil.drivers.pairs import build_pair
+from agrihil.drivers.sources import SequenceSource
+from agrihil.messages import LaserScan
+from agrihil.runtime import Runtime
+
+URG = scip.MODELS["URG-04LX"]
+
+
+def _scans(n, period_s=0.1, model=URG, start_ns=0):
+    """Source scans on the device's own step grid: range = 1 m + 1 mm·step + 10 mm·k."""
+    out = []
+    steps = np.arange(model.amin, model.amax + 1)
+    for k in range(n):
+        r = (1000 + steps + 10 * k) / 1000.0
+        out.append(LaserScan(start_ns + int(k * period_s * NS_PER_S), 0, "src",
+                             model.angle_of(model.amin), 2 * math.pi / model.ares, 0, period_s,
+                             0.02, 5.6, r.astype(np.float32),
+                             intensities=np.full(len(steps), 777.0, np.float32)))
+    return out
+
+
+# ---------------------------------------------------------------- codec
+
+
+def test_spec_vectors(realdata):
+    v = json.loads((realdata / "hokuyo_scip2" / "scip2_spec_vectors.json").read_text())
+    for ex in v["checksum_examples"]:
+        assert chr(scip.checksum(ex["data"].encode())) == ex["checksum"]
+    for ex in v["decode_examples"]:
+        assert scip.decode_int(ex["encoded"].encode()) == ex["value"]
+        assert scip.encode_int(ex["value"], ex["chars"]) == ex["encoded"].encode()
+
+
+def test_real_urg04lx_gd_reply_decodes_and_reencodes_byte_for_byte(realdata):
+    raw = (realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw").read_bytes()
+    ref = json.loads((realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
+    dec = scip.ScipDecoder()
+    (reply,) = dec.feed(raw)
+    assert dec.counts == {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
+    assert len(raw) == 2134 and len(reply.body) == 1 + 32  # timestamp + ceil(2046 / 64) data lines
+    scan = scip.decode_scan(reply)
+    assert scan.timestamp_ms == ref["timestamp_ms"] and len(scan.ranges_mm) == 682
+    assert scan.ranges_mm.tolist() == ref["ranges_mm"]
+    assert scip.encode_scan(scan.request, "00", scan.timestamp_ms, scan.ranges_mm) == raw
+    params = scip.ScannerParams.from_pp({k: str(v) for k, v in ref["sensor"].items()}, URG)
+    ls = scip.scan_to_laserscan(scan, params, stamp_ns=0, recv_ns=0, frame_id="l")
+    assert ls.angle_min == pytest.approx((44 - 384) * 2 * math.pi / 1024)
+    assert ls.angles[384 - 44] == pytest.approx(0.0)  # step 384 is straight ahead
+    assert np.isnan(ls.ranges[0]) and ls.ranges[3] == pytest.approx(4.19)  # 6 = error code
+
+
+def test_corrupted_line_is_counted_and_decoder_resyncs(realdata):
+    raw = (realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw").read_bytes()
+    bad = bytearray(raw)
+    bad[300] ^= 0x01
+    dec = scip.ScipDecoder()
+    out = dec.feed(bytes(bad) + raw[:1000]) + dec.feed(raw[1000:])
+    assert len(out) == 1 and dec.counts["bad_checksum"] == 1
+    assert scip.decode_scan(out[0]).ranges_mm.tolist()[:4] == [6, 6, 6, 4190]
+
+
+def test_info_lines_checksum_excludes_semicolon():
+    enc = scip.encode_info(b"PP", URG.pp_fields())
+    assert b"DMIN:20;4\n" in enc and b"ARES:1024;\\\n" in enc and b"SCAN:600;e\n" in enc
+    (r,) = scip.ScipDecoder().feed(enc)
+    assert scip.parse_info(r)["AFRT"] == "384"
+
+
+def test_multi_echo_with_intensity_roundtrip():
+    req = scip.ScanRequest("HE", 0, 3, 1, 0, 0)
+    echoes = np.array([[1000, 1500], [2000, 0], [0, 0], [3000, 3100]])
+    enc = scip.encode_scan(req, "99", 1234, echoes[:, 0], np.array([5, 6, 7, 8]), echoes)
+    (r,) = scip.ScipDecoder().feed(enc)
+    s = scip.decode_scan(r)
+    assert s.ranges_mm.tolist() == [1000, 2000, 0, 3000]
+    assert s.intensities.tolist() == [5, 6, 7, 8]
+    assert s.echoes_mm.tolist() == [[1000, 1500], [2000, 0], [0, 0], [3000, 3100]]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.binary(max_size=300), max_size=8))
+def test_fuzz_decoder_never_raises(chunks):
+    dec = scip.ScipDecoder()
+    for c in chunks:
+        for r in dec.feed(c):
+            scip.decode_scan(r)
+            scip.parse_info(r)
+    assert len(dec._buf) <= scip.MAX_BUFFER
+
+
+# ---------------------------------------------------------------- driver + emulator
+
+
+def _device(url="mem://front_lidar", **opts):
+    return Device(driver="hokuyo", url=url, options={"model": "URG-04LX", **opts})
+
+
+def _run_lockstep(seconds=1.0, **opts):
+    rt = Runtime("lockstep", seed=3)
+    drv, emu = build_pair("front_lidar", _device(**opts), SequenceSource(_scans(40)), "mem")
+    rt.add(emu)
+    rt.add(drv)
+    got: list[LaserScan] = []
+    rt.bus.subscribe("/front_lidar/scan", got.append)
+    rt.run_for(seconds)
+    rt.stop()
+    return drv, emu, got
+
+
+def test_lockstep_driver_gets_source_scans_with_device_time():
+    drv, emu, got = _run_lockstep(1.05)
+    assert drv.info["PP"]["AFRT"] == "384" and drv.info["VV"]["PROT"] == "SCIP 2.0"
+    assert emu.commands[:5] == [b"SCIP2.0", b"QT", b"VV", b"PP", b"II"]
+    assert b"MD0044072501000" in emu.commands
+    assert len(got) >= 9
+    for s in got:
+        assert len(s.ranges) == 682 and s.frame_id == "front_lidar"
+        assert s.angle_min == pytest.approx((44 - 384) * 2 * math.pi / 1024)
+        assert s.time_increment_s == pytest.approx(0.1 / 1024)
+    # the scan that began at source time t carries ranges 1 m + step mm + 10 mm·k
+    for s in got:
+        first_step_ns = s.stamp_ns
+        start = first_step_ns - round(44 * 0.1 / 1024 * NS_PER_S)
+        k = round(start / (0.1 * NS_PER_S))
+        assert abs(start - k * 0.1 * NS_PER_S) <= 1 * NS_PER_MS  # device ms quantisation
+        np.testing.assert_allclose(s.ranges, (1000 + np.arange(44, 726) + 10 * k) / 1000, atol=1e-6)
+    assert drv.errors.total() == 0
+
+
+def test_clock_offset_and_24bit_wraparound():
+    # the device clock starts 2 s before its 24-bit wrap and runs 50 ppm fast
+    start = scip.TIMESTAMP_MODULUS - 2000
+    drv, _, got = _run_lockstep(4.0, clock_start_ms=start, drift_ppm=50)
+    assert drv.clock.wraps_seen == 1
+    stamps = np.array([s.stamp_ns for s in got])
+    assert np.all(np.diff(stamps) > 0.09 * NS_PER_S) and np.all(np.diff(stamps) < 0.11 * NS_PER_S)
+    assert max(s.device_time for s in got) > start and min(s.device_time for s in got) < 5000
+
+
+def test_faults_counted_and_stream_recovers():
+    faults = {"corrupt_rate": 2e-4, "freeze": [{"start_s": 1.5, "duration_s": 1.0}],
+              "disconnect": [{"start_s": 4.0, "duration_s": 0.5}]}
+    rt = Runtime("lockstep", seed=1)
+    drv, emu = build_pair("front_lidar", _device(faults=faults), SequenceSource(_scans(100)), "mem")
+    rt.add(emu)
+    rt.add(drv)
+    got = []
+    rt.bus.subscribe("/front_lidar/scan", got.append)
+    rt.run_for(7.0)
+    assert drv.errors["bad_checksum"] >= 3  # ~0.4 corrupted bytes per 2 kB scan
+    assert drv.errors["timeout"] >= 1  # the freeze was noticed and start-up rerun
+    assert drv.link.reconnects == 1
+    late = [s for s in got if s.stamp_ns > 5.5 * NS_PER_S]
+    assert len(late) >= 10  # streaming again after freeze and unplug
+    rt.stop()
+
+
+def _check_live_scan(s):
+    """A live scan is one of the source scans: ranges − (1 m + step mm) is one 10 mm·k."""
+    extra = np.round(s.ranges * 1000 - 1000 - np.arange(44, 726))
+    assert np.all(extra == extra[0]) and extra[0] % 10 == 0
+
+
+def test_driver_over_a_real_pty():
+    rt = Runtime("live")
+    src = SequenceSource(_scans(30, start_ns=rt.clock.now_ns()))
+    drv, emu = build_pair("front_lidar", _device(), src, "pty")
+    assert emu.link.url.scheme == "pty" and drv.link.url.scheme == "pty"
+    rt.add(emu)
+    rt.add(drv)
+    got = []
+    rt.bus.subscribe("/front_lidar/scan", got.append)
+    rt.run_for(1.0)
+    rt.stop()
+    assert len(got) >= 4, drv.errors
+    assert drv.errors["bad_checksum"] == 0
+    s = got[-1]
+    assert len(s.ranges) == 682 and np.all(np.isfinite(s.ranges))
+    _check_live_scan(s)
+    # stamps follow the scan period on the wall clock (TM-synchronised device clock)
+    d = np.diff([g.stamp_ns for g in got]) / NS_PER_S
+    assert np.all(np.abs(d - 0.1) < 0.02)
+
+
+def test_ust10lx_over_tcp_with_intensity():
+    rt = Runtime("live")
+    dev = Device(driver="hokuyo", url="tcp://127.0.0.1:10940",
+                 options={"model": "UST-10LX", "command": "ME"})
+    ust = scip.MODELS["UST-10LX"]
+    src = SequenceSource(_scans(100, 0.025, ust, start_ns=rt.clock.now_ns()))
+    drv, emu = build_pair("rear_lidar", dev, src, "tcp", rt=rt)
+    rt.add(drv)
+    got = []
+    rt.bus.subscribe("/rear_lidar/scan", got.append)
+    rt.run_for(0.8)
+    rt.stop()
+    assert len(got) >= 8
+    s = got[-1]
+    assert len(s.ranges) == 1081 and s.angle_min == pytest.approx(-0.75 * math.pi)
+    assert np.all(s.intensities == 777)
