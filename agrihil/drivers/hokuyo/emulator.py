@@ -51,11 +51,11 @@ class HokuyoEmulator(StreamEmulator):
 
     def on_device_start(self) -> None:
         self._boot_ns = self.now_ns()
+        self._sweeps = 0
         self.every(self.params.scan_time_s, self._sweep)
 
     def on_replug(self) -> None:
         self._reset_state()
-        self._boot_ns = self.now_ns()
 
     # -- commands --------------------------------------------------------------------
     def on_command_bytes(self, data: bytes, recv_ns: int) -> None:
@@ -157,7 +157,10 @@ class HokuyoEmulator(StreamEmulator):
 
     # -- measuring -------------------------------------------------------------------
     def _sweep(self) -> None:
-        start_ns = self.now_ns() - to_ns(self.params.scan_time_s)
+        # the motor turns at a steady rate: sweep k starts at boot + k·scan_time, whenever a
+        # live timer happens to fire
+        start_ns = self._boot_ns + to_ns(self._sweeps * self.params.scan_time_s)
+        self._sweeps += 1
         sample: Any = self.sample(start_ns)
         if isinstance(sample, LaserScan):
             self._last = sample
