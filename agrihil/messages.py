@@ -492,3 +492,24 @@ def message_digest(msg: Message) -> str:
 def messages_equal(a: Message, b: Message) -> bool:
     """Field-by-field equality that also compares numpy arrays (NaN equal to NaN)."""
     return message_digest(a) == message_digest(b)
+
+
+# --------------------------------------------------------------------------- actuator requests
+
+
+class MotorAction(enum.StrEnum):
+    ENABLE = "enable"
+    DISABLE = "disable"
+    QUICK_STOP = "quick_stop"
+    FAULT_RESET = "fault_reset"
+
+
+@dataclass(frozen=True, slots=True)
+class MotorControl:
+    """An explicit request to a motor controller (``/<device>/control``): recovery from a
+    fault is never automatic, someone asks for ``fault_reset`` and then ``enable``."""
+
+    stamp_ns: int
+    device: str
+    action: MotorAction
+    channel: int = 0  # 0 = every channel of the device

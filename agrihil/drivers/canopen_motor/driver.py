@@ -1,0 +1,608 @@
+"""Host side of a CANopen motor controller: network start-up, PDO configuration by SDO, the
+cyclic exchange, heartbeat/EMCY/bus-off supervision, and the bus messages the stack sees.
+
+One ``MotorController`` base, two profiles:
+
+- :class:`Cia402Driver`: a CiA 402 drive (one axis). Profile velocity, velocity (vl) or
+  cyclic-synchronous velocity for traction; profile position for a steering actuator.
+- :class:`RoboteqDriver`: a dual-channel Roboteq controller through Roboteq's own objects
+  (``roboteq.py``).
+
+Start-up (CiA 301): NMT pre-operational → SDO writes (heartbeat producer time, mode, PDO
+communication and mapping parameters via ``canopen``'s ``PdoMap.save``) → NMT start. Then
+every cycle (``control_rate_hz``): RPDO with the set-point, then one SYNC for the wire; the
+device answers with TPDOs, which are decoded into ``MotorState`` on ``/<device>/state``.
+
+Messages: ``MotorCommand`` in on ``/<device>/command``, ``MotorControl`` (enable, disable,
+quick stop, fault reset) in on ``/<device>/control``, ``MotorState`` out on
+``/<device>/state``, every CAN frame on ``/<channel>/raw`` (``bus.py``), Diagnostics through
+``Component.report``. A lost heartbeat, an EMCY, or bus-off latches ``DriveState.FAULT`` in
+the very next MotorState (published at once, not at the next cycle); only an explicit
+``fault_reset`` clears it, and ``enable`` re-enables.
+
+Blocking: SDO is request/response. In lockstep the answer is there before ``upload`` returns
+(``bus.py``); live, an SDO costs a few ms of the scheduler thread, and is used only at
+start-up and on explicit requests, never in the cycle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import can
+import canopen
+from canopen.sdo.exceptions import SdoError
+
+from agrihil.clock import NS_PER_S, to_ns
+from agrihil.config import Device
+from agrihil.drivers.canopen_motor import cia402, roboteq
+from agrihil.drivers.canopen_motor.bus import (
+    CAN_ERR_BUSOFF,
+    CanPort,
+    host_port,
+    release_host_port,
+)
+from agrihil.drivers.canopen_motor.options import MotorOptions, find_eds, motor_options
+from agrihil.messages import (
+    DiagnosticLevel,
+    DriveState,
+    MotorAction,
+    MotorCommand,
+    MotorControl,
+    MotorMode,
+    MotorState,
+)
+from agrihil.runtime import Component
+
+NMT_START, NMT_STOP, NMT_PRE_OP, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x82
+
+
+class MotorController(Component):
+    """What both profiles share: boot, supervision, command intake, state output."""
+
+    profile = "generic"
+    default_channels = 1
+
+    def __init__(self, name: str, device: Device) -> None:
+        super().__init__(name)
+        self.device = device
+        self.opts: MotorOptions = motor_options(name, device)
+        self.eds_file = find_eds(self.opts.eds, name, self.opts.eds_path)
+        self.node_id = self.opts.node_id
+        self.channels = self.opts.channels or self.default_channels
+        self.scaling = cia402.Scaling(self.opts.encoder_cpr, self.opts.gear_ratio,
+                                      self.opts.velocity_unit)
+        self.port: CanPort | None = None
+        self.node: canopen.RemoteNode | None = None
+        self.booted = False
+        self.faults: list[str] = []  # latched; cleared only by fault_reset
+        self.want = DriveState.ENABLED if self.opts.auto_enable else DriveState.DISABLED
+        self.targets: dict[int, float] = {}
+        self.target_ns: dict[int, int] = {}
+        self.last_heartbeat_ns: int | None = None
+        self.nmt_state: int | None = None
+        self.last_emcy: cia402.Emergency | None = None
+        self.counts: dict[str, int] = {"bad_command": 0, "emcy": 0, "heartbeat_lost": 0,
+                                       "bus_off": 0, "boot_fail": 0, "tx_error": 0,
+                                       "state_published": 0}
+        self._hb_period_ns = self.opts.heartbeat_ms * 1_000_000
+        self._retry: Any = None
+
+    # -- lifecycle -------------------------------------------------------------------
+    def on_start(self) -> None:
+        rt = self.runtime
+        self.port = host_port(rt, self.device.url)
+        od = canopen.objectdictionary.import_od(str(self.eds_file), self.node_id)
+        self.node = canopen.RemoteNode(self.node_id, od)
+        self.port.network.add_node(self.node)
+        timeout = self.port.sdo_timeout()
+        if timeout is not None:
+            self.node.sdo.RESPONSE_TIMEOUT = timeout
+            self.node.sdo.MAX_RETRIES = 0
+        net = self.port.network
+        net.subscribe(0x700 + self.node_id, self._rx_heartbeat)
+        net.subscribe(0x80 + self.node_id, self._rx_emcy)
+        self.port.error_listeners.append(self._rx_error_frame)
+        self.subscribe(f"/{self.name}/command", self.on_command)
+        self.subscribe(f"/{self.name}/control", self.on_control)
+        self.every(self._hb_period_ns / 4 / NS_PER_S, self._watch_heartbeat)
+        self.port.add_cycle(1.0 / self.opts.control_rate_hz, self._cycle, sync=True)
+        self.after(0.0, self.boot)
+
+    def on_stop(self) -> None:
+        if self.port is None:
+            return
+        self.port.remove_cycle(self._cycle)
+        if self._rx_error_frame in self.port.error_listeners:
+            self.port.error_listeners.remove(self._rx_error_frame)
+        try:
+            self._nmt(NMT_PRE_OP)  # stop the device's PDOs (set-points) before letting go
+        except can.CanError:
+            pass
+        net = self.port.network
+        for cob, fn in ((0x700 + self.node_id, self._rx_heartbeat),
+                        (0x80 + self.node_id, self._rx_emcy)):
+            if fn in net.subscribers.get(cob, []):
+                net.unsubscribe(cob, fn)
+        net.nodes.pop(self.node_id, None)
+        release_host_port(self.runtime, self.port)
+        self.port = None
+
+    # -- boot ------------------------------------------------------------------------
+    def boot(self) -> None:
+        """NMT pre-operational → configure by SDO → NMT start. Retries until it works."""
+        self._retry = None
+        self.booted = False
+        try:
+            self._nmt(NMT_PRE_OP)
+            self.node.sdo[cia402.HEARTBEAT_PRODUCER].raw = self.opts.heartbeat_ms
+            self.configure()
+            self._nmt(NMT_START)
+        except (SdoError, can.CanError, KeyError, ValueError) as exc:
+            self.counts["boot_fail"] += 1
+            self.report(DiagnosticLevel.ERROR,
+                        f"node {self.node_id} did not answer its configuration: {exc}",
+                        node_id=self.node_id, attempts=self.counts["boot_fail"])
+            self._publish_all()
+            self._retry = self.after(self.opts.boot_retry_s, self.boot)
+            return
+        self.booted = True
+        self.last_heartbeat_ns = self.now_ns()
+        self.report(DiagnosticLevel.OK, f"node {self.node_id} configured and started",
+                    node_id=self.node_id, profile=self.profile, eds=self.eds_file.name)
+        self.on_booted()
+
+    def configure(self) -> None:
+        """Profile-specific SDO configuration (mode, PDO maps)."""
+
+    def on_booted(self) -> None:
+        pass
+
+    def _nmt(self, cmd: int) -> None:
+        self.port.network.send_message(0, bytes([cmd, self.node_id]))
+
+    def _save_pdo(self, pdo_map: Any, entries: list[tuple[int, int, int]], trans_type: int,
+                  event_timer_ms: int = 0) -> list[Any]:
+        """Write one PDO's mapping and communication parameters by SDO (COB-ID from the EDS,
+        or the CiA 301 pre-defined connection set where the EDS disables the PDO)."""
+        pdo_map.read(from_od=True)
+        if pdo_map.cob_id in (None, 0) or not pdo_map.enabled:
+            n = pdo_map.map_array.od.index & 0x1FF
+            base = 0x180 if pdo_map.map_array.od.index >= 0x1A00 else 0x200
+            if n < 4:
+                pdo_map.cob_id = base + 0x100 * n + self.node_id
+        pdo_map.clear()
+        out = [pdo_map.add_variable(i, s, b) for i, s, b in entries]
+        pdo_map.trans_type = trans_type
+        has_timer = 5 in pdo_map.com_record.od
+        pdo_map.event_timer = (event_timer_ms if trans_type >= 254 and event_timer_ms and has_timer
+                               else None)
+        pdo_map.sync_start_value = None
+        pdo_map.inhibit_time = None
+        pdo_map.enabled = bool(entries)
+        pdo_map.save()
+        return out
+
+    def _disable_pdo(self, pdo_map: Any) -> None:
+        pdo_map.read(from_od=True)
+        pdo_map.clear()
+        pdo_map.enabled = False
+        pdo_map.save()
+
+    # -- supervision -----------------------------------------------------------------
+    def _rx_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
+        # canopen's thread live, the sender's call in lockstep: hand over to our scheduler
+        self.runtime.scheduler.call_soon(self._on_heartbeat, bytes(data), owner=self.name)
+
+    def _on_heartbeat(self, data: bytes) -> None:
+        if not data:
+            return
+        self.last_heartbeat_ns = self.now_ns()
+        state = data[0] & 0x7F
+        if state == 0 and self.booted:  # boot-up message: the device restarted behind our back
+            self._latch(f"node {self.node_id} rebooted (boot-up message)")
+        self.nmt_state = state
+
+    def _watch_heartbeat(self) -> None:
+        if not self.booted or self.last_heartbeat_ns is None:
+            return
+        age = self.now_ns() - self.last_heartbeat_ns
+        limit = self.opts.heartbeat_timeout_factor * self._hb_period_ns
+        if age > limit and not any("heartbeat" in f for f in self.faults):
+            self.counts["heartbeat_lost"] += 1
+            self._latch(f"node {self.node_id} heartbeat lost ({age / 1e6:.0f} ms silent, "
+                        f"period {self.opts.heartbeat_ms} ms)")
+
+    def _rx_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
+        self.runtime.scheduler.call_soon(self._on_emcy, bytes(data), owner=self.name)
+
+    def _on_emcy(self, data: bytes) -> None:
+        emcy = cia402.decode_emcy(data)
+        if emcy is None:
+            self.counts["bad_emcy"] = self.counts.get("bad_emcy", 0) + 1
+            self.report(DiagnosticLevel.WARN, f"node {self.node_id}: EMCY frame of {len(data)} "
+                        "bytes, expected 8")
+            return
+        self.last_emcy = emcy
+        values = dict(node_id=self.node_id, code=f"0x{emcy.code:04X}",
+                      register=f"0x{emcy.register:02X}", manufacturer=emcy.manufacturer.hex())
+        if emcy.is_reset:
+            self.report(DiagnosticLevel.OK, f"node {self.node_id}: {emcy}", **values)
+            return
+        self.counts["emcy"] += 1
+        self.report(DiagnosticLevel.ERROR, f"node {self.node_id}: {emcy}", **values)
+        self._latch(str(emcy), diagnosed=True)
+
+    def _rx_error_frame(self, msg: can.Message) -> None:
+        if msg.arbitration_id & CAN_ERR_BUSOFF:
+            self.counts["bus_off"] += 1
+            self._latch(f"{self.port.channel if self.port else 'CAN'} bus-off")
+
+    def _latch(self, reason: str, diagnosed: bool = False) -> None:
+        if reason not in self.faults:
+            self.faults.append(reason)
+        if not diagnosed:
+            self.report(DiagnosticLevel.ERROR, reason, node_id=self.node_id)
+        self._publish_all()  # the safety supervisor sees FAULT now, not next cycle
+
+    # -- requests --------------------------------------------------------------------
+    def on_command(self, cmd: MotorCommand) -> None:
+        ch = cmd.channel or 1
+        if ch < 1 or ch > self.channels or not math.isfinite(cmd.value):
+            self.counts["bad_command"] += 1
+            self.report(DiagnosticLevel.WARN, f"bad MotorCommand: channel {cmd.channel}, value "
+                        f"{cmd.value} (expected channel 1..{self.channels}, a finite value)")
+            return
+        if not self.accepts(cmd.mode):
+            self.counts["bad_command"] += 1
+            self.report(DiagnosticLevel.WARN, f"bad MotorCommand: mode {cmd.mode.value} on a "
+                        f"{self.opts.mode} drive")
+            return
+        self.targets[ch] = float(cmd.value)
+        self.target_ns[ch] = self.now_ns()
+
+    def accepts(self, mode: MotorMode) -> bool:
+        return mode == MotorMode.VELOCITY
+
+    def on_control(self, msg: MotorControl) -> None:
+        self.request(msg.action)
+
+    def request(self, action: MotorAction | str) -> None:
+        """Enable, disable, quick stop, or reset a latched fault (never automatic)."""
+        action = MotorAction(action)
+        if action == MotorAction.FAULT_RESET:
+            self.fault_reset()
+        elif action == MotorAction.ENABLE:
+            self.want = DriveState.ENABLED
+        elif action == MotorAction.DISABLE:
+            self.want = DriveState.DISABLED
+        elif action == MotorAction.QUICK_STOP:
+            self.want = DriveState.QUICK_STOP
+        self.report(DiagnosticLevel.OK, f"request {action.value}", node_id=self.node_id)
+
+    def comm_lost(self) -> bool:
+        return any(("heartbeat" in f or "bus-off" in f or "rebooted" in f) for f in self.faults)
+
+    def fault_reset(self) -> None:
+        lost = self.comm_lost()
+        self.faults.clear()
+        self.want = DriveState.DISABLED  # re-enabling is a separate, explicit request
+        self.targets.clear()
+        if lost or not self.booted:
+            if self._retry is not None:
+                self._retry.cancel()
+            self.boot()  # the node may have restarted: configure it again
+        else:
+            self.device_fault_reset()
+        self._publish_all()
+
+    def device_fault_reset(self) -> None:
+        pass
+
+    def target(self, ch: int) -> float:
+        """The commanded value, or zero velocity once commands have gone stale."""
+        t = self.target_ns.get(ch)
+        if t is None:
+            return 0.0
+        if (self.now_ns() - t > to_ns(self.opts.command_timeout_s)
+                and not self.accepts(MotorMode.POSITION)):
+            return 0.0
+        return self.targets.get(ch, 0.0)
+
+    # -- cycle and state -------------------------------------------------------------
+    def _cycle(self) -> None:
+        if not self.booted or self.port is None:
+            return
+        try:
+            self.cycle()
+        except can.CanError as exc:
+            self.counts["tx_error"] += 1
+            self.report(DiagnosticLevel.WARN, f"CAN send failed: {exc}")
+
+    def cycle(self) -> None:
+        """Send this cycle's RPDOs (the port sends SYNC after every drive's cycle)."""
+
+    def channel_state(self, ch: int) -> DriveState:
+        return DriveState.OFFLINE
+
+    def measured(self, ch: int) -> tuple[float, float, float | None, float | None, tuple[str, ...]]:
+        """(velocity rad/s, position rad, current A, bus voltage V, device fault names)."""
+        return 0.0, 0.0, None, None, ()
+
+    def state(self, ch: int = 1) -> DriveState:
+        if not self.booted:
+            return DriveState.OFFLINE
+        if self.faults:
+            return DriveState.FAULT
+        return self.channel_state(ch)
+
+    def _publish_all(self) -> None:
+        if self.rt is None:
+            return
+        now = self.now_ns()
+        for ch in range(1, self.channels + 1):
+            vel, pos, amps, volts, dev_faults = self.measured(ch)
+            self.publish(f"/{self.name}/state", MotorState(
+                now, now, self.name, ch, self.state(ch), vel, pos, amps, volts,
+                tuple(self.faults) + dev_faults))
+            self.counts["state_published"] += 1
+
+
+class Cia402Driver(MotorController):
+    """A CiA 402 drive: one axis, velocity or position set-points by RPDO, state by TPDO."""
+
+    profile = "cia402"
+
+    def __init__(self, name: str, device: Device) -> None:
+        super().__init__(name, device)
+        self.mode = cia402.MODE_NAMES[self.opts.mode]
+        self.statusword: int | None = None
+        self.velocity_raw = 0
+        self.position_raw = 0
+        self.mode_display: int | None = None
+        self._pending_reset = False
+        self._last_position_target: int | None = None
+        self._setpoint_toggle = False
+        self._rpdo: list[Any] = []
+        self._trigger = self.opts.tpdo_trigger or "sync"
+
+    def accepts(self, mode: MotorMode) -> bool:
+        pos = self.mode in cia402.POSITION_MODES
+        return mode == (MotorMode.POSITION if pos else MotorMode.VELOCITY)
+
+    @property
+    def cia_state(self) -> cia402.State | None:
+        return None if self.statusword is None else cia402.decode_statusword(self.statusword)
+
+    def configure(self) -> None:
+        sdo = self.node.sdo
+        sdo[cia402.MODES_OF_OPERATION].raw = int(self.mode)
+        accel = max(1, abs(self.scaling.rad_s_to_velocity(self.opts.profile_accel_rad_s2)))
+        for idx in (cia402.PROFILE_ACCEL, cia402.PROFILE_DECEL):
+            if idx in self.node.object_dictionary:
+                sdo[idx].raw = accel
+        if self.mode in cia402.POSITION_MODES and cia402.PROFILE_VELOCITY in self.node.object_dictionary:
+            sdo[cia402.PROFILE_VELOCITY].raw = abs(
+                self.scaling.rad_s_to_velocity(self.opts.profile_velocity_rad_s))
+        if self.mode == cia402.Mode.VELOCITY:
+            setpoint, actual = (cia402.VL_TARGET_VELOCITY, 0, 16), (cia402.VL_VELOCITY_ACTUAL, 0, 16)
+        else:
+            setpoint, actual = (cia402.TARGET_VELOCITY, 0, 32), (cia402.VELOCITY_ACTUAL, 0, 32)
+        if self.mode in cia402.POSITION_MODES:
+            setpoint = (cia402.TARGET_POSITION, 0, 32)
+        tt = 1 if self._trigger == "sync" else 255
+        ev = max(1, round(1000 / self.opts.control_rate_hz))
+        self._rpdo = self._save_pdo(self.node.rpdo[1], [(cia402.CONTROLWORD, 0, 16), setpoint], 255)
+        t1 = self.node.tpdo[1]
+        self._save_pdo(t1, [(cia402.STATUSWORD, 0, 16), actual], tt, ev)
+        t2 = self.node.tpdo[2]
+        self._save_pdo(t2, [(cia402.POSITION_ACTUAL, 0, 32), (cia402.MODES_DISPLAY, 0, 8)], tt, ev)
+        for n in range(2, 5):
+            if n in self.node.rpdo.map:
+                self._disable_pdo(self.node.rpdo[n])
+        for n in range(3, 5):
+            if n in self.node.tpdo.map:
+                self._disable_pdo(self.node.tpdo[n])
+        t1.add_callback(self._rx_tpdo1)
+        t2.add_callback(self._rx_tpdo2)
+        self._pdo_vars = (t1, t2)
+
+    def on_booted(self) -> None:
+        self.statusword = None
+
+    def _rx_tpdo1(self, m: Any) -> None:
+        sw, vel = m.map[0].raw, m.map[1].raw
+        self.runtime.scheduler.call_soon(self._on_tpdo1, sw, vel, owner=self.name)
+
+    def _rx_tpdo2(self, m: Any) -> None:
+        pos, mode = m.map[0].raw, m.map[1].raw
+        self.runtime.scheduler.call_soon(self._on_tpdo2, pos, mode, owner=self.name)
+
+    def _on_tpdo1(self, sw: int, vel: int) -> None:
+        before = self.cia_state
+        self.statusword, self.velocity_raw = sw, vel
+        if self.cia_state != before:
+            self.report(DiagnosticLevel.OK, f"CiA 402 state {self.cia_state.value if self.cia_state else sw}",
+                        statusword=f"0x{sw:04X}")
+            if self.cia_state == cia402.State.FAULT:
+                self._publish_all()
+
+    def _on_tpdo2(self, pos: int, mode: int) -> None:
+        self.position_raw, self.mode_display = pos, mode
+        self._publish_all()
+
+    def device_fault_reset(self) -> None:
+        self._pending_reset = True
+
+    def cycle(self) -> None:
+        state = self.cia_state
+        want = self.want if not self.faults else DriveState.DISABLED
+        if self._pending_reset:
+            cw = int(cia402.Command.FAULT_RESET)
+            self._pending_reset = False
+        elif self.faults and state == cia402.State.OPERATION_ENABLED:
+            cw = int(cia402.Command.QUICK_STOP)  # a latched fault stops the axis now
+        else:
+            cw = cia402.step_towards(state, want)
+        value = self.target(1) if state == cia402.State.OPERATION_ENABLED and not self.faults else None
+        if self.mode in cia402.POSITION_MODES:
+            raw = self.scaling.rad_to_position(value if value is not None else self.position_rad())
+            if cw == int(cia402.Command.ENABLE_OPERATION):
+                if raw != self._last_position_target:
+                    self._setpoint_toggle = True
+                    self._last_position_target = raw
+                elif self._setpoint_toggle:
+                    self._setpoint_toggle = False
+                if self._setpoint_toggle:
+                    cw |= cia402.CW_NEW_SETPOINT | cia402.CW_CHANGE_IMMEDIATELY
+        elif self.mode == cia402.Mode.VELOCITY:
+            raw = max(-32768, min(32767, self.scaling.rad_s_to_rpm(value or 0.0)))
+        else:
+            raw = self.scaling.rad_s_to_velocity(value or 0.0)
+        self._rpdo[0].raw = cw
+        self._rpdo[1].raw = raw
+        self.node.rpdo[1].transmit()
+
+    def position_rad(self) -> float:
+        return self.scaling.position_to_rad(self.position_raw)
+
+    def channel_state(self, ch: int) -> DriveState:
+        return cia402.drive_state(self.cia_state)
+
+    def measured(self, ch: int) -> tuple[float, float, float | None, float | None, tuple[str, ...]]:
+        if self.mode == cia402.Mode.VELOCITY:
+            vel = self.scaling.rpm_to_rad_s(self.velocity_raw)
+        else:
+            vel = self.scaling.velocity_to_rad_s(self.velocity_raw)
+        dev = ("drive in CiA 402 fault",) if self.cia_state == cia402.State.FAULT else ()
+        return vel, self.position_rad(), None, None, dev
+
+
+class RoboteqDriver(MotorController):
+    """A Roboteq controller (two channels by default) through Cmd_CANGO and Qry_* objects."""
+
+    profile = "roboteq"
+    default_channels = 2
+
+    def __init__(self, name: str, device: Device) -> None:
+        super().__init__(name, device)
+        n = min(self.channels, 2)
+        self.channels = n
+        self.counter = {ch: 0 for ch in range(1, n + 1)}
+        self.rpm = {ch: 0 for ch in range(1, n + 1)}
+        self.amps = {ch: 0.0 for ch in range(1, n + 1)}
+        self.fault_flags = 0
+        self.status_flags = 0
+        self.battery_v: float | None = None
+        self.seen_tpdo = False
+        self._rpdo: list[Any] = []
+        self._trigger = self.opts.tpdo_trigger or "timer"
+        self._estopped = False
+
+    def configure(self) -> None:
+        tt = 1 if self._trigger == "sync" else 255
+        ev = max(1, round(1000 / self.opts.control_rate_hz))
+        self._rpdo = self._save_pdo(
+            self.node.rpdo[1], [(e.index, e.subindex, e.bits)
+                                for e in roboteq.rpdo_layout(self.channels)[1]], 255)
+        handlers = {1: self._rx_counters, 2: self._rx_relspeed, 3: self._rx_flags, 4: self._rx_speed}
+        for n, entries in roboteq.tpdo_layout(self.channels).items():
+            m = self.node.tpdo[n]
+            self._save_pdo(m, [(e.index, e.subindex, e.bits) for e in entries], tt, ev)
+            m.add_callback(handlers[n])
+        for n in range(2, 9):
+            if n in self.node.rpdo.map:
+                self._disable_pdo(self.node.rpdo[n])
+        for n in range(5, 9):
+            if n in self.node.tpdo.map:
+                self._disable_pdo(self.node.tpdo[n])
+
+    def on_booted(self) -> None:
+        self._apply_want(force=True)
+
+    def _apply_want(self, force: bool = False) -> None:
+        """Roboteq has no power state machine in its own objects: enable = release the
+        emergency stop (Cmd_MGO), disable = emergency stop (Cmd_ESTOP)."""
+        stop = self.want != DriveState.ENABLED or bool(self.faults)
+        if stop == self._estopped and not force:
+            return
+        idx = roboteq.CMD_ESTOP if stop else roboteq.CMD_MGO
+        try:
+            self.node.sdo[idx].raw = 1
+            self._estopped = stop
+        except (SdoError, can.CanError) as exc:
+            self.report(DiagnosticLevel.WARN, f"node {self.node_id}: could not write "
+                        f"{'ESTOP' if stop else 'MGO'}: {exc}")
+
+    def _rx_counters(self, m: Any) -> None:
+        vals = [v.raw for v in m.map]
+        self.runtime.scheduler.call_soon(self._set, "counter", vals, owner=self.name)
+
+    def _rx_relspeed(self, m: Any) -> None:
+        vals = [v.raw for v in m.map]
+        n = len(vals) // 2
+        self.runtime.scheduler.call_soon(self._set, "amps", [a / 10.0 for a in vals[n:]],
+                                         owner=self.name)
+
+    def _rx_flags(self, m: Any) -> None:
+        vals = [v.raw for v in m.map]
+        self.runtime.scheduler.call_soon(self._on_flags, vals, owner=self.name)
+
+    def _rx_speed(self, m: Any) -> None:
+        vals = [v.raw for v in m.map]
+        self.runtime.scheduler.call_soon(self._on_speed, vals, owner=self.name)
+
+    def _set(self, what: str, vals: list[Any]) -> None:
+        d = getattr(self, what)
+        for i, v in enumerate(vals):
+            d[i + 1] = v
+
+    def _on_flags(self, vals: list[int]) -> None:
+        ff, sf, volts = vals
+        was_fault = roboteq.is_fault(self.fault_flags)
+        self.fault_flags, self.status_flags = ff, sf
+        self.battery_v = volts / 10.0
+        if roboteq.is_fault(ff) and not was_fault:
+            names = ", ".join(roboteq.decode_flags(ff, roboteq.FAULT_FLAGS))
+            self.report(DiagnosticLevel.ERROR, f"node {self.node_id}: fault flags {names}",
+                        fault_flags=f"0x{ff:02X}")
+            self._publish_all()
+
+    def _on_speed(self, vals: list[int]) -> None:
+        self._set("rpm", vals)
+        self.seen_tpdo = True
+        self._publish_all()
+
+    def request(self, action: MotorAction | str) -> None:
+        super().request(action)
+        if self.booted:
+            self._apply_want()
+
+    def device_fault_reset(self) -> None:
+        self._apply_want(force=True)  # ESTOP, then MGO on the explicit enable
+
+    def cycle(self) -> None:
+        if self.faults and not self._estopped and not self.comm_lost():
+            self._apply_want()  # a latched fault stops both motors at once
+        for i, var in enumerate(self._rpdo):
+            ch = i + 1
+            w = self.target(ch) if self.state(ch) == DriveState.ENABLED else 0.0
+            var.raw = roboteq.rpm_to_command(self.scaling.rad_s_to_rpm(w), self.opts.max_rpm)
+        self.node.rpdo[1].transmit()
+
+    def channel_state(self, ch: int) -> DriveState:
+        if not self.seen_tpdo:
+            return DriveState.DISABLED
+        if roboteq.is_fault(self.fault_flags):
+            return DriveState.FAULT
+        if self.fault_flags & roboteq.FF_ESTOP:
+            return DriveState.DISABLED
+        return DriveState.ENABLED
+
+    def measured(self, ch: int) -> tuple[float, float, float | None, float | None, tuple[str, ...]]:
+        vel = self.scaling.rpm_to_rad_s(self.rpm.get(ch, 0))
+        pos = self.scaling.position_to_rad(self.counter.get(ch, 0))
+        dev = tuple(f for f in roboteq.decode_flags(self.fault_flags, roboteq.FAULT_FLAGS)
+                    if roboteq.is_fault(self.fault_flags))
+        return vel, pos, self.amps.get(ch), self.battery_v, dev
