@@ -164,14 +164,14 @@ class MotorController(Component):
 
     def _save_pdo(self, pdo_map: Any, entries: list[tuple[int, int, int]], trans_type: int,
                   event_timer_ms: int = 0) -> list[Any]:
-        """Write one PDO's mapping and communication parameters by SDO (COB-ID from the EDS,
-        or the CiA 301 pre-defined connection set where the EDS disables the PDO)."""
+        """Write one PDO's mapping and communication parameters by SDO. PDOs 1-4 get the
+        CiA 301 pre-defined connection set for our node ID: an EDS may carry a DCF value
+        for another node (e35.eds: ParameterValue 0x220, node 32)."""
         pdo_map.read(from_od=True)
-        if pdo_map.cob_id in (None, 0) or not pdo_map.enabled:
-            n = pdo_map.map_array.od.index & 0x1FF
-            base = 0x180 if pdo_map.map_array.od.index >= 0x1A00 else 0x200
-            if n < 4:
-                pdo_map.cob_id = base + 0x100 * n + self.node_id
+        n = pdo_map.map_array.od.index & 0x1FF
+        base = 0x180 if pdo_map.map_array.od.index >= 0x1A00 else 0x200
+        if n < 4:
+            pdo_map.cob_id = base + 0x100 * n + self.node_id
         pdo_map.clear()
         out = [pdo_map.add_variable(i, s, b) for i, s, b in entries]
         pdo_map.trans_type = trans_type
