@@ -492,3 +492,20 @@ def message_digest(msg: Message) -> str:
 def messages_equal(a: Message, b: Message) -> bool:
     """Field-by-field equality that also compares numpy arrays (NaN equal to NaN)."""
     return message_digest(a) == message_digest(b)
+
+
+# --------------------------------------------------------------------------- camera frames
+# The one definition of the camera frame convention (RgbdFrame.frame_id is the optical frame,
+# RgbdFrame.mount places the REP-103 body frame in base_link). It sits here, at the bottom
+# layer, because both the camera drivers and fusion need it; agrihil.drivers.camera.frames
+# re-exports it with the helpers drivers use.
+#   body x =  optical z (forward),  body y = -optical x (left),  body z = -optical y (up)
+R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+
+
+def camera_optical_to_base(mount: Pose) -> np.ndarray:
+    """4x4 transform taking points in a camera's optical frame (z forward, x right, y down)
+    into base_link, given the mount pose of the camera's REP-103 body frame."""
+    m = np.eye(4)
+    m[:3, :3] = R_BODY_OPTICAL
+    return mount.matrix() @ m

@@ -1,0 +1,218 @@
+"""Depth image to point cloud: back-projection, mount transform, pass-through ROI, voxel grid.
+
+The steps of seed 003 §3.1.1 on an :class:`~agrihil.messages.RgbdFrame`:
+
+1. back-project every valid depth pixel through the pinhole model into the camera's optical
+   frame. Lens distortion is handled by undistorting the pixel grid once per intrinsics with
+   OpenCV (``cv2.undistortPoints`` iterated to convergence, or ``cv2.fisheye.undistortPoints`` for the equidistant
+   model) and caching the unit-depth rays, so a frame costs one multiply per pixel;
+2. transform into ``base_link`` through the camera mount (the optical → REP-103 body
+   rotation is ``agrihil.messages.camera_optical_to_base``; it is not repeated here);
+3. pass-through ROI in base_link (seed 003: 3 m ahead, ±2 m to the sides, below 3 m height);
+4. voxel grid with the **centroid** of the points in each voxel (seed 003: "all points located
+   inside the same grid element will be approximated with their centroid").
+
+Written with numpy rather than open3d's ``create_from_rgbd_image`` + ``voxel_down_sample``
+because the ROI must be applied in base_link between the two, open3d needs a copy into its own
+types at each step, and the numpy path is faster on this machine at 640×400 and 1280×720
+(``benchmarks/bench_camera.py`` measures both side by side). The voxel grid here is anchored
+at base_link's origin (voxel ``i`` spans ``[i·leaf, (i+1)·leaf)``) so voxels do not move
+between frames; pass ``origin=`` to anchor it elsewhere (open3d anchors at the cloud's minimum
+minus half a leaf, which the benchmark uses to check both give the same centroids).
+
+Imports only messages, numpy and OpenCV (fusion layer).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrihil.messages import CameraIntrinsics, PointCloud, Pose, RgbdFrame, camera_optical_to_base
+
+BASE_FRAME = "base_link"
+
+
+@dataclass(frozen=True, slots=True)
+class Roi:
+    """Axis-aligned pass-through box in base_link, metres.
+
+    Defaults are seed 003 §3.1.1: "3 m in direction of travel and -2 m and +2 m in
+    x-direction" — the seed's x is lateral, which is base_link y here — and "points higher
+    than the expected maximum plant height of 3 m will also be cut off".
+    """
+
+    x_min: float = 0.0
+    x_max: float = 3.0
+    y_min: float = -2.0
+    y_max: float = 2.0
+    z_min: float = -math.inf
+    z_max: float = 3.0
+
+    def mask(self, points: np.ndarray) -> np.ndarray:
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        return ((x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
+                & (z >= self.z_min) & (z <= self.z_max))
+
+
+# --------------------------------------------------------------------------- rays
+
+
+def _undistort_normalised(uv: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
+    """Pixel coordinates (N, 2) → undistorted normalised image coordinates (N, 2)."""
+    import cv2
+
+    k = intr.matrix()
+    d = np.asarray(intr.distortion, dtype=np.float64)
+    pts = uv.reshape(-1, 1, 2).astype(np.float64)
+    if intr.distortion_model == "equidistant":
+        out = cv2.fisheye.undistortPoints(pts, k, d[:4],
+                                          criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
+                                                    30, 1e-10))
+    else:
+        # the default 5 fixed-point iterations leave ~0.1 px at the corners of a wide lens
+        out = cv2.undistortPoints(pts, k, d, criteria=(
+            cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+    return out.reshape(-1, 2)
+
+
+def has_distortion(intr: CameraIntrinsics) -> bool:
+    return intr.distortion_model != "none" and any(c != 0.0 for c in intr.distortion)
+
+
+@functools.lru_cache(maxsize=16)
+def pixel_rays(intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Unit-depth rays (x/z, y/z), each (H, W) float32, for every pixel centre of ``intr``.
+
+    Pixel (u, v) is the centre of column u, row v (OpenCV/ROS convention: the centre of the
+    top-left pixel is (0, 0)). Cached per intrinsics: a camera's stream re-uses one grid.
+    """
+    u = np.arange(intr.width, dtype=np.float64)
+    v = np.arange(intr.height, dtype=np.float64)
+    if not has_distortion(intr):
+        rx = np.broadcast_to((u - intr.cx) / intr.fx, (intr.height, intr.width))
+        ry = np.broadcast_to(((v - intr.cy) / intr.fy)[:, None], (intr.height, intr.width))
+    else:
+        uu, vv = np.meshgrid(u, v)
+        n = _undistort_normalised(np.stack([uu.ravel(), vv.ravel()], axis=1), intr)
+        rx = n[:, 0].reshape(intr.height, intr.width)
+        ry = n[:, 1].reshape(intr.height, intr.width)
+    rx = np.ascontiguousarray(rx, dtype=np.float32)
+    ry = np.ascontiguousarray(ry, dtype=np.float32)
+    rx.flags.writeable = False
+    ry.flags.writeable = False
+    return rx, ry
+
+
+# --------------------------------------------------------------------------- back-projection
+
+
+def backproject(depth: np.ndarray, intr: CameraIntrinsics, *, stride: int = 1,
+                min_depth_m: float = 0.0, max_depth_m: float = math.inf
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Valid depth pixels → (N, 3) float32 points in the optical frame, and their flat pixel
+    indices into the full-resolution image (so colours can be picked).
+
+    ``depth`` is metres along the optical axis (z, as every stereo camera reports it, not the
+    ray length); NaN, non-positive and out-of-range pixels are skipped. ``stride`` keeps every
+    stride-th row and column.
+    """
+    if depth.shape != (intr.height, intr.width):
+        raise ValueError(f"depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics are "
+                         f"{intr.width}x{intr.height}")
+    rx, ry = pixel_rays(intr)
+    if stride > 1:
+        depth, rx, ry = depth[::stride, ::stride], rx[::stride, ::stride], ry[::stride, ::stride]
+    with np.errstate(invalid="ignore"):
+        valid = (depth > max(min_depth_m, 0.0)) & (depth <= max_depth_m)  # NaN compares False
+    z = depth[valid].astype(np.float32, copy=False)
+    pts = np.empty((z.size, 3), dtype=np.float32)
+    pts[:, 0] = rx[valid] * z
+    pts[:, 1] = ry[valid] * z
+    pts[:, 2] = z
+    rows, cols = np.nonzero(valid)
+    index = (rows * stride) * intr.width + cols * stride
+    return pts, index.astype(np.int64)
+
+
+def depth_to_base(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, **kw: float
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project and transform into base_link through the camera mount."""
+    pts, index = backproject(depth, intr, **kw)  # type: ignore[arg-type]
+    t = camera_optical_to_base(mount)
+    r = t[:3, :3].astype(np.float32)
+    return pts @ r.T + t[:3, 3].astype(np.float32), index
+
+
+# --------------------------------------------------------------------------- voxel grid
+
+
+def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | None = None,
+                     origin: np.ndarray | tuple[float, float, float] | None = None,
+                     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Voxel grid with the centroid of each voxel (seed 003 §3.1.1).
+
+    Returns ``(centroids (M, 3) float32, mean colours (M, 3) uint8 or None, counts (M,))``,
+    voxels in ascending order of their (i, j, k) index. Voxel ``(i, j, k)`` spans
+    ``origin + [i, i+1)·leaf`` etc.; ``origin`` defaults to (0, 0, 0).
+    """
+    if leaf_m <= 0:
+        raise ValueError(f"voxel leaf size must be positive, got {leaf_m}")
+    if len(points) == 0:
+        return (np.zeros((0, 3), np.float32), None if colors is None else
+                np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
+    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    ijk = np.floor((points.astype(np.float64) - o) / leaf_m).astype(np.int64)
+    ijk -= ijk.min(axis=0)
+    dims = ijk.max(axis=0) + 1
+    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    inverse = inverse.ravel()
+    m = len(counts)
+    # sums in float64: float32 accumulation over ~10^4 points per voxel loses ~0.1 mm
+    cent = np.empty((m, 3), dtype=np.float32)
+    for a in range(3):
+        cent[:, a] = np.bincount(inverse, weights=points[:, a], minlength=m) / counts
+    out_colors = None
+    if colors is not None:
+        out_colors = np.empty((m, 3), dtype=np.uint8)
+        for a in range(3):
+            s = np.bincount(inverse, weights=colors[:, a], minlength=m) / counts
+            out_colors[:, a] = np.clip(np.rint(s), 0, 255).astype(np.uint8)
+    return cent, out_colors, counts
+
+
+# --------------------------------------------------------------------------- whole frame
+
+
+@dataclass(frozen=True, slots=True)
+class CloudSettings:
+    """What :func:`rgbd_to_cloud` does; ``leaf_m=None`` skips the voxel grid."""
+
+    roi: Roi | None = Roi()
+    leaf_m: float | None = 0.05
+    stride: int = 1
+    min_depth_m: float = 0.2
+    max_depth_m: float = 20.0
+    colors: bool = True
+
+
+def rgbd_to_cloud(frame: RgbdFrame, settings: CloudSettings = CloudSettings()) -> PointCloud:
+    """One RGB-D frame → a base_link cloud: back-project, mount, ROI, voxel centroids."""
+    pts, index = depth_to_base(frame.depth, frame.intrinsics, frame.mount,
+                               stride=settings.stride, min_depth_m=settings.min_depth_m,
+                               max_depth_m=settings.max_depth_m)
+    colors = None
+    if settings.colors and frame.rgb is not None and frame.rgb.ndim == 3 \
+            and frame.rgb.shape[:2] == frame.depth.shape:
+        colors = frame.rgb.reshape(-1, 3)[index]
+    if settings.roi is not None:
+        keep = settings.roi.mask(pts)
+        pts = pts[keep]
+        colors = None if colors is None else colors[keep]
+    if settings.leaf_m is not None:
+        pts, colors, _ = voxel_downsample(pts, settings.leaf_m, colors)
+    return PointCloud(frame.stamp_ns, BASE_FRAME, pts, colors=colors)
