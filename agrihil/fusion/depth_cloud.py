@@ -4,8 +4,10 @@ The steps of seed 003 §3.1.1 on an :class:`~agrihil.messages.RgbdFrame`:
 
 1. back-project every valid depth pixel through the pinhole model into the camera's optical
    frame. Lens distortion is handled by undistorting the pixel grid once per intrinsics with
-   OpenCV (``cv2.undistortPoints`` iterated to convergence, or ``cv2.fisheye.undistortPoints`` for the equidistant
-   model) and caching the unit-depth rays, so a frame costs one multiply per pixel;
+   OpenCV (``cv2.undistortPoints`` iterated to convergence for ``plumb_bob`` /
+   ``rational_polynomial``, ``cv2.fisheye.undistortPoints`` for ``equidistant``, the forward
+   formula for RealSense's ``inverse_brown_conrady``) and caching the unit-depth rays, so a
+   frame costs one multiply per pixel;
 2. transform into ``base_link`` through the camera mount (the optical → REP-103 body
    rotation is ``agrihil.messages.camera_optical_to_base``; it is not repeated here);
 3. pass-through ROI in base_link (seed 003: 3 m ahead, ±2 m to the sides, below 3 m height);
@@ -68,6 +70,13 @@ def _undistort_normalised(uv: np.ndarray, intr: CameraIntrinsics) -> np.ndarray:
     k = intr.matrix()
     d = np.asarray(intr.distortion, dtype=np.float64)
     pts = uv.reshape(-1, 1, 2).astype(np.float64)
+    if intr.distortion_model == "inverse_brown_conrady":
+        # RealSense: the coefficients map pixel → ideal, i.e. the forward Brown–Conrady
+        # formula applied to the distorted point (as rs2_deproject_pixel_to_point does)
+        xy = (uv - (intr.cx, intr.cy)) / (intr.fx, intr.fy)
+        obj = np.concatenate([xy, np.ones((len(xy), 1))], axis=1).reshape(-1, 1, 3)
+        out, _ = cv2.projectPoints(obj, np.zeros(3), np.zeros(3), np.eye(3), d[:5])
+        return out.reshape(-1, 2)
     if intr.distortion_model == "equidistant":
         out = cv2.fisheye.undistortPoints(pts, k, d[:4],
                                           criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS,
