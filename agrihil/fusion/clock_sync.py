@@ -1,0 +1,248 @@
+"""Clock synchronisation: a device's own clock mapped onto the stack's clock, online.
+
+Every sample that carries a device counter (Hokuyo 24-bit millisecond time stamp, Xsens
+SampleTimeFine at 10 kHz, GNSS time of the fix) also has an arrival time ``recv_ns`` on the
+stack's clock. Arrival is always *later* than acquisition: transport latency, OS jitter and
+USB batching only ever add delay. So the pairs (device time, arrival time) lie on or above
+the line ``stack = offset + rate · device`` and the best estimate of that line is the lower
+envelope of the cloud, not a least-squares fit through it (least squares would put the
+mean latency and the batching period into the offset).
+
+The estimator is the convex-hull / linear-programming method of Moon, Skelly & Towsley
+("Estimation and removal of clock skew from network delay measurements", 1999): minimise
+Σ (recv_i − line(dev_i)) subject to the line lying under every point. The optimum is the
+lower-convex-hull edge that spans the mean device time of the window. It is exact under
+pure positive delay noise, needs no tuning for the jitter's distribution, and ignores the
+batching period (the first sample of each batch, which waited longest, is above the
+envelope; the one that arrived just before the host's read defines it). That needs the
+host's reads not to be phase-locked to the device's sample clock, which holds in practice:
+the reader's poll timer runs on the host crystal and the OS jitters it. A batching period
+locked exactly to the sample period would hide its delay from any one-way estimator.
+
+Written here rather than taken from a library because no maintained Python package
+implements one-way (non-NTP) skew estimation; the hull is a monotone chain of ~20 lines.
+
+To keep the cost flat, the window holds one representative per ``bin_s`` of device time:
+the sample with the least delay in that bin (only those can be hull vertices). A window of
+60 s in 0.1 s bins is 600 points; the fit is redone once per new bin.
+
+Counters wrap: :class:`CounterUnwrapper` turns a wrapping counter into a monotonic tick
+count (2**24 ms for the Hokuyo ≈ 4.66 h, 2**32 × 100 µs for Xsens ≈ 4.97 days, 86 400 s
+for a GNSS UTC time of day).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrihil.clock import NS_PER_S
+
+
+class CounterUnwrapper:
+    """Unwraps a counter modulo ``modulus`` ticks of ``tick_ns`` into monotonic nanoseconds.
+
+    A step backwards of less than half the modulus is a reordering/glitch and is returned as
+    is (negative step); a larger one is a wrap. ``wraps`` counts wraps for telemetry.
+    """
+
+    def __init__(self, modulus: int | None, tick_ns: float) -> None:
+        self.modulus = modulus
+        self.tick_ns = tick_ns
+        self._last: int | None = None
+        self._epoch = 0  # accumulated ticks from wraps
+        self.wraps = 0
+
+    def __call__(self, raw: int) -> float:
+        raw = int(raw)
+        if self.modulus is not None:
+            raw %= self.modulus
+            if self._last is not None:
+                step = raw - self._last
+                if step < -self.modulus // 2:
+                    self._epoch += self.modulus
+                    self.wraps += 1
+                elif step > self.modulus // 2:  # a late sample from before the last wrap
+                    return float((self._epoch - self.modulus + raw) * self.tick_ns)
+            self._last = raw
+        return float((self._epoch + raw) * self.tick_ns)
+
+
+# The counters the stack's devices carry (DESIGN.md "Time").
+HOKUYO_MS = (1 << 24, 1_000_000.0)  # SCIP time stamp: 24-bit, 1 ms
+XSENS_SAMPLE_TIME_FINE = (1 << 32, 100_000.0)  # 10 kHz ticks, 32-bit
+GNSS_UTC_TIME_OF_DAY_MS = (86_400_000, 1_000_000.0)  # ms since midnight, wraps daily
+GNSS_TIME_NS = (None, 1.0)  # ns since the GPS epoch: no wrap
+
+
+def lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Indices of the lower convex hull of points sorted by x (Andrew's monotone chain)."""
+    hull: list[int] = []
+    for i in range(len(x)):
+        while len(hull) >= 2:
+            a, b = hull[-2], hull[-1]
+            # drop b if it lies on or above the segment a→i
+            cross = (x[b] - x[a]) * (y[i] - y[a]) - (y[b] - y[a]) * (x[i] - x[a])
+            if cross <= 0:
+                hull.pop()
+            else:
+                break
+        hull.append(i)
+    return np.asarray(hull, dtype=np.int64)
+
+
+def envelope_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(intercept, slope) of the line under every point minimising the summed gap (LP optimum)."""
+    if len(x) == 1:
+        return float(y[0]), 0.0
+    h = lower_hull(x, y)
+    xm = float(np.mean(x))
+    k = int(np.searchsorted(x[h], xm))
+    k = min(max(k, 1), len(h) - 1)
+    i, j = h[k - 1], h[k]
+    slope = float((y[j] - y[i]) / (x[j] - x[i]))
+    return float(y[i] - slope * x[i]), slope
+
+
+@dataclass(frozen=True, slots=True)
+class SyncStats:
+    """Telemetry of one device's clock model (published as Diagnostics)."""
+
+    samples: int
+    offset_ms: float  # stack − device at the latest sample
+    drift_ppm: float  # device clock rate error: +80 means the device runs 80 ppm slow
+    jitter_ms: float  # std of arrival delay above the envelope
+    latency_ms: float  # mean arrival delay above acquisition (incl. min_latency)
+    wraps: int
+    resets: int
+    rejected: int
+    window_s: float
+
+
+class ClockSync:
+    """Online map from a device counter to stack time; feed ``(device_time, recv_ns)`` pairs.
+
+    ``min_latency_ns`` is the part of the delay that no sample avoids (e.g. the bytes' time
+    on a 115 200 Bd wire): the envelope finds the *least-delayed* arrival, so it is subtracted
+    to get acquisition time. A jump of the model by more than ``reset_s`` (device rebooted,
+    counter reset) restarts the window and is counted.
+    """
+
+    def __init__(self, modulus: int | None = None, tick_ns: float = 1.0, *,
+                 window_s: float = 60.0, bin_s: float = 0.1, min_latency_ns: int = 0,
+                 reset_s: float = 1.0) -> None:
+        self.unwrap = CounterUnwrapper(modulus, tick_ns)
+        self.window_ns = window_s * NS_PER_S
+        self.bin_ns = bin_s * NS_PER_S
+        self.min_latency_ns = int(min_latency_ns)
+        self.reset_ns = reset_s * NS_PER_S
+        self._bins: deque[list[float]] = deque()  # [bin index, dev_ns, recv_ns]
+        self._x0: float | None = None  # device-time origin (keeps float64 exact)
+        self._y0 = 0.0
+        self._a = 0.0  # stack − y0 = a + b·(dev − x0)
+        self._b = 1.0
+        self._fitted = False
+        self._delays: deque[float] = deque(maxlen=500)
+        self.samples = 0
+        self.resets = 0
+        self.rejected = 0
+        self._bad_run = 0
+        self._last_dev = 0.0
+
+    # ------------------------------------------------------------------ feeding
+    def update(self, device_time: int, recv_ns: int) -> int:
+        """Add one pair; return the corrected acquisition stamp (stack ns) of this sample."""
+        dev = self.unwrap(device_time)
+        if self._x0 is None:
+            self._x0, self._y0 = dev, float(recv_ns)
+        x, y = dev - self._x0, float(recv_ns) - self._y0
+        if self._fitted and self._inconsistent(x, y):
+            # negative delay, or a delay of many seconds: one glitch is dropped and counted,
+            # three in a row mean the device clock was reset: start a new model
+            self._bad_run += 1
+            self.rejected += 1
+            if self._bad_run < 3:
+                mean_delay = float(np.mean(self._delays)) if self._delays else 0.0
+                return int(recv_ns - mean_delay) - self.min_latency_ns
+            self._restart(dev, recv_ns)
+            x, y = 0.0, 0.0
+        self._bad_run = 0
+        self.samples += 1
+        self._last_dev = x
+        self._add(x, y)
+        self._delays.append(y - self._line(x))
+        return self._stamp(x)
+
+    def _inconsistent(self, x: float, y: float) -> bool:
+        gap = y - self._line(x)
+        return gap < -self.reset_ns or gap > 10 * self.reset_ns
+
+    def to_stack(self, device_time: int) -> int:
+        """Stack time of a device time, without adding it to the model (e.g. per-step times)."""
+        if self._x0 is None:
+            raise ValueError("clock sync has no samples yet")
+        return self._stamp(self.unwrap(device_time) - self._x0)
+
+    # ------------------------------------------------------------------ model
+    def _line(self, x: float) -> float:
+        return self._a + self._b * x
+
+    def _stamp(self, x: float) -> int:
+        # a counter reads the start of its tick: the sample was taken half a tick later on
+        # average (0.5 ms for the Hokuyo's millisecond stamp)
+        x += 0.5 * self.unwrap.tick_ns
+        return int(round(self._y0 + self._line(x))) - self.min_latency_ns
+
+    def _restart(self, dev: float, recv_ns: int) -> None:
+        self.resets += 1
+        self._bins.clear()
+        self._delays.clear()
+        self._x0, self._y0 = dev, float(recv_ns)
+        self._a, self._b, self._fitted = 0.0, 1.0, False
+
+    def _add(self, x: float, y: float) -> None:
+        k = math.floor(x / self.bin_ns)
+        bins = self._bins
+        if bins and bins[-1][0] == k:
+            last = bins[-1]
+            if y - x < last[2] - last[1]:  # keep the least-delayed sample of the bin
+                last[1], last[2] = x, y
+                self._fit()
+            return
+        if bins and k < bins[-1][0]:  # out-of-order sample: only useful if it lowers the hull
+            return
+        bins.append([k, x, y])
+        while bins and x - bins[0][1] > self.window_ns:
+            bins.popleft()
+        self._fit()
+
+    def _fit(self) -> None:
+        xs = np.fromiter((b[1] for b in self._bins), float, len(self._bins))
+        ys = np.fromiter((b[2] for b in self._bins), float, len(self._bins))
+        if len(xs) >= 2 and xs[-1] - xs[0] >= 2 * self.bin_ns:
+            self._a, self._b = envelope_fit(xs, ys)
+            self._fitted = True
+        else:  # too short a span for a rate: nominal rate, least offset
+            self._b = 1.0
+            self._a = float(np.min(ys - xs))
+
+    # ------------------------------------------------------------------ telemetry
+    def stats(self) -> SyncStats:
+        d = np.asarray(self._delays) if self._delays else np.zeros(1)
+        span = (self._bins[-1][1] - self._bins[0][1]) / NS_PER_S if self._bins else 0.0
+        x = self._last_dev
+        offset = self._y0 + self._line(x) - self.min_latency_ns - (self._x0 or 0.0) - x
+        return SyncStats(
+            samples=self.samples,
+            offset_ms=offset / 1e6,
+            drift_ppm=(self._b - 1.0) * 1e6,
+            jitter_ms=float(np.std(d)) / 1e6,
+            latency_ms=(float(np.mean(d)) + self.min_latency_ns) / 1e6,
+            wraps=self.unwrap.wraps,
+            resets=self.resets,
+            rejected=self.rejected,
+            window_s=span,
+        )
