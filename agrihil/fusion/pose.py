@@ -1,0 +1,303 @@
+"""Vehicle pose: an EKF of base_link in the local ENU plane from RTK-GNSS, dual-antenna
+heading, AHRS and wheel odometry.
+
+State ``s = [x, y, yaw, b_g, k_v]``: base_link position on the plane, yaw (ENU, grid), the
+AHRS yaw-rate bias and the wheel-odometry scale (tyre radius / slip). Roll and pitch come
+straight from the AHRS (its attitude is already a filtered gravity estimate; re-filtering
+it would only add lag) and height from GNSS through a scalar filter, so the planar filter
+stays small and observable:
+
+- predict: ``x += k_v·v·cos(yaw)·dt``, ``yaw += (ψ̇_ahrs − b_g)·dt`` (ψ̇ from the body rates
+  through roll/pitch; odometry's own yaw rate when there is no AHRS);
+- GNSS fix: antenna = p + R(roll, pitch, yaw)·lever (lever = antenna mount in base_link; at
+  5° roll a 1.5 m high antenna moves 13 cm sideways, so the full rotation matters). Noise from
+  the fix's covariance or its quality; χ² gate against jumps (counted);
+- GNSS heading: yaw, with the projection's meridian convergence applied by the caller.
+
+Without GNSS the filter keeps going on odometry + AHRS with the last learnt bias and scale;
+``degraded`` is set once the last accepted fix is older than ``gnss_timeout_s`` and the
+covariance shows how far to trust it. Written by hand (not robot_localization) because this
+is a 5-state filter with one non-linear measurement and the stack must run without ROS.
+
+Messages must be fed in stamp order (the component holds a short reorder queue).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrihil.clock import NS_PER_S
+from agrihil.fusion.buffers import quat_to_matrix
+from agrihil.messages import (
+    FixQuality,
+    GnssHeading,
+    ImuSample,
+    Odometry,
+    Pose,
+    PoseEstimate,
+    quat_from_rpy,
+    rpy_from_quat,
+)
+
+# 1-σ horizontal position error by fix quality, metres (when the fix has no covariance)
+QUALITY_SIGMA_M = {
+    FixQuality.RTK_FIXED: 0.02, FixQuality.RTK_FLOAT: 0.3, FixQuality.DGPS: 0.7,
+    FixQuality.SINGLE: 2.0, FixQuality.PPS: 2.0, FixQuality.DEAD_RECKONING: 10.0,
+    FixQuality.MANUAL: 0.05, FixQuality.SIMULATION: 0.02,
+}
+
+
+def wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+@dataclass
+class PoseNoise:
+    """Process and measurement noise (1-σ), SI units."""
+
+    odom_speed_mps: float = 0.02  # per √s of integration
+    gyro_rate_rad_s: float = math.radians(0.2)
+    gyro_bias_walk_rad_s2: float = math.radians(0.002)
+    odom_scale_walk: float = 1e-4
+    heading_rad: float = math.radians(0.3)
+    height_m: float = 0.05
+    roll_pitch_rad: float = math.radians(0.3)
+    gate_chi2: float = 25.0
+
+
+@dataclass
+class PoseStats:
+    gnss_accepted: int = 0
+    gnss_rejected: int = 0
+    heading_accepted: int = 0
+    heading_rejected: int = 0
+    predictions: int = 0
+    reinit: int = 0
+    reasons: dict[str, int] = field(default_factory=dict)
+
+
+class PoseEstimator:
+    """EKF of base_link in the local ENU plane. Feed ``*_update`` in stamp order; read ``estimate``."""
+
+    def __init__(self, gnss_lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                 ahrs_mount: Pose = Pose(), noise: PoseNoise | None = None,
+                 gnss_timeout_s: float = 1.0, heading_offset_rad: float = 0.0) -> None:
+        self.lever = np.asarray(gnss_lever_arm, float)
+        self.ahrs_mount_rot = ahrs_mount.rotation()
+        self.noise = noise or PoseNoise()
+        self.gnss_timeout_ns = int(gnss_timeout_s * NS_PER_S)
+        self.heading_offset = heading_offset_rad
+        self.s = np.zeros(5)
+        self.s[4] = 1.0
+        self.P = np.diag([1e6, 1e6, 10.0, math.radians(1.0) ** 2, 0.05 ** 2])
+        self.t_ns: int | None = None
+        self.initialised = False
+        self._has_position = False
+        self._has_heading = False
+        self.z = 0.0
+        self.z_var = 1e6
+        self.roll = 0.0
+        self.pitch = 0.0
+        self.v = 0.0  # latest wheel speed, m/s
+        self.odom_rate = 0.0
+        self.gyro_rate: float | None = None
+        self.last_gnss_ns: int | None = None
+        self._bad_run = 0
+        self.stats = PoseStats()
+
+    # ---------------------------------------------------------------- prediction
+    def predict_to(self, t_ns: int) -> None:
+        if self.t_ns is None:
+            self.t_ns = t_ns
+            return
+        dt = (t_ns - self.t_ns) / NS_PER_S
+        if dt <= 0:
+            return
+        self.t_ns = t_ns
+        if not self.initialised:
+            return
+        n = self.noise
+        x, y, yaw, bg, kv = self.s
+        use_gyro = self.gyro_rate is not None
+        rate = (self.gyro_rate - bg) if use_gyro else self.odom_rate
+        v = kv * self.v
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        self.s[0] += v * c * dt
+        self.s[1] += v * s_ * dt
+        self.s[2] = wrap(yaw + rate * dt)
+        F = np.eye(5)
+        F[0, 2] = -v * s_ * dt
+        F[1, 2] = v * c * dt
+        F[0, 4] = self.v * c * dt
+        F[1, 4] = self.v * s_ * dt
+        if use_gyro:
+            F[2, 3] = -dt
+        q_v = (n.odom_speed_mps ** 2) * dt
+        Q = np.zeros((5, 5))
+        Q[0, 0] = q_v * c * c
+        Q[1, 1] = q_v * s_ * s_
+        Q[0, 1] = Q[1, 0] = q_v * c * s_
+        Q[2, 2] = (n.gyro_rate_rad_s if use_gyro else 5 * n.gyro_rate_rad_s) ** 2 * dt
+        Q[3, 3] = n.gyro_bias_walk_rad_s2 ** 2 * dt
+        Q[4, 4] = n.odom_scale_walk ** 2 * dt
+        self.P = F @ self.P @ F.T + Q
+        self.z_var += 1e-3 * dt
+        self.stats.predictions += 1
+
+    # ---------------------------------------------------------------- inputs
+    def imu_update(self, msg: ImuSample) -> None:
+        self.predict_to(msg.stamp_ns)
+        if msg.orientation is not None:
+            # AHRS frame attitude → base_link attitude: R_wb = R_ws · R_bs^T
+            r_ws = quat_to_matrix(np.asarray([msg.orientation], float))[0]
+            r_wb = r_ws @ self.ahrs_mount_rot.T
+            self.pitch = -math.asin(max(-1.0, min(1.0, r_wb[2, 0])))
+            self.roll = math.atan2(r_wb[2, 1], r_wb[2, 2])
+        if msg.angular_velocity is not None:
+            w_b = self.ahrs_mount_rot @ np.asarray(msg.angular_velocity, float)
+            cr, sr = math.cos(self.roll), math.sin(self.roll)
+            cp = max(math.cos(self.pitch), 1e-3)
+            self.gyro_rate = (sr * w_b[1] + cr * w_b[2]) / cp  # ZYX Euler yaw rate
+
+    def odom_update(self, msg: Odometry) -> None:
+        self.predict_to(msg.stamp_ns)
+        self.v = msg.linear_mps
+        self.odom_rate = msg.angular_rad_s
+
+    def _rotation(self, yaw: float) -> np.ndarray:
+        return Pose(0, 0, 0, self.roll, self.pitch, yaw).rotation()
+
+    def gnss_update(self, t_ns: int, enu: tuple[float, float, float], quality: FixQuality,
+                    covariance: tuple[float, ...] | None = None) -> bool:
+        """A fix of the antenna in the local plane. Returns whether it was accepted."""
+        self.predict_to(t_ns)
+        if quality == FixQuality.NONE:
+            self._reason("no_fix")
+            return False
+        sigma = QUALITY_SIGMA_M.get(FixQuality(quality), 2.0)
+        R = np.diag([sigma ** 2, sigma ** 2])
+        if covariance is not None and len(covariance) == 9:
+            c = np.asarray(covariance, float).reshape(3, 3)[:2, :2]
+            if np.all(np.isfinite(c)) and np.trace(c) > 0:
+                R = c
+        zvar = R[0, 0] * 4  # vertical is ~2× worse than horizontal
+        meas = np.asarray(enu[:2], float)
+        if not self._has_position:
+            lev = self._rotation(self.s[2]) @ self.lever
+            self.s[0:2] = meas - lev[:2]
+            self.P[0:2, 0:2] = R + np.eye(2) * 1e-4
+            self.z, self.z_var = enu[2] - lev[2], zvar
+            self._has_position = True
+            self.initialised = self._has_position and self._has_heading
+            self.last_gnss_ns = t_ns
+            self.stats.gnss_accepted += 1
+            return True
+        yaw = self.s[2]
+        lev = self._rotation(yaw) @ self.lever
+        h = self.s[0:2] + lev[:2]
+        dR = self._rotation(yaw + 1e-6) @ self.lever
+        H = np.zeros((2, 5))
+        H[0, 0] = H[1, 1] = 1.0
+        H[:, 2] = (dR[:2] - lev[:2]) / 1e-6
+        if not self._update(meas - h, H, R, "gnss"):
+            return False
+        # height: scalar filter on the antenna's height through the lever arm
+        zm = enu[2] - lev[2]
+        k = self.z_var / (self.z_var + zvar)
+        self.z += k * (zm - self.z)
+        self.z_var *= (1 - k)
+        self.last_gnss_ns = t_ns
+        return True
+
+    def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None) -> bool:
+        self.predict_to(t_ns)
+        yaw_meas = wrap(yaw_grid_rad - self.heading_offset)
+        sig = sigma_rad if sigma_rad and math.isfinite(sigma_rad) and sigma_rad > 0 \
+            else self.noise.heading_rad
+        if not self._has_heading:
+            self.s[2] = yaw_meas
+            self.P[2, 2] = sig ** 2
+            self._has_heading = True
+            if self._has_position:  # re-anchor position with the now-known lever direction
+                self._has_position = False
+            self.initialised = self._has_position and self._has_heading
+            self.stats.heading_accepted += 1
+            return True
+        H = np.zeros((1, 5))
+        H[0, 2] = 1.0
+        return self._update(np.array([wrap(yaw_meas - self.s[2])]), H,
+                            np.array([[sig ** 2]]), "heading")
+
+    def heading_msg_update(self, msg: GnssHeading, convergence_rad: float = 0.0) -> bool:
+        return self.heading_update(msg.stamp_ns, msg.yaw_rad - convergence_rad, msg.yaw_sigma_rad)
+
+    def _update(self, innov: np.ndarray, H: np.ndarray, R: np.ndarray, what: str) -> bool:
+        S = H @ self.P @ H.T + R
+        d2 = float(innov @ np.linalg.solve(S, innov))
+        if d2 > self.noise.gate_chi2 * len(innov):
+            self._bad_run += 1
+            self._reason(f"{what}_gated")
+            if what == "gnss":
+                self.stats.gnss_rejected += 1
+                if self._bad_run >= 10:  # consistently far: we are lost, not the GNSS
+                    self._bad_run = 0
+                    self._has_position = False
+                    self.stats.reinit += 1
+            else:
+                self.stats.heading_rejected += 1
+            return False
+        self._bad_run = 0
+        K = self.P @ H.T @ np.linalg.inv(S)
+        self.s = self.s + K @ innov
+        self.s[2] = wrap(self.s[2])
+        I_KH = np.eye(5) - K @ H
+        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+        if what == "gnss":
+            self.stats.gnss_accepted += 1
+        else:
+            self.stats.heading_accepted += 1
+        return True
+
+    def _reason(self, r: str) -> None:
+        self.stats.reasons[r] = self.stats.reasons.get(r, 0) + 1
+
+    # ---------------------------------------------------------------- output
+    def degraded(self) -> bool:
+        return (self.last_gnss_ns is None or self.t_ns is None
+                or self.t_ns - self.last_gnss_ns > self.gnss_timeout_ns)
+
+    def pose(self) -> Pose:
+        return Pose(float(self.s[0]), float(self.s[1]), float(self.z), self.roll, self.pitch,
+                    float(self.s[2]))
+
+    def estimate(self, frame_id: str = "world", child: str = "base_link") -> PoseEstimate | None:
+        if not self.initialised or self.t_ns is None:
+            return None
+        cov = np.zeros((6, 6))
+        cov[0:2, 0:2] = self.P[0:2, 0:2]
+        cov[0:2, 5] = self.P[0:2, 2]
+        cov[5, 0:2] = self.P[2, 0:2]
+        cov[5, 5] = self.P[2, 2]
+        cov[2, 2] = self.z_var
+        cov[3, 3] = cov[4, 4] = self.noise.roll_pitch_rad ** 2
+        degraded = self.degraded()
+        rate = (self.gyro_rate - self.s[3]) if self.gyro_rate is not None else self.odom_rate
+        return PoseEstimate(
+            stamp_ns=self.t_ns, frame_id=frame_id, child_frame_id=child,
+            position=(float(self.s[0]), float(self.s[1]), float(self.z)),
+            orientation=quat_from_rpy(self.roll, self.pitch, float(self.s[2])),
+            covariance=tuple(float(v) for v in cov.ravel()),
+            linear_velocity=(float(self.s[4] * self.v), 0.0, 0.0),
+            angular_velocity=(0.0, 0.0, float(rate)),
+            degraded=degraded,
+            source="odom+ahrs" if degraded else "rtk+heading+odom+ahrs",
+        )
+
+    def position_sigma_m(self) -> float:
+        return math.sqrt(max(self.P[0, 0] + self.P[1, 1], 0.0))
+
+
+__all__ = ["PoseEstimator", "PoseNoise", "QUALITY_SIGMA_M", "rpy_from_quat", "wrap"]

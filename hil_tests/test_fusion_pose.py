@@ -1,0 +1,128 @@
+"""Pose EKF: RTK + dual-antenna heading + AHRS + odometry, and a 10 s GNSS outage at 1 m/s."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from fusion_truth import Truth
+
+from agrihil.config import Projection
+from agrihil.fusion.geodesy import LocalProjection
+from agrihil.fusion.pose import PoseEstimator
+from agrihil.messages import FixQuality, ImuSample, Odometry, Pose, quat_from_rpy
+
+LEVER = (0.0, 0.0, 1.5)  # rice_weeder.yaml gnss mount
+# 10 s at 1 m/s: 1.5 % of the distance travelled, with 3 % odometry scale error, 0.3°/s gyro
+# bias (both learnt while RTK was available), 1 cm/s speed noise and 0.05°/s gyro noise
+OUTAGE_DRIFT_BOUND_M = 0.15
+
+
+def run_filter(outage: tuple[float, float] | None, seconds: float = 60.0, seed: int = 2,
+               odom_scale: float = 1.03, gyro_bias_deg_s: float = 0.3, forget: bool = False):
+    rng = np.random.default_rng(seed)
+    truth = Truth(speed=1.0)
+    ekf = PoseEstimator(gnss_lever_arm=LEVER)
+    events = []  # (t, kind)
+    for k in range(int(seconds * 100)):
+        events.append((k * 0.01, 0, "imu"))
+    for k in range(int(seconds * 50)):
+        events.append((k * 0.02 + 0.003, 1, "odom"))
+    for k in range(int(seconds * 10)):
+        events.append((k * 0.1 + 0.005, 2, "gnss"))
+    events.sort()
+    bias = math.radians(gyro_bias_deg_s)
+    log = []
+    forgotten = False
+    for t, _, kind in events:
+        in_outage = outage is not None and outage[0] <= t < outage[1]
+        if forget and in_outage and not forgotten:  # as if bias and scale were never learnt
+            ekf.s[3], ekf.s[4], forgotten = 0.0, 1.0, True
+        tn = int(round(t * 1e9))
+        if kind == "imu":
+            w = truth.body_rates(t) + rng.normal(0, math.radians(0.05), 3)
+            w[2] += bias
+            q = quat_from_rpy(float(truth.roll(t)), float(truth.pitch(t)), 1.0)  # magnetic yaw junk
+            ekf.imu_update(ImuSample(tn, tn, "ahrs", orientation=q, angular_velocity=tuple(w)))
+        elif kind == "odom":
+            v = truth.v * odom_scale + rng.normal(0, 0.01)
+            ekf.odom_update(Odometry(tn, 0, 0, 0, v, float(truth.yaw_rate(t))))
+        elif not in_outage:
+            p = truth.pose(t)
+            ant = np.array([p.x, p.y, p.z]) + p.rotation() @ np.array(LEVER)
+            ant[:2] += rng.normal(0, 0.015, 2)
+            ekf.gnss_update(tn, tuple(ant), FixQuality.RTK_FIXED)
+            ekf.heading_update(tn, float(truth.yaw(t)) + rng.normal(0, math.radians(0.2)))
+        est = ekf.estimate()
+        if est is not None and kind == "gnss":
+            x, y = truth.xy(t)
+            log.append((t, math.hypot(est.position[0] - x, est.position[1] - y), est.degraded,
+                        ekf.position_sigma_m(), est.orientation, float(truth.yaw(t))))
+    return ekf, log
+
+
+def test_rtk_tracking_accuracy_with_roll_and_lever_arm():
+    ekf, log = run_filter(outage=None)
+    errs = np.array([e for t, e, *_ in log if t > 10])
+    print(f"RTK tracking: RMS {np.sqrt(np.mean(errs ** 2)) * 100:.1f} cm, max {errs.max() * 100:.1f} cm")
+    assert np.sqrt(np.mean(errs ** 2)) < 0.02
+    assert ekf.s[4] == pytest.approx(1 / 1.03, abs=0.01)  # odometry scale learnt
+    assert math.degrees(ekf.s[3]) == pytest.approx(0.3, abs=0.05)  # gyro bias learnt
+    assert not any(d for t, _, d, *_ in log if t > 1)
+
+
+def test_lever_arm_matters_when_rolling():
+    # ignoring the 1.5 m lever arm under ±5° roll would put ~13 cm error into the position
+    truth = Truth()
+    p = truth.pose(0.4)  # near peak roll
+    ant = np.array([p.x, p.y, p.z]) + p.rotation() @ np.array(LEVER)
+    assert math.hypot(ant[0] - p.x, ant[1] - p.y) > 0.1
+
+
+def test_gnss_outage_10s_at_1mps_drift_is_bounded():
+    ekf, log = run_filter(outage=(40.0, 50.0))
+    during = [(t, e, d, s) for t, e, d, s, *_ in log if 40.0 <= t < 50.0]
+    before = [s for t, e, d, s, *_ in log if 38.0 < t < 40.0]
+    end_err = max(e for t, e, *_ in during)
+    print(f"10 s GNSS outage at 1 m/s: drift {end_err * 100:.1f} cm "
+          f"(bound {OUTAGE_DRIFT_BOUND_M * 100:.0f} cm), reported σ {during[-1][3] * 100:.1f} cm")
+    assert end_err < OUTAGE_DRIFT_BOUND_M
+    assert all(d for t, e, d, s in during if t > 41.5)  # degraded after the 1 s timeout
+    assert during[-1][3] > 3 * max(before)  # the covariance says so too
+    after = [(e, d) for t, e, d, *_ in log if 52.0 < t < 60.0]
+    assert all(not d for e, d in after) and max(e for e, d in after) < 0.05  # recovered
+    # without the learnt bias and scale the same outage drifts several times more
+    _, log_raw = run_filter(outage=(40.0, 50.0), forget=True)
+    raw_err = max(e for t, e, *_ in log_raw if 40.0 <= t < 50.0)
+    print(f"same outage without learnt bias/scale: {raw_err * 100:.1f} cm")
+    assert raw_err > 3 * end_err
+
+
+def test_local_projection_gauss_kruger_and_convergence():
+    lp = LocalProjection(Projection(kind="gauss_kruger", central_meridian_deg=117.0))
+    x0 = lp.to_local(23.16, 113.35, 10.0)
+    assert x0 == (0.0, 0.0, 0.0)  # first fix is the origin
+    x, y, z = lp.to_local(23.16 + 1e-4, 113.35, 11.0)
+    assert y == pytest.approx(11.07, abs=0.05) and abs(x) < 0.5 and z == pytest.approx(1.0)
+    lat, lon, h = lp.to_geodetic(x, y, z)
+    assert (lat, lon, h) == pytest.approx((23.16 + 1e-4, 113.35, 11.0), abs=1e-9)
+    # west of the central meridian true north leans east in the grid: ≈ Δλ·sin φ = 1.44°
+    c = math.degrees(lp.convergence_rad(23.16, 113.35))
+    assert c == pytest.approx(3.65 * math.sin(math.radians(23.16)), abs=0.02)
+    assert math.degrees(lp.grid_yaw(math.pi / 2, 23.16, 113.35)) == pytest.approx(90 - c)
+    utm = LocalProjection(Projection())
+    utm.to_local(53.55, 9.99, 0.0)
+    assert utm.crs.utm_zone == "32N"
+
+
+def test_ahrs_mount_is_removed_from_attitude():
+    mount = Pose(0.5, 0, 0.6, 0.0, 0.0, math.radians(90))  # AHRS mounted turned 90°
+    ekf = PoseEstimator(ahrs_mount=mount)
+    base = Pose(0, 0, 0, math.radians(4), math.radians(-2), 0.3)
+    r_ws = base.rotation() @ mount.rotation()
+    from scipy.spatial.transform import Rotation
+    q = tuple(Rotation.from_matrix(r_ws).as_quat())
+    ekf.imu_update(ImuSample(0, 0, "ahrs", orientation=q, angular_velocity=(0.0, 0.0, 0.0)))
+    assert math.degrees(ekf.roll) == pytest.approx(4.0, abs=1e-6)
+    assert math.degrees(ekf.pitch) == pytest.approx(-2.0, abs=1e-6)
