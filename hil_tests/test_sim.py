@@ -383,15 +383,15 @@ def test_gnss_lever_arm_fix_noise_and_heading():
         "rows": None})})
     w, v, src = sim(sc)
     g: GnssSource = src["gnss"]
-    fixes = [g.sample(int(t * 1e9)) for t in np.arange(10.0, 50.0, 0.1)]
+    fixes = [g.fix(int(t * 1e9)) for t in np.arange(10.0, 50.0, 0.1)]
     assert {f.quality for f in fixes} == {FixQuality.RTK_FIXED}
     xy = np.array([g.proj.to_world(f.lat_deg, f.lon_deg, f.alt_m) for f in fixes])
     # base_link at the origin facing +x: antenna at its lever arm (0, 0.3, 1.5)
     assert xy.mean(0) == pytest.approx([0.0, 0.3, 1.5], abs=0.01)
     assert xy[:, :2].std(0) == pytest.approx([0.02, 0.02], rel=0.1)
     assert xy[:, 2].std() == pytest.approx(0.04, rel=0.1)
-    assert g.sample(int(5e9)).quality == FixQuality.SINGLE
-    out = g.sample(int(52e9))
+    assert g.fix(int(5e9)).quality == FixQuality.SINGLE
+    out = g.sample(int(52e9))  # no fix, no heading: a bare GnssFix
     assert out.quality == FixQuality.NONE and math.isnan(out.lat_deg)
     h = g.heading_source.sample(int(20e9))
     # the vehicle faces grid east; a true heading differs by the meridian convergence

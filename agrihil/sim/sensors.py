@@ -1,10 +1,13 @@
 """Sensor models: what each device of a vehicle config would measure in the simulated field,
 as a ``SampleSource`` for its emulator (``agrihil.drivers.sources``).
 
-Time convention of every source: ``sample(t_ns)`` returns the measurement the device *completes*
-at ``t_ns`` (never later data, so motor-driven runs stay causal):
+Time convention: ``sample(t_ns)`` returns the measurement the device takes at ``t_ns`` (a LiDAR:
+the sweep that starts then; the Hokuyo emulator asks when that sweep has ended, so motor-driven
+runs stay causal):
 
-- ``LidarSource``   → LaserScan whose last step is at t_ns; step i at stamp + i·time_increment,
+- ``LidarSource``   → LaserScan of the sweep that starts (device step 0) at t_ns, every valid
+  step of the model's grid (the emulator resamples to the driver's request); step i at
+  stamp + i·time_increment,
   each step ray-cast from the pose the vehicle had at that instant (per-step timing while
   moving). Range noise σ = range_sigma_m up to 1 m, range_sigma_ratio·r beyond; dropouts
   (random, and most returns from water); NaN beyond range.
@@ -78,15 +81,15 @@ class LidarSpec:
     intensity: bool = False
 
 
-LIDAR_MODELS = {
-    # URG-04LX: 1024 steps/rev, 44..725, front 384, 100 ms per scan, 20 mm – 5.6 m (seed 001)
-    "URG-04LX": LidarSpec(1024, 384, 44, 725, 0.1, 0.02, 5.6),
-    "URG-04LX-UG01": LidarSpec(1024, 384, 44, 725, 0.1, 0.02, 5.6),
-    # UTM-30LX: 1440 steps/rev, 0..1080, front 540, 25 ms, 0.1 – 30 m, intensities
-    "UTM-30LX": LidarSpec(1440, 540, 0, 1080, 0.025, 0.1, 30.0, True),
-    # UST-10LX: 1440 steps/rev, 0..1080, front 540, 25 ms, 0.06 – 10 m
-    "UST-10LX": LidarSpec(1440, 540, 0, 1080, 0.025, 0.06, 10.0, True),
-}
+def lidar_spec(name: str, device: Device) -> LidarSpec:
+    """The model's grid from the Hokuyo driver's own table (what PP would report)."""
+    from agrihil.config import validate_options
+    from agrihil.drivers.hokuyo.driver import HokuyoOptions
+
+    p = validate_options(HokuyoOptions, name, device.options).params()
+    return LidarSpec(p.ares, p.afrt, p.amin, p.amax, p.scan_time_s, p.dmin_mm / 1000,
+                     p.dmax_mm / 1000, p.intensity)
+
 
 INTENSITY = {Material.SOIL: 900, Material.WATER: 150, Material.CROP: 1600, Material.WEED: 1400,
              Material.MOUND: 900, Material.MULCH_FOIL: 300, Material.TRACTOR_BODY: 2500,
@@ -96,13 +99,10 @@ INTENSITY = {Material.SOIL: 900, Material.WATER: 150, Material.CROP: 1600, Mater
 class LidarSource:
     def __init__(self, name: str, device: Device, world: World, vehicle: SimVehicle,
                  scenario: Scenario) -> None:
-        opts = device.options
-        model = str(opts.get("model", "URG-04LX"))
-        base = LIDAR_MODELS.get(model, LIDAR_MODELS["URG-04LX"])
+        base = lidar_spec(name, device)
         self.spec = base
-        self.first = int(opts.get("first_step", base.first_step))
-        self.last = int(opts.get("last_step", base.last_step))
-        self.cluster = max(1, int(opts.get("cluster", 1)))
+        # every valid step at cluster 1: the emulator resamples to whatever the driver asks
+        self.first, self.last, self.cluster = base.first_step, base.last_step, 1
         self.name = name
         self.world = world
         self.vehicle = vehicle
@@ -123,8 +123,8 @@ class LidarSource:
     def sample(self, t_ns: int) -> LaserScan:
         if self._last is not None and self._last[0] == t_ns:
             return self._last[1]
-        span = self._sub_times[-1]
-        stamp_ns = int(t_ns - round(span * NS_PER_S))
+        # t_ns is the start of the sweep (step 0); the first valid step comes first·dt later
+        stamp_ns = t_ns + int(round(self.first * self.step_dt * NS_PER_S))
         ranges, inten = self.ranges(stamp_ns / NS_PER_S + self._sub_times)
         if self.cluster > 1:  # SCIP clustering reports the nearest return of each group
             r = ranges.reshape(self.n, self.cluster)
@@ -179,6 +179,8 @@ for _m, _c in {
     Material.TYRE: (0.04, 0.04, 0.04),
 }.items():
     ALBEDO[_m] = _c
+
+ALBEDO32 = ALBEDO.astype(np.float32)
 
 # ambient, direct (sun), shadows?, sensor gain noise factor, sky colour
 LIGHT = {
@@ -256,43 +258,47 @@ class CameraSource:
 
     def _depth(self, z: np.ndarray, material: np.ndarray) -> np.ndarray:
         m = self.model
-        sigma = z**2 * m.disparity_sigma_px / (self.f_full * m.baseline_m)
-        zf = np.where(np.isfinite(z), z, 0.0)
-        noisy = zf + self.rng.normal(0.0, 1.0, len(z)) * np.where(np.isfinite(sigma), sigma, 0.0)
-        u = self.rng.random(len(z))
-        hole = (u < m.hole_ratio) | ((material == Material.WATER) & (u < m.hole_ratio + m.water_hole_ratio))
-        bad = ~np.isfinite(z) | hole | (z > self.max_depth) | (z < m.min_depth_m)
-        return np.where(bad, np.nan, noisy)
+        n = len(z)
+        with np.errstate(invalid="ignore"):
+            zf = np.where(np.isfinite(z), z, 0.0).astype(np.float32)
+            sigma = zf * zf * np.float32(m.disparity_sigma_px / (self.f_full * m.baseline_m))
+            noisy = zf + self.rng.standard_normal(n, dtype=np.float32) * sigma
+            u = self.rng.random(n, dtype=np.float32)
+            hole = (u < m.hole_ratio) | ((material == Material.WATER) & (u < m.hole_ratio + m.water_hole_ratio))
+            bad = ~np.isfinite(z) | hole | (z > self.max_depth) | (z < m.min_depth_m)
+        noisy[bad] = np.nan
+        return noisy
 
     def _shade(self, origins: np.ndarray, dirs: np.ndarray, hits: Any, t_s: float) -> np.ndarray:
         ambient, direct, shadows, gain, sky = self.light
         hit = np.isfinite(hits.t)
-        n = hits.normal.copy()
-        flip = (n * dirs).sum(1) > 0
-        n[flip] *= -1  # face the camera
+        n = hits.normal.astype(np.float32)
+        d32 = dirs.astype(np.float32)
+        sun = self.sun.astype(np.float32)
+        facing = np.where(np.einsum("ij,ij->i", n, d32) > 0, -1.0, 1.0).astype(np.float32)
+        lam = np.clip(facing * (n @ sun), 0.0, 1.0)  # normals turned towards the camera
         p = origins + dirs * np.where(hit, hits.t, 0.0)[:, None]
-        lam = np.clip(n @ self.sun, 0.0, 1.0)
-        lit = np.ones(len(p))
         if shadows and hit.any():
             idx = np.flatnonzero(hit)
-            sh = self.world.cast(p[idx] + n[idx] * 2e-3, np.broadcast_to(self.sun, (len(idx), 3)), t_s)
-            lit[idx] = np.where(np.isfinite(sh.t), 0.0, 1.0)
-        shade = ambient + direct * lam * lit
+            start = p[idx] + (n[idx] * facing[idx, None]) * 2e-3
+            sh = self.world.cast(start, np.broadcast_to(self.sun, (len(idx), 3)), t_s)
+            lam[idx[np.isfinite(sh.t)]] = 0.0
         tex = self.model.texture_noise
         t1 = _hash_noise(p[:, 0], p[:, 1], 0.02, 1)
         t2 = _hash_noise(p[:, 0], p[:, 1], 0.09, 2)
-        texture = 1.0 + tex * 2.0 * (0.6 * t1 + 0.4 * t2 - 0.5)
-        col = ALBEDO[hits.material] * (shade * texture)[:, None]
-        water = hits.material == Material.WATER
-        if water.any():  # water mirrors the sky; the sun's glint when sunny
-            col[water] = 0.5 * col[water] + 0.45 * np.array(sky)
+        shade = (ambient + direct * lam) * (1.0 + tex * 2.0 * (0.6 * t1 + 0.4 * t2 - 0.5))
+        col = ALBEDO32[hits.material] * shade.astype(np.float32)[:, None]
+        water = np.flatnonzero(hits.material == Material.WATER)
+        if len(water):  # water mirrors the sky; the sun's glint when sunny
+            col[water] = 0.5 * col[water] + 0.45 * np.array(sky, np.float32)
             if shadows:
-                refl = dirs[water] - 2 * (dirs[water] * n[water]).sum(1, keepdims=True) * n[water]
-                glare = (refl @ self.sun) > math.cos(math.radians(6))
-                col[np.flatnonzero(water)[glare]] = 1.0
+                nw = n[water] * facing[water, None]
+                refl = d32[water] - 2 * np.einsum("ij,ij->i", d32[water], nw)[:, None] * nw
+                col[water[(refl @ sun) > math.cos(math.radians(6))]] = 1.0
         col[~hit] = sky
-        col = col + self.rng.normal(0.0, tex * 0.15 * gain, col.shape)
-        return (np.clip(col, 0, 1) * 255 + 0.5).astype(np.uint8)
+        col += self.rng.standard_normal(col.shape, dtype=np.float32) * np.float32(tex * 0.15 * gain)
+        np.clip(col, 0, 1, out=col)
+        return (col * 255 + 0.5).astype(np.uint8)
 
     def _publish_truth(self, t_ns: int, z: np.ndarray, hits: Any, c: np.ndarray,
                        R: np.ndarray) -> None:
@@ -500,7 +506,7 @@ class GnssSource:
         P = self.vehicle.pose(t_s)
         return P.p[0] + P.R[0] @ lever
 
-    def sample(self, t_ns: int) -> GnssFix:
+    def fix(self, t_ns: int) -> GnssFix:
         t_s = t_ns / NS_PER_S
         self._advance_error(t_s)
         q = self.quality(t_s)
@@ -524,6 +530,13 @@ class GnssSource:
                       track, 1.0 if rtk else None, 1 if rtk else None, utc, dev)
         self._last_heading = self._heading(t_ns, t_s, q, utc, dev) if self.has_heading else None
         return fix
+
+    def sample(self, t_ns: int) -> GnssFix | tuple[GnssFix, GnssHeading]:
+        """The fix of the main antenna, and with a dual-antenna receiver its heading too
+        (the GNSS emulator takes a GnssFix, a GnssHeading or a tuple of both)."""
+        fix = self.fix(t_ns)
+        h = self._last_heading
+        return (fix, h) if h is not None else fix
 
     def _heading(self, t_ns: int, t_s: float, q: FixQuality, utc: float, dev: int
                  ) -> GnssHeading | None:
@@ -554,7 +567,7 @@ class _HeadingSource:
     def sample(self, t_ns: int) -> GnssHeading | None:
         h = self.gnss._last_heading
         if h is None or h.stamp_ns != t_ns:
-            self.gnss.sample(t_ns)
+            self.gnss.fix(t_ns)
             h = self.gnss._last_heading
         return h
 
@@ -589,8 +602,7 @@ def device_rate_hz(device: Device) -> float:
     """The rate a device produces samples at (options, else the model's default)."""
     o = device.options
     if device.driver == DriverType.HOKUYO:
-        spec = LIDAR_MODELS.get(str(o.get("model", "URG-04LX")), LIDAR_MODELS["URG-04LX"])
-        return 1.0 / spec.period_s
+        return 1.0 / lidar_spec("lidar", device).period_s
     if SENSOR_KINDS.get(device.driver) == "camera":
         return float(o.get("fps", 30))
     return float(o.get("rate_hz", {DriverType.XSENS: 100, DriverType.GNSS: 10}.get(device.driver, 10)))

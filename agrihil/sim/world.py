@@ -50,7 +50,7 @@ class Hits:
     t: np.ndarray  # (N,) distance along the (unit) ray, inf where nothing was hit
     material: np.ndarray  # (N,) uint8 Material
     instance: np.ndarray  # (N,) int32 plant index, -1 otherwise
-    normal: np.ndarray  # (N, 3) world-frame surface normal (not oriented)
+    normal: np.ndarray  # (N, 3) float32 world-frame surface normal (not oriented)
 
 
 def rot_batch(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
@@ -111,14 +111,13 @@ class _Scene:
         n = len(origins)
         if n == 0 or not len(self.mesh.triangles):
             return Hits(np.full(n, np.inf), np.zeros(n, np.uint8), np.full(n, -1, np.int32),
-                        np.zeros((n, 3)))
+                        np.zeros((n, 3), np.float32))
         rays = np.concatenate([origins, dirs], 1).astype(np.float32)
         ans = self.scene.cast_rays(self._o3c.Tensor(rays), nthreads=0)
-        t = ans["t_hit"].numpy().astype(np.float64)
+        t = ans["t_hit"].numpy().astype(np.float64)  # metres; float64 for the noise maths
         prim = ans["primitive_ids"].numpy()
         idx = np.where(prim == INVALID, len(self.material) - 1, prim).astype(np.int64)
-        return Hits(t, self.material[idx], self.instance[idx],
-                    ans["primitive_normals"].numpy().astype(np.float64))
+        return Hits(t, self.material[idx], self.instance[idx], ans["primitive_normals"].numpy())
 
 
 class World:
