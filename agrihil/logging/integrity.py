@@ -1,0 +1,317 @@
+"""What a log holds and whether it is whole: ``agrihil info`` and ``agrihil info --repair``.
+
+The report: topics with types, counts, rates, time range, gaps longer than three periods,
+per-device decode errors (from the drivers' Diagnostics), the recorder's drop counters, and
+an integrity verdict per part.
+
+Repair. A writer killed mid-write leaves an MCAP file with no summary and no metadata.yaml.
+The MCAP records are length-prefixed, so the file is walked record by record (our loop: the
+``mcap`` library's stream reader accepts a short read silently), stopping at the first record
+that runs past the end of the file; every complete chunk is decompressed and parsed with the
+``mcap`` library's record classes, and its messages are written into a fresh bag with
+``rosbags`` — so the repaired part has a summary, an index and a metadata.yaml again, holding
+everything up to the last complete chunk.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import shutil
+import struct
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrihil.errors import UserError
+from agrihil.logging import bagio
+
+MAGIC = b"\x89MCAP0\r\n"
+
+
+# --------------------------------------------------------------------------- salvage
+
+
+@dataclass
+class Salvage:
+    schemas: dict[int, Any] = field(default_factory=dict)
+    channels: dict[int, Any] = field(default_factory=dict)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # channel, time, data
+    complete_chunks: int = 0
+    has_footer: bool = False
+    bytes_used: int = 0
+    stop: str = ""
+
+
+def salvage_mcap(path: Path) -> Salvage:
+    """Every schema, channel and message in complete records of an MCAP file."""
+    from mcap.data_stream import ReadDataStream
+    from mcap.records import Channel, Chunk, Message, Schema
+    from mcap.stream_reader import breakup_chunk
+
+    blob = path.read_bytes()
+    out = Salvage()
+    if not blob.startswith(MAGIC):
+        out.stop = "not an MCAP file (bad magic)"
+        return out
+    pos, n = len(MAGIC), len(blob)
+
+    def take(rec: Any) -> None:
+        if isinstance(rec, Schema):
+            out.schemas[rec.id] = rec
+        elif isinstance(rec, Channel):
+            out.channels[rec.id] = rec
+        elif isinstance(rec, Message):
+            out.messages.append((rec.channel_id, rec.log_time, rec.data))
+
+    while pos + 9 <= n:
+        opcode = blob[pos]
+        (length,) = struct.unpack_from("<Q", blob, pos + 1)
+        end = pos + 9 + length
+        if end > n:
+            out.stop = f"record at byte {pos} runs {end - n} bytes past the end of the file"
+            break
+        stream = ReadDataStream(io.BytesIO(blob[pos + 9:end]))
+        try:
+            if opcode == 0x06:
+                for rec in breakup_chunk(Chunk.read(stream)):
+                    take(rec)
+                out.complete_chunks += 1
+            elif opcode == 0x03:
+                take(Schema.read(stream))
+            elif opcode == 0x04:
+                take(Channel.read(stream))
+            elif opcode == 0x05:
+                take(Message.read(stream, length))
+            elif opcode == 0x0F:  # data end: everything after is summary
+                out.has_footer = blob.endswith(MAGIC) and n > len(MAGIC) * 2
+                out.bytes_used = end
+                break
+        except Exception as exc:  # a damaged chunk ends the good part of the file
+            out.stop = f"record at byte {pos} is damaged ({exc})"
+            break
+        pos = end
+        out.bytes_used = pos
+    else:
+        if not out.stop:
+            out.stop = "file ends inside a record header" if pos < n else "file ends without a summary"
+    return out
+
+
+def _part_ok(part: Path) -> tuple[bool, str]:
+    """A part is whole when it has metadata.yaml and its MCAP ends with a footer."""
+    mcaps = sorted(part.glob("*.mcap")) if part.is_dir() else [part]
+    if not mcaps:
+        return False, "no .mcap file"
+    for m in mcaps:
+        blob_end = m.read_bytes()[-8:] if m.stat().st_size >= 16 else b""
+        if blob_end != MAGIC:
+            return False, f"{m.name} has no summary (writer did not finish)"
+    if part.is_dir() and not (part / "metadata.yaml").exists():
+        return False, "no metadata.yaml"
+    return True, "ok"
+
+
+def repair(path: str | Path) -> list[dict[str, Any]]:
+    """Rewrite every damaged part of a log; returns one line of figures per repaired part."""
+    p = Path(path)
+    if p.is_file():
+        targets = [p]
+    elif bagio.part_dirs(p):
+        targets = bagio.part_dirs(p)
+    else:
+        targets = [p]
+    out = []
+    for t in targets:
+        ok, why = _part_ok(t)
+        if not ok:
+            out.append(_repair_one(t, why))
+    return out
+
+
+def _repair_one(target: Path, why: str) -> dict[str, Any]:
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    mcap = target if target.is_file() else next(iter(sorted(target.glob("*.mcap"))), None)
+    if mcap is None:
+        raise UserError(f"{target}: nothing to repair (no .mcap file)")
+    s = salvage_mcap(mcap)
+    if not s.channels:
+        raise UserError(f"{mcap}: no complete chunk to recover ({s.stop})")
+    name = mcap.stem
+    tmp_root = mcap.parent / f".repair-{name}"
+    if tmp_root.exists():
+        shutil.rmtree(tmp_root)
+    tmp_root.mkdir()
+    bag = tmp_root / name
+    w = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    meta_msgs = [d for c, _, d in s.messages if s.channels[c].topic == "/agrihil/metadata"]
+    if meta_msgs:
+        store0 = _store_for(s, "std_msgs/msg/String", get_typestore, Stores, get_types_from_msg)
+        meta = json.loads(store0.deserialize_cdr(meta_msgs[0], "std_msgs/msg/String").data)
+        for k, v in meta.items():
+            w.set_custom_data(k, str(v))
+    w.set_custom_data("agrihil.repaired", f"{why}; {s.stop}")
+    w.open()
+    conns = {}
+    for cid, ch in s.channels.items():
+        schema = s.schemas[ch.schema_id]
+        store = _store_for(s, schema.name, get_typestore, Stores, get_types_from_msg)
+        conns[cid] = w.add_connection(ch.topic, schema.name,
+                                      msgdef=schema.data.decode(),
+                                      rihs01=store.hash_rihs01(schema.name))
+    for cid, ts, data in sorted(s.messages, key=lambda m: m[1]):
+        w.write(conns[cid], ts, data)
+    w.close()
+    # swap the repaired files in; keep the damaged original beside them for the record
+    damaged = mcap.with_suffix(".mcap.damaged")
+    mcap.replace(damaged)
+    (bag / f"{name}.mcap").replace(mcap)
+    if target.is_dir():
+        (bag / "metadata.yaml").replace(target / "metadata.yaml")
+    shutil.rmtree(tmp_root)
+    return {"part": str(target), "problem": why, "stopped_at": s.stop,
+            "recovered_messages_count": len(s.messages),
+            "recovered_chunks_count": s.complete_chunks,
+            "recovered_until_ns": max((m[1] for m in s.messages), default=0)}
+
+
+def _store_for(s: Salvage, msgtype: str, get_typestore: Any, Stores: Any,
+               get_types_from_msg: Any) -> Any:
+    store = get_typestore(Stores.EMPTY)
+    for sch in s.schemas.values():
+        if sch.name == msgtype:
+            store.register(get_types_from_msg(sch.data.decode(), sch.name))
+            return store
+    from agrihil.logging import rosmsgs
+
+    return rosmsgs.typestore()
+
+
+# --------------------------------------------------------------------------- report
+
+
+@dataclass
+class TopicReport:
+    topic: str
+    msgtype: str
+    count: int = 0
+    first_ns: int | None = None
+    last_ns: int | None = None
+    times: list[int] = field(default_factory=list)
+
+    def figures(self) -> dict[str, Any]:
+        t = np.asarray(self.times, dtype=np.int64)
+        rate = period = None
+        gaps: list[dict[str, float]] = []
+        if len(t) >= 2:
+            dt = np.diff(t)
+            span = (t[-1] - t[0]) / 1e9
+            rate = (len(t) - 1) / span if span > 0 else None
+            period = float(np.median(dt)) if len(dt) else None
+            if period and period > 0:
+                for i in np.nonzero(dt > 3 * period)[0][:20]:
+                    gaps.append({"at_s": (int(t[i]) - int(t[0])) / 1e9,
+                                 "length_s": float(dt[i]) / 1e9})
+        return {"topic": self.topic, "type": self.msgtype, "count": self.count,
+                "rate_hz": rate, "first_ns": self.first_ns, "last_ns": self.last_ns,
+                "gaps": gaps}
+
+
+def inspect(path: str | Path) -> dict[str, Any]:
+    """The whole report of a log as one JSON-able dict."""
+    from ruamel.yaml import YAML
+
+    p = Path(path)
+    parts_report = []
+    if p.is_dir() and bagio.part_dirs(p):
+        for part in bagio.part_dirs(p):
+            ok, why = _part_ok(part)
+            entry: dict[str, Any] = {"part": part.name, "whole": ok, "problem": "" if ok else why}
+            meta = part / "metadata.yaml"
+            if meta.exists():
+                info = YAML(typ="safe").load(meta.read_text())["rosbag2_bagfile_information"]
+                cd = info.get("custom_data") or {}
+                entry["dropped"] = json.loads(cd.get("agrihil.dropped", "{}"))
+                entry["stop_reason"] = cd.get("agrihil.stop_reason", "")
+                if "agrihil.repaired" in cd:
+                    entry["repaired"] = cd["agrihil.repaired"]
+            parts_report.append(entry)
+    elif p.suffix == ".mcap" or (p.is_dir() and list(p.glob("*.mcap"))):
+        ok, why = _part_ok(p)
+        parts_report.append({"part": p.name, "whole": ok, "problem": "" if ok else why})
+    else:
+        parts_report.append({"part": p.name, "whole": True, "problem": ""})
+
+    topics: dict[str, TopicReport] = {}
+    last_diag: dict[str, dict[str, str]] = {}
+    read_error = ""
+    try:
+        for m in _iter_salvaging(p):
+            tr = topics.get(m.topic)
+            if tr is None:
+                tr = topics[m.topic] = TopicReport(m.topic, m.msgtype)
+            tr.count += 1
+            tr.first_ns = m.log_ns if tr.first_ns is None else tr.first_ns
+            tr.last_ns = m.log_ns
+            tr.times.append(m.log_ns)
+            if m.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
+                for st in m.msg.status:
+                    last_diag[st.name] = {kv.key: kv.value for kv in st.values}
+    except Exception as exc:  # report what could be read, and say where it stopped
+        read_error = f"{type(exc).__name__}: {exc}"
+
+    decode_errors = {
+        name: {k: v for k, v in vals.items()
+               if any(w in k for w in ("error", "bad", "skipped", "dropped", "invalid"))}
+        for name, vals in last_diag.items()}
+    decode_errors = {k: v for k, v in decode_errors.items() if v}
+    firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
+    lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]
+    dropped = sum(sum(e.get("dropped", {}).values()) for e in parts_report)
+    broken = [e for e in parts_report if not e["whole"]]
+    if read_error:
+        verdict = f"unreadable after some messages: {read_error}"
+    elif broken:
+        verdict = (f"incomplete: {', '.join(e['part'] + ' (' + e['problem'] + ')' for e in broken)}"
+                   "; run `agrihil info LOG --repair`")
+    elif dropped:
+        verdict = f"whole, but the recorder dropped {dropped} message(s) (see parts[].dropped)"
+    else:
+        verdict = "ok"
+    return {
+        "log": str(p), "verdict": verdict, "parts": parts_report,
+        "start_ns": min(firsts) if firsts else None, "end_ns": max(lasts) if lasts else None,
+        "duration_s": (max(lasts) - min(firsts)) / 1e9 if firsts else 0.0,
+        "message_count": sum(t.count for t in topics.values()),
+        "topics": [topics[k].figures() for k in sorted(topics)],
+        "decode_errors": decode_errors,
+    }
+
+
+def _iter_salvaging(p: Path) -> Any:
+    """Messages of every readable part; a part without summary is read from its chunks."""
+    for group in bagio.log_sources(p):
+        src = group[0]
+        if src.suffix == ".mcap" and not _part_ok(src)[0]:
+            s = salvage_mcap(src)
+            from agrihil.logging import rosmsgs
+
+            defs: dict[int, tuple[str, str]] = {
+                cid: (ch.topic, s.schemas[ch.schema_id].name) for cid, ch in s.channels.items()}
+            for cid, ts, data in sorted(s.messages, key=lambda m: m[1]):
+                topic, msgtype = defs[cid]
+                msg = (rosmsgs.deserialize(data, msgtype)
+                       if msgtype == "diagnostic_msgs/msg/DiagnosticArray" else None)
+                yield bagio.BagMessage(topic, msgtype, ts, msg)
+            continue
+        with bagio.open_any(group) as reader:
+            for conn, ts, data in reader.messages():
+                msg = (reader.deserialize(data, conn.msgtype)
+                       if conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray" else None)
+                yield bagio.BagMessage(conn.topic, conn.msgtype, ts, msg)
