@@ -13,6 +13,7 @@ import typer
 
 from agrihil import __version__
 from agrihil.commands import config_cmd
+from agrihil.commands import logs
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -25,6 +26,9 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(config_cmd.app, name="config")
+app.command("info")(logs.info)
+app.command("export")(logs.export)
+app.command("view")(logs.view)
 
 _state = {"debug": False}
 

@@ -40,7 +40,7 @@ def record_lockstep(out: Path, seconds: float = 2.0, options: WriterOptions | No
 def test_recording_opens_with_plain_rosbags_and_holds_every_message(tmp_path, configs_dir):
     from rosbags.highlevel import AnyReader
 
-    vehicle = load_vehicle(configs_dir / "follower_tractor.yaml")
+    vehicle = load_vehicle(configs_dir / "rice_weeder.yaml")
     traffic, rec = record_lockstep(tmp_path / "run", vehicle=vehicle)
     part = tmp_path / "run" / "part_000"
     assert (part / "metadata.yaml").exists() and (part / "part_000.mcap").exists()

@@ -228,6 +228,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
     from ruamel.yaml import YAML
 
     p = Path(path)
+    bagio.log_sources(p)  # a path that is no log at all is the user's mistake: one line
     parts_report = []
     if p.is_dir() and bagio.part_dirs(p):
         for part in bagio.part_dirs(p):
@@ -268,7 +269,8 @@ def inspect(path: str | Path) -> dict[str, Any]:
 
     decode_errors = {
         name: {k: v for k, v in vals.items()
-               if any(w in k for w in ("error", "bad", "skipped", "dropped", "invalid"))}
+               if any(w in k for w in ("error", "bad", "skipped", "dropped", "invalid"))
+               and v not in ("0", "0.0")}
         for name, vals in last_diag.items()}
     decode_errors = {k: v for k, v in decode_errors.items() if v}
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]

@@ -1,0 +1,94 @@
+"""`agrihil info`, `agrihil export` and `agrihil view`: look into a recording.
+
+Heavy imports (rosbags, mcap, rerun) happen inside the commands so `agrihil --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import typer
+
+from agrihil.errors import UserError
+
+LOG_HELP = ("A recording directory (part_000/ ...), a rosbag2 directory, a .mcap/.db3 file or a "
+            "ROS 1 .bag")
+
+
+def info(
+    log: Path = typer.Argument(..., help=LOG_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object instead of tables."),
+    repair: bool = typer.Option(False, "--repair",
+                                help="Rewrite parts a crash left without index, keeping every "
+                                     "complete chunk; the damaged file is kept as .mcap.damaged."),
+) -> None:
+    """Topics, types, counts, rates, time range, gaps (> 3 periods), decode errors, drops and an
+    integrity verdict of a log."""
+    from agrihil.logging import integrity
+
+    repaired = integrity.repair(log) if repair else []
+    report = integrity.inspect(log)
+    report["repaired"] = repaired
+    if as_json:
+        print(json.dumps(report, indent=2, default=str))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    con = Console()
+    for r in repaired:
+        con.print(f"[yellow]repaired[/yellow] {r['part']}: kept {r['recovered_messages_count']} "
+                  f"messages in {r['recovered_chunks_count']} chunks ({r['stopped_at']})")
+    con.print(f"[bold]{report['log']}[/bold]: {report['message_count']} messages, "
+              f"{report['duration_s']:.1f} s, {len(report['parts'])} part(s)")
+    t = Table("topic", "type", "count", "rate Hz", "gaps > 3 periods")
+    for tp in report["topics"]:
+        gaps = ", ".join(f"{g['length_s']:.2f} s at {g['at_s']:.1f} s" for g in tp["gaps"][:3])
+        if len(tp["gaps"]) > 3:
+            gaps += f" (+{len(tp['gaps']) - 3})"
+        rate = f"{tp['rate_hz']:.2f}" if tp["rate_hz"] else "—"
+        t.add_row(tp["topic"], tp["type"].replace("/msg/", "/"), str(tp["count"]), rate, gaps)
+    con.print(t)
+    for dev, vals in report["decode_errors"].items():
+        con.print(f"decode errors {dev}: " + ", ".join(f"{k}={v}" for k, v in vals.items()))
+    for p in report["parts"]:
+        if p.get("dropped"):
+            con.print(f"[red]{p['part']}: recorder dropped[/red] " +
+                      ", ".join(f"{k}: {v}" for k, v in p["dropped"].items()))
+    color = "green" if report["verdict"] == "ok" else "red"
+    con.print(f"integrity: [{color}]{report['verdict']}[/{color}]")
+
+
+def export(
+    log: Path = typer.Argument(..., help=LOG_HELP),
+    topic: str = typer.Option(..., "--topic", help="Topic to export, e.g. /gnss/fix"),
+    csv: Path = typer.Option(..., "--csv", help="CSV file to write"),
+) -> None:
+    """One topic as a CSV file: a row per message, a column per field (nested fields dotted,
+    short arrays spread over columns, long arrays in one space-separated cell)."""
+    from agrihil.logging import bagio, export as ex
+
+    types = bagio.topic_types(log)
+    if topic not in types:
+        raise UserError(f"{log}: no topic {topic!r}; it has {', '.join(sorted(types))}")
+    n = ex.export_csv(log, topic, csv)
+    print(f"wrote {n} rows of {topic} ({types[topic]}) to {csv}")
+
+
+def view(
+    log: Path = typer.Argument(..., help=LOG_HELP),
+    save: Path | None = typer.Option(None, "--save", help="Write a .rrd file instead of opening "
+                                                          "a viewer (works without a display)."),
+    topic: list[str] | None = typer.Option(None, "--topic", help="Only these topics (repeatable)."),
+) -> None:
+    """Show a log in rerun: pose and path, scans and clouds in the world frame, camera images
+    with rows and leader drawn on them, and time series (lateral offset, heading error, gap to
+    leader, steering command, wheel speeds)."""
+    from agrihil.logging.view import view_log
+
+    if save is not None and save.suffix != ".rrd":
+        raise UserError(f"--save {save}: the file name must end in .rrd")
+    counts = view_log(log, save=save, spawn=save is None, topics=topic or None)
+    print(f"logged {sum(counts.values())} items to {len(counts)} entities"
+          + (f"; saved {save}" if save else ""))

@@ -1,0 +1,245 @@
+"""A log (or a live run) as a rerun recording: ``agrihil view LOG [--save FILE.rrd]``.
+
+Entities (timeline ``stack_time``, seconds of the stack's clock, from each message's stamp):
+
+- ``world/vehicle``            Transform3D of the newest pose (PoseEstimate or Odometry);
+  ``world/path``               LineStrips3D of every pose so far;
+- ``world/vehicle/<device>``   static Transform3D of each mount from /tf_static, so data in a
+                               device frame lands in the world;
+- ``world/vehicle/<device>/scan``  Points3D of each LaserScan (sensor frame);
+  ``world/cloud/<device>``     the scans accumulated in the world frame (last 50);
+- ``world/vehicle/<camera>/image`` Pinhole + colour image; ``.../depth`` DepthImage. Rows and
+  the leader are logged in 3D under ``world/vehicle`` (``rows/<source>``, ``leader``), and
+  rerun projects them into the camera's 2D view through the pinhole — that is how they are
+  drawn on the images without a second projection of our own;
+- ``world/vehicle/rows/<source>`` LineStrips3D per row; ``world/vehicle/leader`` Boxes3D;
+- ``world/clouds/<topic>``      PointCloud2 messages, in their header frame;
+- ``plots/...``                 Scalars: lateral offset, heading error, gap to leader, speed and
+                               steering command, wheel speeds.
+
+The same :class:`RerunSink` serves ``agrihil view`` (fed from a bag) and ``agrihil record
+--view`` (fed from the bus). Grid maps have no message type in the stack yet; they are not
+drawn.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrihil.logging import rosmsgs
+from agrihil.messages import rpy_from_quat
+
+TIMELINE = "stack_time"
+
+
+def _rot(q: Any) -> list[float]:
+    return [float(q.x), float(q.y), float(q.z), float(q.w)]
+
+
+class RerunSink:
+    """Turns (topic, ROS type, ROS message) into rerun entities."""
+
+    def __init__(self, rec: Any) -> None:
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.path: list[list[float]] = []
+        self.mounts: dict[str, Any] = {}
+        self.pose: tuple[np.ndarray, np.ndarray] | None = None  # world ← base_link (R, t)
+        self.clouds: dict[str, deque[np.ndarray]] = {}
+        self.infos: dict[str, Any] = {}
+        self.counts: dict[str, int] = {}
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def _time(self, stamp_ns: int) -> None:
+        self.rec.set_time(TIMELINE, duration=stamp_ns / 1e9)
+
+    def _count(self, entity: str) -> None:
+        self.counts[entity] = self.counts.get(entity, 0) + 1
+
+    def log(self, entity: str, archetype: Any, static: bool = False) -> None:
+        self.rec.log(entity, archetype, static=static)
+        self._count(entity)
+
+    # -- one message -----------------------------------------------------------------
+    def add(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
+        rr = self.rr
+        header = getattr(msg, "header", None)
+        self._time(rosmsgs.stamp_of(header) if header is not None else log_ns)
+        short = msgtype.split("/")[-1]
+        handler = getattr(self, f"_on_{short}", None)
+        if handler is not None:
+            try:
+                handler(topic, msg)
+            except Exception as exc:  # one odd message must not end the view
+                self.counts["errors"] = self.counts.get("errors", 0) + 1
+                if self.counts["errors"] <= 3:
+                    import logging as pylog
+
+                    pylog.getLogger("agrihil.logging").warning(
+                        "view: %s (%s) not drawn: %s", topic, short, exc)
+
+    def _on_TFMessage(self, topic: str, msg: Any) -> None:
+        for t in msg.transforms:
+            tr, q = t.transform.translation, t.transform.rotation
+            self.mounts[t.child_frame_id] = t
+            self.log(f"world/vehicle/{t.child_frame_id}", self.rr.Transform3D(
+                translation=[tr.x, tr.y, tr.z], quaternion=_rot(q)), static=True)
+
+    def _set_pose(self, p: Any, q: Any) -> None:
+        rr = self.rr
+        self.log("world/vehicle", rr.Transform3D(translation=[p.x, p.y, p.z], quaternion=_rot(q)))
+        self.path.append([p.x, p.y, p.z])
+        self.log("world/path", rr.LineStrips3D([self.path]))
+        from agrihil.messages import Pose
+
+        roll, pitch, yaw = rpy_from_quat((q.x, q.y, q.z, q.w))
+        self.pose = (Pose(0, 0, 0, roll, pitch, yaw).rotation(), np.array([p.x, p.y, p.z]))
+
+    def _on_PoseEstimate(self, topic: str, msg: Any) -> None:
+        self._set_pose(msg.pose.position, msg.pose.orientation)
+
+    def _on_Odometry(self, topic: str, msg: Any) -> None:
+        if self.pose is None or topic.startswith("/fusion") or "odom" in topic:
+            self._set_pose(msg.pose.pose.position, msg.pose.pose.orientation)
+        self.log("plots/speed/odometry_mps", self.rr.Scalars(msg.twist.twist.linear.x))
+
+    def _on_LaserScan(self, topic: str, msg: Any) -> None:
+        r = np.asarray(msg.ranges, dtype=np.float64)
+        a = msg.angle_min + msg.angle_increment * np.arange(len(r))
+        ok = np.isfinite(r) & (r >= msg.range_min) & (r <= msg.range_max)
+        pts = np.stack([r * np.cos(a), r * np.sin(a), np.zeros_like(r)], axis=1)[ok]
+        dev = msg.header.frame_id or topic.strip("/").split("/")[0]
+        self.log(f"world/vehicle/{dev}/scan", self.rr.Points3D(pts, radii=0.02))
+        mount = self.mounts.get(dev)
+        if mount is not None:
+            tr, q = mount.transform.translation, mount.transform.rotation
+            roll, pitch, yaw = rpy_from_quat((q.x, q.y, q.z, q.w))
+            from agrihil.messages import Pose
+
+            pts = pts @ Pose(0, 0, 0, roll, pitch, yaw).rotation().T + [tr.x, tr.y, tr.z]
+        if self.pose is not None:
+            rot, t = self.pose
+            pts = pts @ rot.T + t
+        acc = self.clouds.setdefault(dev, deque(maxlen=50))
+        acc.append(pts.astype(np.float32))
+        self.log(f"world/cloud/{dev}", self.rr.Points3D(np.concatenate(list(acc)), radii=0.015))
+
+    def _on_PointCloud2(self, topic: str, msg: Any) -> None:
+        a = rosmsgs.cloud_array(msg)
+        pts = np.stack([a["x"], a["y"], a["z"]], axis=1)
+        self.log(f"world/clouds{topic}", self.rr.Points3D(pts[np.isfinite(pts).all(axis=1)],
+                                                          radii=0.01))
+
+    def _camera_entity(self, topic: str, frame_id: str) -> str:
+        base = topic.strip("/").split("/")[0]
+        return f"world/vehicle/{base}"
+
+    def _on_CameraInfo(self, topic: str, msg: Any) -> None:
+        ent = self._camera_entity(topic, msg.header.frame_id)
+        if ent in self.infos:
+            return
+        self.infos[ent] = msg
+        k = msg.k
+        # the entity is the camera body frame (REP-103: x forward, y left, z up)
+        self.log(f"{ent}/image", self.rr.Pinhole(
+            focal_length=[float(k[0]), float(k[4])], principal_point=[float(k[2]), float(k[5])],
+            width=int(msg.width), height=int(msg.height),
+            camera_xyz=self.rr.ViewCoordinates.FLU), static=True)
+
+    def _on_Image(self, topic: str, msg: Any) -> None:
+        ent = self._camera_entity(topic, msg.header.frame_id)
+        a = rosmsgs.image_array(msg)
+        if topic.endswith("/depth"):
+            meter = 1000.0 if a.dtype == np.uint16 else 1.0
+            self.log(f"{ent}/image/depth", self.rr.DepthImage(a, meter=meter))
+        else:
+            self.log(f"{ent}/image/rgb", self.rr.Image(a, color_model="BGR" if msg.encoding.startswith(
+                "bgr") else "RGB" if a.ndim == 3 else "L"))
+
+    def _on_CompressedImage(self, topic: str, msg: Any) -> None:
+        ent = self._camera_entity(topic, msg.header.frame_id)
+        fmt = "image/png" if "png" in msg.format else "image/jpeg"
+        self.log(f"{ent}/image/rgb", self.rr.EncodedImage(
+            contents=np.asarray(msg.data, dtype=np.uint8).tobytes(), media_type=fmt))
+
+    def _on_RowEstimate(self, topic: str, msg: Any) -> None:
+        strips, ids = [], []
+        for r in msg.rows:
+            p = np.array([r.point.x, r.point.y, r.point.z])
+            d = np.array([r.direction.x, r.direction.y, r.direction.z])
+            strips.append([p - 3 * d, p + 8 * d])
+            ids.append(int(r.id))
+        src = msg.source or topic.strip("/").split("/")[-1]
+        self.log(f"world/vehicle/rows/{src}", self.rr.LineStrips3D(
+            strips, class_ids=ids or None, radii=0.02))
+        if msg.valid:
+            self.log(f"plots/rows/{src}/lateral_offset_m", self.rr.Scalars(msg.lateral_offset_m))
+            self.log(f"plots/rows/{src}/heading_error_rad", self.rr.Scalars(msg.heading_error_rad))
+            self.log(f"plots/rows/{src}/steering_command", self.rr.Scalars(msg.steering_command))
+
+    def _on_LeaderEstimate(self, topic: str, msg: Any) -> None:
+        if not msg.detected:
+            self.log("world/vehicle/leader", self.rr.Clear(recursive=False))
+            return
+        p = msg.position
+        self.log("world/vehicle/leader", self.rr.Boxes3D(
+            centers=[[p.x, p.y, p.z - 1.0]], half_sizes=[[0.8, 1.0, 1.2]],
+            rotation_axis_angles=[self.rr.RotationAxisAngle(axis=[0, 0, 1],
+                                                            radians=float(msg.heading_rad)
+                                                            if math.isfinite(msg.heading_rad)
+                                                            else 0.0)],
+            labels=["leader"]))
+        self.log("plots/leader/gap_m", self.rr.Scalars(math.hypot(p.x, p.y)))
+        self.log("plots/leader/speed_mps", self.rr.Scalars(msg.speed_mps))
+
+    def _on_TwistStamped(self, topic: str, msg: Any) -> None:
+        name = topic.strip("/").replace("/", "_")
+        self.log(f"plots/command/{name}/speed_mps", self.rr.Scalars(msg.twist.linear.x))
+        self.log(f"plots/command/{name}/yaw_rate_rad_s", self.rr.Scalars(msg.twist.angular.z))
+        if math.isfinite(msg.twist.linear.y):
+            self.log(f"plots/command/{name}/normalized", self.rr.Scalars(msg.twist.linear.y))
+
+    def _on_MotorState(self, topic: str, msg: Any) -> None:
+        self.log(f"plots/wheels/{msg.header.frame_id}_{msg.channel}/velocity_rad_s",
+                 self.rr.Scalars(msg.velocity_rad_s))
+
+    def _on_Imu(self, topic: str, msg: Any) -> None:
+        dev = topic.strip("/").split("/")[0]
+        self.log(f"plots/{dev}/yaw_rate_rad_s", self.rr.Scalars(msg.angular_velocity.z))
+
+    def _on_NavSatFix(self, topic: str, msg: Any) -> None:
+        dev = topic.strip("/").split("/")[0]
+        if math.isfinite(msg.latitude) and math.isfinite(msg.longitude):
+            self.log(f"map/{dev}", self.rr.GeoPoints(lat_lon=[[msg.latitude, msg.longitude]],
+                                                     radii=self.rr.Radius.ui_points(4.0)))
+
+    def _on_SafetyState(self, topic: str, msg: Any) -> None:
+        self.log("log/safety", self.rr.TextLog(f"{msg.state}: {msg.reason}"))
+
+
+def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = False,
+             topics: list[str] | None = None) -> dict[str, int]:
+    """Feed a whole log into rerun; returns how many times each entity was logged."""
+    import rerun as rr
+
+    from agrihil.logging import bagio
+
+    rec = rr.RecordingStream("agrihil", recording_id=str(Path(log).resolve()))
+    if save is not None:
+        rec.save(str(save))
+    elif spawn:
+        rec.spawn()
+    sink = RerunSink(rec)
+    for m in bagio.iter_messages(log, topics):
+        sink.add(m.topic, m.msgtype, m.msg, m.log_ns)
+    rec.flush()
+    if save is not None:
+        rec.disconnect()
+    return sink.counts

@@ -1,0 +1,106 @@
+"""agrihil info / export / view on a recording made by the recorder."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from test_logging_recorder import record_lockstep
+
+from agrihil.config import load_vehicle
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "agrihil", *args], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory, configs_dir):
+    out = tmp_path_factory.mktemp("rec") / "run"
+    traffic, _ = record_lockstep(out, seconds=3.0,
+                                 vehicle=load_vehicle(configs_dir / "rice_weeder.yaml"))
+    return out, traffic
+
+
+def test_info_json_counts_rates_and_decode_errors(run):
+    out, traffic = run
+    r = cli("info", str(out), "--json")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    topics = {t["topic"]: t for t in rep["topics"]}
+    assert topics["/ahrs/imu"]["count"] == traffic.sent["/ahrs/imu"]
+    assert topics["/ahrs/imu"]["rate_hz"] == pytest.approx(100.0, rel=1e-6)
+    assert topics["/front_lidar/scan"]["type"] == "sensor_msgs/msg/LaserScan"
+    assert topics["/gnss/fix"]["gaps"] == []
+    assert rep["decode_errors"]["front_lidar"]["bad_checksum_count"] == "2"
+    assert rep["verdict"] == "ok"
+    assert rep["duration_s"] == pytest.approx(2.99, abs=0.02)
+
+
+def test_info_finds_gaps(tmp_path):
+    """A sensor silent for 0.5 s at 10 Hz is a gap of five periods."""
+    from agrihil.logging import integrity
+    from agrihil.logging.recorder import BagWriter
+    from agrihil.logging import rosmsgs
+    from agrihil.messages import SafetyLevel, SafetyState
+
+    w = BagWriter(tmp_path / "g")
+    times = [i * 100_000_000 for i in range(10)] + [1_500_000_000 + i * 100_000_000 for i in range(5)]
+    for t in times:
+        _, typ, m = rosmsgs.encode(SafetyState(t, SafetyLevel.ACTIVE))[0]
+        w.write("/safety/state", typ, t, rosmsgs.serialize(m, typ))
+    w.close()
+    tp = {t["topic"]: t for t in integrity.inspect(tmp_path / "g")["topics"]}["/safety/state"]
+    assert len(tp["gaps"]) == 1
+    assert tp["gaps"][0]["length_s"] == pytest.approx(0.6)
+    assert tp["gaps"][0]["at_s"] == pytest.approx(0.9)
+
+
+def test_export_csv(run, tmp_path):
+    out, traffic = run
+    f = tmp_path / "fix.csv"
+    r = cli("export", str(out), "--topic", "/gnss/fix", "--csv", str(f))
+    assert r.returncode == 0, r.stderr
+    rows = list(csv.DictReader(f.open()))
+    assert len(rows) == traffic.sent["/gnss/fix"]
+    assert float(rows[1]["latitude"]) == pytest.approx(52.0 + 1e-7, abs=1e-12)
+    assert "STATUS_FIX" not in rows[0]  # constants are not columns
+    assert float(rows[0]["stamp_s"]) == pytest.approx(0.05)
+
+
+def test_export_unknown_topic_is_one_line_exit_2(run, tmp_path):
+    out, _ = run
+    r = cli("export", str(out), "--topic", "/nope", "--csv", str(tmp_path / "x.csv"))
+    assert r.returncode == 2
+    assert "no topic '/nope'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_info_of_missing_log_is_user_error(tmp_path):
+    r = cli("info", str(tmp_path / "none"))
+    assert r.returncode == 2 and "no such log" in r.stderr
+
+
+def test_view_saves_rrd_with_expected_entities(run, tmp_path):
+    from rerun.chunk import RrdReader
+
+    out, traffic = run
+    rrd = tmp_path / "run.rrd"
+    r = cli("view", str(out), "--save", str(rrd))
+    assert r.returncode == 0, r.stderr
+    assert rrd.stat().st_size > 10_000
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(rrd).stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/world/vehicle/front_lidar/scan"] == traffic.sent["/front_lidar/scan"]
+    assert rows["/world/cloud/front_lidar"] == traffic.sent["/front_lidar/scan"]
+    assert rows["/plots/rows/lidar/lateral_offset_m"] == traffic.sent["/rows/lidar"]
+    assert "/world/vehicle/rows/lidar" in rows
+    assert "/world/vehicle/front_lidar" in rows  # the mount from /tf_static
+    assert "/map/gnss" in rows
