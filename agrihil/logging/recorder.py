@@ -234,8 +234,10 @@ class Recorder(Component):
                  options: WriterOptions | None = None, metadata: dict[str, str] | None = None,
                  vehicle: Any = None, raw: bool = True, queue_size: int = 10_000,
                  queue_bytes_max: int = 512 * MB, writer: BagWriter | None = None,
-                 on_stop_recording: Callable[[str], None] | None = None) -> None:
+                 on_stop_recording: Callable[[str], None] | None = None,
+                 accept: Callable[[str, Any], bool] | None = None) -> None:
         super().__init__(name)
+        self.accept = accept  # optional filter (replay drops the devices' warm-up output)
         meta = dict(metadata or {})
         if vehicle is not None:
             meta.setdefault("agrihil.vehicle", vehicle.model_dump_json())
@@ -256,6 +258,8 @@ class Recorder(Component):
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
+        # where the run began on the stack clock: a raw replay starts its runtime here
+        self.writer.metadata.setdefault("agrihil.start_ns", str(self.now_ns()))
         self.runtime.bus.subscribe_pattern(self.pattern, self._on_msg, owner=self.name)
         if self.vehicle is not None:
             tf = rosmsgs.mounts_tf(self.vehicle, self.now_ns())
@@ -281,6 +285,8 @@ class Recorder(Component):
         if self.writer.closed:
             return
         if not self.raw and isinstance(msg, (RawChunk, CanFrame)) and topic.endswith("/raw"):
+            return
+        if self.accept is not None and not self.accept(topic, msg):
             return
         self.stats.received[topic] += 1
         log_ns = self.now_ns()

@@ -1,0 +1,296 @@
+"""Reading any bag for replay: which topic feeds which device, and what each device gets.
+
+A bag from anyone — ROS 1 ``.bag``, ROS 2 sqlite3 or MCAP, or a recording of ours — is read
+through ``rosbags.highlevel.AnyReader`` (see :mod:`agrihil.logging.bagio`). Topics map to the
+devices of a vehicle:
+
+1. ``--map TOPIC=DEVICE`` wins;
+2. a topic named ``/<device>/...`` goes to that device if its driver can take the type;
+3. otherwise by message type, when exactly one topic of the type and one device that takes
+   it are left (``sensor_msgs/LaserScan`` → hokuyo, ``Imu`` → xsens, ``NavSatFix`` → gnss,
+   images → a camera); anything else is ambiguous and the user is told which ``--map`` to add.
+
+The vehicle is the one stored in the recording's metadata, or ``--config``, or — for a foreign
+bag — made up from the topics (``front_lidar``, ``ahrs``, ``gnss``, ``camera``), with the
+Hokuyo model and steps chosen to match the bag's scan geometry.
+
+A device gets either its raw wire traffic (``/<device>/raw`` RawChunks from the device: our
+recordings) or the decoded samples (everything else), as stack messages in time order.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrihil.config import Device, DriverType, Vehicle
+from agrihil.errors import UserError
+from agrihil.logging import bagio, rosmsgs
+from agrihil.messages import RawChunk
+
+CAMERAS = {DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
+           DriverType.SIM_CAMERA}
+TYPE_DRIVERS: dict[str, set[DriverType]] = {
+    "sensor_msgs/msg/LaserScan": {DriverType.HOKUYO},
+    "sensor_msgs/msg/Imu": {DriverType.XSENS},
+    "sensor_msgs/msg/NavSatFix": {DriverType.GNSS},
+    "sensor_msgs/msg/Image": CAMERAS,
+    "sensor_msgs/msg/CompressedImage": CAMERAS,
+}
+DEFAULT_NAMES = {DriverType.HOKUYO: "front_lidar", DriverType.XSENS: "ahrs",
+                 DriverType.GNSS: "gnss", DriverType.RECORDED_CAMERA: "camera"}
+RAW_TYPE = "agrihil_msgs/msg/RawChunk"
+
+
+@dataclass
+class DeviceFeed:
+    """What one device gets in a replay."""
+
+    name: str
+    device: Device
+    mode: str  # raw | decoded
+    topic: str  # the bag topic (for raw: /<device>/raw)
+    samples: list[Any] = field(default_factory=list)  # stack messages, or RawChunks for raw
+
+    @property
+    def first_ns(self) -> int:
+        return min((getattr(s, "stamp_ns", 0) for s in self.samples), default=0)
+
+    @property
+    def period_ns(self) -> int:
+        t = np.array([s.stamp_ns for s in self.samples], dtype=np.int64)
+        if len(t) < 2:
+            return 100_000_000
+        return int(np.median(np.diff(np.sort(t))))
+
+
+@dataclass
+class ReplayPlan:
+    log: Path
+    vehicle: Vehicle
+    feeds: dict[str, DeviceFeed]
+    mapping: dict[str, str]  # bag topic → device
+    unmapped: dict[str, str]  # topic → type, not replayed
+    metadata: dict[str, str]
+    input_count: int = 0
+
+    @property
+    def start_ns(self) -> int:
+        return int(self.metadata["agrihil.start_ns"]) if "agrihil.start_ns" in self.metadata else min(
+            (f.first_ns for f in self.feeds.values()), default=0)
+
+    @property
+    def end_ns(self) -> int:
+        return max((max(s.stamp_ns for s in f.samples) for f in self.feeds.values() if f.samples),
+                   default=self.start_ns)
+
+
+def parse_map(items: list[str] | None) -> dict[str, str]:
+    out = {}
+    for it in items or []:
+        topic, sep, dev = it.partition("=")
+        if not sep or not topic.startswith("/") or not dev:
+            raise UserError(f"--map {it!r}: expected TOPIC=DEVICE, e.g. /scan=front_lidar")
+        out[topic] = dev
+    return out
+
+
+def _vehicle_from_metadata(meta: dict[str, str]) -> Vehicle | None:
+    text = meta.get("agrihil.vehicle")
+    return Vehicle.model_validate_json(text) if text else None
+
+
+def _made_up_vehicle(devices: dict[str, Device]) -> Vehicle:
+    return Vehicle(name="replay", kind="differential", description="made up from a foreign bag",
+                   dimensions={"length_m": 1.0, "width_m": 1.0, "track_m": 1.0,
+                               "wheel_radius_m": 0.1},
+                   devices=devices)
+
+
+def hokuyo_options_for(scan_msg: Any) -> dict[str, Any]:
+    """The Hokuyo model and steps whose grid matches a bag's LaserScan best."""
+    from agrihil.drivers.hokuyo import scip
+
+    inc = float(scan_msg.angle_increment)
+    best, best_err = "URG-04LX", math.inf
+    for name, p in scip.MODELS.items():
+        res = 2 * math.pi / p.ares
+        cluster = max(1, round(inc / res))
+        err = abs(inc - cluster * res) / res + abs(float(scan_msg.scan_time or p.scan_time_s)
+                                                 - p.scan_time_s) / p.scan_time_s
+        if err < best_err:
+            best, best_err = name, err
+    p = scip.MODELS[best]
+    res = 2 * math.pi / p.ares
+    cluster = max(1, round(inc / res))
+    first = max(p.amin, int(round(float(scan_msg.angle_min) / res)) + p.afrt)
+    last = min(p.amax, first + cluster * len(scan_msg.ranges) - 1)
+    return {"model": best, "first_step": first, "last_step": last, "cluster": cluster}
+
+
+def plan(log: str | Path, *, mapping: dict[str, str] | None = None,
+         vehicle: Vehicle | None = None, prefer_raw: bool = True) -> ReplayPlan:
+    """Read a log and decide what every device gets."""
+    log = Path(log)
+    mapping = dict(mapping or {})
+    meta = bagio.custom_data(log)
+    types = bagio.topic_types(log)
+    vehicle = vehicle or _vehicle_from_metadata(meta)
+    made_up = vehicle is None
+    devices: dict[str, Device] = dict(vehicle.devices) if vehicle else {}
+
+    # raw traffic of a device that the vehicle knows: replayed byte for byte
+    raw_devs: dict[str, str] = {}
+    if prefer_raw and not made_up:
+        for topic, typ in types.items():
+            dev = topic.strip("/").split("/")[0]
+            if typ == RAW_TYPE and topic == f"/{dev}/raw" and dev in devices and \
+                    devices[dev].driver not in CAMERAS and dev not in mapping.values():
+                raw_devs[dev] = topic
+
+    # decoded topics: explicit, by name, by type
+    chosen: dict[str, str] = {}
+    for topic, dev in mapping.items():
+        if topic not in types:
+            raise UserError(f"--map {topic}={dev}: the log has no topic {topic}")
+        kinds = TYPE_DRIVERS.get(types[topic])
+        if kinds is None:
+            raise UserError(f"--map {topic}={dev}: {types[topic]} is not a type any device "
+                            f"replays (LaserScan, Imu, NavSatFix, Image, CompressedImage)")
+        if dev in devices:
+            if devices[dev].driver not in kinds:
+                raise UserError(f"--map {topic}={dev}: device {dev} is {devices[dev].driver.value}"
+                                f", which cannot take {types[topic]}")
+        elif not made_up:
+            raise UserError(f"--map {topic}={dev}: no device {dev} in the vehicle "
+                            f"({', '.join(devices)})")
+        chosen[topic] = dev
+    candidates = [t for t, typ in types.items() if typ in TYPE_DRIVERS and t not in chosen
+                  and not t.endswith("/depth") and "depth" not in t.split("/")[-1]]
+    taken = set(chosen.values()) | set(raw_devs)
+    for topic in list(candidates):
+        dev = topic.strip("/").split("/")[0]
+        if dev in raw_devs:  # its wire traffic is replayed; the decoded copy is the reference
+            candidates.remove(topic)
+            continue
+        if dev in devices and dev not in taken and devices[dev].driver in TYPE_DRIVERS[types[topic]]:
+            chosen[topic] = dev
+            taken.add(dev)
+            candidates.remove(topic)
+    by_type: dict[str, list[str]] = defaultdict(list)
+    for topic in candidates:
+        by_type[_kind_key(types[topic])].append(topic)
+    unmapped: dict[str, str] = {}
+    for key, topics in sorted(by_type.items()):
+        kinds = TYPE_DRIVERS[types[topics[0]]]
+        free = [d for d, dv in devices.items() if dv.driver in kinds and d not in taken]
+        if made_up:
+            if len(topics) > 1:
+                raise UserError(f"{', '.join(topics)} are all {key}: say which device each "
+                                f"feeds with --map TOPIC=DEVICE (one per topic)")
+            kind = next(iter(kinds)) if len(kinds) == 1 else DriverType.RECORDED_CAMERA
+            name = DEFAULT_NAMES[kind]
+            chosen[topics[0]] = name
+            taken.add(name)
+        elif len(topics) == 1 and len(free) == 1:
+            chosen[topics[0]] = free[0]
+            taken.add(free[0])
+        elif not free:
+            unmapped.update({t: types[t] for t in topics})
+        else:
+            raise UserError(f"{', '.join(topics)} ({key}) and devices {', '.join(free)}: "
+                            f"which feeds which is ambiguous; add --map TOPIC=DEVICE")
+    for t, typ in types.items():
+        if t not in chosen and t.strip("/").split("/")[0] not in raw_devs \
+                and typ in TYPE_DRIVERS and "depth" not in t:
+            unmapped.setdefault(t, typ)
+
+    feeds, count = _read_feeds(log, types, chosen, raw_devs, devices, made_up)
+    if made_up:
+        vehicle = _made_up_vehicle({n: f.device for n, f in feeds.items()})
+    assert vehicle is not None
+    return ReplayPlan(log, vehicle, feeds, {**chosen, **{t: d for d, t in raw_devs.items()}},
+                      unmapped, meta, count)
+
+
+def _kind_key(msgtype: str) -> str:
+    return "image" if msgtype in ("sensor_msgs/msg/Image", "sensor_msgs/msg/CompressedImage") \
+        else msgtype
+
+
+def _camera_siblings(color_topic: str, types: dict[str, str]) -> tuple[str | None, str | None]:
+    base = color_topic.strip("/").split("/")[0]
+    depth = next((t for t, ty in types.items() if ty == "sensor_msgs/msg/Image" and
+                  t.strip("/").split("/")[0] == base and "depth" in t), None)
+    infos = [t for t, ty in types.items() if ty == "sensor_msgs/msg/CameraInfo" and
+             t.strip("/").split("/")[0] == base]
+    info = next((t for t in infos if "depth" not in t), infos[0] if infos else None)
+    return depth, info
+
+
+def _read_feeds(log: Path, types: dict[str, str], chosen: dict[str, str],
+                raw_devs: dict[str, str], devices: dict[str, Device],
+                made_up: bool) -> tuple[dict[str, DeviceFeed], int]:
+    feeds: dict[str, DeviceFeed] = {}
+    wanted = set(chosen) | set(raw_devs.values())
+    extras_of = {f"{t}_extras": t for t in chosen
+                 if types[t] in ("sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix")
+                 and f"{t}_extras" in types}
+    cams: dict[str, tuple[str | None, str | None]] = {}
+    for t, dev in chosen.items():
+        if _kind_key(types[t]) == "image":
+            cams[t] = _camera_siblings(t, types)
+            wanted.update(x for x in cams[t] if x)
+    wanted.update(extras_of)
+    by_topic: dict[str, list[tuple[int, Any]]] = defaultdict(list)
+    count = 0
+    for m in bagio.iter_messages(log, sorted(wanted)):
+        count += 1
+        by_topic[m.topic].append((m.log_ns, m.msg))
+    for dev, topic in raw_devs.items():
+        chunks = [rosmsgs.decode(RAW_TYPE, msg, ts) for ts, msg in by_topic[topic]]
+        feeds[dev] = DeviceFeed(dev, devices[dev], "raw", topic,
+                                [c for c in chunks if isinstance(c, RawChunk)])
+    for topic, dev in chosen.items():
+        typ = types[topic]
+        msgs = by_topic[topic]
+        if _kind_key(typ) == "image":
+            depth_t, info_t = cams[topic]
+            depth = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(depth_t or "", [])}
+            info = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(info_t or "", [])}
+            last_info = next(iter(info.values()), None)
+            samples = []
+            for ts, color in msgs:
+                st = rosmsgs.stamp_of(color.header)
+                d, k = depth.get(st), info.get(st, last_info)
+                if d is None or k is None:
+                    continue  # a colour frame without its depth or intrinsics is no RGB-D frame
+                samples.append(rosmsgs.rgbd_from_ros(color, d, k, ts))
+        else:
+            extras_topic = f"{topic}_extras"
+            extras = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(extras_topic, [])}
+            samples = []
+            for ts, msg in msgs:
+                ex = extras.get(rosmsgs.stamp_of(msg.header))
+                samples.append(rosmsgs.decode(typ, msg, ts, ex) if ex is not None
+                               else rosmsgs.decode(typ, msg, ts))
+        samples.sort(key=lambda s: s.stamp_ns)
+        device = devices.get(dev) or _made_up_device(typ, msgs)
+        feeds[dev] = DeviceFeed(dev, device, "decoded", topic, samples)
+    return feeds, count
+
+
+def _made_up_device(msgtype: str, msgs: list[tuple[int, Any]]) -> Device:
+    if msgtype == "sensor_msgs/msg/LaserScan":
+        opts = hokuyo_options_for(msgs[0][1]) if msgs else {}
+        return Device(driver=DriverType.HOKUYO, url="mem://lidar", options=opts)
+    if msgtype == "sensor_msgs/msg/Imu":
+        return Device(driver=DriverType.XSENS, url="mem://ahrs")
+    if msgtype == "sensor_msgs/msg/NavSatFix":
+        return Device(driver=DriverType.GNSS, url="mem://gnss")
+    return Device(driver=DriverType.RECORDED_CAMERA, url="file://camera")

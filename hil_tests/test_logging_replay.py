@@ -1,0 +1,210 @@
+"""Replay: foreign ROS 2 (MCAP, sqlite3) and ROS 1 bags re-encoded into the devices' wire
+protocols and decoded by the unmodified drivers; raw traffic replayed byte for byte."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agrihil.config import Device, Vehicle
+from agrihil.errors import UserError
+from agrihil.logging import bag_import, bagio, rosmsgs
+from agrihil.logging.recorder import Recorder, WriterOptions
+from agrihil.logging.replay import ReplaySource, replay
+from agrihil.runtime import Runtime
+
+T0 = 1_700_000_000 * 10**9  # foreign bags carry epoch stamps
+STEP = 2 * math.pi / 1024  # URG-04LX angular resolution
+N_SCANS, N_IMU, N_FIX = 20, 200, 40
+
+
+def foreign_scans() -> list[tuple[int, np.ndarray]]:
+    """10 Hz scans on a URG-04LX's grid (steps 44..725), ranges in whole millimetres."""
+    out = []
+    for k in range(N_SCANS):
+        mm = 500 + (np.arange(682) * 7 + k * 13) % 4000
+        r = (mm / 1000.0).astype(np.float32)
+        r[100 + k] = np.nan
+        out.append((T0 + k * 100_000_000, r))
+    return out
+
+
+def _ros_msgs(store, header_kw):
+    """(topic, type, stamp, message) for a LaserScan + Imu + NavSatFix bag."""
+    t = store.types
+    hdr = lambda ns, frame: t["std_msgs/msg/Header"](  # noqa: E731
+        stamp=t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+        frame_id=frame, **header_kw)
+    v3 = lambda x, y, z: t["geometry_msgs/msg/Vector3"](x=x, y=y, z=z)  # noqa: E731
+    msgs = []
+    for ns, r in foreign_scans():
+        msgs.append(("/scan", "sensor_msgs/msg/LaserScan", ns, t["sensor_msgs/msg/LaserScan"](
+            header=hdr(ns, "laser"), angle_min=(44 - 384) * STEP, angle_max=(725 - 384) * STEP,
+            angle_increment=STEP, time_increment=0.1 / 1024, scan_time=0.1, range_min=0.02,
+            range_max=5.6, ranges=r, intensities=np.zeros(0, np.float32))))
+    for k in range(N_IMU):
+        ns = T0 + k * 10_000_000
+        yaw = 0.01 * k
+        msgs.append(("/imu/data", "sensor_msgs/msg/Imu", ns, t["sensor_msgs/msg/Imu"](
+            header=hdr(ns, "imu"),
+            orientation=t["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=math.sin(yaw / 2),
+                                                          w=math.cos(yaw / 2)),
+            orientation_covariance=np.zeros(9), angular_velocity=v3(0.0, 0.0, 1.0),
+            angular_velocity_covariance=np.zeros(9), linear_acceleration=v3(0.1, -0.2, 9.81),
+            linear_acceleration_covariance=np.zeros(9))))
+    for k in range(N_FIX):
+        ns = T0 + k * 50_000_000
+        msgs.append(("/fix", "sensor_msgs/msg/NavSatFix", ns, t["sensor_msgs/msg/NavSatFix"](
+            header=hdr(ns, "gps"),
+            status=t["sensor_msgs/msg/NavSatStatus"](status=2, service=1),
+            latitude=35.0 + k * 1e-6, longitude=139.0 + k * 1e-6, altitude=40.0 + 0.01 * k,
+            position_covariance=np.zeros(9), position_covariance_type=0)))
+    return sorted(msgs, key=lambda m: m[2])
+
+
+def write_ros2(path: Path, storage: str) -> Path:
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        conns = {}
+        for topic, typ, ns, msg in _ros_msgs(store, {}):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, typ, typestore=store)
+            w.write(conns[topic], ns + 1_000_000, store.serialize_cdr(msg, typ))
+    return path
+
+
+def write_ros1(path: Path) -> Path:
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS1_NOETIC)
+    with Writer(path) as w:
+        conns = {}
+        for topic, typ, ns, msg in _ros_msgs(store, {"seq": 0}):
+            if topic not in conns:
+                conns[topic] = w.add_connection(topic, typ, typestore=store)
+            w.write(conns[topic], ns + 1_000_000, store.serialize_ros1(msg, typ))
+    return path
+
+
+def replayed(out: Path, topic: str) -> list:
+    return [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
+            for m in bagio.iter_messages(out / "replay.mcap", [topic])]
+
+
+@pytest.fixture(params=["mcap", "sqlite3", "ros1"])
+def foreign_bag(request, tmp_path):
+    if request.param == "ros1":
+        return write_ros1(tmp_path / "foreign.bag")
+    return write_ros2(tmp_path / f"foreign_{request.param}", request.param)
+
+
+def test_foreign_bag_scans_come_back_through_scip(foreign_bag, tmp_path):
+    out = tmp_path / "out"
+    summary = replay(foreign_bag, out)
+    assert summary["inputs"]["mapping"]["/scan"] == "front_lidar"
+    assert summary["inputs"]["modes"]["front_lidar"] == "decoded"
+    scans = replayed(out, "/front_lidar/scan")
+    want = foreign_scans()
+    assert len(scans) == N_SCANS
+    for got, (ns, r) in zip(scans, want):
+        assert len(got.ranges) == 682
+        assert got.angle_min == pytest.approx((44 - 384) * STEP, abs=1e-6)
+        np.testing.assert_array_equal(np.isnan(got.ranges), np.isnan(r))
+        ok = ~np.isnan(r)
+        assert np.max(np.abs(got.ranges[ok] - r[ok])) <= 0.0005 + 1e-6  # SCIP: 1 mm
+        assert abs(got.stamp_ns - ns) <= 2_000_000  # device ms clock + TM sync
+    assert summary["by_method"]["front_lidar"]["samples_used_count"] == N_SCANS
+    assert summary["figures"]["decode_errors_count"] == 0
+    assert (out / "summary.json").exists()
+    assert json.loads((out / "summary.json").read_text())["command"] == "replay"
+
+
+def test_foreign_replay_is_deterministic(tmp_path):
+    bag = write_ros2(tmp_path / "foreign", "mcap")
+    replay(bag, tmp_path / "a")
+    replay(bag, tmp_path / "b")
+    assert (tmp_path / "a/replay.mcap").read_bytes() == (tmp_path / "b/replay.mcap").read_bytes()
+
+
+def _vehicle() -> Vehicle:
+    return Vehicle(name="t", kind="differential",
+                   dimensions={"length_m": 1, "width_m": 1, "track_m": 1, "wheel_radius_m": 0.1},
+                   devices={"front_lidar": Device(driver="hokuyo", url="mem://front_lidar",
+                                                  options={"model": "URG-04LX"})})
+
+
+def record_hil_run(out: Path, seconds: float = 2.0) -> Path:
+    """A lockstep HIL run: Hokuyo emulator fed by scans → real driver → recorder."""
+    from agrihil.drivers.pairs import build_pair
+    from agrihil.drivers.sources import SequenceSource
+    from agrihil.messages import LaserScan
+
+    v = _vehicle()
+    src = SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP, STEP, 0, 0.1,
+                                    0.02, 5.6, r) for k, (_, r) in enumerate(foreign_scans())])
+    rt = Runtime("lockstep", seed=5)
+    rt.add(Recorder(out, vehicle=v, options=WriterOptions()))
+    drv, emu = build_pair("front_lidar", v.devices["front_lidar"], src, "mem")
+    rt.add(emu)
+    rt.add(drv)
+    rt.run_for(seconds)
+    rt.stop()
+    return out
+
+
+def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
+    rec = record_hil_run(tmp_path / "rec")
+    out = tmp_path / "out"
+    summary = replay(rec, out)
+    assert summary["inputs"]["modes"] == {"front_lidar": "raw"}
+    orig = list(bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True))
+    back = list(bagio.iter_messages(out / "replay.mcap", ["/front_lidar/scan"], raw=True))
+    assert len(orig) >= 15
+    assert [m.msg for m in back] == [m.msg for m in orig]  # same CDR bytes: same scans, stamps
+    assert [m.log_ns for m in back] == [m.log_ns for m in orig]
+    # and the wire itself: the driver's raw topic matches, both directions
+    o_raw = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/raw"], raw=True)]
+    b_raw = [m.msg for m in bagio.iter_messages(out / "replay.mcap", ["/front_lidar/raw"],
+                                                raw=True)]
+    assert b_raw == o_raw
+
+
+def test_ambiguous_topics_need_map(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    msgs = [m for m in _ros_msgs(store, {}) if m[0] == "/scan"]
+    with Writer(tmp_path / "two", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        for topic in ("/scan_front", "/scan_rear"):
+            c = w.add_connection(topic, "sensor_msgs/msg/LaserScan", typestore=store)
+            for _, typ, ns, m in msgs:
+                w.write(c, ns, store.serialize_cdr(m, typ))
+    with pytest.raises(UserError, match="--map"):
+        bag_import.plan(tmp_path / "two")
+    p = bag_import.plan(tmp_path / "two", mapping={"/scan_rear": "rear_lidar"})
+    # the one left is no longer ambiguous: it takes the default name
+    assert p.mapping == {"/scan_rear": "rear_lidar", "/scan_front": "front_lidar"}
+    assert p.feeds["rear_lidar"].device.options["model"] == "URG-04LX"
+    with pytest.raises(UserError, match="no topic /nope"):
+        bag_import.plan(tmp_path / "two", mapping={"/nope": "x"})
+
+
+def test_replay_source_hands_each_sample_out_once():
+    from agrihil.messages import SafetyLevel, SafetyState
+
+    s = [SafetyState(t, SafetyLevel.ACTIVE) for t in (100, 200, 300, 400)]
+    src = ReplaySource(s, 100)
+    got = [src.sample(t) for t in (99, 101, 205, 290, 450, 500)]
+    assert [g.stamp_ns if g else None for g in got] == [100, None, 200, 300, 400, None]
+    src2 = ReplaySource(s, 100)
+    assert src2.sample(330).stamp_ns == 300 and src2.skipped == 2
