@@ -13,7 +13,7 @@ import typer
 
 from agrihil import __version__
 from agrihil.commands import config_cmd
-from agrihil.commands import logs
+from agrihil.commands import logs, record, replay
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -29,6 +29,8 @@ app.add_typer(config_cmd.app, name="config")
 app.command("info")(logs.info)
 app.command("export")(logs.export)
 app.command("view")(logs.view)
+app.command("replay")(replay.replay)
+app.command("record")(record.record)
 
 _state = {"debug": False}
 

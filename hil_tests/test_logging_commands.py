@@ -104,3 +104,29 @@ def test_view_saves_rrd_with_expected_entities(run, tmp_path):
     assert "/world/vehicle/rows/lidar" in rows
     assert "/world/vehicle/front_lidar" in rows  # the mount from /tf_static
     assert "/map/gnss" in rows
+
+
+def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
+    from test_logging_replay import N_SCANS, write_ros1
+
+    bag = write_ros1(tmp_path / "f.bag")
+    r = cli("replay", str(bag), "--out", str(tmp_path / "rp"), "--json")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(r.stdout.strip().splitlines()[-1])
+    assert s["topics"]["/front_lidar/scan"]["count"] == N_SCANS
+    assert json.loads((tmp_path / "rp/summary.json").read_text())["figures"] == s["figures"]
+    r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
+            str(tmp_path / "rec"), "--emulate", f"replay:{bag}")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(cli("info", str(tmp_path / "rec"), "--json").stdout)
+    assert {t["topic"]: t["count"] for t in rep["topics"]}["/front_lidar/scan"] == N_SCANS
+    assert rep["verdict"] == "ok"
+
+
+def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
+    r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
+            str(tmp_path / "x"), "--emulate", "sim:field")
+    assert r.returncode == 2 and "not available" in r.stderr and "Traceback" not in r.stderr
+    r = cli("replay", str(tmp_path / "none.bag"), "--out", str(tmp_path / "o"), "--speed", "2",
+            "--max")
+    assert r.returncode == 2 and "exclude" in r.stderr

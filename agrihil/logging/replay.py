@@ -26,6 +26,7 @@ import math
 import shutil
 import time as _wall  # wall-clock reads for the speed-up figure only, never for ordering
 from collections import Counter
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -247,6 +248,48 @@ def _add_device(rt: Runtime, feed: bag_import.DeviceFeed, sources: dict[str, Any
     return comps
 
 
+@dataclass
+class ReplayGraph:
+    """A lockstep runtime with every device of a plan wired to its driver, booting on time."""
+
+    plan: bag_import.ReplayPlan
+    rt: Runtime
+    start_ns: int
+    end_ns: int
+    window: Window
+    sources: dict[str, Any] = field(default_factory=dict)
+    missing: dict[str, str] = field(default_factory=dict)
+
+
+def build_graph(p: bag_import.ReplayPlan, *, seed: int = 0) -> ReplayGraph:
+    """Devices and drivers of ``p`` in a new lockstep Runtime (recorder not included)."""
+    # when does each device boot? raw: with the recorded run; decoded: on the bag's grid
+    boots: dict[str, int] = {}
+    for name, f in p.feeds.items():
+        if f.mode == "raw":
+            boots[name] = p.start_ns
+        else:
+            per = max(1, f.period_ns)
+            n = math.ceil(LEAD_IN_S * NS_PER_S / per)
+            boots[name] = f.first_ns - n * per - sampling_lead_ns(f)
+    start = min(boots.values())
+    # a raw replay ends where the recording ended (later, the driver would time out and
+    # start again, which the recorded run never did); decoded feeds get a short tail
+    end = max([max(x.stamp_ns for x in f.samples) + (0 if f.mode == "raw" else to_ns(TAIL_S))
+               for f in p.feeds.values() if f.samples] or [start])
+    rt = Runtime("lockstep", seed=seed, start_ns=start)
+    g = ReplayGraph(p, rt, start, end, Window(p.feeds))
+    for name, f in sorted(p.feeds.items()):
+        try:
+            comps = _add_device(rt, f, g.sources)
+        except UserError as exc:  # e.g. a driver that is not in this build yet
+            g.missing[name] = str(exc)
+            continue
+        for c in comps:
+            rt.scheduler.call_at(boots[name], rt.add, c, owner="replay")
+    return g
+
+
 def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None = None,
            vehicle: Any = None, speed: float | None = None, pipeline: str | None = None,
            progress: bool = False, seed: int = 0) -> dict[str, Any]:
@@ -257,66 +300,44 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     out = Path(out)
     if (out / "replay.mcap").exists():
         raise UserError(f"{out}/replay.mcap exists already; choose another --out")
+    p = plan_or_fail(log, mapping, vehicle)
     out.mkdir(parents=True, exist_ok=True)
-    p = bag_import.plan(log, mapping=mapping, vehicle=vehicle)
-    if not p.feeds:
-        raise UserError(f"{log}: nothing to replay — no topic maps to a device "
-                        f"(topics of replayable types: {', '.join(p.unmapped) or 'none'})")
-
-    # when does each device boot? raw: with the recorded run; decoded: on the bag's grid
-    boots: dict[str, int] = {}
-    for name, f in p.feeds.items():
-        if f.mode == "raw":
-            boots[name] = p.start_ns
-        else:
-            per = max(1, f.period_ns)
-            n = math.ceil(LEAD_IN_S * NS_PER_S / per)
-            boots[name] = f.first_ns - n * per - (sampling_lead_ns(f) if f.device.driver
-                                                  == DriverType.HOKUYO else 0)
-    start = min(boots.values())
-    if any(f.mode == "raw" for f in p.feeds.values()):
-        start = min(start, p.start_ns)
-    # a raw replay ends where the recording ended (later, the driver would time out and
-    # start again, which the recorded run never did); decoded feeds get a short tail
-    end = max([max(x.stamp_ns for x in f.samples) + (0 if f.mode == "raw" else to_ns(TAIL_S))
-               for f in p.feeds.values() if f.samples] or [start])
-
-    rt = Runtime("lockstep", seed=seed, start_ns=start)
+    g = build_graph(p, seed=seed)
+    rt = g.rt
     tmp = out / ".replay-tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
-    window = Window(p.feeds)
-    rec = Recorder(tmp, options=WriterOptions(split_size_mb=None, disk_floor_mb=0), accept=window,
-                   vehicle=p.vehicle, metadata={"agrihil.replay_of": str(Path(log).resolve()),
-                                                "agrihil.start_ns": str(start)})
+    rec = Recorder(tmp, options=WriterOptions(split_size_mb=None, disk_floor_mb=0),
+                   accept=g.window, vehicle=p.vehicle,
+                   metadata={"agrihil.replay_of": str(Path(log).resolve()),
+                             "agrihil.start_ns": str(g.start_ns)})
     outputs = Outputs()
     rt.add(rec)
     rt.add(outputs)
     if speed is not None:
         rt.add(Pacer(speed))
     if progress:
-        rt.add(Progress(start, end))
-    sources: dict[str, Any] = {}
-    missing: dict[str, str] = {}
-    for name, f in sorted(p.feeds.items()):
-        try:
-            comps = _add_device(rt, f, sources)
-        except UserError as exc:  # e.g. a driver that is not in this build yet
-            missing[name] = str(exc)
-            continue
-        for c in comps:
-            rt.scheduler.call_at(boots[name], rt.add, c, owner="replay")
-
+        rt.add(Progress(g.start_ns, g.end_ns))
     wall0 = _wall.monotonic()
-    rt.run_until(end)
-    rt.stop()
+    try:
+        rt.run_until(g.end_ns)
+    finally:
+        rt.stop()
     wall = _wall.monotonic() - wall0
-
     part = tmp / "part_000" / "part_000.mcap"
     shutil.move(str(part), out / "replay.mcap")
     shutil.rmtree(tmp)
-    return _summary(p, out, log, outputs, sources, missing, wall, (end - start) / NS_PER_S,
-                    speed, rt.scheduler.error_count, window)
+    return _summary(p, out, log, outputs, g.sources, g.missing, wall,
+                    (g.end_ns - g.start_ns) / NS_PER_S, speed, rt.scheduler.error_count, g.window)
+
+
+def plan_or_fail(log: str | Path, mapping: dict[str, str] | None,
+                 vehicle: Any) -> bag_import.ReplayPlan:
+    p = bag_import.plan(log, mapping=mapping, vehicle=vehicle)
+    if not p.feeds:
+        raise UserError(f"{log}: nothing to replay — no topic maps to a device "
+                        f"(topics of replayable types: {', '.join(p.unmapped) or 'none'})")
+    return p
 
 
 def _summary(p: bag_import.ReplayPlan, out: Path, log: Any, outputs: Outputs,

@@ -243,3 +243,29 @@ def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = Fals
     if save is not None:
         rec.disconnect()
     return sink.counts
+
+
+def bus_bridge(rec: Any, vehicle: Any = None) -> Any:
+    """A runtime component that streams everything on the bus into rerun (``record --view``)."""
+    from agrihil.runtime import Component
+
+    class RerunBridge(Component):
+        def __init__(self) -> None:
+            super().__init__("rerun")
+            self.sink = RerunSink(rec)
+
+        def on_start(self) -> None:
+            if vehicle is not None:
+                self.sink.add("/tf_static", "tf2_msgs/msg/TFMessage",
+                              rosmsgs.mounts_tf(vehicle, self.now_ns()), self.now_ns())
+            self.runtime.bus.subscribe_pattern("*", self._on, owner=self.name)
+
+        def _on(self, topic: str, msg: Any) -> None:
+            try:
+                encoded = rosmsgs.encode(msg)
+            except Exception:  # types without a ROS mapping are not drawn
+                return
+            for suffix, msgtype, ros in encoded:
+                self.sink.add(topic + suffix, msgtype, ros, self.now_ns())
+
+    return RerunBridge()

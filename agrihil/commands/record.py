@@ -1,0 +1,133 @@
+"""`agrihil record --config VEHICLE.yaml --out DIR`: run the vehicle's drivers and record
+everything (raw wire traffic + decoded messages + the stack's outputs) until Ctrl-C or
+--duration.
+
+- no --emulate: live, on the real devices in the config (a device with ``emulate: true`` is
+  swapped for its emulator behind a pseudo-terminal / loopback TCP);
+- --emulate replay:LOG: every device is its emulator, fed by LOG's samples (lockstep);
+- --emulate sim:SCENARIO: the simulator feeds the emulators — not available until the
+  simulator (issue 7) lands; it says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from agrihil.errors import UserError
+
+
+def record(
+    config: Path = typer.Option(..., "--config", help="Vehicle YAML, e.g. configs/rice_weeder.yaml"),
+    out: Path = typer.Option(..., "--out", help="Recording directory (part_000/ ... are made "
+                                                "inside); must not hold a recording yet"),
+    emulate: str | None = typer.Option(None, "--emulate", help="sim:SCENARIO or replay:LOG — "
+                                       "swap every device for its emulator fed from there"),
+    duration: float | None = typer.Option(None, "--duration", help="Seconds to record "
+                                          "(default: until Ctrl-C, or the end of the replayed log)"),
+    view: bool = typer.Option(False, "--view", help="Stream the same data to a rerun viewer."),
+    rrd: Path | None = typer.Option(None, "--rrd", help="Also stream the view into this .rrd."),
+) -> None:
+    """Record a run as rosbag2/MCAP: raw traffic of every device, decoded messages in standard
+    ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata."""
+    from agrihil.config import load_vehicle
+    from agrihil.logging.recorder import Recorder, WriterOptions
+
+    vehicle = load_vehicle(config)
+    if duration is not None and duration <= 0:
+        raise UserError(f"--duration {duration}: must be > 0")
+    rc = vehicle.recording
+    opts = WriterOptions.from_config(rc)
+    meta = {"agrihil.config_file": str(config)}
+    rerun_rec = _rerun(view, rrd)
+    if emulate is None:
+        _live(vehicle, out, opts, meta, rc, duration, rerun_rec)
+        return
+    kind, _, arg = emulate.partition(":")
+    if kind == "sim":
+        raise UserError(f"--emulate sim:{arg}: the simulator is not available in this build yet "
+                        "(issue 7); use --emulate replay:LOG or real devices")
+    if kind != "replay" or not arg:
+        raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO or replay:LOG")
+    from agrihil.clock import to_ns
+    from agrihil.logging.replay import build_graph, plan_or_fail
+
+    g = build_graph(plan_or_fail(arg, None, vehicle))
+    for name, why in g.missing.items():
+        print(f"not emulated: {name}: {why}")
+    rec = Recorder(out, options=opts, vehicle=vehicle, raw=rc.raw, queue_size=rc.queue_size,
+                   metadata={**meta, "agrihil.emulate": emulate}, accept=g.window,
+                   on_stop_recording=lambda why: g.rt.scheduler.request_stop())
+    g.rt.add(rec)
+    if rerun_rec is not None:
+        from agrihil.logging.view import bus_bridge
+
+        g.rt.add(bus_bridge(rerun_rec, vehicle))
+    end = g.end_ns if duration is None else g.start_ns + to_ns(duration)
+    try:
+        g.rt.run_until(end)
+    finally:
+        g.rt.stop()
+    _done(rec)
+
+
+def _rerun(view: bool, rrd: Path | None) -> Any:
+    if not view and rrd is None:
+        return None
+    import rerun as rr
+
+    rec = rr.RecordingStream("agrihil")
+    if rrd is not None:
+        rec.save(str(rrd))
+    if view:
+        rec.spawn(connect=rrd is None)
+    return rec
+
+
+def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
+          duration: float | None, rerun_rec: Any) -> None:
+    from agrihil.drivers.pairs import build_pair
+    from agrihil.drivers.registry import build_driver
+    from agrihil.logging.recorder import Recorder
+    from agrihil.runtime import Runtime
+
+    rt = Runtime("live")
+    rec = Recorder(out, options=opts, vehicle=vehicle, raw=rc.raw, queue_size=rc.queue_size,
+                   metadata=meta, on_stop_recording=lambda why: rt.scheduler.request_stop())
+    rt.add(rec)
+    for name, dev in vehicle.devices.items():
+        if dev.emulate:
+            wire = "tcp" if dev.url.startswith("tcp") else "pty"
+            drv, emu = build_pair(name, dev, None, wire, rt=rt if wire == "tcp" else None)
+            if wire != "tcp":
+                rt.add(emu)
+            rt.add(drv)
+        else:
+            rt.add(build_driver(name, dev))
+    if rerun_rec is not None:
+        from agrihil.logging.view import bus_bridge
+
+        rt.add(bus_bridge(rerun_rec, vehicle))
+    print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop")
+    try:
+        if duration is None:
+            rt.start()
+            rt.scheduler.run()
+        else:
+            rt.run_for(duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rt.stop()
+    _done(rec)
+
+
+def _done(rec: Any) -> None:
+    s = rec.summary()
+    dropped = sum(s["dropped"].values())
+    print(f"recorded {sum(s['written'].values())} messages in {len(s['parts'])} part(s), "
+          f"{s['bytes_written'] / 1e6:.1f} MB"
+          + (f"; DROPPED {dropped} (disk too slow): {s['dropped']}" if dropped else "")
+          + (f"; stopped: {s['stopped_reason']}" if s["stopped_reason"] else ""))
