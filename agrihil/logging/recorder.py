@@ -12,7 +12,8 @@ message that crosses the limit is the first of the next part). ``agrihil info DI
 
 Writing is done with ``rosbags.rosbag2.Writer`` (MCAP storage plugin). Chunk compression is
 rosbags' own: ``CompressionMode.STORAGE`` makes its MCAP writer compress every chunk with zstd
-(the rosbag2 "storage" mode); the ``mcap`` library is used only to read damaged files back
+(the rosbag2 "storage" mode), at level 1 instead of rosbags' fixed 3 (twice as fast; see
+benchmarks/bench_logging.py); the ``mcap`` library is used only to read damaged files back
 (``agrihil.logging.integrity``). rosbags closes a chunk at 1 MiB; to bound what a crash can
 lose at low data rates the recorder also closes the pending chunk after ``chunk_interval_s``
 and flushes the file (``storage.close_chunk()``, the writer's own method), so a crash loses at
@@ -62,6 +63,7 @@ class WriterOptions:
     split_size_mb: float | None = 1024.0
     split_duration_s: float | None = None
     chunk_interval_s: float = 1.0
+    zstd_level: int = 1  # rosbags uses zstd's default 3; 1 is ~2x faster at a similar ratio
     disk_floor_mb: float = 512.0
     color_format: str = "raw"  # raw | jpeg | png for RgbdFrame colour
     depth_encoding: str = "32FC1"  # 32FC1 (exact) | 16UC1 (mm)
@@ -125,6 +127,14 @@ class BagWriter:
             w.set_custom_data(k, v)
         w.set_custom_data("agrihil.part", str(len(self.parts)))
         w.open()
+        if self.opt.compression == "zstd" and self.opt.zstd_level != 3:
+            # the level is not a rosbags option: swap its chunk compressor for the same zstd
+            # module at our level (the chunks stay ordinary zstd frames)
+            from functools import partial
+
+            from rosbags.rosbag2.storage_mcap import zstd
+
+            w.storage.compressor = partial(zstd.compress, level=self.opt.zstd_level)
         self._writer, self._conns = w, {}
         self.parts.append(path)
         self._part_start_ns, self._bytes_in_part, self._chunk_first_ns = first_ns, 0, None
