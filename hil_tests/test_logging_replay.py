@@ -128,6 +128,25 @@ def test_foreign_bag_scans_come_back_through_scip(foreign_bag, tmp_path):
     assert json.loads((out / "summary.json").read_text())["command"] == "replay"
 
 
+def test_foreign_bag_imu_comes_back_through_xbus(foreign_bag, tmp_path):
+    out = tmp_path / "out"
+    summary = replay(foreign_bag, out)
+    assert summary["inputs"]["mapping"]["/imu/data"] == "ahrs"
+    imus = replayed(out, "/ahrs/imu")
+    assert len(imus) == N_IMU
+    assert summary["by_method"]["ahrs"]["samples_used_count"] == N_IMU
+    for k, got in enumerate(imus):
+        want_ns = T0 + k * 10_000_000
+        assert abs(got.stamp_ns - want_ns) <= 5_000_000  # the MTi's own sampling phase
+        yaw = 0.01 * k
+        q = got.orientation
+        sign = 1.0 if q[3] >= 0 else -1.0  # q and -q are one rotation
+        np.testing.assert_allclose(np.multiply(q, sign),
+                                   [0, 0, math.sin(yaw / 2), math.cos(yaw / 2)], atol=1e-6)
+        np.testing.assert_allclose(got.angular_velocity, [0, 0, 1.0], atol=1e-6)  # float32
+        np.testing.assert_allclose(got.linear_acceleration, [0.1, -0.2, 9.81], atol=1e-5)
+
+
 def test_foreign_replay_is_deterministic(tmp_path):
     bag = write_ros2(tmp_path / "foreign", "mcap")
     replay(bag, tmp_path / "a")

@@ -285,12 +285,23 @@ def _read_feeds(log: Path, types: dict[str, str], chosen: dict[str, str],
     return feeds, count
 
 
+def _rate_hz(msgs: list[tuple[int, Any]]) -> float:
+    t = np.array(sorted(rosmsgs.stamp_of(m.header) for _, m in msgs), dtype=np.int64)
+    if len(t) < 2:
+        return 10.0
+    return 1e9 / max(1, int(np.median(np.diff(t))))
+
+
 def _made_up_device(msgtype: str, msgs: list[tuple[int, Any]]) -> Device:
+    """A device that produces what the bag holds, at the bag's rate."""
+    rate = _rate_hz(msgs)
     if msgtype == "sensor_msgs/msg/LaserScan":
         opts = hokuyo_options_for(msgs[0][1]) if msgs else {}
         return Device(driver=DriverType.HOKUYO, url="mem://lidar", options=opts)
     if msgtype == "sensor_msgs/msg/Imu":
-        return Device(driver=DriverType.XSENS, url="mem://ahrs")
+        return Device(driver=DriverType.XSENS, url="mem://ahrs",
+                      options={"rate_hz": int(round(rate)), "max_rate_hz": 2000})
     if msgtype == "sensor_msgs/msg/NavSatFix":
         return Device(driver=DriverType.GNSS, url="mem://gnss")
-    return Device(driver=DriverType.RECORDED_CAMERA, url="file://camera")
+    return Device(driver=DriverType.RECORDED_CAMERA, url="file://camera",
+                  options={"fps": round(rate, 3)})
