@@ -227,3 +227,49 @@ def test_replay_source_hands_each_sample_out_once():
     assert [g.stamp_ns if g else None for g in got] == [100, None, 200, 300, 400, None]
     src2 = ReplaySource(s, 100)
     assert src2.sample(330).stamp_ns == 300 and src2.skipped == 2
+
+
+def test_foreign_rgbd_topics_come_back_through_the_camera(tmp_path):
+    """colour (rgb8) + depth (16UC1 mm) + CameraInfo at 10 Hz, as a RealSense ROS driver
+    records them → the replayed camera's RgbdFrames carry the same pixels."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from agrihil.messages import CameraIntrinsics
+
+    store = rosmsgs.typestore()
+    rng = np.random.default_rng(4)
+    k = CameraIntrinsics(32, 24, 30.0, 30.0, 16.0, 12.0)
+    frames = []
+    with Writer(tmp_path / "cam", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        topics = {"/camera/color/image_raw": "sensor_msgs/msg/Image",
+                  "/camera/depth/image_rect_raw": "sensor_msgs/msg/Image",
+                  "/camera/color/camera_info": "sensor_msgs/msg/CameraInfo"}
+        conns = {t: w.add_connection(t, ty, typestore=store) for t, ty in topics.items()}
+        for i in range(12):
+            ns = T0 + i * 100_000_000
+            rgb = rng.integers(0, 255, (24, 32, 3), dtype=np.uint8)
+            mm = rng.integers(300, 9000, (24, 32)).astype(np.uint16)
+            mm[0, i] = 0
+            frames.append((ns, rgb, mm))
+            msgs = {"/camera/color/image_raw": rosmsgs.image_msg(ns, "cam_optical", rgb, "rgb8"),
+                    "/camera/depth/image_rect_raw": rosmsgs.image_msg(ns, "cam_optical", mm,
+                                                                      "16UC1"),
+                    "/camera/color/camera_info": rosmsgs.camera_info(ns, "cam_optical", k)}
+            for t, m in msgs.items():
+                w.write(conns[t], ns, rosmsgs.serialize(m, topics[t]))
+    out = tmp_path / "out"
+    s = replay(tmp_path / "cam", out)
+    assert s["inputs"]["mapping"] == {"/camera/color/image_raw": "camera"}
+    got = [m for m in bagio.iter_messages(out / "replay.mcap")
+           if m.topic.startswith("/camera/rgbd")]
+    color = [m for m in got if m.topic == "/camera/rgbd/color"]
+    depth = [m for m in got if m.topic == "/camera/rgbd/depth"]
+    info = [m for m in got if m.topic == "/camera/rgbd/camera_info"]
+    assert len(color) == len(depth) == len(info) == 12
+    for (ns, rgb, mm), c, d, ci in zip(frames, color, depth, info):
+        f = rosmsgs.rgbd_from_ros(c.msg, d.msg, ci.msg, c.log_ns)
+        np.testing.assert_array_equal(f.rgb, rgb)
+        want = mm.astype(np.float32) / 1000.0
+        want[mm == 0] = np.nan
+        np.testing.assert_allclose(f.depth, want, atol=1e-6)
+        assert f.intrinsics.fx == 30.0 and abs(f.stamp_ns - ns) <= 50_000_000

@@ -170,8 +170,9 @@ def plan(log: str | Path, *, mapping: dict[str, str] | None = None,
             raise UserError(f"--map {topic}={dev}: no device {dev} in the vehicle "
                             f"({', '.join(devices)})")
         chosen[topic] = dev
+    # depth images ride with their colour topic (one RGB-D device), never on their own
     candidates = [t for t, typ in types.items() if typ in TYPE_DRIVERS and t not in chosen
-                  and not t.endswith("/depth") and "depth" not in t.split("/")[-1]]
+                  and "depth" not in t]
     taken = set(chosen.values()) | set(raw_devs)
     for topic in list(candidates):
         dev = topic.strip("/").split("/")[0]
