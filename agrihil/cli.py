@@ -13,7 +13,7 @@ import typer
 
 from agrihil import __version__
 from agrihil.commands import config_cmd
-from agrihil.commands import logs, record, replay
+from agrihil.commands import logs, record, replay, sim_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -31,6 +31,8 @@ app.command("export")(logs.export)
 app.command("view")(logs.view)
 app.command("replay")(replay.replay)
 app.command("record")(record.record)
+app.command("sim")(sim_cmd.sim)
+app.command("demo")(sim_cmd.demo)
 
 _state = {"debug": False}
 

@@ -119,6 +119,7 @@ class LidarSource:
         self._sub_angles = self.angle_min + sub * step_angle
         self._sub_times = sub * self.step_dt
         self._last: tuple[int, LaserScan] | None = None
+        self.stamps: list[int] = []  # true acquisition times handed out (first valid step)
 
     def sample(self, t_ns: int) -> LaserScan:
         if self._last is not None and self._last[0] == t_ns:
@@ -137,6 +138,7 @@ class LidarSource:
             range_max=self.spec.range_max_m, ranges=ranges.astype(np.float32),
             intensities=inten.astype(np.float32) if self.spec.intensity else None)
         self._last = (t_ns, scan)
+        self.stamps.append(stamp_ns)
         return scan
 
     def ranges(self, times_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -228,6 +230,7 @@ class CameraSource:
         self.truth: TruthSink | None = None
         self.seq = 0
         self._last: tuple[int, RgbdFrame] | None = None
+        self.stamps: list[int] = []
 
     def camera_pose(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
         """(position, R world←optical) of the optical frame at t."""
@@ -251,6 +254,7 @@ class CameraSource:
                           rgb=rgb.reshape(H, W, 3), depth=depth.reshape(H, W).astype(np.float32),
                           intrinsics=self.intr, mount=self.mount_pose, sequence=self.seq)
         self.seq += 1
+        self.stamps.append(t_ns)
         if self.truth is not None:
             self._publish_truth(t_ns, z_true, hits, c, R)
         self._last = (t_ns, frame)
@@ -370,6 +374,7 @@ class AhrsSource:
         bias_rng = world.rng(f"{name}/ahrs_bias")
         self.gyro_bias = bias_rng.normal(0, self.m.gyro_bias_rad_s, 3)
         self.accel_bias = bias_rng.normal(0, self.m.accel_bias_mps2, 3)
+        self.stamps: list[int] = []
 
     def truth(self, t_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Noise-free (R world←sensor at t, ω sensor, specific force sensor, accel world)."""
@@ -396,6 +401,7 @@ class AhrsSource:
         gyro = w + self.gyro_bias + m.gyro_noise_rad_s * n[3:6]
         accel = f + self.accel_bias + m.accel_noise_mps2 * n[6:9]
         mag = R.T @ EARTH_FIELD_ENU
+        self.stamps.append(t_ns)
         return ImuSample(
             stamp_ns=t_ns, recv_ns=t_ns, frame_id=self.name, orientation=q,
             angular_velocity=tuple(float(v) for v in gyro),
@@ -474,6 +480,7 @@ class GnssSource:
         self._t_err: float | None = None
         self.heading_source = _HeadingSource(self)
         self._last_heading: GnssHeading | None = None
+        self.stamps: list[int] = []
 
     def quality(self, t_s: float) -> FixQuality:
         for o in self.m.outages:
@@ -535,6 +542,7 @@ class GnssSource:
         """The fix of the main antenna, and with a dual-antenna receiver its heading too
         (the GNSS emulator takes a GnssFix, a GnssHeading or a tuple of both)."""
         fix = self.fix(t_ns)
+        self.stamps.append(t_ns)
         h = self._last_heading
         return (fix, h) if h is not None else fix
 

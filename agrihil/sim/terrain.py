@@ -96,12 +96,13 @@ def pose_on_ground(height_at, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
     x, y, yaw = (np.asarray(a, float) for a in (x, y, yaw))
     c, s = np.cos(yaw), np.sin(yaw)
     half = track / 2.0
-
-    def at(fwd: float, left: float) -> np.ndarray:
-        return height_at(x + c * fwd - s * left, y + s * fwd + c * left)
-
-    rl, rr = at(0.0, half), at(0.0, -half)
-    fl, fr = at(wheelbase, half), at(wheelbase, -half)
+    # the four contacts (rear left, rear right, front left, front right) in one lookup
+    fwd = np.array([0.0, 0.0, wheelbase, wheelbase])
+    left = np.array([half, -half, half, -half])
+    cx = x[..., None] + c[..., None] * fwd - s[..., None] * left
+    cy = y[..., None] + s[..., None] * fwd + c[..., None] * left
+    h = height_at(cx, cy)
+    rl, rr, fl, fr = h[..., 0], h[..., 1], h[..., 2], h[..., 3]
     pitch = -np.arctan((0.5 * (fl + fr) - 0.5 * (rl + rr)) / wheelbase)
     roll = np.arctan2(0.5 * (rl + fl) - 0.5 * (rr + fr), track)
     z = 0.5 * (rl + rr)

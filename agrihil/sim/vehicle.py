@@ -178,19 +178,19 @@ class DrivenVehicle(SimVehicle):
         if start is None:
             P = ScriptedVehicle(world, cfg, scenario).pose(0.0)
             start = (float(P.p[0, 0]), float(P.p[0, 1]), float(P.rpy[0, 2]))
-        self._t = [0.0]
-        self._x = [start[0]]
-        self._y = [start[1]]
-        self._yaw = [start[2]]
+        # history in growing numpy buffers (amortised doubling): poses(t) interpolates in it
+        self._hist = np.zeros((1024, 4))  # t, x, y, yaw
+        self._hist[0] = (0.0, start[0], start[1], start[2])
+        self._n = 1
 
     @property
     def t_s(self) -> float:
-        return self._t[-1]
+        return float(self._hist[self._n - 1, 0])
 
     def step(self) -> None:
         """Advance one fixed step with the joints as they are now (midpoint heading)."""
         j = self.joint_reader()
-        t = self._t[-1]
+        t, x, y, yaw = self._hist[self._n - 1]
         s = self.slip.at(t)
         r = self.wheel_radius
         if self.kind == VehicleKind.ACKERMANN:
@@ -202,21 +202,21 @@ class DrivenVehicle(SimVehicle):
             vr = j.get("right", 0.0) * r * (1 - s[1])
             v, w = 0.5 * (vl + vr), (vr - vl) / self.track
         dt = self.step_s
-        yaw = self._yaw[-1]
         mid = yaw + 0.5 * w * dt
-        self._x.append(self._x[-1] + v * dt * math.cos(mid))
-        self._y.append(self._y[-1] + v * dt * math.sin(mid))
-        self._yaw.append(yaw + w * dt)
-        self._t.append(t + dt)
+        if self._n == len(self._hist):
+            self._hist = np.concatenate([self._hist, np.zeros_like(self._hist)])
+        self._hist[self._n] = (t + dt, x + v * dt * math.cos(mid), y + v * dt * math.sin(mid),
+                               yaw + w * dt)
+        self._n += 1
 
     def advance_to(self, t_s: float) -> None:
-        while self._t[-1] + self.step_s <= t_s + 1e-12:
+        while self.t_s + self.step_s <= t_s + 1e-12:
             self.step()
 
     def poses(self, t_s: np.ndarray | float) -> Poses:
         t = np.atleast_1d(np.asarray(t_s, float))
-        T = np.asarray(self._t)
-        x = np.interp(t, T, self._x)
-        y = np.interp(t, T, self._y)
-        yaw = np.interp(t, T, self._yaw)
+        h = self._hist[: self._n]
+        x = np.interp(t, h[:, 0], h[:, 1])
+        y = np.interp(t, h[:, 0], h[:, 2])
+        yaw = np.interp(t, h[:, 0], h[:, 3])
         return self._on_ground(x, y, yaw)

@@ -1,0 +1,275 @@
+"""`agrihil sim` (a simulated run, recorded) and `agrihil demo` (the project's main job on its
+embedded default: a simulated strawberry field through every emulator and driver).
+
+Both run in lockstep (virtual clock, deterministic, faster than real time) and record with
+the recorder of ``agrihil.logging``: raw wire traffic, decoded messages and ground truth
+(``/truth/...``). Heavy imports (open3d, rerun, rosbags) happen inside the functions.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from agrihil.errors import UserError
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _vehicle_path(ref: str) -> Path:
+    p = Path(ref)
+    if p.suffix in (".yaml", ".yml") or p.exists():
+        return p
+    for base in (Path.cwd() / "configs", ROOT / "configs"):
+        if (base / f"{ref}.yaml").exists():
+            return base / f"{ref}.yaml"
+    raise UserError(f"vehicle {ref!r}: not a YAML file and not a config in configs/")
+
+
+def _list() -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    from agrihil.sim.scenario import builtin_names, load_scenario
+
+    t = Table("scenario", "vehicle", "field", "light", "description", title="built-in scenarios")
+    for n in builtin_names():
+        s = load_scenario(n)
+        field = s.field.rows.crop.value if s.field.rows else ("leader" if s.leader else "open")
+        t.add_row(n, s.vehicle, field, s.illumination.value, s.description)
+    Console().print(t)
+    print("Write your own: docs/scenarios.md (or `agrihil sim --reference`) lists every field.")
+
+
+def sim(
+    scenario: str | None = typer.Argument(None, help="A built-in scenario name (see --list) or a "
+                                                     "scenario YAML file"),
+    vehicle: str | None = typer.Option(None, "--vehicle", help="Vehicle YAML (default: the "
+                                       "scenario's own vehicle, e.g. configs/rice_weeder.yaml)"),
+    duration: float | None = typer.Option(None, "--duration", help="Seconds of field time "
+                                          "(default: the scenario's duration_s)"),
+    out: Path | None = typer.Option(None, "--out", help="Recording directory (must not hold a "
+                                    "recording yet)"),
+    motion: str = typer.Option("script", "--motion", help="script: follow the scenario's path; "
+                               "motors: move from the emulated motor controllers"),
+    seed: int | None = typer.Option(None, "--seed", help="Override the scenario's seed"),
+    render_scale: float | None = typer.Option(None, "--render-scale", help="Camera render size "
+                                              "as a fraction of the configured resolution"),
+    list_: bool = typer.Option(False, "--list", help="List the built-in scenarios and exit."),
+    reference: bool = typer.Option(False, "--reference", help="Print the scenario file reference "
+                                   "(every field, unit, default, range) and exit."),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+) -> None:
+    """Record a simulated run: the field's sensors through their emulators and drivers, plus
+    ground truth (/truth/pose, /truth/rows, /truth/plants, /truth/leader ...), no control —
+    the vehicle follows the scenario's scripted path (or --motion motors)."""
+    if list_:
+        _list()
+        return
+    if reference:
+        from agrihil.sim.scenario import reference_markdown
+
+        print(reference_markdown(), end="")
+        return
+    if scenario is None:
+        raise UserError("name a scenario (agrihil sim --list) or a scenario YAML file")
+    if out is None:
+        raise UserError("--out DIR is required (the recording directory)")
+    figs = run_recorded(scenario, vehicle, duration, out, motion=motion, seed=seed,
+                        render_scale=render_scale, command="sim", rrd=False, view=False,
+                        progress=not as_json)
+    figs.print(as_json)
+
+
+def demo(
+    scenario: str = typer.Option("strawberry", "--scenario", help="Built-in scenario or YAML file"),
+    duration: float | None = typer.Option(None, "--duration", help="Seconds of field time "
+                                          "(default: the scenario's, 60 s)"),
+    out: Path = typer.Option(Path("runs/demo"), "--out", help="Output directory: run.mcap, "
+                             "run.rrd, summary.json (replaced if it holds an earlier demo)"),
+    view: bool = typer.Option(False, "--view", help="Also open a rerun viewer on the run."),
+    render_scale: float = typer.Option(0.1, "--render-scale", help="Camera render size as a "
+                                       "fraction of the configured resolution (speed vs detail)"),
+    as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
+) -> None:
+    """The main job on its built-in default: a simulated field (strawberry, about 60 s) runs
+    through every emulator at the wire and every driver, the motor controllers move the
+    vehicle over the lockstep CAN bus, and the recorder writes DIR/run.mcap (raw traffic,
+    decoded messages, ground truth), DIR/run.rrd (rerun) and DIR/summary.json (per-device
+    frames, rates, decode errors, timestamp accuracy)."""
+    if out.exists() and (out / "summary.json").exists():
+        shutil.rmtree(out)  # an earlier demo: replace it
+    figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,
+                        render_scale=render_scale, command="demo", rrd=True, view=view,
+                        progress=not as_json)
+    figs.print(as_json)
+    if not as_json:
+        print(f"wrote {out}/run.mcap, {out}/run.rrd, {out}/summary.json")
+
+
+# --------------------------------------------------------------------------- shared
+
+
+def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | None, out: Path,
+                 *, motion: str, seed: int | None, render_scale: float | None, command: str,
+                 rrd: bool, view: bool, progress: bool) -> Any:
+    """Build the simulation, record it, and return its Figures (also in out/summary.json)."""
+    from agrihil.clock import to_ns
+    from agrihil.config import load_vehicle
+    from agrihil.figures import Figures
+    from agrihil.logging.recorder import Recorder, WriterOptions
+    from agrihil.sim.run import build_simulation, device_figures
+    from agrihil.sim.scenario import load_scenario
+    from agrihil.sim.stamps import StampCheck
+
+    import logging
+
+    if not logging.getLogger("agrihil").isEnabledFor(logging.DEBUG):
+        logging.getLogger("canopen").setLevel(logging.WARNING)  # one line per PDO otherwise
+    sc = load_scenario(scenario_ref)
+    if seed is not None:
+        sc = sc.model_copy(update={"seed": seed})
+    vpath = _vehicle_path(vehicle_ref or sc.vehicle)
+    cfg = load_vehicle(vpath)
+    dur = duration if duration is not None else sc.duration_s
+    if dur <= 0:
+        raise UserError(f"--duration {dur}: must be > 0")
+    if motion == "auto":
+        motion = "motors" if cfg.drive is not None else "script"
+    t_wall = time.perf_counter()
+    sim = build_simulation(sc, cfg, motion=motion, render_scale=render_scale)
+    rt = sim.rt
+    opts = WriterOptions.from_config(cfg.recording)
+    opts.split_size_mb = None  # one part, so run.mcap is the whole run
+    meta = {"agrihil.config_file": str(vpath), "agrihil.scenario": sc.model_dump_json(),
+            "agrihil.emulate": f"sim:{sc.name}"}
+    rec = Recorder(out, options=opts, vehicle=cfg, raw=cfg.recording.raw, metadata=meta)
+    rt.add(rec)
+    stamps = rt.add(StampCheck(sim))
+    rerun_rec = None
+    if rrd or view:
+        import rerun as rr
+
+        rerun_rec = rr.RecordingStream(f"agrihil-{command}")
+        if rrd:
+            out.mkdir(parents=True, exist_ok=True)
+            rerun_rec.save(str(out / "run.rrd"))
+        if view:
+            rerun_rec.spawn(connect=not rrd)
+        rt.add(view_bridge(rerun_rec, cfg))
+    t_build = time.perf_counter() - t_wall
+    end = to_ns(dur)
+    try:
+        _run(rt, end, progress, f"{command} {sc.name}")
+    finally:
+        rt.stop()
+    wall = time.perf_counter() - t_wall
+    figs = Figures(command, inputs={"scenario": sc.name, "vehicle": str(vpath), "duration_s": dur,
+                                    "seed": sc.seed, "motion": motion,
+                                    "render_scale": sc.sensors.camera.render_scale
+                                    if render_scale is None else render_scale})
+    figs.add("field_time_s", dur)
+    figs.add("wall_time_s", round(wall, 3))
+    figs.add("build_time_s", round(t_build, 3))
+    figs.add("realtime_factor_x", round(dur / wall, 3))
+    figs.add("handler_errors_count", rt.scheduler.error_count)
+    s = rec.summary()
+    figs.add("messages_written_count", int(sum(s["written"].values())))
+    figs.add("messages_dropped_count", int(sum(s["dropped"].values())))
+    figs.add("recording_mb", round(s["bytes_written"] / 1e6, 3))
+    for name, vals in device_figures(sim, dur).items():
+        for k, v in vals.items():
+            figs.add(k, v, method=name)
+        for k, v in stamps.figures(name).items():
+            figs.add(k, v, method=name)
+    for k, v in sim.world.summary().items():
+        figs.add(f"world_{k}", v)
+    if sim.missing:
+        figs.inputs["not_emulated"] = sim.missing
+    _link_mcap(out, s["parts"])
+    out.mkdir(parents=True, exist_ok=True)
+    figs.write(out / "summary.json")
+    return figs
+
+
+# topics the rerun view does not draw: skip them before encoding (the recorder keeps them)
+_NOT_DRAWN = ("/raw", "/diagnostics", "/state", "/command", "/heading", "/agrihil/metadata")
+
+
+def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float = 5.0) -> Any:
+    """Like ``agrihil.logging.view.bus_bridge``, but for a simulated run: only what the view
+    draws is encoded, camera frames at ``camera_hz`` and poses at ``pose_hz`` (the view redraws
+    the whole path per pose); the recording keeps every message."""
+    from agrihil.logging import rosmsgs
+    from agrihil.logging.view import RerunSink
+    from agrihil.runtime import Component
+
+    class SimViewBridge(Component):
+        def __init__(self) -> None:
+            super().__init__("rerun")
+            self.sink = RerunSink(rec)
+            self.last_frame: dict[str, int] = {}
+
+        def on_start(self) -> None:
+            self.sink.add("/tf_static", "tf2_msgs/msg/TFMessage",
+                          rosmsgs.mounts_tf(vehicle, self.now_ns()), self.now_ns())
+            self.runtime.bus.subscribe_pattern("*", self._on, owner=self.name)
+
+        def _on(self, topic: str, msg: Any) -> None:
+            if topic.endswith(_NOT_DRAWN) or (topic.startswith("/truth/") and topic.count("/") > 2):
+                return
+            hz = camera_hz if topic.endswith("/rgbd") else (
+                pose_hz if type(msg).__name__ in ("PoseEstimate", "Odometry") else None)
+            if hz is not None:
+                last = self.last_frame.get(topic)
+                if last is not None and msg.stamp_ns - last < 1e9 / hz - 1e6:
+                    return
+                self.last_frame[topic] = msg.stamp_ns
+            try:
+                encoded = rosmsgs.encode(msg)
+            except Exception:  # types without a ROS mapping are not drawn
+                return
+            for suffix, msgtype, ros in encoded:
+                self.sink.add(topic + suffix, msgtype, ros, self.now_ns())
+
+    return SimViewBridge()
+
+
+def _run(rt: Any, end_ns: int, progress: bool, label: str) -> None:
+    step = 1_000_000_000
+    if not progress:
+        rt.run_until(end_ns)
+        return
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(),
+                  TextColumn("{task.completed:.0f}/{task.total:.0f} s field time"),
+                  TimeElapsedColumn(), transient=False) as bar:
+        task = bar.add_task(label, total=end_ns / 1e9)
+        t = rt.clock.now_ns()
+        while t < end_ns:
+            t = min(end_ns, t + step)
+            rt.run_until(t)
+            bar.update(task, completed=t / 1e9)
+
+
+def _link_mcap(out: Path, parts: list[str]) -> None:
+    """out/run.mcap: the run's (single) MCAP part as a file of its own (hard link, else copy)."""
+    if not parts:
+        return
+    mcaps = sorted(Path(parts[0]).glob("*.mcap"))
+    if not mcaps:
+        return
+    target = out / "run.mcap"
+    if target.exists():
+        target.unlink()
+    try:
+        os.link(mcaps[0], target)
+    except OSError:
+        shutil.copyfile(mcaps[0], target)
+

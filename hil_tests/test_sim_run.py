@@ -1,0 +1,119 @@
+"""Simulated runs through the real wire: every sensor's emulator and driver, the CAN motor
+controllers, the recorder; determinism of the whole graph; the CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agrihil.config import load_vehicle
+from agrihil.messages import GnssFix, LaserScan, message_digest
+from agrihil.sim.run import build_simulation, device_figures
+from agrihil.sim.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _run(scenario: str, config: str, seconds: float, motion: str = "script", **kw):
+    sc = load_scenario(scenario)
+    cfg = load_vehicle(ROOT / "configs" / config)
+    sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
+    got: dict[str, list] = {}
+    sim.rt.bus.subscribe_pattern("*", lambda t, m: got.setdefault(t, []).append(m))
+    sim.rt.run_for(seconds)
+    sim.rt.stop()
+    return sim, got
+
+
+def test_rice_weeder_decodes_cleanly_through_every_driver():
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 2.0)
+    assert sim.rt.scheduler.error_count == 0
+    figs = device_figures(sim, 2.0)
+    for name in ("front_lidar", "ahrs", "camera", "left_drive", "right_drive"):
+        assert figs[name]["decode_errors_count"] == 0, name
+    # rates as configured: URG-04LX 10 Hz, MTi 100 Hz, camera 15 fps (first scan after 1 sweep)
+    assert len(got["/front_lidar/scan"]) >= 18
+    assert len(got["/ahrs/imu"]) == pytest.approx(200, abs=3)
+    assert len(got["/camera/rgbd"]) == pytest.approx(30, abs=1)
+    assert len(got["/gnss/fix"]) == pytest.approx(20, abs=2)
+    # what the driver decoded from the SCIP bytes is what the simulator rendered, to the mm
+    lidar = sim.sources["front_lidar"]
+    scans = got["/front_lidar/scan"]
+    s = scans[-1]
+    assert isinstance(s, LaserScan)
+    truth = lidar._last[1] if lidar._last[1].stamp_ns == s.stamp_ns else None
+    if truth is None:  # the driver stamps from the device clock: match the nearest sweep
+        truth = min((lidar.sample(t) for t in (lidar._last[0],)), key=lambda x: abs(x.stamp_ns - s.stamp_ns))
+    n = min(len(s.ranges), len(truth.ranges))
+    a, b = s.ranges[:n], truth.ranges[:n]
+    both = np.isfinite(a) & np.isfinite(b)
+    assert both.sum() > 100
+    assert np.abs(a[both] - b[both]).max() <= 0.0015
+    # ground truth travels with the data
+    for topic in ("/truth/pose", "/truth/rows", "/truth/plants", "/truth/row_lines",
+                  "/truth/camera/plants", "/truth/camera/rows"):
+        assert got.get(topic), topic
+    assert len(got["/truth/pose"]) == pytest.approx(100, abs=2)
+
+
+def test_gnss_heading_and_lever_arm_reach_the_bus():
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 7.0)
+    fixes = [f for f in got["/gnss/fix"] if isinstance(f, GnssFix) and f.quality == 4]
+    assert fixes, "RTK fixed after 5 s by the default schedule"
+    g = sim.sources["gnss"]
+    pose = sim.vehicle.pose(fixes[-1].stamp_ns / 1e9)
+    x, y, z = g.proj.to_world(fixes[-1].lat_deg, fixes[-1].lon_deg, fixes[-1].alt_m)
+    ant = pose.p[0] + pose.R[0] @ g.lever
+    assert math.hypot(x - ant[0], y - ant[1]) < 0.05  # 1 cm RTK noise, 1.5 m mast on a rolling hull
+    assert got.get("/gnss/heading")
+
+
+def test_motor_driven_strawberry_robot_moves_through_the_can_path():
+    sim, got = _run("strawberry", "strawberry_robot.yaml", 6.0, motion="motors")
+    assert sim.rt.scheduler.error_count == 0
+    P = sim.vehicle.pose(6.0)
+    start = 1.0
+    # the pilot asked for 0.4 m/s along the middle mound; the Roboteq emulator moved the wheels
+    assert P.p[0, 0] - start > 1.0
+    assert abs(P.p[0, 1]) < 0.05
+    assert got["/drive_controller/state"] and got["/odom"]
+    odo = got["/odom"][-1]
+    assert odo.x == pytest.approx(P.p[0, 0] - start, rel=0.06)  # slip: ground < wheel travel
+
+
+def _digest(seconds: float) -> str:
+    sc = load_scenario("strawberry")
+    cfg = load_vehicle(ROOT / "configs" / "strawberry_robot.yaml")
+    sim = build_simulation(sc, cfg, motion="motors", render_scale=0.04)
+    h = []
+    sim.rt.bus.subscribe_pattern("*", lambda t, m: h.append((t, message_digest(m))))
+    sim.rt.run_for(seconds)
+    sim.rt.stop()
+    return message_digest(tuple(h))
+
+
+def test_same_scenario_and_seed_same_run_byte_for_byte():
+    assert _digest(1.5) == _digest(1.5)
+
+
+def test_sim_cli_records_and_summarises(tmp_path):
+    from agrihil.commands.sim_cmd import run_recorded
+
+    out = tmp_path / "run"
+    figs = run_recorded("leader-straight", None, 2.0, out, motion="script", seed=None,
+                        render_scale=0.03, command="sim", rrd=True, view=False, progress=False)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["command"] == "sim" and s["figures"]["field_time_s"] == 2.0
+    assert s["by_method"]["camera"]["frames_count"] == 60
+    assert s["by_method"]["camera"]["decode_errors_count"] == 0
+    assert (out / "run.mcap").stat().st_size > 0 and (out / "run.rrd").exists()
+    from agrihil.logging import bagio
+
+    topics = {m.topic for m in bagio.iter_messages(out, None)}
+    assert {"/truth/leader", "/truth/leader_pose", "/truth/pose", "/gnss/fix"} <= topics
+    assert any(t.startswith("/camera/rgbd") for t in topics)
+    assert figs.figures["handler_errors_count"] == 0
