@@ -55,9 +55,18 @@ class Roi:
     z_max: float = 3.0
 
     def mask(self, points: np.ndarray) -> np.ndarray:
-        x, y, z = points[:, 0], points[:, 1], points[:, 2]
-        return ((x >= self.x_min) & (x <= self.x_max) & (y >= self.y_min) & (y <= self.y_max)
-                & (z >= self.z_min) & (z <= self.z_max))
+        """Which of (N, 3) points lie inside the box (bounds included)."""
+        return self.mask_xyz(points[:, 0], points[:, 1], points[:, 2])
+
+    def mask_xyz(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        m = (x >= self.x_min) & (x <= self.x_max)
+        m &= y >= self.y_min
+        m &= y <= self.y_max
+        if self.z_min > -math.inf:
+            m &= z >= self.z_min
+        if self.z_max < math.inf:
+            m &= z <= self.z_max
+        return m
 
 
 # --------------------------------------------------------------------------- rays
@@ -119,6 +128,25 @@ def pixel_rays(intr: CameraIntrinsics) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- back-projection
 
 
+def _check_shape(depth: np.ndarray, intr: CameraIntrinsics) -> None:
+    if depth.shape != (intr.height, intr.width):
+        raise ValueError(f"depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics are "
+                         f"{intr.width}x{intr.height}")
+
+
+def _valid_index(depth: np.ndarray, stride: int, min_depth_m: float, max_depth_m: float
+                 ) -> np.ndarray:
+    """Flat indices (into the full image) of pixels with a usable depth."""
+    with np.errstate(invalid="ignore"):
+        if stride == 1:
+            ok = (depth > max(min_depth_m, 0.0)) & (depth <= max_depth_m)  # NaN is False
+            return np.flatnonzero(ok)
+        sub = depth[::stride, ::stride]
+        ok = (sub > max(min_depth_m, 0.0)) & (sub <= max_depth_m)
+    rows, cols = np.nonzero(ok)
+    return (rows * stride) * depth.shape[1] + cols * stride
+
+
 def backproject(depth: np.ndarray, intr: CameraIntrinsics, *, stride: int = 1,
                 min_depth_m: float = 0.0, max_depth_m: float = math.inf
                 ) -> tuple[np.ndarray, np.ndarray]:
@@ -129,34 +157,67 @@ def backproject(depth: np.ndarray, intr: CameraIntrinsics, *, stride: int = 1,
     ray length); NaN, non-positive and out-of-range pixels are skipped. ``stride`` keeps every
     stride-th row and column.
     """
-    if depth.shape != (intr.height, intr.width):
-        raise ValueError(f"depth is {depth.shape[1]}x{depth.shape[0]} but intrinsics are "
-                         f"{intr.width}x{intr.height}")
+    _check_shape(depth, intr)
     rx, ry = pixel_rays(intr)
-    if stride > 1:
-        depth, rx, ry = depth[::stride, ::stride], rx[::stride, ::stride], ry[::stride, ::stride]
-    with np.errstate(invalid="ignore"):
-        valid = (depth > max(min_depth_m, 0.0)) & (depth <= max_depth_m)  # NaN compares False
-    z = depth[valid].astype(np.float32, copy=False)
+    index = _valid_index(depth, stride, min_depth_m, max_depth_m)
+    z = depth.ravel()[index].astype(np.float32, copy=False)
     pts = np.empty((z.size, 3), dtype=np.float32)
-    pts[:, 0] = rx[valid] * z
-    pts[:, 1] = ry[valid] * z
+    np.multiply(rx.ravel()[index], z, out=pts[:, 0])
+    np.multiply(ry.ravel()[index], z, out=pts[:, 1])
     pts[:, 2] = z
-    rows, cols = np.nonzero(valid)
-    index = (rows * stride) * intr.width + cols * stride
-    return pts, index.astype(np.int64)
+    return pts, index.astype(np.int64, copy=False)
+
+
+@functools.lru_cache(maxsize=16)
+def base_rays(intr: CameraIntrinsics, mount: Pose) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel, the base_link displacement of one metre of optical depth, (3, H·W) float32,
+    and the camera origin in base_link (3,): ``p = origin + depth · rays[:, pixel]``.
+
+    Folding the mount rotation into the cached rays makes a frame's transform one
+    multiply-add per coordinate instead of a 3x3 product per point.
+    """
+    rx, ry = pixel_rays(intr)
+    t = camera_optical_to_base(mount)
+    r = t[:3, :3]
+    rays = (r[:, 0:1] * rx.ravel()[None, :].astype(np.float64)
+            + r[:, 1:2] * ry.ravel()[None, :].astype(np.float64) + r[:, 2:3])
+    rays = np.ascontiguousarray(rays, dtype=np.float32)
+    rays.flags.writeable = False
+    origin = t[:3, 3].astype(np.float32)
+    origin.flags.writeable = False
+    return rays, origin
+
+
+def depth_to_base_xyz(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, *, stride: int = 1,
+                      min_depth_m: float = 0.0, max_depth_m: float = math.inf
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Back-project straight into base_link: contiguous x, y, z (float32) and pixel indices."""
+    _check_shape(depth, intr)
+    rays, o = base_rays(intr, mount)
+    index = _valid_index(depth, stride, min_depth_m, max_depth_m)
+    z = depth.ravel()[index].astype(np.float32, copy=False)
+    xyz = []
+    for a in range(3):
+        c = rays[a][index]
+        c *= z
+        c += o[a]
+        xyz.append(c)
+    return xyz[0], xyz[1], xyz[2], index
 
 
 def depth_to_base(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, **kw: float
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Back-project and transform into base_link through the camera mount."""
-    pts, index = backproject(depth, intr, **kw)  # type: ignore[arg-type]
-    t = camera_optical_to_base(mount)
-    r = t[:3, :3].astype(np.float32)
-    return pts @ r.T + t[:3, 3].astype(np.float32), index
+    """Back-project and transform into base_link through the camera mount: (N, 3), indices."""
+    x, y, z, index = depth_to_base_xyz(depth, intr, mount, **kw)  # type: ignore[arg-type]
+    return np.stack([x, y, z], axis=1), index
 
 
 # --------------------------------------------------------------------------- voxel grid
+
+# a dense grid (bincount over every cell) beats sorting the voxel keys while the grid has at
+# most this many cells per point (plus a floor); beyond it, np.unique keeps memory bounded
+_DENSE_CELLS_PER_POINT = 8
+_DENSE_CELLS_FLOOR = 2_000_000
 
 
 def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | None = None,
@@ -174,17 +235,35 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
         return (np.zeros((0, 3), np.float32), None if colors is None else
                 np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
     o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
-    ijk = np.floor((points.astype(np.float64) - o) / leaf_m).astype(np.int64)
-    ijk -= ijk.min(axis=0)
-    dims = ijk.max(axis=0) + 1
-    key = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-    inverse = inverse.ravel()
+    # per coordinate on contiguous columns: reductions over an (N, 3) array's axis 0 are
+    # strided and several times slower
+    cols = [np.ascontiguousarray(points[:, a]) for a in range(3)]
+    idx = []
+    for a in range(3):
+        i = np.floor((cols[a].astype(np.float64) - o[a]) * (1.0 / leaf_m)).astype(np.int64)
+        i -= i.min()
+        idx.append(i)
+    dims = [int(i.max()) + 1 for i in idx]
+    key = idx[0] * dims[1]
+    key += idx[1]
+    key *= dims[2]
+    key += idx[2]
+    cells = dims[0] * dims[1] * dims[2]
+    if cells <= max(_DENSE_CELLS_FLOOR, _DENSE_CELLS_PER_POINT * len(points)):
+        full = np.bincount(key, minlength=cells)
+        occupied = np.flatnonzero(full)
+        counts = full[occupied]
+        lookup = np.empty(cells, dtype=np.int64)
+        lookup[occupied] = np.arange(len(occupied))
+        inverse = lookup[key]
+    else:
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+        inverse = inverse.ravel()
     m = len(counts)
-    # sums in float64: float32 accumulation over ~10^4 points per voxel loses ~0.1 mm
+    # sums in float64 (bincount's weights): float32 over ~10^4 points per voxel loses ~0.1 mm
     cent = np.empty((m, 3), dtype=np.float32)
     for a in range(3):
-        cent[:, a] = np.bincount(inverse, weights=points[:, a], minlength=m) / counts
+        cent[:, a] = np.bincount(inverse, weights=cols[a], minlength=m) / counts
     out_colors = None
     if colors is not None:
         out_colors = np.empty((m, 3), dtype=np.uint8)
@@ -211,17 +290,17 @@ class CloudSettings:
 
 def rgbd_to_cloud(frame: RgbdFrame, settings: CloudSettings = CloudSettings()) -> PointCloud:
     """One RGB-D frame → a base_link cloud: back-project, mount, ROI, voxel centroids."""
-    pts, index = depth_to_base(frame.depth, frame.intrinsics, frame.mount,
-                               stride=settings.stride, min_depth_m=settings.min_depth_m,
-                               max_depth_m=settings.max_depth_m)
+    x, y, z, index = depth_to_base_xyz(frame.depth, frame.intrinsics, frame.mount,
+                                       stride=settings.stride, min_depth_m=settings.min_depth_m,
+                                       max_depth_m=settings.max_depth_m)
+    if settings.roi is not None:
+        keep = settings.roi.mask_xyz(x, y, z)
+        x, y, z, index = x[keep], y[keep], z[keep], index[keep]
+    pts = np.stack([x, y, z], axis=1)
     colors = None
     if settings.colors and frame.rgb is not None and frame.rgb.ndim == 3 \
             and frame.rgb.shape[:2] == frame.depth.shape:
         colors = frame.rgb.reshape(-1, 3)[index]
-    if settings.roi is not None:
-        keep = settings.roi.mask(pts)
-        pts = pts[keep]
-        colors = None if colors is None else colors[keep]
     if settings.leaf_m is not None:
         pts, colors, _ = voxel_downsample(pts, settings.leaf_m, colors)
     return PointCloud(frame.stamp_ns, BASE_FRAME, pts, colors=colors)
