@@ -117,3 +117,27 @@ def test_ground_plane_source_is_flat_ground_in_base_link():
     pts, _ = depth_to_base(f.depth, f.intrinsics, f.mount)
     assert len(pts) == 320 * 200  # 30° down with a 53° vertical view: no sky
     assert np.abs(pts[:, 2]).max() < 1e-4
+
+
+def test_every_camera_driver_type_resolves_and_a_lone_sim_camera_sees_ground():
+    from agrihil.drivers.registry import build_driver
+    from agrihil.drivers.camera.depthai_camera import DepthaiCamera
+    from agrihil.drivers.camera.realsense_camera import RealsenseCamera
+    from agrihil.drivers.camera.recorded_camera import RecordedCamera
+
+    kinds = {"depthai": ("depthai://", DepthaiCamera), "realsense": ("realsense://", RealsenseCamera),
+             "recorded_camera": ("file:///data/run.mcap", RecordedCamera),
+             "sim_camera": ("sim://", SimulatedCamera)}
+    for kind, (url, cls) in kinds.items():
+        assert type(build_driver("camera", Device(driver=kind, url=url))) is cls
+    dev = Device(driver="sim_camera", url="sim://", mount={"z_m": 1.2, "pitch_deg": 40},
+                 options={"fps": 10, "resolution": [160, 100], "hfov_deg": 70})
+    got = []
+    with Runtime("lockstep") as rt:
+        rt.add(build_driver("camera", dev))
+        rt.bus.subscribe("/camera/rgbd", got.append)
+        rt.run_for(0.5)
+    assert len(got) == 5 and got[0].rgb.shape == (100, 160, 3)
+    assert got[0].intrinsics.fx == pytest.approx(80 / math.tan(math.radians(35)))
+    pts, _ = depth_to_base(got[0].depth, got[0].intrinsics, got[0].mount)
+    assert np.abs(pts[:, 2]).max() < 1e-4

@@ -143,6 +143,22 @@ def test_voxel_centroids_match_brute_force():
     assert n.tolist() == [2]
 
 
+def test_sparse_clouds_take_the_sorting_path_with_the_same_result():
+    rng = np.random.default_rng(11)
+    # 2000 points over a 2 km cube at 1 cm leaves: a dense grid would have ~10^16 cells
+    pts = rng.uniform(-1000, 1000, size=(2000, 3))
+    pts = np.concatenate([pts, pts + 0.001]).astype(np.float64)  # pairs sharing a voxel, mostly
+    cent, _, counts = voxel_downsample(pts, 0.01)
+    ref_c, ref_n = _brute_voxels(pts, 0.01)
+    np.testing.assert_array_equal(counts, ref_n)
+    np.testing.assert_allclose(cent, ref_c, atol=1e-3)  # float32 centroids at 1 km
+    # 1 µm leaves over 2 km: 8·10^27 cells, more than an int64 key can number
+    c2, _, n2 = voxel_downsample(pts[:50], 1e-6)
+    r2, rn2 = _brute_voxels(pts[:50], 1e-6)
+    np.testing.assert_array_equal(n2, rn2)
+    np.testing.assert_allclose(c2, r2, atol=1e-3)
+
+
 def test_voxel_grid_agrees_with_open3d_when_anchored_alike():
     import open3d as o3d
 

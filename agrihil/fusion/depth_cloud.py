@@ -220,6 +220,29 @@ _DENSE_CELLS_PER_POINT = 8
 _DENSE_CELLS_FLOOR = 2_000_000
 
 
+def _group(idx: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel number of every point (voxels in ascending (i, j, k) order) and points per voxel,
+    from non-negative integer voxel coordinates."""
+    dims = [int(i.max()) + 1 for i in idx]
+    cells = dims[0] * dims[1] * dims[2]  # a Python int: cannot overflow
+    if cells >= 2**62:  # one int64 key per voxel would overflow: sort the index rows instead
+        _, inverse, counts = np.unique(np.stack(idx, axis=1), axis=0, return_inverse=True,
+                                       return_counts=True)
+        return inverse.ravel(), counts
+    key = idx[0] * dims[1]
+    key += idx[1]
+    key *= dims[2]
+    key += idx[2]
+    if cells <= max(_DENSE_CELLS_FLOOR, _DENSE_CELLS_PER_POINT * n):
+        full = np.bincount(key, minlength=cells)
+        occupied = np.flatnonzero(full)
+        lookup = np.empty(cells, dtype=np.int64)
+        lookup[occupied] = np.arange(len(occupied))
+        return lookup[key], full[occupied]
+    _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    return inverse.ravel(), counts
+
+
 def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | None = None,
                      origin: np.ndarray | tuple[float, float, float] | None = None,
                      ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
@@ -243,22 +266,7 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
         i = np.floor((cols[a].astype(np.float64) - o[a]) * (1.0 / leaf_m)).astype(np.int64)
         i -= i.min()
         idx.append(i)
-    dims = [int(i.max()) + 1 for i in idx]
-    key = idx[0] * dims[1]
-    key += idx[1]
-    key *= dims[2]
-    key += idx[2]
-    cells = dims[0] * dims[1] * dims[2]
-    if cells <= max(_DENSE_CELLS_FLOOR, _DENSE_CELLS_PER_POINT * len(points)):
-        full = np.bincount(key, minlength=cells)
-        occupied = np.flatnonzero(full)
-        counts = full[occupied]
-        lookup = np.empty(cells, dtype=np.int64)
-        lookup[occupied] = np.arange(len(occupied))
-        inverse = lookup[key]
-    else:
-        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
-        inverse = inverse.ravel()
+    inverse, counts = _group(idx, len(points))
     m = len(counts)
     # sums in float64 (bincount's weights): float32 over ~10^4 points per voxel loses ~0.1 mm
     cent = np.empty((m, 3), dtype=np.float32)

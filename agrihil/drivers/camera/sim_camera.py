@@ -25,7 +25,8 @@ Registered as the emulator of every camera driver type (``agrihil.drivers.regist
 depth range from the device's options and ignoring the options only the real device has.
 
 :class:`GroundPlaneSource` renders flat ground with a checkerboard analytically — a stand-in
-scene for tests and benchmarks until the simulator supplies real fields.
+scene for tests and benchmarks until the simulator supplies real fields, and what a
+``sim_camera`` built without a source (``resolution``, ``hfov_deg``) looks at.
 """
 
 from __future__ import annotations
@@ -57,6 +58,9 @@ class SimCameraOptions(BaseModel):
     min_depth_m: float = Field(0.0, ge=0)
     max_depth_m: float = Field(math.inf, gt=0)
     drop_pct: float = Field(0.0, ge=0, le=100, description="inject frame drops (seeded)")
+    # used only when no source is given: the camera then renders flat ground by itself
+    resolution: tuple[int, int] = Field((640, 400), description="stand-alone scene: width, height")
+    hfov_deg: float = Field(72.0, gt=0, lt=180, description="stand-alone scene: horizontal view")
 
 
 class _LenientSimOptions(SimCameraOptions):
@@ -74,12 +78,15 @@ def sim_options(name: str, device: Device) -> SimCameraOptions:
 class SimulatedCamera(Component):
     """``driver: sim_camera`` (and every camera's emulator): frames from a SampleSource."""
 
-    def __init__(self, name: str, device: Device, source: SampleSource) -> None:
+    def __init__(self, name: str, device: Device, source: SampleSource | None = None) -> None:
         super().__init__(name)
         self.device = device
-        self.source = source
         self.opts = sim_options(name, device)
         self.mount: Pose = device.mount.pose()
+        # built as a driver (no simulator attached): look at flat ground, so a vehicle file
+        # with a sim_camera runs on its own
+        self.source = source if source is not None else GroundPlaneSource(
+            pinhole(*self.opts.resolution, self.opts.hfov_deg), self.mount)
         self.topic = f"/{name}/rgbd"
         self.frame_id = optical_frame_id(name)
         self.period_ns = int(round(NS_PER_S / self.opts.fps))
@@ -162,6 +169,12 @@ class SimulatedCamera(Component):
 
 
 # --------------------------------------------------------------------------- a stand-in scene
+
+
+def pinhole(width: int, height: int, hfov_deg: float) -> CameraIntrinsics:
+    """Square-pixel pinhole intrinsics with the principal point at the image centre."""
+    f = (width / 2) / math.tan(math.radians(hfov_deg) / 2)
+    return CameraIntrinsics(width, height, f, f, (width - 1) / 2, (height - 1) / 2)
 
 
 class GroundPlaneSource:
