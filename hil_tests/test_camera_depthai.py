@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from agrihil.config import ConfigError, Device
+from agrihil.config import ConfigError, Device, validate_options
 from agrihil.drivers.camera.convert import depth_u16_to_m, normalise_distortion, scale_intrinsics
 from agrihil.drivers.camera.depthai_camera import (DepthaiCamera, DepthaiOptions, OakDevice,
                                                    OakReading, distortion_from_dai,
@@ -165,6 +165,8 @@ def test_device_url_and_options():
     text = str(e.value)
     assert "devices.camera.options.fps" in text and "devices.camera.options.depth_preset" in text
     assert "devices.camera.options.sub_pixel" in text
+    with pytest.raises(ConfigError, match="multiple of 16"):
+        validate_options(DepthaiOptions, "camera", {"rgb_resolution": [1000, 562]})
 
 
 class FakeOak:

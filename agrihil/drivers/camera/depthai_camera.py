@@ -36,7 +36,7 @@ from typing import Any, Literal
 from urllib.parse import urlsplit
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from agrihil.clock import NS_PER_S, WallClock
 from agrihil.config import Device, validate_options
@@ -71,6 +71,22 @@ class DepthaiOptions(BaseModel):
     imu_rate_hz: int = Field(200, ge=0, le=1000, description="accelerometer + gyro rate; 0 disables")
     queue_size: int = Field(4, ge=1, le=64)
     stale_after_s: float = Field(2.0, gt=0, description="no frame for this long: reopen the device")
+
+    @field_validator("rgb_resolution", "mono_resolution")
+    @classmethod
+    def _sizes(cls, v: tuple[int, int]) -> tuple[int, int]:
+        w, h = v
+        if not (16 <= w <= 4056 and 16 <= h <= 3040):
+            raise ValueError(f"{w}x{h} is not a camera output size (16..4056 x 16..3040)")
+        if w % 16:  # StereoDepth's aligned output (RVC2) needs it
+            raise ValueError(f"width {w} must be a multiple of 16 for depth aligned to colour")
+        return v
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> DepthaiOptions:
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError(f"min_depth_m {self.min_depth_m} must be below max_depth_m {self.max_depth_m}")
+        return self
 
 
 # --------------------------------------------------------------------------- conversions
