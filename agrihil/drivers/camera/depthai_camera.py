@@ -223,6 +223,12 @@ def parse_device_id(url: str) -> str | None:
 # --------------------------------------------------------------------------- the device
 
 
+def _looks_like_ip(ident: str | None) -> bool:
+    """PoE OAKs given by address are opened directly (they may not answer discovery)."""
+    parts = (ident or "").split(".")
+    return len(parts) == 4 and all(p.isdigit() for p in parts)
+
+
 @dataclass
 class OakReading:
     rgb: Any  # dai.ImgFrame, colour
@@ -258,6 +264,15 @@ class OakDevice:
         import depthai as dai
 
         o = self.opts
+        # dai.Device() blocks for seconds searching; ask the (fast) device list first, so a
+        # missing camera is one prompt line and the reader thread never sits in a long C++
+        # call (a thread inside depthai at interpreter exit aborts the process)
+        if not _looks_like_ip(self.device_id):
+            seen = self.available()
+            if not seen:
+                raise RuntimeError("no OAK found (X_LINK_DEVICE_NOT_FOUND)")
+            if self.device_id and self.device_id not in seen:
+                raise RuntimeError(f"OAK {self.device_id} not found; attached: {', '.join(seen)}")
         self._device = dai.Device(dai.DeviceInfo(self.device_id)) if self.device_id else dai.Device()
         p = dai.Pipeline(self._device)
         cam = p.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
@@ -438,6 +453,8 @@ class DepthaiCamera(Component):
     def _diagnose(self) -> None:
         fps = self._window_frames
         self._window_frames = 0
+        if not self._info:  # not open yet: the open failure was already reported
+            return
         level = DiagnosticLevel.OK if fps >= 0.5 * self.opts.fps else DiagnosticLevel.WARN
         self.report(level, "streaming" if level == DiagnosticLevel.OK else "frame rate low",
                     fps=fps, **self.counts, **self._info)
