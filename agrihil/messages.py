@@ -221,6 +221,7 @@ class CameraIntrinsics:
     cx: float
     cy: float
     distortion_model: str = "none"  # none | plumb_bob | rational_polynomial | equidistant
+    # (and inverse_brown_conrady: RealSense coefficients that map pixel → ideal)
     distortion: tuple[float, ...] = ()
 
     def matrix(self) -> np.ndarray:

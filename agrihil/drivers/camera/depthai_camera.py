@@ -301,7 +301,9 @@ class OakDevice:
             align.outputAligned.link(sync.inputs["depth"])
         rgb_out.link(sync.inputs["rgb"])
         self._q_sync = sync.out.createOutputQueue(maxSize=o.queue_size, blocking=False)
-        if o.imu_rate_hz > 0:
+        imu_type = str(self._device.getConnectedIMU())
+        use_imu = o.imu_rate_hz > 0 and imu_type.upper() not in ("", "NONE")
+        if use_imu:
             imu = p.create(dai.node.IMU)
             imu.enableIMUSensor([dai.IMUSensor.ACCELEROMETER_RAW, dai.IMUSensor.GYROSCOPE_RAW],
                                 o.imu_rate_hz)
@@ -312,7 +314,7 @@ class OakDevice:
         w, h = o.rgb_resolution
         self.intrinsics = intrinsics_from_calibration(calib, dai.CameraBoardSocket.CAM_A, w, h,
                                                       o.undistort_rgb)
-        if o.imu_rate_hz > 0:
+        if use_imu:
             try:
                 self.r_cam_imu = rotation_from_extrinsics(
                     calib.getImuToCameraExtrinsics(dai.CameraBoardSocket.CAM_A))
@@ -320,6 +322,7 @@ class OakDevice:
                 self.r_cam_imu = None  # no IMU extrinsics in EEPROM: samples stay in IMU axes
         self.info = {"device_id": self._device.getDeviceId(),
                      "platform": self._device.getPlatformAsString(),
+                     "imu": imu_type if use_imu else "off",
                      "baseline_cm": f"{calib.getBaselineDistance():.2f}"}
         self._pipeline = p
         p.start()
