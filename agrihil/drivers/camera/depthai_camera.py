@@ -390,6 +390,7 @@ class DepthaiCamera(Component):
             try:
                 dev.open()
             except Exception as exc:  # no device, busy, USB error: say so, retry
+                dev.close()  # a half-built pipeline may hold the device
                 self._hand(self._problem, f"cannot open OAK {self.device_id or '(first found)'}: {exc}")
                 self._stop_evt.wait(2.0)
                 continue
