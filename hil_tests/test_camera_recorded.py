@@ -237,3 +237,16 @@ def test_reads_a_rosbag2_mcap_written_with_rosbags(tmp_path):
         rt.bus.subscribe("/camera/rgbd", got.append)
         rt.run_for(1.0)
     assert len(got) == 6 and stamp_ns(_stream(1)[1][1]) == 5 * NS_PER_S
+
+
+def test_real_field_jpegs_decode_and_non_metric_depth_is_refused(realdata):
+    # CRDLD v1 (Univ. of Lincoln, sugar beet): real RGB JPEGs with 8-bit relative depth JPEGs
+    root = realdata / "CRDLDv1_rgbd_test_subset"
+    name = sorted((root / "image").glob("*.jpg"))[0].name
+    rgb = decode_rgb(compressed((root / "image" / name).read_bytes(), "jpeg"))
+    ref = cv2.imread(str(root / "image" / name), cv2.IMREAD_COLOR)[..., ::-1]
+    assert rgb.shape == (512, 512, 3)
+    np.testing.assert_array_equal(rgb, ref)
+    # its depth has no unit: the recorded camera says so instead of inventing metres
+    with pytest.raises(ValueError, match="expected 16-bit mono"):
+        decode_depth(compressed((root / "depth" / name).read_bytes(), "jpeg"))
