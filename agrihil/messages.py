@@ -495,6 +495,27 @@ def messages_equal(a: Message, b: Message) -> bool:
     return message_digest(a) == message_digest(b)
 
 
+# --------------------------------------------------------------------------- actuator requests
+
+
+class MotorAction(enum.StrEnum):
+    ENABLE = "enable"
+    DISABLE = "disable"
+    QUICK_STOP = "quick_stop"
+    FAULT_RESET = "fault_reset"
+
+
+@dataclass(frozen=True, slots=True)
+class MotorControl:
+    """An explicit request to a motor controller (``/<device>/control``): recovery from a
+    fault is never automatic, someone asks for ``fault_reset`` and then ``enable``."""
+
+    stamp_ns: int
+    device: str
+    action: MotorAction
+    channel: int = 0  # 0 = every channel of the device
+
+
 # --------------------------------------------------------------------------- camera frames
 # The one definition of the camera frame convention (RgbdFrame.frame_id is the optical frame,
 # RgbdFrame.mount places the REP-103 body frame in base_link). It sits here, at the bottom
