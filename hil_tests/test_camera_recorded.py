@@ -250,3 +250,15 @@ def test_real_field_jpegs_decode_and_non_metric_depth_is_refused(realdata):
     # its depth has no unit: the recorded camera says so instead of inventing metres
     with pytest.raises(ValueError, match="expected 16-bit mono"):
         decode_depth(compressed((root / "depth" / name).read_bytes(), "jpeg"))
+
+
+def test_a_sample_source_is_polled_at_fps():
+    from agrihil.drivers.sources import SequenceSource
+
+    intr = CameraIntrinsics(8, 6, 5, 5, 3.5, 2.5)
+    frames = [RgbdFrame(t, t, "", RGB, np.ones((6, 8), np.float32), intr)
+              for t in (0, 100 * NS_PER_MS, 250 * NS_PER_MS)]
+    cam, got = _play(SequenceSource(frames), {"fps": 20}, seconds=0.5)
+    # polled every 50 ms: each frame comes out at the first poll at or after its stamp
+    assert [pub for pub, _ in got] == [50 * NS_PER_MS, 100 * NS_PER_MS, 250 * NS_PER_MS]
+    assert all(f.frame_id == "camera_optical_frame" for _, f in got)
