@@ -217,6 +217,7 @@ class StreamEmulator(Component):
         self.faults: FaultInjector | None = None
         self._last_send_ns = 0
         self.sent_bytes = 0
+        self.muted = False  # replaying a recording: the device model keeps quiet
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
@@ -277,7 +278,7 @@ class StreamEmulator(Component):
 
     # -- wire ------------------------------------------------------------------------
     def _receive(self, data: bytes, recv_ns: int) -> None:
-        if self.frozen:
+        if self.frozen or self.muted:
             return
         self.on_command_bytes(data, recv_ns)
 
@@ -286,6 +287,11 @@ class StreamEmulator(Component):
 
     def send(self, data: bytes) -> None:
         """Put device bytes on the wire, through the fault injector."""
+        if self.muted:
+            return
+        self._send(data)
+
+    def _send(self, data: bytes) -> None:
         if self.frozen or self.faults is None:
             return
         data = self.faults.mangle(data)
@@ -305,14 +311,18 @@ class StreamEmulator(Component):
             self.sent_bytes += len(data)
 
     def replay_raw(self, chunks: Iterable[RawChunk], offset_ns: int = 0) -> int:
-        """Schedule recorded device-to-host chunks back onto the wire at their recorded times
-        (plus ``offset_ns``), byte for byte; host-to-device chunks are skipped. Returns how
-        many were scheduled. The device model stays silent meanwhile only if the caller
-        sets no source."""
+        """Play recorded device-to-host chunks back onto the wire at their recorded times (plus
+        ``offset_ns``), byte for byte; host-to-device chunks are skipped. Faults are not
+        applied again (the recording already holds what the wire did), and on a plain
+        ``mem://<name>`` (no latency, no baudrate) each chunk arrives at its recorded time. The
+        device model is muted from now on (it neither answers nor streams), so the wire
+        carries exactly the recording. Call after the runtime started. Returns how many
+        chunks were scheduled."""
+        self.muted = True
         n = 0
         for c in chunks:
             if c.from_device:
                 self.runtime.scheduler.call_at(max(self.now_ns(), c.stamp_ns + offset_ns),
-                                               self.send, c.data, owner=self.name)
+                                               self._write, c.data, owner=self.name)
                 n += 1
         return n
