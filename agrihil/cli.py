@@ -12,7 +12,10 @@ import sys
 import typer
 
 from agrihil import __version__
-from agrihil.commands import camera_cmd, config_cmd
+from agrihil.commands import camera_cmd
+from agrihil.commands import config_cmd
+from agrihil.commands import decode
+from agrihil.commands import emulate
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -26,6 +29,8 @@ app = typer.Typer(
 )
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(camera_cmd.app, name="camera")
+app.add_typer(decode.app, name="decode")
+app.add_typer(emulate.app, name="emulate")
 
 _state = {"debug": False}
 
