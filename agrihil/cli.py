@@ -12,7 +12,7 @@ import sys
 import typer
 
 from agrihil import __version__
-from agrihil.commands import config_cmd
+from agrihil.commands import can_cmd, config_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -25,6 +25,7 @@ app = typer.Typer(
     add_completion=False,
 )
 app.add_typer(config_cmd.app, name="config")
+app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}
 

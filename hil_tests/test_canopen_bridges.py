@@ -76,9 +76,9 @@ def test_driver_over_slcan_pty():
         _drive_over(f"can://slcan/{bridge.path}?sleep_after_open=0", emu)
         assert bridge.bad_lines == 0
     finally:
+        bridge.close()  # first: its reader threads end when their fds/sockets close
         rt.stop()
         t.join(2)
-        bridge.close()
 
 
 def test_driver_over_socketcand_loopback():
@@ -87,9 +87,9 @@ def test_driver_over_socketcand_loopback():
         _drive_over(f"can://socketcand/127.0.0.1:{bridge.port}/can0", emu)
         assert bridge.bad_commands == 0
     finally:
+        bridge.close()  # first: its reader threads end when their fds/sockets close
         rt.stop()
         t.join(2)
-        bridge.close()
 
 
 def test_emulate_motor_command_prints_the_channel():

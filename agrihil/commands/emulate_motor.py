@@ -62,6 +62,6 @@ def motor(
     except KeyboardInterrupt:
         pass
     finally:
-        rt.stop()
         if bridge is not None:
-            bridge.close()
+            bridge.close()  # ends the bridge's reader threads before the runtime joins them
+        rt.stop()
