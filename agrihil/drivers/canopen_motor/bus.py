@@ -227,8 +227,13 @@ class CanPort:
     error frames (bus-off); ``tx_errors`` counts sends the adapter refused.
     """
 
-    def __init__(self, rt: Runtime, url: str, *, publish_raw: bool) -> None:
+    def __init__(self, rt: Runtime, url: str, *, publish_raw: bool,
+                 device_side: bool = False) -> None:
         self.rt = rt
+        self.device_side = device_side
+        # device side, live: canopen's Notifier thread runs the LocalNode (SDO server, RPDO,
+        # SYNC) while heartbeat and event timers run on the scheduler thread; both hold this
+        self.lock = threading.RLock()
         self.url = parse_can_url(url)
         self.channel = self.url.channel_name
         self.topic = f"/{self.channel}/raw"
@@ -264,7 +269,13 @@ class CanPort:
                 raise UserError(f"cannot open CAN bus {self.url.interface}:{self.url.channel}: "
                                 f"{exc}") from exc
             self.network.bus = bus
-            self.network.listeners.append(_Tap(self))
+            if self.device_side:
+                # not handed to the scheduler: a driver in the same runtime may be blocking
+                # it in an SDO request that this very node has to answer
+                self.network.listeners = [_Tap(self), _Locked(self.network.listeners[0],
+                                                               self.lock)]
+            else:
+                self.network.listeners.append(_Tap(self))
             self.network.connect()  # canopen's Notifier thread reads the adapter
         self._wrap_send(bus)
         return bus
@@ -358,6 +369,18 @@ class _Tap(can.Listener):
                 port.rt.scheduler.call_soon(cb, msg, owner=port.channel)
 
 
+class _Locked(can.Listener):
+    """canopen's MessageListener behind the port's lock."""
+
+    def __init__(self, inner: can.Listener, lock: threading.RLock) -> None:
+        self.inner = inner
+        self.lock = lock
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self.lock:
+            self.inner.on_message_received(msg)
+
+
 _PORTS: weakref.WeakKeyDictionary[Runtime, dict[str, CanPort]] = weakref.WeakKeyDictionary()
 
 
@@ -385,4 +408,4 @@ def release_host_port(rt: Runtime, port: CanPort) -> None:
 
 def device_port(rt: Runtime, url: str) -> CanPort:
     """An emulator's own port on ``url``'s channel (its own controller on the wire)."""
-    return CanPort(rt, url, publish_raw=False)
+    return CanPort(rt, url, publish_raw=False, device_side=True)

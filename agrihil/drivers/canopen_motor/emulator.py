@@ -177,7 +177,9 @@ class CanopenEmulator(Component):
 
     def _heartbeat(self) -> None:
         if "silent" not in self.faults and self.port is not None:
-            self.port.network.send_message(0x700 + self.node_id, bytes([self.node.nmt._state]))
+            with self.port.lock:
+                self.port.network.send_message(0x700 + self.node_id,
+                                               bytes([self.node.nmt._state]))
 
     def _on_nmt(self, can_id: int, data: bytes, timestamp: float) -> None:
         # LocalNode's own NmtSlave handler ran first (subscribed earlier) and set the state
@@ -227,11 +229,12 @@ class CanopenEmulator(Component):
     def _send_tpdo(self, m: Any) -> None:
         if "silent" in self.faults or self.node.nmt._state != 5 or self.port is None:
             return
-        self.advance()
-        for var in m.map:
-            var.set_data(self.node.get_data(var.index, var.subindex))
-        m.transmit()
-        self.tpdo_sent += 1
+        with self.port.lock:
+            self.advance()
+            for var in m.map:
+                var.set_data(self.node.get_data(var.index, var.subindex))
+            m.transmit()
+            self.tpdo_sent += 1
 
     def _on_rpdo(self, m: Any) -> None:
         if "silent" in self.faults or self.node.nmt._state != 5:
@@ -306,10 +309,12 @@ class CanopenEmulator(Component):
     # -- public hooks ----------------------------------------------------------------
     def joint_state(self, channel: int = 1) -> tuple[float, float]:
         """(velocity_rad_s, position_rad) of ``channel`` at the joint, now."""
-        if self.rt is not None:
-            self.advance()
         m = self.models[channel]
-        return m.velocity, m.position
+        if self.rt is None or self.port is None:
+            return m.velocity, m.position
+        with self.port.lock:
+            self.advance()
+            return m.velocity, m.position
 
     def add_motion_listener(self, fn: Callable[[int, int, float, float], None]) -> None:
         """``fn(channel, t_ns, velocity_rad_s, position_rad)`` after every model advance."""
@@ -317,6 +322,13 @@ class CanopenEmulator(Component):
 
     def inject(self, fault: str, **kw: Any) -> None:
         """Fault on demand: silent, emcy, refuse_enable, saturate, bus_off."""
+        if self.port is None:  # before start: only the device's own settings change
+            self._inject(fault, **kw)
+            return
+        with self.port.lock:
+            self._inject(fault, **kw)
+
+    def _inject(self, fault: str, **kw: Any) -> None:
         if fault == "silent":
             self.faults.add("silent")
             net = self.port.network
