@@ -374,3 +374,34 @@ def test_live_on_socketcan_vcan(rig):
     r = rig("cia402", url="can://socketcan/vcan0", rt_mode="live")
     r.rt.run_for(0.5)
     assert r.last().state == DriveState.ENABLED
+
+
+# --------------------------------------------------------------------------- EDS mappings
+
+
+def test_cia402_with_the_eds_own_pdo_mapping(rig):
+    """pdo_mapping: eds — e35.eds's RPDO1 is [target velocity, controlword] (target first)
+    and its position travels in TPDO3 with a manufacturer object."""
+    r = rig("cia402", pdo_mapping="eds")
+    r.rt.run_for(0.1)
+    assert r.last().state == DriveState.ENABLED
+    r.hold(0.6, ch1=2.5)
+    assert r.last().velocity_rad_s == pytest.approx(2.5, abs=0.01)
+    target, cw = struct.unpack("<iH", [f for f in r.raw if f.arbitration_id == 0x202][-1].data)
+    assert cw == 0x000F and target == round(2.5 * 4096 * 50 / (2 * math.pi))
+    assert any(f.arbitration_id == 0x382 for f in r.raw)  # TPDO3 (0x6064, 0x20C2:1)
+    assert not any(f.arbitration_id == 0x482 for f in r.raw)  # TPDO4: empty in the EDS
+    assert r.last().position_rad == pytest.approx(r.emu.joint_state(1)[1], abs=0.03)
+
+
+def test_roboteq_with_the_eds_own_pdo_mapping(rig):
+    """pdo_mapping: eds — the Roboteq EDS default (what Panther uses): speed only as ‰ of
+    max RPM (0x2107), so the read-back resolution is 3 rpm at the motor."""
+    r = rig("roboteq", pdo_mapping="eds")
+    r.rt.run_for(0.2)
+    assert r.last(1).state == DriveState.ENABLED
+    r.hold(0.6, ch1=1.0, ch2=-2.0)
+    step = 3000 / 1000 * 2 * math.pi / 60 / 30  # one ‰ at the wheel, rad/s
+    assert r.last(1).velocity_rad_s == pytest.approx(1.0, abs=2 * step)
+    assert r.last(2).velocity_rad_s == pytest.approx(-2.0, abs=2 * step)
+    assert r.last(2).current_a is not None

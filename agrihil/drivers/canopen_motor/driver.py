@@ -184,6 +184,62 @@ class MotorController(Component):
         pdo_map.save()
         return out
 
+    def _use_eds_pdos(self, trans_type: int, event_timer_ms: int) -> None:
+        """``pdo_mapping: eds``: the EDS/DCF's own mappings, written to the device as they
+        are (COB-IDs of PDOs 1-4 from the pre-defined set, our transmission type)."""
+        for maps, tx in ((self.node.rpdo.map, False), (self.node.tpdo.map, True)):
+            for pdo_map in maps.values():
+                pdo_map.read(from_od=True)
+                entries = [(v.index, v.subindex, v.length) for v in pdo_map.map]
+                if entries and pdo_map.enabled:
+                    self._save_pdo(pdo_map, entries, trans_type if tx else 255,
+                                   event_timer_ms if tx else 0)
+                else:
+                    self._disable_pdo(pdo_map)
+
+    def _hook_pdos(self) -> None:
+        """After configuration: which RPDO carries which object, and TPDO callbacks."""
+        self._rpdo_vars: dict[tuple[int, int], Any] = {}
+        self._rpdo_maps = []
+        for pdo_map in self.node.rpdo.map.values():
+            if pdo_map.enabled and pdo_map.map:
+                self._rpdo_maps.append(pdo_map)
+                for v in pdo_map.map:
+                    self._rpdo_vars[(v.index, v.subindex)] = v
+        tpdos = [n for n, m in self.node.tpdo.map.items() if m.enabled and m.map]
+        self._last_tpdo = max(tpdos) if tpdos else 0
+        for n in tpdos:
+            m = self.node.tpdo[n]
+            if self._rx_tpdo not in m.callbacks:
+                m.add_callback(self._rx_tpdo)
+        self.mapped = set(self._rpdo_vars) | {(v.index, v.subindex) for n in tpdos
+                                              for v in self.node.tpdo[n].map}
+
+    def _rx_tpdo(self, m: Any) -> None:
+        # canopen's thread live, the sender's call in lockstep: copy, hand to our scheduler
+        values = {(v.index, v.subindex): v.raw for v in m.map}
+        n = m.map_array.od.index - 0x1A00 + 1
+        self.runtime.scheduler.call_soon(self._on_tpdo, n, values, owner=self.name)
+
+    def _on_tpdo(self, n: int, values: dict[tuple[int, int], Any]) -> None:
+        self.on_values(values)
+        if n == self._last_tpdo:
+            self._publish_all()
+
+    def on_values(self, values: dict[tuple[int, int], Any]) -> None:
+        """Profile: take the objects a TPDO carried."""
+
+    def _set_rpdo(self, index: int, subindex: int, raw: int) -> bool:
+        v = self._rpdo_vars.get((index, subindex))
+        if v is None:
+            return False
+        v.raw = raw
+        return True
+
+    def _transmit_rpdos(self) -> None:
+        for m in self._rpdo_maps:
+            m.transmit()
+
     def _disable_pdo(self, pdo_map: Any) -> None:
         pdo_map.read(from_od=True)
         pdo_map.clear()
@@ -358,13 +414,13 @@ class Cia402Driver(MotorController):
         super().__init__(name, device)
         self.mode = cia402.MODE_NAMES[self.opts.mode]
         self.statusword: int | None = None
-        self.velocity_raw = 0
+        self.velocity_rad_s = 0.0
         self.position_raw = 0
+        self._setpoint = cia402.TARGET_VELOCITY
         self.mode_display: int | None = None
         self._pending_reset = False
         self._last_position_target: int | None = None
         self._setpoint_toggle = False
-        self._rpdo: list[Any] = []
         self._trigger = self.opts.tpdo_trigger or "sync"
 
     def accepts(self, mode: MotorMode) -> bool:
@@ -393,44 +449,48 @@ class Cia402Driver(MotorController):
             setpoint = (cia402.TARGET_POSITION, 0, 32)
         tt = 1 if self._trigger == "sync" else 255
         ev = max(1, round(1000 / self.opts.control_rate_hz))
-        self._rpdo = self._save_pdo(self.node.rpdo[1], [(cia402.CONTROLWORD, 0, 16), setpoint], 255)
-        t1 = self.node.tpdo[1]
-        self._save_pdo(t1, [(cia402.STATUSWORD, 0, 16), actual], tt, ev)
-        t2 = self.node.tpdo[2]
-        self._save_pdo(t2, [(cia402.POSITION_ACTUAL, 0, 32), (cia402.MODES_DISPLAY, 0, 8)], tt, ev)
-        for n in range(2, 5):
-            if n in self.node.rpdo.map:
-                self._disable_pdo(self.node.rpdo[n])
-        for n in range(3, 5):
-            if n in self.node.tpdo.map:
-                self._disable_pdo(self.node.tpdo[n])
-        t1.add_callback(self._rx_tpdo1)
-        t2.add_callback(self._rx_tpdo2)
-        self._pdo_vars = (t1, t2)
+        if self.opts.pdo_mapping == "eds":
+            self._use_eds_pdos(tt, ev)
+        else:
+            self._save_pdo(self.node.rpdo[1], [(cia402.CONTROLWORD, 0, 16), setpoint], 255)
+            self._save_pdo(self.node.tpdo[1], [(cia402.STATUSWORD, 0, 16), actual], tt, ev)
+            self._save_pdo(self.node.tpdo[2], [(cia402.POSITION_ACTUAL, 0, 32),
+                                               (cia402.MODES_DISPLAY, 0, 8)], tt, ev)
+            for n in range(2, 5):
+                if n in self.node.rpdo.map:
+                    self._disable_pdo(self.node.rpdo[n])
+            for n in range(3, 5):
+                if n in self.node.tpdo.map:
+                    self._disable_pdo(self.node.tpdo[n])
+        self._hook_pdos()
+        self._setpoint = setpoint[0]
+        for need in ((cia402.CONTROLWORD, 0), (setpoint[0], 0), (cia402.STATUSWORD, 0)):
+            if need not in self.mapped:
+                raise ValueError(f"PDO mapping carries no 0x{need[0]:04X} (needed in "
+                                 f"{self.opts.mode} mode)")
 
     def on_booted(self) -> None:
         self.statusword = None
 
-    def _rx_tpdo1(self, m: Any) -> None:
-        sw, vel = m.map[0].raw, m.map[1].raw
-        self.runtime.scheduler.call_soon(self._on_tpdo1, sw, vel, owner=self.name)
-
-    def _rx_tpdo2(self, m: Any) -> None:
-        pos, mode = m.map[0].raw, m.map[1].raw
-        self.runtime.scheduler.call_soon(self._on_tpdo2, pos, mode, owner=self.name)
-
-    def _on_tpdo1(self, sw: int, vel: int) -> None:
+    def on_values(self, values: dict[tuple[int, int], Any]) -> None:
+        if (cia402.VELOCITY_ACTUAL, 0) in values:
+            self.velocity_rad_s = self.scaling.velocity_to_rad_s(values[(cia402.VELOCITY_ACTUAL, 0)])
+        elif (cia402.VL_VELOCITY_ACTUAL, 0) in values:
+            self.velocity_rad_s = self.scaling.rpm_to_rad_s(values[(cia402.VL_VELOCITY_ACTUAL, 0)])
+        if (cia402.POSITION_ACTUAL, 0) in values:
+            self.position_raw = values[(cia402.POSITION_ACTUAL, 0)]
+        if (cia402.MODES_DISPLAY, 0) in values:
+            self.mode_display = values[(cia402.MODES_DISPLAY, 0)]
+        sw = values.get((cia402.STATUSWORD, 0))
+        if sw is None:
+            return
         before = self.cia_state
-        self.statusword, self.velocity_raw = sw, vel
+        self.statusword = sw
         if self.cia_state != before:
-            self.report(DiagnosticLevel.OK, f"CiA 402 state {self.cia_state.value if self.cia_state else sw}",
-                        statusword=f"0x{sw:04X}")
+            name = self.cia_state.value if self.cia_state else f"unknown 0x{sw:04X}"
+            self.report(DiagnosticLevel.OK, f"CiA 402 state {name}", statusword=f"0x{sw:04X}")
             if self.cia_state == cia402.State.FAULT:
                 self._publish_all()
-
-    def _on_tpdo2(self, pos: int, mode: int) -> None:
-        self.position_raw, self.mode_display = pos, mode
-        self._publish_all()
 
     def device_fault_reset(self) -> None:
         self._pending_reset = True
@@ -460,9 +520,9 @@ class Cia402Driver(MotorController):
             raw = max(-32768, min(32767, self.scaling.rad_s_to_rpm(value or 0.0)))
         else:
             raw = self.scaling.rad_s_to_velocity(value or 0.0)
-        self._rpdo[0].raw = cw
-        self._rpdo[1].raw = raw
-        self.node.rpdo[1].transmit()
+        self._set_rpdo(cia402.CONTROLWORD, 0, cw)
+        self._set_rpdo(self._setpoint, 0, raw)
+        self._transmit_rpdos()
 
     def position_rad(self) -> float:
         return self.scaling.position_to_rad(self.position_raw)
@@ -471,10 +531,7 @@ class Cia402Driver(MotorController):
         return cia402.drive_state(self.cia_state)
 
     def measured(self, ch: int) -> tuple[float, float, float | None, float | None, tuple[str, ...]]:
-        if self.mode == cia402.Mode.VELOCITY:
-            vel = self.scaling.rpm_to_rad_s(self.velocity_raw)
-        else:
-            vel = self.scaling.velocity_to_rad_s(self.velocity_raw)
+        vel = self.velocity_rad_s
         dev = ("drive in CiA 402 fault",) if self.cia_state == cia402.State.FAULT else ()
         return vel, self.position_rad(), None, None, dev
 
@@ -496,27 +553,32 @@ class RoboteqDriver(MotorController):
         self.status_flags = 0
         self.battery_v: float | None = None
         self.seen_tpdo = False
-        self._rpdo: list[Any] = []
+        self._watch_flags = True
         self._trigger = self.opts.tpdo_trigger or "timer"
         self._estopped = False
 
     def configure(self) -> None:
         tt = 1 if self._trigger == "sync" else 255
         ev = max(1, round(1000 / self.opts.control_rate_hz))
-        self._rpdo = self._save_pdo(
-            self.node.rpdo[1], [(e.index, e.subindex, e.bits)
-                                for e in roboteq.rpdo_layout(self.channels)[1]], 255)
-        handlers = {1: self._rx_counters, 2: self._rx_relspeed, 3: self._rx_flags, 4: self._rx_speed}
-        for n, entries in roboteq.tpdo_layout(self.channels).items():
-            m = self.node.tpdo[n]
-            self._save_pdo(m, [(e.index, e.subindex, e.bits) for e in entries], tt, ev)
-            m.add_callback(handlers[n])
-        for n in range(2, 9):
-            if n in self.node.rpdo.map:
-                self._disable_pdo(self.node.rpdo[n])
-        for n in range(5, 9):
-            if n in self.node.tpdo.map:
-                self._disable_pdo(self.node.tpdo[n])
+        if self.opts.pdo_mapping == "eds":
+            self._use_eds_pdos(tt, ev)
+        else:
+            self._save_pdo(self.node.rpdo[1], [(e.index, e.subindex, e.bits)
+                                               for e in roboteq.rpdo_layout(self.channels)[1]], 255)
+            for n, entries in roboteq.tpdo_layout(self.channels).items():
+                self._save_pdo(self.node.tpdo[n], [(e.index, e.subindex, e.bits)
+                                                   for e in entries], tt, ev)
+            for n in range(2, 9):
+                if n in self.node.rpdo.map:
+                    self._disable_pdo(self.node.rpdo[n])
+            for n in range(5, 9):
+                if n in self.node.tpdo.map:
+                    self._disable_pdo(self.node.tpdo[n])
+        self._hook_pdos()
+        for ch in range(1, self.channels + 1):
+            if (roboteq.CMD_CANGO, ch) not in self.mapped:
+                raise ValueError(f"PDO mapping carries no Cmd_CANGO for channel {ch}")
+        self._watch_flags = (roboteq.QRY_FLTFLAG, 0) in self.mapped
 
     def on_booted(self) -> None:
         self._apply_want(force=True)
@@ -535,44 +597,32 @@ class RoboteqDriver(MotorController):
             self.report(DiagnosticLevel.WARN, f"node {self.node_id}: could not write "
                         f"{'ESTOP' if stop else 'MGO'}: {exc}")
 
-    def _rx_counters(self, m: Any) -> None:
-        vals = [v.raw for v in m.map]
-        self.runtime.scheduler.call_soon(self._set, "counter", vals, owner=self.name)
-
-    def _rx_relspeed(self, m: Any) -> None:
-        vals = [v.raw for v in m.map]
-        n = len(vals) // 2
-        self.runtime.scheduler.call_soon(self._set, "amps", [a / 10.0 for a in vals[n:]],
-                                         owner=self.name)
-
-    def _rx_flags(self, m: Any) -> None:
-        vals = [v.raw for v in m.map]
-        self.runtime.scheduler.call_soon(self._on_flags, vals, owner=self.name)
-
-    def _rx_speed(self, m: Any) -> None:
-        vals = [v.raw for v in m.map]
-        self.runtime.scheduler.call_soon(self._on_speed, vals, owner=self.name)
-
-    def _set(self, what: str, vals: list[Any]) -> None:
-        d = getattr(self, what)
-        for i, v in enumerate(vals):
-            d[i + 1] = v
-
-    def _on_flags(self, vals: list[int]) -> None:
-        ff, sf, volts = vals
+    def on_values(self, values: dict[tuple[int, int], Any]) -> None:
+        self.seen_tpdo = True
+        for ch in range(1, self.channels + 1):
+            if (roboteq.QRY_ABCNTR, ch) in values:
+                self.counter[ch] = values[(roboteq.QRY_ABCNTR, ch)]
+            if (roboteq.QRY_ABSPEED, ch) in values:
+                self.rpm[ch] = values[(roboteq.QRY_ABSPEED, ch)]
+            elif (roboteq.QRY_RELSPEED, ch) in values and (roboteq.QRY_ABSPEED, ch) not in self.mapped:
+                # ‰ of max RPM: the only speed the EDS's default mapping carries
+                self.rpm[ch] = values[(roboteq.QRY_RELSPEED, ch)] * self.opts.max_rpm / 1000
+            if (roboteq.QRY_MOTAMPS, ch) in values:
+                self.amps[ch] = values[(roboteq.QRY_MOTAMPS, ch)] / 10.0
+        if (roboteq.QRY_VOLTS, 2) in values:
+            self.battery_v = values[(roboteq.QRY_VOLTS, 2)] / 10.0
+        if (roboteq.QRY_STFLAG, 0) in values:
+            self.status_flags = values[(roboteq.QRY_STFLAG, 0)]
+        ff = values.get((roboteq.QRY_FLTFLAG, 0))
+        if ff is None:
+            return
         was_fault = roboteq.is_fault(self.fault_flags)
-        self.fault_flags, self.status_flags = ff, sf
-        self.battery_v = volts / 10.0
+        self.fault_flags = ff
         if roboteq.is_fault(ff) and not was_fault:
             names = ", ".join(roboteq.decode_flags(ff, roboteq.FAULT_FLAGS))
             self.report(DiagnosticLevel.ERROR, f"node {self.node_id}: fault flags {names}",
                         fault_flags=f"0x{ff:02X}")
             self._publish_all()
-
-    def _on_speed(self, vals: list[int]) -> None:
-        self._set("rpm", vals)
-        self.seen_tpdo = True
-        self._publish_all()
 
     def request(self, action: MotorAction | str) -> None:
         super().request(action)
@@ -585,18 +635,18 @@ class RoboteqDriver(MotorController):
     def cycle(self) -> None:
         if self.faults and not self._estopped and not self.comm_lost():
             self._apply_want()  # a latched fault stops both motors at once
-        for i, var in enumerate(self._rpdo):
-            ch = i + 1
+        for ch in range(1, self.channels + 1):
             w = self.target(ch) if self.state(ch) == DriveState.ENABLED else 0.0
-            var.raw = roboteq.rpm_to_command(self.scaling.rad_s_to_rpm(w), self.opts.max_rpm)
-        self.node.rpdo[1].transmit()
+            self._set_rpdo(roboteq.CMD_CANGO, ch,
+                           roboteq.rpm_to_command(self.scaling.rad_s_to_rpm(w), self.opts.max_rpm))
+        self._transmit_rpdos()
 
     def channel_state(self, ch: int) -> DriveState:
         if not self.seen_tpdo:
             return DriveState.DISABLED
         if roboteq.is_fault(self.fault_flags):
             return DriveState.FAULT
-        if self.fault_flags & roboteq.FF_ESTOP:
+        if self.fault_flags & roboteq.FF_ESTOP or (not self._watch_flags and self._estopped):
             return DriveState.DISABLED
         return DriveState.ENABLED
 

@@ -43,6 +43,8 @@ class MotorOptions(Strict):
     max_rpm: Annotated[float, Field(gt=0)] = 3000.0  # roboteq MXRPM: command ±1000 ↔ ±max_rpm
     control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 100.0  # SYNC and RPDO rate
     tpdo_trigger: Literal["sync", "timer"] | None = None  # cia402: sync, roboteq: timer
+    # "driver": the layout in cia402.py/roboteq.py docs; "eds": the EDS/DCF's own mapping
+    pdo_mapping: Literal["driver", "eds"] = "driver"
     heartbeat_ms: Annotated[int, Field(ge=10, le=10000)] = 100
     heartbeat_timeout_factor: Annotated[float, Field(gt=1.0, le=2.0)] = 1.5
     command_timeout_s: Annotated[float, Field(gt=0)] = 0.5  # stale command → zero velocity
