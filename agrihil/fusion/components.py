@@ -1,0 +1,527 @@
+"""Fusion on the runtime bus: clock sync, pose, LiDAR cloud, ground plane, time offsets.
+
+Wiring (topics as DESIGN.md names them; ``<lidar>`` etc. are device names from the config):
+
+    /<dev>/<stream> ──ClockSyncComponent──▶ /fusion/sync/<dev>/<stream>  (stamp_ns corrected)
+                                          └▶ /diagnostics  "<dev>/<stream> clock": offset_ms,
+                                             drift_ppm, jitter_ms, latency_ms, wraps, resets
+    /fusion/sync/{ahrs/imu, gnss/fix, gnss/heading}, /odom ──PoseComponent──▶ /fusion/pose
+    /fusion/sync/<lidar>/scan + /fusion/pose ──LidarCloudComponent──▶ /fusion/lidar_cloud
+    /fusion/sync/<camera>/rgbd + /fusion/pose ──GroundPlaneComponent──▶ /fusion/ground_cloud
+                                          └▶ /diagnostics "ground_plane": mount corrections
+    yaw rates of AHRS, GNSS heading, odometry, camera IMU ──TimeOffsetComponent──▶ /diagnostics
+
+:func:`fusion_components` builds the set a vehicle config asks for. Every component does its
+waiting through the runtime's timers, so a lockstep run repeats exactly (open3d's RANSAC is
+seeded per frame).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import heapq
+import itertools
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from agrihil.clock import NS_PER_S
+from agrihil.config import DriverType, Vehicle
+from agrihil.fusion.buffers import PoseBuffer
+from agrihil.fusion.clock_sync import (
+    GNSS_TIME_NS,
+    GNSS_UTC_TIME_OF_DAY_MS,
+    HOKUYO_MS,
+    XSENS_SAMPLE_TIME_FINE,
+    ClockSync,
+)
+from agrihil.fusion.geodesy import LocalProjection
+from agrihil.fusion.ground_plane import GroundPlaneConfig, GroundPlaneEstimator
+from agrihil.fusion.lidar_cloud import LidarCloudBuilder, RollingCloud
+from agrihil.fusion.pose import PoseEstimator
+from agrihil.fusion.time_offset import estimate_lag, heading_rate
+from agrihil.messages import (
+    Diagnostic,
+    DiagnosticLevel,
+    GnssFix,
+    GnssHeading,
+    ImuSample,
+    LaserScan,
+    Odometry,
+    PointCloud,
+    Pose,
+    PoseEstimate,
+    RgbdFrame,
+)
+from agrihil.runtime import DIAGNOSTICS_TOPIC, Component
+
+SYNC_PREFIX = "/fusion/sync"
+POSE_TOPIC = "/fusion/pose"
+LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
+GROUND_CLOUD_TOPIC = "/fusion/ground_cloud"
+ODOM_TOPIC = "/odom"
+
+# default device counters by driver type: (modulus, tick_ns)
+COUNTERS: dict[DriverType, tuple[int | None, float]] = {
+    DriverType.HOKUYO: HOKUYO_MS,
+    DriverType.XSENS: XSENS_SAMPLE_TIME_FINE,
+    DriverType.GNSS: GNSS_TIME_NS,
+    DriverType.DEPTHAI: (None, 1.0),
+    DriverType.REALSENSE: (None, 1.0),
+    DriverType.RECORDED_CAMERA: (None, 1.0),
+    DriverType.SIM_CAMERA: (None, 1.0),
+}
+
+
+def synced(topic: str) -> str:
+    return SYNC_PREFIX + topic
+
+
+def _diag(stamp_ns: int, name: str, level: DiagnosticLevel, message: str,
+          **values: Any) -> Diagnostic:
+    def fmt(v: Any) -> str:
+        return f"{v:.6g}" if isinstance(v, float) else str(v)
+    return Diagnostic(stamp_ns, name, level, message,
+                      tuple((k, fmt(v)) for k, v in sorted(values.items())))
+
+
+# --------------------------------------------------------------------------- clock sync
+
+
+class ClockSyncComponent(Component):
+    """Corrects ``stamp_ns`` of every message that carries a device clock; publishes telemetry.
+
+    ``streams`` maps a topic to (device name, counter modulus, tick ns, fixed latency ns). A
+    LaserScan's stamp is its first step, which is at least the scan's sweep time before the
+    scan could arrive, so that is added to the fixed latency automatically.
+    """
+
+    def __init__(self, streams: dict[str, tuple[str, int | None, float, int]],
+                 name: str = "clock_sync", window_s: float = 60.0, report_s: float = 1.0) -> None:
+        super().__init__(name)
+        self.streams = streams
+        self.window_s = window_s
+        self.report_s = report_s
+        self.sync: dict[str, ClockSync] = {}
+        self._utc: dict[str, ClockSync] = {}
+        self.passthrough: dict[str, int] = {}
+
+    def on_start(self) -> None:
+        for topic, (_dev, modulus, tick, lat) in self.streams.items():
+            self.sync[topic] = ClockSync(modulus, tick, window_s=self.window_s, min_latency_ns=lat)
+            self.passthrough[topic] = 0
+            self.subscribe(topic, lambda m, t=topic: self.on_message(t, m))
+        self.every(self.report_s, self.publish_stats)
+
+    def _sync_for(self, topic: str, msg: Any) -> tuple[ClockSync, int] | None:
+        dev_time = getattr(msg, "device_time", None)
+        if dev_time is not None:
+            return self.sync[topic], int(dev_time)
+        utc = getattr(msg, "utc_time_s", None)
+        if utc is not None and math.isfinite(utc):  # GNSS time of day: wraps at midnight
+            s = self._utc.get(topic)
+            if s is None:
+                lat = self.streams[topic][3]
+                s = self._utc[topic] = ClockSync(*GNSS_UTC_TIME_OF_DAY_MS, window_s=self.window_s,
+                                                 min_latency_ns=lat)
+            return s, int(round(utc * 1000))
+        return None
+
+    def on_message(self, topic: str, msg: Any) -> None:
+        found = self._sync_for(topic, msg)
+        if found is None:
+            self.passthrough[topic] += 1  # no device clock: the driver's stamp stands
+            self.publish(synced(topic), msg)
+            return
+        sync, dev = found
+        if isinstance(msg, LaserScan):
+            sweep = int(round((len(msg.ranges) - 1) * msg.time_increment_s * NS_PER_S))
+            sync.min_latency_ns = self.streams[topic][3] + sweep
+        stamp = sync.update(dev, msg.recv_ns)
+        self.publish(synced(topic), dataclasses.replace(msg, stamp_ns=stamp))
+
+    def publish_stats(self) -> None:
+        now = self.now_ns()
+        for topic, sync in itertools.chain(self.sync.items(), self._utc.items()):
+            if sync.samples == 0:
+                continue
+            st = sync.stats()
+            dev = self.streams[topic][0]
+            self.publish(DIAGNOSTICS_TOPIC, _diag(
+                now, f"{dev}{topic[len('/' + dev):]} clock", DiagnosticLevel.OK
+                if st.resets == 0 else DiagnosticLevel.WARN,
+                "clock sync" if st.resets == 0 else "device clock was reset",
+                offset_ms=st.offset_ms, drift_ppm=st.drift_ppm, jitter_ms=st.jitter_ms,
+                latency_ms=st.latency_ms, wraps=st.wraps, resets=st.resets,
+                rejected=st.rejected, samples=st.samples, window_s=st.window_s))
+
+
+# --------------------------------------------------------------------------- pose
+
+
+class PoseComponent(Component):
+    """Runs :class:`PoseEstimator` on synced inputs in stamp order; publishes ``/fusion/pose``.
+
+    Inputs are held ``delay_s`` in a reorder queue (GNSS fixes arrive ~50–100 ms after their
+    epoch, later than the IMU samples of the same instant), then processed by stamp. The pose
+    therefore lags real time by ``delay_s``; clouds are built for past scan times anyway.
+    """
+
+    def __init__(self, *, imu_topic: str, fix_topic: str | None, heading_topic: str | None,
+                 odom_topic: str | None = ODOM_TOPIC, estimator: PoseEstimator,
+                 projection: LocalProjection, name: str = "pose", delay_s: float = 0.15,
+                 publish_hz: float = 50.0) -> None:
+        super().__init__(name)
+        self.topics = {"imu": imu_topic, "fix": fix_topic, "heading": heading_topic,
+                       "odom": odom_topic}
+        self.ekf = estimator
+        self.proj = projection
+        self.delay_ns = int(delay_s * NS_PER_S)
+        self.period_ns = int(NS_PER_S / publish_hz)
+        self._q: list[tuple[int, int, str, Any]] = []
+        self._seq = itertools.count()
+        self._last_pub: int | None = None
+        self.late = 0
+        self.published = 0
+        self._processed_to = -(1 << 62)
+        self._convergence: float | None = None
+
+    def on_start(self) -> None:
+        for kind, topic in self.topics.items():
+            if topic:
+                self.subscribe(topic, lambda m, k=kind: self._enqueue(k, m))
+        self.every(0.01, self.drain)
+        self.every(1.0, self.report_state)
+
+    def _enqueue(self, kind: str, msg: Any) -> None:
+        if msg.stamp_ns < self._processed_to:
+            self.late += 1  # older than what the filter already passed: counted, dropped
+            return
+        heapq.heappush(self._q, (msg.stamp_ns, next(self._seq), kind, msg))
+
+    def drain(self) -> None:
+        horizon = self.now_ns() - self.delay_ns
+        while self._q and self._q[0][0] <= horizon:
+            t, _, kind, msg = heapq.heappop(self._q)
+            self._processed_to = t
+            self._process(kind, msg)
+            self._maybe_publish()
+
+    def _process(self, kind: str, msg: Any) -> None:
+        ekf = self.ekf
+        if kind == "imu":
+            ekf.imu_update(msg)
+        elif kind == "odom":
+            ekf.odom_update(msg)
+        elif kind == "fix":
+            fix: GnssFix = msg
+            if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
+                return
+            enu = self.proj.to_local(fix.lat_deg, fix.lon_deg, fix.alt_m)
+            if self._convergence is None:
+                self._convergence = self.proj.convergence_rad(fix.lat_deg, fix.lon_deg)
+            ekf.gnss_update(fix.stamp_ns, enu, fix.quality, fix.position_covariance)
+        elif kind == "heading":
+            h: GnssHeading = msg
+            if self._convergence is None:
+                return  # no fix yet: convergence (and so grid yaw) unknown
+            ekf.heading_msg_update(h, self._convergence)
+
+    def _maybe_publish(self) -> None:
+        est = self.ekf.estimate()
+        if est is None:
+            return
+        if self._last_pub is not None and est.stamp_ns - self._last_pub < self.period_ns:
+            return
+        self._last_pub = est.stamp_ns
+        self.published += 1
+        self.publish(POSE_TOPIC, est)
+
+    def report_state(self) -> None:
+        st = self.ekf.stats
+        degraded = self.ekf.degraded()
+        self.publish(DIAGNOSTICS_TOPIC, _diag(
+            self.now_ns(), self.name,
+            DiagnosticLevel.WARN if degraded else DiagnosticLevel.OK,
+            "dead reckoning: no GNSS" if degraded else "RTK + heading",
+            position_sigma_m=self.ekf.position_sigma_m(), gnss_accepted=st.gnss_accepted,
+            gnss_rejected=st.gnss_rejected, heading_rejected=st.heading_rejected,
+            gyro_bias_deg_s=math.degrees(float(self.ekf.s[3])), odom_scale=float(self.ekf.s[4]),
+            late_count=self.late, initialised=self.ekf.initialised))
+
+
+# --------------------------------------------------------------------------- LiDAR cloud
+
+
+class LidarCloudComponent(Component):
+    """Scans wait until the pose buffer covers their last step, then become world points."""
+
+    def __init__(self, scan_topic: str, mount: Pose, *, name: str = "lidar_cloud",
+                 window_s: float = 3.0, max_wait_s: float = 1.0, pauta: bool = True,
+                 out_topic: str = LIDAR_CLOUD_TOPIC) -> None:
+        super().__init__(name)
+        self.scan_topic = scan_topic
+        self.builder = LidarCloudBuilder(mount, pauta=pauta)
+        self.poses = PoseBuffer(max_age_s=max(10.0, 2 * window_s))
+        self.rolling = RollingCloud(window_s)
+        self.max_wait_ns = int(max_wait_s * NS_PER_S)
+        self.out_topic = out_topic
+        self._pending: deque[LaserScan] = deque()
+        self.dropped_no_pose = 0
+        self.published = 0
+
+    def on_start(self) -> None:
+        self.subscribe(POSE_TOPIC, self.on_pose)
+        self.subscribe(self.scan_topic, self.on_scan)
+
+    def on_pose(self, est: PoseEstimate) -> None:
+        self.poses.add_estimate(est)
+        self._flush()
+
+    def on_scan(self, scan: LaserScan) -> None:
+        self._pending.append(scan)
+        self._flush()
+
+    def _flush(self) -> None:
+        span = self.poses.span()
+        while self._pending:
+            scan = self._pending[0]
+            end = int(scan.step_times_ns()[-1]) if len(scan.ranges) else scan.stamp_ns
+            if span is not None and span[0] <= scan.stamp_ns and end <= span[1]:
+                self._pending.popleft()
+                cloud = self.builder.to_world(scan, self.poses)
+                self.rolling.add(cloud)
+                self.published += 1
+                self.publish(self.out_topic, self.rolling.cloud())
+            elif span is not None and scan.stamp_ns < span[0] or \
+                    self.now_ns() - scan.recv_ns > self.max_wait_ns:
+                self._pending.popleft()  # the pose for it never came (or is long gone)
+                self.dropped_no_pose += 1
+                self.report(DiagnosticLevel.WARN, "scan dropped: no pose for its time",
+                            dropped_count=self.dropped_no_pose)
+            else:
+                break
+
+
+# --------------------------------------------------------------------------- ground plane
+
+
+def _pinhole_to_base(frame: RgbdFrame, stride: int = 4) -> np.ndarray:
+    """Fallback back-projection (no distortion) used until fusion/depth_cloud.py is present."""
+    k = frame.intrinsics
+    d = np.asarray(frame.depth, np.float64)[::stride, ::stride]
+    v, u = np.mgrid[0:frame.depth.shape[0]:stride, 0:frame.depth.shape[1]:stride]
+    ok = np.isfinite(d) & (d > 0)
+    z = d[ok]
+    x = (u[ok] - k.cx) / k.fx * z
+    y = (v[ok] - k.cy) / k.fy * z
+    body = np.column_stack([z, -x, -y])  # optical (z fwd, x right, y down) → REP-103 body
+    m = frame.mount.matrix()
+    return body @ m[:3, :3].T + m[:3, 3]
+
+
+def rgbd_to_base_points(frame: RgbdFrame) -> np.ndarray:
+    try:  # the camera helper's back-projection (ROI, voxels, distortion) when it is present
+        from agrihil.fusion import depth_cloud  # type: ignore[attr-defined]
+    except ImportError:
+        return _pinhole_to_base(frame)
+    return np.asarray(depth_cloud.rgbd_to_cloud(frame).points, np.float64)
+
+
+class GroundPlaneComponent(Component):
+    """Ground plane under the camera's cloud; ground-aligned cloud and mount correction out."""
+
+    def __init__(self, *, rgbd_topic: str | None = None, cloud_topic: str | None = None,
+                 mount: Pose = Pose(), use_gravity: bool = True, name: str = "ground_plane",
+                 config: GroundPlaneConfig | None = None) -> None:
+        super().__init__(name)
+        self.rgbd_topic = rgbd_topic
+        self.cloud_topic = cloud_topic
+        self.mount = mount
+        self.use_gravity = use_gravity
+        self.est = GroundPlaneEstimator(config)
+        self.poses = PoseBuffer(max_age_s=5.0, max_extrapolate_s=0.3)
+
+    def on_start(self) -> None:
+        if self.rgbd_topic:
+            self.subscribe(self.rgbd_topic, self.on_rgbd)
+        if self.cloud_topic:
+            self.subscribe(self.cloud_topic, self.on_cloud)
+        if self.use_gravity:
+            self.subscribe(POSE_TOPIC, self.poses.add_estimate)
+
+    def on_rgbd(self, frame: RgbdFrame) -> None:
+        if frame.mount != Pose():
+            self.mount = frame.mount
+        pts = rgbd_to_base_points(frame)
+        self.on_cloud(PointCloud(frame.stamp_ns, "base_link", pts.astype(np.float32)))
+
+    def on_cloud(self, cloud: PointCloud) -> None:
+        if self.use_gravity:
+            pose = self.poses.pose_at(cloud.stamp_ns)
+            if pose is not None:
+                self.est.set_attitude(pose.roll, pose.pitch)
+        ok = self.est.update(cloud.points, cloud.stamp_ns)
+        if not ok:
+            self.report(DiagnosticLevel.WARN, "ground plane not found in this frame",
+                        **{f"rejected_{k}_count": v for k, v in self.est.stats.rejected.items()})
+            return
+        self.publish(GROUND_CLOUD_TOPIC, self.est.ground_cloud(cloud))
+        corr = self.est.mount_correction(self.mount)
+        a, b, c = self.est.plane()
+        self.publish(DIAGNOSTICS_TOPIC, _diag(
+            cloud.stamp_ns, self.name, DiagnosticLevel.OK, "ground plane",
+            mount_pitch_correction_deg=math.degrees(corr["pitch_rad"]),
+            mount_roll_correction_deg=math.degrees(corr["roll_rad"]),
+            mount_height_correction_m=corr["height_m"], plane_a=float(a), plane_b=float(b),
+            plane_c_m=float(c), gravity=self.est.gravity is not None,
+            inlier_sigma_m=self.est.last_sigma_m, accepted_count=self.est.stats.accepted,
+            frames_count=self.est.stats.frames))
+
+
+# --------------------------------------------------------------------------- time offsets
+
+
+class TimeOffsetComponent(Component):
+    """Every ``every_s``, the lag of each yaw-rate stream behind the AHRS over ``window_s``."""
+
+    def __init__(self, *, imu_topic: str, heading_topic: str | None = None,
+                 odom_topic: str | None = ODOM_TOPIC, rgbd_topic: str | None = None,
+                 ahrs_mount: Pose = Pose(), name: str = "time_offset", window_s: float = 30.0,
+                 every_s: float = 10.0) -> None:
+        super().__init__(name)
+        self.topics = {"ahrs": imu_topic, "gnss_heading": heading_topic, "odom": odom_topic,
+                       "camera_imu": rgbd_topic}
+        self.mount_rot = ahrs_mount.rotation()
+        self.window_ns = int(window_s * NS_PER_S)
+        self.every_s = every_s
+        self.series: dict[str, deque[tuple[int, float]]] = {k: deque() for k in self.topics}
+        self.last: dict[str, float] = {}
+
+    def on_start(self) -> None:
+        handlers = {"ahrs": self.on_imu, "gnss_heading": self.on_heading, "odom": self.on_odom,
+                    "camera_imu": self.on_rgbd}
+        for k, topic in self.topics.items():
+            if topic:
+                self.subscribe(topic, handlers[k])
+        self.every(self.every_s, self.evaluate)
+
+    def _add(self, key: str, t: int, v: float) -> None:
+        s = self.series[key]
+        s.append((t, v))
+        while s and t - s[0][0] > self.window_ns:
+            s.popleft()
+
+    def on_imu(self, m: ImuSample) -> None:
+        if m.angular_velocity is not None:
+            self._add("ahrs", m.stamp_ns, float((self.mount_rot @ np.asarray(m.angular_velocity))[2]))
+
+    def on_heading(self, m: GnssHeading) -> None:
+        self._add("gnss_heading", m.stamp_ns, m.yaw_rad)
+
+    def on_odom(self, m: Odometry) -> None:
+        self._add("odom", m.stamp_ns, m.angular_rad_s)
+
+    def on_rgbd(self, f: RgbdFrame) -> None:
+        for s in f.imu:
+            if s.angular_velocity is not None:
+                self._add("camera_imu", s.stamp_ns, float(s.angular_velocity[2]))
+
+    def evaluate(self) -> None:
+        ref = self.series["ahrs"]
+        if len(ref) < 100:
+            return
+        ta, a = (np.array(x) for x in zip(*ref))
+        values: dict[str, Any] = {}
+        for key in ("gnss_heading", "odom", "camera_imu"):
+            s = self.series[key]
+            if len(s) < 20:
+                continue
+            tb, b = (np.array(x) for x in zip(*s))
+            if key == "gnss_heading":
+                tb, b = heading_rate(tb, b)
+            est = estimate_lag(ta, a, tb, b)
+            if est.valid:
+                values[f"{key}_lag_ms"] = est.lag_s * 1000
+                values[f"{key}_correlation_ratio"] = est.correlation
+                self.last[key] = est.lag_s
+            else:
+                values[f"{key}_status"] = est.reason
+        if values:
+            self.publish(DIAGNOSTICS_TOPIC, _diag(self.now_ns(), self.name, DiagnosticLevel.OK,
+                                                  "lag behind the AHRS yaw rate", **values))
+
+
+# --------------------------------------------------------------------------- factory
+
+
+def _first(vehicle: Vehicle, *types: DriverType) -> str | None:
+    return next((n for n, d in vehicle.devices.items() if d.driver in types), None)
+
+
+def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
+                      pose_delay_s: float = 0.15,
+                      min_latency_ms: dict[str, float] | None = None) -> list[Component]:
+    """The fusion graph a vehicle config asks for (devices found by their driver type).
+
+    ``min_latency_ms`` per device: the delay no sample avoids (transmission time), which clock
+    sync cannot see; a device option ``min_latency_ms`` gives it from the config instead.
+    """
+    devs = vehicle.devices
+    lidars = [n for n, d in devs.items() if d.driver == DriverType.HOKUYO]
+    ahrs = _first(vehicle, DriverType.XSENS)
+    gnss = _first(vehicle, DriverType.GNSS)
+    camera = _first(vehicle, DriverType.DEPTHAI, DriverType.REALSENSE,
+                    DriverType.RECORDED_CAMERA, DriverType.SIM_CAMERA)
+    streams: dict[str, tuple[str, int | None, float, int]] = {}
+
+    def add(dev: str | None, stream: str) -> str | None:
+        if dev is None:
+            return None
+        opts = devs[dev].options
+        modulus, tick = COUNTERS.get(devs[dev].driver, (None, 1.0))
+        modulus = opts.get("clock_modulus", modulus)
+        tick = float(opts.get("clock_tick_ns", tick))
+        lat_ms = (min_latency_ms or {}).get(dev, opts.get("min_latency_ms", 0.0))
+        lat = int(float(lat_ms) * 1e6)
+        topic = f"/{dev}/{stream}"
+        streams[topic] = (dev, modulus, tick, lat)
+        return synced(topic)
+
+    scan_topics = [add(n, "scan") for n in lidars]
+    imu = add(ahrs, "imu")
+    fix = add(gnss, "fix")
+    heading = add(gnss, "heading")
+    rgbd = add(camera, "rgbd")
+    comps: list[Component] = [ClockSyncComponent(streams)]
+    ahrs_mount = devs[ahrs].mount.pose() if ahrs else Pose()
+    lever = devs[gnss].mount if gnss else None
+    if imu or fix:
+        ekf = PoseEstimator(
+            gnss_lever_arm=(lever.x_m, lever.y_m, lever.z_m) if lever else (0.0, 0.0, 0.0),
+            ahrs_mount=ahrs_mount)
+        comps.append(PoseComponent(imu_topic=imu or "", fix_topic=fix, heading_topic=heading,
+                                   odom_topic=odom_topic, estimator=ekf,
+                                   projection=LocalProjection(vehicle.projection),
+                                   delay_s=pose_delay_s))
+    for n, topic in zip(lidars, scan_topics):
+        assert topic is not None
+        comps.append(LidarCloudComponent(topic, devs[n].mount.pose(),
+                                         name=f"lidar_cloud_{n}" if len(lidars) > 1 else "lidar_cloud"))
+    if camera and rgbd:
+        comps.append(GroundPlaneComponent(rgbd_topic=rgbd, mount=devs[camera].mount.pose(),
+                                          use_gravity=imu is not None))
+    if imu:
+        comps.append(TimeOffsetComponent(imu_topic=imu, heading_topic=heading,
+                                         odom_topic=odom_topic, rgbd_topic=rgbd,
+                                         ahrs_mount=ahrs_mount))
+    return comps
+
+
+__all__ = [
+    "ClockSyncComponent", "PoseComponent", "LidarCloudComponent", "GroundPlaneComponent",
+    "TimeOffsetComponent", "fusion_components", "synced", "POSE_TOPIC", "LIDAR_CLOUD_TOPIC",
+    "GROUND_CLOUD_TOPIC",
+]
