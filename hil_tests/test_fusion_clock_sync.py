@@ -114,3 +114,16 @@ def test_device_reset_restarts_model_and_single_glitch_is_dropped():
     assert sync.resets == 1
     assert abs(sync.to_stack(400) - (21e9 + 4e7 + 2e6)) < 1e6  # new model, same 2 ms delay
     assert before > 0
+
+
+def test_incremental_hull_equals_full_fit_over_the_window():
+    rng = np.random.default_rng(8)
+    sync = ClockSync(None, 1.0, window_s=5.0, bin_s=0.05)
+    for k in range(3000):  # 30 s at 100 Hz: the 5 s window slides many times
+        t = k * 1e7
+        sync.update(int(t * (1 + 50e-6)), int(t + 1e6 + rng.exponential(3e6)))
+        if k % 250 == 249:
+            xs = np.array([b[1] for b in sync._bins])
+            ys = np.array([b[2] for b in sync._bins])
+            a, b = envelope_fit(xs, ys)
+            assert (sync._a, sync._b) == pytest.approx((a, b), rel=1e-9, abs=1e-3)

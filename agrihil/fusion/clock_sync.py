@@ -33,6 +33,8 @@ for a GNSS UTC time of day).
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -94,6 +96,17 @@ def lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.asarray(hull, dtype=np.int64)
 
 
+def _hull_push(hull: list[tuple[float, float]], x: float, y: float) -> None:
+    """Monotone-chain step: append (x, y) to a lower hull whose points are all left of x."""
+    while len(hull) >= 2:
+        (xa, ya), (xb, yb) = hull[-2], hull[-1]
+        if (xb - xa) * (y - ya) - (yb - ya) * (x - xa) <= 0:
+            hull.pop()
+        else:
+            break
+    hull.append((x, y))
+
+
 def envelope_fit(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
     """(intercept, slope) of the line under every point minimising the summed gap (LP optimum)."""
     if len(x) == 1:
@@ -140,6 +153,8 @@ class ClockSync:
         self.min_latency_ns = int(min_latency_ns)
         self.reset_ns = reset_s * NS_PER_S
         self._bins: deque[list[float]] = deque()  # [bin index, dev_ns, recv_ns]
+        self._hull: list[tuple[float, float]] = []  # lower hull of the closed bins
+        self._sum_x = 0.0  # Σ x over the closed bins
         self._x0: float | None = None  # device-time origin (keeps float64 exact)
         self._y0 = 0.0
         self._a = 0.0  # stack − y0 = a + b·(dev − x0)
@@ -199,6 +214,8 @@ class ClockSync:
     def _restart(self, dev: float, recv_ns: int) -> None:
         self.resets += 1
         self._bins.clear()
+        self._hull = []
+        self._sum_x = 0.0
         self._delays.clear()
         self._x0, self._y0 = dev, float(recv_ns)
         self._a, self._b, self._fitted = 0.0, 1.0, False
@@ -212,22 +229,58 @@ class ClockSync:
                 last[1], last[2] = x, y
                 self._fit()
             return
-        if bins and k < bins[-1][0]:  # out-of-order sample: only useful if it lowers the hull
+        if bins and k < bins[-1][0]:  # out-of-order sample: its bin is closed already
             return
+        if bins:  # the open bin closes: its point joins the hull of closed bins
+            _hull_push(self._hull, bins[-1][1], bins[-1][2])
+            self._sum_x += bins[-1][1]
         bins.append([k, x, y])
         while bins and x - bins[0][1] > self.window_ns:
-            bins.popleft()
+            old = bins.popleft()
+            self._sum_x -= old[1]
+            if self._hull and self._hull[0][0] == old[1]:
+                self._drop_first_vertex()
         self._fit()
 
+    def _drop_first_vertex(self) -> None:
+        """The leftmost hull vertex left the window: only the chain up to the next vertex
+        changes (points there lie above the old first edge, so the new chain meets the old
+        one convexly); the rest of the hull stands."""
+        rest = self._hull[1:]
+        limit = rest[0][0] if rest else math.inf
+        hull: list[tuple[float, float]] = []
+        for b in itertools.islice(self._bins, 0, len(self._bins) - 1):  # closed bins only
+            if b[1] >= limit:
+                break
+            _hull_push(hull, b[1], b[2])
+        for px, py in rest:
+            _hull_push(hull, px, py)
+        self._hull = hull
+
     def _fit(self) -> None:
-        xs = np.fromiter((b[1] for b in self._bins), float, len(self._bins))
-        ys = np.fromiter((b[2] for b in self._bins), float, len(self._bins))
-        if len(xs) >= 2 and xs[-1] - xs[0] >= 2 * self.bin_ns:
-            self._a, self._b = envelope_fit(xs, ys)
-            self._fitted = True
-        else:  # too short a span for a rate: nominal rate, least offset
+        """Line of the lower-hull edge spanning the window's mean device time (LP optimum).
+
+        The hull of the closed bins is kept incrementally (points arrive in x order, so a
+        monotone-chain push is amortised O(1)); the open bin's point is pushed onto a copy of
+        its tail only, so a sample costs O(hull size), ~20 vertices, not O(window).
+        """
+        bins = self._bins
+        n = len(bins)
+        last = bins[-1]
+        if n < 3 or last[1] - bins[0][1] < 2 * self.bin_ns:
+            # too short a span for a rate: nominal rate, least offset
             self._b = 1.0
-            self._a = float(np.min(ys - xs))
+            self._a = min(b[2] - b[1] for b in bins)
+            return
+        hull = list(self._hull)
+        _hull_push(hull, last[1], last[2])
+        xm = (self._sum_x + last[1]) / n
+        j = bisect.bisect_left(hull, (xm, -math.inf))
+        j = min(max(j, 1), len(hull) - 1)
+        (x1, y1), (x2, y2) = hull[j - 1], hull[j]
+        self._b = (y2 - y1) / (x2 - x1)
+        self._a = y1 - self._b * x1
+        self._fitted = True
 
     # ------------------------------------------------------------------ telemetry
     def stats(self) -> SyncStats:
