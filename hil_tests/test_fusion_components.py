@@ -1,0 +1,124 @@
+"""Ground-plane and time-offset components on the lockstep bus."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agrihil.fusion.components import (
+    GROUND_CLOUD_TOPIC,
+    POSE_TOPIC,
+    GroundPlaneComponent,
+    TimeOffsetComponent,
+)
+from agrihil.messages import (
+    CameraIntrinsics,
+    ImuSample,
+    Odometry,
+    Pose,
+    PoseEstimate,
+    RgbdFrame,
+    quat_from_rpy,
+)
+from agrihil.runtime import DIAGNOSTICS_TOPIC, Component, Runtime
+
+CFG = Pose(0.6, 0.0, 1.3, 0.0, math.radians(40.0), 0.0)  # rice_weeder.yaml camera
+TRUE = Pose(0.6, 0.0, 1.27, 0.0, math.radians(42.0), 0.0)
+INTR = CameraIntrinsics(640, 400, 400.0, 400.0, 320.0, 200.0)
+
+
+def depth_image(rng) -> np.ndarray:
+    """640×400 depth of level ground seen through the TRUE mount, with 30 % plant pixels."""
+    v, u = np.mgrid[0:400, 0:640]
+    x, y = (u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy
+    rays = np.stack([np.ones_like(x), -x, -y], -1) @ TRUE.rotation().T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(rays[..., 2] < -0.02, -TRUE.z / rays[..., 2], np.nan)
+        plants = rng.random(s.shape) < 0.3  # plant tops 10–30 cm up: the ray stops earlier
+        h = rng.uniform(0.1, 0.3, s.shape)
+        s = np.where(plants, (h - TRUE.z) / rays[..., 2], s)
+    d = (s + rng.normal(0, 0.004, s.shape)).astype(np.float32)
+    d[(d > 6) | (d < 0)] = np.nan
+    return d
+
+
+class Camera(Component):
+    def on_start(self):
+        self.rng = self.runtime.rng(self.name)
+        self.every(1 / 15, self.frame)
+        self.every(0.02, self.pose)
+
+    def frame(self):
+        t = self.now_ns()
+        self.publish("/fusion/sync/camera/rgbd", RgbdFrame(
+            t, t, "camera_optical_frame", np.zeros((400, 640, 3), np.uint8),
+            depth_image(self.rng), INTR, CFG))
+
+    def pose(self):
+        t = self.now_ns()
+        self.publish(POSE_TOPIC, PoseEstimate(t, "world", "base_link", (0.0, 0.0, 0.0),
+                                              quat_from_rpy(0.0, 0.0, 0.3)))
+
+
+def test_ground_plane_component_reports_mount_correction():
+    rt = Runtime("lockstep", seed=1, strict=True)
+    diags, clouds = [], []
+    rt.bus.subscribe(DIAGNOSTICS_TOPIC, lambda m: diags.append(m) if m.name == "ground_plane" else None)
+    rt.bus.subscribe(GROUND_CLOUD_TOPIC, clouds.append)
+    rt.add(Camera("camera"))
+    gp = rt.add(GroundPlaneComponent(rgbd_topic="/fusion/sync/camera/rgbd", mount=CFG))
+    rt.run_for(2.0)
+    rt.stop()
+    d = diags[-1]
+    pitch = float(d.value("mount_pitch_correction_deg"))
+    height = float(d.value("mount_height_correction_m"))
+    print(f"\nground plane on the bus: pitch correction {pitch:.2f}° (true 2.00°), "
+          f"height {height * 100:.1f} cm (true -3.0 cm), {len(clouds)} ground clouds")
+    assert pitch == pytest.approx(2.0, abs=0.2)
+    assert height == pytest.approx(-0.03, abs=0.01)
+    assert d.value("gravity") == "True"
+    assert len(clouds) >= 25 and clouds[-1].frame_id == "base_link"
+    g = clouds[-1]
+    ground = g.points[g.labels == 1]
+    assert abs(float(np.median(ground[:, 2]))) < 0.005
+    assert gp.est.stats.accepted == len(clouds)
+
+
+class YawMotion(Component):
+    """AHRS at 100 Hz and odometry at 50 Hz seeing the same yaw rate; odometry 40 ms late."""
+
+    def on_start(self):
+        self.rng = self.runtime.rng(self.name)
+        self.every(0.01, self.imu)
+        self.every(0.02, self.odom)
+
+    @staticmethod
+    def rate(t):
+        return 0.2 * math.sin(2 * math.pi * 0.3 * t) + 0.1 * math.sin(2 * math.pi * 0.9 * t + 1)
+
+    def imu(self):
+        t = self.now_ns()
+        w = self.rate(t / 1e9) + self.rng.normal(0, 0.002)
+        self.publish("/ahrs/imu", ImuSample(t, t, "ahrs", angular_velocity=(0.0, 0.0, w)))
+
+    def odom(self):
+        t = self.now_ns()
+        w = self.rate(t / 1e9 - 0.040) + self.rng.normal(0, 0.005)
+        self.publish("/odom", Odometry(t, 0, 0, 0, 1.0, w))
+
+
+def test_time_offset_component_finds_odometry_lag():
+    rt = Runtime("lockstep", seed=2, strict=True)
+    diags = []
+    rt.bus.subscribe(DIAGNOSTICS_TOPIC, lambda m: diags.append(m) if m.name == "time_offset" else None)
+    rt.add(YawMotion("motion"))
+    to = rt.add(TimeOffsetComponent(imu_topic="/ahrs/imu", odom_topic="/odom", window_s=20.0,
+                                    every_s=10.0))
+    rt.run_for(20.5)
+    rt.stop()
+    lag_ms = float(diags[-1].value("odom_lag_ms"))
+    print(f"\nodometry lag behind AHRS: {lag_ms:.1f} ms (injected 40)")
+    assert lag_ms == pytest.approx(40.0, abs=5.0)
+    assert to.last["odom"] == pytest.approx(0.040, abs=0.005)
