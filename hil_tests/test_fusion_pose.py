@@ -126,3 +126,26 @@ def test_ahrs_mount_is_removed_from_attitude():
     ekf.imu_update(ImuSample(0, 0, "ahrs", orientation=q, angular_velocity=(0.0, 0.0, 0.0)))
     assert math.degrees(ekf.roll) == pytest.approx(4.0, abs=1e-6)
     assert math.degrees(ekf.pitch) == pytest.approx(-2.0, abs=1e-6)
+
+
+def test_bad_inputs_are_counted_and_the_filter_keeps_going():
+    ekf = PoseEstimator(gnss_lever_arm=LEVER)
+    nan = float("nan")
+    ekf.gnss_update(0, (0.0, 0.0, 1.5), FixQuality.RTK_FIXED)
+    ekf.heading_update(0, 0.2)
+    ekf.gnss_update(1, (0.0, 0.0, 1.5), FixQuality.RTK_FIXED)
+    ekf.heading_update(10_000_000, nan)
+    ekf.gnss_update(20_000_000, (nan, 0.0, 1.5), FixQuality.RTK_FIXED)
+    ekf.imu_update(ImuSample(30_000_000, 0, "ahrs", orientation=(nan, 0, 0, 1),
+                             angular_velocity=(0.0, nan, 0.0)))
+    ekf.odom_update(Odometry(40_000_000, 0, 0, 0, nan, 0.0))
+    ekf.odom_update(Odometry(50_000_000, 0, 0, 0, 1.0, 0.0))
+    ekf.gnss_update(1_050_000_000, (1.0 * math.cos(0.2), 1.0 * math.sin(0.2), 1.5),
+                    FixQuality.RTK_FIXED)
+    est = ekf.estimate()
+    assert all(math.isfinite(v) for v in est.position + est.orientation)
+    r = ekf.stats.reasons
+    assert r["heading_not_finite"] == 1 and r["fix_not_finite"] == 1
+    assert r["imu_orientation_not_finite"] == 1 and r["imu_rate_not_finite"] == 1
+    assert r["odom_not_finite"] == 1
+    assert est.position[0] == pytest.approx(math.cos(0.2), abs=0.05)

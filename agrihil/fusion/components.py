@@ -217,7 +217,12 @@ class PoseComponent(Component):
             ekf.odom_update(msg)
         elif kind == "fix":
             fix: GnssFix = msg
-            if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
+            if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)
+                    and -90 <= fix.lat_deg <= 90 and -180 <= fix.lon_deg <= 180):
+                ekf._reason("fix_lat_lon_invalid")
+                self.report(DiagnosticLevel.WARN, f"{self.topics['fix']}: lat_deg/lon_deg "
+                            "not a valid position, fix ignored",
+                            lat_deg=fix.lat_deg, lon_deg=fix.lon_deg)
                 return
             enu = self.proj.to_local(fix.lat_deg, fix.lon_deg, fix.alt_m)
             if self._convergence is None:
@@ -249,7 +254,8 @@ class PoseComponent(Component):
             position_sigma_m=self.ekf.position_sigma_m(), gnss_accepted=st.gnss_accepted,
             gnss_rejected=st.gnss_rejected, heading_rejected=st.heading_rejected,
             gyro_bias_deg_s=math.degrees(float(self.ekf.s[3])), odom_scale=float(self.ekf.s[4]),
-            late_count=self.late, initialised=self.ekf.initialised))
+            late_count=self.late, initialised=self.ekf.initialised,
+            **{f"{k}_count": v for k, v in st.reasons.items()}))
 
 
 # --------------------------------------------------------------------------- LiDAR cloud

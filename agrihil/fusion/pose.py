@@ -39,7 +39,6 @@ from agrihil.messages import (
     Pose,
     PoseEstimate,
     quat_from_rpy,
-    rpy_from_quat,
 )
 
 # 1-σ horizontal position error by fix quality, metres (when the fix has no covariance)
@@ -150,13 +149,17 @@ class PoseEstimator:
     # ---------------------------------------------------------------- inputs
     def imu_update(self, msg: ImuSample) -> None:
         self.predict_to(msg.stamp_ns)
-        if msg.orientation is not None:
+        if msg.orientation is not None and not all(map(math.isfinite, msg.orientation)):
+            self._reason("imu_orientation_not_finite")
+        elif msg.orientation is not None:
             # AHRS frame attitude → base_link attitude: R_wb = R_ws · R_bs^T
             r_ws = quat_to_matrix(np.asarray([msg.orientation], float))[0]
             r_wb = r_ws @ self.ahrs_mount_rot.T
             self.pitch = -math.asin(max(-1.0, min(1.0, r_wb[2, 0])))
             self.roll = math.atan2(r_wb[2, 1], r_wb[2, 2])
-        if msg.angular_velocity is not None:
+        if msg.angular_velocity is not None and not all(map(math.isfinite, msg.angular_velocity)):
+            self._reason("imu_rate_not_finite")
+        elif msg.angular_velocity is not None:
             w_b = self.ahrs_mount_rot @ np.asarray(msg.angular_velocity, float)
             cr, sr = math.cos(self.roll), math.sin(self.roll)
             cp = max(math.cos(self.pitch), 1e-3)
@@ -164,6 +167,9 @@ class PoseEstimator:
 
     def odom_update(self, msg: Odometry) -> None:
         self.predict_to(msg.stamp_ns)
+        if not (math.isfinite(msg.linear_mps) and math.isfinite(msg.angular_rad_s)):
+            self._reason("odom_not_finite")
+            return
         self.v = msg.linear_mps
         self.odom_rate = msg.angular_rad_s
 
@@ -176,6 +182,9 @@ class PoseEstimator:
         self.predict_to(t_ns)
         if quality == FixQuality.NONE:
             self._reason("no_fix")
+            return False
+        if not all(map(math.isfinite, enu)):
+            self._reason("fix_not_finite")
             return False
         sigma = QUALITY_SIGMA_M.get(FixQuality(quality), 2.0)
         R = np.diag([sigma ** 2, sigma ** 2])
@@ -214,6 +223,9 @@ class PoseEstimator:
 
     def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None) -> bool:
         self.predict_to(t_ns)
+        if not math.isfinite(yaw_grid_rad):
+            self._reason("heading_not_finite")
+            return False
         yaw_meas = wrap(yaw_grid_rad - self.heading_offset)
         sig = sigma_rad if sigma_rad and math.isfinite(sigma_rad) and sigma_rad > 0 \
             else self.noise.heading_rad
@@ -300,4 +312,4 @@ class PoseEstimator:
         return math.sqrt(max(self.P[0, 0] + self.P[1, 1], 0.0))
 
 
-__all__ = ["PoseEstimator", "PoseNoise", "QUALITY_SIGMA_M", "rpy_from_quat", "wrap"]
+__all__ = ["PoseEstimator", "PoseNoise", "PoseStats", "QUALITY_SIGMA_M", "wrap"]
