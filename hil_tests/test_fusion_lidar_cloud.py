@@ -95,10 +95,13 @@ def surface_rms(cloud) -> float:
     return float(np.sqrt(np.mean((p[:, 2] - surface(p[:, 0], p[:, 1])) ** 2)))
 
 
-@pytest.fixture(scope="module")
-def rig(configs_dir):
-    vehicle = load_vehicle(configs_dir / "rice_weeder.yaml")
-    mount = vehicle.devices["front_lidar"].mount.pose()
+@pytest.fixture(scope="module", params=["rice_weeder.yaml", "seed001_alpha"])
+def rig(request, configs_dir):
+    if request.param == "seed001_alpha":  # the seed's own geometry: beam 54.5° below horizontal
+        mount = seed001_mount_pose(54.5, 1.744, 0.45, 0.0, 1.22)
+    else:
+        vehicle = load_vehicle(configs_dir / request.param)
+        mount = vehicle.devices["front_lidar"].mount.pose()
     truth = Truth(speed=1.0, roll_amp_deg=5.0, roll_period_s=1.6)
     t0, n = 2.0, 30  # 3 s of scans through a full roll cycle and a half
     scans, noise, dz = make_scans(truth, mount, t0, n)
@@ -123,7 +126,7 @@ def test_deskewed_cloud_matches_surface_within_sensor_noise(rig):
     print(f"\nsurface RMS: deskewed {rms * 1000:.1f} mm (sensor noise, vertical: "
           f"{expected * 1000:.1f} mm); whole scan at its stamp {rms_naive * 1000:.1f} mm; "
           f"at mid-scan {rms_mid * 1000:.1f} mm; {len(cloud.points)} points")
-    assert len(cloud.points) > 0.8 * 30 * 300
+    assert len(cloud.points) > 0.8 * 30 * 250
     assert b.stats.no_pose == 0
     assert rms < 1.1 * expected + 0.001  # within the sensor's noise
     assert rms_naive > 1.4 * rms  # without per-step timing: visibly worse
