@@ -71,8 +71,7 @@ def test_drift_jitter_batching_recovered_under_1ms(name, rate, counter, settle_s
     assert err_ms[settled].max() < max_ms
     assert rms < rms_ms
     assert naive_ms > 10.0  # the raw arrival time is far off: the test is not trivial
-    # device runs fast by 80 ppm → stack advances slower per device tick
-    assert st.drift_ppm == pytest.approx(1e6 / (1 + 80e-6) - 1e6, abs=ppm_tol)
+    assert st.drift_ppm == pytest.approx(80.0, abs=ppm_tol)  # the device runs 80 ppm fast
     assert st.wraps == 1
     assert 2.0 < st.jitter_ms < 12.0
     assert st.latency_ms > 1.5

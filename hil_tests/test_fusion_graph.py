@@ -167,8 +167,7 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     lc = next(c for c in comps if c.name == "lidar_cloud")
     assert lc.dropped_no_pose == 0 and lc.builder.stats.no_pose == 0
     ahrs_clock = diags["ahrs/imu clock"]
-    # device runs 80 ppm fast → stack advances 80 ppm slower per device tick
-    assert float(ahrs_clock.value("drift_ppm")) == pytest.approx(-80, abs=40)
+    assert float(ahrs_clock.value("drift_ppm")) == pytest.approx(80, abs=40)  # 80 ppm fast
     lidar_clock = diags["front_lidar/scan clock"]
     assert int(lidar_clock.value("wraps")) == 1
     assert diags["pose"].level == 0

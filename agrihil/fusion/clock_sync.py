@@ -126,7 +126,7 @@ class SyncStats:
 
     samples: int
     offset_ms: float  # stack − device at the latest sample
-    drift_ppm: float  # device clock rate error: +80 means the device runs 80 ppm slow
+    drift_ppm: float  # device clock rate vs the stack's: +80 means the device runs 80 ppm fast
     jitter_ms: float  # std of arrival delay above the envelope
     latency_ms: float  # mean arrival delay above acquisition (incl. min_latency)
     wraps: int
@@ -291,7 +291,7 @@ class ClockSync:
         return SyncStats(
             samples=self.samples,
             offset_ms=offset / 1e6,
-            drift_ppm=(self._b - 1.0) * 1e6,
+            drift_ppm=(1.0 / self._b - 1.0) * 1e6 if self._b > 0 else math.nan,
             jitter_ms=float(np.std(d)) / 1e6,
             latency_ms=(float(np.mean(d)) + self.min_latency_ns) / 1e6,
             wraps=self.unwrap.wraps,
