@@ -46,7 +46,9 @@ def depth_image(rng) -> np.ndarray:
 
 class Camera(Component):
     def on_start(self):
-        self.rng = self.runtime.rng(self.name)
+        rng = self.runtime.rng(self.name)
+        self.images = [depth_image(rng) for _ in range(4)]  # cycled: generating costs more
+        self.k = 0
         self.every(1 / 15, self.frame)
         self.every(0.02, self.pose)
 
@@ -54,7 +56,8 @@ class Camera(Component):
         t = self.now_ns()
         self.publish("/fusion/sync/camera/rgbd", RgbdFrame(
             t, t, "camera_optical_frame", np.zeros((400, 640, 3), np.uint8),
-            depth_image(self.rng), INTR, CFG))
+            self.images[self.k % 4], INTR, CFG))
+        self.k += 1
 
     def pose(self):
         t = self.now_ns()
@@ -122,3 +125,42 @@ def test_time_offset_component_finds_odometry_lag():
     print(f"\nodometry lag behind AHRS: {lag_ms:.1f} ms (injected 40)")
     assert lag_ms == pytest.approx(40.0, abs=5.0)
     assert to.last["odom"] == pytest.approx(0.040, abs=0.005)
+
+
+def test_clock_sync_component_corrects_frames_and_their_imu_samples():
+    from agrihil.fusion.components import ClockSyncComponent
+
+    class OakLike(Component):
+        """Frames at 15 fps stamped on arrival (35–45 ms late), device clock 5 s ahead and
+        100 ppm fast; each frame carries the IMU samples since the previous one."""
+
+        def on_start(self):
+            self.rng = self.runtime.rng(self.name)
+            self.every(1 / 15, self.frame)
+
+        def frame(self):
+            t = self.now_ns()  # exposure time
+            dev = lambda tt: int(5e9 + tt * (1 + 100e-6))  # noqa: E731
+            imu = tuple(ImuSample(t - j * 5_000_000 + 35_000_000, t - j * 5_000_000 + 35_000_000,
+                                  "camera_imu", angular_velocity=(0.0, 0.0, 0.0),
+                                  device_time=dev(t - j * 5_000_000)) for j in range(13, -1, -1))
+            late = int(35e6 + self.rng.uniform(0, 10e6))
+            self.runtime.scheduler.call_later(late, self.publish, "/camera/rgbd", RgbdFrame(
+                t + late, t + late, "camera_optical_frame", np.zeros((2, 2, 3), np.uint8),
+                np.zeros((2, 2), np.float32), INTR, CFG, imu=imu, device_time=dev(t)))
+
+    rt = Runtime("lockstep", seed=4, strict=True)
+    got = []
+    rt.bus.subscribe("/fusion/sync/camera/rgbd", got.append)
+    rt.add(OakLike("oak"))
+    rt.add(ClockSyncComponent({"/camera/rgbd": ("camera", None, 1.0, 35_000_000)}))
+    rt.run_for(20.0)
+    rt.stop()
+    assert len(got) > 250
+    for f in got[-50:]:
+        # the exposure time is a multiple of 1/15 s on the sim clock
+        exposure = round(f.stamp_ns / (1e9 / 15)) * (1e9 / 15)
+        assert abs(f.stamp_ns - exposure) < 1e6
+        for s in f.imu:
+            assert abs(s.stamp_ns - (exposure - (f.imu[-1].device_time - s.device_time)
+                                     / (1 + 100e-6))) < 1e6

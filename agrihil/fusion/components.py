@@ -140,7 +140,27 @@ class ClockSyncComponent(Component):
             sweep = int(round((len(msg.ranges) - 1) * msg.time_increment_s * NS_PER_S))
             sync.min_latency_ns = self.streams[topic][3] + sweep
         stamp = sync.update(dev, msg.recv_ns)
-        self.publish(synced(topic), dataclasses.replace(msg, stamp_ns=stamp))
+        fixed = dataclasses.replace(msg, stamp_ns=stamp)
+        if isinstance(msg, RgbdFrame) and msg.imu:
+            fixed = dataclasses.replace(fixed, imu=self._fix_camera_imu(topic, msg))
+        self.publish(synced(topic), fixed)
+
+    def _fix_camera_imu(self, topic: str, frame: RgbdFrame) -> tuple[ImuSample, ...]:
+        """A camera's IMU samples ride in its frames; they share the camera's device clock
+        but arrive with the frame, so they get a model of their own (same counter)."""
+        key = topic + "#imu"
+        sync = self.sync.get(key)
+        if sync is None:
+            _dev, modulus, tick, lat = self.streams[topic]
+            sync = self.sync[key] = ClockSync(modulus, tick, window_s=self.window_s,
+                                              min_latency_ns=lat)
+        out = []
+        for s in frame.imu:
+            if s.device_time is None:
+                out.append(s)
+            else:
+                out.append(dataclasses.replace(s, stamp_ns=sync.update(s.device_time, s.recv_ns)))
+        return tuple(out)
 
     def publish_stats(self) -> None:
         now = self.now_ns()
@@ -148,9 +168,11 @@ class ClockSyncComponent(Component):
             if sync.samples == 0:
                 continue
             st = sync.stats()
-            dev = self.streams[topic][0]
+            base = topic.split("#")[0]
+            dev = self.streams[base][0]
+            suffix = " imu" if topic.endswith("#imu") else ""
             self.publish(DIAGNOSTICS_TOPIC, _diag(
-                now, f"{dev}{topic[len('/' + dev):]} clock", DiagnosticLevel.OK
+                now, f"{dev}{base[len('/' + dev):]}{suffix} clock", DiagnosticLevel.OK
                 if st.resets == 0 else DiagnosticLevel.WARN,
                 "clock sync" if st.resets == 0 else "device clock was reset",
                 offset_ms=st.offset_ms, drift_ppm=st.drift_ppm, jitter_ms=st.jitter_ms,
