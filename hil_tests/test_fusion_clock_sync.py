@@ -71,8 +71,7 @@ def test_drift_jitter_batching_recovered_under_1ms(name, rate, counter, settle_s
     assert err_ms[settled].max() < max_ms
     assert rms < rms_ms
     assert naive_ms > 10.0  # the raw arrival time is far off: the test is not trivial
-    # device runs fast by 80 ppm → stack advances slower per device tick
-    assert st.drift_ppm == pytest.approx(1e6 / (1 + 80e-6) - 1e6, abs=ppm_tol)
+    assert st.drift_ppm == pytest.approx(80.0, abs=ppm_tol)  # the device runs 80 ppm fast
     assert st.wraps == 1
     assert 2.0 < st.jitter_ms < 12.0
     assert st.latency_ms > 1.5
@@ -114,3 +113,16 @@ def test_device_reset_restarts_model_and_single_glitch_is_dropped():
     assert sync.resets == 1
     assert abs(sync.to_stack(400) - (21e9 + 4e7 + 2e6)) < 1e6  # new model, same 2 ms delay
     assert before > 0
+
+
+def test_incremental_hull_equals_full_fit_over_the_window():
+    rng = np.random.default_rng(8)
+    sync = ClockSync(None, 1.0, window_s=5.0, bin_s=0.05)
+    for k in range(3000):  # 30 s at 100 Hz: the 5 s window slides many times
+        t = k * 1e7
+        sync.update(int(t * (1 + 50e-6)), int(t + 1e6 + rng.exponential(3e6)))
+        if k % 250 == 249:
+            xs = np.array([b[1] for b in sync._bins])
+            ys = np.array([b[2] for b in sync._bins])
+            a, b = envelope_fit(xs, ys)
+            assert (sync._a, sync._b) == pytest.approx((a, b), rel=1e-9, abs=1e-3)
