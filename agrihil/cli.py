@@ -12,8 +12,12 @@ import sys
 import typer
 
 from agrihil import __version__
+from agrihil.commands import camera_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import logs, record, replay, sim_cmd
+from agrihil.commands import decode
+from agrihil.commands import emulate
+from agrihil.commands import can_cmd, config_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -33,6 +37,10 @@ app.command("replay")(replay.replay)
 app.command("record")(record.record)
 app.command("sim")(sim_cmd.sim)
 app.command("demo")(sim_cmd.demo)
+app.add_typer(camera_cmd.app, name="camera")
+app.add_typer(decode.app, name="decode")
+app.add_typer(emulate.app, name="emulate")
+app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}
 
