@@ -37,11 +37,11 @@ def _list() -> None:
 
     from agrihil.sim.scenario import builtin_names, load_scenario
 
-    t = Table("scenario", "vehicle", "field", "light", "description", title="built-in scenarios")
+    t = Table("scenario", "vehicle", "description", title="built-in scenarios")
+    t.columns[0].no_wrap = True
     for n in builtin_names():
         s = load_scenario(n)
-        field = s.field.rows.crop.value if s.field.rows else ("leader" if s.leader else "open")
-        t.add_row(n, s.vehicle, field, s.illumination.value, s.description)
+        t.add_row(n, s.vehicle, s.description)
     Console().print(t)
     print("Write your own: docs/scenarios.md (or `agrihil sim --reference`) lists every field.")
 
@@ -65,9 +65,9 @@ def sim(
                                    "(every field, unit, default, range) and exit."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
-    """Record a simulated run: the field's sensors through their emulators and drivers, plus
-    ground truth (/truth/pose, /truth/rows, /truth/plants, /truth/leader ...), no control —
-    the vehicle follows the scenario's scripted path (or --motion motors)."""
+    """Record a simulated field: sensors through emulators and drivers, plus ground truth.
+
+    Every sensor of the vehicle config is rendered by the simulator, encoded by its emulator, decoded by its driver and recorded with the ground truth (/truth/pose, /truth/rows, /truth/plants, /truth/leader, /truth/<camera>/...). No control: the vehicle follows the scenario's scripted path (or --motion motors). Lockstep: same scenario and seed, same recording."""
     if list_:
         _list()
         return
@@ -97,16 +97,14 @@ def demo(
                                        "fraction of the configured resolution (speed vs detail)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
-    """The main job on its built-in default: a simulated field (strawberry, about 60 s) runs
-    through every emulator at the wire and every driver, the motor controllers move the
-    vehicle over the lockstep CAN bus, and the recorder writes DIR/run.mcap (raw traffic,
-    decoded messages, ground truth), DIR/run.rrd (rerun) and DIR/summary.json (per-device
-    frames, rates, decode errors, timestamp accuracy)."""
+    """Run the built-in simulated field end to end and record it (the project's main job).
+
+    A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the emulated motor controllers move the vehicle over the lockstep CAN bus; fusion runs; the recorder writes DIR/run.mcap (raw traffic, decoded messages, ground truth), DIR/run.rrd (rerun) and DIR/summary.json (per-device frames, rates, decode errors, timestamp error against the simulator's truth)."""
     if out.exists() and (out / "summary.json").exists():
         shutil.rmtree(out)  # an earlier demo: replace it
     figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,
                         render_scale=render_scale, command="demo", rrd=True, view=view,
-                        progress=not as_json)
+                        progress=not as_json, fusion=True)
     figs.print(as_json)
     if not as_json:
         print(f"wrote {out}/run.mcap, {out}/run.rrd, {out}/summary.json")
@@ -117,7 +115,7 @@ def demo(
 
 def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | None, out: Path,
                  *, motion: str, seed: int | None, render_scale: float | None, command: str,
-                 rrd: bool, view: bool, progress: bool) -> Any:
+                 rrd: bool, view: bool, progress: bool, fusion: bool = False) -> Any:
     """Build the simulation, record it, and return its Figures (also in out/summary.json)."""
     from agrihil.clock import to_ns
     from agrihil.config import load_vehicle
@@ -151,6 +149,16 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     rec = Recorder(out, options=opts, vehicle=cfg, raw=cfg.recording.raw, metadata=meta)
     rt.add(rec)
     stamps = rt.add(StampCheck(sim))
+    if fusion:
+        from agrihil.fusion.components import fusion_components
+
+        # fusion's local plane on the simulator's world origin, so /fusion/pose and
+        # /truth/pose share a frame
+        f = sc.field
+        proj = cfg.projection.model_copy(update={"origin_lat_deg": f.origin_lat_deg,
+                                                 "origin_lon_deg": f.origin_lon_deg})
+        for comp in fusion_components(cfg.model_copy(update={"projection": proj})):
+            rt.add(comp)
     rerun_rec = None
     if rrd or view:
         import rerun as rr
@@ -223,8 +231,9 @@ def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float 
         def _on(self, topic: str, msg: Any) -> None:
             if topic.endswith(_NOT_DRAWN) or (topic.startswith("/truth/") and topic.count("/") > 2):
                 return
+            kind = type(msg).__name__
             hz = camera_hz if topic.endswith("/rgbd") else (
-                pose_hz if type(msg).__name__ in ("PoseEstimate", "Odometry") else None)
+                pose_hz if kind in ("PoseEstimate", "Odometry", "PointCloud") else None)
             if hz is not None:
                 last = self.last_frame.get(topic)
                 if last is not None and msg.stamp_ns - last < 1e9 / hz - 1e6:

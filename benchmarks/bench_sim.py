@@ -1,0 +1,100 @@
+"""Simulation speed as a multiple of real time, per built-in scenario, with all sensors on.
+
+For every built-in scenario (and its default vehicle: every LiDAR, AHRS, GNSS and camera of
+that config), a lockstep run of ``--seconds`` of field time goes through the whole wire path
+(simulator → emulator → bytes → driver → bus, plus ground truth; motion scripted, nothing
+recorded), and the figures are:
+
+- ``realtime_x``: field seconds per wall second of the run (> 1: faster than real time);
+- ``cpu_realtime_x``: the same per CPU second of this process (the machine may be shared);
+- per sensor, its source's cost: ``<device>_ms_per_sample_ms`` (rendering only, no wire);
+- ``build_s``: building the world (meshes, BVH) and the graph.
+
+Reference: 1.0 x is real time — what a HIL run on the wall clock needs. The camera renders
+at ``--render-scale`` of its configured resolution (the `agrihil sim` default is 0.25,
+`agrihil demo` uses 0.1).
+
+    python benchmarks/bench_sim.py [--seconds 5] [--render-scale 0.25] [--only strawberry] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import logging
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's agrihil
+
+from agrihil import runtime as runtime_mod  # noqa: E402
+from agrihil.config import load_vehicle  # noqa: E402
+from agrihil.figures import Figures  # noqa: E402
+from agrihil.sim.run import build_simulation  # noqa: E402
+from agrihil.sim.scenario import builtin_names, load_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class _OwnerClock:
+    """CPU time per component owner, by wrapping the scheduler's dispatch."""
+
+    def __init__(self) -> None:
+        self.cpu: collections.Counter[str] = collections.Counter()
+        self._orig = runtime_mod.Scheduler._dispatch
+        clock = self
+
+        def dispatch(sched: runtime_mod.Scheduler, h: runtime_mod.Handle) -> None:
+            t = time.process_time()
+            clock._orig(sched, h)
+            clock.cpu[h.owner] += time.process_time() - t
+
+        runtime_mod.Scheduler._dispatch = dispatch  # type: ignore[method-assign]
+
+    def restore(self) -> None:
+        runtime_mod.Scheduler._dispatch = self._orig  # type: ignore[method-assign]
+
+
+def bench(name: str, seconds: float, render_scale: float) -> dict[str, float]:
+    sc = load_scenario(name)
+    cfg = load_vehicle(ROOT / "configs" / f"{sc.vehicle}.yaml")
+    t0 = time.perf_counter()
+    sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
+    sim.rt.start()
+    build = time.perf_counter() - t0
+    owners = _OwnerClock()
+    w0, c0 = time.perf_counter(), time.process_time()
+    try:
+        sim.rt.run_for(seconds)
+    finally:
+        wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+        owners.restore()
+        sim.rt.stop()
+    out = {"realtime_x": seconds / wall, "cpu_realtime_x": seconds / cpu, "build_s": build,
+           "handler_errors_count": sim.rt.scheduler.error_count}
+    for dev, src in sim.sources.items():
+        n = max(1, len(getattr(src, "stamps", [])))
+        owner = dev if dev in owners.cpu else f"{dev}/emulator"
+        out[f"{dev}_ms_per_sample_ms"] = 1000 * owners.cpu.get(owner, 0.0) / n
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=5.0, help="field seconds per scenario")
+    ap.add_argument("--render-scale", type=float, default=0.25)
+    ap.add_argument("--only", action="append", help="scenario name (repeatable)")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    logging.getLogger("canopen").setLevel(logging.WARNING)
+    figs = Figures("bench_sim", inputs={"seconds": a.seconds, "render_scale": a.render_scale,
+                                        "reference": "1.0 x = real time"})
+    for name in a.only or builtin_names():
+        for k, v in bench(name, a.seconds, a.render_scale).items():
+            figs.add(k, round(v, 3), method=name)
+    figs.print(a.json)
+
+
+if __name__ == "__main__":
+    main()
