@@ -3,8 +3,9 @@
 ``build_simulation(scenario, vehicle)`` wires, for each device of the vehicle config:
 
 - sensors (hokuyo, xsens, gnss): the simulator's source → the device's emulator → the wire
-  (``mem://`` in lockstep; ``pty``/``tcp`` for real-time HIL) → the unmodified driver, which
-  publishes ``/<device>/scan``, ``/imu``, ``/fix`` ... as on the vehicle;
+  (``mem://`` in lockstep, at the baud rate of the device's URL so bytes take their real
+  time; ``pty``/``tcp`` for real-time HIL) → the unmodified driver, which publishes
+  ``/<device>/scan``, ``/imu``, ``/fix`` ... as on the vehicle;
 - cameras: ``SimulatedCamera`` fed by the camera source (a camera has no emulatable wire);
 - motor controllers (cia402, roboteq): emulator and driver on the lockstep CAN bus; the
   ``Drive`` component turns ``/control/steering`` into motor commands.
@@ -214,9 +215,15 @@ def _add_device(sim: Simulation, name: str, dev: Device, wire: str) -> None:
     if SENSOR_KINDS[dev.driver] == "camera":
         sim.emulators[name] = rt.add(build_emulator(name, dev, source))
         return
-    from agrihil.drivers.pairs import build_pair
+    from agrihil.drivers.pairs import build_pair, mem_url
 
-    driver, emulator = build_pair(name, dev, source, wire, rt=rt)  # type: ignore[arg-type]
+    url = None
+    if wire == "mem":  # the bytes take the time the device's serial line needs
+        from urllib.parse import parse_qs, urlsplit
+
+        baud = parse_qs(urlsplit(dev.url).query).get("baudrate", ["0"])[0]
+        url = mem_url(name, baudrate=float(baud))
+    driver, emulator = build_pair(name, dev, source, wire, url=url, rt=rt)  # type: ignore[arg-type]
     if wire != "tcp":
         rt.add(emulator)
     sim.emulators[name] = emulator
