@@ -22,6 +22,13 @@ def _run(scenario: str, config: str, seconds: float, motion: str = "script", **k
     sc = load_scenario(scenario)
     cfg = load_vehicle(ROOT / "configs" / config)
     sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
+    sim.rendered = {}  # every sample a source handed to its emulator, by device
+    for name, src in sim.sources.items():
+        def wrap(t, f=src.sample, n=name):
+            out = f(t)
+            sim.rendered.setdefault(n, []).append(out)
+            return out
+        src.sample = wrap
     got: dict[str, list] = {}
     sim.rt.bus.subscribe_pattern("*", lambda t, m: got.setdefault(t, []).append(m))
     sim.rt.run_for(seconds)
@@ -41,18 +48,18 @@ def test_rice_weeder_decodes_cleanly_through_every_driver():
     assert len(got["/camera/rgbd"]) == pytest.approx(30, abs=1)
     assert len(got["/gnss/fix"]) == pytest.approx(20, abs=2)
     # what the driver decoded from the SCIP bytes is what the simulator rendered, to the mm
-    lidar = sim.sources["front_lidar"]
-    scans = got["/front_lidar/scan"]
-    s = scans[-1]
-    assert isinstance(s, LaserScan)
-    truth = lidar._last[1] if lidar._last[1].stamp_ns == s.stamp_ns else None
-    if truth is None:  # the driver stamps from the device clock: match the nearest sweep
-        truth = min((lidar.sample(t) for t in (lidar._last[0],)), key=lambda x: abs(x.stamp_ns - s.stamp_ns))
-    n = min(len(s.ranges), len(truth.ranges))
-    a, b = s.ranges[:n], truth.ranges[:n]
-    both = np.isfinite(a) & np.isfinite(b)
-    assert both.sum() > 100
-    assert np.abs(a[both] - b[both]).max() <= 0.0015
+    rendered = {r.stamp_ns: r for r in sim.rendered["front_lidar"]}
+    matched = 0
+    for s in got["/front_lidar/scan"]:
+        truth = min(rendered.values(), key=lambda r: abs(r.stamp_ns - s.stamp_ns))
+        assert abs(truth.stamp_ns - s.stamp_ns) < 5e6  # same sweep (a few ms of wire)
+        n = min(len(s.ranges), len(truth.ranges))
+        a, b = s.ranges[:n], truth.ranges[:n]
+        both = np.isfinite(a) & np.isfinite(b)
+        assert np.array_equal(np.isfinite(a), np.isfinite(b))  # same dropouts, none invented
+        assert np.abs(a[both] - b[both]).max() <= 0.0005 + 1e-6  # SCIP carries whole mm
+        matched += both.sum()
+    assert matched > 1000
     # ground truth travels with the data
     for topic in ("/truth/pose", "/truth/rows", "/truth/plants", "/truth/row_lines",
                   "/truth/camera/plants", "/truth/camera/rows"):

@@ -4,7 +4,7 @@
 
 - sensors (hokuyo, xsens, gnss): the simulator's source → the device's emulator → the wire
   (``mem://`` in lockstep, at the baud rate of the device's URL so bytes take their real
-  time; ``pty``/``tcp`` for real-time HIL) → the unmodified driver, which publishes
+  time — USB CDC ports, ``ttyACM``, at full-speed USB; ``pty``/``tcp`` for real-time HIL) → the unmodified driver, which publishes
   ``/<device>/scan``, ``/imu``, ``/fix`` ... as on the vehicle;
 - cameras: ``SimulatedCamera`` fed by the camera source (a camera has no emulatable wire);
 - motor controllers (cia402, roboteq): emulator and driver on the lockstep CAN bus; the
@@ -221,8 +221,12 @@ def _add_device(sim: Simulation, name: str, dev: Device, wire: str) -> None:
     if wire == "mem":  # the bytes take the time the device's serial line needs
         from urllib.parse import parse_qs, urlsplit
 
-        baud = parse_qs(urlsplit(dev.url).query).get("baudrate", ["0"])[0]
-        url = mem_url(name, baudrate=float(baud))
+        u = urlsplit(dev.url)
+        baud = float(parse_qs(u.query).get("baudrate", ["0"])[0])
+        if "ttyACM" in u.path:  # USB CDC (a Hokuyo URG): the baud rate is nominal, USB is fast
+            baud = 12e6
+        # (pairs.mem_url formats 12e6 as "1.2e+07", whose "+" a URL query reads as a space)
+        url = f"mem://{name}?baudrate={int(baud)}" if baud > 0 else mem_url(name)
     driver, emulator = build_pair(name, dev, source, wire, url=url, rt=rt)  # type: ignore[arg-type]
     if wire != "tcp":
         rt.add(emulator)
