@@ -124,3 +124,14 @@ def test_sim_cli_records_and_summarises(tmp_path):
     assert {"/truth/leader", "/truth/leader_pose", "/truth/pose", "/gnss/fix"} <= topics
     assert any(t.startswith("/camera/rgbd") for t in topics)
     assert figs.figures["handler_errors_count"] == 0
+
+
+def test_scripted_run_turns_the_wheels_it_drives_on():
+    """Script mode: the CAN drives turn as the scripted wheels would (slip included), so wheel
+    odometry over-reads the true distance by about the configured mean slip (2 %)."""
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 8.0)
+    P0, P1 = sim.vehicle.pose(3.0), sim.vehicle.pose(8.0)
+    true = float(np.hypot(*(P1.p[0, :2] - P0.p[0, :2])))
+    odo = [o for o in got["/odom"] if 3.0e9 <= o.stamp_ns <= 8.0e9]
+    dist = odo[-1].x - odo[0].x
+    assert dist / true == pytest.approx(1 / (1 - 0.02), abs=0.01)

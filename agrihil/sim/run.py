@@ -12,7 +12,9 @@
 
 How the vehicle moves (``motion``):
 
-- ``"script"``: along the scenario's path, a pure function of time (``agrihil sim``);
+- ``"script"``: along the scenario's path, a pure function of time (``agrihil sim``); a
+  ``ScriptFeed`` tells the motor controllers (through ``Drive``) what the scripted wheels
+  turn, so wheel odometry and motor currents match the path (slip included);
 - ``"motors"``: from the emulated motor controllers' joint motion (``joint_state``), so the
   CAN path is in the loop. With no perception/control yet, a ``ScriptPilot`` steers towards the
   scripted path with pure pursuit on the true pose and publishes ``SteeringCommand`` on
@@ -115,6 +117,35 @@ class ScriptPilot(Component):
         self.publish("/control/steering", SteeringCommand(t, "sim_pilot", v, w))
 
 
+class ScriptFeed(Component):
+    """Script mode: the motor controllers are told what the scripted wheels turn (slip
+    included, so wheel odometry over-reads distance as on the field), without feedback —
+    their encoders and currents then tell the story of the scripted path."""
+
+    def __init__(self, script: ScriptedVehicle, rate_hz: float = 20.0) -> None:
+        super().__init__("sim/script_feed")
+        self.script = script
+        self.rate_hz = rate_hz
+
+    def on_start(self) -> None:
+        self.every(1.0 / self.rate_hz, self.tick)
+
+    def command(self, t: float) -> SteeringCommand:
+        j = self.script.joint_velocities(t)
+        r = self.script.wheel_radius
+        t_ns = int(round(t * 1e9))
+        if "traction" in j:
+            v = j["traction"] * r
+            steer = j["steering"]
+            return SteeringCommand(t_ns, "sim_script", v, v * math.tan(steer) / self.script.wheelbase,
+                                   steering_angle_rad=steer)
+        vl, vr = j["left"] * r, j["right"] * r
+        return SteeringCommand(t_ns, "sim_script", 0.5 * (vl + vr), (vr - vl) / self.script.track)
+
+    def tick(self) -> None:
+        self.publish("/control/steering", self.command(self.now_ns() / 1e9))
+
+
 @dataclass
 class Simulation:
     scenario: Scenario
@@ -184,11 +215,11 @@ def build_simulation(scenario: Scenario, cfg: Vehicle, *, rt: Runtime | None = N
         rt.add(VehicleStepper(vehicle))
     for name, dev in cfg.devices.items():
         _add_device(sim, name, dev, wire)
-    if motion == "motors":
+    if cfg.drive is not None and any(n in sim.emulators for n in motors):
         from agrihil.control.drive import Drive
 
         rt.add(Drive(cfg))
-        rt.add(ScriptPilot(script, vehicle, cfg))
+        rt.add(ScriptPilot(script, vehicle, cfg) if motion == "motors" else ScriptFeed(script))
     return sim
 
 

@@ -228,6 +228,7 @@ class CameraSource:
         self.dirs_opt = (d / norm).reshape(-1, 3)
         self.rng = world.rng(f"{name}/camera")
         self.truth: TruthSink | None = None
+        self._rows_all: tuple[np.ndarray, np.ndarray] | None = None
         self.seq = 0
         self._last: tuple[int, RgbdFrame] | None = None
         self.stamps: list[int] = []
@@ -318,16 +319,29 @@ class CameraSource:
                 stamp_ns=t_ns, frame_id="world", points=plants.position[ids].astype(np.float32),
                 intensities=area[ids].astype(np.float32), labels=plants.cls[ids].astype(np.int32)))
         lines = []
-        for i, pl in enumerate(self.world.row_polylines()):
-            uv = self.project(pl, c, R)
-            if uv is None:
+        if self._rows_all is None:
+            pls = self.world.row_polylines()
+            self._rows_all = (np.concatenate(pls) if pls else np.zeros((0, 3)),
+                              np.concatenate([np.full(len(p), i) for i, p in enumerate(pls)])
+                              if pls else np.zeros(0, int))
+        pts, ids = self._rows_all
+        q = (pts - c) @ R  # every row vertex in the optical frame at once
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
+            v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
+        ok = ((q[:, 2] > 0.3) & (q[:, 2] < self.max_depth) & (u >= 0) & (u < self.intr.width)
+              & (v >= 0) & (v < self.intr.height))
+        for i in np.unique(ids[ok]):
+            sel = ok & (ids == i)
+            if sel.sum() < 2:
                 continue
-            (u0, v0), (u1, v1) = uv
-            d = np.array([u1 - u0, v1 - v0])
+            us, vs = u[sel], v[sel]
+            near, far = int(np.argmax(vs)), int(np.argmin(vs))  # image bottom is nearest
+            d = np.array([us[far] - us[near], vs[far] - vs[near]])
             norm = float(np.hypot(*d))
             if norm < 1e-6:
                 continue
-            lines.append(RowLine(i, (float(u0), float(v0), 0.0),
+            lines.append(RowLine(int(i), (float(us[near]), float(vs[near]), 0.0),
                                  (float(d[0] / norm), float(d[1] / norm), 0.0)))
         self.truth(f"/truth/{self.name}/rows", RowEstimate(
             stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),

@@ -284,7 +284,11 @@ class World:
 
     # ------------------------------------------------------------------ truth
     def row_polylines(self, step_m: float = 0.25) -> list[np.ndarray]:
-        """World (M, 3) centre line of every row, on the ground (or mound top)."""
+        """World (M, 3) centre line of every row, on the ground (or mound top); cached."""
+        key = ("_polylines", step_m)
+        cached = self.__dict__.get(key[0])
+        if cached is not None and cached[0] == step_m:
+            return cached[1]
         if self.rows is None:
             return []
         out = []
@@ -293,6 +297,7 @@ class World:
             xy = self.rows.polyline(i, step_m)
             z = self.terrain.height(xy[:, 0], xy[:, 1]) + top
             out.append(self.field_to_world_points(np.column_stack([xy, z])))
+        self._polylines = (step_m, out)
         return out
 
     def summary(self) -> dict[str, float]:
