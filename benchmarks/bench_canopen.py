@@ -82,6 +82,13 @@ def bench_lockstep(seconds: float) -> dict[str, float]:
     rt.run_for(seconds)
     cpu, wall = time.process_time() - c0, time.perf_counter() - w0
     h.cancel()
+    # one SDO upload (statusword) from the left driver to its emulator, no threads
+    node = next(c for c in rt.components if c.name == "left_drive").node
+    n_sdo = 2000
+    w1 = time.perf_counter()
+    for _ in range(n_sdo):
+        node.sdo[0x6041].raw
+    sdo_us = (time.perf_counter() - w1) / n_sdo * 1e6
     # and the whole closed loop with the Drive (steering → 2 motors → odometry)
     c1 = time.process_time()
     for _ in range(int(seconds * 20)):
@@ -92,7 +99,8 @@ def bench_lockstep(seconds: float) -> dict[str, float]:
     return {"cmd_to_pdo_mean_ms": statistics.fmean(lat), "cmd_to_pdo_p95_ms": _p95(lat),
             "cpu_per_control_second_ms": 1000 * cpu / seconds,
             "closed_loop_cpu_per_second_ms": 1000 * loop_cpu / seconds,
-            "realtime_factor_x": seconds / wall, "samples_count": len(lat)}
+            "realtime_factor_x": seconds / wall, "sdo_round_trip_us": sdo_us,
+            "samples_count": len(lat)}
 
 
 def _device_tap(channel: str, cob: int, offset: int) -> tuple[can.BusABC, list[tuple[float, int]]]:
