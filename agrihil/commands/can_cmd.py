@@ -20,9 +20,15 @@ def import_(
     as_json: bool = typer.Option(False, "--json", help="print the figures as one JSON object"),
 ) -> None:
     """Import a CAN log into a recording and print frame counts per channel."""
-    from agrihil.drivers.canopen_motor.canlog import ImportStats, read_can_log, write_can_bag
+    from agrihil.drivers.canopen_motor.canlog import (
+        ImportStats,
+        check_can_log,
+        read_can_log,
+        write_can_bag,
+    )
     from agrihil.figures import Figures
 
+    check_can_log(file)  # before the output directory is made
     stats = ImportStats()
     target = out or file.with_name(file.stem + "_bag")
     n = write_can_bag(read_can_log(file, channel, stats), target)

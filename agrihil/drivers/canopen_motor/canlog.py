@@ -41,6 +41,17 @@ class ImportStats:
     error: str = ""
 
 
+def check_can_log(path: str | Path) -> Path:
+    """The log's path if it exists and has a format we read; UserError otherwise."""
+    p = Path(path)
+    if not p.is_file():
+        raise UserError(f"CAN log {p} not found")
+    if p.suffix.lower() not in SUFFIXES:
+        raise UserError(f"CAN log {p}: unknown format {p.suffix!r} (expected "
+                        f"{', '.join(SUFFIXES)})")
+    return p
+
+
 def read_can_log(path: str | Path, channel: str | None = None,
                  stats: ImportStats | None = None) -> Iterator[CanFrame]:
     """Every frame of a candump/ASC/BLF/TRC file, as CanFrame (stamp = the log's time).
@@ -49,12 +60,7 @@ def read_can_log(path: str | Path, channel: str | None = None,
     number channels: ``1`` becomes ``can1``). A reader that stops on a bad line ends the
     iteration and counts it in ``stats.bad`` with the reason in ``stats.error``.
     """
-    p = Path(path)
-    if not p.is_file():
-        raise UserError(f"CAN log {p} not found")
-    if p.suffix.lower() not in SUFFIXES:
-        raise UserError(f"CAN log {p}: unknown format {p.suffix!r} (expected "
-                        f"{', '.join(SUFFIXES)})")
+    p = check_can_log(path)
     st = stats if stats is not None else ImportStats()
     if p.suffix.lower() == ".log":
         reader = can.io.CanutilsLogReader(_good_candump_lines(p, st))
