@@ -13,8 +13,7 @@ import pytest
 from agrihil.config import Device
 from agrihil.drivers.canopen_motor import cia402
 from agrihil.drivers.canopen_motor.bus import parse_can_url
-from agrihil.drivers.canopen_motor.driver import Cia402Driver, RoboteqDriver
-from agrihil.drivers.canopen_motor.emulator import Cia402Emulator, RoboteqEmulator
+from agrihil.drivers.canopen_motor.driver import Cia402Driver
 from agrihil.drivers.registry import build_driver, build_emulator
 from agrihil.drivers.sources import SequenceSource
 from agrihil.errors import UserError
@@ -405,3 +404,16 @@ def test_roboteq_with_the_eds_own_pdo_mapping(rig):
     assert r.last(1).velocity_rad_s == pytest.approx(1.0, abs=2 * step)
     assert r.last(2).velocity_rad_s == pytest.approx(-2.0, abs=2 * step)
     assert r.last(2).current_a is not None
+
+
+def test_saturated_drive_reports_internal_limit(rig):
+    r = rig("cia402")
+    r.rt.run_for(0.1)
+    r.emu.inject("saturate", limit_rad_s=1.0)
+    r.hold(0.5, ch1=3.0)
+    assert r.last().velocity_rad_s == pytest.approx(1.0, abs=0.01)
+    assert r.drv.statusword & cia402.SW_INTERNAL_LIMIT
+    r.emu.clear("saturate")
+    r.hold(0.5, ch1=3.0)
+    assert r.last().velocity_rad_s == pytest.approx(3.0, abs=0.01)
+    assert not r.drv.statusword & cia402.SW_INTERNAL_LIMIT
