@@ -96,6 +96,6 @@ def test_emulate_motor_command_prints_the_channel():
     out = subprocess.run(
         [sys.executable, "-c", "from agrihil.commands.emulate_motor import motor; import typer;"
          "typer.run(motor)", "--eds", "e35.eds", "--node-id", "5", "--slcan",
-         "--duration", "0.3"], capture_output=True, text=True, timeout=30)
+         "--seconds", "0.3"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     assert 'can.Bus(interface="slcan", channel="/dev/pts/' in out.stdout

@@ -25,7 +25,7 @@ def motor(
     gear_ratio: float = typer.Option(1.0, "--gear-ratio", help="motor turns per joint turn"),
     encoder_cpr: int = typer.Option(4096, "--encoder-cpr", help="encoder increments per motor turn"),
     channel: str = typer.Option("can0", "--channel", help="channel name served by socketcand"),
-    duration: float = typer.Option(0.0, "--duration", help="stop after this many seconds (0: run)"),
+    seconds: float = typer.Option(0.0, "--seconds", help="stop after this many seconds (0: until Ctrl-C)"),
 ) -> None:
     """Start an emulated CANopen motor drive and print the channel to open."""
     from agrihil.config import Device
@@ -58,7 +58,7 @@ def motor(
         bridge.start()
     typer.echo(f"emulated {profile} drive, node {node_id}, EDS {eds}: {line}", err=False)
     try:
-        rt.scheduler.run(rt.clock.now_ns() + int(duration * 1e9) if duration > 0 else None)
+        rt.scheduler.run(rt.clock.now_ns() + int(seconds * 1e9) if seconds > 0 else None)
     except KeyboardInterrupt:
         pass
     finally:
