@@ -3,7 +3,7 @@
 The drive (a CiA 402 servo or a Roboteq controller, from its EDS) runs on an in-memory CAN
 wire, reachable through SLCAN on a pseudo-terminal or a socketcand server on 127.0.0.1, or
 directly on a python-can bus (``--bus can://socketcan/vcan0``). Prints the python-can line
-to open it, then serves until Ctrl-C (or ``--duration``).
+to open it, then serves until Ctrl-C (or ``--seconds``).
 
 Register in cli.py on the ``emulate`` sub-app: ``emulate.app.command("motor")(emulate_motor.motor)``.
 """
