@@ -215,3 +215,27 @@ def test_ust10lx_over_tcp_with_intensity():
     s = got[-1]
     assert len(s.ranges) == 1081 and s.angle_min == pytest.approx(-0.75 * math.pi)
     assert np.all(s.intensities == 777)
+
+
+def test_pty_unplug_and_replug_in_real_time():
+    """The pty vanishes (USB cable pulled) and comes back on a new /dev/pts: the driver
+    reconnects through the symlink, reruns start-up and streams again."""
+    rt = Runtime("live")
+    src = SequenceSource(_scans(40, start_ns=rt.clock.now_ns()))
+    drv, emu = build_pair("front_lidar", _device(), src, "pty")
+    rt.add(emu)
+    rt.add(drv)
+    got = []
+    rt.bus.subscribe("/front_lidar/scan", got.append)
+    rt.run_for(0.6)
+    before = len(got)
+    old_pts = emu.where
+    emu.unplug()
+    rt.run_for(0.4)
+    assert drv.link.state.value == "reconnecting"
+    emu.replug()
+    rt.run_for(1.6)
+    rt.stop()
+    assert before >= 2 and old_pts.startswith("/dev/pts/")  # (the kernel may reuse the number)
+    assert drv.link.losses == 1 and drv.link.reconnects == 1
+    assert len(got) - before >= 4  # streaming again after the replug

@@ -72,7 +72,9 @@ class DeviceClock:
         self.modulus = modulus
         self._last: int | None = None
         self._wraps = 0
-        self._offsets: deque[int] = deque(maxlen=window)
+        self.window = window
+        self._n = 0
+        self._mins: deque[tuple[int, int]] = deque()  # (index, offset), offsets increasing
         self.pinned: int | None = None
         self.wraps_seen = 0
 
@@ -89,15 +91,22 @@ class DeviceClock:
 
     def stamp(self, device_ns: int, earliest_recv_ns: int) -> int:
         """Stack time of ``device_ns``; ``earliest_recv_ns`` is the arrival minus known delays."""
-        self._offsets.append(earliest_recv_ns - device_ns)
-        offset = self.pinned if self.pinned is not None else min(self._offsets)
+        off = earliest_recv_ns - device_ns
+        mins = self._mins  # sliding-window minimum in O(1) amortised (monotonic deque)
+        while mins and mins[-1][1] >= off:
+            mins.pop()
+        mins.append((self._n, off))
+        while mins[0][0] <= self._n - self.window:
+            mins.popleft()
+        self._n += 1
+        offset = self.pinned if self.pinned is not None else mins[0][1]
         return device_ns + offset
 
     @property
     def offset_ns(self) -> int | None:
         if self.pinned is not None:
             return self.pinned
-        return min(self._offsets) if self._offsets else None
+        return self._mins[0][1] if self._mins else None
 
 
 # --------------------------------------------------------------------------- driver side
@@ -159,8 +168,10 @@ class StreamDriver(Component):
             self._rate_mark[k] = v
         for k, v in self.errors.items():
             values[f"{k}_count"] = v
-        level = DiagnosticLevel.OK if self.link.state == LinkState.OPEN else DiagnosticLevel.ERROR
-        self.report(level, "status", **values)
+        if self.link.state == LinkState.OPEN:
+            self.report(DiagnosticLevel.OK, "status", **values)
+        else:
+            self.report(DiagnosticLevel.ERROR, f"no device: link {self.link.state.value}", **values)
 
 
 # --------------------------------------------------------------------------- device side

@@ -2,7 +2,7 @@
 the encoders an emulator (or a bag re-encoder) needs for GGA RMC VTG GST HDT ZDA.
 
 Written by hand rather than on pynmea2 for two reasons: the driver must never raise on a bad
-sentence (it returns an :class:`NmeaError` naming the field), and it parses about 3× faster
+sentence (it returns an :class:`NmeaError` naming the field), and it parses about twice as fast
 (``benchmarks/bench_serial.py`` measures both on gpsd's logs). Empty fields are ``None``,
 never 0, so "no heading" and "heading 0°" stay different.
 """
