@@ -103,3 +103,16 @@ def test_emulator_source_swaps_without_touching_the_driver():
     rt.run_for(0.5)
     rt.stop()
     assert np.all(got[5].ranges == 1.0) and np.all(got[-1].ranges == 3.0)
+
+
+def test_every_example_vehicle_serial_device_builds(configs_dir):
+    from agrihil.config import load_vehicle
+
+    built = 0
+    for f in sorted(configs_dir.glob("*.yaml")):
+        for name, dev in load_vehicle(f).devices.items():
+            if dev.driver.value in ("hokuyo", "xsens", "gnss"):
+                drv, emu = build_pair(name, dev, None, "mem")
+                assert drv.name == name and emu.name == f"{name}/emulator"
+                built += 1
+    assert built >= 4

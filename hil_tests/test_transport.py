@@ -107,3 +107,15 @@ def test_url_errors_and_redaction():
         parse_url("ftp://x")
     assert parse_url("serial:///dev/ttyACM0?baudrate=115200").params == {"baudrate": "115200"}
     assert "secret" not in redact("ntrip://user:secret@caster:2101/MOUNT")
+
+
+def test_pyserial_socket_url_reaches_a_tcp_device():
+    rt = Runtime("live")
+    dev = rt.add(End("device", "tcp://127.0.0.1:0", "device"))
+    rt.start()
+    host = rt.add(End("host", "socket://" + dev.link.where.removeprefix("tcp://"), "host"))
+    rt.scheduler.call_later(100 * NS_PER_MS, host.link.write, b"hi")
+    rt.scheduler.call_later(200 * NS_PER_MS, dev.link.write, b"there")
+    rt.run_for(0.5)
+    rt.stop()
+    assert b"".join(d for _, d in dev.got) == b"hi" and b"".join(d for _, d in host.got) == b"there"

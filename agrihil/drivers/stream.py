@@ -147,17 +147,12 @@ class StreamDriver(Component):
         return self.link.write(data)
 
     def count_error(self, kind: str, field: str, detail: str = "") -> None:
-        """Count one bad input; one clear line per kind naming device and field."""
+        """Count one bad input. The Diagnostic names the device (its ``name``), the field and
+        the detail (what was found / expected); the log line is kept stable per kind and field
+        so Component.report's rate limit holds it to one line every 5 s."""
         self.errors[kind] += 1
-        msg = f"{kind.replace('_', ' ')} in {field}"
-        self.report(DiagnosticLevel.WARN, msg + (f": {detail}" if detail else ""),
-                    count=self.errors[kind], field=field)
-
-    def add_skip_counts(self, counts: dict[str, int], field: str) -> None:
-        for kind, n in counts.items():
-            if n:
-                self.errors[kind] += n - 1
-                self.count_error(kind, field, f"{n}")
+        self.report(DiagnosticLevel.WARN, f"{kind.replace('_', ' ')} in {field}",
+                    count=self.errors[kind], field=field, detail=detail)
 
     def _diagnose(self) -> None:
         values: dict[str, Any] = {"link": self.link.state.value,

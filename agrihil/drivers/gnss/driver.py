@@ -5,7 +5,8 @@ the receiver over the same link.
 Epochs: NMEA sentences of one fix (GGA, RMC, VTG, GST, ZDA) arrive as separate lines in a
 vendor-specific order, so they are gathered by UTC time and one GnssFix is published when a
 sentence of a newer epoch arrives or ``epoch_gap_s`` after the last one (a timer on the runtime
-clock, so lockstep stays deterministic). UBX NAV-PVT (+ NAV-HPPOSLLH of the same iTOW) is
+clock, so lockstep stays deterministic; by default three sentences' time at the link's baud
+rate, at least 20 ms; a sentence of an epoch already published is counted, not re-published). UBX NAV-PVT (+ NAV-HPPOSLLH of the same iTOW) is
 gathered the same way by iTOW. ``protocol`` picks which source gives fixes (``auto``: the first
 one seen). Headings (HDT, THS, $PASHR, NAV-RELPOSNED) are published as they arrive.
 
@@ -34,7 +35,8 @@ class GnssOptions(Options):
     rate_hz: float = Field(10.0, gt=0, le=100)
     heading: Literal["none", "dual_antenna", "moving_base", "ins"] = "none"
     secondary_antenna: tuple[float, float, float] | None = None  # base_link, m (for fusion)
-    epoch_gap_s: float = Field(0.02, gt=0)
+    epoch_gap_s: float | None = Field(None, gt=0, description="silence that ends an epoch; default "
+                                      "from the baud rate (3 sentences' time), at least 20 ms")
     frame_id: str | None = None
     ntrip: NtripOptions | None = None
     # emulator side
@@ -69,6 +71,12 @@ class GnssDriver(StreamDriver):
         self._flush_timer = None
         self.last_gga: bytes | None = None
         self.ntrip: NtripClient | None = None
+        self._flushed_key: Any = None
+        # a real UART spreads an epoch's sentences out in time; emulated wires (mem, pty) and
+        # replays deliver them at once, so only serial links stretch the gap (and a replay on
+        # mem:// assembles epochs exactly as the recorded run did)
+        baud = float(self.link.url.params.get("baudrate", 0) or 0) if self.link.url.scheme == "serial" else 0.0
+        self.epoch_gap_s = self.options.epoch_gap_s or max(0.02, 3 * 100 * 10 / baud if baud else 0.0)
         self.fixes = 0
         self.headings = 0
 
@@ -102,14 +110,14 @@ class GnssDriver(StreamDriver):
             else:
                 self.counts["rtcm"] += 1
         for kind, what in self.splitter.errors:
-            self.count_error(kind, what)
+            self.count_error(kind, what.split(" ")[0] + " frame", what)
 
     def _on_nmea(self, raw: bytes, recv_ns: int) -> None:
         s = nmea.parse(raw)
         if s is None:
             return
         if isinstance(s, nmea.NmeaError):
-            self.count_error(s.kind, s.reason.split(":")[0], s.reason)
+            self.count_error(s.kind, f"{s.sentence[1:6] or 'NMEA'} sentence", s.reason)
             return
         self.counts["nmea"] += 1
         if isinstance(s, (nmea.Hdt, nmea.Ths, nmea.Pashr)):
@@ -155,13 +163,16 @@ class GnssDriver(StreamDriver):
             if ep is None:
                 return
         elif ep is None or ep.key != key:
+            if key == self._flushed_key:
+                self.counts["late_sentence"] += 1  # its epoch was already published
+                return
             if ep is not None:
                 self._flush()
             ep = self._epoch = _Epoch(key, recv_ns)
         ep.parts[kind] = s
         if self._flush_timer is not None:
             self._flush_timer.cancel()
-        self._flush_timer = self.after(self.options.epoch_gap_s, self._flush)
+        self._flush_timer = self.after(self.epoch_gap_s, self._flush)
 
     def _flush(self) -> None:
         ep, self._epoch = self._epoch, None
@@ -170,6 +181,7 @@ class GnssDriver(StreamDriver):
             self._flush_timer = None
         if ep is None:
             return
+        self._flushed_key = ep.key
         fix = self._fix_from_nmea(ep) if ep.key[0] == "nmea" else self._fix_from_ubx(ep)
         if fix is not None:
             self.fixes += 1

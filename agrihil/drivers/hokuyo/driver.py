@@ -183,7 +183,8 @@ class HokuyoDriver(StreamDriver):
         if pending is None or not r.echo.startswith(pending[:2]):
             return
         if pending.startswith(b"TM1") and r.body and len(r.body[0]) == 4:
-            dev_ns = self.clock.unwrap(scip.decode_int(r.body[0]))
+            # the counter shows whole ms: the true device time is half a tick later on average
+            dev_ns = self.clock.unwrap(scip.decode_int(r.body[0])) + NS_PER_MS // 2
             self._tm.append((recv_ns - self._sent_ns, (self._sent_ns + recv_ns) // 2 - dev_ns))
         elif pending in (b"VV", b"PP", b"II"):
             self.info[pending.decode()] = scip.parse_info(r)
