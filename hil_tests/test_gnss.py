@@ -399,3 +399,31 @@ def test_ntrip_corrections_reach_the_receiver(version):
     # credentials never reach the recording or a diagnostic
     assert not any(b"s3cret" in c.data or b"cm92ZXI6czNjcmV0" in c.data for c in raw)
     assert not any("s3cret" in d.message or any("s3cret" in v for _, v in d.values) for d in diags)
+
+
+HEADING_LOGS = {"hemi.log", "rst39.log", "saab-r4.log", "skytraq-PX1172RH_DS.log"}
+
+
+def test_every_gpsd_log_through_the_driver(realdata):
+    """Each receiver capture replayed byte for byte through a (muted) emulator into the driver:
+    no handler ever raises, NMEA/UBX logs give fixes, heading logs give headings, and the
+    SiRF-binary log (bu303, whose bytes happen to contain '$') gives counted errors."""
+    for log in sorted((realdata / "gpsd").glob("*.log")):
+        rt = Runtime("lockstep")
+        drv, emu = build_pair("gnss", _device(), None, "mem")
+        rt.add(emu)
+        rt.add(drv)
+        rt.start()
+        raw = log.read_bytes()
+        emu.replay_raw(RawChunk(i * NS_PER_S // 100, "gnss", raw[i * 200:(i + 1) * 200])
+                       for i in range(len(raw) // 200 + 1))
+        rt.run_for(len(raw) / 200 / 100 + 1)
+        rt.stop()
+        assert rt.scheduler.error_count == 0, log.name
+        if log.name != "bu303-moving.log":
+            assert drv.fixes > 0, log.name
+        else:
+            assert drv.errors["bad_checksum"] >= 5 and drv.fixes == 0
+        if log.name in HEADING_LOGS:
+            assert drv.headings > 0, log.name
+        assert drv.fixes <= drv.counts["nmea"] + drv.counts["ubx"]

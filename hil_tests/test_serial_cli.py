@@ -16,12 +16,24 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _agrihil(*args, timeout=30):
+    """The real command in a subprocess (exit codes and stderr exactly as a user sees them)."""
     return subprocess.run([sys.executable, "-m", "agrihil", *args], capture_output=True, text=True,
                           cwd=ROOT, timeout=timeout)
 
 
+def _run(*args):
+    """The same command in-process (fast): typer's test runner on the one `agrihil` app."""
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    r = CliRunner().invoke(app, list(args))
+    r.returncode = r.exit_code
+    return r
+
+
 def test_decode_nmea_json_lines(realdata):
-    r = _agrihil("decode", "nmea", str(realdata / "gpsd" / "skytraq-PX1172RH_DS.log"), "--json")
+    r = _run("decode", "nmea", str(realdata / "gpsd" / "skytraq-PX1172RH_DS.log"), "--json")
     assert r.returncode == 0, r.stderr
     objs = [json.loads(line) for line in r.stdout.splitlines()]
     fixes = [o for o in objs if o["kind"] == "fix" and o["lat"] is not None]
@@ -36,7 +48,7 @@ def test_decode_reports_bad_sentences_and_goes_on(tmp_path):
     f = tmp_path / "bad.nmea"
     good = nmea.with_checksum("GPGGA,120000.00,4807.0380,N,01131.0000,E,4,12,0.9,545.4,M,46.9,M,1.0,0031")
     f.write_bytes(good.replace(b"4807", b"4808") + good + b"$GPGST,120000.00,0.1,,,,0.02,0.03,0.05\r\n")
-    r = _agrihil("decode", "nmea", str(f), "--json")
+    r = _run("decode", "nmea", str(f), "--json")
     objs = [json.loads(line) for line in r.stdout.splitlines()]
     assert [o["kind"] for o in objs] == ["error", "fix", "gst"]
     assert "checksum" in objs[0]["reason"] and objs[1]["quality"] == 4
@@ -45,17 +57,17 @@ def test_decode_reports_bad_sentences_and_goes_on(tmp_path):
 
 
 def test_decode_scip_xbus_ubx(realdata, tmp_path):
-    r = _agrihil("decode", "scip", str(realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw"), "--json")
+    r = _run("decode", "scip", str(realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw"), "--json")
     (scan,) = [json.loads(line) for line in r.stdout.splitlines()]
     assert scan["count"] == 682 and scan["timestamp_ms"] == 11149560
     frames = json.loads((realdata / "xsens_mti" / "xbus_frames_from_tests.json").read_text())["frames"]
     cap = tmp_path / "mti.bin"
     cap.write_bytes(b"\x00\x13garbage" + b"".join(bytes.fromhex(f["frame_hex"]) for f in frames))
-    r = _agrihil("decode", "xbus", str(cap), "--json")
+    r = _run("decode", "xbus", str(cap), "--json")
     objs = [json.loads(line) for line in r.stdout.splitlines()]
     imus = [o for o in objs if o["kind"] == "imu"]
     assert len(objs) == 16 and len(imus) == 9 and imus[0]["packet_counter"] == 18050
-    r = _agrihil("decode", "ubx", str(realdata / "gpsd" / "ublox-zed-f9r.log"), "--json")
+    r = _run("decode", "ubx", str(realdata / "gpsd" / "ublox-zed-f9r.log"), "--json")
     kinds = {json.loads(line)["kind"] for line in r.stdout.splitlines()}
     assert {"fix", "rtcm", "ubx"} <= kinds
 
@@ -88,5 +100,5 @@ def test_emulate_gnss_on_a_pty_prints_where_and_talks_nmea(tmp_path):
 
 def test_help_texts():
     for cmd in (["decode", "--help"], ["emulate", "--help"], ["emulate", "hokuyo", "--help"]):
-        r = _agrihil(*cmd)
+        r = _run(*cmd)
         assert r.returncode == 0 and "Usage" in r.stdout
