@@ -128,7 +128,7 @@ def test_time_offset_component_finds_odometry_lag():
 
 
 def test_clock_sync_component_corrects_frames_and_their_imu_samples():
-    from agrihil.fusion.components import ClockSyncComponent
+    from agrihil.fusion.components import ClockSyncComponent, StreamClock
 
     class OakLike(Component):
         """Frames at 15 fps stamped on arrival (35–45 ms late), device clock 5 s ahead and
@@ -153,7 +153,7 @@ def test_clock_sync_component_corrects_frames_and_their_imu_samples():
     got = []
     rt.bus.subscribe("/fusion/sync/camera/rgbd", got.append)
     rt.add(OakLike("oak"))
-    rt.add(ClockSyncComponent({"/camera/rgbd": ("camera", None, 1.0, 35_000_000)}))
+    rt.add(ClockSyncComponent({"/camera/rgbd": StreamClock("camera", None, 1.0, 35_000_000)}))
     rt.run_for(20.0)
     rt.stop()
     assert len(got) > 250

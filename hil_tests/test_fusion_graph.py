@@ -107,7 +107,9 @@ class RiceWeederSensors(Component):
         rho = s + self.rng.normal(0, 0.01, N_STEPS)
         rho[(rho > 4.0) | ~np.isfinite(rho)] = np.nan
         now = self.now_ns()
-        dev = (int(t * (1 - 50e-6) * 1000) + (1 << 24) - 4500) % (1 << 24)  # wraps at 4.5 s
+        # SCIP stamps the start of the sweep (step 0); the first reported step is 44 later
+        t_step0 = t - FIRST * 0.1 / 1024
+        dev = (int(t_step0 * (1 - 50e-6) * 1000) + (1 << 24) - 4500) % (1 << 24)  # wraps at 4.5 s
         self.publish("/front_lidar/scan", LaserScan(now, now, "front_lidar", theta[0], STEP,
                                                     0.1 / 1024, 0.1, 0.02, 4.0,
                                                     rho.astype(np.float32), device_time=dev))
@@ -128,9 +130,13 @@ def run_graph(configs_dir, seed: int = 3):
     out: list[tuple[int, str, str]] = []
     last: dict[str, object] = {}
     diags: dict[str, object] = {}
+    scan_err: list[float] = []
 
     def watch(topic, m):
         if topic.startswith("/fusion/sync"):
+            if topic.endswith("/scan"):  # true first-step times are SCANS_FROM + 0.1·k
+                k = round((m.stamp_ns / 1e9 - SCANS_FROM) / 0.1)
+                scan_err.append(abs(m.stamp_ns - (SCANS_FROM + 0.1 * k) * 1e9) / 1e6)
             return
         out.append((rt.clock.now_ns(), topic, message_digest(m)))
         last[topic] = m
@@ -145,6 +151,7 @@ def run_graph(configs_dir, seed: int = 3):
         rt.add(c)
     rt.run_for(SECONDS + 0.5)
     rt.stop()
+    last["scan_stamp_error_ms"] = scan_err
     return out, last, diags, comps
 
 
@@ -164,6 +171,10 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     assert rms < 0.010  # range noise 10 mm × sin(35.5°) ≈ 6 mm vertical, + EKF error
     pose = last[POSE_TOPIC]
     assert not pose.degraded
+    err = last["scan_stamp_error_ms"]
+    print(f"scan stamp error after clock sync: max {max(err[10:]):.2f} ms (driver-style arrival "
+          "stamp would be 76 ms late)")
+    assert max(err[10:]) < 2.0
     lc = next(c for c in comps if c.name == "lidar_cloud")
     assert lc.dropped_no_pose == 0 and lc.builder.stats.no_pose == 0
     ahrs_clock = diags["ahrs/imu clock"]

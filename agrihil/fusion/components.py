@@ -90,15 +90,30 @@ def _diag(stamp_ns: int, name: str, level: DiagnosticLevel, message: str,
 # --------------------------------------------------------------------------- clock sync
 
 
+@dataclasses.dataclass(frozen=True)
+class StreamClock:
+    """How one topic's ``device_time`` counts, and the delay every sample has at least.
+
+    ``lead_steps`` (LiDAR): the device stamp is the start of the sweep (Hokuyo SCIP: step 0),
+    the message's ``stamp_ns`` is its first *reported* step, ``lead_steps`` later (the config's
+    ``first_step``). A scan cannot arrive before its last reported step is measured, so the
+    sweep up to it is added to ``min_latency_ns`` automatically.
+    """
+
+    device: str
+    modulus: int | None
+    tick_ns: float
+    min_latency_ns: int = 0
+    lead_steps: int = 0
+
+
 class ClockSyncComponent(Component):
     """Corrects ``stamp_ns`` of every message that carries a device clock; publishes telemetry.
 
-    ``streams`` maps a topic to (device name, counter modulus, tick ns, fixed latency ns). A
-    LaserScan's stamp is its first step, which is at least the scan's sweep time before the
-    scan could arrive, so that is added to the fixed latency automatically.
+    Messages without a device clock pass through with the driver's stamp (counted).
     """
 
-    def __init__(self, streams: dict[str, tuple[str, int | None, float, int]],
+    def __init__(self, streams: dict[str, StreamClock],
                  name: str = "clock_sync", window_s: float = 60.0, report_s: float = 1.0) -> None:
         super().__init__(name)
         self.streams = streams
@@ -109,8 +124,9 @@ class ClockSyncComponent(Component):
         self.passthrough: dict[str, int] = {}
 
     def on_start(self) -> None:
-        for topic, (_dev, modulus, tick, lat) in self.streams.items():
-            self.sync[topic] = ClockSync(modulus, tick, window_s=self.window_s, min_latency_ns=lat)
+        for topic, sc in self.streams.items():
+            self.sync[topic] = ClockSync(sc.modulus, sc.tick_ns, window_s=self.window_s,
+                                         min_latency_ns=sc.min_latency_ns)
             self.passthrough[topic] = 0
             self.subscribe(topic, lambda m, t=topic: self.on_message(t, m))
         self.every(self.report_s, self.publish_stats)
@@ -123,7 +139,7 @@ class ClockSyncComponent(Component):
         if utc is not None and math.isfinite(utc):  # GNSS time of day: wraps at midnight
             s = self._utc.get(topic)
             if s is None:
-                lat = self.streams[topic][3]
+                lat = self.streams[topic].min_latency_ns
                 s = self._utc[topic] = ClockSync(*GNSS_UTC_TIME_OF_DAY_MS, window_s=self.window_s,
                                                  min_latency_ns=lat)
             return s, int(round(utc * 1000))
@@ -136,10 +152,14 @@ class ClockSyncComponent(Component):
             self.publish(synced(topic), msg)
             return
         sync, dev = found
+        lead_ns = 0
         if isinstance(msg, LaserScan):
-            sweep = int(round((len(msg.ranges) - 1) * msg.time_increment_s * NS_PER_S))
-            sync.min_latency_ns = self.streams[topic][3] + sweep
-        stamp = sync.update(dev, msg.recv_ns)
+            sc = self.streams[topic]
+            lead_ns = int(round(sc.lead_steps * msg.time_increment_s * NS_PER_S))
+            sweep = int(round((sc.lead_steps + len(msg.ranges) - 1) * msg.time_increment_s
+                              * NS_PER_S))
+            sync.min_latency_ns = sc.min_latency_ns + sweep
+        stamp = sync.update(dev, msg.recv_ns) + lead_ns
         fixed = dataclasses.replace(msg, stamp_ns=stamp)
         if isinstance(msg, RgbdFrame) and msg.imu:
             fixed = dataclasses.replace(fixed, imu=self._fix_camera_imu(topic, msg))
@@ -151,9 +171,9 @@ class ClockSyncComponent(Component):
         key = topic + "#imu"
         sync = self.sync.get(key)
         if sync is None:
-            _dev, modulus, tick, lat = self.streams[topic]
-            sync = self.sync[key] = ClockSync(modulus, tick, window_s=self.window_s,
-                                              min_latency_ns=lat)
+            sc = self.streams[topic]
+            sync = self.sync[key] = ClockSync(sc.modulus, sc.tick_ns, window_s=self.window_s,
+                                              min_latency_ns=sc.min_latency_ns)
         out = []
         for s in frame.imu:
             if s.device_time is None:
@@ -169,7 +189,7 @@ class ClockSyncComponent(Component):
                 continue
             st = sync.stats()
             base = topic.split("#")[0]
-            dev = self.streams[base][0]
+            dev = self.streams[base].device
             suffix = " imu" if topic.endswith("#imu") else ""
             self.publish(DIAGNOSTICS_TOPIC, _diag(
                 now, f"{dev}{base[len('/' + dev):]}{suffix} clock", DiagnosticLevel.OK
@@ -503,7 +523,7 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
     gnss = _first(vehicle, DriverType.GNSS)
     camera = _first(vehicle, DriverType.DEPTHAI, DriverType.REALSENSE,
                     DriverType.RECORDED_CAMERA, DriverType.SIM_CAMERA)
-    streams: dict[str, tuple[str, int | None, float, int]] = {}
+    streams: dict[str, StreamClock] = {}
 
     def add(dev: str | None, stream: str) -> str | None:
         if dev is None:
@@ -515,7 +535,8 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
         lat_ms = (min_latency_ms or {}).get(dev, opts.get("min_latency_ms", 0.0))
         lat = int(float(lat_ms) * 1e6)
         topic = f"/{dev}/{stream}"
-        streams[topic] = (dev, modulus, tick, lat)
+        lead = int(opts.get("first_step") or 0) if devs[dev].driver == DriverType.HOKUYO else 0
+        streams[topic] = StreamClock(dev, modulus, tick, lat, lead)
         return synced(topic)
 
     scan_topics = [add(n, "scan") for n in lidars]
@@ -549,7 +570,7 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
 
 
 __all__ = [
-    "ClockSyncComponent", "PoseComponent", "LidarCloudComponent", "GroundPlaneComponent",
+    "ClockSyncComponent", "StreamClock", "PoseComponent", "LidarCloudComponent", "GroundPlaneComponent",
     "TimeOffsetComponent", "fusion_components", "synced", "POSE_TOPIC", "LIDAR_CLOUD_TOPIC",
     "GROUND_CLOUD_TOPIC",
 ]
