@@ -107,6 +107,11 @@ def main() -> None:
     fig.add("points_per_scan_count", len(deskew.to_world(scan, poses).points), "ours_deskew")
 
     frame = make_depth(rng)
+    try:
+        from agrihil.fusion import depth_cloud  # noqa: F401
+        fig.inputs["depth_to_base"] = "fusion.depth_cloud.rgbd_to_cloud (ROI + voxel grid)"
+    except ImportError:
+        fig.inputs["depth_to_base"] = "pinhole fallback, stride 4"
     est = GroundPlaneEstimator()
     ms_backproject = _timeit(lambda: rgbd_to_base_points(frame), max(5, args.repeats // 5))
     pts = rgbd_to_base_points(frame)
