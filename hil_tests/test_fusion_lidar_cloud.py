@@ -206,3 +206,35 @@ def test_eq3_lever_arm_round_trip():
     lever = np.array([0.0, 0.0, 1.5])
     antenna = p.rotation() @ lever + (p.x, p.y, p.z)
     assert np.allclose(origin_from_antenna(antenna, p.rotation(), lever), (p.x, p.y, p.z))
+
+
+def test_real_urg04lx_scan_through_eq1_and_pauta(realdata):
+    """A real URG-04LX-UG01 GD reply (682 steps, indoor): error codes are no points, Pauta
+    takes out only range outliers (here a 15 cm one-step spike and two jump-edge steps), and
+    eq. 1 puts the rest where the mount says."""
+    import json
+
+    d = json.loads((realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
+    s = d["sensor"]
+    r = np.asarray(d["ranges_mm"], float) / 1000.0
+    r[r < s["DMIN"] / 1000.0] = np.nan  # values < 20 are URG-04LX error codes
+    step = 2 * math.pi / s["ARES"]
+    scan = LaserScan(0, 0, "front_lidar", (d["first_step"] - s["AFRT"]) * step, step,
+                     60.0 / s["SCAN"] / s["ARES"], 60.0 / s["SCAN"], s["DMIN"] / 1000.0,
+                     s["DMAX"] / 1000.0, r.astype(np.float32))
+    assert len(scan.ranges) == 682
+    b = LidarCloudBuilder(Pose(0.45, 0.0, 1.22), pauta=True)  # level mount: scan plane at 1.22 m
+    pts, idx = b.to_base(scan)
+    valid = np.isfinite(r)
+    assert b.stats.points_in == int(valid.sum()) == 597
+    rejected = sorted(set(np.nonzero(valid)[0]) - set(idx.tolist()))
+    print(f"\nreal scan: {valid.sum()} valid steps, Pauta rejected {len(rejected)}: "
+          f"{[round(float(r[i]), 3) for i in rejected]} m")
+    assert 0 < len(rejected) <= 0.01 * valid.sum()
+    vr = r[valid]
+    pos = {int(i): k for k, i in enumerate(np.nonzero(valid)[0])}
+    for i in rejected:  # a one-step spike or the first step after a jump edge (mixed pixel):
+        k = pos[i]  # each sits > 2 cm off the median of its five neighbours
+        assert abs(vr[k] - np.median(vr[max(0, k - 2):k + 3])) > 0.02
+    assert np.allclose(pts[:, 2], 1.22)
+    assert np.allclose(np.hypot(pts[:, 0] - 0.45, pts[:, 1]), r[idx], atol=1e-6)
