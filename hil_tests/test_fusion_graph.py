@@ -28,6 +28,7 @@ from agrihil.messages import (
     Odometry,
     message_digest,
     quat_from_rpy,
+    rpy_from_quat,
 )
 from agrihil.runtime import DIAGNOSTICS_TOPIC, Component, Runtime
 
@@ -88,8 +89,10 @@ class RiceWeederSensors(Component):
         gps_ns = int(round(t * 1e9)) + 1_400_000_000 * 10**9
         self.publish("/gnss/fix", GnssFix(now, now, "gnss", lat, lon, h, FixQuality.RTK_FIXED, 18,
                                           device_time=gps_ns))
-        true_yaw = p.yaw + self.proj.convergence_rad(lat, lon)  # receivers report true heading
-        self.publish("/gnss/heading", GnssHeading(now, now, "gnss", true_yaw + self.rng.normal(
+        # receivers report the true (not grid) yaw of the main → secondary antenna baseline,
+        # which on the rice weeder points to the right: base_link yaw − 90°
+        baseline_yaw = p.yaw + self.proj.convergence_rad(lat, lon) + math.atan2(-0.8, 0.0)
+        self.publish("/gnss/heading", GnssHeading(now, now, "gnss", baseline_yaw + self.rng.normal(
             0, math.radians(0.1)), device_time=gps_ns))
 
     def scan(self, t: float) -> None:
@@ -182,6 +185,9 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     lidar_clock = diags["front_lidar/scan clock"]
     assert int(lidar_clock.value("wraps")) == 1
     assert diags["pose"].level == 0
+    _, _, yaw = rpy_from_quat(pose.orientation)
+    true_yaw = float(Truth(speed=1.0).yaw(pose.stamp_ns / 1e9))
+    assert abs(math.degrees(yaw - true_yaw)) < 0.3  # baseline offset and convergence undone
 
 
 def test_lockstep_fusion_is_deterministic(graph, configs_dir):

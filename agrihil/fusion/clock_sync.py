@@ -28,7 +28,7 @@ the sample with the least delay in that bin (only those can be hull vertices). A
 
 Counters wrap: :class:`CounterUnwrapper` turns a wrapping counter into a monotonic tick
 count (2**24 ms for the Hokuyo ≈ 4.66 h, 2**32 × 100 µs for Xsens ≈ 4.97 days, 86 400 s
-for a GNSS UTC time of day).
+for a GNSS UTC time of day, one week for a GNSS time of week).
 """
 
 from __future__ import annotations
@@ -77,7 +77,9 @@ class CounterUnwrapper:
 HOKUYO_MS = (1 << 24, 1_000_000.0)  # SCIP time stamp: 24-bit, 1 ms
 XSENS_SAMPLE_TIME_FINE = (1 << 32, 100_000.0)  # 10 kHz ticks, 32-bit
 GNSS_UTC_TIME_OF_DAY_MS = (86_400_000, 1_000_000.0)  # ms since midnight, wraps daily
-GNSS_TIME_NS = (None, 1.0)  # ns since the GPS epoch: no wrap
+# GNSS time in ns: u-blox iTOW is time of week, so count modulo one week (a time since the
+# GPS epoch reduces to the same time of week, so both forms unwrap alike)
+GNSS_TIME_NS = (604_800 * 1_000_000_000, 1.0)
 
 
 def lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:

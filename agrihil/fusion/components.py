@@ -547,10 +547,16 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
     comps: list[Component] = [ClockSyncComponent(streams)]
     ahrs_mount = devs[ahrs].mount.pose() if ahrs else Pose()
     lever = devs[gnss].mount if gnss else None
+    heading_offset = 0.0
+    if gnss and lever and devs[gnss].options.get("secondary_antenna"):
+        # a dual-antenna receiver reports the yaw of its baseline (main → secondary antenna);
+        # the baseline's direction in base_link turns that into base_link's yaw
+        sx, sy, *_ = devs[gnss].options["secondary_antenna"]
+        heading_offset = math.atan2(float(sy) - lever.y_m, float(sx) - lever.x_m)
     if imu or fix:
         ekf = PoseEstimator(
             gnss_lever_arm=(lever.x_m, lever.y_m, lever.z_m) if lever else (0.0, 0.0, 0.0),
-            ahrs_mount=ahrs_mount)
+            ahrs_mount=ahrs_mount, heading_offset_rad=heading_offset)
         comps.append(PoseComponent(imu_topic=imu or "", fix_topic=fix, heading_topic=heading,
                                    odom_topic=odom_topic, estimator=ekf,
                                    projection=LocalProjection(vehicle.projection),
