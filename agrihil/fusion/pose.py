@@ -104,6 +104,7 @@ class PoseEstimator:
         self.odom_rate = 0.0
         self.gyro_rate: float | None = None
         self.last_gnss_ns: int | None = None
+        self.last_quality = FixQuality.NONE
         self._bad_run = 0
         self.stats = PoseStats()
 
@@ -193,6 +194,7 @@ class PoseEstimator:
             if np.all(np.isfinite(c)) and np.trace(c) > 0:
                 R = c
         zvar = R[0, 0] * 4  # vertical is ~2× worse than horizontal
+        self.last_quality = FixQuality(quality)
         meas = np.asarray(enu[:2], float)
         if not self._has_position:
             lev = self._rotation(self.s[2]) @ self.lever
@@ -305,7 +307,8 @@ class PoseEstimator:
             linear_velocity=(float(self.s[4] * self.v), 0.0, 0.0),
             angular_velocity=(0.0, 0.0, float(rate)),
             degraded=degraded,
-            source="odom+ahrs" if degraded else "rtk+heading+odom+ahrs",
+            source="odom+ahrs" if degraded else
+            f"gnss_{self.last_quality.name.lower()}+heading+odom+ahrs",
         )
 
     def position_sigma_m(self) -> float:
