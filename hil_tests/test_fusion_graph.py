@@ -195,3 +195,16 @@ def test_lockstep_fusion_is_deterministic(graph, configs_dir):
     second = run_graph(configs_dir)[0]
     assert len(first) > 500
     assert first == second
+
+
+@pytest.mark.parametrize("name", ["rice_weeder.yaml", "strawberry_robot.yaml", "follower_tractor.yaml"])
+def test_factory_builds_for_every_example_vehicle(configs_dir, name):
+    vehicle = load_vehicle(configs_dir / name)
+    comps = fusion_components(vehicle)
+    assert comps[0].name == "clock_sync"
+    rt = Runtime("lockstep", strict=True)
+    for c in comps:
+        rt.add(c)
+    rt.run_for(2.0)  # no sensors: nothing to do, nothing breaks
+    rt.stop()
+    assert rt.scheduler.error_count == 0
