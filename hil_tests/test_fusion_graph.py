@@ -28,6 +28,7 @@ from agrihil.messages import (
     Odometry,
     message_digest,
     quat_from_rpy,
+    rpy_from_quat,
 )
 from agrihil.runtime import DIAGNOSTICS_TOPIC, Component, Runtime
 
@@ -88,8 +89,10 @@ class RiceWeederSensors(Component):
         gps_ns = int(round(t * 1e9)) + 1_400_000_000 * 10**9
         self.publish("/gnss/fix", GnssFix(now, now, "gnss", lat, lon, h, FixQuality.RTK_FIXED, 18,
                                           device_time=gps_ns))
-        true_yaw = p.yaw + self.proj.convergence_rad(lat, lon)  # receivers report true heading
-        self.publish("/gnss/heading", GnssHeading(now, now, "gnss", true_yaw + self.rng.normal(
+        # receivers report the true (not grid) yaw of the main → secondary antenna baseline,
+        # which on the rice weeder points to the right: base_link yaw − 90°
+        baseline_yaw = p.yaw + self.proj.convergence_rad(lat, lon) + math.atan2(-0.8, 0.0)
+        self.publish("/gnss/heading", GnssHeading(now, now, "gnss", baseline_yaw + self.rng.normal(
             0, math.radians(0.1)), device_time=gps_ns))
 
     def scan(self, t: float) -> None:
@@ -107,7 +110,9 @@ class RiceWeederSensors(Component):
         rho = s + self.rng.normal(0, 0.01, N_STEPS)
         rho[(rho > 4.0) | ~np.isfinite(rho)] = np.nan
         now = self.now_ns()
-        dev = (int(t * (1 - 50e-6) * 1000) + (1 << 24) - 4500) % (1 << 24)  # wraps at 4.5 s
+        # SCIP stamps the start of the sweep (step 0); the first reported step is 44 later
+        t_step0 = t - FIRST * 0.1 / 1024
+        dev = (int(t_step0 * (1 - 50e-6) * 1000) + (1 << 24) - 4500) % (1 << 24)  # wraps at 4.5 s
         self.publish("/front_lidar/scan", LaserScan(now, now, "front_lidar", theta[0], STEP,
                                                     0.1 / 1024, 0.1, 0.02, 4.0,
                                                     rho.astype(np.float32), device_time=dev))
@@ -128,9 +133,13 @@ def run_graph(configs_dir, seed: int = 3):
     out: list[tuple[int, str, str]] = []
     last: dict[str, object] = {}
     diags: dict[str, object] = {}
+    scan_err: list[float] = []
 
     def watch(topic, m):
         if topic.startswith("/fusion/sync"):
+            if topic.endswith("/scan"):  # true first-step times are SCANS_FROM + 0.1·k
+                k = round((m.stamp_ns / 1e9 - SCANS_FROM) / 0.1)
+                scan_err.append(abs(m.stamp_ns - (SCANS_FROM + 0.1 * k) * 1e9) / 1e6)
             return
         out.append((rt.clock.now_ns(), topic, message_digest(m)))
         last[topic] = m
@@ -145,6 +154,7 @@ def run_graph(configs_dir, seed: int = 3):
         rt.add(c)
     rt.run_for(SECONDS + 0.5)
     rt.stop()
+    last["scan_stamp_error_ms"] = scan_err
     return out, last, diags, comps
 
 
@@ -164,6 +174,10 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     assert rms < 0.010  # range noise 10 mm × sin(35.5°) ≈ 6 mm vertical, + EKF error
     pose = last[POSE_TOPIC]
     assert not pose.degraded
+    err = last["scan_stamp_error_ms"]
+    print(f"scan stamp error after clock sync: max {max(err[10:]):.2f} ms (driver-style arrival "
+          "stamp would be 76 ms late)")
+    assert max(err[10:]) < 2.0
     lc = next(c for c in comps if c.name == "lidar_cloud")
     assert lc.dropped_no_pose == 0 and lc.builder.stats.no_pose == 0
     ahrs_clock = diags["ahrs/imu clock"]
@@ -171,6 +185,9 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     lidar_clock = diags["front_lidar/scan clock"]
     assert int(lidar_clock.value("wraps")) == 1
     assert diags["pose"].level == 0
+    _, _, yaw = rpy_from_quat(pose.orientation)
+    true_yaw = float(Truth(speed=1.0).yaw(pose.stamp_ns / 1e9))
+    assert abs(math.degrees(yaw - true_yaw)) < 0.3  # baseline offset and convergence undone
 
 
 def test_lockstep_fusion_is_deterministic(graph, configs_dir):
@@ -178,3 +195,16 @@ def test_lockstep_fusion_is_deterministic(graph, configs_dir):
     second = run_graph(configs_dir)[0]
     assert len(first) > 500
     assert first == second
+
+
+@pytest.mark.parametrize("name", ["rice_weeder.yaml", "strawberry_robot.yaml", "follower_tractor.yaml"])
+def test_factory_builds_for_every_example_vehicle(configs_dir, name):
+    vehicle = load_vehicle(configs_dir / name)
+    comps = fusion_components(vehicle)
+    assert comps[0].name == "clock_sync"
+    rt = Runtime("lockstep", strict=True)
+    for c in comps:
+        rt.add(c)
+    rt.run_for(2.0)  # no sensors: nothing to do, nothing breaks
+    rt.stop()
+    assert rt.scheduler.error_count == 0
