@@ -16,6 +16,7 @@ from agrihil.commands import camera_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import decode
 from agrihil.commands import emulate
+from agrihil.commands import emulate_motor
 from agrihil.commands import can_cmd, config_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
@@ -32,6 +33,7 @@ app.add_typer(config_cmd.app, name="config")
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")
+emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}
