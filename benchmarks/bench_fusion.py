@@ -45,7 +45,7 @@ from agrihil.messages import (  # noqa: E402
 )
 
 SEED001_MS_PER_ITERATION = 50.67  # seed 001, Table 2: whole pipeline, i5-7200U
-LIDAR_MOUNT = Pose(0.45, 0.0, 1.22, math.radians(1.744), math.radians(35.5), 0.0)  # rice_weeder.yaml
+LIDAR_MOUNT = Pose(0.45, 0.0, 1.22, math.radians(1.744), math.radians(54.5), 0.0)  # rice_weeder.yaml
 CAMERA_MOUNT = Pose(0.6, 0.0, 1.3, 0.0, math.radians(40.0), 0.0)
 STEP = 2 * math.pi / 1024
 

@@ -13,9 +13,11 @@ devices:
   front_lidar:
     driver: hokuyo
     url: serial:///dev/ttyACM0?baudrate=115200
-    # seed 001 §3: H_l = 1220 mm, alpha = 54.5° from vertical (so 35.5° below horizontal:
-    # REP-103 pitch is nose-down positive), phi = 1.744° about the forward axis.
-    mount: {x_m: 0.45, y_m: 0.0, z_m: 1.22, roll_deg: 1.744, pitch_deg: 35.5}
+    # seed 001 §3: H_l = 1220 mm; the scanner's rotation axis is alpha = 54.5° from vertical,
+    # so the scan plane dips 54.5° below horizontal (REP-103 pitch is nose-down positive) and
+    # the centre beam meets the ground 0.87 m ahead; eq. 9 gives the seed's T_lidar 23.5–23.7
+    # only with this reading. phi = 1.744° about the forward axis.
+    mount: {x_m: 0.45, y_m: 0.0, z_m: 1.22, roll_deg: 1.744, pitch_deg: 54.5}
     options: {model: URG-04LX, first_step: 44, last_step: 725, cluster: 1}
   ahrs:
     driver: xsens

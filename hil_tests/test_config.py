@@ -24,16 +24,16 @@ def test_rice_weeder_lidar_mount_is_seed_001():
     v = load_vehicle(Path(__file__).resolve().parents[1] / "configs" / "rice_weeder.yaml")
     m = v.devices["front_lidar"].mount
     assert m.z_m == pytest.approx(1.220)
-    assert 90 - m.pitch_deg == pytest.approx(54.5)  # alpha, from vertical
+    assert m.pitch_deg == pytest.approx(54.5)  # rotation axis alpha from vertical = scan-plane dip
     pose = m.pose()
-    # the centre beam meets flat ground 1.22 / tan(35.5°) ahead of the sensor
+    # the centre beam meets flat ground 1.22 / tan(54.5°) = 0.871 m ahead of the sensor
     beam = pose.rotation()[:, 0]
-    assert -pose.z / beam[2] * beam[0] == pytest.approx(1.22 / 0.71329, rel=1e-3)
+    assert -pose.z / beam[2] * beam[0] == pytest.approx(1.22 / 1.40195, rel=1e-3)
 
 
 def _broken(tmp_path: Path) -> Path:
     text = (Path(__file__).resolve().parents[1] / "configs" / "rice_weeder.yaml").read_text()
-    text = text.replace("pitch_deg: 35.5}", "pitch_deg: ninety}")
+    text = text.replace("pitch_deg: 54.5}", "pitch_deg: ninety}")
     text = text.replace("driver: xsens", "driver: xsense")
     text = text.replace("  track_m: 0.9\n", "  track_m: -0.9\n")
     p = tmp_path / "broken.yaml"

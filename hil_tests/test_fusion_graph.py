@@ -171,7 +171,7 @@ def test_graph_builds_cloud_from_synced_sensors(graph):
     print(f"\nend-to-end (clock sync → EKF pose → deskewed cloud): {len(p)} points, "
           f"surface RMS {rms * 1000:.1f} mm")
     assert len(p) > 25 * 300  # 3 s rolling window of scans
-    assert rms < 0.010  # range noise 10 mm × sin(35.5°) ≈ 6 mm vertical, + EKF error
+    assert rms < 0.010  # range noise 10 mm × sin(54.5°) ≈ 8 mm vertical, + EKF error
     pose = last[POSE_TOPIC]
     assert not pose.degraded
     err = last["scan_stamp_error_ms"]
