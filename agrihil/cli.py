@@ -17,6 +17,7 @@ from agrihil.commands import config_cmd
 from agrihil.commands import logs, record, replay, sim_cmd
 from agrihil.commands import decode
 from agrihil.commands import emulate
+from agrihil.commands import emulate_motor
 from agrihil.commands import can_cmd, config_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
@@ -40,6 +41,7 @@ app.command("demo")(sim_cmd.demo)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")
+emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}

@@ -3,7 +3,7 @@
 The drive (a CiA 402 servo or a Roboteq controller, from its EDS) runs on an in-memory CAN
 wire, reachable through SLCAN on a pseudo-terminal or a socketcand server on 127.0.0.1, or
 directly on a python-can bus (``--bus can://socketcan/vcan0``). Prints the python-can line
-to open it, then serves until Ctrl-C (or ``--duration``).
+to open it, then serves until Ctrl-C (or ``--seconds``).
 
 Register in cli.py on the ``emulate`` sub-app: ``emulate.app.command("motor")(emulate_motor.motor)``.
 """
@@ -25,7 +25,7 @@ def motor(
     gear_ratio: float = typer.Option(1.0, "--gear-ratio", help="motor turns per joint turn"),
     encoder_cpr: int = typer.Option(4096, "--encoder-cpr", help="encoder increments per motor turn"),
     channel: str = typer.Option("can0", "--channel", help="channel name served by socketcand"),
-    duration: float = typer.Option(0.0, "--duration", help="stop after this many seconds (0: run)"),
+    seconds: float = typer.Option(0.0, "--seconds", help="stop after this many seconds (0: until Ctrl-C)"),
 ) -> None:
     """Start an emulated CANopen motor drive and print the channel to open."""
     from agrihil.config import Device
@@ -58,7 +58,7 @@ def motor(
         bridge.start()
     typer.echo(f"emulated {profile} drive, node {node_id}, EDS {eds}: {line}", err=False)
     try:
-        rt.scheduler.run(rt.clock.now_ns() + int(duration * 1e9) if duration > 0 else None)
+        rt.scheduler.run(rt.clock.now_ns() + int(seconds * 1e9) if seconds > 0 else None)
     except KeyboardInterrupt:
         pass
     finally:
