@@ -15,6 +15,7 @@ from agrihil.errors import UserError
 from agrihil.logging import bag_import, bagio, rosmsgs
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.logging.replay import ReplaySource, replay
+from agrihil.messages import FixQuality
 from agrihil.runtime import Runtime
 
 T0 = 1_700_000_000 * 10**9  # foreign bags carry epoch stamps
@@ -147,6 +148,20 @@ def test_foreign_bag_imu_comes_back_through_xbus(foreign_bag, tmp_path):
         np.testing.assert_allclose(got.linear_acceleration, [0.1, -0.2, 9.81], atol=1e-5)
 
 
+def test_foreign_bag_fixes_come_back_through_nmea(foreign_bag, tmp_path):
+    out = tmp_path / "out"
+    summary = replay(foreign_bag, out)
+    assert summary["inputs"]["mapping"]["/fix"] == "gnss"
+    fixes = replayed(out, "/gnss/fix")
+    assert len(fixes) == N_FIX
+    for k, got in enumerate(fixes):
+        assert abs(got.stamp_ns - (T0 + k * 50_000_000)) <= 25_000_000
+        assert got.lat_deg == pytest.approx(35.0 + k * 1e-6, abs=2e-8)  # GGA ddmm.mmmmm...
+        assert got.lon_deg == pytest.approx(139.0 + k * 1e-6, abs=2e-8)
+        assert got.alt_m == pytest.approx(40.0 + 0.01 * k, abs=0.006)  # GGA: 0.01 m
+        assert got.quality == FixQuality.RTK_FIXED  # NavSatStatus GBAS_FIX
+
+
 def test_foreign_replay_is_deterministic(tmp_path):
     bag = write_ros2(tmp_path / "foreign", "mcap")
     replay(bag, tmp_path / "a")
@@ -158,23 +173,36 @@ def _vehicle() -> Vehicle:
     return Vehicle(name="t", kind="differential",
                    dimensions={"length_m": 1, "width_m": 1, "track_m": 1, "wheel_radius_m": 0.1},
                    devices={"front_lidar": Device(driver="hokuyo", url="mem://front_lidar",
-                                                  options={"model": "URG-04LX"})})
+                                                  options={"model": "URG-04LX"}),
+                            "ahrs": Device(driver="xsens", url="mem://ahrs",
+                                           options={"rate_hz": 200}),
+                            "gnss": Device(driver="gnss", url="mem://gnss",
+                                           options={"protocol": "nmea", "rate_hz": 10})})
 
 
 def record_hil_run(out: Path, seconds: float = 2.0) -> Path:
     """A lockstep HIL run: Hokuyo emulator fed by scans → real driver → recorder."""
     from agrihil.drivers.pairs import build_pair
     from agrihil.drivers.sources import SequenceSource
-    from agrihil.messages import LaserScan
+    from agrihil.messages import GnssFix, ImuSample, LaserScan
 
     v = _vehicle()
-    src = SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP, STEP, 0, 0.1,
-                                    0.02, 5.6, r) for k, (_, r) in enumerate(foreign_scans())])
+    srcs = {
+        "front_lidar": SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP,
+                                                 STEP, 0, 0.1, 0.02, 5.6, r)
+                                       for k, (_, r) in enumerate(foreign_scans())]),
+        "ahrs": SequenceSource([ImuSample(k * 5_000_000, 0, "src", (0.0, 0.0, 0.0, 1.0),
+                                          (0.0, 0.0, 0.001 * k), (0.0, 0.0, 9.81))
+                                for k in range(400)]),
+        "gnss": SequenceSource([GnssFix(k * 100_000_000, 0, "src", 52.0 + 1e-6 * k, 5.0, 10.0,
+                                        FixQuality.RTK_FIXED, 12, 0.7) for k in range(20)]),
+    }
     rt = Runtime("lockstep", seed=5)
     rt.add(Recorder(out, vehicle=v, options=WriterOptions()))
-    drv, emu = build_pair("front_lidar", v.devices["front_lidar"], src, "mem")
-    rt.add(emu)
-    rt.add(drv)
+    for name, src in srcs.items():
+        drv, emu = build_pair(name, v.devices[name], src, "mem")
+        rt.add(emu)
+        rt.add(drv)
     rt.run_for(seconds)
     rt.stop()
     return out
@@ -184,12 +212,15 @@ def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
     rec = record_hil_run(tmp_path / "rec")
     out = tmp_path / "out"
     summary = replay(rec, out)
-    assert summary["inputs"]["modes"] == {"front_lidar": "raw"}
-    orig = list(bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True))
-    back = list(bagio.iter_messages(out / "replay.mcap", ["/front_lidar/scan"], raw=True))
-    assert len(orig) >= 15
-    assert [m.msg for m in back] == [m.msg for m in orig]  # same CDR bytes: same scans, stamps
-    assert [m.log_ns for m in back] == [m.log_ns for m in orig]
+    assert summary["inputs"]["modes"] == {"front_lidar": "raw", "ahrs": "raw", "gnss": "raw"}
+    for topic, least in (("/front_lidar/scan", 15), ("/ahrs/imu", 300), ("/ahrs/imu_extras", 300),
+                         ("/gnss/fix", 15), ("/gnss/fix_extras", 15), ("/ahrs/raw", 100),
+                         ("/gnss/raw", 15)):
+        orig = list(bagio.iter_messages(rec, [topic], raw=True))
+        back = list(bagio.iter_messages(out / "replay.mcap", [topic], raw=True))
+        assert len(orig) >= least, topic
+        assert [m.msg for m in back] == [m.msg for m in orig], topic  # same CDR bytes
+        assert [m.log_ns for m in back] == [m.log_ns for m in orig], topic
     # and the wire itself: the driver's raw topic matches, both directions
     o_raw = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/raw"], raw=True)]
     b_raw = [m.msg for m in bagio.iter_messages(out / "replay.mcap", ["/front_lidar/raw"],

@@ -303,6 +303,8 @@ def _made_up_device(msgtype: str, msgs: list[tuple[int, Any]]) -> Device:
         return Device(driver=DriverType.XSENS, url="mem://ahrs",
                       options={"rate_hz": int(round(rate)), "max_rate_hz": 2000})
     if msgtype == "sensor_msgs/msg/NavSatFix":
-        return Device(driver=DriverType.GNSS, url="mem://gnss")
+        return Device(driver=DriverType.GNSS, url="mem://gnss",
+                      options={"protocol": "nmea", "rate_hz": min(100.0, round(rate, 3)),
+                               "sentences": ["RMC", "GGA", "GST"]})
     return Device(driver=DriverType.RECORDED_CAMERA, url="file://camera",
                   options={"fps": round(rate, 3)})
