@@ -304,3 +304,10 @@ def test_foreign_rgbd_topics_come_back_through_the_camera(tmp_path):
         want[mm == 0] = np.nan
         np.testing.assert_allclose(f.depth, want, atol=1e-6)
         assert f.intrinsics.fx == 30.0 and abs(f.stamp_ns - ns) <= 50_000_000
+    # and the view shows them as a pinhole camera with colour and depth
+    from agrihil.logging.view import view_log
+
+    counts = view_log(out / "replay.mcap", save=tmp_path / "cam.rrd")
+    assert counts["world/vehicle/camera/image/rgb"] == 12
+    assert counts["world/vehicle/camera/image/depth"] == 12
+    assert counts["world/vehicle/camera/image"] == 1  # the pinhole, once
