@@ -180,13 +180,17 @@ def _vehicle() -> Vehicle:
                                            options={"protocol": "nmea", "rate_hz": 10})})
 
 
-def record_hil_run(out: Path, seconds: float = 2.0) -> Path:
+def record_hil_run(out: Path, seconds: float = 2.0, lidar_faults: dict | None = None) -> Path:
     """A lockstep HIL run: Hokuyo emulator fed by scans → real driver → recorder."""
     from agrihil.drivers.pairs import build_pair
     from agrihil.drivers.sources import SequenceSource
     from agrihil.messages import GnssFix, ImuSample, LaserScan
 
     v = _vehicle()
+    if lidar_faults:
+        lidar = v.devices["front_lidar"]
+        v = v.model_copy(update={"devices": {**v.devices, "front_lidar": lidar.model_copy(
+            update={"options": {**lidar.options, "faults": lidar_faults}})}})
     srcs = {
         "front_lidar": SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP,
                                                  STEP, 0, 0.1, 0.02, 5.6, r)
@@ -226,6 +230,23 @@ def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
     b_raw = [m.msg for m in bagio.iter_messages(out / "replay.mcap", ["/front_lidar/raw"],
                                                 raw=True)]
     assert b_raw == o_raw
+
+
+def test_corrupted_wire_is_counted_in_info_and_replays_identically(tmp_path):
+    """Bit errors on the Hokuyo's wire: the driver counts them, info reports them per device,
+    and a raw replay of those very bytes gives the same scans and the same counts."""
+    from agrihil.logging import integrity
+
+    rec = record_hil_run(tmp_path / "rec", lidar_faults={"corrupt_rate": 3e-4})
+    rep = integrity.inspect(rec)
+    errs = rep["decode_errors"]["front_lidar"]
+    assert errs and all(int(v) > 0 for v in errs.values())
+    s = replay(rec, tmp_path / "out")
+    assert s["decode_errors"]["front_lidar"] == errs
+    orig = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True)]
+    back = [m.msg for m in bagio.iter_messages(tmp_path / "out/replay.mcap",
+                                               ["/front_lidar/scan"], raw=True)]
+    assert back == orig and len(orig) >= 10
 
 
 def test_ambiguous_topics_need_map(tmp_path):

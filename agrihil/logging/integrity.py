@@ -251,6 +251,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
 
     topics: dict[str, TopicReport] = {}
     last_diag: dict[str, dict[str, str]] = {}
+    counted: dict[str, dict[str, str]] = {}  # device → "<kind> in <field>" → latest count
     read_error = ""
     try:
         for m in _iter_salvaging(p):
@@ -263,15 +264,25 @@ def inspect(path: str | Path) -> dict[str, Any]:
             tr.times.append(m.log_ns)
             if m.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
                 for st in m.msg.status:
-                    last_diag[st.name] = {kv.key: kv.value for kv in st.values}
+                    vals = {kv.key: kv.value for kv in st.values}
+                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(
+                        bytes(st.level), "little")
+                    if lvl >= 1 and "count" in vals and "field" in vals:
+                        # a driver's count_error line: "<kind> in <field>[: detail]"
+                        counted.setdefault(st.name, {})[st.message.split(":")[0]] = vals["count"]
+                    else:
+                        last_diag[st.name] = vals
     except Exception as exc:  # report what could be read, and say where it stopped
         read_error = f"{type(exc).__name__}: {exc}"
 
-    decode_errors = {
-        name: {k: v for k, v in vals.items()
-               if any(w in k for w in ("error", "bad", "skipped", "dropped", "invalid"))
+    words = ("error", "bad", "skipped", "dropped", "invalid", "truncated", "timeout", "refused",
+             "overflow", "lost", "checksum")
+    decode_errors: dict[str, dict[str, str]] = {
+        name: {k: v for k, v in vals.items() if any(w in k for w in words)
                and v not in ("0", "0.0")}
         for name, vals in last_diag.items()}
+    for name, kinds in counted.items():
+        decode_errors.setdefault(name, {}).update(kinds)
     decode_errors = {k: v for k, v in decode_errors.items() if v}
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
     lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]
