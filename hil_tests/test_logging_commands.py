@@ -130,3 +130,35 @@ def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
     r = cli("replay", str(tmp_path / "none.bag"), "--out", str(tmp_path / "o"), "--speed", "2",
             "--max")
     assert r.returncode == 2 and "exclude" in r.stderr
+
+
+def test_live_record_of_emulated_devices_over_pty(tmp_path):
+    """Real-time HIL: emulators behind pseudo-terminals, drivers on the serial ports, the
+    recorder's writer thread; then info reads the rates back."""
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"""
+name: rig
+kind: differential
+dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
+devices:
+  front_lidar:
+    driver: hokuyo
+    url: pty://{tmp_path}/lidar
+    emulate: true
+  ahrs:
+    driver: xsens
+    url: pty://{tmp_path}/ahrs
+    emulate: true
+    options: {{rate_hz: 100}}
+recording: {{disk_floor_mb: 1}}
+""")
+    r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "live"), "--duration", "2")
+    assert r.returncode == 0, r.stderr
+    assert "DROPPED" not in r.stdout
+    rep = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)
+    rates = {t["topic"]: t["rate_hz"] for t in rep["topics"]}
+    assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.05)
+    assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.05)
+    assert rep["verdict"] == "ok"
+    meta = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)["parts"][0]
+    assert meta["dropped"] == {}

@@ -30,6 +30,9 @@ from agrihil.errors import UserError
 from agrihil.logging import bagio
 
 MAGIC = b"\x89MCAP0\r\n"
+# bursty or event-like topics: a "gap" there means nothing
+APERIODIC = {"agrihil_msgs/msg/RawChunk", "diagnostic_msgs/msg/DiagnosticArray",
+             "std_msgs/msg/String", "tf2_msgs/msg/TFMessage", "agrihil_msgs/msg/SafetyState"}
 
 
 # --------------------------------------------------------------------------- salvage
@@ -214,7 +217,7 @@ class TopicReport:
             span = (t[-1] - t[0]) / 1e9
             rate = (len(t) - 1) / span if span > 0 else None
             period = float(np.median(dt)) if len(dt) else None
-            if period and period > 0:
+            if period and period > 0 and self.msgtype not in APERIODIC:
                 for i in np.nonzero(dt > 3 * period)[0][:20]:
                     gaps.append({"at_s": (int(t[i]) - int(t[0])) / 1e9,
                                  "length_s": float(dt[i]) / 1e9})
