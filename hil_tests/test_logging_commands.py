@@ -160,5 +160,4 @@ recording: {{disk_floor_mb: 1}}
     assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.05)
     assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.05)
     assert rep["verdict"] == "ok"
-    meta = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)["parts"][0]
-    assert meta["dropped"] == {}
+    assert rep["parts"][0]["dropped"] == {}
