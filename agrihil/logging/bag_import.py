@@ -21,7 +21,9 @@ recordings) or the decoded samples (everything else), as stack messages in time 
 from __future__ import annotations
 
 import math
+import heapq
 from collections import defaultdict
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,24 +51,38 @@ RAW_TYPE = "agrihil_msgs/msg/RawChunk"
 
 @dataclass
 class DeviceFeed:
-    """What one device gets in a replay."""
+    """What one device gets in a replay: the stamps (read once, for timing) and a way to
+    stream the samples themselves from the bag in stamp order (never all in memory)."""
 
     name: str
     device: Device
     mode: str  # raw | decoded
     topic: str  # the bag topic (for raw: /<device>/raw)
-    samples: list[Any] = field(default_factory=list)  # stack messages, or RawChunks for raw
+    stamps: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # sorted
+    open: Callable[[], Iterator[Any]] = field(default=lambda: iter(()))
+
+    @property
+    def count(self) -> int:
+        return len(self.stamps)
 
     @property
     def first_ns(self) -> int:
-        return min((getattr(s, "stamp_ns", 0) for s in self.samples), default=0)
+        return int(self.stamps[0]) if len(self.stamps) else 0
+
+    @property
+    def last_ns(self) -> int:
+        return int(self.stamps[-1]) if len(self.stamps) else 0
 
     @property
     def period_ns(self) -> int:
-        t = np.array([s.stamp_ns for s in self.samples], dtype=np.int64)
-        if len(t) < 2:
+        if len(self.stamps) < 2:
             return 100_000_000
-        return int(np.median(np.diff(np.sort(t))))
+        return max(1, int(np.median(np.diff(self.stamps))))
+
+    @property
+    def samples(self) -> list[Any]:
+        """Every sample at once (tests and small bags only)."""
+        return list(self.open())
 
 
 @dataclass
@@ -86,8 +102,7 @@ class ReplayPlan:
 
     @property
     def end_ns(self) -> int:
-        return max((max(s.stamp_ns for s in f.samples) for f in self.feeds.values() if f.samples),
-                   default=self.start_ns)
+        return max((f.last_ns for f in self.feeds.values() if f.count), default=self.start_ns)
 
 
 def parse_map(items: list[str] | None) -> dict[str, str]:
@@ -237,53 +252,107 @@ def _camera_siblings(color_topic: str, types: dict[str, str]) -> tuple[str | Non
 def _read_feeds(log: Path, types: dict[str, str], chosen: dict[str, str],
                 raw_devs: dict[str, str], devices: dict[str, Device],
                 made_up: bool) -> tuple[dict[str, DeviceFeed], int]:
-    feeds: dict[str, DeviceFeed] = {}
-    wanted = set(chosen) | set(raw_devs.values())
-    extras_of = {f"{t}_extras": t for t in chosen
-                 if types[t] in ("sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix")
-                 and f"{t}_extras" in types}
-    cams: dict[str, tuple[str | None, str | None]] = {}
-    for t, dev in chosen.items():
-        if _kind_key(types[t]) == "image":
-            cams[t] = _camera_siblings(t, types)
-            wanted.update(x for x in cams[t] if x)
-    wanted.update(extras_of)
-    by_topic: dict[str, list[tuple[int, Any]]] = defaultdict(list)
+    """One pass over the mapped topics for stamps (and a first message per topic, to make up
+    a device); the samples are streamed again, per device, when the replay runs."""
+    extras = {t: f"{t}_extras" for t in chosen
+              if types[t] in ("sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix")
+              and f"{t}_extras" in types}
+    cams = {t: _camera_siblings(t, types) for t in chosen if _kind_key(types[t]) == "image"}
+    stamps: dict[str, list[int]] = defaultdict(list)
+    firsts: dict[str, list[tuple[int, Any]]] = defaultdict(list)
     count = 0
-    for m in bagio.iter_messages(log, sorted(wanted)):
+    for m in bagio.iter_messages(log, sorted(set(chosen) | set(raw_devs.values()))):
         count += 1
-        by_topic[m.topic].append((m.log_ns, m.msg))
+        stamps[m.topic].append(rosmsgs.stamp_of(m.msg.header))
+        if len(firsts[m.topic]) < 50:  # enough to guess a made-up device's rate and grid
+            firsts[m.topic].append((m.log_ns, m.msg))
+    feeds: dict[str, DeviceFeed] = {}
     for dev, topic in raw_devs.items():
-        chunks = [rosmsgs.decode(RAW_TYPE, msg, ts) for ts, msg in by_topic[topic]]
-        feeds[dev] = DeviceFeed(dev, devices[dev], "raw", topic,
-                                [c for c in chunks if isinstance(c, RawChunk)])
+        feeds[dev] = DeviceFeed(dev, devices[dev], "raw", topic, _sorted(stamps[topic]),
+                                _opener(_raw_stream, log, topic))
     for topic, dev in chosen.items():
         typ = types[topic]
-        msgs = by_topic[topic]
-        if _kind_key(typ) == "image":
+        device = devices.get(dev) or _made_up_device(typ, firsts[topic])
+        if topic in cams:
             depth_t, info_t = cams[topic]
-            depth = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(depth_t or "", [])}
-            info = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(info_t or "", [])}
-            last_info = next(iter(info.values()), None)
-            samples = []
-            for ts, color in msgs:
-                st = rosmsgs.stamp_of(color.header)
-                d, k = depth.get(st), info.get(st, last_info)
-                if d is None or k is None:
-                    continue  # a colour frame without its depth or intrinsics is no RGB-D frame
-                samples.append(rosmsgs.rgbd_from_ros(color, d, k, ts))
+            opener = _opener(_camera_stream, log, topic, depth_t, info_t)
         else:
-            extras_topic = f"{topic}_extras"
-            extras = {rosmsgs.stamp_of(x.header): x for _, x in by_topic.get(extras_topic, [])}
-            samples = []
-            for ts, msg in msgs:
-                ex = extras.get(rosmsgs.stamp_of(msg.header))
-                samples.append(rosmsgs.decode(typ, msg, ts, ex) if ex is not None
-                               else rosmsgs.decode(typ, msg, ts))
-        samples.sort(key=lambda s: s.stamp_ns)
-        device = devices.get(dev) or _made_up_device(typ, msgs)
-        feeds[dev] = DeviceFeed(dev, device, "decoded", topic, samples)
+            opener = _opener(_decoded_stream, log, topic, typ, extras.get(topic))
+        feeds[dev] = DeviceFeed(dev, device, "decoded", topic, _sorted(stamps[topic]), opener)
     return feeds, count
+
+
+def _sorted(v: list[int]) -> np.ndarray:
+    return np.sort(np.asarray(v, dtype=np.int64))
+
+
+def _opener(fn: Callable[..., Iterator[Any]], *args: Any) -> Callable[[], Iterator[Any]]:
+    return lambda: _in_stamp_order(fn(*args))
+
+
+def _in_stamp_order(it: Iterable[Any], window: int = 64) -> Iterator[Any]:
+    """Bags are in arrival order; stamps may be a little out of it. A small heap fixes that
+    without reading the whole bag."""
+    heap: list[tuple[int, int, Any]] = []
+    for i, msg in enumerate(it):
+        heapq.heappush(heap, (msg.stamp_ns, i, msg))
+        if len(heap) > window:
+            yield heapq.heappop(heap)[2]
+    while heap:
+        yield heapq.heappop(heap)[2]
+
+
+def _raw_stream(log: Path, topic: str) -> Iterator[RawChunk]:
+    for m in bagio.iter_messages(log, [topic]):
+        c = rosmsgs.decode(RAW_TYPE, m.msg, m.log_ns)
+        if isinstance(c, RawChunk):
+            yield c
+
+
+def _decoded_stream(log: Path, topic: str, typ: str, extras_topic: str | None) -> Iterator[Any]:
+    """Stack messages of one topic; an Imu/NavSatFix is joined with its _extras sibling (the
+    recorder writes it right after, same stamp)."""
+    pending: tuple[int, Any] | None = None
+    for m in bagio.iter_messages(log, [topic] + ([extras_topic] if extras_topic else [])):
+        if m.topic == topic:
+            if pending is not None:
+                yield rosmsgs.decode(typ, pending[1], pending[0])
+            if extras_topic is None:
+                yield rosmsgs.decode(typ, m.msg, m.log_ns)
+            else:
+                pending = (m.log_ns, m.msg)
+        elif pending is not None and rosmsgs.stamp_of(m.msg.header) == \
+                rosmsgs.stamp_of(pending[1].header):
+            yield rosmsgs.decode(typ, pending[1], pending[0], m.msg)
+            pending = None
+    if pending is not None:
+        yield rosmsgs.decode(typ, pending[1], pending[0])
+
+
+def _camera_stream(log: Path, color_t: str, depth_t: str | None,
+                   info_t: str | None) -> Iterator[Any]:
+    """RgbdFrames from colour + depth (+ CameraInfo) topics paired by stamp; a colour frame
+    without depth within the last 64 frames is no RGB-D frame and is left out."""
+    if depth_t is None or info_t is None:
+        return
+    color: dict[int, tuple[int, Any]] = {}
+    depth: dict[int, Any] = {}
+    info = None
+    for m in bagio.iter_messages(log, [color_t, depth_t, info_t]):
+        st = rosmsgs.stamp_of(m.msg.header)
+        if m.topic == info_t:
+            info = m.msg
+        elif m.topic == color_t:
+            color[st] = (m.log_ns, m.msg)
+        else:
+            depth[st] = m.msg
+        if info is not None:  # the intrinsics may come after their first images
+            for both in sorted(color.keys() & depth.keys()):
+                log_ns, c = color.pop(both)
+                yield rosmsgs.rgbd_from_ros(c, depth.pop(both), info, log_ns)
+        for buf in (color, depth):  # forget partners that never came
+            while len(buf) > 64:
+                buf.pop(next(iter(buf)))
 
 
 def _rate_hz(msgs: list[tuple[int, Any]]) -> float:

@@ -26,6 +26,7 @@ import math
 import shutil
 import time as _wall  # wall-clock reads for the speed-up figure only, never for ordering
 from collections import Counter
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -50,53 +51,59 @@ class ReplaySource:
     samples that fell behind without ever being closest are counted in ``skipped``.
     """
 
-    def __init__(self, samples: list[Any], period_ns: int, lead_ns: int = 0) -> None:
-        self.samples = samples
+    def __init__(self, samples: Iterable[Any], period_ns: int, lead_ns: int = 0) -> None:
+        self._it: Iterator[Any] = iter(samples)  # streamed: a long bag is never all in memory
+        self._next: Any | None = next(self._it, None)
         self.tol = max(1, period_ns // 2)
         self.lead_ns = lead_ns  # the device samples this long before the bag's stamp
-        self.i = 0
         self.used = 0
         self.skipped = 0
 
+    def _advance(self) -> Any:
+        cur, self._next = self._next, next(self._it, None)
+        return cur
+
     def sample(self, t_ns: int) -> Any | None:
         t = t_ns + self.lead_ns
-        s = self.samples
-        while self.i < len(s) and s[self.i].stamp_ns < t - self.tol:
-            self.i += 1
+        while self._next is not None and self._next.stamp_ns < t - self.tol:
+            self._advance()
             self.skipped += 1
-        if self.i < len(s) and abs(s[self.i].stamp_ns - t) <= self.tol:
-            self.i += 1
+        if self._next is not None and abs(self._next.stamp_ns - t) <= self.tol:
             self.used += 1
-            return s[self.i - 1]
+            return self._advance()
         return None
 
     @property
     def exhausted(self) -> bool:
-        return self.i >= len(self.samples)
+        return self._next is None
 
 
 class RawPlayback(Component):
     """The device end of one wire, playing recorded device-to-host chunks back byte for byte."""
 
-    def __init__(self, name: str, url: str, chunks: list[RawChunk]) -> None:
+    def __init__(self, name: str, url: str, chunks: Iterable[RawChunk]) -> None:
         super().__init__(f"{name}/playback")
         from agrihil.drivers.transport import Link
 
         self.device_name = name
         self.link = Link(url, name, "device", record=False)
-        self.chunks = [c for c in chunks if c.from_device]
+        self._chunks = (c for c in chunks if c.from_device)  # streamed, one scheduled at a time
         self.sent = 0
 
     def on_start(self) -> None:
         self.link.open(self, lambda data, recv_ns: None)  # the driver's commands: not answered
-        sched = self.runtime.scheduler
-        now = self.now_ns()
-        for c in self.chunks:
-            sched.call_at(max(now, c.stamp_ns), self._send, c.data, owner=self.name)
+        self._schedule_next()
+
+    def _schedule_next(self) -> None:
+        c = next(self._chunks, None)
+        if c is not None:
+            self.runtime.scheduler.call_at(max(self.now_ns(), c.stamp_ns), self._send, c.data,
+                                           owner=self.name)
 
     def _send(self, data: bytes) -> None:
         if self.link.write(data):
             self.sent += 1
+        self._schedule_next()
 
     def on_stop(self) -> None:
         self.link.close()
@@ -140,10 +147,10 @@ class Window:
     def __init__(self, feeds: dict[str, bag_import.DeviceFeed]) -> None:
         self.spans: dict[str, tuple[int, int]] = {}
         for name, f in feeds.items():
-            if f.mode == "decoded" and f.samples:
+            if f.mode == "decoded" and f.count:
                 tol = f.period_ns // 2
                 self.spans[f"/{name}/"] = (f.first_ns - tol - sampling_lead_ns(f),
-                                           max(s.stamp_ns for s in f.samples) + tol)
+                                           f.last_ns + tol)
         self.outside: Counter[str] = Counter()
 
     def __call__(self, topic: str, msg: Any) -> bool:
@@ -233,15 +240,15 @@ def _add_device(rt: Runtime, feed: bag_import.DeviceFeed, sources: dict[str, Any
     dev = feed.device.model_copy(update={"url": url})
     comps: list[Any] = []
     if feed.mode == "raw":
-        comps.append(RawPlayback(feed.name, url, feed.samples))
+        comps.append(RawPlayback(feed.name, url, feed.open()))
         comps.append(build_driver(feed.name, dev))
     elif feed.device.driver in bag_import.CAMERAS:
         # a camera has no wire to stand behind: its source-fed camera publishes the frames
-        src = ReplaySource(feed.samples, feed.period_ns)
+        src = ReplaySource(feed.open(), feed.period_ns)
         sources[feed.name] = src
         comps.append(build_emulator(feed.name, dev, src))
     else:
-        src = ReplaySource(feed.samples, feed.period_ns, sampling_lead_ns(feed))
+        src = ReplaySource(feed.open(), feed.period_ns, sampling_lead_ns(feed))
         sources[feed.name] = src
         comps.append(build_emulator(feed.name, dev, src))
         comps.append(build_driver(feed.name, dev))
@@ -275,8 +282,8 @@ def build_graph(p: bag_import.ReplayPlan, *, seed: int = 0) -> ReplayGraph:
     start = min(boots.values())
     # a raw replay ends where the recording ended (later, the driver would time out and
     # start again, which the recorded run never did); decoded feeds get a short tail
-    end = max([max(x.stamp_ns for x in f.samples) + (0 if f.mode == "raw" else to_ns(TAIL_S))
-               for f in p.feeds.values() if f.samples] or [start])
+    end = max([f.last_ns + (0 if f.mode == "raw" else to_ns(TAIL_S))
+               for f in p.feeds.values() if f.count] or [start])
     rt = Runtime("lockstep", seed=seed, start_ns=start)
     g = ReplayGraph(p, rt, start, end, Window(p.feeds))
     for name, f in sorted(p.feeds.items()):
