@@ -49,15 +49,15 @@ def test_info_finds_gaps(tmp_path):
     from agrihil.logging import integrity
     from agrihil.logging.recorder import BagWriter
     from agrihil.logging import rosmsgs
-    from agrihil.messages import SafetyLevel, SafetyState
+    from agrihil.messages import LeaderEstimate
 
     w = BagWriter(tmp_path / "g")
     times = [i * 100_000_000 for i in range(10)] + [1_500_000_000 + i * 100_000_000 for i in range(5)]
     for t in times:
-        _, typ, m = rosmsgs.encode(SafetyState(t, SafetyLevel.ACTIVE))[0]
-        w.write("/safety/state", typ, t, rosmsgs.serialize(m, typ))
+        _, typ, m = rosmsgs.encode(LeaderEstimate(t, True, (8.0, 0.0, 1.5)))[0]
+        w.write("/leader", typ, t, rosmsgs.serialize(m, typ))
     w.close()
-    tp = {t["topic"]: t for t in integrity.inspect(tmp_path / "g")["topics"]}["/safety/state"]
+    tp = {t["topic"]: t for t in integrity.inspect(tmp_path / "g")["topics"]}["/leader"]
     assert len(tp["gaps"]) == 1
     assert tp["gaps"][0]["length_s"] == pytest.approx(0.6)
     assert tp["gaps"][0]["at_s"] == pytest.approx(0.9)
