@@ -10,6 +10,8 @@ Methods, all writing rosbag2/MCAP with zstd chunks unless named otherwise:
 - ``recorder_raw_images``: agrihil's Recorder, lockstep (synchronous: conversion to ROS,
   CDR serialisation, write) with colour as rgb8 Image and depth as 32FC1 — exact;
 - ``recorder_jpeg_16uc1``: the same with colour as JPEG CompressedImage and depth as 16UC1 mm;
+- ``recorder_live_*``: the recorder as on the vehicle (wall clock, bounded queue, writer
+  thread) under the load published in real time: what it had to drop, by percentage;
 - ``rosbags_writer_zstd`` / ``rosbags_writer_none``: rosbags' Writer alone, fed the CDR bytes
   the recorder produced (serialisation not timed) — the floor our overhead sits on.
 
@@ -42,6 +44,10 @@ from agrihil.messages import (  # noqa: E402
 from agrihil.runtime import Component, Runtime  # noqa: E402
 
 RATES = {"scan": 10, "imu": 400, "fix": 20, "rgbd": 30, "pdo": 100}
+# bus messages per sensor second: scan+raw, imu+raw, fix+raw, rgbd, 2 drives x (2 PDOs + state)
+BUS_MESSAGES_PER_S = (2 * RATES["scan"] + 2 * RATES["imu"] + 2 * RATES["fix"] + RATES["rgbd"]
+                      + 2 * 3 * RATES["pdo"])
+LIVE_QUEUE_MB = 128  # ~20 raw RGB-D frames: small, so a short run shows the drop accounting
 
 
 class Load(Component):
@@ -128,6 +134,20 @@ def run_recorder(out: Path, seconds: float, color: str, depth: str,
     return time.perf_counter() - t0, writer
 
 
+def run_live(out: Path, seconds: float, color: str, depth: str) -> tuple[float, Recorder]:
+    """The recorder as on the vehicle: live clock, writer thread, bounded queue (drops counted)."""
+    opts = WriterOptions(color_format=color, depth_encoding=depth, disk_floor_mb=0,
+                         split_size_mb=None)
+    rt = Runtime("live")
+    rec = Recorder(out, options=opts, queue_bytes_max=LIVE_QUEUE_MB * 1024 * 1024)
+    rt.add(rec)
+    rt.add(Load())
+    t0 = time.perf_counter()
+    rt.run_for(seconds)
+    rt.stop()  # drains the queue
+    return time.perf_counter() - t0, rec
+
+
 def run_bare(out: Path, kept: list[tuple[str, str, int, bytes]], compress: bool) -> float:
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
@@ -158,7 +178,8 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="bench-logging-"))
     try:
         fig = Figures("bench_logging", inputs={"sensor_seconds": args.seconds, "rates_hz": RATES,
-                                               "camera": "1280x720 rgb8 + 32FC1 depth"})
+                                               "camera": "1280x720 rgb8 + 32FC1 depth",
+                                               "live_queue_mb": LIVE_QUEUE_MB})
         wall, w = run_recorder(tmp / "raw", args.seconds, "raw", "32FC1", capture=True)
         kept = w.kept
         n = len(kept)
@@ -169,6 +190,20 @@ def main() -> None:
         wall2, w2 = run_recorder(tmp / "jpg", args.seconds, "jpeg", "16UC1")
         results["recorder_jpeg_16uc1"] = (wall2, size_mb(tmp / "jpg"), w2.counts.total(),
                                           w2.bytes_written / 1e6)
+        for color, depth in (("raw", "32FC1"), ("jpeg", "16UC1")):
+            name = f"recorder_live_{'raw_images' if color == 'raw' else 'jpeg_16uc1'}"
+            wall4, rec = run_live(tmp / name, args.seconds, color, depth)
+            st = rec.stats
+            got = st.received.total()
+            fig.add("dropped_pct", round(100.0 * st.dropped.total() / max(1, got), 1), name)
+            # the live scheduler skips ticks it is too late for (GIL contention with the
+            # writer thread): how much of the nominal load was published at all
+            expected = args.seconds * BUS_MESSAGES_PER_S
+            fig.add("published_pct", round(100.0 * got / expected, 1), name)
+            fig.add("dropped_rgbd_pct", round(100.0 * st.dropped["/camera/rgbd"]
+                                              / max(1, st.received["/camera/rgbd"]), 1), name)
+            results[name] = (wall4, size_mb(tmp / name), st.written.total(),
+                             rec.writer.bytes_written / 1e6)
         for comp in (True, False):
             name = "rosbags_writer_zstd" if comp else "rosbags_writer_none"
             dst = tmp / name
