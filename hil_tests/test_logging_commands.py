@@ -115,12 +115,26 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["topics"]["/front_lidar/scan"]["count"] == N_SCANS
     assert json.loads((tmp_path / "rp/summary.json").read_text())["figures"] == s["figures"]
+    cal = tmp_path / "ahrs_cal.yaml"
+    cal.write_text("gyro_bias_rad_s: [0.001, -0.002, 0.0]\n")
     r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
-            str(tmp_path / "rec"), "--emulate", f"replay:{bag}")
+            str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd", str(tmp_path / "v.rrd"),
+            "--calibration", str(cal))
     assert r.returncode == 0, r.stderr
     rep = json.loads(cli("info", str(tmp_path / "rec"), "--json").stdout)
     assert {t["topic"]: t["count"] for t in rep["topics"]}["/front_lidar/scan"] == N_SCANS
     assert rep["verdict"] == "ok"
+    from agrihil.logging import bagio
+
+    meta = bagio.custom_data(tmp_path / "rec")
+    assert meta["agrihil.calibration.ahrs_cal.yaml"] == cal.read_text()
+    assert meta["agrihil.config_yaml"] == (configs_dir / "rice_weeder.yaml").read_text()
+    from rerun.chunk import RrdReader  # the live view streamed the same scans
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "v.rrd").stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/world/vehicle/front_lidar/scan"] >= N_SCANS
 
 
 def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):

@@ -29,6 +29,10 @@ def record(
                                           "(default: until Ctrl-C, or the end of the replayed log)"),
     view: bool = typer.Option(False, "--view", help="Stream the same data to a rerun viewer."),
     rrd: Path | None = typer.Option(None, "--rrd", help="Also stream the view into this .rrd."),
+    calibration: list[Path] | None = typer.Option(None, "--calibration", help="A calibration "
+                                                  "file (YAML/JSON: intrinsics, extrinsics, IMU "
+                                                  "biases ...) stored verbatim in the metadata "
+                                                  "(repeatable)"),
 ) -> None:
     """Record a run as rosbag2/MCAP: raw traffic of every device, decoded messages in standard
     ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata."""
@@ -40,7 +44,11 @@ def record(
         raise UserError(f"--duration {duration}: must be > 0")
     rc = vehicle.recording
     opts = WriterOptions.from_config(rc)
-    meta = {"agrihil.config_file": str(config)}
+    meta = {"agrihil.config_file": str(config), "agrihil.config_yaml": config.read_text()}
+    for cal in calibration or []:
+        if not cal.is_file():
+            raise UserError(f"--calibration {cal}: no such file")
+        meta[f"agrihil.calibration.{cal.name}"] = cal.read_text()
     rerun_rec = _rerun(view, rrd)
     if emulate is None:
         _live(vehicle, out, opts, meta, rc, duration, rerun_rec)
