@@ -19,7 +19,6 @@ import io
 import json
 import shutil
 import struct
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any

@@ -48,7 +48,7 @@ import numpy as np
 from agrihil.clock import NS_PER_S
 from agrihil.logging import rosmsgs
 from agrihil.messages import CanFrame, DiagnosticLevel, RawChunk
-from agrihil.runtime import DIAGNOSTICS_TOPIC, Component
+from agrihil.runtime import Component
 
 log = pylog.getLogger("agrihil.logging")
 
