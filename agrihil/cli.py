@@ -12,8 +12,13 @@ import sys
 import typer
 
 from agrihil import __version__
+from agrihil.commands import camera_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import logs, record, replay
+from agrihil.commands import decode
+from agrihil.commands import emulate
+from agrihil.commands import emulate_motor
+from agrihil.commands import can_cmd, config_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -31,6 +36,11 @@ app.command("export")(logs.export)
 app.command("view")(logs.view)
 app.command("replay")(replay.replay)
 app.command("record")(record.record)
+app.add_typer(camera_cmd.app, name="camera")
+app.add_typer(decode.app, name="decode")
+app.add_typer(emulate.app, name="emulate")
+emulate.app.command("motor")(emulate_motor.motor)
+app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}
 

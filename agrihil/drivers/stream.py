@@ -72,7 +72,9 @@ class DeviceClock:
         self.modulus = modulus
         self._last: int | None = None
         self._wraps = 0
-        self._offsets: deque[int] = deque(maxlen=window)
+        self.window = window
+        self._n = 0
+        self._mins: deque[tuple[int, int]] = deque()  # (index, offset), offsets increasing
         self.pinned: int | None = None
         self.wraps_seen = 0
 
@@ -89,15 +91,22 @@ class DeviceClock:
 
     def stamp(self, device_ns: int, earliest_recv_ns: int) -> int:
         """Stack time of ``device_ns``; ``earliest_recv_ns`` is the arrival minus known delays."""
-        self._offsets.append(earliest_recv_ns - device_ns)
-        offset = self.pinned if self.pinned is not None else min(self._offsets)
+        off = earliest_recv_ns - device_ns
+        mins = self._mins  # sliding-window minimum in O(1) amortised (monotonic deque)
+        while mins and mins[-1][1] >= off:
+            mins.pop()
+        mins.append((self._n, off))
+        while mins[0][0] <= self._n - self.window:
+            mins.popleft()
+        self._n += 1
+        offset = self.pinned if self.pinned is not None else mins[0][1]
         return device_ns + offset
 
     @property
     def offset_ns(self) -> int | None:
         if self.pinned is not None:
             return self.pinned
-        return min(self._offsets) if self._offsets else None
+        return self._mins[0][1] if self._mins else None
 
 
 # --------------------------------------------------------------------------- driver side
@@ -138,17 +147,12 @@ class StreamDriver(Component):
         return self.link.write(data)
 
     def count_error(self, kind: str, field: str, detail: str = "") -> None:
-        """Count one bad input; one clear line per kind naming device and field."""
+        """Count one bad input. The Diagnostic names the device (its ``name``), the field and
+        the detail (what was found / expected); the log line is kept stable per kind and field
+        so Component.report's rate limit holds it to one line every 5 s."""
         self.errors[kind] += 1
-        msg = f"{kind.replace('_', ' ')} in {field}"
-        self.report(DiagnosticLevel.WARN, msg + (f": {detail}" if detail else ""),
-                    count=self.errors[kind], field=field)
-
-    def add_skip_counts(self, counts: dict[str, int], field: str) -> None:
-        for kind, n in counts.items():
-            if n:
-                self.errors[kind] += n - 1
-                self.count_error(kind, field, f"{n}")
+        self.report(DiagnosticLevel.WARN, f"{kind.replace('_', ' ')} in {field}",
+                    count=self.errors[kind], field=field, detail=detail)
 
     def _diagnose(self) -> None:
         values: dict[str, Any] = {"link": self.link.state.value,
@@ -159,8 +163,10 @@ class StreamDriver(Component):
             self._rate_mark[k] = v
         for k, v in self.errors.items():
             values[f"{k}_count"] = v
-        level = DiagnosticLevel.OK if self.link.state == LinkState.OPEN else DiagnosticLevel.ERROR
-        self.report(level, "status", **values)
+        if self.link.state == LinkState.OPEN:
+            self.report(DiagnosticLevel.OK, "status", **values)
+        else:
+            self.report(DiagnosticLevel.ERROR, f"no device: link {self.link.state.value}", **values)
 
 
 # --------------------------------------------------------------------------- device side
@@ -217,6 +223,7 @@ class StreamEmulator(Component):
         self.faults: FaultInjector | None = None
         self._last_send_ns = 0
         self.sent_bytes = 0
+        self.muted = False  # replaying a recording: the device model keeps quiet
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
@@ -277,7 +284,7 @@ class StreamEmulator(Component):
 
     # -- wire ------------------------------------------------------------------------
     def _receive(self, data: bytes, recv_ns: int) -> None:
-        if self.frozen:
+        if self.frozen or self.muted:
             return
         self.on_command_bytes(data, recv_ns)
 
@@ -286,6 +293,11 @@ class StreamEmulator(Component):
 
     def send(self, data: bytes) -> None:
         """Put device bytes on the wire, through the fault injector."""
+        if self.muted:
+            return
+        self._send(data)
+
+    def _send(self, data: bytes) -> None:
         if self.frozen or self.faults is None:
             return
         data = self.faults.mangle(data)
@@ -305,14 +317,18 @@ class StreamEmulator(Component):
             self.sent_bytes += len(data)
 
     def replay_raw(self, chunks: Iterable[RawChunk], offset_ns: int = 0) -> int:
-        """Schedule recorded device-to-host chunks back onto the wire at their recorded times
-        (plus ``offset_ns``), byte for byte; host-to-device chunks are skipped. Returns how
-        many were scheduled. The device model stays silent meanwhile only if the caller
-        sets no source."""
+        """Play recorded device-to-host chunks back onto the wire at their recorded times (plus
+        ``offset_ns``), byte for byte; host-to-device chunks are skipped. Faults are not
+        applied again (the recording already holds what the wire did), and on a plain
+        ``mem://<name>`` (no latency, no baudrate) each chunk arrives at its recorded time. The
+        device model is muted from now on (it neither answers nor streams), so the wire
+        carries exactly the recording. Call after the runtime started. Returns how many
+        chunks were scheduled."""
+        self.muted = True
         n = 0
         for c in chunks:
             if c.from_device:
                 self.runtime.scheduler.call_at(max(self.now_ns(), c.stamp_ns + offset_ns),
-                                               self.send, c.data, owner=self.name)
+                                               self._write, c.data, owner=self.name)
                 n += 1
         return n

@@ -36,7 +36,7 @@ from typing import Any, Literal
 from urllib.parse import urlsplit
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from agrihil.clock import NS_PER_S, WallClock
 from agrihil.config import Device, validate_options
@@ -71,6 +71,22 @@ class DepthaiOptions(BaseModel):
     imu_rate_hz: int = Field(200, ge=0, le=1000, description="accelerometer + gyro rate; 0 disables")
     queue_size: int = Field(4, ge=1, le=64)
     stale_after_s: float = Field(2.0, gt=0, description="no frame for this long: reopen the device")
+
+    @field_validator("rgb_resolution", "mono_resolution")
+    @classmethod
+    def _sizes(cls, v: tuple[int, int]) -> tuple[int, int]:
+        w, h = v
+        if not (16 <= w <= 4056 and 16 <= h <= 3040):
+            raise ValueError(f"{w}x{h} is not a camera output size (16..4056 x 16..3040)")
+        if w % 16:  # StereoDepth's aligned output (RVC2) needs it
+            raise ValueError(f"width {w} must be a multiple of 16 for depth aligned to colour")
+        return v
+
+    @model_validator(mode="after")
+    def _depth_range(self) -> DepthaiOptions:
+        if self.min_depth_m >= self.max_depth_m:
+            raise ValueError(f"min_depth_m {self.min_depth_m} must be below max_depth_m {self.max_depth_m}")
+        return self
 
 
 # --------------------------------------------------------------------------- conversions
@@ -207,6 +223,12 @@ def parse_device_id(url: str) -> str | None:
 # --------------------------------------------------------------------------- the device
 
 
+def _looks_like_ip(ident: str | None) -> bool:
+    """PoE OAKs given by address are opened directly (they may not answer discovery)."""
+    parts = (ident or "").split(".")
+    return len(parts) == 4 and all(p.isdigit() for p in parts)
+
+
 @dataclass
 class OakReading:
     rgb: Any  # dai.ImgFrame, colour
@@ -242,6 +264,15 @@ class OakDevice:
         import depthai as dai
 
         o = self.opts
+        # dai.Device() blocks for seconds searching; ask the (fast) device list first, so a
+        # missing camera is one prompt line and the reader thread never sits in a long C++
+        # call (a thread inside depthai at interpreter exit aborts the process)
+        if not _looks_like_ip(self.device_id):
+            seen = self.available()
+            if not seen:
+                raise RuntimeError("no OAK found (X_LINK_DEVICE_NOT_FOUND)")
+            if self.device_id and self.device_id not in seen:
+                raise RuntimeError(f"OAK {self.device_id} not found; attached: {', '.join(seen)}")
         self._device = dai.Device(dai.DeviceInfo(self.device_id)) if self.device_id else dai.Device()
         p = dai.Pipeline(self._device)
         cam = p.create(dai.node.Camera).build(dai.CameraBoardSocket.CAM_A)
@@ -270,7 +301,9 @@ class OakDevice:
             align.outputAligned.link(sync.inputs["depth"])
         rgb_out.link(sync.inputs["rgb"])
         self._q_sync = sync.out.createOutputQueue(maxSize=o.queue_size, blocking=False)
-        if o.imu_rate_hz > 0:
+        imu_type = str(self._device.getConnectedIMU())
+        use_imu = o.imu_rate_hz > 0 and imu_type.upper() not in ("", "NONE")
+        if use_imu:
             imu = p.create(dai.node.IMU)
             imu.enableIMUSensor([dai.IMUSensor.ACCELEROMETER_RAW, dai.IMUSensor.GYROSCOPE_RAW],
                                 o.imu_rate_hz)
@@ -281,7 +314,7 @@ class OakDevice:
         w, h = o.rgb_resolution
         self.intrinsics = intrinsics_from_calibration(calib, dai.CameraBoardSocket.CAM_A, w, h,
                                                       o.undistort_rgb)
-        if o.imu_rate_hz > 0:
+        if use_imu:
             try:
                 self.r_cam_imu = rotation_from_extrinsics(
                     calib.getImuToCameraExtrinsics(dai.CameraBoardSocket.CAM_A))
@@ -289,6 +322,7 @@ class OakDevice:
                 self.r_cam_imu = None  # no IMU extrinsics in EEPROM: samples stay in IMU axes
         self.info = {"device_id": self._device.getDeviceId(),
                      "platform": self._device.getPlatformAsString(),
+                     "imu": imu_type if use_imu else "off",
                      "baseline_cm": f"{calib.getBaselineDistance():.2f}"}
         self._pipeline = p
         p.start()
@@ -356,6 +390,7 @@ class DepthaiCamera(Component):
             try:
                 dev.open()
             except Exception as exc:  # no device, busy, USB error: say so, retry
+                dev.close()  # a half-built pipeline may hold the device
                 self._hand(self._problem, f"cannot open OAK {self.device_id or '(first found)'}: {exc}")
                 self._stop_evt.wait(2.0)
                 continue
@@ -422,6 +457,8 @@ class DepthaiCamera(Component):
     def _diagnose(self) -> None:
         fps = self._window_frames
         self._window_frames = 0
+        if not self._info:  # not open yet: the open failure was already reported
+            return
         level = DiagnosticLevel.OK if fps >= 0.5 * self.opts.fps else DiagnosticLevel.WARN
         self.report(level, "streaming" if level == DiagnosticLevel.OK else "frame rate low",
                     fps=fps, **self.counts, **self._info)
