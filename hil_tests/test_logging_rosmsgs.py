@@ -180,3 +180,15 @@ def test_custom_definitions_parse_in_a_fresh_typestore():
     assert set(R.AGRIHIL_MSGS) <= set(store.types)
     assert [f for f, _ in store.get_msgdef("agrihil_msgs/msg/RawChunk").fields] == [
         "header", "direction", "data"]
+
+
+def test_can_msgs_frame_from_can_import_decodes(tmp_path):
+    """`agrihil can import` writes ros2_socketcan's can_msgs/Frame; we read those too."""
+    from agrihil.drivers.canopen_motor.canlog import write_can_bag
+    from agrihil.logging import bagio
+
+    frames = [CanFrame(1_000 * i, 1_000 * i, "can0", 0x181 + i, bytes([i, 2, 3])) for i in range(5)]
+    write_can_bag(frames, tmp_path / "can")
+    got = [R.decode(m.msgtype, m.msg, m.log_ns) for m in bagio.iter_messages(tmp_path / "can")]
+    assert [(g.arbitration_id, g.data, g.stamp_ns) for g in got] == [
+        (f.arbitration_id, f.data, f.stamp_ns) for f in frames]

@@ -24,6 +24,7 @@ SteeringCommand    geometry_msgs/TwistStamped                    steering_angle_
 Diagnostic         diagnostic_msgs/DiagnosticArray               —
 RawChunk, CanFrame, MotorState, MotorCommand, RowEstimate, LeaderEstimate, SafetyState:
                    agrihil_msgs/<same name>                      —
+                   (can_msgs/msg/Frame, as `agrihil can import` writes, is read too)
 mounts             tf2_msgs/TFMessage on /tf_static
 =================  ===========================================  ===============================
 
@@ -197,6 +198,19 @@ int64 recv_ns
 }
 
 
+# ros2_socketcan's frame, which `agrihil can import` writes: read (not written) by us, so
+# imported CAN logs and our recordings look alike to info/export/replay
+CAN_MSGS_FRAME = """\
+std_msgs/Header header
+uint32 id
+bool is_rtr
+bool is_extended
+bool is_error
+uint8 dlc
+uint8[8] data
+"""
+
+
 @lru_cache(maxsize=1)
 def typestore() -> Any:
     """ROS 2 Humble's standard types plus agrihil_msgs (cached; the store is read-only here)."""
@@ -206,6 +220,7 @@ def typestore() -> Any:
     types: dict[str, Any] = {}
     for name, text in AGRIHIL_MSGS.items():
         types.update(get_types_from_msg(text, name))
+    types.update(get_types_from_msg(CAN_MSGS_FRAME, "can_msgs/msg/Frame"))
     store.register(types)
     return store
 
@@ -736,6 +751,14 @@ def _dec_raw(r: Any, log_ns: int) -> RawChunk:
                     from_device=int(r.direction) == 0)
 
 
+def _dec_can_msgs(r: Any, log_ns: int) -> CanFrame:
+    return CanFrame(stamp_ns=stamp_of(r.header), recv_ns=log_ns, channel=r.header.frame_id,
+                    arbitration_id=int(r.id),
+                    data=np.asarray(r.data, dtype=np.uint8)[: int(r.dlc)].tobytes(),
+                    is_extended_id=bool(r.is_extended), is_remote_frame=bool(r.is_rtr),
+                    is_error_frame=bool(r.is_error))
+
+
 def _enc_can(m: CanFrame) -> Encoded:
     msg = T("agrihil_msgs/msg/CanFrame")(
         header=_header(m.stamp_ns, m.channel), arbitration_id=m.arbitration_id,
@@ -841,7 +864,8 @@ DECODERS: dict[str, Any] = {
     "nav_msgs/msg/Odometry": _dec_odom, "geometry_msgs/msg/TwistStamped": _dec_steer,
     "agrihil_msgs/msg/MotorState": _dec_motor_state,
     "agrihil_msgs/msg/MotorCommand": _dec_motor_cmd, "agrihil_msgs/msg/RawChunk": _dec_raw,
-    "agrihil_msgs/msg/CanFrame": _dec_can, "agrihil_msgs/msg/RowEstimate": _dec_rows,
+    "agrihil_msgs/msg/CanFrame": _dec_can, "can_msgs/msg/Frame": _dec_can_msgs,
+    "agrihil_msgs/msg/RowEstimate": _dec_rows,
     "agrihil_msgs/msg/LeaderEstimate": _dec_leader, "agrihil_msgs/msg/SafetyState": _dec_safety,
 }
 
