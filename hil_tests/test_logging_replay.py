@@ -162,11 +162,14 @@ def test_foreign_bag_fixes_come_back_through_nmea(foreign_bag, tmp_path):
         assert got.quality == FixQuality.RTK_FIXED  # NavSatStatus GBAS_FIX
 
 
-def test_foreign_replay_is_deterministic(tmp_path):
+def test_foreign_replay_is_deterministic_and_speed_only_paces(tmp_path):
     bag = write_ros2(tmp_path / "foreign", "mcap")
     replay(bag, tmp_path / "a")
-    replay(bag, tmp_path / "b")
+    s = replay(bag, tmp_path / "b", speed=10.0, progress=True)
     assert (tmp_path / "a/replay.mcap").read_bytes() == (tmp_path / "b/replay.mcap").read_bytes()
+    # 3.5 s of log at ×10 takes at least 0.35 s of wall time, and not much more
+    assert s["figures"]["wall_time_s"] >= 0.34
+    assert s["figures"]["speed_up_x"] <= 10.5
 
 
 def _vehicle() -> Vehicle:
