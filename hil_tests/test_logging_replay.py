@@ -235,6 +235,30 @@ def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
     assert b_raw == o_raw
 
 
+def test_reencoded_replay_of_our_recording_matches_within_codec_precision(tmp_path):
+    rec = record_hil_run(tmp_path / "rec")
+    s = replay(rec, tmp_path / "out", reencode=True)
+    assert set(s["inputs"]["modes"].values()) == {"decoded"}
+
+    def decoded(log, topic):
+        return [rosmsgs.decode(m.msgtype, m.msg, m.log_ns) for m in bagio.iter_messages(log, [topic])]
+
+    a, b = decoded(rec, "/ahrs/imu"), decoded(tmp_path / "out/replay.mcap", "/ahrs/imu")
+    assert len(b) == len(a) >= 300
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y.angular_velocity, x.angular_velocity, atol=1e-6)
+        assert abs(y.stamp_ns - x.stamp_ns) <= 2_500_000  # within half an MTi period (200 Hz)
+    sa, sb = decoded(rec, "/front_lidar/scan"), decoded(tmp_path / "out/replay.mcap",
+                                                        "/front_lidar/scan")
+    assert len(sb) == len(sa) >= 15
+    for x, y in zip(sa, sb):
+        np.testing.assert_array_equal(y.ranges, x.ranges)  # mm in, mm out: exact
+    fa, fb = decoded(rec, "/gnss/fix"), decoded(tmp_path / "out/replay.mcap", "/gnss/fix")
+    assert len(fb) == len(fa) >= 15
+    for x, y in zip(fa, fb):
+        assert abs(y.lat_deg - x.lat_deg) < 2e-8 and abs(y.lon_deg - x.lon_deg) < 2e-8
+
+
 def test_corrupted_wire_is_counted_in_info_and_replays_identically(tmp_path):
     """Bit errors on the Hokuyo's wire: the driver counts them, info reports them per device,
     and a raw replay of those very bytes gives the same scans and the same counts."""

@@ -24,6 +24,8 @@ def replay(
     speed: float | None = typer.Option(None, "--speed", help="Hold the replay to X times real "
                                        "time (default: as fast as possible, --max)"),
     max_: bool = typer.Option(False, "--max", help="As fast as possible (the default)."),
+    reencode: bool = typer.Option(False, "--reencode", help="Feed the emulators from the "
+                                  "decoded topics even where raw traffic was recorded."),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
@@ -41,7 +43,7 @@ def replay(
         raise UserError(f"--speed {speed}: must be > 0")
     vehicle = load_vehicle(config) if config else None
     s = run(log, out, mapping=bag_import.parse_map(map_), vehicle=vehicle, speed=speed,
-            pipeline=pipeline, progress=not no_progress and not as_json)
+            pipeline=pipeline, progress=not no_progress and not as_json, reencode=reencode)
     if as_json:
         import json
 

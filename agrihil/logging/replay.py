@@ -277,8 +277,12 @@ def build_graph(p: bag_import.ReplayPlan, *, seed: int = 0) -> ReplayGraph:
             boots[name] = p.start_ns
         else:
             per = max(1, f.period_ns)
+            lead = sampling_lead_ns(f)
             n = math.ceil(LEAD_IN_S * NS_PER_S / per)
-            boots[name] = f.first_ns - n * per - sampling_lead_ns(f)
+            # time starts at 0 (a lockstep recording's first stamps are near it): fewer whole
+            # periods of lead-in then, so the sampling stays on the bag's grid
+            n = max(0, min(n, (f.first_ns - lead) // per))
+            boots[name] = max(0, f.first_ns - n * per - lead)
     start = min(boots.values())
     # a raw replay ends where the recording ended (later, the driver would time out and
     # start again, which the recorded run never did); decoded feeds get a short tail
@@ -299,15 +303,18 @@ def build_graph(p: bag_import.ReplayPlan, *, seed: int = 0) -> ReplayGraph:
 
 def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None = None,
            vehicle: Any = None, speed: float | None = None, pipeline: str | None = None,
-           progress: bool = False, seed: int = 0) -> dict[str, Any]:
-    """Replay ``log``; writes OUT/replay.mcap and OUT/summary.json and returns the summary."""
+           progress: bool = False, seed: int = 0, reencode: bool = False) -> dict[str, Any]:
+    """Replay ``log``; writes OUT/replay.mcap and OUT/summary.json and returns the summary.
+
+    ``reencode``: feed the emulators from the decoded topics even where raw traffic exists
+    (checks the codecs end to end on a recording of ours)."""
     if pipeline is not None:
         raise UserError(f"--pipeline {pipeline}: no pipelines are available in this build yet "
                         "(fusion/perception land with issues 8+); replay runs the drivers only")
     out = Path(out)
     if (out / "replay.mcap").exists():
         raise UserError(f"{out}/replay.mcap exists already; choose another --out")
-    p = plan_or_fail(log, mapping, vehicle)
+    p = plan_or_fail(log, mapping, vehicle, prefer_raw=not reencode)
     out.mkdir(parents=True, exist_ok=True)
     g = build_graph(p, seed=seed)
     rt = g.rt
@@ -338,9 +345,9 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
                     (g.end_ns - g.start_ns) / NS_PER_S, speed, rt.scheduler.error_count, g.window)
 
 
-def plan_or_fail(log: str | Path, mapping: dict[str, str] | None,
-                 vehicle: Any) -> bag_import.ReplayPlan:
-    p = bag_import.plan(log, mapping=mapping, vehicle=vehicle)
+def plan_or_fail(log: str | Path, mapping: dict[str, str] | None, vehicle: Any,
+                 prefer_raw: bool = True) -> bag_import.ReplayPlan:
+    p = bag_import.plan(log, mapping=mapping, vehicle=vehicle, prefer_raw=prefer_raw)
     if not p.feeds:
         raise UserError(f"{log}: nothing to replay — no topic maps to a device "
                         f"(topics of replayable types: {', '.join(p.unmapped) or 'none'})")
