@@ -72,6 +72,7 @@ def test_export_csv(run, tmp_path):
     assert len(rows) == traffic.sent["/gnss/fix"]
     assert float(rows[1]["latitude"]) == pytest.approx(52.0 + 1e-7, abs=1e-12)
     assert "STATUS_FIX" not in rows[0]  # constants are not columns
+    assert not any("__msgtype__" in c for c in rows[0])
     assert float(rows[0]["stamp_s"]) == pytest.approx(0.05)
 
 
@@ -110,6 +111,10 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     from test_logging_replay import N_SCANS, write_ros1
 
     bag = write_ros1(tmp_path / "f.bag")
+    r = cli("export", str(bag), "--topic", "/imu/data", "--csv", str(tmp_path / "imu.csv"))
+    assert r.returncode == 0, r.stderr
+    head = (tmp_path / "imu.csv").read_text().splitlines()[0].split(",")
+    assert "angular_velocity.z" in head and not any("__" in c for c in head)
     r = cli("replay", str(bag), "--out", str(tmp_path / "rp"), "--json")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout.strip().splitlines()[-1])

@@ -27,6 +27,8 @@ def flatten(msg: Any, prefix: str = "") -> dict[str, Any]:
         return out
     for f in dataclasses.fields(msg):  # ClassVar constants (STATUS_FIX ...) are not fields
         name = f.name
+        if name.startswith("__"):  # rosbags' __msgtype__ marker
+            continue
         v = getattr(msg, name)
         key = f"{prefix}{name}"
         if hasattr(v, "__dataclass_fields__"):
