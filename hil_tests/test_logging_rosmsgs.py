@@ -11,7 +11,8 @@ from agrihil.config import load_vehicle
 from agrihil.logging import rosmsgs as R
 from agrihil.messages import (
     CameraIntrinsics, CanFrame, Diagnostic, DiagnosticLevel, DriveState, FixQuality, GnssFix,
-    GnssHeading, ImuSample, LaserScan, LeaderEstimate, MotorCommand, MotorMode, MotorState,
+    GnssHeading, ImuSample, LaserScan, LeaderEstimate, MotorAction, MotorCommand, MotorControl,
+    MotorMode, MotorState,
     Odometry, PointCloud, PoseEstimate, RawChunk, RgbdFrame, RowEstimate, RowLine, SafetyLevel,
     SafetyState, SteeringCommand, messages_equal,
 )
@@ -41,6 +42,7 @@ EXACT = [
     MotorState(10, 11, "drive_controller", 2, DriveState.ENABLED, 3.25, -1.5, None, 48.1,
                ("overheat", "undervoltage")),
     MotorCommand(12, "drive_controller", 1, MotorMode.VELOCITY, -2.5),
+    MotorControl(13, "left_drive", MotorAction.FAULT_RESET, 0),
     GnssHeading(20, 21, "gnss", 1.2345, None, 0.01, 0.002, 1.5, 45296.25, 1_300_000_000_000),
     PoseEstimate(30, "world", "base_link", (1.0, -2.0, 0.5), (0.0, 0.0, 0.38268343, 0.92387953),
                  tuple(float(i) for i in range(36)), (0.5, 0.0, 0.0), None, True, "ekf"),
@@ -192,3 +194,14 @@ def test_can_msgs_frame_from_can_import_decodes(tmp_path):
     got = [R.decode(m.msgtype, m.msg, m.log_ns) for m in bagio.iter_messages(tmp_path / "can")]
     assert [(g.arbitration_id, g.data, g.stamp_ns) for g in got] == [
         (f.arbitration_id, f.data, f.stamp_ns) for f in frames]
+
+
+def test_every_stack_message_type_has_a_ros_mapping():
+    import dataclasses
+
+    import agrihil.messages as M
+
+    parts = {M.CameraIntrinsics, M.Pose, M.RowLine}  # carried inside other messages
+    msgs = {c for c in vars(M).values() if isinstance(c, type) and dataclasses.is_dataclass(c)
+            and c.__module__ == "agrihil.messages"} - parts
+    assert msgs <= set(R.ENCODERS), msgs - set(R.ENCODERS)

@@ -22,7 +22,8 @@ Odometry           nav_msgs/Odometry                             steering_angle_
 SteeringCommand    geometry_msgs/TwistStamped                    steering_angle_rad, normalized,
                                                                  source (see below)
 Diagnostic         diagnostic_msgs/DiagnosticArray               —
-RawChunk, CanFrame, MotorState, MotorCommand, RowEstimate, LeaderEstimate, SafetyState:
+RawChunk, CanFrame, MotorState, MotorCommand, MotorControl, RowEstimate, LeaderEstimate,
+SafetyState:
                    agrihil_msgs/<same name>                      —
                    (can_msgs/msg/Frame, as `agrihil can import` writes, is read too)
 mounts             tf2_msgs/TFMessage on /tf_static
@@ -56,7 +57,9 @@ from agrihil.messages import (
     ImuSample,
     LaserScan,
     LeaderEstimate,
+    MotorAction,
     MotorCommand,
+    MotorControl,
     MotorMode,
     MotorState,
     Odometry,
@@ -144,6 +147,12 @@ std_msgs/Header header        # frame_id = device name
 uint8 channel
 string mode                   # velocity | position
 float64 value                 # rad/s (velocity) or rad (position)
+""",
+    "agrihil_msgs/msg/MotorControl": """\
+# an explicit request to a motor controller (/<device>/control)
+std_msgs/Header header        # frame_id = device name
+string action                 # enable | disable | quick_stop | fault_reset
+uint8 channel                 # 0 = every channel of the device
 """,
     "agrihil_msgs/msg/GnssHeading": """\
 # dual-antenna (or INS) attitude; yaw ENU, counter-clockwise from east
@@ -735,6 +744,17 @@ def _dec_motor_cmd(r: Any, log_ns: int) -> MotorCommand:
                         channel=int(r.channel), mode=MotorMode(r.mode), value=float(r.value))
 
 
+def _enc_motor_control(m: MotorControl) -> Encoded:
+    msg = T("agrihil_msgs/msg/MotorControl")(header=_header(m.stamp_ns, m.device),
+                                             action=str(m.action), channel=m.channel)
+    return [("", "agrihil_msgs/msg/MotorControl", msg)]
+
+
+def _dec_motor_control(r: Any, log_ns: int) -> MotorControl:
+    return MotorControl(stamp_ns=stamp_of(r.header), device=r.header.frame_id,
+                        action=MotorAction(r.action), channel=int(r.channel))
+
+
 # -- bytes
 
 
@@ -852,6 +872,7 @@ ENCODERS: dict[type, Any] = {
     LaserScan: _enc_scan, ImuSample: _enc_imu, GnssFix: _enc_fix, GnssHeading: _enc_heading,
     RgbdFrame: _enc_rgbd, PointCloud: _enc_cloud, PoseEstimate: _enc_pose, Odometry: _enc_odom,
     SteeringCommand: _enc_steer, MotorState: _enc_motor_state, MotorCommand: _enc_motor_cmd,
+    MotorControl: _enc_motor_control,
     RawChunk: _enc_raw, CanFrame: _enc_can, RowEstimate: _enc_rows, LeaderEstimate: _enc_leader,
     SafetyState: _enc_safety, Diagnostic: _enc_diag,
 }
@@ -864,6 +885,7 @@ DECODERS: dict[str, Any] = {
     "nav_msgs/msg/Odometry": _dec_odom, "geometry_msgs/msg/TwistStamped": _dec_steer,
     "agrihil_msgs/msg/MotorState": _dec_motor_state,
     "agrihil_msgs/msg/MotorCommand": _dec_motor_cmd, "agrihil_msgs/msg/RawChunk": _dec_raw,
+    "agrihil_msgs/msg/MotorControl": _dec_motor_control,
     "agrihil_msgs/msg/CanFrame": _dec_can, "can_msgs/msg/Frame": _dec_can_msgs,
     "agrihil_msgs/msg/RowEstimate": _dec_rows,
     "agrihil_msgs/msg/LeaderEstimate": _dec_leader, "agrihil_msgs/msg/SafetyState": _dec_safety,
