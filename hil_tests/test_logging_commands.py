@@ -152,8 +152,8 @@ def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
 
 
 def test_live_record_of_emulated_devices_over_pty(tmp_path):
-    """Real-time HIL: emulators behind pseudo-terminals, drivers on the serial ports, the
-    recorder's writer thread; then info reads the rates back."""
+    """Real-time HIL: emulators behind pseudo-terminals (and a CANopen drive on a virtual CAN
+    bus), drivers on the serial ports, the recorder's writer thread; info reads it back."""
     cfg = tmp_path / "rig.yaml"
     cfg.write_text(f"""
 name: rig
@@ -169,6 +169,11 @@ devices:
     url: pty://{tmp_path}/ahrs
     emulate: true
     options: {{rate_hz: 100}}
+  left_drive:
+    driver: cia402
+    url: can://socketcan/can0?bitrate=500000
+    emulate: true
+    options: {{node_id: 2, eds: e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}}
 recording: {{disk_floor_mb: 1}}
 """)
     r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "live"), "--duration", "2")
@@ -178,5 +183,7 @@ recording: {{disk_floor_mb: 1}}
     rates = {t["topic"]: t["rate_hz"] for t in rep["topics"]}
     assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.05)
     assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.05)
+    counts = {t["topic"]: t["count"] for t in rep["topics"]}
+    assert counts["/left_drive/state"] >= 100 and counts["/can0/raw"] >= 100  # CANopen twin
     assert rep["verdict"] == "ok"
     assert rep["parts"][0]["dropped"] == {}

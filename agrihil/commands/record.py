@@ -105,8 +105,20 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
     rec = Recorder(out, options=opts, vehicle=vehicle, raw=rc.raw, queue_size=rc.queue_size,
                    metadata=meta, on_stop_recording=lambda why: rt.scheduler.request_stop())
     rt.add(rec)
+    from urllib.parse import urlsplit
+
+    from agrihil.config import DriverType
+    from agrihil.drivers.registry import build_emulator
+
     for name, dev in vehicle.devices.items():
-        if dev.emulate:
+        if dev.emulate and dev.driver in (DriverType.CIA402, DriverType.ROBOTEQ):
+            # a CAN node's twin is another controller on the same wire: python-can's
+            # in-process virtual bus on the device's channel
+            channel = urlsplit(dev.url).path.strip("/").split("/")[-1] or "can0"
+            vdev = dev.model_copy(update={"url": f"can://virtual/{channel}"})
+            rt.add(build_emulator(f"{name}_emulator", vdev, None))
+            rt.add(build_driver(name, vdev))
+        elif dev.emulate:
             wire = "tcp" if dev.url.startswith("tcp") else "pty"
             drv, emu = build_pair(name, dev, None, wire, rt=rt if wire == "tcp" else None)
             if wire != "tcp":

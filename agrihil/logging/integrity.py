@@ -30,7 +30,8 @@ from agrihil.logging import bagio
 
 MAGIC = b"\x89MCAP0\r\n"
 # bursty or event-like topics: a "gap" there means nothing
-APERIODIC = {"agrihil_msgs/msg/RawChunk", "diagnostic_msgs/msg/DiagnosticArray",
+APERIODIC = {"agrihil_msgs/msg/RawChunk", "agrihil_msgs/msg/CanFrame", "can_msgs/msg/Frame",
+             "diagnostic_msgs/msg/DiagnosticArray",
              "std_msgs/msg/String", "tf2_msgs/msg/TFMessage", "agrihil_msgs/msg/SafetyState"}
 
 
