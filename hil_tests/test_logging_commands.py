@@ -49,15 +49,15 @@ def test_info_finds_gaps(tmp_path):
     from agrihil.logging import integrity
     from agrihil.logging.recorder import BagWriter
     from agrihil.logging import rosmsgs
-    from agrihil.messages import SafetyLevel, SafetyState
+    from agrihil.messages import LeaderEstimate
 
     w = BagWriter(tmp_path / "g")
     times = [i * 100_000_000 for i in range(10)] + [1_500_000_000 + i * 100_000_000 for i in range(5)]
     for t in times:
-        _, typ, m = rosmsgs.encode(SafetyState(t, SafetyLevel.ACTIVE))[0]
-        w.write("/safety/state", typ, t, rosmsgs.serialize(m, typ))
+        _, typ, m = rosmsgs.encode(LeaderEstimate(t, True, (8.0, 0.0, 1.5)))[0]
+        w.write("/leader", typ, t, rosmsgs.serialize(m, typ))
     w.close()
-    tp = {t["topic"]: t for t in integrity.inspect(tmp_path / "g")["topics"]}["/safety/state"]
+    tp = {t["topic"]: t for t in integrity.inspect(tmp_path / "g")["topics"]}["/leader"]
     assert len(tp["gaps"]) == 1
     assert tp["gaps"][0]["length_s"] == pytest.approx(0.6)
     assert tp["gaps"][0]["at_s"] == pytest.approx(0.9)
@@ -72,6 +72,7 @@ def test_export_csv(run, tmp_path):
     assert len(rows) == traffic.sent["/gnss/fix"]
     assert float(rows[1]["latitude"]) == pytest.approx(52.0 + 1e-7, abs=1e-12)
     assert "STATUS_FIX" not in rows[0]  # constants are not columns
+    assert not any("__msgtype__" in c for c in rows[0])
     assert float(rows[0]["stamp_s"]) == pytest.approx(0.05)
 
 
@@ -110,17 +111,35 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     from test_logging_replay import N_SCANS, write_ros1
 
     bag = write_ros1(tmp_path / "f.bag")
+    r = cli("export", str(bag), "--topic", "/imu/data", "--csv", str(tmp_path / "imu.csv"))
+    assert r.returncode == 0, r.stderr
+    head = (tmp_path / "imu.csv").read_text().splitlines()[0].split(",")
+    assert "angular_velocity.z" in head and not any("__" in c for c in head)
     r = cli("replay", str(bag), "--out", str(tmp_path / "rp"), "--json")
     assert r.returncode == 0, r.stderr
     s = json.loads(r.stdout.strip().splitlines()[-1])
     assert s["topics"]["/front_lidar/scan"]["count"] == N_SCANS
     assert json.loads((tmp_path / "rp/summary.json").read_text())["figures"] == s["figures"]
+    cal = tmp_path / "ahrs_cal.yaml"
+    cal.write_text("gyro_bias_rad_s: [0.001, -0.002, 0.0]\n")
     r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
-            str(tmp_path / "rec"), "--emulate", f"replay:{bag}")
+            str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd", str(tmp_path / "v.rrd"),
+            "--calibration", str(cal))
     assert r.returncode == 0, r.stderr
     rep = json.loads(cli("info", str(tmp_path / "rec"), "--json").stdout)
     assert {t["topic"]: t["count"] for t in rep["topics"]}["/front_lidar/scan"] == N_SCANS
     assert rep["verdict"] == "ok"
+    from agrihil.logging import bagio
+
+    meta = bagio.custom_data(tmp_path / "rec")
+    assert meta["agrihil.calibration.ahrs_cal.yaml"] == cal.read_text()
+    assert meta["agrihil.config_yaml"] == (configs_dir / "rice_weeder.yaml").read_text()
+    from rerun.chunk import RrdReader  # the live view streamed the same scans
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(tmp_path / "v.rrd").stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    assert rows["/world/vehicle/front_lidar/scan"] >= N_SCANS
 
 
 def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
@@ -130,3 +149,41 @@ def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
     r = cli("replay", str(tmp_path / "none.bag"), "--out", str(tmp_path / "o"), "--speed", "2",
             "--max")
     assert r.returncode == 2 and "exclude" in r.stderr
+
+
+def test_live_record_of_emulated_devices_over_pty(tmp_path):
+    """Real-time HIL: emulators behind pseudo-terminals (and a CANopen drive on a virtual CAN
+    bus), drivers on the serial ports, the recorder's writer thread; info reads it back."""
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"""
+name: rig
+kind: differential
+dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
+devices:
+  front_lidar:
+    driver: hokuyo
+    url: pty://{tmp_path}/lidar
+    emulate: true
+  ahrs:
+    driver: xsens
+    url: pty://{tmp_path}/ahrs
+    emulate: true
+    options: {{rate_hz: 100}}
+  left_drive:
+    driver: cia402
+    url: can://socketcan/can0?bitrate=500000
+    emulate: true
+    options: {{node_id: 2, eds: e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}}
+recording: {{disk_floor_mb: 1}}
+""")
+    r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "live"), "--duration", "2")
+    assert r.returncode == 0, r.stderr
+    assert "DROPPED" not in r.stdout
+    rep = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)
+    rates = {t["topic"]: t["rate_hz"] for t in rep["topics"]}
+    assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.05)
+    assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.05)
+    counts = {t["topic"]: t["count"] for t in rep["topics"]}
+    assert counts["/left_drive/state"] >= 100 and counts["/can0/raw"] >= 100  # CANopen twin
+    assert rep["verdict"] == "ok"
+    assert rep["parts"][0]["dropped"] == {}

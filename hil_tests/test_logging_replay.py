@@ -15,6 +15,7 @@ from agrihil.errors import UserError
 from agrihil.logging import bag_import, bagio, rosmsgs
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.logging.replay import ReplaySource, replay
+from agrihil.messages import FixQuality
 from agrihil.runtime import Runtime
 
 T0 = 1_700_000_000 * 10**9  # foreign bags carry epoch stamps
@@ -147,34 +148,68 @@ def test_foreign_bag_imu_comes_back_through_xbus(foreign_bag, tmp_path):
         np.testing.assert_allclose(got.linear_acceleration, [0.1, -0.2, 9.81], atol=1e-5)
 
 
-def test_foreign_replay_is_deterministic(tmp_path):
+def test_foreign_bag_fixes_come_back_through_nmea(foreign_bag, tmp_path):
+    out = tmp_path / "out"
+    summary = replay(foreign_bag, out)
+    assert summary["inputs"]["mapping"]["/fix"] == "gnss"
+    fixes = replayed(out, "/gnss/fix")
+    assert len(fixes) == N_FIX
+    for k, got in enumerate(fixes):
+        assert abs(got.stamp_ns - (T0 + k * 50_000_000)) <= 25_000_000
+        assert got.lat_deg == pytest.approx(35.0 + k * 1e-6, abs=2e-8)  # GGA ddmm.mmmmm...
+        assert got.lon_deg == pytest.approx(139.0 + k * 1e-6, abs=2e-8)
+        assert got.alt_m == pytest.approx(40.0 + 0.01 * k, abs=0.006)  # GGA: 0.01 m
+        assert got.quality == FixQuality.RTK_FIXED  # NavSatStatus GBAS_FIX
+
+
+def test_foreign_replay_is_deterministic_and_speed_only_paces(tmp_path):
     bag = write_ros2(tmp_path / "foreign", "mcap")
     replay(bag, tmp_path / "a")
-    replay(bag, tmp_path / "b")
+    s = replay(bag, tmp_path / "b", speed=10.0, progress=True)
     assert (tmp_path / "a/replay.mcap").read_bytes() == (tmp_path / "b/replay.mcap").read_bytes()
+    # 3.5 s of log at ×10 takes at least 0.35 s of wall time, and not much more
+    assert s["figures"]["wall_time_s"] >= 0.34
+    assert s["figures"]["speed_up_x"] <= 10.5
 
 
 def _vehicle() -> Vehicle:
     return Vehicle(name="t", kind="differential",
                    dimensions={"length_m": 1, "width_m": 1, "track_m": 1, "wheel_radius_m": 0.1},
                    devices={"front_lidar": Device(driver="hokuyo", url="mem://front_lidar",
-                                                  options={"model": "URG-04LX"})})
+                                                  options={"model": "URG-04LX"}),
+                            "ahrs": Device(driver="xsens", url="mem://ahrs",
+                                           options={"rate_hz": 200}),
+                            "gnss": Device(driver="gnss", url="mem://gnss",
+                                           options={"protocol": "nmea", "rate_hz": 10})})
 
 
-def record_hil_run(out: Path, seconds: float = 2.0) -> Path:
+def record_hil_run(out: Path, seconds: float = 2.0, lidar_faults: dict | None = None) -> Path:
     """A lockstep HIL run: Hokuyo emulator fed by scans → real driver → recorder."""
     from agrihil.drivers.pairs import build_pair
     from agrihil.drivers.sources import SequenceSource
-    from agrihil.messages import LaserScan
+    from agrihil.messages import GnssFix, ImuSample, LaserScan
 
     v = _vehicle()
-    src = SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP, STEP, 0, 0.1,
-                                    0.02, 5.6, r) for k, (_, r) in enumerate(foreign_scans())])
+    if lidar_faults:
+        lidar = v.devices["front_lidar"]
+        v = v.model_copy(update={"devices": {**v.devices, "front_lidar": lidar.model_copy(
+            update={"options": {**lidar.options, "faults": lidar_faults}})}})
+    srcs = {
+        "front_lidar": SequenceSource([LaserScan(k * 100_000_000, 0, "src", (44 - 384) * STEP,
+                                                 STEP, 0, 0.1, 0.02, 5.6, r)
+                                       for k, (_, r) in enumerate(foreign_scans())]),
+        "ahrs": SequenceSource([ImuSample(k * 5_000_000, 0, "src", (0.0, 0.0, 0.0, 1.0),
+                                          (0.0, 0.0, 0.001 * k), (0.0, 0.0, 9.81))
+                                for k in range(400)]),
+        "gnss": SequenceSource([GnssFix(k * 100_000_000, 0, "src", 52.0 + 1e-6 * k, 5.0, 10.0,
+                                        FixQuality.RTK_FIXED, 12, 0.7) for k in range(20)]),
+    }
     rt = Runtime("lockstep", seed=5)
     rt.add(Recorder(out, vehicle=v, options=WriterOptions()))
-    drv, emu = build_pair("front_lidar", v.devices["front_lidar"], src, "mem")
-    rt.add(emu)
-    rt.add(drv)
+    for name, src in srcs.items():
+        drv, emu = build_pair(name, v.devices[name], src, "mem")
+        rt.add(emu)
+        rt.add(drv)
     rt.run_for(seconds)
     rt.stop()
     return out
@@ -184,17 +219,61 @@ def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
     rec = record_hil_run(tmp_path / "rec")
     out = tmp_path / "out"
     summary = replay(rec, out)
-    assert summary["inputs"]["modes"] == {"front_lidar": "raw"}
-    orig = list(bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True))
-    back = list(bagio.iter_messages(out / "replay.mcap", ["/front_lidar/scan"], raw=True))
-    assert len(orig) >= 15
-    assert [m.msg for m in back] == [m.msg for m in orig]  # same CDR bytes: same scans, stamps
-    assert [m.log_ns for m in back] == [m.log_ns for m in orig]
+    assert summary["inputs"]["modes"] == {"front_lidar": "raw", "ahrs": "raw", "gnss": "raw"}
+    for topic, least in (("/front_lidar/scan", 15), ("/ahrs/imu", 300), ("/ahrs/imu_extras", 300),
+                         ("/gnss/fix", 15), ("/gnss/fix_extras", 15), ("/ahrs/raw", 100),
+                         ("/gnss/raw", 15)):
+        orig = list(bagio.iter_messages(rec, [topic], raw=True))
+        back = list(bagio.iter_messages(out / "replay.mcap", [topic], raw=True))
+        assert len(orig) >= least, topic
+        assert [m.msg for m in back] == [m.msg for m in orig], topic  # same CDR bytes
+        assert [m.log_ns for m in back] == [m.log_ns for m in orig], topic
     # and the wire itself: the driver's raw topic matches, both directions
     o_raw = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/raw"], raw=True)]
     b_raw = [m.msg for m in bagio.iter_messages(out / "replay.mcap", ["/front_lidar/raw"],
                                                 raw=True)]
     assert b_raw == o_raw
+
+
+def test_reencoded_replay_of_our_recording_matches_within_codec_precision(tmp_path):
+    rec = record_hil_run(tmp_path / "rec")
+    s = replay(rec, tmp_path / "out", reencode=True)
+    assert set(s["inputs"]["modes"].values()) == {"decoded"}
+
+    def decoded(log, topic):
+        return [rosmsgs.decode(m.msgtype, m.msg, m.log_ns) for m in bagio.iter_messages(log, [topic])]
+
+    a, b = decoded(rec, "/ahrs/imu"), decoded(tmp_path / "out/replay.mcap", "/ahrs/imu")
+    assert len(b) == len(a) >= 300
+    for x, y in zip(a, b):
+        np.testing.assert_allclose(y.angular_velocity, x.angular_velocity, atol=1e-6)
+        assert abs(y.stamp_ns - x.stamp_ns) <= 2_500_000  # within half an MTi period (200 Hz)
+    sa, sb = decoded(rec, "/front_lidar/scan"), decoded(tmp_path / "out/replay.mcap",
+                                                        "/front_lidar/scan")
+    assert len(sb) == len(sa) >= 15
+    for x, y in zip(sa, sb):
+        np.testing.assert_array_equal(y.ranges, x.ranges)  # mm in, mm out: exact
+    fa, fb = decoded(rec, "/gnss/fix"), decoded(tmp_path / "out/replay.mcap", "/gnss/fix")
+    assert len(fb) == len(fa) >= 15
+    for x, y in zip(fa, fb):
+        assert abs(y.lat_deg - x.lat_deg) < 2e-8 and abs(y.lon_deg - x.lon_deg) < 2e-8
+
+
+def test_corrupted_wire_is_counted_in_info_and_replays_identically(tmp_path):
+    """Bit errors on the Hokuyo's wire: the driver counts them, info reports them per device,
+    and a raw replay of those very bytes gives the same scans and the same counts."""
+    from agrihil.logging import integrity
+
+    rec = record_hil_run(tmp_path / "rec", lidar_faults={"corrupt_rate": 3e-4})
+    rep = integrity.inspect(rec)
+    errs = rep["decode_errors"]["front_lidar"]
+    assert errs and all(int(v) > 0 for v in errs.values())
+    s = replay(rec, tmp_path / "out")
+    assert s["decode_errors"]["front_lidar"] == errs
+    orig = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True)]
+    back = [m.msg for m in bagio.iter_messages(tmp_path / "out/replay.mcap",
+                                               ["/front_lidar/scan"], raw=True)]
+    assert back == orig and len(orig) >= 10
 
 
 def test_ambiguous_topics_need_map(tmp_path):
@@ -273,3 +352,10 @@ def test_foreign_rgbd_topics_come_back_through_the_camera(tmp_path):
         want[mm == 0] = np.nan
         np.testing.assert_allclose(f.depth, want, atol=1e-6)
         assert f.intrinsics.fx == 30.0 and abs(f.stamp_ns - ns) <= 50_000_000
+    # and the view shows them as a pinhole camera with colour and depth
+    from agrihil.logging.view import view_log
+
+    counts = view_log(out / "replay.mcap", save=tmp_path / "cam.rrd")
+    assert counts["world/vehicle/camera/image/rgb"] == 12
+    assert counts["world/vehicle/camera/image/depth"] == 12
+    assert counts["world/vehicle/camera/image"] == 1  # the pinhole, once

@@ -19,7 +19,6 @@ import io
 import json
 import shutil
 import struct
-from collections import defaultdict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -30,6 +29,10 @@ from agrihil.errors import UserError
 from agrihil.logging import bagio
 
 MAGIC = b"\x89MCAP0\r\n"
+# bursty or event-like topics: a "gap" there means nothing
+APERIODIC = {"agrihil_msgs/msg/RawChunk", "agrihil_msgs/msg/CanFrame", "can_msgs/msg/Frame",
+             "diagnostic_msgs/msg/DiagnosticArray",
+             "std_msgs/msg/String", "tf2_msgs/msg/TFMessage", "agrihil_msgs/msg/SafetyState"}
 
 
 # --------------------------------------------------------------------------- salvage
@@ -214,7 +217,7 @@ class TopicReport:
             span = (t[-1] - t[0]) / 1e9
             rate = (len(t) - 1) / span if span > 0 else None
             period = float(np.median(dt)) if len(dt) else None
-            if period and period > 0:
+            if period and period > 0 and self.msgtype not in APERIODIC:
                 for i in np.nonzero(dt > 3 * period)[0][:20]:
                     gaps.append({"at_s": (int(t[i]) - int(t[0])) / 1e9,
                                  "length_s": float(dt[i]) / 1e9})
@@ -251,6 +254,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
 
     topics: dict[str, TopicReport] = {}
     last_diag: dict[str, dict[str, str]] = {}
+    counted: dict[str, dict[str, str]] = {}  # device → "<kind> in <field>" → latest count
     read_error = ""
     try:
         for m in _iter_salvaging(p):
@@ -263,15 +267,25 @@ def inspect(path: str | Path) -> dict[str, Any]:
             tr.times.append(m.log_ns)
             if m.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
                 for st in m.msg.status:
-                    last_diag[st.name] = {kv.key: kv.value for kv in st.values}
+                    vals = {kv.key: kv.value for kv in st.values}
+                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(
+                        bytes(st.level), "little")
+                    if lvl >= 1 and "count" in vals and "field" in vals:
+                        # a driver's count_error line: "<kind> in <field>[: detail]"
+                        counted.setdefault(st.name, {})[st.message.split(":")[0]] = vals["count"]
+                    else:
+                        last_diag[st.name] = vals
     except Exception as exc:  # report what could be read, and say where it stopped
         read_error = f"{type(exc).__name__}: {exc}"
 
-    decode_errors = {
-        name: {k: v for k, v in vals.items()
-               if any(w in k for w in ("error", "bad", "skipped", "dropped", "invalid"))
+    words = ("error", "bad", "skipped", "dropped", "invalid", "truncated", "timeout", "refused",
+             "overflow", "lost", "checksum")
+    decode_errors: dict[str, dict[str, str]] = {
+        name: {k: v for k, v in vals.items() if any(w in k for w in words)
                and v not in ("0", "0.0")}
         for name, vals in last_diag.items()}
+    for name, kinds in counted.items():
+        decode_errors.setdefault(name, {}).update(kinds)
     decode_errors = {k: v for k, v in decode_errors.items() if v}
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
     lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]
