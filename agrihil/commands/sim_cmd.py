@@ -146,7 +146,13 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     opts.split_size_mb = None  # one part, so run.mcap is the whole run
     meta = {"agrihil.config_file": str(vpath), "agrihil.scenario": sc.model_dump_json(),
             "agrihil.emulate": f"sim:{sc.name}"}
-    rec = Recorder(out, options=opts, vehicle=cfg, raw=cfg.recording.raw, metadata=meta)
+    # fusion's clock-synced copy of each camera frame has the same pixels as the driver's
+    # /<camera>/rgbd (only the stamp differs, and the truth gives it): not stored twice
+    def accept(topic: str, msg: Any) -> bool:
+        return not (topic.startswith("/fusion/sync/") and type(msg).__name__ == "RgbdFrame")
+
+    rec = Recorder(out, options=opts, vehicle=cfg, raw=cfg.recording.raw, metadata=meta,
+                   accept=accept)
     rt.add(rec)
     stamps = rt.add(StampCheck(sim))
     if fusion:
