@@ -135,3 +135,24 @@ def test_scripted_run_turns_the_wheels_it_drives_on():
     odo = [o for o in got["/odom"] if 3.0e9 <= o.stamp_ns <= 8.0e9]
     dist = odo[-1].x - odo[0].x
     assert dist / true == pytest.approx(1 / (1 - 0.02), abs=0.01)
+
+
+def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
+    """Leader S-curve, motor-driven: traction and steering CiA 402 drives move the tractor;
+    the truth keeps the leader ahead, at about the scripted gap."""
+    sim, got = _run("leader-s-curve", "follower_tractor.yaml", 14.0, motion="motors")
+    assert sim.rt.scheduler.error_count == 0
+    le = got["/truth/leader"][-1]
+    # on the curve the window is off to the side, but about the gap away (10 m minus 0.56 m
+    # from the leader's rear axle to its cab's rear window)
+    assert le.detected and math.hypot(le.position[0], le.position[1]) == pytest.approx(9.44, abs=0.8)
+    from agrihil.sim.vehicle import ScriptedVehicle
+
+    script = ScriptedVehicle(sim.world, sim.vehicle_cfg, sim.scenario)
+    for t in (6.0, 10.0, 14.0):  # the drives kept the tractor on the leader's path
+        assert np.hypot(*(sim.vehicle.pose(t).p[0, :2] - script.pose(t).p[0, :2])) < 0.5
+    assert got["/traction/state"] and got["/steering/state"]
+    frames = got["/camera/rgbd"]
+    # the leader's cab is in the picture: tractor materials within the depth range
+    d = frames[-1].depth
+    assert np.isfinite(d).mean() > 0.3
