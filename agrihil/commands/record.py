@@ -5,8 +5,8 @@ everything (raw wire traffic + decoded messages + the stack's outputs) until Ctr
 - no --emulate: live, on the real devices in the config (a device with ``emulate: true`` is
   swapped for its emulator behind a pseudo-terminal / loopback TCP);
 - --emulate replay:LOG: every device is its emulator, fed by LOG's samples (lockstep);
-- --emulate sim:SCENARIO: the simulator feeds the emulators — not available until the
-  simulator (issue 7) lands; it says so.
+- --emulate sim:SCENARIO: the simulator feeds the emulators (lockstep; the same run as
+  ``agrihil sim SCENARIO --vehicle VEHICLE.yaml``).
 """
 
 from __future__ import annotations
@@ -55,8 +55,14 @@ def record(
         return
     kind, _, arg = emulate.partition(":")
     if kind == "sim":
-        raise UserError(f"--emulate sim:{arg}: the simulator is not available in this build yet "
-                        "(issue 7); use --emulate replay:LOG or real devices")
+        from agrihil.commands.sim_cmd import run_recorded
+
+        if not arg:
+            raise UserError("--emulate sim:SCENARIO needs a scenario (agrihil sim --list)")
+        run_recorded(arg, str(config), duration, out, motion="script", seed=None,
+                     render_scale=None, command="record", rrd=rrd or False, view=view,
+                     progress=True).print()
+        return
     if kind != "replay" or not arg:
         raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO or replay:LOG")
     from agrihil.clock import to_ns

@@ -115,8 +115,10 @@ def demo(
 
 def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | None, out: Path,
                  *, motion: str, seed: int | None, render_scale: float | None, command: str,
-                 rrd: bool, view: bool, progress: bool, fusion: bool = False) -> Any:
-    """Build the simulation, record it, and return its Figures (also in out/summary.json)."""
+                 rrd: bool | Path, view: bool, progress: bool, fusion: bool = False) -> Any:
+    """Build the simulation, record it, and return its Figures (also in out/summary.json).
+
+    ``rrd``: True writes out/run.rrd, a path writes there, False writes none."""
     from agrihil.clock import to_ns
     from agrihil.config import load_vehicle
     from agrihil.figures import Figures
@@ -172,7 +174,7 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         rerun_rec = rr.RecordingStream(f"agrihil-{command}")
         if rrd:
             out.mkdir(parents=True, exist_ok=True)
-            rerun_rec.save(str(out / "run.rrd"))
+            rerun_rec.save(str(out / "run.rrd" if rrd is True else rrd))
         if view:
             rerun_rec.spawn(connect=not rrd)
         rt.add(view_bridge(rerun_rec, cfg))
