@@ -142,10 +142,10 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     assert rows["/world/vehicle/front_lidar/scan"] >= N_SCANS
 
 
-def test_record_sim_not_available_yet_is_one_line(tmp_path, configs_dir):
+def test_record_sim_unknown_scenario_is_one_line(tmp_path, configs_dir):
     r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
             str(tmp_path / "x"), "--emulate", "sim:field")
-    assert r.returncode == 2 and "not available" in r.stderr and "Traceback" not in r.stderr
+    assert r.returncode == 2 and "built-in scenario" in r.stderr and "Traceback" not in r.stderr
     r = cli("replay", str(tmp_path / "none.bag"), "--out", str(tmp_path / "o"), "--speed", "2",
             "--max")
     assert r.returncode == 2 and "exclude" in r.stderr
