@@ -347,23 +347,6 @@ class CameraSource:
             stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),
             frame_id=f"{self.name}_image"))
 
-    def project(self, pts: np.ndarray, c: np.ndarray, R: np.ndarray
-                ) -> tuple[tuple[float, float], tuple[float, float]] | None:
-        """Nearest and farthest visible pixel (u, v) of a world polyline, or None."""
-        q = (pts - c) @ R  # optical frame
-        ok = (q[:, 2] > 0.3) & (q[:, 2] < self.max_depth)
-        if ok.sum() < 2:
-            return None
-        q = q[ok]
-        u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
-        v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
-        inside = (u >= 0) & (u < self.intr.width) & (v >= 0) & (v < self.intr.height)
-        if inside.sum() < 2:
-            return None
-        u, v = u[inside], v[inside]
-        near, far = int(np.argmax(v)), int(np.argmin(v))  # bottom of the image is nearest
-        return (u[near], v[near]), (u[far], v[far])
-
 
 # --------------------------------------------------------------------------- AHRS
 

@@ -159,8 +159,6 @@ class World:
         weed_extent = (0.0, length, self.extent[2] + 0.2, self.extent[3] - 0.2) if rows \
             else (self.extent[0], self.extent[1], self.extent[2], self.extent[3])
         w = crops.weeds(f.weeds, weed_extent, self.rows, clear, self.terrain, self.rng("weeds"))
-        if rows and rows.mound is not None and len(w):
-            pass  # weeds on the tracks stand on the ground; the mound base covers the rest
         plant_sets.append(w)
         self.plants_field = Plants(
             np.concatenate([p.position for p in plant_sets]),
