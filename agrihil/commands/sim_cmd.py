@@ -58,6 +58,8 @@ def sim(
     motion: str = typer.Option("script", "--motion", help="script: follow the scenario's path; "
                                "motors: move from the emulated motor controllers"),
     seed: int | None = typer.Option(None, "--seed", help="Override the scenario's seed"),
+    fusion: bool = typer.Option(False, "--fusion", help="Also run fusion (clock sync, pose, "
+                                "clouds) and record its output."),
     render_scale: float | None = typer.Option(None, "--render-scale", help="Camera render size "
                                               "as a fraction of the configured resolution"),
     list_: bool = typer.Option(False, "--list", help="List the built-in scenarios and exit."),
@@ -82,7 +84,7 @@ def sim(
         raise UserError("--out DIR is required (the recording directory)")
     figs = run_recorded(scenario, vehicle, duration, out, motion=motion, seed=seed,
                         render_scale=render_scale, command="sim", rrd=False, view=False,
-                        progress=not as_json)
+                        progress=not as_json, fusion=fusion)
     figs.print(as_json)
 
 

@@ -6,7 +6,9 @@ SampleTimeFine, GNSS UTC, camera device clock); the drivers turn those back into
 ``StampCheck`` subscribes to each sensor's decoded topic and, at the end of a run, matches
 every decoded stamp to the nearest true one: the signed mean says how far a driver's clock
 model is off, the median/p95 of the absolute error how well it tracks. These are the
-clock-sync figures of ``agrihil demo``'s summary.
+clock-sync figures of ``agrihil demo``'s summary, together with the same errors for fusion's
+clock-synced copies (``/fusion/sync/<dev>/<stream>``) and the clock model's own telemetry
+(offset, drift, jitter, latency from its ``"<dev>/<stream> clock"`` Diagnostics).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ class StampCheck(Component):
         super().__init__("sim/stamps")
         self.sim = sim
         self.got: dict[str, list[int]] = {}
+        self.synced: dict[str, list[int]] = {}
+        self.clock: dict[str, dict[str, str]] = {}
 
     def on_start(self) -> None:
         for name, src in self.sim.sources.items():
@@ -32,13 +36,22 @@ class StampCheck(Component):
             if stream is None:
                 continue
             self.got[name] = []
+            self.synced[name] = []
             self.subscribe(f"/{name}/{stream}", lambda m, n=name: self.got[n].append(m.stamp_ns))
+            self.subscribe(f"/fusion/sync/{name}/{stream}",
+                           lambda m, n=name: self.synced[n].append(m.stamp_ns))
+        self.subscribe("/diagnostics", self._on_diag)
 
-    def errors_ms(self, name: str) -> np.ndarray:
+    def _on_diag(self, d: Any) -> None:
+        name = getattr(d, "name", "")
+        if name.endswith(" clock") and "/" in name and not name.endswith(" imu clock"):
+            self.clock[name.split("/")[0]] = dict(d.values)
+
+    def errors_ms(self, name: str, synced: bool = False) -> np.ndarray:
         if name not in self.sim.sources:
             return np.zeros(0)
         truth = np.asarray(sorted(getattr(self.sim.sources[name], "stamps", [])), np.int64)
-        got = np.asarray(self.got.get(name, []), np.int64)
+        got = np.asarray((self.synced if synced else self.got).get(name, []), np.int64)
         if len(truth) == 0 or len(got) == 0:
             return np.zeros(0)
         i = np.clip(np.searchsorted(truth, got), 1, len(truth) - 1) if len(truth) > 1 else np.zeros(len(got), int)
@@ -50,10 +63,21 @@ class StampCheck(Component):
         return (got - nearest) / 1e6
 
     def figures(self, name: str) -> dict[str, float]:
-        e = self.errors_ms(name)
-        if len(e) == 0:
-            return {}
-        a = np.abs(e)
-        return {"stamp_error_mean_ms": round(float(e.mean()), 4),
-                "stamp_error_median_ms": round(float(np.median(a)), 4),
-                "stamp_error_p95_ms": round(float(np.percentile(a, 95)), 4)}
+        out: dict[str, float] = {}
+        for prefix, synced in (("stamp", False), ("synced_stamp", True)):
+            e = self.errors_ms(name, synced)
+            if len(e) == 0:
+                continue
+            a = np.abs(e)
+            out[f"{prefix}_error_mean_ms"] = round(float(e.mean()), 4)
+            out[f"{prefix}_error_median_ms"] = round(float(np.median(a)), 4)
+            out[f"{prefix}_error_p95_ms"] = round(float(np.percentile(a, 95)), 4)
+        for key, fig in (("offset_ms", "clock_offset_ms"), ("drift_ppm", "clock_drift_ppm"),
+                         ("jitter_ms", "clock_jitter_ms"), ("latency_ms", "clock_latency_ms")):
+            v = self.clock.get(name, {}).get(key)
+            if v is not None:
+                try:
+                    out[fig] = round(float(v), 4)
+                except ValueError:
+                    pass
+        return out
