@@ -7,7 +7,8 @@ recorded), and the figures are:
 
 - ``realtime_x``: field seconds per wall second of the run (> 1: faster than real time);
 - ``cpu_realtime_x``: the same per CPU second of this process (the machine may be shared);
-- per sensor, its source's cost: ``<device>_ms_per_sample_ms`` (rendering only, no wire);
+- per sensor, CPU of its emulator per sample: ``<device>_ms_per_sample_ms`` (rendering by the
+  simulator plus encoding on the wire; the camera has no wire);
 - ``build_s``: building the world (meshes, BVH) and the graph.
 
 Reference: 1.0 x is real time — what a HIL run on the wall clock needs. The camera renders
@@ -75,7 +76,7 @@ def bench(name: str, seconds: float, render_scale: float) -> dict[str, float]:
            "handler_errors_count": sim.rt.scheduler.error_count}
     for dev, src in sim.sources.items():
         n = max(1, len(getattr(src, "stamps", [])))
-        owner = dev if dev in owners.cpu else f"{dev}/emulator"
+        owner = f"{dev}/emulator" if f"{dev}/emulator" in owners.cpu else dev  # camera: itself
         out[f"{dev}_ms_per_sample_ms"] = 1000 * owners.cpu.get(owner, 0.0) / n
     return out
 
