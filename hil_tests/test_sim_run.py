@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from agrihil.config import load_vehicle
-from agrihil.messages import GnssFix, LaserScan, message_digest
+from agrihil.messages import GnssFix, LaserScan
 from agrihil.sim.run import build_simulation, device_figures
 from agrihil.sim.scenario import load_scenario
 
@@ -92,19 +92,19 @@ def test_motor_driven_strawberry_robot_moves_through_the_can_path():
     assert odo.x == pytest.approx(P.p[0, 0] - start, rel=0.06)  # slip: ground < wheel travel
 
 
-def _digest(seconds: float) -> str:
-    sc = load_scenario("strawberry")
-    cfg = load_vehicle(ROOT / "configs" / "strawberry_robot.yaml")
-    sim = build_simulation(sc, cfg, motion="motors", render_scale=0.04)
-    h = []
-    sim.rt.bus.subscribe_pattern("*", lambda t, m: h.append((t, message_digest(m))))
-    sim.rt.run_for(seconds)
-    sim.rt.stop()
-    return message_digest(tuple(h))
+def _recording(tmp: Path, name: str, seed: int | None = None) -> bytes:
+    from agrihil.commands.sim_cmd import run_recorded
+
+    run_recorded("strawberry", None, 1.2, tmp / name, motion="motors", seed=seed,
+                 render_scale=0.04, command="sim", rrd=False, view=False, progress=False)
+    return (tmp / name / "run.mcap").read_bytes()
 
 
-def test_same_scenario_and_seed_same_run_byte_for_byte():
-    assert _digest(1.5) == _digest(1.5)
+def test_same_scenario_and_seed_same_recording_byte_for_byte(tmp_path):
+    """The whole graph — simulator, emulators, wire, drivers, CAN, recorder — repeats exactly."""
+    a = _recording(tmp_path, "a")
+    assert a == _recording(tmp_path, "b")
+    assert a != _recording(tmp_path, "c", seed=99)
 
 
 def test_sim_cli_records_and_summarises(tmp_path):
