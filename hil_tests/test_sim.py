@@ -392,7 +392,7 @@ def test_gnss_lever_arm_fix_noise_and_heading():
     assert xy[:, 2].std() == pytest.approx(0.04, rel=0.1)
     assert g.fix(int(5e9)).quality == FixQuality.SINGLE
     out = g.sample(int(52e9))  # no fix, no heading: a bare GnssFix
-    assert out.quality == FixQuality.NONE and math.isnan(out.lat_deg)
+    assert out.quality == FixQuality.NONE and out.num_sats == 0
     h = g.heading_source.sample(int(20e9))
     # the vehicle faces grid east; a true heading differs by the meridian convergence
     assert h.yaw_rad == pytest.approx(-g.proj.convergence, abs=4 * h.yaw_sigma_rad)

@@ -18,8 +18,11 @@ from agrihil.sim.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(scenario: str, config: str, seconds: float, motion: str = "script", **kw):
+def _run(scenario: str, config: str, seconds: float, motion: str = "script", outages=None, **kw):
     sc = load_scenario(scenario)
+    if outages is not None:
+        gnss = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), "outages": outages})
+        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": gnss})})
     cfg = load_vehicle(ROOT / "configs" / config)
     sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
     sim.rendered = {}  # every sample a source handed to its emulator, by device
@@ -67,8 +70,12 @@ def test_rice_weeder_decodes_cleanly_through_every_driver():
     assert len(got["/truth/pose"]) == pytest.approx(100, abs=2)
 
 
-def test_gnss_heading_and_lever_arm_reach_the_bus():
-    sim, got = _run("rice-paddy", "rice_weeder.yaml", 7.0)
+def test_gnss_heading_lever_arm_and_outage_reach_the_bus():
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 7.0,
+                    outages=[{"start_s": 5.5, "duration_s": 0.5}])
+    assert sim.rt.scheduler.error_count == 0
+    lost = [f for f in got["/gnss/fix"] if 5.6e9 <= f.stamp_ns <= 5.9e9]
+    assert lost and all(f.quality == 0 and math.isnan(f.lat_deg) for f in lost)  # empty fields
     fixes = [f for f in got["/gnss/fix"] if isinstance(f, GnssFix) and f.quality == 4]
     assert fixes, "RTK fixed after 5 s by the default schedule"
     g = sim.sources["gnss"]

@@ -516,12 +516,16 @@ class GnssSource:
         q = self.quality(t_s)
         utc = (UTC_START_S + t_s) % 86400.0
         dev = GPS_EPOCH_TO_START_NS + t_ns
-        if q == FixQuality.NONE:
-            self._last_heading = None
-            return GnssFix(t_ns, t_ns, self.name, math.nan, math.nan, math.nan, q,
-                           SATS[q], HDOP[q], utc_time_s=utc, device_time=dev)
-        sig = self.sigma(q)
         p = self.antenna_world(t_s, self.lever)
+        if q == FixQuality.NONE:
+            # no fix: the receiver sends empty position fields (the emulator blanks them for
+            # quality 0); the true antenna position rides along, finite, for encoders that
+            # format before they look at the quality
+            self._last_heading = None
+            lat, lon, alt = self.proj.to_wgs84(*p)
+            return GnssFix(t_ns, t_ns, self.name, lat, lon, alt, q, 0, HDOP[q],
+                           utc_time_s=utc, device_time=dev)
+        sig = self.sigma(q)
         e = self._err * np.array([sig, sig, sig * self.m.vertical_factor])
         lat, lon, alt = self.proj.to_wgs84(*(p + e))
         p_prev = self.antenna_world(max(0.0, t_s - 0.1), self.lever)
