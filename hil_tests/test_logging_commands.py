@@ -187,3 +187,14 @@ recording: {{disk_floor_mb: 1}}
     assert counts["/left_drive/state"] >= 100 and counts["/can0/raw"] >= 100  # CANopen twin
     assert rep["verdict"] == "ok"
     assert rep["parts"][0]["dropped"] == {}
+
+
+def test_view_without_a_viewer_is_one_line(run, monkeypatch):
+    """No rerun viewer on this machine: one line pointing at --save, exit code 2."""
+    import shutil
+
+    out, _ = run
+    if shutil.which("rerun"):
+        pytest.skip("a rerun viewer is installed here; the message is for machines without")
+    r = cli("view", str(out))
+    assert r.returncode == 2 and "--save" in r.stderr and "Traceback" not in r.stderr

@@ -90,7 +90,9 @@ def _rerun(view: bool, rrd: Path | None) -> Any:
     if rrd is not None:
         rec.save(str(rrd))
     if view:
-        rec.spawn(connect=rrd is None)
+        from agrihil.logging.view import spawn_viewer
+
+        spawn_viewer(rec, connect=rrd is None)
     return rec
 
 

@@ -224,6 +224,18 @@ class RerunSink:
         self.log("log/safety", self.rr.TextLog(f"{msg.state}: {msg.reason}"))
 
 
+def spawn_viewer(rec: Any, connect: bool = True) -> None:
+    """Start a rerun viewer for ``rec``, or say in one line why not (no display, no binary)."""
+    from agrihil.errors import UserError
+
+    try:
+        rec.spawn(connect=connect)
+    except Exception as exc:
+        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise UserError(f"could not start a rerun viewer ({first}); on a machine without a "
+                        "display use --save FILE.rrd and open it elsewhere") from exc
+
+
 def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = False,
              topics: list[str] | None = None) -> dict[str, int]:
     """Feed a whole log into rerun; returns how many times each entity was logged."""
@@ -235,7 +247,7 @@ def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = Fals
     if save is not None:
         rec.save(str(save))
     elif spawn:
-        rec.spawn()
+        spawn_viewer(rec)
     sink = RerunSink(rec)
     for m in bagio.iter_messages(log, topics):
         sink.add(m.topic, m.msgtype, m.msg, m.log_ns)
