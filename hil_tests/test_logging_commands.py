@@ -189,12 +189,12 @@ recording: {{disk_floor_mb: 1}}
     assert rep["parts"][0]["dropped"] == {}
 
 
-def test_view_without_a_viewer_is_one_line(run, monkeypatch):
+def test_view_without_a_viewer_is_one_line(run):
     """No rerun viewer on this machine: one line pointing at --save, exit code 2."""
-    import shutil
+    import os
 
     out, _ = run
-    if shutil.which("rerun"):
-        pytest.skip("a rerun viewer is installed here; the message is for machines without")
-    r = cli("view", str(out))
+    env = dict(os.environ, PATH="/usr/bin:/bin")  # no venv bin: no `rerun` viewer to find
+    r = subprocess.run([sys.executable, "-m", "agrihil", "view", str(out)], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--save" in r.stderr and "Traceback" not in r.stderr
