@@ -262,3 +262,29 @@ def test_repair_of_hopeless_file_is_one_clear_error(tmp_path, bad):
     (part / "part_000.mcap").write_bytes(bad)
     with pytest.raises(UserError, match="part_000.mcap"):
         integrity.repair(tmp_path / "run")
+
+
+class OneShot(Component):
+    def on_start(self):
+        from agrihil.messages import SafetyLevel, SafetyState
+
+        self.publish("/safety/state", SafetyState(self.now_ns(), SafetyLevel.ARMED, "start"))
+
+
+def test_quiet_bus_still_reaches_the_disk_within_a_second_or_two(tmp_path):
+    """Live: one message and then silence; without closing, it is on disk in a whole chunk
+    (what a power cut would leave)."""
+    import threading as th
+
+    rt = Runtime("live")
+    rec = Recorder(tmp_path / "run")
+    rt.add(rec)
+    rt.add(OneShot("oneshot"))
+    rt.start()
+    t = th.Thread(target=rt.scheduler.run, kwargs={"until_ns": rt.clock.now_ns() + 2_300_000_000})
+    t.start()
+    t.join()
+    s = integrity.salvage_mcap(tmp_path / "run/part_000/part_000.mcap")
+    topics = {s.channels[c].topic for c, _, _ in s.messages}
+    rt.stop()
+    assert "/safety/state" in topics and s.complete_chunks >= 1

@@ -324,6 +324,9 @@ class Recorder(Component):
             item = self._q.get()
             if item is None:
                 return
+            if item == "flush":
+                self.writer.flush()
+                continue
             topic, msg, log_ns, size = item
             try:
                 self._write_msg(topic, msg, log_ns)
@@ -370,6 +373,12 @@ class Recorder(Component):
     def _report(self, final: bool = False) -> None:
         if self.rt is None:
             return
+        if self._thread is not None and not final:
+            # a quiet bus leaves data in the pending chunk; push it to disk once a second
+            try:
+                self._q.put_nowait("flush")
+            except queue.Full:
+                pass
         dropped = self.stats.dropped.total()
         values = {f"dropped_{t.strip('/').replace('/', '_')}_count": n
                   for t, n in sorted(self.stats.dropped.items())}
