@@ -97,8 +97,12 @@ def write_ros1(path: Path) -> Path:
 
 
 def replayed(out: Path, topic: str) -> list:
-    return [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
-            for m in bagio.iter_messages(out / "replay.mcap", [topic])]
+    """Decoded messages of a replay, joined with their _extras sibling where there is one."""
+    msgs = list(bagio.iter_messages(out / "replay.mcap", [topic, topic + "_extras"]))
+    extras = {rosmsgs.stamp_of(m.msg.header): m.msg for m in msgs if m.topic != topic}
+    return [rosmsgs.decode(m.msgtype, m.msg, m.log_ns, extras.get(rosmsgs.stamp_of(m.msg.header)))
+            if m.msgtype in ("sensor_msgs/msg/Imu", "sensor_msgs/msg/NavSatFix")
+            else rosmsgs.decode(m.msgtype, m.msg, m.log_ns) for m in msgs if m.topic == topic]
 
 
 @pytest.fixture(params=["mcap", "sqlite3", "ros1"])
@@ -359,3 +363,53 @@ def test_foreign_rgbd_topics_come_back_through_the_camera(tmp_path):
     assert counts["world/vehicle/camera/image/rgb"] == 12
     assert counts["world/vehicle/camera/image/depth"] == 12
     assert counts["world/vehicle/camera/image"] == 1  # the pinhole, once
+
+
+def test_real_receiver_bytes_replay_to_gpsd_positions(tmp_path, realdata):
+    """A recording holding a real Trimble RTK receiver's bytes (gpsd's nmea-rtk.log) as raw
+    traffic: the raw replay feeds them to the GNSS driver, whose fixes match gpsd's decode."""
+    from agrihil.logging.recorder import BagWriter
+    from agrihil.messages import RawChunk
+
+    log = realdata / "gpsd" / "nmea-rtk.log"
+    lines = [ln for ln in log.read_bytes().splitlines(keepends=True) if ln.startswith(b"$")]
+    oracle = [json.loads(x) for x in (realdata / "gpsd" / "nmea-rtk.log.chk").read_text()
+              .splitlines() if x.startswith('{"class":"TPV"') and '"time"' in x]
+    # one chunk per receiver epoch, at the epoch's UTC time (field 1 of GGA/RMC)
+    epochs: dict[str, list[bytes]] = {}
+    for ln in lines:
+        epochs.setdefault(ln.split(b",")[1].decode(), []).append(ln)
+    t0 = None
+    vehicle = Vehicle(name="t", kind="differential",
+                      dimensions={"length_m": 1, "width_m": 1, "track_m": 1, "wheel_radius_m": 0.1},
+                      devices={"gnss": Device(driver="gnss", url="mem://gnss",
+                                              options={"protocol": "nmea", "rate_hz": 10})})
+    w = BagWriter(tmp_path / "rec", metadata={"agrihil.vehicle": vehicle.model_dump_json(),
+                                              "agrihil.start_ns": "0"})
+    n_chunks = 0
+    for hhmmss, group in epochs.items():
+        if not hhmmss:
+            continue
+        s = int(hhmmss[:2]) * 3600 + int(hhmmss[2:4]) * 60 + float(hhmmss[4:])
+        t0 = s if t0 is None else t0
+        t = 1_000_000_000 + int(round((s - t0) * 1e9))
+        _, typ, m = rosmsgs.encode(RawChunk(t, "gnss", b"".join(group)))[0]
+        w.write("/gnss/raw", typ, t, rosmsgs.serialize(m, typ))
+        n_chunks += 1
+    w.close()
+    s = replay(tmp_path / "rec", tmp_path / "out")
+    assert s["inputs"]["modes"] == {"gnss": "raw"}
+    fixes = replayed(tmp_path / "out", "/gnss/fix")
+    assert len(fixes) >= 0.9 * n_chunks
+    by_utc = {round(f.utc_time_s, 2): f for f in fixes if f.utc_time_s is not None}
+    matched = 0
+    for o in oracle:
+        hh, mm, ss = o["time"][11:-1].split(":")
+        f = by_utc.get(round(int(hh) * 3600 + int(mm) * 60 + float(ss), 2))
+        if f is None:
+            continue
+        matched += 1
+        assert f.lat_deg == pytest.approx(o["lat"], abs=2e-9)
+        assert f.lon_deg == pytest.approx(o["lon"], abs=2e-9)
+    assert matched >= 0.9 * len(oracle)
+    assert {f.quality for f in fixes} >= {FixQuality.RTK_FIXED}  # the log goes to RTK fixed
