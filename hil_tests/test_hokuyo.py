@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 from agrihil.clock import NS_PER_MS, NS_PER_S
 from agrihil.config import Device
 from agrihil.drivers.hokuyo import scip
-from agrihil.drivers.hokuyo.driver import HokuyoDriver
 from agrihil.drivers.pairs import build_pair
 from agrihil.drivers.sources import SequenceSource
 from agrihil.messages import LaserScan

@@ -198,3 +198,19 @@ def test_driver_over_a_real_pty():
     assert len(measured) >= 80 and drv.errors["bad_checksum"] == 0
     d = np.diff([s.device_time for s in measured])
     assert np.all(d == 50)  # 200 Hz in 10 kHz ticks
+
+
+def test_status_diagnostic_carries_rates_and_clock_offset():
+    rt = Runtime("lockstep")
+    drv, emu = build_pair("ahrs", _device(), SequenceSource(_imu_source(1200, 400)), "mem")
+    rt.add(emu)
+    rt.add(drv)
+    diags = []
+    rt.bus.subscribe("/diagnostics", diags.append)
+    rt.run_for(3.0)
+    rt.stop()
+    status = [d for d in diags if d.name == "ahrs" and d.message == "status"]
+    last = status[-1]
+    assert float(last.value("imu_hz")) == pytest.approx(400, abs=1)
+    assert float(last.value("clock_offset_ms")) == pytest.approx(0.0, abs=0.1)  # no wire latency
+    assert last.value("link") == "open"

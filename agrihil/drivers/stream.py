@@ -146,6 +146,14 @@ class StreamDriver(Component):
     def write(self, data: bytes) -> bool:
         return self.link.write(data)
 
+    def diag_values(self) -> dict[str, Any]:
+        """Subclasses: device figures for the status Diagnostic (clock offset, state ...)."""
+        clock = getattr(self, "clock", None)
+        if isinstance(clock, DeviceClock) and clock.offset_ns is not None:
+            return {"clock_offset_ms": f"{clock.offset_ns / 1e6:.3f}",
+                    "clock_pinned": clock.pinned is not None}
+        return {}
+
     def count_error(self, kind: str, field: str, detail: str = "") -> None:
         """Count one bad input. The Diagnostic names the device (its ``name``), the field and
         the detail (what was found / expected); the log line is kept stable per kind and field
@@ -163,6 +171,7 @@ class StreamDriver(Component):
             self._rate_mark[k] = v
         for k, v in self.errors.items():
             values[f"{k}_count"] = v
+        values.update(self.diag_values())
         if self.link.state == LinkState.OPEN:
             self.report(DiagnosticLevel.OK, "status", **values)
         else:

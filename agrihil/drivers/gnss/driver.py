@@ -18,7 +18,7 @@ sync to without PPS). Local metric coordinates: :mod:`agrihil.drivers.gnss.proje
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from pydantic import Field
@@ -232,7 +232,3 @@ class GnssDriver(StreamDriver):
     def on_stop(self) -> None:
         self._flush()
         super().on_stop()
-
-
-def replace_quality(fix: GnssFix, quality: FixQuality) -> GnssFix:
-    return replace(fix, quality=quality)

@@ -78,7 +78,10 @@ class HokuyoEmulator(StreamEmulator):
 
     def _command(self, cmd: bytes) -> None:
         if cmd == b"SCIP2.0":
-            self._ok(cmd, "0E" if self.scip2 else "00")
+            if self.scip2:
+                self._ok(cmd, "0E")  # already speaking 2.0, as a URG-04LX-UG01 says
+            else:
+                self.send(cmd + b"\n0\n\n")  # the SCIP 1.1 reply, then 2.0 from here on
             self.scip2 = True
             return
         if not self.scip2:

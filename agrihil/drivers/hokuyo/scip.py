@@ -212,11 +212,12 @@ class ScipDecoder:
 
     def _parse_block(self, block: bytes) -> Reply | None:
         lines = block.split(b"\n")
-        if len(lines) < 2 or len(lines[1]) < 2:
+        if len(lines) < 2 or not lines[1]:
             self.counts["truncated"] += 1
             self.counts["skipped_bytes"] += len(block) + 2
             return None
         echo, status_line = lines[0], lines[1]
+        # SCIP 1.1 firmware answers "SCIP2.0" with a bare "0" (no checksum) before switching
         status = status_line[:2].decode("ascii", "replace")
         bad = 0
         if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
