@@ -85,7 +85,7 @@ def nmea_objects(data: bytes) -> Iterator[dict[str, Any]]:
 
 
 def ubx_objects(data: bytes) -> Iterator[dict[str, Any]]:
-    from agrihil.drivers.gnss import nmea, ubx
+    from agrihil.drivers.gnss import ubx
 
     sp = ubx.StreamSplitter()
     for i in range(0, len(data), CHUNK):
@@ -99,24 +99,34 @@ def ubx_objects(data: bytes) -> Iterator[dict[str, Any]]:
             if m is None:
                 yield {"kind": "error", "reason": f"UBX {p.raw[2]:02X}-{p.raw[3]:02X}: payload not understood"}
                 continue
-            ident = m.identity
-            if ident == "NAV-PVT":
-                f = ubx.fix_from_pvt(m, stamp_ns=0, recv_ns=0, frame_id="gnss")
-                utc = nmea.format_utc(f.utc_time_s)
-                yield {"kind": "fix", "utc": utc, "lat": f.lat_deg, "lon": f.lon_deg, "alt_m": f.alt_m,
-                       "quality": int(f.quality), "sats": f.num_sats, "hdop": None, "itow_ms": int(m.iTOW)}
-                yield {"kind": "velocity", "utc": utc, "speed_mps": f.speed_mps, "track_deg": float(m.headMot)}
-            elif ident == "NAV-HPPOSLLH":
-                yield {"kind": "fix_hp", "lat": float(m.lat), "lon": float(m.lon),
-                       "alt_m": float(m.height) / 1000.0, "itow_ms": int(m.iTOW)}
-            elif ident == "NAV-RELPOSNED":
-                h = ubx.heading_from_relposned(m, stamp_ns=0, recv_ns=0, frame_id="gnss")
-                yield {"kind": "heading", "utc": None,
-                       "heading_deg": None if h is None else h.heading_deg,
-                       "baseline_m": None if h is None else h.baseline_m, "itow_ms": int(m.iTOW)}
-            else:
-                yield {"kind": "ubx", "id": ident}
+            try:
+                yield from _ubx_message(m)
+            except (AttributeError, TypeError, ValueError) as exc:
+                yield {"kind": "error", "reason": f"UBX {m.identity}: {exc}"}
         yield from (e for e in _splitter_errors(sp) if "NMEA" not in e["reason"])
+
+
+def _ubx_message(m: Any) -> Iterator[dict[str, Any]]:
+    """The decode lines of one parsed UBX message (may raise on a payload missing fields)."""
+    from agrihil.drivers.gnss import nmea, ubx
+
+    ident = m.identity
+    if ident == "NAV-PVT":
+        f = ubx.fix_from_pvt(m, stamp_ns=0, recv_ns=0, frame_id="gnss")
+        utc = nmea.format_utc(f.utc_time_s)
+        yield {"kind": "fix", "utc": utc, "lat": f.lat_deg, "lon": f.lon_deg, "alt_m": f.alt_m,
+               "quality": int(f.quality), "sats": f.num_sats, "hdop": None, "itow_ms": int(m.iTOW)}
+        yield {"kind": "velocity", "utc": utc, "speed_mps": f.speed_mps, "track_deg": float(m.headMot)}
+    elif ident == "NAV-HPPOSLLH":
+        yield {"kind": "fix_hp", "lat": float(m.lat), "lon": float(m.lon),
+               "alt_m": float(m.height) / 1000.0, "itow_ms": int(m.iTOW)}
+    elif ident == "NAV-RELPOSNED":
+        h = ubx.heading_from_relposned(m, stamp_ns=0, recv_ns=0, frame_id="gnss")
+        yield {"kind": "heading", "utc": None,
+               "heading_deg": None if h is None else h.heading_deg,
+               "baseline_m": None if h is None else h.baseline_m, "itow_ms": int(m.iTOW)}
+    else:
+        yield {"kind": "ubx", "id": ident}
 
 
 # --------------------------------------------------------------------------- devices

@@ -143,13 +143,24 @@ class GnssDriver(StreamDriver):
             self.count_error("bad_field", f"UBX {raw[2]:02X}-{raw[3]:02X} payload")
             return
         self.counts["ubx"] += 1
-        if cls_id == (0x01, 0x3C):
-            h = ubx.heading_from_relposned(m, stamp_ns=recv_ns, recv_ns=recv_ns, frame_id=self.frame_id)
-            if h is not None:
-                self._publish_heading(h)
+        kind = {(0x01, 0x07): "PVT", (0x01, 0x14): "HPPOSLLH"}.get(cls_id, "RELPOSNED")
+        try:  # a short or odd payload parses to a message without the fields: count, go on
+            if kind == "RELPOSNED":
+                h = ubx.heading_from_relposned(m, stamp_ns=recv_ns, recv_ns=recv_ns,
+                                               frame_id=self.frame_id)
+                if h is not None:
+                    self._publish_heading(h)
+                return
+            if kind == "PVT":  # convert now, so a bad epoch never reaches the flush
+                ubx.fix_from_pvt(m, stamp_ns=recv_ns, recv_ns=recv_ns, frame_id=self.frame_id)
+            else:
+                float(m.lat) + float(m.lon) + float(m.height)
+            key = ("ubx", int(m.iTOW))
+        except (AttributeError, TypeError, ValueError) as exc:
+            self.count_error("bad_field", f"UBX NAV-{kind} payload", str(exc))
             return
         if self._fixes_from("ubx"):
-            self._add(("ubx", int(m.iTOW)), "PVT" if cls_id == (0x01, 0x07) else "HPPOSLLH", m, recv_ns)
+            self._add(key, kind, m, recv_ns)
 
     def _fixes_from(self, protocol: str) -> bool:
         if self.fix_source is None:

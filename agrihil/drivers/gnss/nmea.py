@@ -42,11 +42,20 @@ class NmeaError:
 
 
 def _f(v: str) -> float | None:
-    return float(v) if v else None
+    if not v:
+        return None
+    x = float(v)
+    if "_" in v or not math.isfinite(x):  # Python's float() takes "nan", "inf" and "1_0"
+        raise ValueError(f"{v!r} is not a decimal number")
+    return x
 
 
 def _i(v: str) -> int | None:
-    return int(v) if v else None
+    if not v:
+        return None
+    if not v.lstrip("-").isdigit():
+        raise ValueError(f"{v!r} is not an integer")
+    return int(v)
 
 
 def _time(v: str) -> float | None:
@@ -55,7 +64,7 @@ def _time(v: str) -> float | None:
         return None
     if len(v) < 6 or not v[:6].isdigit():
         raise ValueError(f"time {v!r} is not hhmmss.ss")
-    h, m, s = int(v[:2]), int(v[2:4]), float(v[4:])
+    h, m, s = int(v[:2]), int(v[2:4]), _f(v[4:]) or 0.0
     if h > 23 or m > 59 or s >= 61:
         raise ValueError(f"time {v!r} out of range")
     return h * 3600 + m * 60 + s
@@ -67,8 +76,10 @@ def _latlon(v: str, hemi: str, deg_digits: int) -> float | None:
         return None
     if len(v) < deg_digits + 2:
         raise ValueError(f"coordinate {v!r} is not {'d' * deg_digits}mm.mmm")
+    if not v[:deg_digits].isdigit():
+        raise ValueError(f"coordinate {v!r} does not start with {deg_digits} digits of degrees")
     deg = int(v[:deg_digits])
-    minutes = float(v[deg_digits:])
+    minutes = _f(v[deg_digits:]) or 0.0
     if minutes >= 60:
         raise ValueError(f"coordinate {v!r} has {minutes} minutes")
     val = deg + minutes / 60.0
