@@ -201,10 +201,13 @@ def test_fuzz_splitter_and_nmea_never_raise(chunks):
 
 
 @settings(max_examples=300, deadline=None)
-@given(st.text(alphabet="$GPNAMRCVTHS0123456789.,*-ENWS", max_size=120))
+@given(st.text(alphabet="$GPNAMRCVTHS0123456789.,*-ENWSnaif_", max_size=120))
 def test_fuzz_nmea_fields_never_raise(text):
     nmea.parse(text.encode())
-    nmea.parse(nmea.with_checksum(text.lstrip("$")))
+    s = nmea.parse(nmea.with_checksum(text.lstrip("$")))
+    for name in ("lat", "lon", "heading_deg", "alt_msl", "speed_knots", "utc"):
+        v = getattr(s, name, None)
+        assert v is None or math.isfinite(v)  # no NaN/inf ever passes as a value
 
 
 def test_rtcm_crc24q_and_ntrip_chunked():
