@@ -1,7 +1,9 @@
 """Serial-device codecs and drivers: how fast, and what share of a CPU at the real rates.
 
 - NMEA decode throughput, ours vs pynmea2, on every sentence of gpsd's regression logs
-  (``../shared/realdata/gpsd``), plus how often the two agree on lat/lon;
+  (``../shared/realdata/gpsd``), plus how often the two agree on lat/lon. pynmea2 only splits
+  on ``parse`` and converts a field when it is read, so it is timed both ways ("parse" and
+  "all fields" read once); ours converts every field of the sentences it knows;
 - SCIP 2.0 MD scans/s (682 readings, URG-04LX), decode to LaserScan and encode;
 - Xbus MTData2 packets/s (the real MTi-300 "Packet Breakdown" frame, 11 items) to ImuSample;
 - driver CPU share at the real device rates (10 Hz scans, 400 Hz IMU, 20 Hz GNSS): the
@@ -72,9 +74,19 @@ def bench_nmea(fig: Figures) -> None:
             except Exception:
                 pass
 
+    def theirs_values():  # pynmea2 converts lazily: touch every field as a driver would
+        for s in lines:
+            try:
+                m = pynmea2.parse(s)
+                for f in getattr(m, "fields", ()):
+                    getattr(m, f[1], None)
+            except Exception:
+                pass
+
     fig.inputs["nmea_sentences"] = len(lines)
     fig.add("nmea_decode_hz", round(_rate(ours, len(lines))), "agrihil")
     fig.add("nmea_decode_hz", round(_rate(theirs, len(lines))), "pynmea2")
+    fig.add("nmea_decode_hz", round(_rate(theirs_values, len(lines))), "pynmea2_all_fields")
     agree = both = 0
     for s in lines:
         a = nmea.parse(s)

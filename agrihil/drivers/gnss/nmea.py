@@ -2,8 +2,9 @@
 the encoders an emulator (or a bag re-encoder) needs for GGA RMC VTG GST HDT ZDA.
 
 Written by hand rather than on pynmea2 for two reasons: the driver must never raise on a bad
-sentence (it returns an :class:`NmeaError` naming the field), and it parses about twice as fast
-(``benchmarks/bench_serial.py`` measures both on gpsd's logs). Empty fields are ``None``,
+sentence (it returns an :class:`NmeaError` naming the field), and converting every field of a
+sentence costs about what pynmea2 needs just to split one, ~4× less than pynmea2 reading all
+of its fields (``benchmarks/bench_serial.py`` measures both on gpsd's logs). Empty fields are ``None``,
 never 0, so "no heading" and "heading 0°" stay different.
 """
 
