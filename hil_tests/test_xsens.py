@@ -214,3 +214,24 @@ def test_status_diagnostic_carries_rates_and_clock_offset():
     assert float(last.value("imu_hz")) == pytest.approx(400, abs=1)
     assert float(last.value("clock_offset_ms")) == pytest.approx(0.0, abs=0.1)  # no wire latency
     assert last.value("link") == "open"
+
+
+def test_streaming_into_a_pty_nobody_reads_never_blocks():
+    """A device streams from power-on; with no reader its bytes are lost (as on a UART), the
+    emulator keeps its rate, and a driver that opens later starts from fresh bytes."""
+    rt = Runtime("live")
+    drv, emu = build_pair("ahrs", _device(), SequenceSource(_imu_source(2000, 400, rt.clock.now_ns())), "pty")
+    rt.add(emu)
+    emu_cfg = [(XDI.PACKET_COUNTER, 0xFFFF), (XDI.SAMPLE_TIME_FINE, 0xFFFF), (XDI.ACCELERATION, 400),
+               (XDI.RATE_OF_TURN, 400), (XDI.MAGNETIC_FIELD, 400)]
+    emu.config = emu_cfg
+    rt.start()
+    emu._restart_timer()
+    rt.run_for(1.0)
+    assert emu._tick >= 300 and emu.link.endpoint.dropped > 0  # kept its rate, lost the bytes
+    got = []
+    rt.bus.subscribe("/ahrs/imu", got.append)
+    rt.add(drv)
+    rt.run_for(0.5)
+    rt.stop()
+    assert got and got[0].device_time > 9000  # fresh, not the queue from 0.9 s ago

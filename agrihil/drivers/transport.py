@@ -210,6 +210,10 @@ class SerialEndpoint(_ThreadedEndpoint):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(str(exc)) from exc
         self.ser = ser
+        try:  # what piled up while nobody listened is stale: start with fresh bytes
+            ser.reset_input_buffer()
+        except Exception:
+            pass
 
         def read() -> bytes | None:
             data = ser.read(max(1, ser.in_waiting))
@@ -292,6 +296,7 @@ class TcpServerEndpoint(_ThreadedEndpoint):
         self.server: socket.socket | None = None
         self.client: socket.socket | None = None
         self._accepting: _Reader | None = None
+        self.dropped = 0
 
     def connect(self) -> None:
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -342,8 +347,12 @@ class TcpServerEndpoint(_ThreadedEndpoint):
     def send(self, data: bytes) -> None:
         if self.client is None:
             return  # nobody listening: a device talks into the void
+        view = memoryview(data)
         try:
-            self.client.sendall(data)
+            while view:  # never block the scheduler on a client that stopped reading
+                view = view[self.client.send(view, socket.MSG_DONTWAIT):]
+        except BlockingIOError:
+            self.dropped += len(view)
         except OSError:
             self._drop_client()
 
@@ -368,10 +377,14 @@ class PtyEndpoint(_ThreadedEndpoint):
         self.link_path = link.url.path or None
         self.master: int | None = None
         self.slave: int | None = None
+        self.dropped = 0
 
     def connect(self) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no line discipline: bytes as a UART gives them
+        # non-blocking writes: with nobody reading, a UART's bytes are lost, not queued until
+        # the device (and with it the whole scheduler) hangs on a full pty buffer
+        os.set_blocking(master, False)
         self.master, self.slave = master, slave  # keeping our slave fd open avoids EIO reads
         self.where = os.ttyname(slave)
         if self.link_path:
@@ -401,7 +414,11 @@ class PtyEndpoint(_ThreadedEndpoint):
             return
         view = memoryview(data)
         while view:
-            n = os.write(self.master, view)
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                self.dropped += len(view)  # the other end is not reading
+                return
             view = view[n:]
 
     def disconnect(self) -> None:
