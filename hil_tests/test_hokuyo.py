@@ -238,3 +238,26 @@ def test_pty_unplug_and_replug_in_real_time():
     assert before >= 2 and old_pts.startswith("/dev/pts/")  # (the kernel may reuse the number)
     assert drv.link.losses == 1 and drv.link.reconnects == 1
     assert len(got) - before >= 4  # streaming again after the replug
+
+
+@pytest.mark.parametrize("command,cluster", [("GD", 1), ("MS", 3), ("HD", 2)])
+def test_other_scan_commands_in_lockstep(command, cluster):
+    drv, emu, got = _run_lockstep(1.05, command=command, cluster=cluster)
+    assert len(got) >= 7 and drv.errors.total() == 0
+    s = got[-1]
+    n = (725 - 44) // cluster + 1
+    assert len(s.ranges) == n and s.angle_increment == pytest.approx(cluster * 2 * math.pi / 1024)
+    steps = 44 + cluster * np.arange(n)
+    extra = np.round(s.ranges * 1000 - 1000 - steps)  # each cluster reports its first step
+    assert np.all(extra == extra[0]) and extra[0] % 10 == 0
+    if command == "GD":
+        assert sum(c.startswith(b"GD") for c in emu.commands) >= 7  # polled once per scan
+
+
+def test_cluster_reports_its_smallest_step():
+    steps = np.arange(URG.amin, URG.amax + 1)
+    src = LaserScan(0, 0, "s", URG.angle_of(URG.amin), 2 * math.pi / 1024, 0, 0.1, 0.02, 5.6,
+                    ((5000 - steps) / 1000).astype(np.float32))  # decreasing with step
+    req = scip.ScanRequest("MD", 44, 725, 3)
+    mm, _ = scip.laserscan_to_steps(src, URG, req)
+    assert mm[0] == 5000 - 46 and mm[1] == 5000 - 49  # the last (nearest) step of each cluster

@@ -440,23 +440,31 @@ def laserscan_to_steps(scan: LaserScan | None, params: ScannerParams,
     """Device side: a LaserScan resampled onto the requested steps, in mm (0 = no return).
 
     Works for any source scan (another scanner's angles, a foreign bag): each step takes the
-    nearest source beam; steps outside the source's field of view report no return.
+    nearest source beam; steps outside the source's field of view report no return; a
+    cluster of steps reports the smallest valid range among them (as the device does).
     """
-    n = req.count
+    n, c = req.count, max(1, req.cluster)
     if scan is None or len(scan.ranges) == 0:
         return np.zeros(n, dtype=np.int64), None
-    steps = req.first + req.cluster * np.arange(n)
+    # every underlying step of every cluster; a cluster reports the smallest of its steps
+    steps = (req.first + c * np.arange(n))[:, None] + np.arange(c)[None, :]
+    steps = np.minimum(steps, req.last)
     angles = (steps - params.afrt) * 2.0 * math.pi / params.ares
     idx = np.round((angles - scan.angle_min) / scan.angle_increment).astype(np.int64)
     inside = (idx >= 0) & (idx < len(scan.ranges))
-    r = np.full(n, np.nan)
+    r = np.full(idx.shape, np.nan)
     r[inside] = np.asarray(scan.ranges, dtype=np.float64)[idx[inside]]
-    mm = np.where(np.isfinite(r), np.round(r * 1000.0), 0).astype(np.int64)
-    mm[(mm < params.dmin_mm) | (mm > params.dmax_mm)] = 0
+    mm_all = np.where(np.isfinite(r), np.round(r * 1000.0), 0).astype(np.int64)
+    mm_all[(mm_all < params.dmin_mm) | (mm_all > params.dmax_mm)] = 0
+    valid = mm_all > 0
+    pick = np.argmin(np.where(valid, mm_all, np.iinfo(np.int64).max), axis=1)
+    rows = np.arange(n)
+    mm = np.where(valid.any(axis=1), mm_all[rows, pick], 0)
     inten = None
     if scan.intensities is not None:
-        inten = np.zeros(n, dtype=np.int64)
-        inten[inside] = np.round(np.asarray(scan.intensities)[idx[inside]]).astype(np.int64)
+        it = np.zeros(idx.shape, dtype=np.int64)
+        it[inside] = np.round(np.asarray(scan.intensities)[idx[inside]]).astype(np.int64)
+        inten = it[rows, pick]
     return mm, inten
 
 
