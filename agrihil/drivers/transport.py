@@ -3,18 +3,17 @@
 One :class:`Link` is one end of one device's wire. Drivers open the *host* end, emulators the
 *device* end; the URL says what the wire is:
 
-=================================  ==============================================================
-``serial:///dev/ttyACM0?baudrate=N``  pyserial ``serial_for_url`` (host end). ``socket://h:p`` too.
-``tcp://host:port``                 host end: TCP client (Ethernet Hokuyo UST, GNSS over TCP);
-                                    device end: a server on ``host:port`` (port 0 = any free one).
-``pty://`` / ``pty:///path/link``    device end: a new pseudo-terminal; ``where`` is its slave path,
-                                    and with a path a symlink ``/path/link`` points at it. The host
-                                    end of ``pty:///path/link`` opens that path as a serial port.
-``mem://<name>?latency_ms=&baudrate=``  lockstep: both ends in one ``Runtime`` find each other by
-                                    ``<name>``; bytes are delivered to the other end by the
-                                    runtime's scheduler (``call_at``) after the sender's latency
-                                    and, with ``baudrate``, the time the bytes take on the wire.
-=================================  ==============================================================
+- ``serial:///dev/ttyACM0?baudrate=N`` — pyserial ``serial_for_url`` (host end); pyserial's
+  ``socket://host:port`` works too.
+- ``tcp://host:port`` — host end: a TCP client (Ethernet Hokuyo UST, GNSS over TCP); device
+  end: a server listening on ``host:port`` (port 0 = any free port, see ``Link.where``).
+- ``pty://`` or ``pty:///path/link`` — device end: a new pseudo-terminal; ``Link.where`` is its
+  slave (``/dev/pts/N``) and with a path a symlink ``/path/link`` points at it (kept across
+  replugs). The host end of ``pty:///path/link`` opens that path as a serial port.
+- ``mem://<name>?latency_ms=L&baudrate=B`` — lockstep: both ends in one ``Runtime`` find each
+  other by ``<name>``; bytes reach the other end through the runtime's scheduler
+  (``call_at``) after the sender's latency and, with ``baudrate``, the time they take on a
+  UART (10 bits a byte). No threads; deterministic.
 
 Why written here rather than taken whole from pyserial: pyserial opens the ports, but the
 stack needs one object that also runs over an in-memory pipe on a virtual clock (no threads,
