@@ -102,3 +102,22 @@ def test_help_texts():
     for cmd in (["decode", "--help"], ["emulate", "--help"], ["emulate", "hokuyo", "--help"]):
         r = _run(*cmd)
         assert r.returncode == 0 and "Usage" in r.stdout
+
+
+def test_emulate_gnss_replays_a_capture(tmp_path, realdata):
+    link = tmp_path / "gnss"
+    log = realdata / "gpsd" / "nmea-rtk.log"
+    p = subprocess.Popen([sys.executable, "-m", "agrihil", "emulate", "gnss", "--url", f"pty://{link}",
+                          "--seconds", "3", "--replay", str(log), "--replay-baud", "460800"], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "listening on" in p.stdout.readline()
+        port = serial.Serial(str(link), 115200, timeout=0.2)
+        data = b""
+        t0 = time.monotonic()
+        while b"$GNGGA,132819.80" not in data and time.monotonic() - t0 < 2.5:
+            data += port.read(4096)
+        port.close()
+        assert b"$GNGGA,132819.80,4134.49721169,N" in data  # the capture, byte for byte
+    finally:
+        p.wait(timeout=10)

@@ -85,8 +85,21 @@ def _device(kind: str, url: str, config: Path | None, name: str | None, options:
     return name or kind, Device(driver=kind, url=url, options=options)
 
 
+def _replay_chunks(file: Path, baud: float, device: str) -> list[Any]:
+    """A raw capture as RawChunks paced at ``baud`` (10 bits a byte), 64 bytes each."""
+    from agrihil.messages import RawChunk
+
+    try:
+        data = file.read_bytes()
+    except OSError as exc:
+        raise UserError(f"cannot read {file}: {exc.strerror}") from None
+    step = 64
+    return [RawChunk(int(i * 10 * 1e9 / baud), device, data[i:i + step]) for i in range(0, len(data), step)]
+
+
 def _run(kind: str, url: str, seconds: float | None, config: Path | None, name: str | None,
-         options: dict[str, Any], source_of: Any) -> None:
+         options: dict[str, Any], source_of: Any, replay: Path | None = None,
+         replay_baud: float = 115200.0, replay_delay_s: float = 1.0) -> None:
     from agrihil.drivers.registry import emulator_class
     from agrihil.drivers.transport import LinkError
     from agrihil.runtime import Runtime
@@ -101,6 +114,10 @@ def _run(kind: str, url: str, seconds: float | None, config: Path | None, name: 
         rt.start()
     except LinkError as exc:
         raise UserError(str(exc)) from None
+    if replay is not None:  # the device model keeps quiet; the capture goes out byte for byte
+        start = rt.clock.now_ns() + int(replay_delay_s * 1e9)  # time to open the port first
+        n = emu.replay_raw(_replay_chunks(replay, replay_baud, dev_name), offset_ns=start)
+        typer.echo(f"replaying {replay} ({n} chunks at {replay_baud:g} Bd)", err=True)
     where = emu.where
     link = f" (symlink {emu.link.url.path})" if emu.link.url.scheme == "pty" and emu.link.url.path else ""
     typer.echo(f"{kind} emulator '{dev_name}' listening on {where}{link}", err=False)
@@ -145,9 +162,14 @@ def gnss(url: str = _URL, rate_hz: float = typer.Option(10.0, help="Epochs per s
          lon: float = typer.Option(117.2, help="Antenna longitude, degrees."),
          alt: float = typer.Option(30.0, help="Ellipsoidal height, m."),
          ubx: bool = typer.Option(False, "--ubx", help="Also send UBX NAV-PVT and NAV-RELPOSNED."),
+         replay: Path | None = typer.Option(None, "--replay", help="Send this raw receiver capture "
+                                            "(e.g. a gpsd .log) instead of the synthetic receiver."),
+         replay_baud: float = typer.Option(115200.0, "--replay-baud", help="Pace of --replay, baud."),
+         replay_delay: float = typer.Option(1.0, "--replay-delay", help="Seconds before --replay starts."),
          seconds: float | None = _SECONDS, config: Path | None = _CONFIG, device: str | None = _NAME) -> None:
     """An RTK GNSS receiver sending NMEA (and UBX) epochs; accepts RTCM3 corrections (gpsd works)."""
     opts: dict[str, Any] = {} if config else {"rate_hz": rate_hz}
     if ubx:
         opts["ubx_messages"] = ["NAV-PVT", "NAV-RELPOSNED"]
-    _run("gnss", url, seconds, config, device, opts, lambda emu: StandingReceiver(lat, lon, alt))
+    _run("gnss", url, seconds, config, device, opts, lambda emu: StandingReceiver(lat, lon, alt),
+         replay, replay_baud, replay_delay)
