@@ -261,3 +261,15 @@ def test_cluster_reports_its_smallest_step():
     req = scip.ScanRequest("MD", 44, 725, 3)
     mm, _ = scip.laserscan_to_steps(src, URG, req)
     assert mm[0] == 5000 - 46 and mm[1] == 5000 - 49  # the last (nearest) step of each cluster
+
+
+@pytest.mark.parametrize("drift_ppm", [1000.0, -1000.0])
+def test_clock_drift_is_followed_after_tm_sync(drift_ppm):
+    """A device oscillator 1000 ppm off drifts 12 ms in 12 s; the TM offset alone would keep
+    that error, tracking keeps the stamps on the sweep starts (k · 100 ms of sim time)."""
+    drv, _, got = _run_lockstep(12.0, drift_ppm=drift_ppm)
+    assert drv.clock.pinned is not None  # TM sync happened
+    first_step_ns = round(44 * 0.1 / 1024 * NS_PER_S)
+    err_ms = [abs((s.stamp_ns - first_step_ns) - round((s.stamp_ns - first_step_ns) / 1e8) * 1e8) / 1e6
+              for s in got[-10:]]
+    assert max(err_ms) < 6.0 if drift_ppm < 0 else max(err_ms) < 1.5

@@ -63,11 +63,13 @@ class DeviceClock:
 
     The offset is the smallest ``recv_ns - device_ns`` over the last ``window`` samples: the
     sample that met the least transport delay bounds the offset from above, and a sliding
-    window follows the device oscillator's drift. ``set_offset`` pins it from an explicit
-    exchange (Hokuyo TM mode) until enough samples agree.
+    window follows the device oscillator's drift. ``set_offset`` gives it from an explicit
+    exchange (Hokuyo TM mode); after ``settle`` samples the difference between that and the
+    window minimum is kept as the link's constant delay, and from then on the window minimum
+    minus that delay is used, so the TM accuracy is kept while the drift is followed.
     """
 
-    def __init__(self, tick_ns: float, modulus: int, window: int = 200) -> None:
+    def __init__(self, tick_ns: float, modulus: int, window: int = 200, settle: int = 20) -> None:
         self.tick_ns = tick_ns
         self.modulus = modulus
         self._last: int | None = None
@@ -76,6 +78,9 @@ class DeviceClock:
         self._n = 0
         self._mins: deque[tuple[int, int]] = deque()  # (index, offset), offsets increasing
         self.pinned: int | None = None
+        self.settle = settle
+        self._bias: int | None = None
+        self._since_pin = 0
         self.wraps_seen = 0
 
     def unwrap(self, raw: int) -> int:
@@ -88,6 +93,9 @@ class DeviceClock:
 
     def set_offset(self, offset_ns: int) -> None:
         self.pinned = int(offset_ns)
+        self._mins.clear()  # only samples after the exchange calibrate the link delay
+        self._bias = None
+        self._since_pin = 0
 
     def stamp(self, device_ns: int, earliest_recv_ns: int) -> int:
         """Stack time of ``device_ns``; ``earliest_recv_ns`` is the arrival minus known delays."""
@@ -99,14 +107,26 @@ class DeviceClock:
         while mins[0][0] <= self._n - self.window:
             mins.popleft()
         self._n += 1
-        offset = self.pinned if self.pinned is not None else mins[0][1]
-        return device_ns + offset
+        return device_ns + self._offset()
+
+    def _offset(self) -> int:
+        low = self._mins[0][1]
+        if self.pinned is None:
+            return low
+        if self._bias is None:
+            self._since_pin += 1
+            if self._since_pin < self.settle:
+                return self.pinned
+            self._bias = low - self.pinned
+        return low - self._bias
 
     @property
     def offset_ns(self) -> int | None:
-        if self.pinned is not None:
+        if not self._mins:
             return self.pinned
-        return self._mins[0][1] if self._mins else None
+        if self.pinned is not None and self._bias is None:
+            return self.pinned
+        return self._mins[0][1] - (self._bias or 0)
 
 
 # --------------------------------------------------------------------------- driver side

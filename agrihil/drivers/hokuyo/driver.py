@@ -75,7 +75,8 @@ class HokuyoDriver(StreamDriver):
         self.params = self.options.params()
         self.frame_id = self.options.frame_id or name
         self.decoder = scip.ScipDecoder()
-        self.clock = DeviceClock(NS_PER_MS, scip.TIMESTAMP_MODULUS)
+        # 50 scans (5 s at 10 Hz): the window's lag behind a drifting oscillator stays tiny
+        self.clock = DeviceClock(NS_PER_MS, scip.TIMESTAMP_MODULUS, window=50)
         self.info: dict[str, dict[str, str]] = {}
         self.state = "idle"
         self._queue: list[bytes] = []
