@@ -130,6 +130,10 @@ class Endpoint:
     def disconnect(self) -> None:
         raise NotImplementedError
 
+    def close(self) -> None:
+        """For good (Link.close): disconnect and remove what was made for this wire."""
+        self.disconnect()
+
     # device-side fault injection: pull the cable out, and put it back
     def unplug(self) -> None:
         self.disconnect()
@@ -436,6 +440,15 @@ class PtyEndpoint(_ThreadedEndpoint):
             except OSError:
                 pass
 
+    def close(self) -> None:
+        self.disconnect()
+        parent = os.path.dirname(self.link_path or "")
+        if os.path.basename(parent).startswith("agrihil-pty-"):  # made by pairs.pty_url
+            try:
+                os.rmdir(parent)
+            except OSError:
+                pass
+
 
 # ---- in-memory pipes for lockstep runs
 
@@ -608,7 +621,7 @@ class Link:
             self._retry.cancel()
             self._retry = None
         if self.endpoint is not None:
-            self.endpoint.disconnect()
+            self.endpoint.close()
         self.state = LinkState.CLOSED
 
     def unplug(self) -> None:
