@@ -6,7 +6,8 @@ UTM); laser off until BM/MD; TM0/TM1/TM2 time-adjust mode; MD/MS/ME/HD/HE stream
 skipping and a finite or endless scan count; GD/GS/GE answered after the next full sweep; QT
 and RS stop everything. The sweep ending at tick ``T`` started at ``T − scan_time``; its
 timestamp is the device millisecond of that start (step 0), and it asks the source for the
-sample at that start. A power-cycle (replug) returns to the boot state.
+sample at that start. A replug returns the protocol state to boot (SCIP mode, laser off,
+no stream); the millisecond clock keeps counting.
 """
 
 from __future__ import annotations
