@@ -14,7 +14,6 @@ from hypothesis import strategies as st
 from agrihil.clock import NS_PER_MS, NS_PER_S
 from agrihil.config import Device
 from agrihil.drivers.hokuyo import scip
-from agrihil.drivers.hokuyo.driver import HokuyoDriver
 from agrihil.drivers.pairs import build_pair
 from agrihil.drivers.sources import SequenceSource
 from agrihil.messages import LaserScan
@@ -239,3 +238,38 @@ def test_pty_unplug_and_replug_in_real_time():
     assert before >= 2 and old_pts.startswith("/dev/pts/")  # (the kernel may reuse the number)
     assert drv.link.losses == 1 and drv.link.reconnects == 1
     assert len(got) - before >= 4  # streaming again after the replug
+
+
+@pytest.mark.parametrize("command,cluster", [("GD", 1), ("MS", 3), ("HD", 2)])
+def test_other_scan_commands_in_lockstep(command, cluster):
+    drv, emu, got = _run_lockstep(1.05, command=command, cluster=cluster)
+    assert len(got) >= 7 and drv.errors.total() == 0
+    s = got[-1]
+    n = (725 - 44) // cluster + 1
+    assert len(s.ranges) == n and s.angle_increment == pytest.approx(cluster * 2 * math.pi / 1024)
+    steps = 44 + cluster * np.arange(n)
+    extra = np.round(s.ranges * 1000 - 1000 - steps)  # each cluster reports its first step
+    assert np.all(extra == extra[0]) and extra[0] % 10 == 0
+    if command == "GD":
+        assert sum(c.startswith(b"GD") for c in emu.commands) >= 7  # polled once per scan
+
+
+def test_cluster_reports_its_smallest_step():
+    steps = np.arange(URG.amin, URG.amax + 1)
+    src = LaserScan(0, 0, "s", URG.angle_of(URG.amin), 2 * math.pi / 1024, 0, 0.1, 0.02, 5.6,
+                    ((5000 - steps) / 1000).astype(np.float32))  # decreasing with step
+    req = scip.ScanRequest("MD", 44, 725, 3)
+    mm, _ = scip.laserscan_to_steps(src, URG, req)
+    assert mm[0] == 5000 - 46 and mm[1] == 5000 - 49  # the last (nearest) step of each cluster
+
+
+@pytest.mark.parametrize("drift_ppm", [1000.0, -1000.0])
+def test_clock_drift_is_followed_after_tm_sync(drift_ppm):
+    """A device oscillator 1000 ppm off drifts 12 ms in 12 s; the TM offset alone would keep
+    that error, tracking keeps the stamps on the sweep starts (k · 100 ms of sim time)."""
+    drv, _, got = _run_lockstep(12.0, drift_ppm=drift_ppm)
+    assert drv.clock.pinned is not None  # TM sync happened
+    first_step_ns = round(44 * 0.1 / 1024 * NS_PER_S)
+    err_ms = [abs((s.stamp_ns - first_step_ns) - round((s.stamp_ns - first_step_ns) / 1e8) * 1e8) / 1e6
+              for s in got[-10:]]
+    assert max(err_ms) < 6.0 if drift_ppm < 0 else max(err_ms) < 1.5

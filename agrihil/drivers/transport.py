@@ -3,18 +3,17 @@
 One :class:`Link` is one end of one device's wire. Drivers open the *host* end, emulators the
 *device* end; the URL says what the wire is:
 
-=================================  ==============================================================
-``serial:///dev/ttyACM0?baudrate=N``  pyserial ``serial_for_url`` (host end). ``socket://h:p`` too.
-``tcp://host:port``                 host end: TCP client (Ethernet Hokuyo UST, GNSS over TCP);
-                                    device end: a server on ``host:port`` (port 0 = any free one).
-``pty://`` / ``pty:///path/link``    device end: a new pseudo-terminal; ``where`` is its slave path,
-                                    and with a path a symlink ``/path/link`` points at it. The host
-                                    end of ``pty:///path/link`` opens that path as a serial port.
-``mem://<name>?latency_ms=&baudrate=``  lockstep: both ends in one ``Runtime`` find each other by
-                                    ``<name>``; bytes are delivered to the other end by the
-                                    runtime's scheduler (``call_at``) after the sender's latency
-                                    and, with ``baudrate``, the time the bytes take on the wire.
-=================================  ==============================================================
+- ``serial:///dev/ttyACM0?baudrate=N`` — pyserial ``serial_for_url`` (host end); pyserial's
+  ``socket://host:port`` works too.
+- ``tcp://host:port`` — host end: a TCP client (Ethernet Hokuyo UST, GNSS over TCP); device
+  end: a server listening on ``host:port`` (port 0 = any free port, see ``Link.where``).
+- ``pty://`` or ``pty:///path/link`` — device end: a new pseudo-terminal; ``Link.where`` is its
+  slave (``/dev/pts/N``) and with a path a symlink ``/path/link`` points at it (kept across
+  replugs). The host end of ``pty:///path/link`` opens that path as a serial port.
+- ``mem://<name>?latency_ms=L&baudrate=B`` — lockstep: both ends in one ``Runtime`` find each
+  other by ``<name>``; bytes reach the other end through the runtime's scheduler
+  (``call_at``) after the sender's latency and, with ``baudrate``, the time they take on a
+  UART (10 bits a byte). No threads; deterministic.
 
 Why written here rather than taken whole from pyserial: pyserial opens the ports, but the
 stack needs one object that also runs over an in-memory pipe on a virtual clock (no threads,
@@ -131,6 +130,10 @@ class Endpoint:
     def disconnect(self) -> None:
         raise NotImplementedError
 
+    def close(self) -> None:
+        """For good (Link.close): disconnect and remove what was made for this wire."""
+        self.disconnect()
+
     # device-side fault injection: pull the cable out, and put it back
     def unplug(self) -> None:
         self.disconnect()
@@ -210,6 +213,10 @@ class SerialEndpoint(_ThreadedEndpoint):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise LinkError(str(exc)) from exc
         self.ser = ser
+        try:  # what piled up while nobody listened is stale: start with fresh bytes
+            ser.reset_input_buffer()
+        except Exception:
+            pass
 
         def read() -> bytes | None:
             data = ser.read(max(1, ser.in_waiting))
@@ -292,6 +299,7 @@ class TcpServerEndpoint(_ThreadedEndpoint):
         self.server: socket.socket | None = None
         self.client: socket.socket | None = None
         self._accepting: _Reader | None = None
+        self.dropped = 0
 
     def connect(self) -> None:
         srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -342,8 +350,12 @@ class TcpServerEndpoint(_ThreadedEndpoint):
     def send(self, data: bytes) -> None:
         if self.client is None:
             return  # nobody listening: a device talks into the void
+        view = memoryview(data)
         try:
-            self.client.sendall(data)
+            while view:  # never block the scheduler on a client that stopped reading
+                view = view[self.client.send(view, socket.MSG_DONTWAIT):]
+        except BlockingIOError:
+            self.dropped += len(view)
         except OSError:
             self._drop_client()
 
@@ -368,10 +380,14 @@ class PtyEndpoint(_ThreadedEndpoint):
         self.link_path = link.url.path or None
         self.master: int | None = None
         self.slave: int | None = None
+        self.dropped = 0
 
     def connect(self) -> None:
         master, slave = os.openpty()
         tty.setraw(slave)  # no echo, no line discipline: bytes as a UART gives them
+        # non-blocking writes: with nobody reading, a UART's bytes are lost, not queued until
+        # the device (and with it the whole scheduler) hangs on a full pty buffer
+        os.set_blocking(master, False)
         self.master, self.slave = master, slave  # keeping our slave fd open avoids EIO reads
         self.where = os.ttyname(slave)
         if self.link_path:
@@ -401,7 +417,11 @@ class PtyEndpoint(_ThreadedEndpoint):
             return
         view = memoryview(data)
         while view:
-            n = os.write(self.master, view)
+            try:
+                n = os.write(self.master, view)
+            except BlockingIOError:
+                self.dropped += len(view)  # the other end is not reading
+                return
             view = view[n:]
 
     def disconnect(self) -> None:
@@ -417,6 +437,15 @@ class PtyEndpoint(_ThreadedEndpoint):
             try:
                 if os.path.islink(self.link_path):
                     os.unlink(self.link_path)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self.disconnect()
+        parent = os.path.dirname(self.link_path or "")
+        if os.path.basename(parent).startswith("agrihil-pty-"):  # made by pairs.pty_url
+            try:
+                os.rmdir(parent)
             except OSError:
                 pass
 
@@ -592,7 +621,7 @@ class Link:
             self._retry.cancel()
             self._retry = None
         if self.endpoint is not None:
-            self.endpoint.disconnect()
+            self.endpoint.close()
         self.state = LinkState.CLOSED
 
     def unplug(self) -> None:

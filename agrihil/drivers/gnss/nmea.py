@@ -2,8 +2,9 @@
 the encoders an emulator (or a bag re-encoder) needs for GGA RMC VTG GST HDT ZDA.
 
 Written by hand rather than on pynmea2 for two reasons: the driver must never raise on a bad
-sentence (it returns an :class:`NmeaError` naming the field), and it parses about twice as fast
-(``benchmarks/bench_serial.py`` measures both on gpsd's logs). Empty fields are ``None``,
+sentence (it returns an :class:`NmeaError` naming the field), and converting every field of a
+sentence costs about what pynmea2 needs just to split one, ~4× less than pynmea2 reading all
+of its fields (``benchmarks/bench_serial.py`` measures both on gpsd's logs). Empty fields are ``None``,
 never 0, so "no heading" and "heading 0°" stay different.
 """
 
@@ -42,11 +43,20 @@ class NmeaError:
 
 
 def _f(v: str) -> float | None:
-    return float(v) if v else None
+    if not v:
+        return None
+    x = float(v)
+    if "_" in v or not math.isfinite(x):  # Python's float() takes "nan", "inf" and "1_0"
+        raise ValueError(f"{v!r} is not a decimal number")
+    return x
 
 
 def _i(v: str) -> int | None:
-    return int(v) if v else None
+    if not v:
+        return None
+    if not v.lstrip("-").isdigit():
+        raise ValueError(f"{v!r} is not an integer")
+    return int(v)
 
 
 def _time(v: str) -> float | None:
@@ -55,7 +65,7 @@ def _time(v: str) -> float | None:
         return None
     if len(v) < 6 or not v[:6].isdigit():
         raise ValueError(f"time {v!r} is not hhmmss.ss")
-    h, m, s = int(v[:2]), int(v[2:4]), float(v[4:])
+    h, m, s = int(v[:2]), int(v[2:4]), _f(v[4:]) or 0.0
     if h > 23 or m > 59 or s >= 61:
         raise ValueError(f"time {v!r} out of range")
     return h * 3600 + m * 60 + s
@@ -67,8 +77,10 @@ def _latlon(v: str, hemi: str, deg_digits: int) -> float | None:
         return None
     if len(v) < deg_digits + 2:
         raise ValueError(f"coordinate {v!r} is not {'d' * deg_digits}mm.mmm")
+    if not v[:deg_digits].isdigit():
+        raise ValueError(f"coordinate {v!r} does not start with {deg_digits} digits of degrees")
     deg = int(v[:deg_digits])
-    minutes = float(v[deg_digits:])
+    minutes = _f(v[deg_digits:]) or 0.0
     if minutes >= 60:
         raise ValueError(f"coordinate {v!r} has {minutes} minutes")
     val = deg + minutes / 60.0
