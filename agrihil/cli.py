@@ -14,7 +14,7 @@ import typer
 from agrihil import __version__
 from agrihil.commands import camera_cmd
 from agrihil.commands import config_cmd
-from agrihil.commands import logs, record, replay
+from agrihil.commands import logs, record, replay, sim_cmd
 from agrihil.commands import decode
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
@@ -36,6 +36,8 @@ app.command("export")(logs.export)
 app.command("view")(logs.view)
 app.command("replay")(replay.replay)
 app.command("record")(record.record)
+app.command("sim")(sim_cmd.sim)
+app.command("demo")(sim_cmd.demo)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")
