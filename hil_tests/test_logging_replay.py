@@ -277,7 +277,8 @@ def test_corrupted_wire_is_counted_in_info_and_replays_identically(tmp_path):
     orig = [m.msg for m in bagio.iter_messages(rec, ["/front_lidar/scan"], raw=True)]
     back = [m.msg for m in bagio.iter_messages(tmp_path / "out/replay.mcap",
                                                ["/front_lidar/scan"], raw=True)]
-    assert back == orig and len(orig) >= 10
+    # 3e-4 per byte hits about half of the 2137-byte scans, so roughly 10 of 20 survive
+    assert back == orig and len(orig) >= 5
 
 
 def test_ambiguous_topics_need_map(tmp_path):
