@@ -187,3 +187,14 @@ recording: {{disk_floor_mb: 1}}
     assert counts["/left_drive/state"] >= 100 and counts["/can0/raw"] >= 100  # CANopen twin
     assert rep["verdict"] == "ok"
     assert rep["parts"][0]["dropped"] == {}
+
+
+def test_view_without_a_viewer_is_one_line(run):
+    """No rerun viewer on this machine: one line pointing at --save, exit code 2."""
+    import os
+
+    out, _ = run
+    env = dict(os.environ, PATH="/usr/bin:/bin")  # no venv bin: no `rerun` viewer to find
+    r = subprocess.run([sys.executable, "-m", "agrihil", "view", str(out)], cwd=ROOT, env=env,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--save" in r.stderr and "Traceback" not in r.stderr

@@ -6,7 +6,8 @@ UTM); laser off until BM/MD; TM0/TM1/TM2 time-adjust mode; MD/MS/ME/HD/HE stream
 skipping and a finite or endless scan count; GD/GS/GE answered after the next full sweep; QT
 and RS stop everything. The sweep ending at tick ``T`` started at ``T − scan_time``; its
 timestamp is the device millisecond of that start (step 0), and it asks the source for the
-sample at that start. A power-cycle (replug) returns to the boot state.
+sample at that start. A replug returns the protocol state to boot (SCIP mode, laser off,
+no stream); the millisecond clock keeps counting.
 """
 
 from __future__ import annotations
@@ -78,7 +79,10 @@ class HokuyoEmulator(StreamEmulator):
 
     def _command(self, cmd: bytes) -> None:
         if cmd == b"SCIP2.0":
-            self._ok(cmd, "0E" if self.scip2 else "00")
+            if self.scip2:
+                self._ok(cmd, "0E")  # already speaking 2.0, as a URG-04LX-UG01 says
+            else:
+                self.send(cmd + b"\n0\n\n")  # the SCIP 1.1 reply, then 2.0 from here on
             self.scip2 = True
             return
         if not self.scip2:
