@@ -463,3 +463,11 @@ def test_camera_truth_reports_visible_plants_and_image_rows():
     # the robot straddles the middle row: it runs up the middle of the image
     assert abs(centre.point[0] - f.intrinsics.cx) < 3 and abs(centre.direction[0]) < 0.02
     assert R_BODY_OPTICAL @ np.array([0, 0, 1.0]) == pytest.approx([1, 0, 0])
+
+
+def test_a_field_too_big_for_memory_is_one_clear_line():
+    from agrihil.errors import UserError
+
+    sc = flat(field__length_m=2000, field__width_m=500, field__terrain={"resolution_m": 0.05})
+    with pytest.raises(UserError, match="field.terrain.resolution_m"):
+        World(sc)

@@ -19,9 +19,11 @@ import enum
 import math
 import zlib
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from agrihil.errors import UserError
 from agrihil.sim import crops
 from agrihil.sim.crops import Mesh, Plants, RowGeometry
 from agrihil.sim.leader import WINDOW_CENTRE, WHEELBASE_M, TRACK_M, LeaderMotion, leader_mesh
@@ -120,6 +122,26 @@ class _Scene:
         return Hits(t, self.material[idx], self.instance[idx], ans["primitive_normals"].numpy())
 
 
+MAX_GROUND_VERTICES = 6_000_000
+MAX_PLANTS = 400_000
+
+
+def _check_size(extent: tuple[float, float, float, float], res: float, rows: Any) -> None:
+    """Refuse fields this machine cannot hold, naming the field to change (one line)."""
+    x0, x1, y0, y1 = extent
+    n = ((x1 - x0) / res + 1) * ((y1 - y0) / res + 1)
+    if n > MAX_GROUND_VERTICES:
+        raise UserError(f"field.terrain.resolution_m: {res} m over {x1 - x0:.0f} m x "
+                        f"{y1 - y0:.0f} m is {n:.3g} ground vertices (at most "
+                        f"{MAX_GROUND_VERTICES:.0e}); use a coarser resolution or a smaller field")
+    if rows is not None:
+        plants = rows.count * rows.length_m / rows.plant_spacing_m
+        if plants > MAX_PLANTS:
+            raise UserError(f"field.rows: {rows.count} rows x {rows.length_m} m at "
+                            f"{rows.plant_spacing_m} m spacing is {plants:.3g} plants (at most "
+                            f"{MAX_PLANTS:.0e}); shorten the rows or use fewer")
+
+
 class World:
     """The field, its meshes and its ground truth; ray casting in world coordinates."""
 
@@ -142,6 +164,7 @@ class World:
             width = max(width, rows.count * rows.spacing_m + 2 * rows.curve_amplitude_m + 1.0)
         self.length = length
         self.extent = (-f.headland_m, length + f.headland_m, -width / 2, width / 2)
+        _check_size(self.extent, f.terrain.resolution_m, rows)
         self.terrain = Terrain(f.terrain, self.extent, self.rng("terrain"))
         self.water_level = f.terrain.water_depth_m  # mean ground is z = 0
 
