@@ -471,3 +471,20 @@ def test_a_field_too_big_for_memory_is_one_clear_line():
     sc = flat(field__length_m=2000, field__width_m=500, field__terrain={"resolution_m": 0.05})
     with pytest.raises(UserError, match="field.terrain.resolution_m"):
         World(sc)
+
+
+def test_camera_imu_rides_in_the_frames_in_the_optical_frame():
+    """OAK-style IMU at 200 Hz in every RgbdFrame: at rest, the specific force is gravity's
+    reaction seen from a camera pitched 30° down (optical: z forward, y down)."""
+    _, _, src = sim(flat())
+    cam: CameraSource = src["cam"]
+    got = []
+    for k in range(1, 6):
+        got += list(cam.sample(k * 100_000_000).imu)
+    stamps = [s.stamp_ns for s in got]
+    assert stamps == [k * 5_000_000 for k in range(1, 101)]  # 200 Hz, none lost or repeated
+    f = np.array([s.linear_acceleration for s in got]).mean(0)
+    g = 9.80665
+    assert f == pytest.approx([0.0, -g * math.cos(math.radians(30)), -g * math.sin(math.radians(30))],
+                              abs=1e-6)
+    assert np.abs(np.array([s.angular_velocity for s in got])).max() < 1e-9

@@ -227,6 +227,10 @@ class CameraSource:
         norm = np.linalg.norm(d, axis=-1, keepdims=True)
         self.dirs_opt = (d / norm).reshape(-1, 3)
         self.rng = world.rng(f"{name}/camera")
+        # the camera's own IMU (OAK: BMI270), in the optical frame as the depthai driver gives it
+        self.imu_rate_hz = float(opts.get("imu_rate_hz", 200 if device.driver == DriverType.DEPTHAI else 0))
+        self.imu = AhrsSource(f"{name}_imu", device, world, vehicle, scenario) if self.imu_rate_hz > 0 else None
+        self._imu_next = 1
         self.truth: TruthSink | None = None
         self._rows_all: tuple[np.ndarray, np.ndarray] | None = None
         self.seq = 0
@@ -253,13 +257,36 @@ class CameraSource:
         rgb = self._shade(origins, dirs, hits, t_s)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
                           rgb=rgb.reshape(H, W, 3), depth=depth.reshape(H, W).astype(np.float32),
-                          intrinsics=self.intr, mount=self.mount_pose, sequence=self.seq)
+                          intrinsics=self.intr, mount=self.mount_pose, sequence=self.seq,
+                          imu=self._imu_burst(t_ns))
         self.seq += 1
         self.stamps.append(t_ns)
         if self.truth is not None:
             self._publish_truth(t_ns, z_true, hits, c, R)
         self._last = (t_ns, frame)
         return frame
+
+    def _imu_burst(self, t_ns: int) -> tuple[ImuSample, ...]:
+        """The camera IMU's samples since the previous frame, on its own fixed-rate grid."""
+        if self.imu is None:
+            return ()
+        period = NS_PER_S / self.imu_rate_hz
+        last = int(t_ns // period)
+        ks = np.arange(self._imu_next, last + 1)
+        self._imu_next = max(self._imu_next, last + 1)
+        if len(ks) == 0:
+            return ()
+        ts_ns = np.round(ks * period).astype(np.int64)
+        w, f = self.imu.rates_many(ts_ns / NS_PER_S)
+        m = self.imu.m
+        n = self.imu.rng.normal(0.0, 1.0, (len(ks), 6))
+        w = (w + self.imu.gyro_bias + m.gyro_noise_rad_s * n[:, :3]) @ R_BODY_OPTICAL
+        f = (f + self.imu.accel_bias + m.accel_noise_mps2 * n[:, 3:]) @ R_BODY_OPTICAL
+        return tuple(ImuSample(int(t), int(t_ns), f"{self.name}_imu",
+                               angular_velocity=tuple(float(v) for v in wi),
+                               linear_acceleration=tuple(float(v) for v in fi),
+                               packet_counter=int(k) & 0xFFFF)
+                     for t, wi, fi, k in zip(ts_ns, w, f, ks))
 
     def _depth(self, z: np.ndarray, material: np.ndarray) -> np.ndarray:
         m = self.model
@@ -386,6 +413,25 @@ class AhrsSource:
         f = R[1].T @ (acc - np.array([0.0, 0.0, -G]))
         Rnow = R[2] if t_s >= 2 * h else R[0]
         return Rnow, omega_s, f, acc
+
+    def rates_many(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Noise-free (ω (N, 3), specific force (N, 3)) in the sensor frame at times ``ts``,
+        from one vectorised pose query (a camera's IMU burst between two frames)."""
+        h = self.H_S
+        ts = np.maximum(np.asarray(ts, float), 2 * h)
+        q = np.stack([ts - 2 * h, ts - h, ts], 1).ravel()
+        P = self.vehicle.poses(q)
+        p, R = P.compose(self.mount_p, self.mount_R)
+        p = p.reshape(-1, 3, 3)
+        R = R.reshape(-1, 3, 3, 3)
+        acc = (p[:, 2] - 2 * p[:, 1] + p[:, 0]) / h**2
+        S = np.einsum("nij,nkj->nik", R[:, 2] - R[:, 0], R[:, 1]) / (2 * h)
+        omega_w = 0.5 * np.stack([S[:, 2, 1] - S[:, 1, 2], S[:, 0, 2] - S[:, 2, 0],
+                                  S[:, 1, 0] - S[:, 0, 1]], 1)
+        Rt = np.transpose(R[:, 1], (0, 2, 1))
+        omega_s = np.einsum("nij,nj->ni", Rt, omega_w)
+        f = np.einsum("nij,nj->ni", Rt, acc + np.array([0.0, 0.0, G]))
+        return omega_s, f
 
     def sample(self, t_ns: int) -> ImuSample:
         t_s = t_ns / NS_PER_S
