@@ -7,21 +7,22 @@ runs stay causal):
 
 - ``LidarSource``   → LaserScan of the sweep that starts (device step 0) at t_ns, every valid
   step of the model's grid (the emulator resamples to the driver's request); step i at
-  stamp + i·time_increment,
-  each step ray-cast from the pose the vehicle had at that instant (per-step timing while
-  moving). Range noise σ = range_sigma_m up to 1 m, range_sigma_ratio·r beyond; dropouts
+  stamp + i·time_increment, each ray-cast from the pose the vehicle had at that instant
+  (per-step timing while moving). Range noise σ = range_sigma_m up to 1 m, range_sigma_ratio·r beyond; dropouts
   (random, and most returns from water); NaN beyond range.
 - ``CameraSource``  → RgbdFrame exposed at t_ns; pinhole intrinsics from the device options
   (``rgb_resolution``, ``hfov_deg``) scaled by ``render_scale``; depth with stereo noise
   σz = z²·σd/(f·b) and holes; RGB from material albedo under sunny (sun + cast shadows +
-  glare on water) / cloudy / overcast light with world-anchored texture and pixel noise.
+  glare on water) / cloudy / overcast light with world-anchored texture and pixel noise;
+  the camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each frame.
 - ``AhrsSource``    → ImuSample at t_ns: orientation, rates (body frame), specific force,
   free acceleration and magnetic field from the vehicle's motion (finite differences over
   2 ms), with white noise and constant biases drawn at start.
-- ``GnssSource``    → GnssFix of the antenna (lever arm from the mount) at t_ns: fix quality
+- ``GnssSource``    → GnssFix of the antenna (lever arm from the mount) at t_ns, with the
+  dual-antenna GnssHeading as a (fix, heading) tuple when the receiver has one: fix quality
   from the scenario's schedule and outages, Gauss–Markov position error scaled by fix type,
-  latitude/longitude through the vehicle's projection (pyproj); ``heading_source`` gives the
-  dual-antenna GnssHeading of the same receiver.
+  latitude/longitude through the vehicle's projection (pyproj), headings true (meridian
+  convergence applied); ``heading_source`` gives the heading alone.
 
 Each source draws its noise from its own generator (``world.rng("<device>/<what>")``), so a run
 is reproducible and adding a sensor does not change another's noise. Sources may hand
