@@ -488,3 +488,17 @@ def test_camera_imu_rides_in_the_frames_in_the_optical_frame():
     assert f == pytest.approx([0.0, -g * math.cos(math.radians(30)), -g * math.sin(math.radians(30))],
                               abs=1e-6)
     assert np.abs(np.array([s.angular_velocity for s in got])).max() < 1e-9
+
+
+def test_user_scenarios_extend_each_other_and_cycles_are_refused(tmp_path):
+    (tmp_path / "base.yaml").write_text("name: base\nextends: maize\nseed: 5\n"
+                                        "field:\n  rows:\n    count: 3\n")
+    (tmp_path / "mine.yaml").write_text("name: mine\nextends: base.yaml\nfield:\n  rows:\n"
+                                        "    spacing_m: 0.5\n")
+    sc = load_scenario(tmp_path / "mine.yaml")
+    assert (sc.name, sc.seed, sc.field.rows.count, sc.field.rows.spacing_m) == ("mine", 5, 3, 0.5)
+    assert sc.field.rows.crop == "maize" and sc.vehicle == "rice_weeder"
+    (tmp_path / "a.yaml").write_text("name: a\nextends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("name: b\nextends: a.yaml\n")
+    with pytest.raises(ConfigError, match="does not extend itself"):
+        load_scenario(tmp_path / "a.yaml")
