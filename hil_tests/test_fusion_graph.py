@@ -18,7 +18,7 @@ from test_fusion_lidar_cloud import FIRST, LAST, N_STEPS, STEP, _intersect, surf
 
 from agrihil.config import Projection, load_vehicle
 from agrihil.fusion.components import LIDAR_CLOUD_TOPIC, POSE_TOPIC, fusion_components
-from agrihil.fusion.geodesy import LocalProjection
+from agrihil.geodesy import LocalProjection
 from agrihil.messages import (
     FixQuality,
     GnssFix,

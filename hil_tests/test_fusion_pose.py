@@ -9,7 +9,7 @@ import pytest
 from fusion_truth import Truth
 
 from agrihil.config import Projection
-from agrihil.fusion.geodesy import LocalProjection
+from agrihil.geodesy import LocalProjection
 from agrihil.fusion.pose import PoseEstimator
 from agrihil.messages import FixQuality, ImuSample, Odometry, Pose, quat_from_rpy
 

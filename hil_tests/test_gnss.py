@@ -20,7 +20,7 @@ from agrihil.config import Device, Projection
 from agrihil.drivers.gnss import nmea, ubx
 from agrihil.drivers.gnss.emulator import GnssSample
 from agrihil.drivers.gnss.ntrip import ChunkedDecoder
-from agrihil.drivers.gnss.projection import LocalProjection
+from agrihil.geodesy import LocalProjection
 from agrihil.drivers.pairs import build_pair
 from agrihil.drivers.sources import SequenceSource
 from agrihil.messages import FixQuality, GnssFix, GnssHeading, RawChunk
@@ -222,14 +222,15 @@ def test_rtcm_crc24q_and_ntrip_chunked():
 def test_projection_gauss_kruger_and_utm():
     gk = LocalProjection(Projection(kind="gauss_kruger", central_meridian_deg=117.0,
                                     origin_lat_deg=31.9, origin_lon_deg=117.0))
-    e, n = gk.forward(31.91, 117.0)  # 0.01° north along the central meridian (scale 1)
+    e, n, _ = gk.to_local(31.91, 117.0, 0.0)  # 0.01° north along the central meridian (scale 1)
     phi, e2 = math.radians(31.905), 0.00669437999014
     meridian_radius = 6378137.0 * (1 - e2) / (1 - e2 * math.sin(phi) ** 2) ** 1.5
     assert abs(e) < 1e-6 and n == pytest.approx(meridian_radius * math.radians(0.01), abs=1e-3)
-    utm = LocalProjection(first_lat=48.1, first_lon=11.5)
-    assert "+zone=32" in utm.crs
-    lat, lon = utm.inverse(*utm.forward(48.1, 11.5))
-    assert (lat, lon) == pytest.approx((48.1, 11.5), abs=1e-9)
+    utm = LocalProjection(Projection())  # zone and origin from the first point
+    x, y, _ = utm.to_local(48.1, 11.5, 0.0)
+    assert (x, y) == (0.0, 0.0) and utm.crs.utm_zone == "32N"
+    lat, lon, _ = utm.to_geodetic(*utm.to_local(48.1003, 11.5004, 0.0))
+    assert (lat, lon) == pytest.approx((48.1003, 11.5004), abs=1e-9)
 
 
 # ---------------------------------------------------------------- driver + emulator

@@ -37,7 +37,7 @@ from agrihil.fusion.clock_sync import (
     XSENS_SAMPLE_TIME_FINE,
     ClockSync,
 )
-from agrihil.fusion.geodesy import LocalProjection
+from agrihil.geodesy import LocalProjection
 from agrihil.fusion.ground_plane import GroundPlaneConfig, GroundPlaneEstimator
 from agrihil.fusion.lidar_cloud import LidarCloudBuilder, RollingCloud
 from agrihil.fusion.pose import PoseEstimator

@@ -18,7 +18,7 @@ Seed 001's frames, converted ONCE here to the stack's (DESIGN.md "Frames"):
   (α, φ, dx, dy, H_l) into the ``Mount``-style pose used everywhere else, keeping the seed's
   rotation order (pitch first, then roll about the vehicle's X_V).
 - geodetic frame O_W X_W Y_W Z_W: Gauss–Krüger easting/northing (geodesy's X is north;
-  here x = east, y = north, see ``geodesy.py``) and height. The seed's heading a_z enters
+  here x = east, y = north, see ``agrihil.geodesy``) and height. The seed's heading a_z enters
   Rz as ENU yaw in the grid, which is what the pose estimator provides.
 
 Per-step timing: a URG-04LX takes 100 ms per revolution (97.7 µs per step); at 20°/s of

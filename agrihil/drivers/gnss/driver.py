@@ -12,7 +12,7 @@ one seen). Headings (HDT, THS, $PASHR, NAV-RELPOSNED) are published as they arri
 
 GnssFix.alt_m is the ellipsoidal height (GGA altitude + geoid separation; NAV-PVT height);
 ``stamp_ns`` is the arrival time of the epoch's first byte (receivers have no clock we can
-sync to without PPS). Local metric coordinates: :mod:`agrihil.drivers.gnss.projection`.
+sync to without PPS). Local metric coordinates: :mod:`agrihil.geodesy`.
 """
 
 from __future__ import annotations

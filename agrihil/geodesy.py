@@ -1,5 +1,7 @@
 """Geodetic → local ENU plane through a transverse-Mercator projection (pyproj).
 
+Bottom layer: GNSS drivers, fusion and the simulator all use this one projection.
+
 Seed 001 §2.1.1 projects WGS-84 latitude/longitude with Gauss–Krüger and uses the projected
 coordinates as its geodetic frame X_W, Y_W. Geodesy convention (and the seed's) names the
 northing X and the easting Y; here, once and for all, the plane is ENU as DESIGN.md says:
