@@ -10,12 +10,7 @@ import sys
 import can
 import pytest
 
-from agrihil.drivers.canopen_motor.canlog import (
-    ImportStats,
-    read_can_bag,
-    read_can_log,
-    write_can_bag,
-)
+from agrihil.drivers.canopen_motor.canlog import ImportStats, read_can_log
 from agrihil.errors import UserError
 from hil_tests.test_canopen_motor import Rig
 
@@ -50,12 +45,18 @@ def test_python_can_logs_round_trip(tmp_path, frames, suffix):
 
 
 def test_bag_written_and_read_back(tmp_path, frames):
-    n = write_can_bag(frames, tmp_path / "bag")
-    back = list(read_can_bag(tmp_path / "bag"))
+    """Imported frames land as the recorder's own CAN type, direction included."""
+    from agrihil.logging import bagio, rosmsgs
+    from agrihil.logging.write_messages import write_messages
+
+    n = write_messages(((f"/{f.channel}/raw", f) for f in frames), tmp_path / "bag")
+    assert bagio.topic_types(tmp_path / "bag")["/can0/raw"] == "agrihil_msgs/msg/CanFrame"
+    back = [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
+            for m in bagio.iter_messages(tmp_path / "bag", ["/can0/raw"])]
     assert n == len(back) == len(frames)
-    assert [(b.stamp_ns, b.arbitration_id, b.data) for b in back] == \
-        [(f.stamp_ns, f.arbitration_id, f.data) for f in frames]
-    assert (tmp_path / "bag" / "metadata.yaml").is_file()
+    assert [(b.stamp_ns, b.arbitration_id, b.data, b.is_rx) for b in back] == \
+        [(f.stamp_ns, f.arbitration_id, f.data, f.is_rx) for f in frames]
+    assert {f.is_rx for f in frames} == {True, False}  # both directions were on the wire
 
 
 def test_bad_input_is_one_clear_line(tmp_path):

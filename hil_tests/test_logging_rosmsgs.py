@@ -184,13 +184,33 @@ def test_custom_definitions_parse_in_a_fresh_typestore():
         "header", "direction", "data"]
 
 
-def test_can_msgs_frame_from_can_import_decodes(tmp_path):
-    """`agrihil can import` writes ros2_socketcan's can_msgs/Frame; we read those too."""
-    from agrihil.drivers.canopen_motor.canlog import write_can_bag
+def _write_socketcan_bag(frames: list, out) -> None:
+    """A bag as ros2_socketcan records it: can_msgs/msg/Frame with its definition in the file."""
+    import numpy as np
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    store.register(get_types_from_msg(R.CAN_MSGS_FRAME, "can_msgs/msg/Frame"))
+    Frame, Header = store.types["can_msgs/msg/Frame"], store.types["std_msgs/msg/Header"]
+    Time = store.types["builtin_interfaces/msg/Time"]
+    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/can0/raw", "can_msgs/msg/Frame", typestore=store)
+        for f in frames:
+            data = np.zeros(8, dtype=np.uint8)
+            data[:len(f.data)] = np.frombuffer(f.data, dtype=np.uint8)
+            msg = Frame(header=Header(stamp=Time(sec=f.stamp_ns // 10**9, nanosec=f.stamp_ns % 10**9),
+                                      frame_id=f.channel), id=f.arbitration_id, is_rtr=False,
+                        is_extended=False, is_error=False, dlc=len(f.data), data=data)
+            w.write(conn, f.stamp_ns, store.serialize_cdr(msg, "can_msgs/msg/Frame"))
+
+
+def test_can_msgs_frame_from_ros2_socketcan_decodes(tmp_path):
+    """Foreign CAN bags (ros2_socketcan's can_msgs/Frame) read as CanFrame too."""
     from agrihil.logging import bagio
 
     frames = [CanFrame(1_000 * i, 1_000 * i, "can0", 0x181 + i, bytes([i, 2, 3])) for i in range(5)]
-    write_can_bag(frames, tmp_path / "can")
+    _write_socketcan_bag(frames, tmp_path / "can")
     got = [R.decode(m.msgtype, m.msg, m.log_ns) for m in bagio.iter_messages(tmp_path / "can")]
     assert [(g.arbitration_id, g.data, g.stamp_ns) for g in got] == [
         (f.arbitration_id, f.data, f.stamp_ns) for f in frames]

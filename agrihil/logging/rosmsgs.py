@@ -25,7 +25,7 @@ Diagnostic         diagnostic_msgs/DiagnosticArray               —
 RawChunk, CanFrame, MotorState, MotorCommand, MotorControl, RowEstimate, LeaderEstimate,
 SafetyState:
                    agrihil_msgs/<same name>                      —
-                   (can_msgs/msg/Frame, as `agrihil can import` writes, is read too)
+                   (can_msgs/msg/Frame, as ros2_socketcan records, is read too)
 mounts             tf2_msgs/TFMessage on /tf_static
 =================  ===========================================  ===============================
 

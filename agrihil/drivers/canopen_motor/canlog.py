@@ -1,17 +1,15 @@
 """CAN log files: candump ``.log``, Vector ``.asc`` and ``.blf``, PEAK ``.trc`` (python-can's
-readers) as ``CanFrame`` messages, and a minimal rosbag2/MCAP writer for them.
+readers) as ``CanFrame`` messages, with bad records counted instead of fatal.
 
-The recording format proper is the logging layer's (issue 6). Until it lands, a CAN log is
-written as one topic per channel, ``/<channel>/raw``, of the standard ROS type
-``can_msgs/msg/Frame`` (ros2_socketcan / ros_canopen), whose definition travels in the file,
-so ros2 bag, Foxglove and rosbags read it. Timestamps keep the log's own time base.
+Writing them into a recording is the logging layer's job (``agrihil can import`` hands the
+frames to ``agrihil.logging.write_messages``); timestamps keep the log's own time base.
 """
 
 from __future__ import annotations
 
 import io
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,16 +19,6 @@ from agrihil.errors import UserError
 from agrihil.messages import CanFrame
 
 SUFFIXES = (".log", ".asc", ".blf", ".trc")
-CAN_FRAME_MSGDEF = """std_msgs/Header header
-uint32 id
-bool is_rtr
-bool is_extended
-bool is_error
-uint8 dlc
-uint8[8] data
-"""
-
-
 @dataclass
 class ImportStats:
     frames: int = 0
@@ -122,52 +110,3 @@ def _frame(msg: can.Message, channel: str | None, st: ImportStats) -> CanFrame:
                     data=bytes(msg.data), is_extended_id=msg.is_extended_id,
                     is_remote_frame=msg.is_remote_frame, is_error_frame=msg.is_error_frame,
                     is_rx=msg.is_rx)
-
-
-def write_can_bag(frames: Iterable[CanFrame], out: str | Path) -> int:
-    """Write frames into a new rosbag2 (MCAP) directory ``out``; returns the count."""
-    import numpy as np
-    from rosbags.rosbag2 import StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    store.register(get_types_from_msg(CAN_FRAME_MSGDEF, "can_msgs/msg/Frame"))
-    Frame = store.types["can_msgs/msg/Frame"]
-    Header = store.types["std_msgs/msg/Header"]
-    Time = store.types["builtin_interfaces/msg/Time"]
-    out = Path(out)
-    if out.exists():
-        raise UserError(f"output {out} exists; choose a new directory")
-    n = 0
-    with Writer(out, version=8, storage_plugin=StoragePlugin.MCAP) as w:
-        conns: dict[str, object] = {}
-        for f in frames:
-            topic = f"/{f.channel}/raw"
-            if topic not in conns:
-                conns[topic] = w.add_connection(topic, "can_msgs/msg/Frame", typestore=store)
-            data = np.zeros(8, dtype=np.uint8)
-            data[:len(f.data)] = np.frombuffer(f.data[:8], dtype=np.uint8)
-            msg = Frame(header=Header(stamp=Time(sec=f.stamp_ns // 1_000_000_000,
-                                                 nanosec=f.stamp_ns % 1_000_000_000),
-                                      frame_id=f.channel),
-                        id=f.arbitration_id, is_rtr=f.is_remote_frame, is_extended=f.is_extended_id,
-                        is_error=f.is_error_frame, dlc=len(f.data), data=data)
-            w.write(conns[topic], f.stamp_ns, store.serialize_cdr(msg, "can_msgs/msg/Frame"))
-            n += 1
-    return n
-
-
-def read_can_bag(path: str | Path) -> Iterator[CanFrame]:
-    """The frames of a bag written by :func:`write_can_bag` (or any can_msgs/Frame bag)."""
-    from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_HUMBLE)
-    store.register(get_types_from_msg(CAN_FRAME_MSGDEF, "can_msgs/msg/Frame"))
-    with Reader(path) as r:
-        conns = [c for c in r.connections if c.msgtype == "can_msgs/msg/Frame"]
-        for conn, t, raw in r.messages(connections=conns):
-            m = store.deserialize_cdr(raw, conn.msgtype)
-            yield CanFrame(stamp_ns=t, recv_ns=t, channel=m.header.frame_id, arbitration_id=m.id,
-                           data=bytes(m.data[:m.dlc]), is_extended_id=m.is_extended,
-                           is_remote_frame=m.is_rtr, is_error_frame=m.is_error)
