@@ -465,34 +465,24 @@ GPS_EPOCH_TO_START_NS = 1_403_056_818 * NS_PER_S  # 2024-06-22T02:00:00Z in GPS 
 
 
 class Projector:
-    """World (local ENU on the vehicle's transverse-Mercator grid) ↔ WGS-84."""
+    """World (local ENU on the vehicle's transverse-Mercator grid) ↔ WGS-84, through the
+    stack's own :class:`agrihil.geodesy.LocalProjection` with the field origin as its origin,
+    so the simulator's world and fusion's plane are the same plane."""
 
     def __init__(self, projection: Projection, lat0: float, lon0: float, alt0: float) -> None:
-        from pyproj import CRS, Transformer
+        from agrihil.geodesy import LocalProjection
 
-        if projection.kind == "gauss_kruger":
-            crs = CRS.from_proj4(f"+proj=tmerc +lat_0=0 +lon_0={projection.central_meridian_deg} "
-                                 "+k=1 +x_0=500000 +y_0=0 +ellps=WGS84 +units=m +no_defs")
-        else:
-            zone = int((lon0 + 180) // 6) + 1
-            crs = CRS.from_proj4(f"+proj=utm +zone={zone} {'+south ' if lat0 < 0 else ''}"
-                                 "+ellps=WGS84 +units=m +no_defs")
-        self.crs = crs
-        self._fwd = Transformer.from_crs("EPSG:4326", crs, always_xy=True)
-        self._inv = Transformer.from_crs(crs, "EPSG:4326", always_xy=True)
-        self.e0, self.n0 = self._fwd.transform(lon0, lat0)
-        self.alt0 = alt0
-        # grid angle of true north at the origin: headings are true, the world is grid
-        e1, n1 = self._fwd.transform(lon0, lat0 + 1e-4)
-        self.convergence = math.atan2(n1 - self.n0, e1 - self.e0) - math.pi / 2
+        self.local = LocalProjection(projection.model_copy(update={
+            "origin_lat_deg": lat0, "origin_lon_deg": lon0}))
+        self.local.origin_from(lat0, lon0, alt0)
+        # true = grid − convergence: a heading is true, the world is grid
+        self.convergence = -self.local.convergence_rad(lat0, lon0)
 
     def to_wgs84(self, x: float, y: float, z: float) -> tuple[float, float, float]:
-        lon, lat = self._inv.transform(self.e0 + x, self.n0 + y)
-        return float(lat), float(lon), self.alt0 + z
+        return self.local.to_geodetic(float(x), float(y), float(z))
 
     def to_world(self, lat: float, lon: float, alt: float) -> tuple[float, float, float]:
-        e, n = self._fwd.transform(lon, lat)
-        return e - self.e0, n - self.n0, alt - self.alt0
+        return self.local.to_local(lat, lon, alt)
 
     def true_yaw(self, grid_yaw: float) -> float:
         """ENU yaw from true east of a direction with ``grid_yaw`` on the projection grid."""
