@@ -394,8 +394,9 @@ def test_gnss_lever_arm_fix_noise_and_heading():
     out = g.sample(int(52e9))  # no fix, no heading: a bare GnssFix
     assert out.quality == FixQuality.NONE and out.num_sats == 0
     h = g.heading_source.sample(int(20e9))
-    # the vehicle faces grid east; a true heading differs by the meridian convergence
-    assert h.yaw_rad == pytest.approx(-g.proj.convergence, abs=4 * h.yaw_sigma_rad)
+    # the vehicle faces grid east, the baseline (main → secondary antenna) points right: the
+    # receiver reports the baseline's true yaw, −90° minus the meridian convergence
+    assert h.yaw_rad == pytest.approx(-math.pi / 2 - g.proj.convergence, abs=4 * h.yaw_sigma_rad)
     assert h.baseline_m == pytest.approx(0.8)
     assert g.heading_source.sample(int(52e9)) is None
 

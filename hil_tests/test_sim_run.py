@@ -163,3 +163,25 @@ def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
     # the leader's cab is in the picture: tractor materials within the depth range
     d = frames[-1].depth
     assert np.isfinite(d).mean() > 0.3
+
+
+def test_fusion_pose_on_simulated_data_matches_the_truth():
+    """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
+    baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""
+    from agrihil.fusion.components import fusion_components
+    from agrihil.sim.stamps import StampCheck
+
+    sc = load_scenario("rice-paddy")
+    cfg = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+    sim = build_simulation(sc, cfg, render_scale=0.03)
+    proj = cfg.projection.model_copy(update={"origin_lat_deg": sc.field.origin_lat_deg,
+                                             "origin_lon_deg": sc.field.origin_lon_deg})
+    for c in fusion_components(cfg.model_copy(update={"projection": proj})):
+        sim.rt.add(c)
+    check = sim.rt.add(StampCheck(sim))
+    sim.rt.run_for(10.0)
+    sim.rt.stop()
+    f = check.pose_figures(skip_s=6.0)
+    assert f["fusion_pose_count"] > 50
+    assert f["fusion_pose_error_p95_m"] < 0.05  # RTK fixed: 1 cm noise
+    assert f["fusion_yaw_error_p95_deg"] < 1.5

@@ -21,8 +21,10 @@ runs stay causal):
 - ``GnssSource``    → GnssFix of the antenna (lever arm from the mount) at t_ns, with the
   dual-antenna GnssHeading as a (fix, heading) tuple when the receiver has one: fix quality
   from the scenario's schedule and outages, Gauss–Markov position error scaled by fix type,
-  latitude/longitude through the vehicle's projection (pyproj), headings true (meridian
-  convergence applied); ``heading_source`` gives the heading alone.
+  latitude/longitude through the vehicle's projection (pyproj); the heading is the true
+  (meridian convergence applied) yaw of the baseline main → secondary antenna, as a receiver
+  reports it (fusion turns it into base_link's yaw from ``secondary_antenna``);
+  ``heading_source`` gives the heading alone.
 
 Each source draws its noise from its own generator (``world.rng("<device>/<what>")``), so a run
 is reproducible and adding a sensor does not change another's noise. Sources may hand
@@ -500,13 +502,11 @@ class GnssSource:
         self.proj = Projector(projection, f.origin_lat_deg, f.origin_lon_deg, f.origin_alt_m)
         self.lever, _, _ = mount_of(device)
         sec = device.options.get("secondary_antenna")
-        if sec is None:  # mirror a side antenna, else 1 m behind
-            sec = [self.lever[0], -self.lever[1], self.lever[2]] if abs(self.lever[1]) > 0.05 \
-                else [self.lever[0] - 1.0, self.lever[1], self.lever[2]]
+        if sec is None:  # unknown to fusion too, which then takes the baseline along +x
+            sec = [self.lever[0] + 1.0, self.lever[1], self.lever[2]]
         self.secondary = np.asarray(sec, float)
         base = self.secondary - self.lever
         self.baseline = float(np.linalg.norm(base))
-        self.base_yaw_body = math.atan2(base[1], base[0])
         self.has_heading = str(device.options.get("heading", "")) == "dual_antenna"
         self.rng = world.rng(f"{name}/gnss")
         self._err = self.rng.normal(0, 1, 3)
@@ -591,7 +591,7 @@ class GnssSource:
         a = self.antenna_world(t_s, self.lever)
         b = self.antenna_world(t_s, self.secondary)
         d = b - a
-        grid = math.atan2(d[1], d[0]) - self.base_yaw_body  # vehicle yaw from the baseline
+        grid = math.atan2(d[1], d[0])  # a receiver reports its baseline's (main → secondary) yaw
         if self.m.heading_sigma_deg is not None:
             sig = math.radians(self.m.heading_sigma_deg)
         else:  # carrier-phase baseline: ~5 mm relative precision along the baseline

@@ -41,6 +41,30 @@ class StampCheck(Component):
             self.subscribe(f"/fusion/sync/{name}/{stream}",
                            lambda m, n=name: self.synced[n].append(m.stamp_ns))
         self.subscribe("/diagnostics", self._on_diag)
+        self.pose_err: list[tuple[float, float, float]] = []  # (t s, horizontal m, yaw deg)
+        self.subscribe("/fusion/pose", self._on_pose)
+
+    def _on_pose(self, m: Any) -> None:
+        """Fusion's pose against the true base_link pose at the same instant."""
+        from agrihil.messages import rpy_from_quat
+
+        if getattr(m, "child_frame_id", "base_link") != "base_link":
+            return
+        P = self.sim.vehicle.pose(m.stamp_ns / 1e9)
+        d = np.asarray(m.position[:2]) - P.p[0, :2]
+        dyaw = (rpy_from_quat(m.orientation)[2] - P.rpy[0, 2] + np.pi) % (2 * np.pi) - np.pi
+        self.pose_err.append((m.stamp_ns / 1e9, float(np.hypot(*d)), float(np.degrees(abs(dyaw)))))
+
+    def pose_figures(self, skip_s: float = 6.0) -> dict[str, float]:
+        """Horizontal and yaw error of /fusion/pose after ``skip_s`` (the default GNSS schedule
+        reaches RTK fixed at 5 s)."""
+        e = np.asarray([x for x in self.pose_err if x[0] >= skip_s]).reshape(-1, 3)
+        if len(e) == 0:
+            return {}
+        return {"fusion_pose_error_median_m": round(float(np.median(e[:, 1])), 4),
+                "fusion_pose_error_p95_m": round(float(np.percentile(e[:, 1], 95)), 4),
+                "fusion_yaw_error_p95_deg": round(float(np.percentile(e[:, 2], 95)), 4),
+                "fusion_pose_count": len(e)}
 
     def _on_diag(self, d: Any) -> None:
         name = getattr(d, "name", "")
