@@ -86,6 +86,13 @@ def sim(
                         render_scale=render_scale, command="sim", rrd=False, view=False,
                         progress=not as_json, fusion=fusion)
     figs.print(as_json)
+    _say_missing(figs, as_json)
+
+
+def _say_missing(figs: Any, as_json: bool) -> None:
+    if not as_json:
+        for name, why in figs.inputs.get("not_emulated", {}).items():
+            print(f"not emulated (fed straight onto the bus): {name}: {why}")
 
 
 def demo(
@@ -108,6 +115,7 @@ def demo(
                         render_scale=render_scale, command="demo", rrd=True, view=view,
                         progress=not as_json, fusion=True)
     figs.print(as_json)
+    _say_missing(figs, as_json)
     if not as_json:
         print(f"wrote {out}/run.mcap, {out}/run.rrd, {out}/summary.json")
 
