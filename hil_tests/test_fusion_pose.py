@@ -149,3 +149,20 @@ def test_bad_inputs_are_counted_and_the_filter_keeps_going():
     assert r["imu_orientation_not_finite"] == 1 and r["imu_rate_not_finite"] == 1
     assert r["odom_not_finite"] == 1
     assert est.position[0] == pytest.approx(math.cos(0.2), abs=0.05)
+
+
+def test_without_wheel_odometry_the_pose_follows_the_fixes():
+    """A vehicle (or a replayed bag) with GNSS and heading but no odometry at 1.2 m/s: steady
+    motion must not be taken for jumps by the χ² gate."""
+    ekf = PoseEstimator()
+    errs = []
+    for k in range(100):  # 10 s of 10 Hz fixes driving east
+        t = k * 100_000_000
+        x_true = 1.2 * k * 0.1
+        ekf.heading_update(t, 0.0, math.radians(0.2))
+        ekf.gnss_update(t, (x_true, 0.0, 0.0), FixQuality.RTK_FIXED)
+        ekf.predict_to(t + 50_000_000)  # half-way to the next fix: a pure prediction
+        if k > 10:
+            errs.append(ekf.s[0] - (x_true + 0.06))
+    assert ekf.stats.gnss_rejected == 0
+    assert max(abs(e) for e in errs) < 0.02  # predicted half a period ahead to 2 cm

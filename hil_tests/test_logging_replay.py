@@ -187,11 +187,13 @@ def _vehicle() -> Vehicle:
                                            options={"protocol": "nmea", "rate_hz": 10})})
 
 
-def record_hil_run(out: Path, seconds: float = 2.0, lidar_faults: dict | None = None) -> Path:
+def record_hil_run(out: Path, seconds: float = 2.0, lidar_faults: dict | None = None,
+                   heading: bool = False) -> Path:
     """A lockstep HIL run: Hokuyo emulator fed by scans → real driver → recorder."""
+    from agrihil.drivers.gnss.emulator import GnssSample
     from agrihil.drivers.pairs import build_pair
     from agrihil.drivers.sources import SequenceSource
-    from agrihil.messages import GnssFix, ImuSample, LaserScan
+    from agrihil.messages import GnssFix, GnssHeading, ImuSample, LaserScan
 
     v = _vehicle()
     if lidar_faults:
@@ -208,6 +210,11 @@ def record_hil_run(out: Path, seconds: float = 2.0, lidar_faults: dict | None = 
         "gnss": SequenceSource([GnssFix(k * 100_000_000, 0, "src", 52.0 + 1e-6 * k, 5.0, 10.0,
                                         FixQuality.RTK_FIXED, 12, 0.7) for k in range(20)]),
     }
+    if heading:  # dual antenna pointing north, the way the fixes walk
+        srcs["gnss"] = SequenceSource([GnssSample(
+            k * 100_000_000, GnssFix(k * 100_000_000, 0, "src", 52.0 + 1e-6 * k, 5.0, 10.0,
+                                     FixQuality.RTK_FIXED, 12, 0.7),
+            GnssHeading(k * 100_000_000, 0, "src", yaw_rad=math.pi / 2)) for k in range(20)])
     rt = Runtime("lockstep", seed=5)
     rt.add(Recorder(out, vehicle=v, options=WriterOptions()))
     for name, src in srcs.items():
@@ -414,3 +421,21 @@ def test_real_receiver_bytes_replay_to_gpsd_positions(tmp_path, realdata):
         assert f.lon_deg == pytest.approx(o["lon"], abs=2e-9)
     assert matched >= 0.9 * len(oracle)
     assert {f.quality for f in fixes} >= {FixQuality.RTK_FIXED}  # the log goes to RTK fixed
+
+
+def test_replay_runs_the_fusion_pipeline_on_the_replayed_drivers(tmp_path):
+    """--pipeline fusion: the replayed Hokuyo/MTi/GNSS drive clock sync, pose and the cloud."""
+    rec = record_hil_run(tmp_path / "rec", heading=True)
+    s = replay(rec, tmp_path / "out", pipeline="fusion")
+    counts = s["topics"] if "topics" in s else s["output_counts"]
+    poses = [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
+             for m in bagio.iter_messages(tmp_path / "out/replay.mcap", ["/fusion/pose"])]
+    clouds = list(bagio.iter_messages(tmp_path / "out/replay.mcap", ["/fusion/lidar_cloud"]))
+    assert len(poses) > 50 and len(clouds) > 5, counts
+    # the GNSS walked north 1e-6° (0.111 m) per 0.1 s, 1.1 m/s, with no wheel odometry on
+    # the bus: the pose must follow it (the first pose comes 0.1 s after the first fix)
+    dy = poses[-1].position[1] - poses[0].position[1]
+    span_s = (poses[-1].stamp_ns - poses[0].stamp_ns) / 1e9
+    assert dy / span_s == pytest.approx(1.11, rel=0.1)
+    with pytest.raises(UserError, match="no such pipeline"):
+        replay(rec, tmp_path / "out2", pipeline="rows_lidar")

@@ -20,7 +20,7 @@ def replay(
                                        "bag feeds (default: the one stored in the recording, "
                                        "or one made up from the bag's topics)"),
     pipeline: str | None = typer.Option(None, "--pipeline", help="Run this pipeline on the "
-                                        "replayed data (none available yet)"),
+                                        "replayed data: fusion (clock sync, pose, clouds)"),
     speed: float | None = typer.Option(None, "--speed", help="Hold the replay to X times real "
                                        "time (default: as fast as possible, --max)"),
     max_: bool = typer.Option(False, "--max", help="As fast as possible (the default)."),

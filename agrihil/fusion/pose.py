@@ -8,7 +8,10 @@ it would only add lag) and height from GNSS through a scalar filter, so the plan
 stays small and observable:
 
 - predict: ``x += k_v·v·cos(yaw)·dt``, ``yaw += (ψ̇_ahrs − b_g)·dt`` (ψ̇ from the body rates
-  through roll/pitch; odometry's own yaw rate when there is no AHRS);
+  through roll/pitch; odometry's own yaw rate when there is no AHRS). Without fresh wheel
+  odometry (a vehicle or a replayed bag that has none), v is the along-track speed of the
+  last accepted fixes and the position noise is the looser ``no_odom_speed_mps``, so the
+  χ² gate does not mistake steady motion for jumps;
 - GNSS fix: antenna = p + R(roll, pitch, yaw)·lever (lever = antenna mount in base_link; at
   5° roll a 1.5 m high antenna moves 13 cm sideways, so the full rotation matters). Noise from
   the fix's covariance or its quality; χ² gate against jumps (counted);
@@ -49,6 +52,9 @@ QUALITY_SIGMA_M = {
 }
 
 
+ODOM_STALE_NS = NS_PER_S // 2  # wheel odometry older than this no longer drives the prediction
+
+
 def wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
@@ -58,6 +64,7 @@ class PoseNoise:
     """Process and measurement noise (1-σ), SI units."""
 
     odom_speed_mps: float = 0.02  # per √s of integration
+    no_odom_speed_mps: float = 0.5  # per √s, when speed comes from GNSS fixes instead
     gyro_rate_rad_s: float = math.radians(0.2)
     gyro_bias_walk_rad_s2: float = math.radians(0.002)
     odom_scale_walk: float = 1e-4
@@ -101,6 +108,9 @@ class PoseEstimator:
         self.roll = 0.0
         self.pitch = 0.0
         self.v = 0.0  # latest wheel speed, m/s
+        self.last_odom_ns: int | None = None
+        self.v_gnss = 0.0  # along-track speed from consecutive accepted fixes, m/s
+        self._prev_fix: tuple[int, np.ndarray] | None = None
         self.odom_rate = 0.0
         self.gyro_rate: float | None = None
         self.last_gnss_ns: int | None = None
@@ -122,8 +132,9 @@ class PoseEstimator:
         n = self.noise
         x, y, yaw, bg, kv = self.s
         use_gyro = self.gyro_rate is not None
-        rate = (self.gyro_rate - bg) if use_gyro else self.odom_rate
-        v = kv * self.v
+        odom = self.last_odom_ns is not None and t_ns - self.last_odom_ns < ODOM_STALE_NS
+        rate = (self.gyro_rate - bg) if use_gyro else (self.odom_rate if odom else 0.0)
+        v = kv * self.v if odom else self.v_gnss
         c, s_ = math.cos(yaw), math.sin(yaw)
         self.s[0] += v * c * dt
         self.s[1] += v * s_ * dt
@@ -131,11 +142,12 @@ class PoseEstimator:
         F = np.eye(5)
         F[0, 2] = -v * s_ * dt
         F[1, 2] = v * c * dt
-        F[0, 4] = self.v * c * dt
-        F[1, 4] = self.v * s_ * dt
+        if odom:
+            F[0, 4] = self.v * c * dt
+            F[1, 4] = self.v * s_ * dt
         if use_gyro:
             F[2, 3] = -dt
-        q_v = (n.odom_speed_mps ** 2) * dt
+        q_v = ((n.odom_speed_mps if odom else n.no_odom_speed_mps) ** 2) * dt
         Q = np.zeros((5, 5))
         Q[0, 0] = q_v * c * c
         Q[1, 1] = q_v * s_ * s_
@@ -173,6 +185,7 @@ class PoseEstimator:
             return
         self.v = msg.linear_mps
         self.odom_rate = msg.angular_rad_s
+        self.last_odom_ns = msg.stamp_ns
 
     def _rotation(self, yaw: float) -> np.ndarray:
         return Pose(0, 0, 0, self.roll, self.pitch, yaw).rotation()
@@ -215,6 +228,7 @@ class PoseEstimator:
         H[:, 2] = (dR[:2] - lev[:2]) / 1e-6
         if not self._update(meas - h, H, R, "gnss"):
             return False
+        self._track_speed(t_ns, meas)
         # height: scalar filter on the antenna's height through the lever arm
         zm = enu[2] - lev[2]
         k = self.z_var / (self.z_var + zvar)
@@ -222,6 +236,16 @@ class PoseEstimator:
         self.z_var *= (1 - k)
         self.last_gnss_ns = t_ns
         return True
+
+    def _track_speed(self, t_ns: int, meas: np.ndarray) -> None:
+        """Along-track antenna speed from consecutive accepted fixes, lightly smoothed."""
+        if self._prev_fix is not None:
+            dt = (t_ns - self._prev_fix[0]) / NS_PER_S
+            if 0 < dt < 2.0:
+                d = meas - self._prev_fix[1]
+                along = float(d[0] * math.cos(self.s[2]) + d[1] * math.sin(self.s[2])) / dt
+                self.v_gnss += 0.5 * (along - self.v_gnss)
+        self._prev_fix = (t_ns, meas.copy())
 
     def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None) -> bool:
         self.predict_to(t_ns)

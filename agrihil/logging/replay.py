@@ -35,6 +35,7 @@ from agrihil.clock import NS_PER_S, WallClock, to_ns
 from agrihil.config import DriverType
 from agrihil.errors import UserError
 from agrihil.figures import Figures
+from agrihil.fusion.pipelines import build_pipeline
 from agrihil.logging import bag_import, integrity
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.messages import LeaderEstimate, RawChunk, RowEstimate
@@ -308,9 +309,6 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
 
     ``reencode``: feed the emulators from the decoded topics even where raw traffic exists
     (checks the codecs end to end on a recording of ours)."""
-    if pipeline is not None:
-        raise UserError(f"--pipeline {pipeline}: no pipelines are available in this build yet "
-                        "(fusion/perception land with issues 8+); replay runs the drivers only")
     out = Path(out)
     if (out / "replay.mcap").exists():
         raise UserError(f"{out}/replay.mcap exists already; choose another --out")
@@ -328,6 +326,9 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     outputs = Outputs()
     rt.add(rec)
     rt.add(outputs)
+    if pipeline is not None:
+        for c in build_pipeline(pipeline, p.vehicle):
+            rt.add(c)
     if speed is not None:
         rt.add(Pacer(speed))
     if progress:
