@@ -13,12 +13,15 @@ import typer
 
 from agrihil import __version__
 from agrihil.commands import camera_cmd
+from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
-from agrihil.commands import logs, record, replay, sim_cmd
 from agrihil.commands import decode
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
-from agrihil.commands import can_cmd, config_cmd
+from agrihil.commands import logs
+from agrihil.commands import record
+from agrihil.commands import replay
+from agrihil.commands import sim_cmd
 from agrihil.config import ConfigError
 from agrihil.errors import UserError
 
@@ -30,18 +33,19 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     add_completion=False,
 )
-app.add_typer(config_cmd.app, name="config")
-app.command("info")(logs.info)
-app.command("export")(logs.export)
-app.command("view")(logs.view)
-app.command("replay")(replay.replay)
-app.command("record")(record.record)
-app.command("sim")(sim_cmd.sim)
+# the main jobs first, then the tools
 app.command("demo")(sim_cmd.demo)
-app.add_typer(camera_cmd.app, name="camera")
+app.command("sim")(sim_cmd.sim)
+app.command("record")(record.record)
+app.command("replay")(replay.replay)
+app.command("info")(logs.info)
+app.command("view")(logs.view)
+app.command("export")(logs.export)
+app.add_typer(config_cmd.app, name="config")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")
 emulate.app.command("motor")(emulate_motor.motor)
+app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
 
 _state = {"debug": False}

@@ -23,7 +23,9 @@ def info(
                                 help="Rewrite parts a crash left without index, keeping every "
                                      "complete chunk; the damaged file is kept as .mcap.damaged."),
 ) -> None:
-    """Topics, types, counts, rates, time range, gaps (> 3 periods), decode errors, drops and an
+    """Inspect a log: topics, rates, gaps, decode errors, drops and an integrity verdict.
+
+    Topics, types, counts, rates, time range, gaps (> 3 periods), decode errors, drops and an
     integrity verdict of a log."""
     from agrihil.logging import integrity
 
@@ -65,7 +67,9 @@ def export(
     topic: str = typer.Option(..., "--topic", help="Topic to export, e.g. /gnss/fix"),
     csv: Path = typer.Option(..., "--csv", help="CSV file to write"),
 ) -> None:
-    """One topic as a CSV file: a row per message, a column per field (nested fields dotted,
+    """Export one topic of a log as a CSV file for a spreadsheet.
+
+    One row per message, a column per field (nested fields dotted,
     short arrays spread over columns, long arrays in one space-separated cell)."""
     from agrihil.logging import bagio, export as ex
 
@@ -82,7 +86,9 @@ def view(
                                                           "a viewer (works without a display)."),
     topic: list[str] | None = typer.Option(None, "--topic", help="Only these topics (repeatable)."),
 ) -> None:
-    """Show a log in rerun: pose and path, scans and clouds in the world frame, camera images
+    """Show a log in rerun (or save it as an .rrd file).
+
+    Pose and path, scans and clouds in the world frame, camera images
     with rows and leader drawn on them, and time series (lateral offset, heading error, gap to
     leader, steering command, wheel speeds)."""
     from agrihil.logging.view import view_log

@@ -34,8 +34,11 @@ def record(
                                                   "biases ...) stored verbatim in the metadata "
                                                   "(repeatable)"),
 ) -> None:
-    """Record a run as rosbag2/MCAP: raw traffic of every device, decoded messages in standard
-    ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata."""
+    """Run a vehicle's drivers (real devices or emulators) and record everything.
+
+    The recording is rosbag2/MCAP: raw traffic of every device, decoded messages in standard
+    ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata.
+    Stops on Ctrl-C or after --duration."""
     from agrihil.config import load_vehicle
     from agrihil.logging.recorder import Recorder, WriterOptions
 

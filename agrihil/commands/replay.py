@@ -29,9 +29,12 @@ def replay(
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
-    """Replay LOG: raw wire traffic goes back through the wire byte for byte; a bag without
-    raw traffic (LaserScan, Imu, NavSatFix, images) is re-encoded into each device's protocol
-    (SCIP, Xbus, NMEA, recorded camera) so the real drivers decode it. Lockstep, deterministic."""
+    """Replay a recording (or anyone's ROS 1/ROS 2 bag) through the emulators into the drivers.
+
+    Raw wire traffic goes back through the wire byte for byte; a bag without raw traffic
+    (LaserScan, Imu, NavSatFix, images) is re-encoded into each device's protocol (SCIP, Xbus,
+    NMEA, recorded camera) so the real drivers decode it. Lockstep and deterministic; writes
+    OUT/replay.mcap and OUT/summary.json."""
     from agrihil.config import load_vehicle
     from agrihil.figures import Figures
     from agrihil.logging import bag_import
