@@ -213,7 +213,7 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
             figs.add(k, v, method=name)
         for k, v in stamps.figures(name).items():
             figs.add(k, v, method=name)
-    for k, v in stamps.pose_figures().items():
+    for k, v in {**stamps.pose_figures(), **stamps.ground_figures()}.items():
         figs.add(k, v)
     for k, v in sim.world.summary().items():
         figs.add(f"world_{k}", v)

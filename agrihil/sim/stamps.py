@@ -29,6 +29,7 @@ class StampCheck(Component):
         self.got: dict[str, list[int]] = {}
         self.synced: dict[str, list[int]] = {}
         self.clock: dict[str, dict[str, str]] = {}
+        self.ground: dict[str, str] = {}
 
     def on_start(self) -> None:
         for name, src in self.sim.sources.items():
@@ -55,6 +56,20 @@ class StampCheck(Component):
         dyaw = (rpy_from_quat(m.orientation)[2] - P.rpy[0, 2] + np.pi) % (2 * np.pi) - np.pi
         self.pose_err.append((m.stamp_ns / 1e9, float(np.hypot(*d)), float(np.degrees(abs(dyaw)))))
 
+    def ground_figures(self) -> dict[str, float]:
+        """Fusion's last camera-mount correction from the ground plane. The simulator mounts
+        every camera exactly as configured, so on flat ground the truth is 0; on rough ground
+        the vehicle's tilt at that instant shows in it too."""
+        out = {}
+        for key in ("mount_pitch_correction_deg", "mount_roll_correction_deg",
+                    "mount_height_correction_m"):
+            if key in self.ground:
+                try:
+                    out[f"fusion_{key}"] = round(float(self.ground[key]), 4)
+                except ValueError:
+                    pass
+        return out
+
     def pose_figures(self, skip_s: float = 6.0) -> dict[str, float]:
         """Horizontal and yaw error of /fusion/pose after ``skip_s`` (the default GNSS schedule
         reaches RTK fixed at 5 s)."""
@@ -68,6 +83,8 @@ class StampCheck(Component):
 
     def _on_diag(self, d: Any) -> None:
         name = getattr(d, "name", "")
+        if name == "ground_plane" and d.message == "ground plane":
+            self.ground = dict(d.values)
         if name.endswith(" clock") and "/" in name and not name.endswith(" imu clock"):
             self.clock[name.split("/")[0]] = dict(d.values)
 
