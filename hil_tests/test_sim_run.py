@@ -160,9 +160,19 @@ def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
         assert np.hypot(*(sim.vehicle.pose(t).p[0, :2] - script.pose(t).p[0, :2])) < 0.5
     assert got["/traction/state"] and got["/steering/state"]
     frames = got["/camera/rgbd"]
-    # the leader's cab is in the picture: tractor materials within the depth range
     d = frames[-1].depth
     assert np.isfinite(d).mean() > 0.3
+    # the cab's rear window is in the picture, where the truth's 3D window centre projects
+    boxes = got["/truth/camera/leader"][-1]
+    win = boxes.points[boxes.labels == 8]
+    assert len(win) == 2 and boxes.intensities[0] > 5
+    cam = sim.sources["camera"]
+    c, R = cam.camera_pose(boxes.stamp_ns / 1e9)
+    q = (sim.world.leader_window(boxes.stamp_ns / 1e9)[0] - c) @ R
+    u = cam.intr.fx * q[0] / q[2] + cam.intr.cx
+    v = cam.intr.fy * q[1] / q[2] + cam.intr.cy
+    assert win[0, 0] <= u <= win[1, 0] and win[0, 1] <= v <= win[1, 1]
+    assert win[0, 2] <= q[2] + 0.05 and q[2] - 0.05 <= win[1, 2]
 
 
 def test_fusion_pose_on_simulated_data_matches_the_truth():

@@ -376,6 +376,32 @@ class CameraSource:
         self.truth(f"/truth/{self.name}/rows", RowEstimate(
             stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),
             frame_id=f"{self.name}_image"))
+        if self.world.leader is not None:
+            self._publish_leader_boxes(t_ns, z, hits)
+
+    def _publish_leader_boxes(self, t_ns: int, z: np.ndarray, hits: Any) -> None:
+        """Image boxes of the leader (seed 004 detects its cab): per class, two corners
+        (u_min, v_min, z_min) and (u_max, v_max, z_max) in pixels and metres of depth,
+        labels = material (cab_window, or tractor for the whole machine), intensities = the
+        visible pixel count."""
+        assert self.truth is not None
+        W = self.intr.width
+        pts, labels, counts = [], [], []
+        leader = np.isin(hits.material, (Material.TRACTOR_BODY, Material.CAB_WINDOW, Material.TYRE))
+        for label, sel in ((Material.CAB_WINDOW, hits.material == Material.CAB_WINDOW),
+                           (Material.TRACTOR_BODY, leader)):
+            idx = np.flatnonzero(sel)
+            if len(idx) == 0:
+                continue
+            u, v = idx % W, idx // W
+            zz = z[idx]
+            pts += [(u.min(), v.min(), zz.min()), (u.max() + 1, v.max() + 1, zz.max())]
+            labels += [int(label)] * 2
+            counts += [len(idx)] * 2
+        self.truth(f"/truth/{self.name}/leader", PointCloud(
+            stamp_ns=t_ns, frame_id=f"{self.name}_image",
+            points=np.asarray(pts, np.float32).reshape(-1, 3),
+            intensities=np.asarray(counts, np.float32), labels=np.asarray(labels, np.int32)))
 
 
 # --------------------------------------------------------------------------- AHRS

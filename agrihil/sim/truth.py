@@ -18,6 +18,9 @@ Topics (all existing message types, so the recorder needs nothing new):
 - ``/truth/<camera>/plants`` and ``/truth/<camera>/rows`` per camera frame, from the camera
                        source: visible plants (intensities = visible area m², seed 002's
                        A = Σ d²/(fx·fy)) and row centre lines in pixels (frame ``<camera>_image``).
+- ``/truth/<camera>/leader`` per camera frame in leader scenarios: image boxes of the cab rear
+                       window and of the whole tractor as corner pairs (u, v, depth), labels =
+                       material id, intensities = visible pixels (empty when out of view).
 """
 
 from __future__ import annotations
