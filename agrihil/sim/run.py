@@ -184,8 +184,12 @@ def _emulator_available(kind: DriverType) -> str | None:
 
 def build_simulation(scenario: Scenario, cfg: Vehicle, *, rt: Runtime | None = None,
                      motion: str = "script", wire: str = "mem",
-                     render_scale: float | None = None, truth: bool = True) -> Simulation:
-    """Everything of one simulated run, added to ``rt`` (a new lockstep Runtime by default)."""
+                     render_scale: float | None = None, truth: bool = True,
+                     pilot: bool = True) -> Simulation:
+    """Everything of one simulated run, added to ``rt`` (a new lockstep Runtime by default).
+
+    ``pilot=False`` leaves ``/control/steering`` to a controller of the caller's (closed-loop
+    runs with perception and control); ``Drive`` still turns it into motor commands."""
     if render_scale is not None:
         cam = scenario.sensors.camera.model_copy(update={"render_scale": render_scale})
         scenario = scenario.model_copy(update={"sensors": scenario.sensors.model_copy(update={"camera": cam})})
@@ -219,7 +223,8 @@ def build_simulation(scenario: Scenario, cfg: Vehicle, *, rt: Runtime | None = N
         from agrihil.control.drive import Drive
 
         rt.add(Drive(cfg))
-        rt.add(ScriptPilot(script, vehicle, cfg) if motion == "motors" else ScriptFeed(script))
+        if pilot:
+            rt.add(ScriptPilot(script, vehicle, cfg) if motion == "motors" else ScriptFeed(script))
     return sim
 
 
