@@ -291,6 +291,29 @@ def test_rtk_state_changes_and_outage():
     assert not [h for h in heads if 1.5 * NS_PER_S < h.stamp_ns]
 
 
+def test_a_lost_heading_is_not_repeated():
+    """Epochs whose heading is gone (second antenna blocked) send none, not the last one."""
+    samples = [s if k < 5 else GnssSample(s.stamp_ns, s.fix, None)
+               for k, s in enumerate(_fixes(20))]
+    drv, emu, fixes, heads = _lockstep(1.05, _device(), SequenceSource(samples))
+    assert len(fixes) == 10 and len(heads) == 4  # epochs 1-4 carry samples 1-4; 5.. have none
+
+
+def test_gga_without_a_position_says_no_fix():
+    fix = GnssFix(0, 0, "gnss", math.nan, math.nan, math.nan, FixQuality.RTK_FIXED, 12, 0.8,
+                  utc_time_s=3600.0)
+    line = nmea.encode_gga(fix)
+    assert b",,,,,0," in line  # empty lat/N/lon/E, then quality 0
+    assert b"nan" not in line.lower()
+
+
+def test_mem_url_keeps_big_baud_rates_readable():
+    from agrihil.drivers.pairs import mem_url
+
+    assert mem_url("gnss", baudrate=12e6) == "mem://gnss?baudrate=12000000"
+    assert mem_url("gnss", latency_ms=0.5) == "mem://gnss?latency_ms=0.5"
+
+
 def test_ubx_protocol_from_emulator():
     dev = _device(protocol="ubx", sentences=[], ubx_messages=["NAV-PVT", "NAV-RELPOSNED"])
     drv, emu, fixes, heads = _lockstep(1.05, dev, SequenceSource(_fixes(20)))

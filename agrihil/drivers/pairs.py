@@ -24,7 +24,8 @@ Wire = Literal["mem", "pty", "tcp"]
 
 
 def mem_url(name: str, latency_ms: float = 0.0, baudrate: float = 0.0) -> str:
-    q = "&".join(f"{k}={v:g}" for k, v in (("latency_ms", latency_ms), ("baudrate", baudrate)) if v)
+    # .15g, not g: 12e6 must read 12000000, since a '+' in "1.2e+07" decodes as a space
+    q = "&".join(f"{k}={v:.15g}" for k, v in (("latency_ms", latency_ms), ("baudrate", baudrate)) if v)
     return f"mem://{name}" + (f"?{q}" if q else "")
 
 

@@ -110,11 +110,15 @@ class GnssEmulator(StreamEmulator):
         s = self.sample(t)
         if isinstance(s, GnssSample):
             s = (s.fix, s.heading)
-        for item in (s if isinstance(s, (tuple, list)) else (s,)):
-            if isinstance(item, GnssFix):
-                self._fix = item
-            elif isinstance(item, GnssHeading):
-                self._heading = item
+        if isinstance(s, (tuple, list)):
+            # a whole epoch: a missing heading means the receiver has none now (a blocked
+            # second antenna), so the last one must not be repeated
+            self._fix = next((i for i in s if isinstance(i, GnssFix)), None)
+            self._heading = next((i for i in s if isinstance(i, GnssHeading)), None)
+        elif isinstance(s, GnssFix):
+            self._fix = s  # single messages update their part; no sample holds the last epoch
+        elif isinstance(s, GnssHeading):
+            self._heading = s
         fix, heading = self._fix, self._heading
         if fix is None and heading is None:
             return

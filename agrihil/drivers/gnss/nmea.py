@@ -378,11 +378,11 @@ def heading_message(s: Hdt | Ths | Pashr, *, stamp_ns: int, recv_ns: int, frame_
 
 
 def encode_gga(fix: GnssFix, talker: str = "GN", geoid_sep_m: float = 0.0) -> bytes:
-    lat, ns = _fmt_lat(fix.lat_deg)
-    lon, ew = _fmt_lon(fix.lon_deg)
     q = int(fix.quality)
-    if q == 0:
-        lat = ns = lon = ew = ""
+    if not (math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)):
+        q = 0  # no position to send: a receiver says "no fix", it does not send garbage
+    lat, ns = _fmt_lat(fix.lat_deg) if q else ("", "")
+    lon, ew = _fmt_lon(fix.lon_deg) if q else ("", "")
     hdop = "" if math.isnan(fix.hdop) else f"{fix.hdop:.2f}"
     alt = "" if q == 0 or math.isnan(fix.alt_m) else f"{fix.alt_m - geoid_sep_m:.3f}"
     sep = "" if q == 0 else f"{geoid_sep_m:.3f}"
@@ -394,7 +394,7 @@ def encode_gga(fix: GnssFix, talker: str = "GN", geoid_sep_m: float = 0.0) -> by
 
 
 def encode_rmc(fix: GnssFix, date_ddmmyy: str, talker: str = "GN") -> bytes:
-    valid = int(fix.quality) != 0
+    valid = int(fix.quality) != 0 and math.isfinite(fix.lat_deg) and math.isfinite(fix.lon_deg)
     lat, ns = _fmt_lat(fix.lat_deg) if valid else ("", "")
     lon, ew = _fmt_lon(fix.lon_deg) if valid else ("", "")
     spd = "" if fix.speed_mps is None else f"{fix.speed_mps / KNOT_MPS:.3f}"
