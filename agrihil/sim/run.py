@@ -261,8 +261,7 @@ def _add_device(sim: Simulation, name: str, dev: Device, wire: str) -> None:
         baud = float(parse_qs(u.query).get("baudrate", ["0"])[0])
         if "ttyACM" in u.path:  # USB CDC (a Hokuyo URG): the baud rate is nominal, USB is fast
             baud = 12e6
-        # (pairs.mem_url formats 12e6 as "1.2e+07", whose "+" a URL query reads as a space)
-        url = f"mem://{name}?baudrate={int(baud)}" if baud > 0 else mem_url(name)
+        url = mem_url(name, baudrate=baud)
     driver, emulator = build_pair(name, dev, source, wire, url=url, rt=rt)  # type: ignore[arg-type]
     if wire != "tcp":
         rt.add(emulator)
