@@ -69,7 +69,6 @@ class RerunSink:
 
     # -- one message -----------------------------------------------------------------
     def add(self, topic: str, msgtype: str, msg: Any, log_ns: int) -> None:
-        rr = self.rr
         header = getattr(msg, "header", None)
         self._time(rosmsgs.stamp_of(header) if header is not None else log_ns)
         short = msgtype.split("/")[-1]

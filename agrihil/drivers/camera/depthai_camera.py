@@ -29,7 +29,6 @@ from __future__ import annotations
 import datetime as _dt
 import logging
 import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -38,12 +37,12 @@ from urllib.parse import urlsplit
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from agrihil.clock import NS_PER_S, WallClock
+from agrihil.clock import NS_PER_S
 from agrihil.config import Device, validate_options
+from agrihil.drivers.camera.live_base import LiveCamera
 from agrihil.drivers.camera.convert import depth_u16_to_m, frame_problem, normalise_distortion
 from agrihil.drivers.camera.frames import optical_frame_id
 from agrihil.messages import CameraIntrinsics, DiagnosticLevel, ImuSample, Pose, RgbdFrame
-from agrihil.runtime import Component
 
 log = logging.getLogger("agrihil.camera")
 
@@ -348,7 +347,7 @@ class OakDevice:
 # --------------------------------------------------------------------------- the component
 
 
-class DepthaiCamera(Component):
+class DepthaiCamera(LiveCamera):
     """``driver: depthai`` — publishes RgbdFrame on ``/<name>/rgbd``. Live mode only.
 
     ``device_factory`` exists for tests (a fake device built from host-made depthai
@@ -357,19 +356,12 @@ class DepthaiCamera(Component):
 
     def __init__(self, name: str, device: Device,
                  device_factory: Callable[[DepthaiOptions, str | None], Any] = OakDevice) -> None:
-        super().__init__(name)
-        self.device = device
+        super().__init__(name, device, extra_counters=("reconnects",))
         self.opts = validate_options(DepthaiOptions, name, device.options)
         self.device_id = parse_device_id(device.url)
-        self.mount = device.mount.pose()
-        self.topic = f"/{name}/rgbd"
         self._factory = device_factory
-        self._stop_evt = threading.Event()
-        self._clock = WallClock()
-        self.counts = {"frames": 0, "errors": 0, "bad_frames": 0, "reconnects": 0}
         self._window_frames = 0
         self._info: dict[str, str] = {}
-        self._last_problem = ""
 
     def on_start(self) -> None:
         if self.runtime.mode != "live":
@@ -440,15 +432,6 @@ class DepthaiCamera(Component):
         self.counts["frames"] += 1
         self._window_frames += 1
         self.publish(self.topic, frame)
-
-    def _bad(self, why: str) -> None:
-        self.counts["bad_frames"] += 1
-        self.report(DiagnosticLevel.WARN, f"bad frame: {why}")
-
-    def _problem(self, why: str) -> None:
-        self.counts["errors"] += 1
-        self._last_problem = why
-        self.report(DiagnosticLevel.ERROR, why)
 
     def _opened(self, info: dict[str, str]) -> None:
         self._info = info

@@ -25,7 +25,6 @@ used, with the raw value kept in ``device_time``.
 from __future__ import annotations
 
 import math
-import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -36,11 +35,11 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from agrihil.clock import NS_PER_MS, NS_PER_S, WallClock
 from agrihil.config import Device, validate_options
+from agrihil.drivers.camera.live_base import LiveCamera
 from agrihil.drivers.camera.convert import depth_u16_to_m, frame_problem, normalise_distortion
 from agrihil.drivers.camera.frames import optical_frame_id
 from agrihil.errors import UserError
 from agrihil.messages import CameraIntrinsics, DiagnosticLevel, ImuSample, Pose, RgbdFrame
-from agrihil.runtime import Component
 
 INSTALL_HINT = ("pyrealsense2 is not installed: `pip install agrihil[realsense]` "
                 "(or `pip install pyrealsense2`) to use a RealSense camera")
@@ -242,35 +241,29 @@ def imu_from_rs(entries: Sequence[tuple[float, str, tuple[float, float, float]]]
 # --------------------------------------------------------------------------- the component
 
 
-class RealsenseCamera(Component):
+class RealsenseCamera(LiveCamera):
     """``driver: realsense`` — RgbdFrame on ``/<name>/rgbd`` from a RealSense or a .bag."""
 
     def __init__(self, name: str, device: Device,
                  device_factory: Callable[..., Any] = RealsenseDevice) -> None:
-        super().__init__(name)
-        self.device = device
+        super().__init__(name, device, extra_counters=("unmapped_stamps",))
         self.opts = validate_options(RealsenseOptions, name, device.options)
         self.serial, self.bag = parse_realsense_url(device.url)
-        self.mount = device.mount.pose()
-        self.topic = f"/{name}/rgbd"
         self._factory = device_factory
-        self._stop = threading.Event()
-        self._clock = WallClock()
-        self.counts = {"frames": 0, "errors": 0, "bad_frames": 0, "unmapped_stamps": 0}
 
     def on_start(self) -> None:
         if self.runtime.mode != "live":
             self.report(DiagnosticLevel.ERROR, "a RealSense runs only in live mode; in lockstep "
                         "use emulate: true or a recorded camera")
             return
-        self._stop.clear()
+        self._stop_evt.clear()
         self.runtime.spawn(self._reader, f"{self.name}-realsense")
 
     def on_stop(self) -> None:
-        self._stop.set()
+        self._stop_evt.set()
 
     def _reader(self) -> None:
-        while not self._stop.is_set():
+        while not self._stop_evt.is_set():
             dev = self._factory(self.opts, self.serial, self.bag)
             try:
                 dev.open()
@@ -278,7 +271,7 @@ class RealsenseCamera(Component):
                 self._hand(self._problem, f"cannot open RealSense: {exc}")
                 if isinstance(exc, UserError) or self.bag:
                     return  # retrying will not install a package or mend a file
-                self._stop.wait(2.0)
+                self._stop_evt.wait(2.0)
                 continue
             try:
                 self._stream(dev)
@@ -290,7 +283,7 @@ class RealsenseCamera(Component):
     def _stream(self, dev: Any) -> None:
         last = self._clock.now_ns()
         prev_stamp = None
-        while not self._stop.is_set():
+        while not self._stop_evt.is_set():
             try:
                 r = dev.read(0.2)
             except Exception as exc:
@@ -306,7 +299,7 @@ class RealsenseCamera(Component):
             last = mono
             stamp, mapped = rs_stamp_ns(r.ts_ms, r.domain, unix, mono)
             if self.bag and prev_stamp is not None:  # pace a bag at its recorded rate
-                self._stop.wait(max(0.0, (stamp - prev_stamp) / NS_PER_S))
+                self._stop_evt.wait(max(0.0, (stamp - prev_stamp) / NS_PER_S))
             prev_stamp = stamp
             try:
                 imu = imu_from_rs(r.imu, optical_frame_id(self.name),
@@ -333,10 +326,3 @@ class RealsenseCamera(Component):
         self.counts["frames"] += 1
         self.publish(self.topic, frame)
 
-    def _bad(self, why: str) -> None:
-        self.counts["bad_frames"] += 1
-        self.report(DiagnosticLevel.WARN, f"bad frame: {why}")
-
-    def _problem(self, why: str) -> None:
-        self.counts["errors"] += 1
-        self.report(DiagnosticLevel.ERROR, why)

@@ -82,7 +82,7 @@ def build_request(options: NtripOptions) -> tuple[tuple[str, int], bytes]:
         raise ValueError(f"NTRIP URL {redact(options.url)} must look like ntrip://user:pass@host:port/MOUNT")
     mount = u.path.lstrip("/")
     lines = [f"GET /{mount} HTTP/{'1.0' if options.version == 1 else '1.1'}",
-             f"User-Agent: NTRIP agrihil/0.1"]
+             "User-Agent: NTRIP agrihil/0.1"]
     if options.version == 2:
         lines += [f"Host: {u.hostname}:{u.port or 2101}", "Ntrip-Version: Ntrip/2.0", "Connection: close"]
     if u.username is not None:

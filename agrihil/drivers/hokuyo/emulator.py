@@ -96,7 +96,7 @@ class HokuyoEmulator(StreamEmulator):
         elif cmd == b"II":
             self.send(scip.encode_info(cmd, [
                 ("MODL", p.model), ("LASR", "ON" if self.laser_on else "OFF"),
-                ("SCSP", f"Initial(600)[rpm]" if p.scan_rpm == 600 else f"{p.scan_rpm}[rpm]"),
+                ("SCSP", "Initial(600)[rpm]" if p.scan_rpm == 600 else f"{p.scan_rpm}[rpm]"),
                 ("MESM", "Measuring" if self.stream else "Idle"),
                 ("SBPS", "USB only"), ("TIME", scip.encode_int(self.device_ms(), 4).decode()),
                 ("STAT", "Stable 000 no error.")]))
