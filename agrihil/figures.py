@@ -86,9 +86,12 @@ class Figures:
         if as_json:
             print(self.to_json())
             return
+        import sys
+
         from rich.console import Console
 
-        Console().print(self.table())
+        # piped into a file or CI log there is no terminal width: do not cut figure names
+        Console(width=None if sys.stdout.isatty() else 200).print(self.table())
 
 
 def _fmt(v: Any) -> str:
