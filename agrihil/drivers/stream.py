@@ -10,6 +10,10 @@ Diagnostics, device-clock mapping and fault injection.
   through :class:`FaultInjector` (corruption, drops, delay/jitter, freeze, disconnect).
   ``replay_raw`` plays recorded ``RawChunk``s back byte for byte instead of encoding samples.
 - :class:`DeviceClock` maps a wrapping device counter onto the stack's clock.
+- :func:`byte_time_ns` / :meth:`StreamDriver.first_byte_ns`: a read's arrival time is that of
+  its *last* byte; a message's bytes began arriving their transmission time earlier. Drivers
+  stamp a message's ``recv_ns`` at its first byte, so that it does not depend on the message's
+  size or on how the OS chunked the reads (a 250-byte NMEA epoch takes 22 ms at 115 200 Bd).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from agrihil.clock import to_ns
 from agrihil.config import Device
 from agrihil.drivers.sources import SampleSource
-from agrihil.drivers.transport import Link, LinkState
+from agrihil.drivers.transport import Link, LinkState, LinkUrl
 from agrihil.messages import DiagnosticLevel, RawChunk
 from agrihil.runtime import Component
 
@@ -129,6 +133,27 @@ class DeviceClock:
         return self._mins[0][1] - (self._bias or 0)
 
 
+# --------------------------------------------------------------------------- wire time
+
+
+UART_BITS_PER_BYTE = 10  # start, 8 data, stop
+USB_FULL_SPEED_BAUD = 12e6  # a USB CDC port (ttyACM: Hokuyo URG, u-blox USB) ignores its baud rate
+
+
+def byte_time_ns(url: LinkUrl) -> float:
+    """Time one byte takes on the wire of ``url``: 10 bits at the URL's baud rate on a
+    ``serial://`` UART (USB full speed on ``ttyACM``, whose baud rate is nominal) or a
+    ``mem://?baudrate=`` pipe (which delivers each write that much later); 0 where the wire is
+    not a serial line (tcp, pty, plain mem)."""
+    if url.scheme == "serial":
+        baud = USB_FULL_SPEED_BAUD if "ttyACM" in url.path else url.float_param("baudrate", 115200)
+    elif url.scheme == "mem":
+        baud = url.float_param("baudrate", 0.0)
+    else:
+        return 0.0
+    return UART_BITS_PER_BYTE * 1e9 / baud if baud > 0 else 0.0
+
+
 # --------------------------------------------------------------------------- driver side
 
 
@@ -144,6 +169,12 @@ class StreamDriver(Component):
         self.errors: Counter[str] = Counter()
         self.counts: Counter[str] = Counter()
         self._rate_mark: dict[str, int] = {}
+        self.byte_ns = byte_time_ns(self.link.url)
+
+    def first_byte_ns(self, recv_ns: int, nbytes: int) -> int:
+        """When the first of the last ``nbytes`` bytes of a read arriving at ``recv_ns`` began
+        arriving (the line carries a message's bytes back to back)."""
+        return recv_ns - int(round(nbytes * self.byte_ns))
 
     def on_start(self) -> None:
         self.link.open(self, self.on_bytes, self._on_link_state)

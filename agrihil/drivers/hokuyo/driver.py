@@ -10,8 +10,11 @@ Start-up sequence, each command waiting for its reply (timeout → resend, 3 tri
 Time: the SCIP timestamp is the device millisecond at the start of the sweep (step 0); the
 LaserScan's ``stamp_ns`` is the stack time of the first *reported* step,
 ``device_ms·1e6 + offset + first_step·(scan_time/ARES)``, and step i follows at
-``time_increment_s``. Without a TM exchange (a replayed stream joined mid-way) the offset is
-the smallest ``recv − device − scan_time`` seen (``DeviceClock``). A silent device (no scan for
+``time_increment_s``. The device sends a scan when its sweep ends, so a reply's first byte
+arrives at the earliest ``scan_time`` after the timestamp; the LaserScan's ``recv_ns`` is that
+first byte's arrival (the read's time minus the reply's wire time at the link's byte rate).
+Without a TM exchange (a replayed stream joined mid-way) the offset is the smallest
+``recv − device − scan_time`` seen (``DeviceClock``). A silent device (no scan for
 5 scan periods) is restarted from ``SCIP2.0``.
 """
 
@@ -171,7 +174,10 @@ class HokuyoDriver(StreamDriver):
                 self.errors[k] += v - before[k] - 1
                 self.count_error(k, "SCIP reply line", f"{self.decoder.counts['skipped_bytes']} bytes skipped so far")
         for r in replies:
-            self._on_reply(r, recv_ns)
+            # the reply began arriving its bytes' wire time before this read (2137 bytes of an
+            # MD reply: 1.8 ms on USB full speed, 186 ms on a real 115 200 Bd UART): its scan
+            # ended then, whatever the size of the reply or of the reads
+            self._on_reply(r, self.first_byte_ns(recv_ns, r.pending))
 
     def _on_reply(self, r: scip.Reply, recv_ns: int) -> None:
         pending = self._pending

@@ -91,6 +91,7 @@ class Reply:
     status: str  # "00", "99", "0E", ...
     body: list[bytes] = field(default_factory=list)  # body lines without checksum
     bad_lines: int = 0
+    pending: int = 0  # bytes from the reply's first byte to the end of the read that completed it
 
     @property
     def command(self) -> str:
@@ -190,6 +191,8 @@ class ScipDecoder:
         self.bad_replies: list[Reply] = []
 
     def feed(self, data: bytes) -> list[Reply]:
+        """Complete replies of this read, each with ``pending``: how many bytes (CR not counted)
+        from its first byte to the end of ``data``, so a driver can tell when it began arriving."""
         buf = self._buf
         buf += data.replace(b"\r", b"")
         out: list[Reply] = []
@@ -197,12 +200,14 @@ class ScipDecoder:
             end = buf.find(b"\n\n")
             if end < 0:
                 break
+            pending = len(buf)
             block = bytes(buf[:end])
             del buf[: end + 2]
             while buf[:1] == b"\n":  # stray blank lines between replies
                 del buf[:1]
             reply = self._parse_block(block)
             if reply is not None:
+                reply.pending = pending
                 out.append(reply)
         if len(buf) > MAX_BUFFER:
             self.counts["truncated"] += 1
