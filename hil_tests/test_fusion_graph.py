@@ -58,8 +58,10 @@ class RiceWeederSensors(Component):
             sch.call_at(self._late(t, 0.06), self.gnss, t, owner=self.name)
         for k in range(int((SCANS_TO - SCANS_FROM) * 10)):
             t = SCANS_FROM + 0.1 * k
-            # the scan is sent once swept (682 steps, 66.6 ms) and takes ~10 ms on the wire
-            sch.call_at(self._late(t, 0.0666 + 0.010), self.scan, t, owner=self.name)
+            # a SCIP scanner sends the scan when its whole turn is swept (100 ms after step 0,
+            # 95.7 ms after the first reported step 44), and it takes ~10 ms on the wire
+            sch.call_at(self._late(t, 0.1 - FIRST * 0.1 / 1024 + 0.010), self.scan, t,
+                        owner=self.name)
 
     def _late(self, t: float, base: float) -> int:
         return int(round((t + base + self.rng.exponential(0.002)) * 1e9))

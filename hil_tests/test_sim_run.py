@@ -175,9 +175,10 @@ def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
     assert win[0, 2] <= q[2] + 0.05 and q[2] - 0.05 <= win[1, 2]
 
 
-def test_fusion_pose_on_simulated_data_matches_the_truth():
-    """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
-    baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""
+@pytest.fixture(scope="module")
+def fused_rice_paddy():
+    """10 s of rice-paddy with fusion on: emulators → mem:// at the URLs' wire rates → drivers
+    → fusion, with the simulator's truth checker."""
     from agrihil.fusion.components import fusion_components
     from agrihil.sim.stamps import StampCheck
 
@@ -191,7 +192,26 @@ def test_fusion_pose_on_simulated_data_matches_the_truth():
     check = sim.rt.add(StampCheck(sim))
     sim.rt.run_for(10.0)
     sim.rt.stop()
-    f = check.pose_figures(skip_s=6.0)
+    return check
+
+
+def test_fusion_scan_stamps_on_simulated_data_match_the_truth(fused_rice_paddy):
+    """Fusion's clock-synced scan stamps land on the true first-step times. The URG sends a
+    scan when its 100 ms turn ends, not at the last reported step (725 of 1024): modelling
+    the latter put 29 ms of the turn into every stamp (+31.5 ms with the 1.8 ms of USB wire
+    time in the read's arrival)."""
+    f = fused_rice_paddy.figures("front_lidar")
+    print(f"\nfront_lidar: driver {f['stamp_error_mean_ms']:+.2f} ms, "
+          f"fusion {f['synced_stamp_error_mean_ms']:+.2f} ms (p95 {f['synced_stamp_error_p95_ms']:.2f})")
+    assert abs(f["stamp_error_mean_ms"]) < 2.0
+    assert abs(f["synced_stamp_error_mean_ms"]) < 2.0
+    assert f["synced_stamp_error_p95_ms"] < 2.0
+
+
+def test_fusion_pose_on_simulated_data_matches_the_truth(fused_rice_paddy):
+    """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
+    baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""
+    f = fused_rice_paddy.pose_figures(skip_s=6.0)
     assert f["fusion_pose_count"] > 50
     assert f["fusion_pose_error_p95_m"] < 0.05  # RTK fixed: 1 cm noise
     assert f["fusion_yaw_error_p95_deg"] < 1.5

@@ -96,8 +96,11 @@ class StreamClock:
 
     ``lead_steps`` (LiDAR): the device stamp is the start of the sweep (Hokuyo SCIP: step 0),
     the message's ``stamp_ns`` is its first *reported* step, ``lead_steps`` later (the config's
-    ``first_step``). A scan cannot arrive before its last reported step is measured, so the
-    sweep up to it is added to ``min_latency_ns`` automatically.
+    ``first_step``). A SCIP scanner sends a scan when its whole sweep has ended (the motor's
+    turn, ``scan_time_s``, not just the reported steps), and the driver's ``recv_ns`` is the
+    arrival of the reply's first byte, so one sweep is added to ``min_latency_ns``
+    automatically. ``min_latency_ns`` itself is what remains: a constant delay of the wire or
+    the device that no sample avoids and that the envelope therefore cannot see.
     """
 
     device: str
@@ -156,8 +159,9 @@ class ClockSyncComponent(Component):
         if isinstance(msg, LaserScan):
             sc = self.streams[topic]
             lead_ns = int(round(sc.lead_steps * msg.time_increment_s * NS_PER_S))
-            sweep = int(round((sc.lead_steps + len(msg.ranges) - 1) * msg.time_increment_s
-                              * NS_PER_S))
+            # the scan leaves the device when the sweep ends, not at its last reported step
+            # (seeing only steps 44..725 of 1024 would put 29 ms of the turn into the stamp)
+            sweep = int(round(msg.scan_time_s * NS_PER_S))
             sync.min_latency_ns = sc.min_latency_ns + sweep
         stamp = sync.update(dev, msg.recv_ns) + lead_ns
         fixed = dataclasses.replace(msg, stamp_ns=stamp)
