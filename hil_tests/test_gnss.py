@@ -291,6 +291,37 @@ def test_rtk_state_changes_and_outage():
     assert not [h for h in heads if 1.5 * NS_PER_S < h.stamp_ns]
 
 
+@pytest.mark.parametrize("protocol", ["nmea", "ubx"])
+def test_epoch_stamped_at_its_first_byte_on_a_115200_baud_wire(protocol):
+    """The receiver sends epoch k at its time of fix, (k+1)·100 ms; at 115 200 Bd the bytes of
+    an epoch take 10–30 ms, and the read holding them arrives when the last is in. The fix is
+    stamped when its first byte began arriving: the time of fix, not the read's."""
+    opts = {"nmea": {}, "ubx": {"protocol": "ubx", "sentences": [],
+                                "ubx_messages": ["NAV-PVT", "NAV-RELPOSNED"]}}[protocol]
+    dev = _device(url="serial:///dev/ttyUSB1?baudrate=115200", **opts)
+    rt = Runtime("lockstep")
+    drv, emu = build_pair("gnss", dev, SequenceSource(_fixes(30)), "mem",
+                          url="mem://gnss?baudrate=115200")
+    rt.add(emu)
+    rt.add(drv)
+    fixes, heads, reads = [], [], []
+    rt.bus.subscribe("/gnss/fix", fixes.append)
+    rt.bus.subscribe("/gnss/heading", heads.append)
+    rt.bus.subscribe("/gnss/raw", lambda c: reads.append(c) if c.from_device else None)
+    rt.run_for(2.05)
+    rt.stop()
+    truth = [int((k + 1) * 0.1 * NS_PER_S) for k in range(len(fixes))]
+    err_ms = np.array([f.stamp_ns - t for f, t in zip(fixes, truth)]) / 1e6
+    wire_ms = np.array([c.stamp_ns - t for c, t in zip(reads, truth)]) / 1e6
+    print(f"\n{protocol}: read arrives {wire_ms.mean():.1f} ms after the epoch; "
+          f"fix stamp error {err_ms.mean():+.3f} ms")
+    assert len(fixes) == 20 and len(heads) == 20 and drv.errors.total() == 0
+    assert wire_ms.min() > 8.0  # what stamping on the read's arrival would be off by
+    assert np.abs(err_ms).max() < 0.2
+    assert all(h.stamp_ns == f.stamp_ns for h, f in zip(heads, fixes))  # heading of the epoch
+    assert all(f.recv_ns == f.stamp_ns for f in fixes)
+
+
 def test_ubx_protocol_from_emulator():
     dev = _device(protocol="ubx", sentences=[], ubx_messages=["NAV-PVT", "NAV-RELPOSNED"])
     drv, emu, fixes, heads = _lockstep(1.05, dev, SequenceSource(_fixes(20)))

@@ -10,8 +10,9 @@ from agrihil.clock import NS_PER_S
 from agrihil.config import Device
 from agrihil.drivers.gnss.emulator import GnssSample
 from agrihil.drivers.hokuyo import scip
-from agrihil.drivers.pairs import build_pair
+from agrihil.drivers.pairs import build_pair, mem_url
 from agrihil.drivers.sources import SequenceSource
+from agrihil.drivers.stream import replay_url
 from agrihil.messages import (FixQuality, GnssFix, GnssHeading, ImuSample, LaserScan, RawChunk,
                               message_digest, quat_from_rpy)
 from agrihil.runtime import Runtime
@@ -51,8 +52,9 @@ def _run(seed, record=None, replay=None):
     for (name, dev), src in zip(_devices().items(), _sources(seed)):
         if replay is None:
             drv, emu = build_pair(name, dev, SequenceSource(src), "mem", url=dev.url)
-        else:  # replay: a plain pipe, so each recorded chunk arrives at its recorded time
-            drv, emu = build_pair(name, dev, None, "mem")
+        else:  # replay: a plain pipe, so each recorded chunk arrives at its recorded time;
+            # the driver knows the recorded wire's byte time (it stamps first bytes with it)
+            drv, emu = build_pair(name, dev, None, "mem", url=replay_url(mem_url(name), dev.url))
         rt.add(emu)
         rt.add(drv)
         emus[name] = emu

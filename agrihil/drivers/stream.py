@@ -28,7 +28,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from agrihil.clock import to_ns
 from agrihil.config import Device
 from agrihil.drivers.sources import SampleSource
-from agrihil.drivers.transport import Link, LinkState, LinkUrl
+from agrihil.drivers.transport import Link, LinkState, LinkUrl, parse_url
 from agrihil.messages import DiagnosticLevel, RawChunk
 from agrihil.runtime import Component
 
@@ -140,18 +140,35 @@ UART_BITS_PER_BYTE = 10  # start, 8 data, stop
 USB_FULL_SPEED_BAUD = 12e6  # a USB CDC port (ttyACM: Hokuyo URG, u-blox USB) ignores its baud rate
 
 
-def byte_time_ns(url: LinkUrl) -> float:
-    """Time one byte takes on the wire of ``url``: 10 bits at the URL's baud rate on a
-    ``serial://`` UART (USB full speed on ``ttyACM``, whose baud rate is nominal) or a
-    ``mem://?baudrate=`` pipe (which delivers each write that much later); 0 where the wire is
-    not a serial line (tcp, pty, plain mem)."""
+def wire_baudrate(url: LinkUrl) -> float:
+    """The byte rate (as baud, 10 bits a byte) of the wire behind ``url``: the URL's baud rate
+    on a ``serial://`` UART (USB full speed on ``ttyACM``, whose baud rate is nominal) or a
+    ``mem://?baudrate=`` pipe (which delivers each write that much later); ``wire_baudrate=``
+    on a replay pipe names the wire the bytes were recorded from; 0 where the wire is not a
+    serial line (tcp, pty, plain mem)."""
+    if "wire_baudrate" in url.params:
+        return url.float_param("wire_baudrate", 0.0)
     if url.scheme == "serial":
-        baud = USB_FULL_SPEED_BAUD if "ttyACM" in url.path else url.float_param("baudrate", 115200)
-    elif url.scheme == "mem":
-        baud = url.float_param("baudrate", 0.0)
-    else:
-        return 0.0
+        return USB_FULL_SPEED_BAUD if "ttyACM" in url.path else url.float_param("baudrate", 115200)
+    if url.scheme == "mem":
+        return url.float_param("baudrate", 0.0)
+    return 0.0
+
+
+def byte_time_ns(url: LinkUrl) -> float:
+    """Time one byte takes on the wire of ``url`` (0: no serial line)."""
+    baud = wire_baudrate(url)
     return UART_BITS_PER_BYTE * 1e9 / baud if baud > 0 else 0.0
+
+
+def replay_url(pipe_url: str, recorded_url: str) -> str:
+    """A driver's URL for replaying raw chunks recorded off ``recorded_url`` on the plain pipe
+    ``pipe_url``: the pipe delivers each chunk at its recorded time, and the driver still
+    knows the recorded wire's byte time, so it stamps first bytes as the live run did."""
+    baud = wire_baudrate(parse_url(recorded_url))
+    if baud <= 0:
+        return pipe_url
+    return f"{pipe_url}{'&' if '?' in pipe_url else '?'}wire_baudrate={int(baud)}"
 
 
 # --------------------------------------------------------------------------- driver side

@@ -241,8 +241,12 @@ def _add_device(rt: Runtime, feed: bag_import.DeviceFeed, sources: dict[str, Any
     dev = feed.device.model_copy(update={"url": url})
     comps: list[Any] = []
     if feed.mode == "raw":
+        from agrihil.drivers.stream import replay_url
+
         comps.append(RawPlayback(feed.name, url, feed.open()))
-        comps.append(build_driver(feed.name, dev))
+        # the driver dates each message at its first byte from the recorded wire's byte time
+        raw_dev = dev.model_copy(update={"url": replay_url(url, feed.device.url)})
+        comps.append(build_driver(feed.name, raw_dev))
     elif feed.device.driver in bag_import.CAMERAS:
         # a camera has no wire to stand behind: its source-fed camera publishes the frames
         src = ReplaySource(feed.open(), feed.period_ns)

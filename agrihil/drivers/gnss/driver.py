@@ -11,8 +11,11 @@ gathered the same way by iTOW. ``protocol`` picks which source gives fixes (``au
 one seen). Headings (HDT, THS, $PASHR, NAV-RELPOSNED) are published as they arrive.
 
 GnssFix.alt_m is the ellipsoidal height (GGA altitude + geoid separation; NAV-PVT height);
-``stamp_ns`` is the arrival time of the epoch's first byte (receivers have no clock we can
-sync to without PPS). Local metric coordinates: :mod:`agrihil.geodesy`.
+``stamp_ns`` (and ``recv_ns``) is when the epoch's first byte began arriving (receivers have
+no clock we can sync to without PPS): a read's time minus the wire time of the bytes from
+there to the read's end at the link's byte rate (:func:`~agrihil.drivers.stream.byte_time_ns`),
+so a 250-byte epoch at 115 200 Bd is not stamped 22 ms late. A heading of the epoch being
+gathered (same UTC / iTOW) takes the epoch's stamp. Local metric coordinates: :mod:`agrihil.geodesy`.
 """
 
 from __future__ import annotations
@@ -103,10 +106,11 @@ class GnssDriver(StreamDriver):
     # -- bytes -----------------------------------------------------------------------
     def on_bytes(self, data: bytes, recv_ns: int) -> None:
         for p in self.splitter.feed(data):
+            first_ns = self.first_byte_ns(recv_ns, p.pending)
             if p.protocol == "nmea":
-                self._on_nmea(p.raw, recv_ns)
+                self._on_nmea(p.raw, first_ns)
             elif p.protocol == "ubx":
-                self._on_ubx(p.raw, recv_ns)
+                self._on_ubx(p.raw, first_ns)
             else:
                 self.counts["rtcm"] += 1
         for kind, what in self.splitter.errors:
@@ -121,9 +125,10 @@ class GnssDriver(StreamDriver):
             return
         self.counts["nmea"] += 1
         if isinstance(s, (nmea.Hdt, nmea.Ths, nmea.Pashr)):
-            utc = self._epoch.key if self._epoch is not None and self._epoch.key[0] == "nmea" else None
-            h = nmea.heading_message(s, stamp_ns=recv_ns, recv_ns=recv_ns, frame_id=self.frame_id,
-                                     utc=None if utc is None else utc[1])
+            ep = self._epoch if self._epoch is not None and self._epoch.key[0] == "nmea" else None
+            h = nmea.heading_message(s, stamp_ns=recv_ns if ep is None else ep.recv_ns,
+                                     recv_ns=recv_ns, frame_id=self.frame_id,
+                                     utc=None if ep is None else ep.key[1])
             if h is not None:
                 self._publish_heading(h)
             return
@@ -146,8 +151,10 @@ class GnssDriver(StreamDriver):
         kind = {(0x01, 0x07): "PVT", (0x01, 0x14): "HPPOSLLH"}.get(cls_id, "RELPOSNED")
         try:  # a short or odd payload parses to a message without the fields: count, go on
             if kind == "RELPOSNED":
-                h = ubx.heading_from_relposned(m, stamp_ns=recv_ns, recv_ns=recv_ns,
-                                               frame_id=self.frame_id)
+                ep = self._epoch
+                same = ep is not None and ep.key == ("ubx", int(m.iTOW))
+                h = ubx.heading_from_relposned(m, stamp_ns=ep.recv_ns if same and ep else recv_ns,
+                                               recv_ns=recv_ns, frame_id=self.frame_id)
                 if h is not None:
                     self._publish_heading(h)
                 return

@@ -26,6 +26,7 @@ GPS_EPOCH_TO_UNIX_S = 315964800
 class Packet:
     protocol: str  # "nmea" | "ubx" | "rtcm"
     raw: bytes
+    pending: int = 0  # bytes from the packet's first byte to the end of the read that held it
 
     @property
     def ubx_id(self) -> tuple[int, int]:
@@ -98,7 +99,7 @@ class StreamSplitter:
                     self._bad("truncated", "NMEA sentence without line end", 1)
                     i += 1
                     continue
-                out.append(Packet("nmea", bytes(buf[i:end + 1])))
+                out.append(Packet("nmea", bytes(buf[i:end + 1]), n - i))
                 self.by_protocol["nmea"] += 1
                 i = end + 1
             elif b == 0xB5:
@@ -120,7 +121,7 @@ class StreamSplitter:
                     self._bad("bad_checksum", f"UBX {frame[2]:02X}-{frame[3]:02X} checksum", 1)
                     i += 1
                     continue
-                out.append(Packet("ubx", frame))
+                out.append(Packet("ubx", frame, n - i))
                 self.by_protocol["ubx"] += 1
                 i += 8 + ln
             elif b == 0xD3:
@@ -138,7 +139,7 @@ class StreamSplitter:
                     self._bad("bad_checksum", "RTCM3 CRC-24Q", 1)
                     i += 1
                     continue
-                out.append(Packet("rtcm", frame))
+                out.append(Packet("rtcm", frame, n - i))
                 self.by_protocol["rtcm"] += 1
                 i += 6 + ln
             else:
