@@ -208,6 +208,16 @@ def test_fusion_scan_stamps_on_simulated_data_match_the_truth(fused_rice_paddy):
     assert f["synced_stamp_error_p95_ms"] < 2.0
 
 
+def test_gnss_stamps_on_simulated_data_match_the_truth(fused_rice_paddy):
+    """The receiver's epochs take ~21 ms on the 115 200 Bd wire; the driver stamps each at its
+    first byte and fusion's UTC clock sync keeps that (no half tick: a time of fix is exact)."""
+    f = fused_rice_paddy.figures("gnss")
+    print(f"\ngnss: driver {f['stamp_error_mean_ms']:+.2f} ms, "
+          f"fusion {f['synced_stamp_error_mean_ms']:+.2f} ms")
+    assert abs(f["stamp_error_mean_ms"]) < 1.0 and f["stamp_error_p95_ms"] < 1.0
+    assert abs(f["synced_stamp_error_mean_ms"]) < 1.0 and f["synced_stamp_error_p95_ms"] < 1.0
+
+
 def test_fusion_pose_on_simulated_data_matches_the_truth(fused_rice_paddy):
     """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
     baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""

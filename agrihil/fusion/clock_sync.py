@@ -143,13 +143,17 @@ class ClockSync:
     ``min_latency_ns`` is the part of the delay that no sample avoids (e.g. the bytes' time
     on a 115 200 Bd wire): the envelope finds the *least-delayed* arrival, so it is subtracted
     to get acquisition time. A jump of the model by more than ``reset_s`` (device rebooted,
-    counter reset) restarts the window and is counted.
+    counter reset) restarts the window and is counted. ``tick_phase``: where in its tick a
+    counter's sample was taken on average (0.5: a truncating counter such as the Hokuyo's
+    milliseconds; 0: a time that is exact at its resolution, such as a GNSS time of fix,
+    whose epochs lie on whole UTC milliseconds).
     """
 
     def __init__(self, modulus: int | None = None, tick_ns: float = 1.0, *,
                  window_s: float = 60.0, bin_s: float = 0.1, min_latency_ns: int = 0,
-                 reset_s: float = 1.0) -> None:
+                 reset_s: float = 1.0, tick_phase: float = 0.5) -> None:
         self.unwrap = CounterUnwrapper(modulus, tick_ns)
+        self.tick_phase = tick_phase
         self.window_ns = window_s * NS_PER_S
         self.bin_ns = bin_s * NS_PER_S
         self.min_latency_ns = int(min_latency_ns)
@@ -210,7 +214,7 @@ class ClockSync:
     def _stamp(self, x: float) -> int:
         # a counter reads the start of its tick: the sample was taken half a tick later on
         # average (0.5 ms for the Hokuyo's millisecond stamp)
-        x += 0.5 * self.unwrap.tick_ns
+        x += self.tick_phase * self.unwrap.tick_ns
         return int(round(self._y0 + self._line(x))) - self.min_latency_ns
 
     def _restart(self, dev: float, recv_ns: int) -> None:

@@ -143,8 +143,9 @@ class ClockSyncComponent(Component):
             s = self._utc.get(topic)
             if s is None:
                 lat = self.streams[topic].min_latency_ns
+                # the time of fix is the epoch itself, not a truncated counter: no half tick
                 s = self._utc[topic] = ClockSync(*GNSS_UTC_TIME_OF_DAY_MS, window_s=self.window_s,
-                                                 min_latency_ns=lat)
+                                                 min_latency_ns=lat, tick_phase=0.0)
             return s, int(round(utc * 1000))
         return None
 
