@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from agrihil.clock import NS_PER_S
 from agrihil.config import Device
@@ -118,3 +119,20 @@ def test_every_example_vehicle_serial_device_builds(configs_dir):
                 assert drv.name == name and emu.name == f"{name}/emulator"
                 built += 1
     assert built >= 4
+
+
+def test_wire_byte_time_follows_the_url():
+    """The drivers' rule for a byte's time on the wire, which the simulator's pipes and the
+    raw replays share: a UART's baud rate, USB full speed behind ttyACM, nothing on tcp."""
+    from agrihil.drivers.stream import byte_time_ns, wire_baudrate
+    from agrihil.drivers.transport import parse_url
+
+    assert byte_time_ns(parse_url("serial:///dev/ttyUSB1?baudrate=115200")) == pytest.approx(86_805.6, abs=0.1)
+    assert byte_time_ns(parse_url("serial:///dev/ttyS0")) == pytest.approx(86_805.6, abs=0.1)  # pyserial's default
+    assert wire_baudrate(parse_url("serial:///dev/ttyACM0?baudrate=115200")) == 12e6
+    assert byte_time_ns(parse_url("mem://gnss?baudrate=9600")) == pytest.approx(1e10 / 9600)
+    assert byte_time_ns(parse_url("mem://gnss")) == 0 and byte_time_ns(parse_url("tcp://127.0.0.1:10940")) == 0
+    url = replay_url("mem://replay-gnss", "serial:///dev/ttyUSB1?baudrate=115200")
+    assert url == "mem://replay-gnss?wire_baudrate=115200"
+    assert byte_time_ns(parse_url(url)) == pytest.approx(86_805.6, abs=0.1)
+    assert replay_url("mem://replay-lidar", "tcp://192.168.0.10:10940") == "mem://replay-lidar"

@@ -255,12 +255,12 @@ def _add_device(sim: Simulation, name: str, dev: Device, wire: str) -> None:
 
     url = None
     if wire == "mem":  # the bytes take the time the device's serial line needs
-        from urllib.parse import parse_qs, urlsplit
+        from agrihil.drivers.stream import wire_baudrate
+        from agrihil.drivers.transport import parse_url
 
-        u = urlsplit(dev.url)
-        baud = float(parse_qs(u.query).get("baudrate", ["0"])[0])
-        if "ttyACM" in u.path:  # USB CDC (a Hokuyo URG): the baud rate is nominal, USB is fast
-            baud = 12e6
+        # the drivers' own rule (USB CDC ttyACM: full speed; tcp: none), so the time the pipe
+        # takes is the time the driver subtracts to find a message's first byte
+        baud = wire_baudrate(parse_url(dev.url))
         # (pairs.mem_url formats 12e6 as "1.2e+07", whose "+" a URL query reads as a space)
         url = f"mem://{name}?baudrate={int(baud)}" if baud > 0 else mem_url(name)
     driver, emulator = build_pair(name, dev, source, wire, url=url, rt=rt)  # type: ignore[arg-type]
