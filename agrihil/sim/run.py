@@ -255,13 +255,12 @@ def _add_device(sim: Simulation, name: str, dev: Device, wire: str) -> None:
 
     url = None
     if wire == "mem":  # the bytes take the time the device's serial line needs
-        from urllib.parse import parse_qs, urlsplit
+        from agrihil.drivers.stream import wire_baudrate
+        from agrihil.drivers.transport import parse_url
 
-        u = urlsplit(dev.url)
-        baud = float(parse_qs(u.query).get("baudrate", ["0"])[0])
-        if "ttyACM" in u.path:  # USB CDC (a Hokuyo URG): the baud rate is nominal, USB is fast
-            baud = 12e6
-        url = mem_url(name, baudrate=baud)
+        # the drivers' own rule (USB CDC ttyACM: full speed; tcp: none), so the time the pipe
+        # takes is the time the driver subtracts to find a message's first byte
+        url = mem_url(name, baudrate=wire_baudrate(parse_url(dev.url)))
     driver, emulator = build_pair(name, dev, source, wire, url=url, rt=rt)  # type: ignore[arg-type]
     if wire != "tcp":
         rt.add(emulator)
