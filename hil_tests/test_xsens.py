@@ -235,3 +235,63 @@ def test_streaming_into_a_pty_nobody_reads_never_blocks():
     rt.run_for(0.5)
     rt.stop()
     assert got and got[0].device_time > 9000  # fresh, not the queue from 0.9 s ago
+
+
+class _RecordingSource:
+    """Says what the MTi measures at t and remembers every instant it was asked for: the
+    samples' true times."""
+
+    def __init__(self) -> None:
+        self.stamps: list[int] = []
+
+    def sample(self, t_ns: int) -> ImuSample:
+        self.stamps.append(t_ns)
+        return ImuSample(t_ns, t_ns, "truth", orientation=quat_from_rpy(0.0, 0.0, 1e-9 * t_ns),
+                         angular_velocity=(0.0, 0.0, 1.0), linear_acceleration=(0, 0, 9.81),
+                         magnetic_field=(0.2, 0.4, -0.5))
+
+
+@pytest.mark.parametrize(("rate_hz", "baud"), [(100, 115200), (400, 921600)])
+def test_sample_stamped_at_its_true_time_on_a_serial_wire(rate_hz, baud):
+    """The MTi sends sample k when it is measured, at its SampleTimeFine instant t_k; its
+    103-byte packet takes 8.9 ms at 115 200 Bd (1.1 ms at 921 600 Bd), and the read holding it
+    arrives when the last byte is in. The driver stamps the sample at t_k, not at the read (at
+    100 Hz the read lies 1.06 ms before t_{k+1}: matching to the nearest true time would show
+    +8.9 ms as −1.06 ms, so each stamp and read is matched to its own sample by SampleTimeFine)."""
+    rt = Runtime("lockstep")
+    src = _RecordingSource()
+    dev = _device(url=f"serial:///dev/ttyUSB0?baudrate={baud}", rate_hz=rate_hz)
+    drv, emu = build_pair("ahrs", dev, src, "mem", url=f"mem://ahrs?baudrate={baud}")
+    rt.add(emu)
+    rt.add(drv)
+    got, reads = [], []
+    rt.bus.subscribe("/ahrs/imu", got.append)
+    rt.bus.subscribe("/ahrs/raw", lambda c: reads.append(c) if c.from_device else None)
+    rt.run_for(1.0)
+    rt.stop()
+    truth = {emu.sample_time_fine(t): t for t in src.stamps}
+    measured = [s for s in got if s.angular_velocity is not None]
+    assert len(measured) > 0.9 * rate_hz and drv.errors.total() == 0
+    err_ms = np.array([s.stamp_ns - truth[s.device_time] for s in measured]) / 1e6
+    late_ms = []
+    for c in reads:  # each read here is one whole packet
+        (f,) = xbus.XbusDecoder().feed(c.data)
+        if f.mid == MID.MTDATA2:
+            assert len(c.data) == 103
+            late_ms.append((c.stamp_ns - truth[xbus.decode_mtdata2(f.payload).get("sample_time_fine")]) / 1e6)
+    wire_ms = 103 * 10e3 / baud
+    print(f"\n{rate_hz} Hz at {baud} Bd: read arrives {np.mean(late_ms):.3f} ms after the sample; "
+          f"stamp error {err_ms.mean():+.4f} ms (max |{np.abs(err_ms).max():.4f}|)")
+    assert len(late_ms) == len(measured)
+    assert min(late_ms) > 0.95 * wire_ms  # what stamping on the read's arrival would be off by
+    assert np.abs(err_ms).max() < 0.2
+    assert all(abs(s.recv_ns - s.stamp_ns) < 200_000 for s in measured)  # recv_ns: first byte
+
+
+def test_decoder_says_how_far_each_frame_began_before_the_read_end():
+    a = xbus.encode_frame(MID.DEVICE_ID, b"\x03\x70\x03\xf8")  # 9 bytes
+    b = xbus.encode_frame(MID.GOTO_CONFIG_ACK)  # 5 bytes
+    dec = xbus.XbusDecoder()
+    assert dec.feed(b"\x00" + a[:4]) == []
+    (fa, fb) = dec.feed(a[4:] + b + b"\xfa")  # frame a began 4 bytes before this read
+    assert (fa.pending, fb.pending) == (9 + 5 + 1, 5 + 1)

@@ -5,7 +5,11 @@ Each configuration message waits for its acknowledgement (timeout → resend, 3 
 over). MTData2 packets are decoded in any state, so a stream joined mid-way (replay, a device
 already measuring) still yields samples. ``stamp_ns`` comes from the 10 kHz SampleTimeFine
 counter (``device_time``) mapped onto the stack clock by the smallest observed transport delay
-(``DeviceClock``); without SampleTimeFine the arrival time is used. Packet-counter gaps are
+(``DeviceClock``); without SampleTimeFine the arrival time is used. The arrival (and the
+ImuSample's ``recv_ns``) is when the packet's first byte began arriving: the read's time minus
+the wire time of the bytes from the preamble to the read's end at the link's byte rate
+(:func:`~agrihil.drivers.stream.byte_time_ns`), so a 103-byte packet at 115 200 Bd is not
+stamped 8.9 ms late, whatever the packet size or the read chunking. Packet-counter gaps are
 counted as ``dropped_packets``. No packet for 0.5 s (or 20 sample periods) → start over.
 """
 
@@ -144,7 +148,10 @@ class XsensDriver(StreamDriver):
                 self.errors[k] += n - 1
                 self.count_error(k, "Xbus frame", f"{self.decoder.counts['skipped_bytes']} bytes skipped so far")
         for f in frames:
-            self._on_frame(f, recv_ns)
+            # the frame began arriving its bytes' wire time before this read (a 103-byte
+            # MTData2 packet: 8.9 ms at 115 200 Bd); the MTi sends a sample once it is
+            # measured, so the first byte is the arrival that bounds the device clock's offset
+            self._on_frame(f, self.first_byte_ns(recv_ns, f.pending))
 
     def _on_frame(self, f: xbus.Frame, recv_ns: int) -> None:
         if f.mid == MID.MTDATA2:

@@ -109,6 +109,7 @@ class Frame:
     mid: int
     payload: bytes
     bid: int = BID
+    pending: int = 0  # bytes from the frame's first byte to the end of the read that completed it
 
 
 class XbusDecoder:
@@ -120,6 +121,8 @@ class XbusDecoder:
         self.counts = {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
 
     def feed(self, data: bytes) -> list[Frame]:
+        """Complete frames of this read, each with ``pending``: how many bytes from its first
+        byte (the preamble) to the end of ``data``, so a driver can tell when it began arriving."""
         buf = self._buf
         buf += data
         out: list[Frame] = []
@@ -154,7 +157,7 @@ class XbusDecoder:
                 self.counts["skipped_bytes"] += 1
                 i += 1  # resync: the real frame may start inside this one
                 continue
-            out.append(Frame(buf[i + 2], bytes(buf[i + hdr:i + hdr + ln]), buf[i + 1]))
+            out.append(Frame(buf[i + 2], bytes(buf[i + hdr:i + hdr + ln]), buf[i + 1], n - i))
             i += total
         del buf[:i]
         return out
