@@ -143,6 +143,7 @@ class Projection(Strict):
     central_meridian_deg: float | None = None
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None
+    origin_alt_m: float | None = None  # ellipsoidal height that is z = 0 of the local plane
 
     @model_validator(mode="after")
     def _gk_needs_meridian(self) -> Projection:

@@ -32,8 +32,9 @@ def utm_zone(lon_deg: float) -> int:
 class LocalProjection:
     """WGS-84 (lat, lon, h) ↔ local ENU metres on a UTM or Gauss–Krüger plane.
 
-    The origin is the projection config's ``origin_lat_deg/origin_lon_deg`` or, when unset,
-    the first point projected (``origin_from``), so the plane needs no survey to start.
+    The origin is the projection config's ``origin_lat_deg/origin_lon_deg`` (height
+    ``origin_alt_m``, else 0: z is then the ellipsoidal height) or, when unset, the first
+    point projected (``origin_from``), so the plane needs no survey to start.
     """
 
     def __init__(self, projection: Projection | None = None) -> None:
@@ -43,7 +44,8 @@ class LocalProjection:
         self.origin: tuple[float, float, float] | None = None  # easting, northing, height
         self.crs: CRS | None = None
         if self.config.origin_lat_deg is not None and self.config.origin_lon_deg is not None:
-            self.origin_from(self.config.origin_lat_deg, self.config.origin_lon_deg, 0.0)
+            self.origin_from(self.config.origin_lat_deg, self.config.origin_lon_deg,
+                             self.config.origin_alt_m or 0.0)
 
     def _build(self, lat_deg: float, lon_deg: float) -> None:
         c = self.config

@@ -225,3 +225,64 @@ def test_fusion_pose_on_simulated_data_matches_the_truth(fused_rice_paddy):
     assert f["fusion_pose_count"] > 50
     assert f["fusion_pose_error_p95_m"] < 0.05  # RTK fixed: 1 cm noise
     assert f["fusion_yaw_error_p95_deg"] < 1.5
+
+
+ROUGH_GROUND = """\
+name: rough-ground
+extends: rice-paddy
+field:
+  rows: null
+  length_m: 40
+  weeds: {density_per_m2: 0}
+  terrain: {roughness_m: 0.04, roughness_wavelength_m: 1.6, water_depth_m: null, resolution_m: 0.05}
+path: {speed_mps: 0.8, start_x_m: 2.0}
+sensors: {gnss: {schedule: [{from_s: 0.0, quality: rtk_fixed}]}}
+"""
+
+
+def test_fused_lidar_cloud_lies_on_the_simulated_ground_while_rolling(tmp_path):
+    """Issue 8 against the simulator: the rice weeder rolls over rough bare ground; the LiDAR
+    cloud fusion builds (seed 001 eqs. 1–4, each step at its own pose) from the drivers'
+    decoded scans, AHRS and GNSS lies on the world's ground truth within the sensor's noise."""
+    from agrihil.fusion.components import fusion_components
+    from agrihil.messages import rpy_from_quat
+
+    (tmp_path / "rough.yaml").write_text(ROUGH_GROUND)
+    sc = load_scenario(tmp_path / "rough.yaml")
+    cfg = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+    cfg = cfg.model_copy(update={"devices": {k: v for k, v in cfg.devices.items() if k != "camera"}})
+    sim = build_simulation(sc, cfg, render_scale=0.03)
+    proj = cfg.projection.model_copy(update={"origin_lat_deg": sc.field.origin_lat_deg,
+                                             "origin_lon_deg": sc.field.origin_lon_deg,
+                                             "origin_alt_m": sc.field.origin_alt_m})
+    for c in fusion_components(cfg.model_copy(update={"projection": proj})):
+        sim.rt.add(c)
+    clouds, rolls, poses, truth = [], [], [], {}
+    sim.rt.bus.subscribe("/fusion/lidar_cloud", clouds.append)
+    sim.rt.bus.subscribe("/fusion/pose", poses.append)
+    sim.rt.bus.subscribe("/truth/pose", lambda p: (rolls.append(rpy_from_quat(p.orientation)[0]),
+                                                   truth.__setitem__(p.stamp_ns, p.position[2])))
+    sim.rt.run_for(9.0)
+    sim.rt.stop()
+    assert sim.rt.scheduler.error_count == 0
+    roll_deg = np.degrees(np.ptp(rolls[100:]))
+    cloud = clouds[-1]  # the last 3 s of scans, in the world plane
+    p = cloud.points.astype(np.float64)
+    dz = p[:, 2] - sim.world.ground_height(p[:, 0], p[:, 1])
+    # the pose's own height error over the same window: RTK's vertical error is correlated
+    # (Gauss–Markov, 2 s), so over 3 s it is a bias that every point of the cloud shares
+    z_err = [q.position[2] - truth[q.stamp_ns] for q in poses
+             if q.stamp_ns in truth and q.stamp_ns >= cloud.stamp_ns - 3_000_000_000]
+    bias, pose_bias = float(dz.mean()), float(np.mean(z_err))
+    spread_mm = 1000 * float(np.std(dz))
+    rms_mm = 1000 * float(np.sqrt(np.mean(dz ** 2)))
+    print(f"\nrough ground: roll range {roll_deg:.1f}°, {len(p)} points, cloud vs ground-truth "
+          f"surface RMS {rms_mm:.1f} mm (bias {1000 * bias:+.1f} mm, of which the pose's height "
+          f"error {1000 * pose_bias:+.1f} mm; spread {spread_mm:.1f} mm)")
+    assert roll_deg > 4.0  # the vehicle really rolls (±2–5°) under the scans
+    assert len(p) > 20 * 300
+    assert abs(bias - pose_bias) < 0.010  # the cloud's offset is the GNSS height error, no more
+    # URG-04LX noise 10 mm at ~1.5 m slant range seen 54.5° down (~8 mm vertical), AHRS roll
+    # noise across a ±1 m swath, the ground mesh's interpolation
+    assert spread_mm < 25.0
+    assert rms_mm < 40.0
