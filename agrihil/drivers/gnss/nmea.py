@@ -110,24 +110,23 @@ def format_utc(t: float | None) -> str | None:
     return f"{int(h):02d}:{int(m):02d}:{s:06.3f}"
 
 
-def _fmt_lat(lat: float, decimals: int = 7) -> tuple[str, str]:
-    hemi = "N" if lat >= 0 else "S"
-    a = abs(lat)
+def _fmt_ddmm(value: float, deg_digits: int, pos: str, neg: str,
+              decimals: int = 7) -> tuple[str, str]:
+    """NMEA (d)ddmm.mmmmmmm and its hemisphere letter; minutes that round to 60 carry over."""
+    a = abs(value)
     d = int(a)
     m = round((a - d) * 60, decimals)
     if m >= 60:
         d, m = d + 1, 0.0
-    return f"{d:02d}{m:0{3 + decimals}.{decimals}f}", hemi
+    return f"{d:0{deg_digits}d}{m:0{3 + decimals}.{decimals}f}", pos if value >= 0 else neg
+
+
+def _fmt_lat(lat: float, decimals: int = 7) -> tuple[str, str]:
+    return _fmt_ddmm(lat, 2, "N", "S", decimals)
 
 
 def _fmt_lon(lon: float, decimals: int = 7) -> tuple[str, str]:
-    hemi = "E" if lon >= 0 else "W"
-    a = abs(lon)
-    d = int(a)
-    m = round((a - d) * 60, decimals)
-    if m >= 60:
-        d, m = d + 1, 0.0
-    return f"{d:03d}{m:0{3 + decimals}.{decimals}f}", hemi
+    return _fmt_ddmm(lon, 3, "E", "W", decimals)
 
 
 # --------------------------------------------------------------------------- sentences
