@@ -23,6 +23,15 @@ Config and calibration go into the rosbag2 metadata (``custom_data``) and, becau
 leaves no metadata.yaml, also as a JSON ``std_msgs/String`` on ``/agrihil/metadata`` at the
 start of every part; ``info --repair`` puts them back.
 
+A full disk stops the recording the way the disk floor does. rosbags writes through a
+buffered file, which hides how far a failed write got, so each part's file is swapped for
+:class:`_DiskFile` (unbuffered, every write whole or an ``OSError``; only chunk and index
+records reach it, so that costs a few system calls per chunk). On ``ENOSPC`` (or any other
+write error) the file is cut back to the end of the last complete chunk, a reserve file
+(``.index-reserve``, ``index_reserve_mb``) held since the start is deleted, the summary and
+metadata.yaml are written into the room that frees, and the part stays a valid bag with its
+index; the stop reason and the number of messages not recorded go into its metadata.
+
 Live mode: the bus handler only puts the message reference on a bounded queue (by count and
 by bytes); a writer thread converts, serialises and writes. When the queue is full the
 message is dropped, counted by topic, and a WARN Diagnostic says so every second — never
@@ -32,12 +41,15 @@ reproducible.
 
 from __future__ import annotations
 
+import errno
+import io
 import json
 import logging as pylog
+import os
 import queue
 import shutil
 import threading
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,6 +77,7 @@ class WriterOptions:
     chunk_interval_s: float = 1.0
     zstd_level: int = 1  # rosbags uses zstd's default 3; 1 is ~2x faster at a similar ratio
     disk_floor_mb: float = 512.0
+    index_reserve_mb: float = 4.0  # held free for the summary of a part cut by a full disk
     color_format: str = "raw"  # raw | jpeg | png for RgbdFrame colour
     depth_encoding: str = "32FC1"  # 32FC1 (exact) | 16UC1 (mm)
 
@@ -79,7 +92,41 @@ class WriterOptions:
 
 
 class DiskFull(Exception):
-    """Free space fell under the floor; the recording was closed cleanly."""
+    """Free space fell under the floor, or a write failed (ENOSPC); recording has stopped."""
+
+
+class _DiskFile:
+    """An unbuffered file for rosbags' MCAP writer: a write lands whole or raises OSError, so
+    after a failed write the file's good end is known (a buffered file may have put part of
+    it, or of an earlier write, on the disk)."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "r+b", buffering=0)  # noqa: SIM115 - owned by the writer
+        self._pos = self._f.seek(0, os.SEEK_END)
+
+    def write(self, data: bytes | memoryview) -> int:
+        mv = memoryview(data).cast("B")
+        while mv:
+            n = self._f.write(mv)
+            if not n:
+                raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+            self._pos += n
+            mv = mv[n:]
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def flush(self) -> None:
+        pass  # nothing is buffered here
+
+    def truncate(self, size: int) -> None:
+        self._f.truncate(size)
+        self._f.seek(size)
+        self._pos = size
+
+    def close(self) -> None:
+        self._f.close()
 
 
 class BagWriter:
@@ -114,11 +161,32 @@ class BagWriter:
         self.stop_reason = ""
         self.counts: Counter[str] = Counter()
         self.bytes_written = 0
+        self.failed = False  # a stop (floor or write error) left the part to be closed
+        self.lost = 0  # messages handed to write() that are not in the file
+        self._good_end = 0  # file offset after the last complete chunk and its index
+        self._good_chunks = 0
+        self._reserve = self.dir / ".index-reserve"
 
     # -- parts -----------------------------------------------------------------------
+    def _hold_reserve(self) -> None:
+        if self.opt.index_reserve_mb <= 0 or self._reserve.exists():
+            return
+        with open(self._reserve, "wb") as f:
+            size = int(self.opt.index_reserve_mb * MB)
+            try:
+                os.posix_fallocate(f.fileno(), 0, size)
+            except OSError as exc:
+                if exc.errno != errno.EOPNOTSUPP and exc.errno != errno.EINVAL:
+                    raise
+                f.write(bytes(size))
+
+    def _release_reserve(self) -> None:
+        self._reserve.unlink(missing_ok=True)
+
     def _open_part(self, first_ns: int) -> None:
         from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
+        self._hold_reserve()
         path = self.dir / f"part_{len(self.parts):03d}"
         w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         if self.opt.compression == "zstd":
@@ -127,6 +195,8 @@ class BagWriter:
             w.set_custom_data(k, v)
         w.set_custom_data("agrihil.part", str(len(self.parts)))
         w.open()
+        w.storage.bio.close()
+        w.storage.bio = _DiskFile(w.storage.path)
         if self.opt.compression == "zstd" and self.opt.zstd_level != 3:
             # the level is not a rosbags option: swap its chunk compressor for the same zstd
             # module at our level (the chunks stay ordinary zstd frames)
@@ -138,6 +208,7 @@ class BagWriter:
         self._writer, self._conns = w, {}
         self.parts.append(path)
         self._part_start_ns, self._bytes_in_part, self._chunk_first_ns = first_ns, 0, None
+        self._good_end, self._good_chunks = w.storage.bio.tell(), 0
         meta = json.dumps({**self.metadata, "agrihil.part": str(len(self.parts) - 1)},
                           sort_keys=True)
         self._write_now(METADATA_TOPIC, "std_msgs/msg/String", first_ns,
@@ -157,14 +228,18 @@ class BagWriter:
 
     # -- writing ---------------------------------------------------------------------
     def write(self, topic: str, msgtype: str, log_ns: int, data: bytes) -> None:
-        if self.closed:
+        if self.closed or self.failed:
+            self.lost += 1
             return
-        if self._writer is None:
-            self._open_part(log_ns)
-        elif self._needs_split(log_ns):
-            self._close_part()
-            self._open_part(log_ns)
-        self._write_now(topic, msgtype, log_ns, data)
+        try:
+            if self._writer is None:
+                self._open_part(log_ns)
+            elif self._needs_split(log_ns):
+                self._close_part()
+                self._open_part(log_ns)
+            self._write_now(topic, msgtype, log_ns, data)
+        except OSError as exc:
+            self._write_failed(exc)
         self._since_disk_check += len(data)
         # statvfs costs microseconds; every 4 MB or every second of log time is plenty
         if self._since_disk_check >= 4 * MB or log_ns - self._disk_checked_ns >= NS_PER_S:
@@ -186,13 +261,27 @@ class BagWriter:
             self._chunk_first_ns = log_ns
         elif log_ns - self._chunk_first_ns >= self.opt.chunk_interval_s * NS_PER_S:
             self.flush()
+        self._mark_good()
+
+    def _mark_good(self) -> None:
+        """Remember where the file ends after each complete chunk (rosbags also closes one
+        by itself at 1 MiB)."""
+        st = self._writer.storage
+        if len(st.chunks) != self._good_chunks:
+            self._good_end, self._good_chunks = st.bio.tell(), len(st.chunks)
 
     def flush(self) -> None:
         """Close the pending MCAP chunk and push it to the disk (crash safety)."""
+        if self.closed or self.failed:
+            return
         st = getattr(self._writer, "storage", None)
-        if st is not None and st.chunk.bio.tell():
-            st.close_chunk()
-            st.bio.flush()
+        try:
+            if st is not None and st.chunk.bio.tell():
+                st.close_chunk()
+                st.bio.flush()
+                self._mark_good()
+        except OSError as exc:
+            self._write_failed(exc)
         self._chunk_first_ns = None
 
     def _check_disk(self) -> None:
@@ -200,17 +289,44 @@ class BagWriter:
         if free < self.opt.disk_floor_mb * MB:
             self.stop_reason = (f"free disk space {free / MB:.0f} MB fell under the floor of "
                                 f"{self.opt.disk_floor_mb:.0f} MB")
-            self.close()
+            self.failed = True  # the pending chunk is still whole: close() keeps it
             raise DiskFull(self.stop_reason)
 
+    def _write_failed(self, exc: OSError) -> None:
+        """A write error (a full disk): cut the file back to its last complete chunk, so that
+        close() has the room for the summary, and stop."""
+        what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
+        self.stop_reason = f"{what} ({exc.strerror or exc}) in {self.dir}"
+        self.failed = True
+        st = getattr(self._writer, "storage", None)
+        if st is not None:
+            self.lost += sum(len(m) for m in st.chunk.msgs.values())
+            st.chunks[self._good_chunks:] = []
+            st.chunk = type(st.chunk)(2**63 - 1, 0, io.BytesIO(), defaultdict(list))
+            st.bio.truncate(self._good_end)
+        raise DiskFull(self.stop_reason) from exc
+
     def close(self, extra_metadata: dict[str, str] | None = None) -> None:
+        """Finish the part (summary, index, metadata.yaml). After a write error, a second
+        failure leaves the file cut at its last complete chunk (``info --repair`` opens it)."""
         if self.closed:
             return
         self.closed = True
+        self._release_reserve()
         if self._writer is not None and extra_metadata:
             for k, v in extra_metadata.items():
                 self._writer.set_custom_data(k, v)
-        self._close_part()
+        try:
+            self._close_part()
+        except OSError as exc:
+            st = self._writer.storage
+            if st is not None:  # the summary did not fit: back to the last complete chunk
+                st.bio.truncate(self._good_end)
+                st.bio.close()
+            self._writer = None
+            self.stop_reason = (self.stop_reason or "write failed") + (
+                f"; no room left for the index ({exc.strerror or exc}): run `agrihil info "
+                f"{self.dir} --repair` once there is space")
 
 
 # --------------------------------------------------------------------------- recorder
@@ -235,6 +351,7 @@ class RecorderStats:
     dropped: Counter[str] = field(default_factory=Counter)
     unencodable: Counter[str] = field(default_factory=Counter)
     errors: Counter[str] = field(default_factory=Counter)
+    after_stop: Counter[str] = field(default_factory=Counter)  # refused once recording stopped
 
 
 class Recorder(Component):
@@ -264,6 +381,7 @@ class Recorder(Component):
         self._thread: threading.Thread | None = None
         self._reported_drops = 0
         self.stopped_reason = ""
+        self._said_stop = False
         self._on_stop_recording = on_stop_recording
 
     # -- lifecycle -------------------------------------------------------------------
@@ -284,15 +402,25 @@ class Recorder(Component):
     def on_stop(self) -> None:
         self.runtime.bus.unsubscribe(self._on_msg)
         if self._thread is not None:
-            self._q.put(None)
+            try:  # a writer thread that is gone must not hang the stop on a full queue
+                self._q.put(None, timeout=10.0)
+            except queue.Full:
+                log.error("%s: writer thread does not drain its queue; closing anyway", self.name)
             self._thread.join(timeout=60.0)
         self._report(final=True)
-        self.writer.close({"agrihil.dropped": json.dumps(dict(self.stats.dropped), sort_keys=True),
-                           "agrihil.stop_reason": self.stopped_reason or "stopped"})
+        self._close()
+
+    def _close(self) -> None:
+        """Close the recording; the metadata says why it ended and what it could not keep."""
+        self.writer.close({
+            "agrihil.dropped": json.dumps(dict(self.stats.dropped), sort_keys=True),
+            "agrihil.stop_reason": self.stopped_reason or "stopped",
+            "agrihil.not_recorded": str(self.writer.lost + self._q.qsize())})
 
     # -- bus side --------------------------------------------------------------------
     def _on_msg(self, topic: str, msg: Any) -> None:
-        if self.writer.closed:
+        if self.writer.closed or self.writer.failed:
+            self.stats.after_stop[topic] += 1
             return
         if not self.raw and isinstance(msg, (RawChunk, CanFrame)) and topic.endswith("/raw"):
             return
@@ -330,6 +458,8 @@ class Recorder(Component):
             topic, msg, log_ns, size = item
             try:
                 self._write_msg(topic, msg, log_ns)
+            except Exception as exc:  # the thread must live on, or on_stop waits for it
+                self._count_error(topic, exc)
             finally:
                 with self._lock:
                     self._q_bytes -= size
@@ -360,9 +490,14 @@ class Recorder(Component):
             self.writer.write(topic, msgtype, log_ns, data)
         except DiskFull as exc:
             self.stopped_reason = str(exc)
-            log.error("%s: recording stopped: %s", self.name, exc)
+            self._close()  # at once: the index goes on the disk while there is room
+            self.stopped_reason = self.writer.stop_reason  # _report says it, once
             if self._on_stop_recording is not None:
-                self._on_stop_recording(str(exc))
+                self._on_stop_recording(self.stopped_reason)
+
+    def not_recorded(self) -> int:
+        """Messages handed to the recorder that are not in the file (a stop cut them off)."""
+        return self.writer.lost + self.stats.after_stop.total() + self._q.qsize()
 
     def _count_error(self, topic: str, exc: Exception) -> None:
         if not self.stats.errors[topic]:
@@ -383,10 +518,13 @@ class Recorder(Component):
         values = {f"dropped_{t.strip('/').replace('/', '_')}_count": n
                   for t, n in sorted(self.stats.dropped.items())}
         values.update(queue_depth_count=self._q.qsize(), dropped_count=dropped,
-                      written_count=self.stats.written.total())
+                      written_count=self.stats.written.total(),
+                      not_recorded_count=self.not_recorded())
         if self.stopped_reason:
-            self.report(DiagnosticLevel.ERROR, f"recording stopped: {self.stopped_reason}",
-                        **values)
+            if not self._said_stop:  # once: a stopped recorder has nothing new to say
+                self._said_stop = True
+                self.report(DiagnosticLevel.ERROR, f"recording stopped: {self.stopped_reason}",
+                            **values)
         elif dropped > self._reported_drops:
             new = dropped - self._reported_drops
             self._reported_drops = dropped
@@ -402,5 +540,5 @@ class Recorder(Component):
             "received": dict(self.stats.received), "written": dict(self.stats.written),
             "dropped": dict(self.stats.dropped), "unencodable": dict(self.stats.unencodable),
             "errors": dict(self.stats.errors), "stopped_reason": self.stopped_reason,
-            "bytes_written": self.writer.bytes_written,
+            "bytes_written": self.writer.bytes_written, "not_recorded": self.not_recorded(),
         }
