@@ -19,6 +19,7 @@ import io
 import json
 import shutil
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -49,59 +50,81 @@ class Salvage:
     stop: str = ""
 
 
-def salvage_mcap(path: Path) -> Salvage:
-    """Every schema, channel and message in complete records of an MCAP file."""
+def walk_mcap(path: Path, out: Salvage) -> Iterator[list[tuple[int, int, bytes]]]:
+    """The messages of every complete record of an MCAP file, one batch per chunk, read from
+    the file record by record (a part may be gigabytes: never the whole file in memory).
+
+    Schemas, channels, the count of complete chunks and where the good part of the file
+    stopped are filled into ``out`` as the walk goes."""
     from mcap.data_stream import ReadDataStream
     from mcap.records import Channel, Chunk, Message, Schema
     from mcap.stream_reader import breakup_chunk
 
-    blob = path.read_bytes()
-    out = Salvage()
-    if not blob.startswith(MAGIC):
-        out.stop = "not an MCAP file (bad magic)"
-        return out
-    pos, n = len(MAGIC), len(blob)
-
-    def take(rec: Any) -> None:
-        if isinstance(rec, Schema):
-            out.schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            out.channels[rec.id] = rec
-        elif isinstance(rec, Message):
-            out.messages.append((rec.channel_id, rec.log_time, rec.data))
-
-    while pos + 9 <= n:
-        opcode = blob[pos]
-        (length,) = struct.unpack_from("<Q", blob, pos + 1)
-        end = pos + 9 + length
-        if end > n:
-            out.stop = f"record at byte {pos} runs {end - n} bytes past the end of the file"
-            break
-        stream = ReadDataStream(io.BytesIO(blob[pos + 9:end]))
-        try:
-            if opcode == 0x06:
-                for rec in breakup_chunk(Chunk.read(stream)):
-                    take(rec)
-                out.complete_chunks += 1
-            elif opcode == 0x03:
-                take(Schema.read(stream))
-            elif opcode == 0x04:
-                take(Channel.read(stream))
-            elif opcode == 0x05:
-                take(Message.read(stream, length))
-            elif opcode == 0x0F:  # data end: everything after is summary
-                out.has_footer = blob.endswith(MAGIC) and n > len(MAGIC) * 2
+    n = path.stat().st_size
+    with open(path, "rb") as f:
+        if f.read(len(MAGIC)) != MAGIC:
+            out.stop = "not an MCAP file (bad magic)"
+            return
+        pos = len(MAGIC)
+        while pos + 9 <= n:
+            head = f.read(9)
+            opcode = head[0]
+            (length,) = struct.unpack_from("<Q", head, 1)
+            end = pos + 9 + length
+            if end > n:
+                out.stop = f"record at byte {pos} runs {end - n} bytes past the end of the file"
+                return
+            if opcode == 0x0F:  # data end: everything after is summary
+                out.has_footer = _ends_with_magic(path, n)
                 out.bytes_used = end
-                break
-        except Exception as exc:  # a damaged chunk ends the good part of the file
-            out.stop = f"record at byte {pos} is damaged ({exc})"
-            break
-        pos = end
-        out.bytes_used = pos
-    else:
-        if not out.stop:
-            out.stop = "file ends inside a record header" if pos < n else "file ends without a summary"
+                return
+            body = f.read(length)
+            batch: list[tuple[int, int, bytes]] = []
+            try:
+                stream = ReadDataStream(io.BytesIO(body))
+                if opcode == 0x06:
+                    recs: Iterable[Any] = breakup_chunk(Chunk.read(stream))
+                elif opcode == 0x03:
+                    recs = [Schema.read(stream)]
+                elif opcode == 0x04:
+                    recs = [Channel.read(stream)]
+                elif opcode == 0x05:
+                    recs = [Message.read(stream, length)]
+                else:
+                    recs = []
+                for rec in recs:
+                    if isinstance(rec, Schema):
+                        out.schemas[rec.id] = rec
+                    elif isinstance(rec, Channel):
+                        out.channels[rec.id] = rec
+                    elif isinstance(rec, Message):
+                        batch.append((rec.channel_id, rec.log_time, rec.data))
+            except Exception as exc:  # a damaged chunk ends the good part of the file
+                out.stop = f"record at byte {pos} is damaged ({exc})"
+                return
+            if opcode == 0x06:
+                out.complete_chunks += 1
+            pos = end
+            out.bytes_used = pos
+            if batch:
+                yield batch
+    out.stop = "file ends inside a record header" if pos < n else "file ends without a summary"
+
+
+def salvage_mcap(path: Path) -> Salvage:
+    """Every schema, channel and message in complete records of an MCAP file."""
+    out = Salvage()
+    for batch in walk_mcap(path, out):
+        out.messages.extend(batch)
     return out
+
+
+def _ends_with_magic(path: Path, size: int) -> bool:
+    if size < 2 * len(MAGIC):
+        return False
+    with open(path, "rb") as f:
+        f.seek(size - len(MAGIC))
+        return f.read() == MAGIC
 
 
 def _part_ok(part: Path) -> tuple[bool, str]:
@@ -110,8 +133,7 @@ def _part_ok(part: Path) -> tuple[bool, str]:
     if not mcaps:
         return False, "no .mcap file"
     for m in mcaps:
-        blob_end = m.read_bytes()[-8:] if m.stat().st_size >= 16 else b""
-        if blob_end != MAGIC:
+        if not _ends_with_magic(m, m.stat().st_size):
             return False, f"{m.name} has no summary (writer did not finish)"
     if part.is_dir() and not (part / "metadata.yaml").exists():
         return False, "no metadata.yaml"
@@ -136,52 +158,74 @@ def repair(path: str | Path) -> list[dict[str, Any]]:
 
 
 def _repair_one(target: Path, why: str) -> dict[str, Any]:
+    """Copy every complete chunk of a damaged part into a fresh bag, chunk by chunk (the
+    file is streamed: memory stays at a chunk or two whatever the part's size)."""
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     mcap = target if target.is_file() else next(iter(sorted(target.glob("*.mcap"))), None)
     if mcap is None:
         raise UserError(f"{target}: nothing to repair (no .mcap file)")
-    s = salvage_mcap(mcap)
-    if not s.channels:
-        raise UserError(f"{mcap}: no complete chunk to recover ({s.stop})")
     name = mcap.stem
     tmp_root = mcap.parent / f".repair-{name}"
-    if tmp_root.exists():
-        shutil.rmtree(tmp_root)
-    tmp_root.mkdir()
-    bag = tmp_root / name
-    w = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
-    w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-    meta_msgs = [d for c, _, d in s.messages if s.channels[c].topic == "/agrihil/metadata"]
-    if meta_msgs:
-        store0 = _store_for(s, "std_msgs/msg/String", get_typestore, Stores, get_types_from_msg)
-        meta = json.loads(store0.deserialize_cdr(meta_msgs[0], "std_msgs/msg/String").data)
-        for k, v in meta.items():
-            w.set_custom_data(k, str(v))
-    w.set_custom_data("agrihil.repaired", f"{why}; {s.stop}")
-    w.open()
-    conns = {}
-    for cid, ch in s.channels.items():
-        schema = s.schemas[ch.schema_id]
-        store = _store_for(s, schema.name, get_typestore, Stores, get_types_from_msg)
-        conns[cid] = w.add_connection(ch.topic, schema.name,
-                                      msgdef=schema.data.decode(),
-                                      rihs01=store.hash_rihs01(schema.name))
-    for cid, ts, data in sorted(s.messages, key=lambda m: m[1]):
-        w.write(conns[cid], ts, data)
-    w.close()
-    # swap the repaired files in; keep the damaged original beside them for the record
-    damaged = mcap.with_suffix(".mcap.damaged")
-    mcap.replace(damaged)
-    (bag / f"{name}.mcap").replace(mcap)
-    if target.is_dir():
-        (bag / "metadata.yaml").replace(target / "metadata.yaml")
-    shutil.rmtree(tmp_root)
+    try:
+        if tmp_root.exists():
+            shutil.rmtree(tmp_root)
+        tmp_root.mkdir()
+        bag = tmp_root / name
+        w = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+        w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        s = Salvage()
+        conns: dict[int, Any] = {}
+        count, last_ns = 0, 0
+        w.open()
+        for batch in walk_mcap(mcap, s):
+            for cid, ts, data in sorted(batch, key=lambda m: m[1]):
+                conn = conns.get(cid)
+                if conn is None:
+                    conn = conns[cid] = _add_channel(w, s, cid)
+                    if s.channels[cid].topic == "/agrihil/metadata":
+                        _restore_metadata(w, s, data)
+                w.write(conn, ts, data)
+                count, last_ns = count + 1, max(last_ns, ts)
+        if not conns:
+            w.close()
+            raise UserError(f"{mcap}: no complete chunk to recover ({s.stop})")
+        w.set_custom_data("agrihil.repaired", f"{why}; {s.stop}")
+        w.close()
+        # swap the repaired files in; keep the damaged original beside them for the record
+        mcap.replace(mcap.with_suffix(".mcap.damaged"))
+        (bag / f"{name}.mcap").replace(mcap)
+        if target.is_dir():
+            (bag / "metadata.yaml").replace(target / "metadata.yaml")
+    except OSError as exc:
+        raise UserError(f"{mcap}: cannot write the repaired copy beside it ({exc.strerror or exc}"
+                        "); free some space (it needs about the part's size) and run "
+                        "`agrihil info LOG --repair` again") from exc
+    finally:
+        shutil.rmtree(tmp_root, ignore_errors=True)
     return {"part": str(target), "problem": why, "stopped_at": s.stop,
-            "recovered_messages_count": len(s.messages),
-            "recovered_chunks_count": s.complete_chunks,
-            "recovered_until_ns": max((m[1] for m in s.messages), default=0)}
+            "recovered_messages_count": count, "recovered_chunks_count": s.complete_chunks,
+            "recovered_until_ns": last_ns}
+
+
+def _add_channel(w: Any, s: Salvage, cid: int) -> Any:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    ch = s.channels[cid]
+    schema = s.schemas[ch.schema_id]
+    store = _store_for(s, schema.name, get_typestore, Stores, get_types_from_msg)
+    return w.add_connection(ch.topic, schema.name, msgdef=schema.data.decode(),
+                            rihs01=store.hash_rihs01(schema.name))
+
+
+def _restore_metadata(w: Any, s: Salvage, data: bytes) -> None:
+    """The config and calibration copy on /agrihil/metadata back into custom_data."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = _store_for(s, "std_msgs/msg/String", get_typestore, Stores, get_types_from_msg)
+    meta = json.loads(store.deserialize_cdr(data, "std_msgs/msg/String").data)
+    for k, v in meta.items():
+        w.set_custom_data(k, str(v))
 
 
 def _store_for(s: Salvage, msgtype: str, get_typestore: Any, Stores: Any,
