@@ -32,7 +32,6 @@ def run(tmp_path_factory, configs_dir):
 def test_info_json_counts_rates_and_decode_errors(run):
     out, traffic = run
     r = cli("info", str(out), "--json")
-    assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
     topics = {t["topic"]: t for t in rep["topics"]}
     assert topics["/ahrs/imu"]["count"] == traffic.sent["/ahrs/imu"]
@@ -40,7 +39,12 @@ def test_info_json_counts_rates_and_decode_errors(run):
     assert topics["/front_lidar/scan"]["type"] == "sensor_msgs/msg/LaserScan"
     assert topics["/gnss/fix"]["gaps"] == []
     assert rep["decode_errors"]["front_lidar"]["bad_checksum_count"] == "2"
-    assert rep["verdict"] == "ok"
+    # the traffic plays the rice weeder's LiDAR, AHRS and GNSS, not its camera and drives
+    assert rep["verdict"] == "no data from camera, left_drive, right_drive"
+    assert r.returncode == 1, r.stderr
+    dev = {d["device"]: d for d in rep["devices"]}
+    assert dev["ahrs"]["frames_count"] == traffic.sent["/ahrs/imu"]
+    assert dev["front_lidar"]["verdict"] == "ok" and dev["camera"]["frames_count"] == 0
     assert rep["duration_s"] == pytest.approx(2.99, abs=0.02)
 
 
@@ -125,10 +129,12 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
             str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd", str(tmp_path / "v.rrd"),
             "--calibration", str(cal))
-    assert r.returncode == 0, r.stderr
+    # the bag has no camera and no drives of the rice weeder: the run says so and exits 1
+    assert r.returncode == 1, r.stderr
+    assert "integrity: no data from camera, left_drive, right_drive" in r.stdout
     rep = json.loads(cli("info", str(tmp_path / "rec"), "--json").stdout)
     assert {t["topic"]: t["count"] for t in rep["topics"]}["/front_lidar/scan"] == N_SCANS
-    assert rep["verdict"] == "ok"
+    assert rep["verdict"] == "no data from camera, left_drive, right_drive"
     from agrihil.logging import bagio
 
     meta = bagio.custom_data(tmp_path / "rec")

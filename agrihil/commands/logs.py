@@ -23,10 +23,13 @@ def info(
                                 help="Rewrite parts a crash left without index, keeping every "
                                      "complete chunk; the damaged file is kept as .mcap.damaged."),
 ) -> None:
-    """Inspect a log: topics, rates, gaps, decode errors, drops and an integrity verdict.
+    """Inspect a log: topics, rates, gaps, devices, errors, drops and an integrity verdict.
 
-    Topics, types, counts, rates, time range, gaps (> 3 periods), decode errors, drops and an
-    integrity verdict of a log."""
+    Topics, types, counts, rates, time range, gaps (> 3 periods, the silence before the end
+    included), a verdict per device of the recording's config (frames, first/last message,
+    longest gap, decode and link errors), drops and an integrity verdict. Exit code 0 when the
+    log is whole and every configured device delivered, 1 when it is readable but incomplete
+    or devices were silent, 2 when it is unreadable."""
     from agrihil.logging import integrity
 
     repaired = integrity.repair(log) if repair else []
@@ -34,32 +37,62 @@ def info(
     report["repaired"] = repaired
     if as_json:
         print(json.dumps(report, indent=2, default=str))
-        return
+    else:
+        _print_report(report)
+    if report["status"] != "ok":  # SystemExit: cli.main runs typer with standalone_mode=False,
+        # where a typer.Exit's code is returned and lost
+        raise SystemExit(2 if report["status"] == "unreadable" else 1)
+
+
+def _print_report(report: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
     con = Console()
-    for r in repaired:
+    for r in report["repaired"]:
         con.print(f"[yellow]repaired[/yellow] {r['part']}: kept {r['recovered_messages_count']} "
                   f"messages in {r['recovered_chunks_count']} chunks ({r['stopped_at']})")
     con.print(f"[bold]{report['log']}[/bold]: {report['message_count']} messages, "
               f"{report['duration_s']:.1f} s, {len(report['parts'])} part(s)")
     t = Table("topic", "type", "count", "rate Hz", "gaps > 3 periods")
     for tp in report["topics"]:
-        gaps = ", ".join(f"{g['length_s']:.2f} s at {g['at_s']:.1f} s" for g in tp["gaps"][:3])
+        gaps = ", ".join(f"{g['length_s']:.2f} s at {g['at_s']:.1f} s"
+                         + (" to the end" if g.get("to_end") else "") for g in tp["gaps"][:3])
         if len(tp["gaps"]) > 3:
             gaps += f" (+{len(tp['gaps']) - 3})"
         rate = f"{tp['rate_hz']:.2f}" if tp["rate_hz"] else "—"
         t.add_row(tp["topic"], tp["type"].replace("/msg/", "/"), str(tp["count"]), rate, gaps)
     con.print(t)
+    if report["devices"]:
+        con.print(device_table(report["devices"]))
     for dev, vals in report["decode_errors"].items():
         con.print(f"decode errors {dev}: " + ", ".join(f"{k}={v}" for k, v in vals.items()))
+    for dev, vals in report["link_errors"].items():
+        con.print(f"link errors {dev}: " + ", ".join(f"{k}={v}" for k, v in vals.items()))
     for p in report["parts"]:
         if p.get("dropped"):
             con.print(f"[red]{p['part']}: recorder dropped[/red] " +
                       ", ".join(f"{k}: {v}" for k, v in p["dropped"].items()))
     color = "green" if report["verdict"] == "ok" else "red"
     con.print(f"integrity: [{color}]{report['verdict']}[/{color}]")
+
+
+def device_table(devices: list[dict]) -> "Table":  # noqa: F821 - rich, imported lazily
+    """One row per configured device: what it delivered and its verdict."""
+    from rich.table import Table
+
+    def s(v: float | None) -> str:
+        return "—" if v is None else f"{v:.1f}"
+
+    t = Table("device", "driver", "frames", "first s", "last s", "longest gap s",
+              "decode errors", "link errors", "verdict")
+    for d in devices:
+        ok = d["verdict"] == "ok"
+        t.add_row(d["device"], d["driver"], str(d["frames_count"]), s(d["first_s"]),
+                  s(d["last_s"]), f"{d['longest_gap_s']:.2f}", str(d["decode_errors_count"]),
+                  str(d["link_errors_count"]),
+                  d["verdict"] if ok else f"[red]{d['verdict']}[/red]")
+    return t
 
 
 def export(

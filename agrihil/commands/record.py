@@ -62,9 +62,14 @@ def record(
 
         if not arg:
             raise UserError("--emulate sim:SCENARIO needs a scenario (agrihil sim --list)")
-        run_recorded(arg, str(config), duration, out, motion="script", seed=None,
-                     render_scale=None, command="record", rrd=rrd or False, view=view,
-                     progress=True).print()
+        figs = run_recorded(arg, str(config), duration, out, motion="script", seed=None,
+                            render_scale=None, command="record", rrd=rrd or False, view=view,
+                            progress=True)
+        figs.print()
+        stopped = figs.inputs.get("recording_stopped")
+        if stopped:
+            print(f"recording stopped: {stopped}")
+        _end_table(out, bool(stopped))
         return
     if kind != "replay" or not arg:
         raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO or replay:LOG")
@@ -156,9 +161,35 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
 
 
 def _done(rec: Any) -> None:
+    """The end of a run: what was written, the per-device table of ``agrihil info`` read back
+    from the recording, and the exit code (1 when the recording is not whole or a device of
+    the config delivered nothing)."""
     s = rec.summary()
     dropped = sum(s["dropped"].values())
     print(f"recorded {sum(s['written'].values())} messages in {len(s['parts'])} part(s), "
           f"{s['bytes_written'] / 1e6:.1f} MB"
-          + (f"; DROPPED {dropped} (disk too slow): {s['dropped']}" if dropped else "")
-          + (f"; stopped: {s['stopped_reason']}" if s["stopped_reason"] else ""))
+          + (f"; DROPPED {dropped} (disk too slow): {s['dropped']}" if dropped else ""))
+    if s["stopped_reason"]:
+        print(f"recording stopped: {s['stopped_reason']}; {s['not_recorded']} message(s) not "
+              "recorded")
+    _end_table(rec.writer.dir, bool(s["stopped_reason"]))
+
+
+def _end_table(out: Path, stopped: bool) -> None:
+    from rich.console import Console
+
+    from agrihil.commands.logs import device_table
+    from agrihil.logging import integrity
+
+    try:
+        report = integrity.inspect(out)
+    except UserError as exc:  # nothing reached the disk (it was full from the start)
+        print(f"no recording: {exc}")
+        raise SystemExit(1) from None
+    con = Console()
+    if report["devices"]:
+        con.print(device_table(report["devices"]))
+    color = "green" if report["status"] == "ok" else "red"
+    con.print(f"integrity: [{color}]{report['verdict']}[/{color}]")
+    if stopped or report["status"] != "ok":
+        raise SystemExit(1)  # cli.main loses a typer.Exit's code (standalone_mode=False)

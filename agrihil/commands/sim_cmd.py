@@ -219,9 +219,16 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         figs.add(f"world_{k}", v)
     if sim.missing:
         figs.inputs["not_emulated"] = sim.missing
-    _link_mcap(out, s["parts"])
-    out.mkdir(parents=True, exist_ok=True)
-    figs.write(out / "summary.json")
+    if s["stopped_reason"]:  # the run went on to its end; the recording did not
+        figs.inputs["recording_stopped"] = (f"{s['stopped_reason']}; {s['not_recorded']} "
+                                            "message(s) not recorded")
+    try:
+        _link_mcap(out, s["parts"])
+        out.mkdir(parents=True, exist_ok=True)
+        figs.write(out / "summary.json")
+    except OSError as exc:  # a full disk: the figures are still printed
+        logging.getLogger("agrihil").error("%s: run.mcap/summary.json not written: %s", out,
+                                           exc.strerror or exc)
     return figs
 
 

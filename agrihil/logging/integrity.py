@@ -19,6 +19,7 @@ import io
 import json
 import shutil
 import struct
+from array import array
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +29,7 @@ import numpy as np
 
 from agrihil.errors import UserError
 from agrihil.logging import bagio
+from agrihil.logging.recorder import METADATA_TOPIC
 
 MAGIC = b"\x89MCAP0\r\n"
 # bursty or event-like topics: a "gap" there means nothing
@@ -243,6 +245,16 @@ def _store_for(s: Salvage, msgtype: str, get_typestore: Any, Stores: Any,
 # --------------------------------------------------------------------------- report
 
 
+OUTAGE_S = 1.0  # a device topic silent this long (and > 3 periods) makes the verdict not ok
+# count_error kinds and diagnostic words that are the link's trouble, not the bytes'
+LINK_KINDS = ("no reply", "timeout")
+LINK_WORDS = ("no reply", "could not open", "no device", "link ", "no bytes", "not open",
+              "reconnect", "silent", "no such", "permission denied", "unplugged")
+LINK_VALUES = ("no_reply_count", "timeout_count", "reconnects")
+DECODE_WORDS = ("error", "bad", "skipped", "dropped", "invalid", "truncated", "refused",
+                "overflow", "lost", "checksum")
+
+
 @dataclass
 class TopicReport:
     topic: str
@@ -250,12 +262,14 @@ class TopicReport:
     count: int = 0
     first_ns: int | None = None
     last_ns: int | None = None
-    times: list[int] = field(default_factory=list)
+    times: array = field(default_factory=lambda: array("q"))
 
-    def figures(self) -> dict[str, Any]:
-        t = np.asarray(self.times, dtype=np.int64)
+    def figures(self, log_end_ns: int | None = None) -> dict[str, Any]:
+        """Count, rate and gaps longer than three periods — the silence after the topic's
+        last message up to the log's end included (``to_end``)."""
+        t = np.frombuffer(self.times, dtype=np.int64) if len(self.times) else np.zeros(0, np.int64)
         rate = period = None
-        gaps: list[dict[str, float]] = []
+        gaps: list[dict[str, Any]] = []
         if len(t) >= 2:
             dt = np.diff(t)
             span = (t[-1] - t[0]) / 1e9
@@ -265,28 +279,156 @@ class TopicReport:
                 for i in np.nonzero(dt > 3 * period)[0][:20]:
                     gaps.append({"at_s": (int(t[i]) - int(t[0])) / 1e9,
                                  "length_s": float(dt[i]) / 1e9})
+                tail = (log_end_ns or int(t[-1])) - int(t[-1])
+                if tail > 3 * period:
+                    gaps.append({"at_s": (int(t[-1]) - int(t[0])) / 1e9, "length_s": tail / 1e9,
+                                 "to_end": True})
         return {"topic": self.topic, "type": self.msgtype, "count": self.count,
                 "rate_hz": rate, "first_ns": self.first_ns, "last_ns": self.last_ns,
                 "gaps": gaps}
 
 
+@dataclass
+class ErrorTally:
+    """What the drivers' Diagnostics say went wrong, per device: decode errors (the bytes)
+    apart from link errors (the wire: no reply, no port), each per field."""
+
+    decode: dict[str, dict[str, str]] = field(default_factory=dict)
+    link: dict[str, dict[str, str]] = field(default_factory=dict)
+    last_status: dict[str, dict[str, str]] = field(default_factory=dict)
+    per_field: dict[str, dict[str, int]] = field(default_factory=dict)
+    link_msgs: dict[str, dict[str, int]] = field(default_factory=dict)
+    _kind_total: dict[tuple[str, str], int] = field(default_factory=dict)
+
+    def add(self, status: Any) -> None:
+        vals = {kv.key: kv.value for kv in status.values}
+        lvl = status.level if isinstance(status.level, int) else int.from_bytes(
+            bytes(status.level), "little")
+        name, msg = status.name, status.message
+        if lvl >= 1 and "count" in vals and "field" in vals:
+            # a driver's count_error line: "<kind> in <field>"; its count is the kind's total
+            # over every field, so this field's share is the step since the kind's last line
+            label = msg.split(":")[0]
+            kind = label[: -len(" in " + vals["field"])] if label.endswith(
+                " in " + vals["field"]) else label
+            try:
+                total = int(float(vals["count"]))
+            except ValueError:
+                return
+            prev = self._kind_total.get((name, kind), 0)
+            self._kind_total[(name, kind)] = total
+            fields = self.per_field.setdefault(name, {})
+            fields[label] = fields.get(label, 0) + max(1, total - prev)
+        elif lvl >= 1 and any(w in msg.lower() for w in LINK_WORDS):
+            key = " ".join(w if not _is_number(w.rstrip("s,")) else "N" for w in msg.split())
+            seen = self.link_msgs.setdefault(name, {})
+            seen[key] = seen.get(key, 0) + 1
+            self.last_status[name] = vals
+        else:
+            self.last_status[name] = vals
+
+    def finish(self) -> None:
+        for name, vals in self.last_status.items():
+            for k, v in vals.items():
+                if v in ("0", "0.0"):
+                    continue
+                if k in LINK_VALUES:
+                    self.link.setdefault(name, {})[k] = v
+                elif any(w in k for w in DECODE_WORDS):
+                    self.decode.setdefault(name, {})[k] = v
+        for name, fields in self.per_field.items():
+            for label, n in fields.items():
+                kind = label.split(" in ")[0]
+                (self.link if kind in LINK_KINDS else self.decode).setdefault(name, {})[label] = \
+                    str(n)
+        for name, msgs in self.link_msgs.items():
+            for key, n in msgs.items():
+                self.link.setdefault(name, {})[key] = f"{n} report(s)"
+
+    def total(self, kind: str, device: str) -> int:
+        """Errors of a device: the per-kind totals of its status line or the sum of its
+        per-field counts, whichever saw more; for the link, plus its error reports."""
+        vals = (self.decode if kind == "decode" else self.link).get(device, {})
+        status = sum(int(float(v)) for k, v in vals.items()
+                     if (k.endswith("_count") or k == "reconnects") and _is_number(v))
+        fields = sum(int(v) for k, v in vals.items() if " in " in k and v.isdigit())
+        reports = sum(self.link_msgs.get(device, {}).values()) if kind == "link" else 0
+        return max(status, fields) + reports
+
+
+def _is_number(v: str) -> bool:
+    try:
+        float(v)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _configured_devices(meta: dict[str, str]) -> dict[str, str]:
+    """Device name → driver, from the vehicle config the recording carries."""
+    try:
+        devices = json.loads(meta.get("agrihil.vehicle", "")).get("devices") or {}
+    except (ValueError, AttributeError):
+        return {}
+    return {name: str((d or {}).get("driver", "")) for name, d in devices.items()}
+
+
+def device_reports(devices: dict[str, str], topics: list[dict[str, Any]], start_ns: int | None,
+                   errors: ErrorTally) -> list[dict[str, Any]]:
+    """A verdict per configured device: its decoded topics (``/<device>/...`` but raw wire
+    traffic, which holds the host's own commands too) must carry messages, with no outage."""
+    out = []
+    for name, driver in sorted(devices.items()):
+        mine = [t for t in topics
+                if t["topic"].startswith(f"/{name}/") and not t["topic"].endswith("/raw")]
+        # one frame can be several topics (/ahrs/imu and its /ahrs/imu/mag): the busiest
+        frames = max((t["count"] for t in mine), default=0)
+        firsts = [t["first_ns"] for t in mine if t["first_ns"] is not None]
+        lasts = [t["last_ns"] for t in mine if t["last_ns"] is not None]
+        gaps = [(g["length_s"], g["at_s"] + (t["first_ns"] - start_ns) / 1e9, t["topic"])
+                for t in mine for g in t["gaps"] if start_ns is not None]
+        longest = max(gaps, default=None)
+        if not frames:
+            verdict = "no data"
+        elif longest is not None and longest[0] >= OUTAGE_S:
+            verdict = f"outage {longest[0]:.1f} s at {longest[1]:.1f} s ({longest[2]})"
+        else:
+            verdict = "ok"
+        rel = (lambda ns: None if ns is None or start_ns is None else (ns - start_ns) / 1e9)
+        out.append({
+            "device": name, "driver": driver, "topics": [t["topic"] for t in mine],
+            "frames_count": frames,
+            "first_s": rel(min(firsts, default=None)), "last_s": rel(max(lasts, default=None)),
+            "longest_gap_s": longest[0] if longest else 0.0,
+            "decode_errors_count": errors.total("decode", name),
+            "link_errors_count": errors.total("link", name),
+            "verdict": verdict})
+    return out
+
+
 def inspect(path: str | Path) -> dict[str, Any]:
-    """The whole report of a log as one JSON-able dict."""
+    """The whole report of a log as one JSON-able dict.
+
+    ``status`` is ``ok`` (whole, every configured device delivered, nothing lost),
+    ``incomplete`` (readable, but something of that is missing) or ``unreadable``."""
     from ruamel.yaml import YAML
 
     p = Path(path)
     bagio.log_sources(p)  # a path that is no log at all is the user's mistake: one line
     parts_report = []
+    meta: dict[str, str] = {}
     if p.is_dir() and bagio.part_dirs(p):
         for part in bagio.part_dirs(p):
             ok, why = _part_ok(part)
             entry: dict[str, Any] = {"part": part.name, "whole": ok, "problem": "" if ok else why}
-            meta = part / "metadata.yaml"
-            if meta.exists():
-                info = YAML(typ="safe").load(meta.read_text())["rosbag2_bagfile_information"]
+            meta_file = part / "metadata.yaml"
+            if meta_file.exists():
+                info = YAML(typ="safe").load(meta_file.read_text())["rosbag2_bagfile_information"]
                 cd = info.get("custom_data") or {}
+                meta = meta or dict(cd)
                 entry["dropped"] = json.loads(cd.get("agrihil.dropped", "{}"))
                 entry["stop_reason"] = cd.get("agrihil.stop_reason", "")
+                entry["not_recorded"] = int(cd.get("agrihil.not_recorded", "0") or 0)
                 if "agrihil.repaired" in cd:
                     entry["repaired"] = cd["agrihil.repaired"]
             parts_report.append(entry)
@@ -297,8 +439,7 @@ def inspect(path: str | Path) -> dict[str, Any]:
         parts_report.append({"part": p.name, "whole": True, "problem": ""})
 
     topics: dict[str, TopicReport] = {}
-    last_diag: dict[str, dict[str, str]] = {}
-    counted: dict[str, dict[str, str]] = {}  # device → "<kind> in <field>" → latest count
+    errors = ErrorTally()
     read_error = ""
     try:
         for m in _iter_salvaging(p):
@@ -311,67 +452,85 @@ def inspect(path: str | Path) -> dict[str, Any]:
             tr.times.append(m.log_ns)
             if m.msgtype == "diagnostic_msgs/msg/DiagnosticArray":
                 for st in m.msg.status:
-                    vals = {kv.key: kv.value for kv in st.values}
-                    lvl = st.level if isinstance(st.level, int) else int.from_bytes(
-                        bytes(st.level), "little")
-                    if lvl >= 1 and "count" in vals and "field" in vals:
-                        # a driver's count_error line: "<kind> in <field>[: detail]"
-                        counted.setdefault(st.name, {})[st.message.split(":")[0]] = vals["count"]
-                    else:
-                        last_diag[st.name] = vals
+                    errors.add(st)
+            elif m.topic == METADATA_TOPIC and not meta and m.msg is not None:
+                meta = dict(json.loads(m.msg.data))
     except Exception as exc:  # report what could be read, and say where it stopped
         read_error = f"{type(exc).__name__}: {exc}"
+    errors.finish()
 
-    words = ("error", "bad", "skipped", "dropped", "invalid", "truncated", "timeout", "refused",
-             "overflow", "lost", "checksum")
-    decode_errors: dict[str, dict[str, str]] = {
-        name: {k: v for k, v in vals.items() if any(w in k for w in words)
-               and v not in ("0", "0.0")}
-        for name, vals in last_diag.items()}
-    for name, kinds in counted.items():
-        decode_errors.setdefault(name, {}).update(kinds)
-    decode_errors = {k: v for k, v in decode_errors.items() if v}
     firsts = [t.first_ns for t in topics.values() if t.first_ns is not None]
     lasts = [t.last_ns for t in topics.values() if t.last_ns is not None]
-    dropped = sum(sum(e.get("dropped", {}).values()) for e in parts_report)
-    broken = [e for e in parts_report if not e["whole"]]
-    if read_error:
-        verdict = f"unreadable after some messages: {read_error}"
-    elif broken:
-        verdict = (f"incomplete: {', '.join(e['part'] + ' (' + e['problem'] + ')' for e in broken)}"
-                   "; run `agrihil info LOG --repair`")
-    elif dropped:
-        verdict = f"whole, but the recorder dropped {dropped} message(s) (see parts[].dropped)"
-    else:
-        verdict = "ok"
+    start, end = (min(firsts), max(lasts)) if firsts else (None, None)
+    topic_figs = [topics[k].figures(end) for k in sorted(topics)]
+    devices = device_reports(_configured_devices(meta), topic_figs, start, errors)
+    count = sum(t.count for t in topics.values())
+    status, verdict = _verdict(parts_report, devices, read_error, count)
     return {
-        "log": str(p), "verdict": verdict, "parts": parts_report,
-        "start_ns": min(firsts) if firsts else None, "end_ns": max(lasts) if lasts else None,
-        "duration_s": (max(lasts) - min(firsts)) / 1e9 if firsts else 0.0,
-        "message_count": sum(t.count for t in topics.values()),
-        "topics": [topics[k].figures() for k in sorted(topics)],
-        "decode_errors": decode_errors,
+        "log": str(p), "status": status, "verdict": verdict, "parts": parts_report,
+        "start_ns": start, "end_ns": end,
+        "duration_s": (end - start) / 1e9 if firsts else 0.0,
+        "message_count": count,
+        "topics": topic_figs,
+        "devices": devices,
+        "decode_errors": errors.decode,
+        "link_errors": errors.link,
     }
+
+
+def _verdict(parts: list[dict[str, Any]], devices: list[dict[str, Any]], read_error: str,
+             count: int) -> tuple[str, str]:
+    """(status, one line): everything that keeps the log from being whole, worst first."""
+    if read_error and not count:
+        return "unreadable", f"unreadable: {read_error}"
+    problems = []
+    if read_error:
+        problems.append(f"unreadable after some messages: {read_error}")
+    broken = [e for e in parts if not e["whole"]]
+    if broken:
+        problems.append("incomplete: " + ", ".join(f"{e['part']} ({e['problem']})" for e in broken)
+                        + "; run `agrihil info LOG --repair`")
+    for e in parts:
+        if e.get("stop_reason") not in (None, "", "stopped"):
+            problems.append(f"recording cut short in {e['part']}: {e['stop_reason']}; "
+                            f"{e.get('not_recorded', 0)} message(s) not recorded")
+    dropped = sum(sum(e.get("dropped", {}).values()) for e in parts)
+    if dropped:
+        problems.append(f"the recorder dropped {dropped} message(s) (see parts[].dropped)")
+    silent = [d["device"] for d in devices if d["verdict"] == "no data"]
+    if silent:
+        problems.append("no data from " + ", ".join(silent))
+    outages = [f"{d['device']} {d['verdict']}" for d in devices
+               if d["verdict"].startswith("outage")]
+    if outages:
+        problems.append(", ".join(outages))
+    if not problems:
+        return "ok", "ok"
+    return "incomplete", "; ".join(problems)
 
 
 def _iter_salvaging(p: Path) -> Any:
     """Messages of every readable part; a part without summary is read from its chunks."""
+    from agrihil.logging import rosmsgs
+
+    keep = ("diagnostic_msgs/msg/DiagnosticArray", "std_msgs/msg/String")
+
+    def decoded(topic: str, msgtype: str) -> bool:
+        return msgtype == keep[0] or (topic == METADATA_TOPIC and msgtype == keep[1])
+
     for group in bagio.log_sources(p):
         src = group[0]
         if src.suffix == ".mcap" and not _part_ok(src)[0]:
-            s = salvage_mcap(src)
-            from agrihil.logging import rosmsgs
-
-            defs: dict[int, tuple[str, str]] = {
-                cid: (ch.topic, s.schemas[ch.schema_id].name) for cid, ch in s.channels.items()}
-            for cid, ts, data in sorted(s.messages, key=lambda m: m[1]):
-                topic, msgtype = defs[cid]
-                msg = (rosmsgs.deserialize(data, msgtype)
-                       if msgtype == "diagnostic_msgs/msg/DiagnosticArray" else None)
-                yield bagio.BagMessage(topic, msgtype, ts, msg)
+            s = Salvage()
+            for batch in walk_mcap(src, s):
+                for cid, ts, data in sorted(batch, key=lambda m: m[1]):
+                    ch = s.channels[cid]
+                    msgtype = s.schemas[ch.schema_id].name
+                    msg = rosmsgs.deserialize(data, msgtype) if decoded(ch.topic, msgtype) else None
+                    yield bagio.BagMessage(ch.topic, msgtype, ts, msg)
             continue
         with bagio.open_any(group) as reader:
             for conn, ts, data in reader.messages():
                 msg = (reader.deserialize(data, conn.msgtype)
-                       if conn.msgtype == "diagnostic_msgs/msg/DiagnosticArray" else None)
+                       if decoded(conn.topic, conn.msgtype) else None)
                 yield bagio.BagMessage(conn.topic, conn.msgtype, ts, msg)

@@ -143,7 +143,13 @@ class BagWriter:
         self.opt = options or WriterOptions()
         self.metadata = dict(metadata or {})
         self._free = free_bytes or (lambda p: shutil.disk_usage(p).free)
-        self.dir.mkdir(parents=True, exist_ok=True)
+        try:
+            self.dir.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            from agrihil.errors import UserError
+
+            raise UserError(f"{self.dir}: cannot make the recording directory "
+                            f"({exc.strerror or exc})") from exc
         if any(self.dir.glob("part_*")):
             from agrihil.errors import UserError
 
