@@ -183,8 +183,8 @@ def _end_table(out: Path, stopped: bool) -> None:
 
     try:
         report = integrity.inspect(out)
-    except UserError as exc:  # nothing reached the disk (it was full from the start)
-        print(f"no recording: {exc}")
+    except UserError:  # nothing reached the disk (it was full from the start)
+        print(f"integrity: nothing was recorded in {out}")
         raise SystemExit(1) from None
     con = Console()
     if report["devices"]:

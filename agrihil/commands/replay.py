@@ -3,6 +3,7 @@ the unmodified drivers, and record what the stack makes of it."""
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import typer
@@ -51,10 +52,13 @@ def replay(
         import json
 
         print(json.dumps(s, default=str))
-        return
-    Figures(s["command"], s["inputs"], s["figures"], s["by_method"]).print()
-    for name, why in s["devices_not_replayed"].items():
-        print(f"not replayed: {name}: {why}")
-    if s["unmapped_topics"]:
-        print("not mapped to a device: " + ", ".join(s["unmapped_topics"]))
-    print(f"wrote {out / 'replay.mcap'} and {out / 'summary.json'}")
+    else:
+        Figures(s["command"], s["inputs"], s["figures"], s["by_method"]).print()
+        for name, why in s["devices_not_replayed"].items():
+            print(f"not replayed: {name}: {why}")
+        if s["unmapped_topics"]:
+            print("not mapped to a device: " + ", ".join(s["unmapped_topics"]))
+        print(f"wrote {out / 'replay.mcap'} and {out / 'summary.json'}")
+    if s["input_damaged"]:  # what was readable is replayed; the log itself is not whole
+        print(f"log ends early: {s['input_damaged']}", file=sys.stderr)
+        raise SystemExit(1)  # cli.main loses a typer.Exit's code (standalone_mode=False)

@@ -160,10 +160,7 @@ def repair(path: str | Path) -> list[dict[str, Any]]:
 
 
 def _repair_one(target: Path, why: str) -> dict[str, Any]:
-    """Copy every complete chunk of a damaged part into a fresh bag, chunk by chunk (the
-    file is streamed: memory stays at a chunk or two whatever the part's size)."""
-    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-
+    """Rewrite one damaged part in place; the damaged file is kept as ``.mcap.damaged``."""
     mcap = target if target.is_file() else next(iter(sorted(target.glob("*.mcap"))), None)
     if mcap is None:
         raise UserError(f"{target}: nothing to repair (no .mcap file)")
@@ -174,26 +171,7 @@ def _repair_one(target: Path, why: str) -> dict[str, Any]:
             shutil.rmtree(tmp_root)
         tmp_root.mkdir()
         bag = tmp_root / name
-        w = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
-        w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        s = Salvage()
-        conns: dict[int, Any] = {}
-        count, last_ns = 0, 0
-        w.open()
-        for batch in walk_mcap(mcap, s):
-            for cid, ts, data in sorted(batch, key=lambda m: m[1]):
-                conn = conns.get(cid)
-                if conn is None:
-                    conn = conns[cid] = _add_channel(w, s, cid)
-                    if s.channels[cid].topic == "/agrihil/metadata":
-                        _restore_metadata(w, s, data)
-                w.write(conn, ts, data)
-                count, last_ns = count + 1, max(last_ns, ts)
-        if not conns:
-            w.close()
-            raise UserError(f"{mcap}: no complete chunk to recover ({s.stop})")
-        w.set_custom_data("agrihil.repaired", f"{why}; {s.stop}")
-        w.close()
+        res = salvage_copy(mcap, bag, why)
         # swap the repaired files in; keep the damaged original beside them for the record
         mcap.replace(mcap.with_suffix(".mcap.damaged"))
         (bag / f"{name}.mcap").replace(mcap)
@@ -205,9 +183,72 @@ def _repair_one(target: Path, why: str) -> dict[str, Any]:
                         "`agrihil info LOG --repair` again") from exc
     finally:
         shutil.rmtree(tmp_root, ignore_errors=True)
-    return {"part": str(target), "problem": why, "stopped_at": s.stop,
-            "recovered_messages_count": count, "recovered_chunks_count": s.complete_chunks,
-            "recovered_until_ns": last_ns}
+    return {"part": str(target), "problem": why, **res}
+
+
+def salvage_copy(mcap: Path, bag: Path, why: str) -> dict[str, Any]:
+    """Copy every complete chunk of a damaged MCAP file into a new rosbag2 bag ``bag``, chunk
+    by chunk (the file is streamed: memory stays at a chunk or two whatever its size)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    w = Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    s = Salvage()
+    conns: dict[int, Any] = {}
+    count, last_ns = 0, 0
+    w.open()
+    for batch in walk_mcap(mcap, s):
+        for cid, ts, data in sorted(batch, key=lambda m: m[1]):
+            conn = conns.get(cid)
+            if conn is None:
+                conn = conns[cid] = _add_channel(w, s, cid)
+                if s.channels[cid].topic == METADATA_TOPIC:
+                    _restore_metadata(w, s, data)
+            w.write(conn, ts, data)
+            count, last_ns = count + 1, max(last_ns, ts)
+    w.set_custom_data("agrihil.repaired", f"{why}; {s.stop}")
+    w.close()
+    if not conns:
+        shutil.rmtree(bag, ignore_errors=True)
+        raise UserError(f"{mcap}: no complete chunk to recover ({s.stop})")
+    return {"stopped_at": s.stop, "recovered_messages_count": count,
+            "recovered_chunks_count": s.complete_chunks, "recovered_until_ns": last_ns}
+
+
+def readable(log: str | Path, work: Path) -> tuple[Path, str]:
+    """A log whose every part opens: ``log`` itself when whole, else a copy in ``work`` of its
+    complete chunks (whole parts linked, damaged ones salvaged), and one line saying where
+    the damaged file ends ("" when nothing was damaged)."""
+    p = Path(log)
+    parts = bagio.part_dirs(p) if p.is_dir() else []
+    if p.is_file() and p.suffix == ".mcap":
+        ok, why = _part_ok(p)
+        if ok:
+            return p, ""
+        work.mkdir(parents=True, exist_ok=True)
+        res = salvage_copy(p, work / p.stem, why)
+        return work / p.stem, _ends_line(p, res)
+    damaged = [q for q in parts if not _part_ok(q)[0]]
+    if not damaged:
+        return p, ""
+    work.mkdir(parents=True, exist_ok=True)
+    lines = []
+    for q in parts:
+        if q not in damaged:
+            (work / q.name).symlink_to(q.resolve(), target_is_directory=True)
+            continue
+        mcap = next(iter(sorted(q.glob("*.mcap"))), None)
+        if mcap is None:
+            continue
+        res = salvage_copy(mcap, work / q.name, _part_ok(q)[1])
+        lines.append(_ends_line(mcap, res))
+    return work, "; ".join(lines)
+
+
+def _ends_line(mcap: Path, res: dict[str, Any]) -> str:
+    return (f"{mcap}: {res['stopped_at']}; readable: {res['recovered_messages_count']} "
+            f"message(s) in {res['recovered_chunks_count']} complete chunk(s), up to "
+            f"log time {res['recovered_until_ns'] / 1e9:.3f} s")
 
 
 def _add_channel(w: Any, s: Salvage, cid: int) -> Any:

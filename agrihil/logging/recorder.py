@@ -77,7 +77,9 @@ class WriterOptions:
     chunk_interval_s: float = 1.0
     zstd_level: int = 1  # rosbags uses zstd's default 3; 1 is ~2x faster at a similar ratio
     disk_floor_mb: float = 512.0
-    index_reserve_mb: float = 4.0  # held free for the summary of a part cut by a full disk
+    # held free for the summary of a part cut by a full disk: its chunk index is ~200 B a
+    # chunk (a 1 GB part of 1 MiB chunks, or an hour of 1 s chunks, needs well under 1 MiB)
+    index_reserve_mb: float = 1.0
     color_format: str = "raw"  # raw | jpeg | png for RgbdFrame colour
     depth_encoding: str = "32FC1"  # 32FC1 (exact) | 16UC1 (mm)
 

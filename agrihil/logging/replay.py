@@ -316,7 +316,22 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     out = Path(out)
     if (out / "replay.mcap").exists():
         raise UserError(f"{out}/replay.mcap exists already; choose another --out")
-    p = plan_or_fail(log, mapping, vehicle, prefer_raw=not reencode)
+    salvaged = out / ".salvaged-input"
+    shutil.rmtree(salvaged, ignore_errors=True)
+    try:  # a truncated or corrupt log: replay what is readable, and say where it ends
+        readable_log, damage = integrity.readable(log, salvaged)
+        p = plan_or_fail(readable_log, mapping, vehicle, prefer_raw=not reencode)
+        s = _replay_plan(p, log, out, speed, pipeline, progress, seed)
+    finally:
+        shutil.rmtree(salvaged, ignore_errors=True)
+    s["input_damaged"] = damage
+    if damage:
+        (out / "summary.json").write_text(json.dumps(s, indent=2, default=str) + "\n")
+    return s
+
+
+def _replay_plan(p: bag_import.ReplayPlan, log: str | Path, out: Path, speed: float | None,
+                 pipeline: str | None, progress: bool, seed: int) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     g = build_graph(p, seed=seed)
     rt = g.rt
