@@ -522,12 +522,13 @@ def inspect(path: str | Path) -> dict[str, Any]:
 def _verdict(parts: list[dict[str, Any]], devices: list[dict[str, Any]], read_error: str,
              count: int) -> tuple[str, str]:
     """(status, one line): everything that keeps the log from being whole, worst first."""
-    if read_error and not count:
-        return "unreadable", f"unreadable: {read_error}"
+    broken = [e for e in parts if not e["whole"]]
+    if not count and (read_error or broken):
+        why = read_error or "; ".join(f"{e['part']}: {e['problem']}" for e in broken)
+        return "unreadable", f"unreadable: {why}"
     problems = []
     if read_error:
         problems.append(f"unreadable after some messages: {read_error}")
-    broken = [e for e in parts if not e["whole"]]
     if broken:
         problems.append("incomplete: " + ", ".join(f"{e['part']} ({e['problem']})" for e in broken)
                         + "; run `agrihil info LOG --repair`")

@@ -303,8 +303,13 @@ class BagWriter:
     def _write_failed(self, exc: OSError) -> None:
         """A write error (a full disk): cut the file back to its last complete chunk, so that
         close() has the room for the summary, and stop."""
-        what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
-        self.stop_reason = f"{what} ({exc.strerror or exc}) in {self.dir}"
+        self._cut_back(exc)
+        raise DiskFull(self.stop_reason) from exc
+
+    def _cut_back(self, exc: OSError) -> None:
+        if not self.stop_reason:
+            what = "disk full" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else "write failed"
+            self.stop_reason = f"{what} ({exc.strerror or exc}) in {self.dir}"
         self.failed = True
         st = getattr(self._writer, "storage", None)
         if st is not None:
@@ -312,7 +317,6 @@ class BagWriter:
             st.chunks[self._good_chunks:] = []
             st.chunk = type(st.chunk)(2**63 - 1, 0, io.BytesIO(), defaultdict(list))
             st.bio.truncate(self._good_end)
-        raise DiskFull(self.stop_reason) from exc
 
     def close(self, extra_metadata: dict[str, str] | None = None) -> None:
         """Finish the part (summary, index, metadata.yaml). After a write error, a second
@@ -325,7 +329,13 @@ class BagWriter:
             for k, v in extra_metadata.items():
                 self._writer.set_custom_data(k, v)
         try:
-            self._close_part()
+            try:
+                self._close_part()
+            except OSError as exc:  # the last chunk did not fit: close without it
+                if self._writer.storage is None:
+                    raise  # the bag is whole; metadata.yaml did not fit
+                self._cut_back(exc)
+                self._close_part()
         except OSError as exc:
             st = self._writer.storage
             if st is not None:  # the summary did not fit: back to the last complete chunk
@@ -461,7 +471,10 @@ class Recorder(Component):
             if item is None:
                 return
             if item == "flush":
-                self.writer.flush()
+                try:
+                    self.writer.flush()
+                except DiskFull as exc:
+                    self._stopped(exc)
                 continue
             topic, msg, log_ns, size = item
             try:
@@ -497,11 +510,14 @@ class Recorder(Component):
         try:
             self.writer.write(topic, msgtype, log_ns, data)
         except DiskFull as exc:
-            self.stopped_reason = str(exc)
-            self._close()  # at once: the index goes on the disk while there is room
-            self.stopped_reason = self.writer.stop_reason  # _report says it, once
-            if self._on_stop_recording is not None:
-                self._on_stop_recording(self.stopped_reason)
+            self._stopped(exc)
+
+    def _stopped(self, exc: DiskFull) -> None:
+        self.stopped_reason = str(exc)
+        self._close()  # at once: the index goes on the disk while there is room
+        self.stopped_reason = self.writer.stop_reason  # _report says it, once
+        if self._on_stop_recording is not None:
+            self._on_stop_recording(self.stopped_reason)
 
     def not_recorded(self) -> int:
         """Messages handed to the recorder that are not in the file (a stop cut them off)."""
