@@ -1,8 +1,15 @@
 """What a log holds and whether it is whole: ``agrihil info`` and ``agrihil info --repair``.
 
-The report: topics with types, counts, rates, time range, gaps longer than three periods,
-per-device decode errors (from the drivers' Diagnostics), the recorder's drop counters, and
-an integrity verdict per part.
+The report: topics with types, counts, rates, time range, gaps longer than three periods
+(the silence between a topic's last message and the log's end is one too), the drivers'
+errors from their Diagnostics — decode errors (the bytes) apart from link errors (no reply,
+no port), each ``<kind> in <field>`` label with that field's own count — the recorder's drop
+counters and stop reason, and a verdict per device the recording's config names (the
+``agrihil.vehicle`` metadata): "no data" when none of its decoded topics has a message, an
+outage when one of them is silent for ``OUTAGE_S`` or longer. ``status`` sums it up: ``ok``
+only when every part is whole, nothing was dropped or cut off and every device delivered;
+``incomplete`` when the log is readable but one of those fails; ``unreadable`` when nothing
+in it could be read.
 
 Repair. A writer killed mid-write leaves an MCAP file with no summary and no metadata.yaml.
 The MCAP records are length-prefixed, so the file is walked record by record (our loop: the
@@ -352,16 +359,15 @@ class ErrorTally:
             label = msg.split(":")[0]
             kind = label[: -len(" in " + vals["field"])] if label.endswith(
                 " in " + vals["field"]) else label
-            try:
-                total = int(float(vals["count"]))
-            except ValueError:
+            total = _as_int(vals["count"])
+            if total is None:
                 return
             prev = self._kind_total.get((name, kind), 0)
             self._kind_total[(name, kind)] = total
             fields = self.per_field.setdefault(name, {})
             fields[label] = fields.get(label, 0) + max(1, total - prev)
         elif lvl >= 1 and any(w in msg.lower() for w in LINK_WORDS):
-            key = " ".join(w if not _is_number(w.rstrip("s,")) else "N" for w in msg.split())
+            key = " ".join("N" if _as_int(w.rstrip("s,")) is not None else w for w in msg.split())
             seen = self.link_msgs.setdefault(name, {})
             seen[key] = seen.get(key, 0) + 1
             self.last_status[name] = vals
@@ -390,19 +396,19 @@ class ErrorTally:
         """Errors of a device: the per-kind totals of its status line or the sum of its
         per-field counts, whichever saw more; for the link, plus its error reports."""
         vals = (self.decode if kind == "decode" else self.link).get(device, {})
-        status = sum(int(float(v)) for k, v in vals.items()
-                     if (k.endswith("_count") or k == "reconnects") and _is_number(v))
+        status = sum(_as_int(v) or 0 for k, v in vals.items()
+                     if k.endswith("_count") or k == "reconnects")
         fields = sum(int(v) for k, v in vals.items() if " in " in k and v.isdigit())
         reports = sum(self.link_msgs.get(device, {}).values()) if kind == "link" else 0
         return max(status, fields) + reports
 
 
-def _is_number(v: str) -> bool:
+def _as_int(v: str) -> int | None:
+    """A Diagnostic value as a count, None when it is no number ("nan" neither)."""
     try:
-        float(v)
-    except (TypeError, ValueError):
-        return False
-    return True
+        return int(float(v))
+    except (TypeError, ValueError, OverflowError):
+        return None
 
 
 def _configured_devices(meta: dict[str, str]) -> dict[str, str]:
