@@ -181,6 +181,7 @@ def test_enospc_in_lockstep_closes_a_valid_bag_and_the_stack_runs_on(tmp_path, m
     rt.run_for(10.0)
     rt.stop()
     assert state["failed"] == 1 and noise.ticks == 1000  # the stack ran to its end
+    assert rt.scheduler.error_count == 0  # no "handler Recorder._on_msg failed" per message
     assert rec.stopped_reason.startswith("disk full (No space left on device)")
     meta = bagio.custom_data(tmp_path / "run")
     assert meta["agrihil.stop_reason"] == rec.stopped_reason  # written before the close
