@@ -53,11 +53,20 @@ def record(out: Path, vehicle, seconds: float = 3.0, accept=None, extra=()):
 # ----------------------------------------------------------------- devices that deliver nothing
 
 
+def info(*args: str):
+    """`agrihil info` in this process (the exit code as cli.main gives it)."""
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    return CliRunner().invoke(app, ["info", *args])
+
+
 def test_info_gives_every_configured_device_a_verdict_and_exit_code(tmp_path, rig):
     record(tmp_path / "all", rig)
-    r = cli("info", str(tmp_path / "all"))
-    assert r.returncode == 0, r.stdout + r.stderr
-    assert "integrity: ok" in r.stdout
+    r = info(str(tmp_path / "all"))
+    assert r.exit_code == 0, r.output
+    assert "integrity: ok" in r.output
     # the GNSS port opened and never sent a byte: nothing of it reached the bus
     _, traffic = record(tmp_path / "silent", rig,
                         accept=lambda topic, msg: not topic.startswith("/gnss/"))
@@ -72,13 +81,13 @@ def test_info_gives_every_configured_device_a_verdict_and_exit_code(tmp_path, ri
     assert dev["ahrs"]["first_s"] == pytest.approx(0.01) and dev["ahrs"]["last_s"] == pytest.approx(3.0)
     assert dev["front_lidar"]["decode_errors_count"] == 2  # Traffic's bad_checksum_count
     assert rep["verdict"] == "no data from gnss"
-    table = cli("info", str(tmp_path / "silent"))
-    assert table.returncode == 1 and "no data" in table.stdout
-    assert "integrity: no data from gnss" in table.stdout
+    table = info(str(tmp_path / "silent"))
+    assert table.exit_code == 1 and "no data" in table.output
+    assert "integrity: no data from gnss" in table.output
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 100)
-    r = cli("info", str(bad))
-    assert r.returncode == 2 and "unreadable" in r.stdout and "Traceback" not in r.stderr
+    r = info(str(bad))
+    assert r.exit_code == 2 and "integrity: unreadable" in r.output
 
 
 # ----------------------------------------------------------------------------- gaps in info
@@ -289,6 +298,7 @@ def fill(d: Path, leave: int) -> None:
     (d / "filler").write_bytes(bytes(max(0, free - leave)))
 
 
+@pytest.mark.slow
 def test_record_into_a_filling_filesystem_ends_in_one_line(tmp_path, tmpfs):
     """Real ENOSPC, the CLI: the emulated devices run over pseudo-terminals; the disk fills
     after the reserve; one line says so, the bag has its index, exit code 1."""
@@ -306,6 +316,7 @@ def test_record_into_a_filling_filesystem_ends_in_one_line(tmp_path, tmpfs):
     assert "disk full" in rep["parts"][0]["stop_reason"]
 
 
+@pytest.mark.slow
 def test_record_and_repair_on_a_full_filesystem_are_one_line(tmp_path, tmpfs):
     crashed = tmp_path / "crashed"
     rt = Runtime("lockstep", seed=1)
@@ -332,6 +343,7 @@ def test_record_and_repair_on_a_full_filesystem_are_one_line(tmp_path, tmpfs):
 # ----------------------------------------------------------------- replay of a truncated file
 
 
+@pytest.mark.slow
 def test_replay_of_a_truncated_mcap_replays_what_is_readable(tmp_path):
     from test_logging_replay import record_hil_run
 

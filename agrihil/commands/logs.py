@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
 
@@ -77,8 +78,8 @@ def _print_report(report: dict) -> None:
     con.print(f"integrity: [{color}]{report['verdict']}[/{color}]")
 
 
-def device_table(devices: list[dict]) -> "Table":  # noqa: F821 - rich, imported lazily
-    """One row per configured device: what it delivered and its verdict."""
+def device_table(devices: list[dict]) -> Any:
+    """One row per configured device (a rich Table): what it delivered and its verdict."""
     from rich.table import Table
 
     def s(v: float | None) -> str:
