@@ -12,6 +12,7 @@ import sys
 import typer
 
 from agrihil import __version__
+from agrihil.commands import batch_cmd
 from agrihil.commands import camera_cmd
 from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
@@ -47,6 +48,7 @@ app.add_typer(emulate.app, name="emulate")
 emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
+app.add_typer(batch_cmd.app, name="batch")
 
 _state = {"debug": False}
 

@@ -8,7 +8,7 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "agrihil"
 BOTTOM = {"messages", "clock", "config", "runtime", "figures", "errors", "geodesy"}
 MIDDLE = {"drivers", "fusion", "perception", "control"}
-TOP = {"logging", "sim", "commands", "cli", "__main__"}
+TOP = {"logging", "sim", "batch", "commands", "cli", "__main__"}
 RANK = {**{m: 0 for m in BOTTOM}, **{m: 1 for m in MIDDLE}, **{m: 2 for m in TOP}}
 
 
