@@ -4,7 +4,8 @@ Diagnostics, device-clock mapping and fault injection.
 - :class:`StreamDriver` (host side) owns a :class:`~agrihil.drivers.transport.Link` on the
   device's URL, counts bad frames by kind (``bad_checksum``, ``truncated``, ``skipped_bytes``
   ...), reports each kind once as one line naming device and field, and publishes a
-  Diagnostic each second with rates, errors and link state.
+  status Diagnostic each second with rates, errors, link state and the device's health
+  (below).
 - :class:`StreamEmulator` (device side) owns the other end, takes its data from a
   ``SampleSource`` that can be swapped at any time (``set_source``), and sends every byte
   through :class:`FaultInjector` (corruption, drops, delay/jitter, freeze, disconnect).
@@ -14,12 +15,42 @@ Diagnostics, device-clock mapping and fault injection.
   its *last* byte; a message's bytes began arriving their transmission time earlier. Drivers
   stamp a message's ``recv_ns`` at its first byte, so that it does not depend on the message's
   size or on how the OS chunked the reads (a 250-byte NMEA epoch takes 22 ms at 115 200 Bd).
+
+Device health, once for every byte-stream driver (:meth:`StreamDriver.health`): a device that
+cannot be opened, or was lost, is ERROR with the OS's reason while the link retries; an open
+device that sends no bytes for a few of its periods (``silence_limits_s``: 5 periods, at least
+1 s) is WARN, and after 30 periods (at least 3 s) ERROR; bytes that decode to nothing
+(wrong baud rate, wrong device) count as silence too. Each change of health is one log line
+("gnss: no bytes for 3.0 s on /dev/ttyUSB1 (expected 10 Hz NMEA)"), not one a second.
+
+The status Diagnostic (``name`` = the device, published on ``/diagnostics`` every
+``diag_period_s``) has the level of the health and as message its reason (``status`` when
+healthy); its key/values, which a recording keeps and ``info``/``record`` read back:
+
+=================  =========================================================================
+``health``         ``ok`` | ``starting`` (open, nothing yet) | ``silent`` | ``no_device``
+``reason``         one line naming where and what was expected; empty when ``ok``
+``expected``       what the device should send: ``10 Hz NMEA``, ``100 Hz MTData2``
+``where``          the port or address: ``/dev/ttyUSB1``, ``127.0.0.1:10940``, ``mem://gnss``
+``link``           ``open`` | ``reconnecting`` | ``connecting`` | ``closed``
+``frames``         decoded messages the driver published so far (scans, fixes, samples)
+``bytes_in``       bytes read so far
+``silent_s``       seconds since the last byte (or decoded frame, when bytes are garbage)
+``last_data_ns``   stack time of the last byte read, -1 if none yet
+``last_frame_ns``  stack time of the last decoded message, -1 if none yet
+``reconnects``     times the link came back after a loss
+``<kind>_count``   counts of decoded things (``fix``, ``scan``, ``imu`` ...) and of errors
+``<kind>_hz``      their rate over the last period
+=================  =========================================================================
 """
 
 from __future__ import annotations
 
+import enum
+import logging
 from collections import Counter, deque
 from collections.abc import Iterable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -28,9 +59,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from agrihil.clock import to_ns
 from agrihil.config import Device
 from agrihil.drivers.sources import SampleSource
-from agrihil.drivers.transport import Link, LinkState, LinkUrl, parse_url
-from agrihil.messages import DiagnosticLevel, RawChunk
-from agrihil.runtime import Component
+from agrihil.drivers.transport import Link, LinkState, LinkUrl, parse_url, redact
+from agrihil.messages import Diagnostic, DiagnosticLevel, RawChunk
+from agrihil.runtime import DIAGNOSTICS_TOPIC, Component
+
+log = logging.getLogger("agrihil")
 
 # --------------------------------------------------------------------------- options
 
@@ -174,10 +207,43 @@ def replay_url(pipe_url: str, recorded_url: str) -> str:
 # --------------------------------------------------------------------------- driver side
 
 
+class Health(enum.StrEnum):
+    """A device's health as the status Diagnostic's ``health`` key gives it."""
+
+    OK = "ok"
+    STARTING = "starting"  # link open, within the first silence_warn_s
+    SILENT = "silent"  # open, but no bytes (or no decoded frames) for too long
+    NO_DEVICE = "no_device"  # the link cannot be opened, or was lost: retrying
+
+
+@dataclass(frozen=True)
+class DeviceHealth:
+    """One device's health summary (``StreamDriver.health()``), as ``record`` and ``info``
+    use it; the status Diagnostic carries the same fields as key/values."""
+
+    device: str
+    where: str
+    expected: str
+    state: Health
+    level: DiagnosticLevel
+    reason: str
+    frames: int
+    bytes_in: int
+    last_data_ns: int | None
+    last_frame_ns: int | None
+    silent_s: float
+
+
 class StreamDriver(Component):
     """Host side of one byte-stream device."""
 
     diag_period_s = 1.0
+    # what the device sends, for the silence line ("expected 10 Hz NMEA"); subclasses
+    stream_kind = "data"
+    # silence limits; the default is a few of the device's periods, at least 1 s (WARN) and
+    # 3 s (ERROR), so a device is never called silent between two status Diagnostics
+    silence_warn_s: float | None = None
+    silence_error_s: float | None = None
 
     def __init__(self, name: str, device: Device) -> None:
         super().__init__(name)
@@ -187,6 +253,11 @@ class StreamDriver(Component):
         self.counts: Counter[str] = Counter()
         self._rate_mark: dict[str, int] = {}
         self.byte_ns = byte_time_ns(self.link.url)
+        self.frames = 0
+        self.last_data_ns: int | None = None
+        self.last_frame_ns: int | None = None
+        self._open_ns: int | None = None
+        self._health: tuple[Health, DiagnosticLevel] = (Health.STARTING, DiagnosticLevel.OK)
 
     def first_byte_ns(self, recv_ns: int, nbytes: int) -> int:
         """When the first of the last ``nbytes`` bytes of a read arriving at ``recv_ns`` began
@@ -194,7 +265,7 @@ class StreamDriver(Component):
         return recv_ns - int(round(nbytes * self.byte_ns))
 
     def on_start(self) -> None:
-        self.link.open(self, self.on_bytes, self._on_link_state)
+        self.link.open(self, self._on_link_bytes, self._on_link_state)
         self.every(self.diag_period_s, self._diagnose)
 
     def on_stop(self) -> None:
@@ -207,9 +278,24 @@ class StreamDriver(Component):
     def on_link_open(self) -> None:
         """The wire is (again) up: configure the device."""
 
+    def expected_hz(self) -> float | None:
+        """Subclasses: the rate the device streams at once configured (None: unknown)."""
+        return None
+
+    def _on_link_bytes(self, data: bytes, recv_ns: int) -> None:
+        self.last_data_ns = recv_ns
+        self.on_bytes(data, recv_ns)
+
     def _on_link_state(self, state: LinkState) -> None:
         if state == LinkState.OPEN:
+            self._open_ns = self.now_ns()
             self.on_link_open()
+
+    def publish(self, topic: str, msg: Any) -> None:
+        if topic != DIAGNOSTICS_TOPIC:  # a decoded message: the device delivered
+            self.frames += 1
+            self.last_frame_ns = self.now_ns()
+        super().publish(topic, msg)
 
     def write(self, data: bytes) -> bool:
         return self.link.write(data)
@@ -230,9 +316,68 @@ class StreamDriver(Component):
         self.report(DiagnosticLevel.WARN, f"{kind.replace('_', ' ')} in {field}",
                     count=self.errors[kind], field=field, detail=detail)
 
+    # -- health ----------------------------------------------------------------------
+    @property
+    def expected(self) -> str:
+        """What the device should deliver, for people: ``10 Hz NMEA``."""
+        hz = self.expected_hz()
+        return f"{hz:g} Hz {self.stream_kind}" if hz else self.stream_kind
+
+    def silence_limits_s(self) -> tuple[float, float]:
+        """(WARN, ERROR) limits of silence: 5 and 30 periods, at least 1 s and 3 s."""
+        hz = self.expected_hz()
+        period = 1.0 / hz if hz else 0.0
+        warn = self.silence_warn_s if self.silence_warn_s is not None else max(1.0, 5 * period)
+        error = self.silence_error_s if self.silence_error_s is not None else max(3.0, 30 * period)
+        return warn, max(error, warn)
+
+    def health(self) -> DeviceHealth:
+        """The device's health now: delivering, starting, silent, or not there."""
+        now = self.now_ns()
+        where = self.link.where or redact(self.link.url.raw)
+        warn_s, error_s = self.silence_limits_s()
+        if self.link.state != LinkState.OPEN:
+            ever = self._open_ns is not None
+            why = self.link.last_error or f"link {self.link.state.value}"
+            reason = (f"{'lost' if ever else 'cannot open'} {where}: {why}; retrying "
+                      f"(expected {self.expected})")
+            since = self.last_data_ns if self.last_data_ns is not None else self._open_ns
+            silent = (now - since) / 1e9 if since is not None else 0.0
+            return self._summary(where, Health.NO_DEVICE, DiagnosticLevel.ERROR, reason, silent)
+        since_bytes = max(self.last_data_ns or 0, self._open_ns or 0)
+        silent = (now - since_bytes) / 1e9
+        level, state, reason = DiagnosticLevel.OK, Health.OK, ""
+        if silent > warn_s:
+            state = Health.SILENT
+            level = DiagnosticLevel.ERROR if silent > error_s else DiagnosticLevel.WARN
+            reason = f"no bytes for {silent:.1f} s on {where} (expected {self.expected})"
+        else:
+            since_frame = max(self.last_frame_ns or 0, self._open_ns or 0)
+            quiet = (now - since_frame) / 1e9
+            if quiet > warn_s:  # bytes, but nothing decodes: wrong baud rate, wrong device
+                state = Health.SILENT
+                level = DiagnosticLevel.ERROR if quiet > error_s else DiagnosticLevel.WARN
+                reason = (f"{self.link.bytes_in} bytes but nothing decoded for {quiet:.1f} s on "
+                          f"{where} (expected {self.expected})")
+                silent = quiet
+            elif self.frames == 0:
+                state = Health.STARTING
+        return self._summary(where, state, level, reason, silent)
+
+    def _summary(self, where: str, state: Health, level: DiagnosticLevel, reason: str,
+                 silent_s: float) -> DeviceHealth:
+        return DeviceHealth(self.name, where, self.expected, state, level, reason, self.frames,
+                            self.link.bytes_in, self.last_data_ns, self.last_frame_ns, silent_s)
+
     def _diagnose(self) -> None:
+        h = self.health()
         values: dict[str, Any] = {"link": self.link.state.value,
-                                  "bytes_in": self.link.bytes_in, "reconnects": self.link.reconnects}
+                                  "bytes_in": self.link.bytes_in, "reconnects": self.link.reconnects,
+                                  "health": h.state.value, "reason": h.reason,
+                                  "frames": h.frames, "expected": h.expected, "where": h.where,
+                                  "silent_s": f"{h.silent_s:.1f}",
+                                  "last_data_ns": -1 if h.last_data_ns is None else h.last_data_ns,
+                                  "last_frame_ns": -1 if h.last_frame_ns is None else h.last_frame_ns}
         for k, v in self.counts.items():
             values[f"{k}_count"] = v
             values[f"{k}_hz"] = f"{(v - self._rate_mark.get(k, 0)) / self.diag_period_s:.1f}"
@@ -240,10 +385,24 @@ class StreamDriver(Component):
         for k, v in self.errors.items():
             values[f"{k}_count"] = v
         values.update(self.diag_values())
-        if self.link.state == LinkState.OPEN:
-            self.report(DiagnosticLevel.OK, "status", **values)
-        else:
-            self.report(DiagnosticLevel.ERROR, f"no device: link {self.link.state.value}", **values)
+        message = h.reason or "status"
+        self.publish(DIAGNOSTICS_TOPIC, Diagnostic(
+            self.now_ns(), self.name, h.level, message,
+            tuple((k, str(v)) for k, v in sorted(values.items()))))
+        self._log_transition(h)
+
+    def _log_transition(self, h: DeviceHealth) -> None:
+        """One log line when the health changes (WARN, then ERROR, then back), not one a
+        second while a device stays silent."""
+        was_state, was_level = self._health
+        self._health = (h.state, h.level)
+        if (h.state, h.level) == (was_state, was_level):
+            return
+        if h.level >= DiagnosticLevel.WARN:
+            log.log(logging.ERROR if h.level >= DiagnosticLevel.ERROR else logging.WARNING,
+                    "%s: %s", self.name, h.reason)
+        elif was_level >= DiagnosticLevel.WARN:
+            log.warning("%s: delivering again on %s", self.name, h.where)
 
 
 # --------------------------------------------------------------------------- device side

@@ -23,8 +23,10 @@ therefore runs on the scheduler's thread, so drivers never need locks.
 
 Every chunk the host end reads or writes is published as ``RawChunk`` on ``/<device>/raw``
 (``from_device`` True for bytes read). A lost device (``SerialException``, reset, EOF) puts the
-link in ``reconnecting`` with exponential backoff on the runtime clock, reported through the
-owner's ``Component.report``; it never raises into the stack.
+link in ``reconnecting`` with exponential backoff on the runtime clock (0.1 s doubling up to
+about the device's own restart time: ``?reconnect_max_s=S`` on any URL, else 1 s on serial,
+pty and mem, 3 s on tcp), reported through the owner's ``Component.report``; it never raises
+into the stack.
 """
 
 from __future__ import annotations
@@ -552,6 +554,23 @@ def make_endpoint(link: Link) -> Endpoint:
 
 # --------------------------------------------------------------------------- the link
 
+RECONNECT_FIRST_S = 0.1
+# The backoff's cap: about the time the device itself takes to come back, so an outage is
+# not reported (and recorded) seconds longer than it was. A USB device re-enumerates and a
+# UART's device boots in about a second; an Ethernet device (UST-10LX, a GNSS over TCP)
+# takes a few, and every attempt on a dead host may cost a connect timeout.
+RECONNECT_CAP_S = {"tcp": 3.0, "socket": 3.0}
+RECONNECT_CAP_DEFAULT_S = 1.0
+
+
+def reconnect_cap_s(url: LinkUrl) -> float:
+    """Longest wait between two reconnect attempts: ``?reconnect_max_s=`` on the URL, else the
+    transport's default (1 s on serial, pty and mem; 3 s on tcp)."""
+    cap = url.float_param("reconnect_max_s", RECONNECT_CAP_S.get(url.scheme, RECONNECT_CAP_DEFAULT_S))
+    if cap <= 0:
+        raise LinkError(f"{url.raw}: reconnect_max_s must be > 0")
+    return max(cap, RECONNECT_FIRST_S)
+
 
 class Link:
     """One end of one device's byte stream, owned by a driver or emulator component.
@@ -561,20 +580,20 @@ class Link:
     """
 
     def __init__(self, url: str, device: str, side: Side = "host", *, record: bool | None = None,
-                 backoff_s: tuple[float, float] = (0.1, 5.0)) -> None:
+                 backoff_s: tuple[float, float] | None = None) -> None:
         self.url = parse_url(url)
         self.device = device
         self.side: Side = side
         self.record = (side == "host") if record is None else record
         self.raw_topic = f"/{device}/raw"
-        self.backoff_s = backoff_s
+        self.backoff_s = backoff_s or (RECONNECT_FIRST_S, reconnect_cap_s(self.url))
         self.state = LinkState.CLOSED
         self.owner: Component | None = None
         self.endpoint: Endpoint | None = None
         self._on_data: DataCallback | None = None
         self._on_state: Callable[[LinkState], None] | None = None
         self._retry = None
-        self._delay_s = backoff_s[0]
+        self._delay_s = self.backoff_s[0]
         self.bytes_in = 0
         self.bytes_out = 0
         self.reconnects = 0

@@ -84,6 +84,13 @@ class GnssDriver(StreamDriver):
         self.headings = 0
 
     @property
+    def stream_kind(self) -> str:  # type: ignore[override]
+        return {"nmea": "NMEA", "ubx": "UBX"}.get(self.options.protocol, "NMEA/UBX")
+
+    def expected_hz(self) -> float | None:
+        return self.options.rate_hz
+
+    @property
     def fix_topic(self) -> str:
         return f"/{self.name}/fix"
 

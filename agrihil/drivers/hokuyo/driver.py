@@ -91,9 +91,14 @@ class HokuyoDriver(StreamDriver):
         self._last_scan_ns = 0
         self.scans = 0
 
+    stream_kind = "SCIP scans"
+
     @property
     def topic(self) -> str:
         return f"/{self.name}/scan"
+
+    def expected_hz(self) -> float | None:
+        return 1.0 / (self.params.scan_time_s * (1 + self.options.interval))
 
     # -- start-up --------------------------------------------------------------------
     def on_start(self) -> None:

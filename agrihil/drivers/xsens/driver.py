@@ -82,9 +82,14 @@ class XsensDriver(StreamDriver):
         self._last_packet_ns = 0
         self.samples = 0
 
+    stream_kind = "MTData2"
+
     @property
     def topic(self) -> str:
         return f"/{self.name}/imu"
+
+    def expected_hz(self) -> float | None:
+        return float(self.options.rate_hz)
 
     def on_start(self) -> None:
         super().on_start()
