@@ -190,3 +190,60 @@ def test_reconnect_cap_defaults_per_transport():
     assert reconnect_cap_s(parse_url("serial:///dev/ttyUSB0?baudrate=115200")) == 1.0
     assert reconnect_cap_s(parse_url("tcp://192.168.0.10:10940")) == 3.0
     assert reconnect_cap_s(parse_url("tcp://192.168.0.10:10940?reconnect_max_s=8")) == 8.0
+
+
+# --------------------------------------------------------------------------- CAN bus absent
+
+
+def test_absent_can_bus_is_error_and_retried_in_the_driver():
+    rt = Runtime("live")
+    diags, states = [], []
+    rt.bus.subscribe("/diagnostics", diags.append)
+    rt.bus.subscribe("/m/state", states.append)
+    rt.add(build_driver("m", Device(driver="cia402", url="can://socketcan/agrihil_none0",
+                                    options={"node_id": 2, "eds": "e35.eds"})))
+    rt.run_for(0.8)  # on_start does not raise: the bus is retried at 0.1, 0.2, 0.4 s
+    rt.stop()
+    errs = [d for d in diags if d.name == "m" and d.level == DiagnosticLevel.ERROR]
+    assert len(errs) >= 3 and errs[0].message.startswith("cannot open CAN bus socketcan:agrihil_none0: ")
+    assert [d.value("retry_in_s") for d in errs[:3]] == ["0.10", "0.20", "0.40"]
+    assert states and states[-1].state == "offline"
+    assert states[-1].faults[0].startswith("cannot open CAN bus socketcan:agrihil_none0: ")
+
+
+def test_record_keeps_recording_the_serial_devices_without_the_can_bus(tmp_path):
+    """The README's promise: a missing CAN bus does not abort the recording."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"""
+name: rig
+kind: differential
+dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
+devices:
+  ahrs:
+    driver: xsens
+    url: pty://{tmp_path}/ahrs
+    emulate: true
+    options: {{rate_hz: 100}}
+  left_drive:
+    driver: cia402
+    url: can://socketcan/agrihil_none0?bitrate=500000
+    options: {{node_id: 2, eds: e35.eds}}
+recording: {{disk_floor_mb: 1}}
+""")
+    root = Path(__file__).resolve().parents[1]
+
+    def cli(*args):
+        return subprocess.run([sys.executable, "-m", "agrihil", *args], cwd=root,
+                              capture_output=True, text=True, timeout=120)
+
+    r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "rec"), "--duration", "2")
+    assert r.returncode == 0, r.stderr
+    assert "left_drive: cannot open CAN bus socketcan:agrihil_none0" in r.stderr
+    rep = json.loads(cli("info", str(tmp_path / "rec"), "--json").stdout)
+    counts = {t["topic"]: t["count"] for t in rep["topics"]}
+    assert counts["/ahrs/imu"] >= 50 and counts["/left_drive/state"] >= 1

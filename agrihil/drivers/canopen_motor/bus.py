@@ -9,6 +9,9 @@ URLs (the ``url`` of a ``cia402``/``roboteq`` device)::
     can://virtual/<channel>                  python-can's in-process virtual bus (threads)
     can://lockstep/<channel>                 the in-memory bus below (no threads)
 
+``?reconnect_max_s=S`` (any URL; default 1 s, about a USB-CAN adapter's re-enumeration) caps the
+backoff with which a driver retries a bus that is not there; python-can never sees it.
+
 A :class:`CanPort` is one attachment to a wire: a python-can bus, the ``canopen.Network`` on
 it, and the hand-off of every frame in and out to ``/<channel>/raw`` as ``CanFrame``. Drivers
 on the same channel of one runtime share one host port (one CAN controller, many nodes), as on
@@ -53,6 +56,7 @@ class CanUrl:
     interface: str
     channel: str
     kwargs: dict[str, Any]
+    reconnect_max_s: float = 1.0  # ?reconnect_max_s=: longest wait between two opens
 
     @property
     def lockstep(self) -> bool:
@@ -86,6 +90,9 @@ def parse_can_url(url: str) -> CanUrl:
         raise ValueError(f"CAN URL {url!r} names no interface (can://socketcan/can0)")
     channel = parts.path[1:] if parts.path.startswith("/") else parts.path
     kwargs = {k: _num(v) for k, v in parse_qsl(parts.query)}
+    cap = kwargs.pop("reconnect_max_s", 1.0)  # ours, not python-can's
+    if not isinstance(cap, (int, float)) or isinstance(cap, bool) or cap <= 0:
+        raise ValueError(f"CAN URL {url!r}: reconnect_max_s={cap!r} must be a number > 0")
     if interface == "socketcand":
         # can://socketcand/host:port/channel → python-can's socketcand(host, port, channel)
         hostport, _, chan = channel.partition("/")
@@ -94,7 +101,7 @@ def parse_can_url(url: str) -> CanUrl:
         channel = chan or "can0"
     if not channel:
         raise ValueError(f"CAN URL {url!r} names no channel (can://{interface}/can0)")
-    return CanUrl(interface, channel, kwargs)
+    return CanUrl(interface, channel, kwargs, float(cap))
 
 
 # --------------------------------------------------------------------------- lockstep bus

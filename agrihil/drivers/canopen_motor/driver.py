@@ -41,9 +41,11 @@ from agrihil.drivers.canopen_motor.bus import (
     CAN_ERR_BUSOFF,
     CanPort,
     host_port,
+    parse_can_url,
     release_host_port,
 )
 from agrihil.drivers.canopen_motor.options import MotorOptions, find_eds, motor_options
+from agrihil.errors import UserError
 from agrihil.messages import (
     DiagnosticLevel,
     DriveState,
@@ -88,11 +90,33 @@ class MotorController(Component):
                                        "state_published": 0}
         self._hb_period_ns = self.opts.heartbeat_ms * 1_000_000
         self._retry: Any = None
+        self.offline_reason = ""  # why the node is not (yet) running: in MotorState.faults
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
-        rt = self.runtime
-        self.port = host_port(rt, self.device.url)
+        self.subscribe(f"/{self.name}/command", self.on_command)
+        self.subscribe(f"/{self.name}/control", self.on_control)
+        self._attach()
+
+    def _attach(self) -> None:
+        """Open (or share) the CAN port and hook the node onto it. A bus that is not there
+        (``can0`` absent, adapter unplugged) is an ERROR with the OS's reason, retried with
+        a backoff from 0.1 s up to the URL's ``reconnect_max_s``; the rest of the vehicle
+        keeps running."""
+        self._retry = None
+        try:
+            self.port = host_port(self.runtime, self.device.url)
+        except UserError as exc:
+            self.counts["bus_open_fail"] = self.counts.get("bus_open_fail", 0) + 1
+            cap = parse_can_url(self.device.url).reconnect_max_s
+            delay = min(0.1 * 2 ** min(self.counts["bus_open_fail"] - 1, 20), cap)
+            self.offline_reason = str(exc)
+            self.report(DiagnosticLevel.ERROR, f"{exc}; retrying", node_id=self.node_id,
+                        health="no_device", reason=str(exc), attempts=self.counts["bus_open_fail"],
+                        retry_in_s=f"{delay:.2f}")
+            self._publish_all()
+            self._retry = self.after(delay, self._attach)
+            return
         od = canopen.objectdictionary.import_od(str(self.eds_file), self.node_id)
         self.node = canopen.RemoteNode(self.node_id, od)
         self.port.network.add_node(self.node)
@@ -104,8 +128,6 @@ class MotorController(Component):
         net.subscribe(0x700 + self.node_id, self._rx_heartbeat)
         net.subscribe(0x80 + self.node_id, self._rx_emcy)
         self.port.error_listeners.append(self._rx_error_frame)
-        self.subscribe(f"/{self.name}/command", self.on_command)
-        self.subscribe(f"/{self.name}/control", self.on_control)
         self.every(self._hb_period_ns / 4 / NS_PER_S, self._watch_heartbeat)
         self.port.add_cycle(1.0 / self.opts.control_rate_hz, self._cycle, sync=True)
         self.after(0.0, self.boot)
@@ -141,13 +163,14 @@ class MotorController(Component):
             self._nmt(NMT_START)
         except (SdoError, can.CanError, KeyError, ValueError) as exc:
             self.counts["boot_fail"] += 1
-            self.report(DiagnosticLevel.ERROR,
-                        f"node {self.node_id} did not answer its configuration: {exc}",
+            self.offline_reason = f"node {self.node_id} did not answer its configuration: {exc}"
+            self.report(DiagnosticLevel.ERROR, self.offline_reason,
                         node_id=self.node_id, attempts=self.counts["boot_fail"])
             self._publish_all()
             self._retry = self.after(self.opts.boot_retry_s, self.boot)
             return
         self.booted = True
+        self.offline_reason = ""
         self.last_heartbeat_ns = self.now_ns()
         self.report(DiagnosticLevel.OK, f"node {self.node_id} configured and started",
                     node_id=self.node_id, profile=self.profile, eds=self.eds_file.name)
@@ -399,9 +422,10 @@ class MotorController(Component):
         now = self.now_ns()
         for ch in range(1, self.channels + 1):
             vel, pos, amps, volts, dev_faults = self.measured(ch)
+            offline = (self.offline_reason,) if self.offline_reason and not self.booted else ()
             self.publish(f"/{self.name}/state", MotorState(
                 now, now, self.name, ch, self.state(ch), vel, pos, amps, volts,
-                tuple(self.faults) + dev_faults))
+                tuple(self.faults) + offline + dev_faults))
             self.counts["state_published"] += 1
 
 
