@@ -1,6 +1,6 @@
 """`agrihil record --config VEHICLE.yaml --out DIR`: run the vehicle's drivers and record
-everything (raw wire traffic + decoded messages + the stack's outputs) until Ctrl-C or
---duration.
+everything (raw wire traffic + decoded messages + the stack's outputs) until Ctrl-C (or
+SIGTERM/SIGHUP, handled the same way: the recording is finalised, exit 0) or --duration.
 
 - no --emulate: live, on the real devices in the config (a device with ``emulate: true`` is
   swapped for its emulator behind a pseudo-terminal / loopback TCP);
@@ -16,6 +16,7 @@ from typing import Any
 
 import typer
 
+from agrihil.commands.stopping import StopOnSignals
 from agrihil.errors import UserError
 
 
@@ -83,11 +84,18 @@ def record(
 
         g.rt.add(bus_bridge(rerun_rec, vehicle))
     end = g.end_ns if duration is None else g.start_ns + to_ns(duration)
-    try:
-        g.rt.run_until(end)
-    finally:
-        g.rt.stop()
+    with StopOnSignals(g.rt) as stop:
+        try:
+            g.rt.run_until(end)
+        finally:
+            g.rt.stop()
+    _said_stop(stop)
     _done(rec)
+
+
+def _said_stop(stop: StopOnSignals) -> None:
+    if stop.received is not None:
+        print(f"{stop.received} received: stopped and finalised the recording")
 
 
 def _rerun(view: bool, rrd: Path | None) -> Any:
@@ -107,6 +115,7 @@ def _rerun(view: bool, rrd: Path | None) -> Any:
 
 def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
           duration: float | None, rerun_rec: Any) -> None:
+    from agrihil.clock import to_ns
     from agrihil.drivers.pairs import build_pair
     from agrihil.drivers.registry import build_driver
     from agrihil.logging.recorder import Recorder
@@ -142,16 +151,16 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
 
         rt.add(bus_bridge(rerun_rec, vehicle))
     print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop")
-    try:
-        if duration is None:
+    with StopOnSignals(rt) as stop:  # SIGTERM, SIGHUP: as Ctrl-C
+        try:
             rt.start()
-            rt.scheduler.run()
-        else:
-            rt.run_for(duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        rt.stop()
+            if stop.received is None:
+                rt.scheduler.run(None if duration is None else rt.clock.now_ns() + to_ns(duration))
+        except KeyboardInterrupt:
+            pass
+        finally:
+            rt.stop()
+    _said_stop(stop)
     _done(rec)
 
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import typer
 
+from agrihil.commands.stopping import StopOnSignals
 from agrihil.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -190,10 +191,14 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         rt.add(view_bridge(rerun_rec, cfg))
     t_build = time.perf_counter() - t_wall
     end = to_ns(dur)
-    try:
-        _run(rt, end, progress, f"{command} {sc.name}")
-    finally:
-        rt.stop()
+    with StopOnSignals(rt) as stop:  # SIGTERM, SIGHUP: stop here, finalise, figures so far
+        try:
+            _run(rt, end, progress, f"{command} {sc.name}", stop)
+        finally:
+            rt.stop()
+    if stop.received is not None:
+        dur = min(dur, rt.clock.now_ns() / 1e9)
+        print(f"{stop.received} received: stopped at {dur:.1f} s field time, recording finalised")
     wall = time.perf_counter() - t_wall
     figs = Figures(command, inputs={"scenario": sc.name, "vehicle": str(vpath), "duration_s": dur,
                                     "seed": sc.seed, "motion": motion,
@@ -219,6 +224,8 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         figs.add(f"world_{k}", v)
     if sim.missing:
         figs.inputs["not_emulated"] = sim.missing
+    if stop.received is not None:
+        figs.inputs["stopped_by"] = stop.received
     _link_mcap(out, s["parts"])
     out.mkdir(parents=True, exist_ok=True)
     figs.write(out / "summary.json")
@@ -269,7 +276,7 @@ def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float 
     return SimViewBridge()
 
 
-def _run(rt: Any, end_ns: int, progress: bool, label: str) -> None:
+def _run(rt: Any, end_ns: int, progress: bool, label: str, stop: StopOnSignals) -> None:
     step = 1_000_000_000
     if not progress:
         rt.run_until(end_ns)
@@ -281,7 +288,7 @@ def _run(rt: Any, end_ns: int, progress: bool, label: str) -> None:
                   TimeElapsedColumn(), transient=False) as bar:
         task = bar.add_task(label, total=end_ns / 1e9)
         t = rt.clock.now_ns()
-        while t < end_ns:
+        while t < end_ns and stop.received is None:
             t = min(end_ns, t + step)
             rt.run_until(t)
             bar.update(task, completed=t / 1e9)

@@ -1,0 +1,76 @@
+"""Stopping: SIGTERM (systemd) and SIGHUP (a closed terminal) stop `record` as Ctrl-C does —
+the recording is finalised (summary and index written) and the exit code is 0."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _agrihil(*args: str, **kw) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    return subprocess.Popen([sys.executable, "-m", "agrihil", *args], cwd=ROOT, text=True, env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, **kw)
+
+
+def _wait_for(proc: subprocess.Popen, text: str, timeout_s: float = 60.0) -> None:
+    """Read stdout until ``text`` appears (the command is running)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        line = proc.stdout.readline()
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            break
+    raise AssertionError(f"{text!r} not printed; stderr: {proc.stderr.read()}")
+
+
+def _counts_of_indexed_mcap(directory: Path) -> dict[str, int]:
+    """Messages per topic, from the MCAP's summary: a file without its index has none."""
+    files = sorted(directory.rglob("*.mcap"))
+    assert files, f"no .mcap under {directory}"
+    with open(files[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.chunk_indexes, "MCAP without its index"
+    topics = {cid: ch.topic for cid, ch in summary.channels.items()}
+    return {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+def test_record_stops_on_sigterm_and_sighup_with_a_finalised_bag(tmp_path, sig):
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text(f"""
+name: rig
+kind: differential
+dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
+devices:
+  ahrs:
+    driver: xsens
+    url: pty://{tmp_path}/ahrs
+    emulate: true
+    options: {{rate_hz: 100}}
+recording: {{disk_floor_mb: 1}}
+""")
+    out = tmp_path / "rec"
+    proc = _agrihil("record", "--config", str(cfg), "--out", str(out))  # no --duration
+    _wait_for(proc, "Ctrl-C to stop")
+    t0 = time.monotonic()
+    while not (tmp_path / "ahrs").is_symlink() and time.monotonic() - t0 < 30:
+        time.sleep(0.05)  # the emulator's pty is there: the graph has started
+    time.sleep(2.0)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    assert f"{sig.name} received" in stdout
+    counts = _counts_of_indexed_mcap(out)
+    assert counts.get("/ahrs/imu", 0) > 20, counts
+    assert (out / "metadata.yaml").is_file() or list(out.rglob("metadata.yaml"))
