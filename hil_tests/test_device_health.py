@@ -24,6 +24,15 @@ HEALTH_KEYS = {"health", "reason", "expected", "where", "link", "frames", "bytes
                "last_data_ns", "last_frame_ns", "reconnects"}
 
 
+def write_rig(tmp_path, devices: str):
+    """A differential robot's vehicle file in ``tmp_path`` with ``devices`` (YAML lines)."""
+    cfg = tmp_path / "rig.yaml"
+    cfg.write_text("name: rig\nkind: differential\n"
+                   "dimensions: {length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}\n"
+                   f"devices:{devices}recording: {{disk_floor_mb: 1}}\n")
+    return cfg
+
+
 def _status(diags, name):
     """The per-second status Diagnostics of one device (those carrying the health keys)."""
     return [d for d in diags if d.name == name and d.value("health") is not None]
@@ -218,12 +227,7 @@ def test_record_keeps_recording_the_serial_devices_without_the_can_bus(tmp_path)
     import sys
     from pathlib import Path
 
-    cfg = tmp_path / "rig.yaml"
-    cfg.write_text(f"""
-name: rig
-kind: differential
-dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
-devices:
+    cfg = write_rig(tmp_path, f"""
   ahrs:
     driver: xsens
     url: pty://{tmp_path}/ahrs
@@ -233,7 +237,6 @@ devices:
     driver: cia402
     url: can://socketcan/agrihil_none0?bitrate=500000
     options: {{node_id: 2, eds: e35.eds}}
-recording: {{disk_floor_mb: 1}}
 """)
     root = Path(__file__).resolve().parents[1]
 

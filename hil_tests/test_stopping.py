@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from test_device_health import write_rig
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -47,18 +48,12 @@ def _counts_of_indexed_mcap(directory: Path) -> dict[str, int]:
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
 def test_record_stops_on_sigterm_and_sighup_with_a_finalised_bag(tmp_path, sig):
-    cfg = tmp_path / "rig.yaml"
-    cfg.write_text(f"""
-name: rig
-kind: differential
-dimensions: {{length_m: 1.0, width_m: 1.0, track_m: 0.8, wheel_radius_m: 0.2}}
-devices:
+    cfg = write_rig(tmp_path, f"""
   ahrs:
     driver: xsens
     url: pty://{tmp_path}/ahrs
     emulate: true
     options: {{rate_hz: 100}}
-recording: {{disk_floor_mb: 1}}
 """)
     out = tmp_path / "rec"
     proc = _agrihil("record", "--config", str(cfg), "--out", str(out))  # no --duration
