@@ -9,8 +9,11 @@ mapped them, taking set-points by RPDO, and moving a motor model.
 
 Motor model, per channel, at the joint (after the gearbox): first-order velocity response
 (``tau_s``) with an acceleration limit and a velocity limit; position integrates velocity
-(trapezoid). The model advances lazily in ≤1 ms steps up to "now" whenever something reads
-it (a SYNC, an RPDO, an SDO upload, the simulator), so a lockstep run is exact and cheap.
+(trapezoid). The model advances in ≤1 ms steps up to "now" whenever something reads or
+writes it (a SYNC, an RPDO, any SDO upload or download, the simulator), so every object seen
+from outside — 0x606C, 0x6064, 0x6041, a Roboteq Qry_* — is current, and a new set-point
+applies from the moment it is written; a lockstep run stays exact and cheap. Live, a 10 ms
+timer advances it too, so the drive moves whether or not anyone reads.
 The ``source`` (a SampleSource) may give a load torque in N·m at the joint — a number for
 every channel, or a per-channel tuple/dict — that the model subtracts through the joint
 inertia. The emulator's own model produces the motion; the driver never feeds it.
@@ -47,6 +50,7 @@ from agrihil.drivers.sources import SampleSource
 from agrihil.runtime import Component, Handle
 
 STEP_NS = 1_000_000  # model integration step
+LIVE_TICK_NS = 10_000_000  # live mode: the model advances on this timer as well
 
 
 class MotorModel:
@@ -146,7 +150,14 @@ class CanopenEmulator(Component):
         net.subscribe(0, self._on_nmt)
         net.subscribe(0x80, self._on_sync)
         self._model_ns = self.now_ns()
+        if self.runtime.mode == "live":  # a real drive moves whether or not anyone asks
+            self.every(LIVE_TICK_NS / NS_PER_S, self._tick)
         self.power_on()
+
+    def _tick(self) -> None:
+        if self.port is not None:
+            with self.port.lock:
+                self.advance()
 
     def on_stop(self) -> None:
         self._stop_heartbeat()
@@ -250,9 +261,13 @@ class CanopenEmulator(Component):
 
     # -- object dictionary (profiles) ------------------------------------------------
     def _od_read(self, index: int, subindex: int, od: Any) -> Any:
+        self.advance()  # an SDO reader sees the motion as it is now, whatever it reads
         return self.read_object(index, subindex)
 
     def _od_write(self, index: int, subindex: int, od: Any, data: bytes) -> None:
+        # canopen calls this before it stores the value: the model runs up to now on the
+        # old set-point, and from now on the new one
+        self.advance()
         if od.data_type in odmod.NUMBER_TYPES:
             self.write_object(index, subindex, od.decode_raw(data))
 
