@@ -45,7 +45,9 @@ import canopen
 from agrihil.messages import CanFrame
 from agrihil.runtime import Runtime, Scheduler
 
-CAN_ERR_BUSOFF = 0x40  # SocketCAN error-frame class bit (linux/can/error.h)
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error-frame class bits (linux/can/error.h)
+CAN_ERR_CRTL = 0x04  # controller problems, detail in data[1]
+CAN_ERR_CRTL_PASSIVE = 0x30  # data[1]: RX (0x10) or TX (0x20) error-passive
 SDO_TIMEOUT_LOCKSTEP_S = 0.002  # an answer is there at once or never; do not wait on the wall
 
 
@@ -131,7 +133,11 @@ class LockstepHub:
 
     def inject_bus_off(self, channel: str) -> None:
         """Fault on demand: every controller on ``channel`` sees a bus-off error frame."""
-        msg = can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8),
+        self.inject_error_frame(channel, CAN_ERR_BUSOFF, bytes(8))
+
+    def inject_error_frame(self, channel: str, error_class: int, data: bytes) -> None:
+        """Fault on demand: an error frame (SocketCAN layout) for every controller on ``channel``."""
+        msg = can.Message(arbitration_id=error_class, is_error_frame=True, data=data,
                           is_extended_id=False)
         self.deliver(None, channel, msg)
 

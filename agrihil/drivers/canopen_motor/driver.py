@@ -16,9 +16,23 @@ device answers with TPDOs, which are decoded into ``MotorState`` on ``/<device>/
 Messages: ``MotorCommand`` in on ``/<device>/command``, ``MotorControl`` (enable, disable,
 quick stop, fault reset) in on ``/<device>/control``, ``MotorState`` out on
 ``/<device>/state``, every CAN frame on ``/<channel>/raw`` (``bus.py``), Diagnostics through
-``Component.report``. A lost heartbeat, an EMCY, or bus-off latches ``DriveState.FAULT`` in
-the very next MotorState (published at once, not at the next cycle); only an explicit
-``fault_reset`` clears it, and ``enable`` re-enables.
+``Component.report``.
+
+Supervision (CiA 301/402 faults a real drive produces): a heartbeat saying pre-operational
+or stopped, a boot-up message mid-run, heartbeat loss, no TPDO for ``tpdo_timeout_periods``
+control periods (heartbeat still there), an EMCY, a statusword FAULT without EMCY, bus-off
+and error-passive error frames each latch ``DriveState.FAULT`` with its reason in the very
+next MotorState (published at once, not at the next cycle) and an ERROR Diagnostic. Only an
+explicit ``fault_reset`` clears a fault, and ``enable`` re-enables — except that with
+``recovery: re_enable`` a communication fault clears itself once the node is back. With
+``recovery: restart`` (default) and ``re_enable`` the driver brings the node back and says so
+("restoring node 2: NMT start" / "configuring it again"). A bus that cannot be opened, or a
+node that refuses its configuration (an SDO abort, naming the PDO), leaves the drive OFFLINE
+with the reason in ``MotorState.faults``, retried.
+
+Once a second a status Diagnostic names the drive's health with the keys ``health``
+(``ok`` | ``fault`` | ``starting`` | ``no_device``), ``reason``, ``nmt_state``, ``frames``
+(TPDOs received), ``last_data_ns``, ``expected``, ``where``, ``node_id``, ``faults``.
 
 Blocking: SDO is request/response. In lockstep the answer is there before ``upload`` returns
 (``bus.py``); live, an SDO costs a few ms of the scheduler thread, and is used only at
@@ -32,13 +46,15 @@ from typing import Any
 
 import can
 import canopen
-from canopen.sdo.exceptions import SdoError
+from canopen.sdo.exceptions import SdoAbortedError, SdoError
 
 from agrihil.clock import NS_PER_S, to_ns
 from agrihil.config import Device
 from agrihil.drivers.canopen_motor import cia402, roboteq
 from agrihil.drivers.canopen_motor.bus import (
     CAN_ERR_BUSOFF,
+    CAN_ERR_CRTL,
+    CAN_ERR_CRTL_PASSIVE,
     CanPort,
     host_port,
     parse_can_url,
@@ -58,6 +74,12 @@ from agrihil.messages import (
 from agrihil.runtime import Component
 
 NMT_START, NMT_STOP, NMT_PRE_OP, NMT_RESET_COMM = 0x01, 0x02, 0x80, 0x82
+NMT_STATE_NAMES = {0: "boot-up", 4: "stopped", 5: "operational", 127: "pre-operational"}
+OPERATIONAL = 5
+
+
+class ConfigRefused(ValueError):
+    """The node aborted an SDO write of its configuration (an object it cannot map ...)."""
 
 
 class MotorController(Component):
@@ -91,6 +113,11 @@ class MotorController(Component):
         self._hb_period_ns = self.opts.heartbeat_ms * 1_000_000
         self._retry: Any = None
         self.offline_reason = ""  # why the node is not (yet) running: in MotorState.faults
+        self._comm: set[str] = set()  # latched faults of the link, not of the device
+        self._reconfigure = False  # the node lost its configuration (reboot, TPDOs gone)
+        self._started_ns = 0  # when NMT start was sent
+        self._last_tpdo_ns = 0
+        self._restore_ns: int | None = None  # last restore attempt
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
@@ -128,7 +155,8 @@ class MotorController(Component):
         net.subscribe(0x700 + self.node_id, self._rx_heartbeat)
         net.subscribe(0x80 + self.node_id, self._rx_emcy)
         self.port.error_listeners.append(self._rx_error_frame)
-        self.every(self._hb_period_ns / 4 / NS_PER_S, self._watch_heartbeat)
+        self.every(self._hb_period_ns / 4 / NS_PER_S, self._supervise)
+        self.every(1.0, self._status)
         self.port.add_cycle(1.0 / self.opts.control_rate_hz, self._cycle, sync=True)
         self.after(0.0, self.boot)
 
@@ -163,7 +191,8 @@ class MotorController(Component):
             self._nmt(NMT_START)
         except (SdoError, can.CanError, KeyError, ValueError) as exc:
             self.counts["boot_fail"] += 1
-            self.offline_reason = f"node {self.node_id} did not answer its configuration: {exc}"
+            how = "refused" if isinstance(exc, (SdoAbortedError, ConfigRefused)) else "did not answer"
+            self.offline_reason = f"node {self.node_id} {how} its configuration: {exc}"
             self.report(DiagnosticLevel.ERROR, self.offline_reason,
                         node_id=self.node_id, attempts=self.counts["boot_fail"])
             self._publish_all()
@@ -171,7 +200,8 @@ class MotorController(Component):
             return
         self.booted = True
         self.offline_reason = ""
-        self.last_heartbeat_ns = self.now_ns()
+        self._reconfigure = False
+        self.last_heartbeat_ns = self._started_ns = self._last_tpdo_ns = self.now_ns()
         self.report(DiagnosticLevel.OK, f"node {self.node_id} configured and started",
                     node_id=self.node_id, profile=self.profile, eds=self.eds_file.name)
         self.on_booted()
@@ -204,7 +234,12 @@ class MotorController(Component):
         pdo_map.sync_start_value = None
         pdo_map.inhibit_time = None
         pdo_map.enabled = bool(entries)
-        pdo_map.save()
+        try:
+            pdo_map.save()
+        except SdoAbortedError as exc:  # name the PDO and objects: the abort code alone does not
+            objs = ", ".join(f"0x{i:04X}:{s:02X}" for i, s, _ in entries)
+            raise ConfigRefused(f"PDO 0x{pdo_map.map_array.od.index:04X} mapping [{objs}]: "
+                                f"SDO abort {exc}") from exc
         return out
 
     def _use_eds_pdos(self, trans_type: int, event_timer_ms: int) -> None:
@@ -245,6 +280,8 @@ class MotorController(Component):
         self.runtime.scheduler.call_soon(self._on_tpdo, n, values, owner=self.name)
 
     def _on_tpdo(self, n: int, values: dict[tuple[int, int], Any]) -> None:
+        self._last_tpdo_ns = self.now_ns()
+        self.counts["tpdo"] = self.counts.get("tpdo", 0) + 1
         self.on_values(values)
         if n == self._last_tpdo:
             self._publish_all()
@@ -277,21 +314,102 @@ class MotorController(Component):
     def _on_heartbeat(self, data: bytes) -> None:
         if not data:
             return
-        self.last_heartbeat_ns = self.now_ns()
+        now = self.now_ns()
+        self.last_heartbeat_ns = now
         state = data[0] & 0x7F
-        if state == 0 and self.booted:  # boot-up message: the device restarted behind our back
-            self._latch(f"node {self.node_id} rebooted (boot-up message)")
         self.nmt_state = state
+        if not self.booted:
+            return
+        if state == 0:  # boot-up message: the device restarted behind our back
+            self._comm_fault(f"node {self.node_id} rebooted (boot-up message)", reconfigure=True)
+        elif (state != OPERATIONAL and now - self._started_ns > self._hb_period_ns
+              and not self._reconfigure):
+            # one heartbeat period after our NMT start: not a heartbeat sent before it
+            name = NMT_STATE_NAMES.get(state, f"state 0x{state:02X}")
+            self._comm_fault(f"node {self.node_id} left OPERATIONAL: heartbeat says {name}")
 
-    def _watch_heartbeat(self) -> None:
+    def _supervise(self) -> None:
+        """Heartbeat age, TPDO age, and bringing a node back (``recovery``)."""
         if not self.booted or self.last_heartbeat_ns is None:
             return
-        age = self.now_ns() - self.last_heartbeat_ns
+        now = self.now_ns()
+        age = now - self.last_heartbeat_ns
         limit = self.opts.heartbeat_timeout_factor * self._hb_period_ns
-        if age > limit and not any("heartbeat" in f for f in self.faults):
+        heard = age <= limit
+        if not heard and not any("heartbeat" in f for f in self.faults):
             self.counts["heartbeat_lost"] += 1
-            self._latch(f"node {self.node_id} heartbeat lost ({age / 1e6:.0f} ms silent, "
-                        f"period {self.opts.heartbeat_ms} ms)")
+            self._comm_fault(f"node {self.node_id} heartbeat lost ({age / 1e6:.0f} ms silent, "
+                             f"period {self.opts.heartbeat_ms} ms)")
+        period_ns = NS_PER_S / self.opts.control_rate_hz
+        quiet = now - self._last_tpdo_ns
+        if (heard and self.nmt_state == OPERATIONAL and not self._comm
+                and quiet > self.opts.tpdo_timeout_periods * period_ns):
+            self.counts["tpdo_timeout"] = self.counts.get("tpdo_timeout", 0) + 1
+            self._comm_fault(f"node {self.node_id}: no TPDO for {quiet / 1e6:.0f} ms (expected "
+                             f"every {period_ns / 1e6:.0f} ms)", reconfigure=True)
+        if heard and self._comm and self.opts.recovery != "none":
+            self._restore(now)
+
+    def _restore(self, now: int) -> None:
+        """The node is heard again: configure it again, or start it, or (``re_enable``) clear
+        the communication fault once it is OPERATIONAL with TPDOs flowing."""
+        due = self._restore_ns is None or now - self._restore_ns >= to_ns(self.opts.boot_retry_s)
+        if self._reconfigure:
+            if due:
+                self._restore_ns = now
+                self.report(DiagnosticLevel.WARN, f"restoring node {self.node_id}: configuring it "
+                            "again", node_id=self.node_id, recovery=self.opts.recovery)
+                self.boot()
+            return
+        if self.nmt_state != OPERATIONAL:
+            if due:
+                self._restore_ns = now
+                self.report(DiagnosticLevel.WARN, f"restoring node {self.node_id}: NMT start",
+                            node_id=self.node_id, recovery=self.opts.recovery)
+                self._started_ns = now
+                self._nmt(NMT_START)
+            return
+        fresh = now - self._last_tpdo_ns <= 2 * NS_PER_S / self.opts.control_rate_hz
+        if self.opts.recovery == "re_enable" and fresh and not self.port_faulted():
+            cleared = sorted(self._comm)
+            self.faults = [f for f in self.faults if f not in self._comm]
+            self._comm.clear()
+            self._restore_ns = None
+            self.report(DiagnosticLevel.WARN, f"node {self.node_id} restored (OPERATIONAL, TPDOs "
+                        f"flowing): re-enabling; was: {'; '.join(cleared)}", node_id=self.node_id)
+            self._publish_all()
+
+    def port_faulted(self) -> bool:
+        """A bus-off or error-passive controller: wait for a fault_reset, the wire is bad."""
+        return any(("bus-off" in f or "error-passive" in f) for f in self._comm)
+
+    def _comm_fault(self, reason: str, reconfigure: bool = False) -> None:
+        if reason in self.faults:
+            return
+        self._comm.add(reason)
+        self._reconfigure = self._reconfigure or reconfigure
+        restore = {"none": "not restoring it (recovery: none)",
+                   "restart": "restoring it; the fault stays until a fault_reset",
+                   "re_enable": "restoring and re-enabling it"}[self.opts.recovery]
+        self.report(DiagnosticLevel.ERROR, reason, node_id=self.node_id, recovery=restore)
+        self._latch(reason, diagnosed=True)
+
+    def _status(self) -> None:
+        """Once a second, the drive's health for /diagnostics (and a recording's reader)."""
+        if self.faults or not self.booted:
+            level, reason = DiagnosticLevel.ERROR, "; ".join(self.faults) or self.offline_reason
+        else:
+            level, reason = DiagnosticLevel.OK, ""
+        health = ("fault" if self.faults else "ok") if self.booted else (
+            "no_device" if self.port is None or self.offline_reason else "starting")
+        last = max(self.last_heartbeat_ns or -1, self._last_tpdo_ns if self.booted else -1)
+        self.report(level, reason or "status", health=health, reason=reason,
+                    node_id=self.node_id, nmt_state=NMT_STATE_NAMES.get(self.nmt_state, "unknown")
+                    if self.nmt_state is not None else "unknown",
+                    frames=self.counts.get("tpdo", 0), last_data_ns=last,
+                    expected=f"{self.opts.control_rate_hz:g} Hz TPDOs, heartbeat every "
+                             f"{self.opts.heartbeat_ms} ms",
+                    where=self.device.url, faults=len(self.faults))
 
     def _rx_emcy(self, can_id: int, data: bytes, timestamp: float) -> None:
         self.runtime.scheduler.call_soon(self._on_emcy, bytes(data), owner=self.name)
@@ -314,9 +432,15 @@ class MotorController(Component):
         self._latch(str(emcy), diagnosed=True)
 
     def _rx_error_frame(self, msg: can.Message) -> None:
+        channel = self.port.channel if self.port else "CAN"
         if msg.arbitration_id & CAN_ERR_BUSOFF:
             self.counts["bus_off"] += 1
-            self._latch(f"{self.port.channel if self.port else 'CAN'} bus-off")
+            self._comm_fault(f"{channel} bus-off")
+        elif msg.arbitration_id & CAN_ERR_CRTL and len(msg.data) > 1 and (
+                msg.data[1] & CAN_ERR_CRTL_PASSIVE):
+            self.counts["error_passive"] = self.counts.get("error_passive", 0) + 1
+            side = "/".join(n for b, n in ((0x10, "rx"), (0x20, "tx")) if msg.data[1] & b)
+            self._comm_fault(f"{channel} error-passive ({side} error counter above 127)")
 
     def _latch(self, reason: str, diagnosed: bool = False) -> None:
         if reason not in self.faults:
@@ -361,11 +485,13 @@ class MotorController(Component):
         self.report(DiagnosticLevel.OK, f"request {action.value}", node_id=self.node_id)
 
     def comm_lost(self) -> bool:
-        return any(("heartbeat" in f or "bus-off" in f or "rebooted" in f) for f in self.faults)
+        return bool(self._comm)
 
     def fault_reset(self) -> None:
-        lost = self.comm_lost()
+        lost = self.comm_lost() or self._reconfigure
         self.faults.clear()
+        self._comm.clear()
+        self._restore_ns = None
         self.want = DriveState.DISABLED  # re-enabling is a separate, explicit request
         self.targets.clear()
         if lost or not self.booted:
@@ -512,8 +638,14 @@ class Cia402Driver(MotorController):
         self.statusword = sw
         if self.cia_state != before:
             name = self.cia_state.value if self.cia_state else f"unknown 0x{sw:04X}"
-            self.report(DiagnosticLevel.OK, f"CiA 402 state {name}", statusword=f"0x{sw:04X}")
-            if self.cia_state == cia402.State.FAULT:
+            fault = self.cia_state == cia402.State.FAULT
+            self.report(DiagnosticLevel.ERROR if fault else DiagnosticLevel.OK,
+                        f"CiA 402 state {name}", statusword=f"0x{sw:04X}")
+            if fault and not (self.last_emcy is not None and str(self.last_emcy) in self.faults):
+                # a drive may fault without an EMCY (EMCY disabled, frame lost): latch it too
+                self._latch(f"node {self.node_id}: statusword 0x{sw:04X} says FAULT, no EMCY "
+                            "received")
+            elif fault:
                 self._publish_all()
 
     def device_fault_reset(self) -> None:

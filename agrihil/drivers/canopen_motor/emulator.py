@@ -19,10 +19,14 @@ every channel, or a per-channel tuple/dict — that the model subtracts through 
 inertia. The emulator's own model produces the motion; the driver never feeds it.
 
 Faults on demand (:meth:`inject`): ``silent`` (no heartbeat, PDO or SDO), ``emcy`` (send an
-EMCY and enter FAULT), ``refuse_enable`` (stays switched on / estopped), ``saturate``
-(velocity clipped, internal-limit bit), ``bus_off`` (lockstep: every controller on the wire
-sees a bus-off error frame); :meth:`clear` undoes them (a latched device fault still needs
-the driver's fault reset).
+EMCY and enter FAULT), ``fault_no_emcy`` (enter FAULT, no EMCY), ``refuse_enable`` (stays
+switched on / estopped), ``saturate`` (velocity clipped, internal-limit bit), ``nmt``
+(``state=127`` pre-operational or ``4`` stopped, on the device's own account), ``reboot``
+(boot-up frame, back in pre-operational), ``tpdo_stop`` (heartbeat and SDO go on, TPDOs
+stop), ``sdo_abort`` (``index=``, ``code=``: SDO writes of that object are aborted),
+``bus_off`` and ``error_passive`` (lockstep: every controller on the wire sees that error
+frame); :meth:`clear` undoes them (a latched device fault still needs the driver's fault
+reset).
 
 Simulator hook (issue 7): :meth:`joint_state` ``(channel) -> (velocity_rad_s, position_rad)``
 at the current clock, and :meth:`add_motion_listener` ``fn(channel, t_ns, velocity_rad_s,
@@ -40,11 +44,12 @@ from typing import Any
 
 import canopen
 from canopen import objectdictionary as odmod
+from canopen.sdo.exceptions import SdoAbortedError
 
 from agrihil.clock import NS_PER_S
 from agrihil.config import Device
 from agrihil.drivers.canopen_motor import cia402, roboteq
-from agrihil.drivers.canopen_motor.bus import CanPort, device_port, lockstep_hub
+from agrihil.drivers.canopen_motor.bus import CAN_ERR_CRTL, CanPort, device_port, lockstep_hub
 from agrihil.drivers.canopen_motor.options import MotorOptions, find_eds, motor_options
 from agrihil.drivers.sources import SampleSource
 from agrihil.runtime import Component, Handle
@@ -126,6 +131,7 @@ class CanopenEmulator(Component):
         self._rpdo_hooked: set[int] = set()
         self._listeners: list[Callable[[int, int, float, float], None]] = []
         self._nmt_seen = 0
+        self.sdo_aborts: dict[int, int] = {}  # index → abort code (fault injection)
 
     def _fill_missing_defaults(self, od: Any) -> None:
         # an EDS may leave a default empty (e35: 0x1600 sub 0); a real device answers 0
@@ -238,7 +244,8 @@ class CanopenEmulator(Component):
                 self._send_tpdo(m)
 
     def _send_tpdo(self, m: Any) -> None:
-        if "silent" in self.faults or self.node.nmt._state != 5 or self.port is None:
+        if (self.faults & {"silent", "tpdo_stop"} or self.node.nmt._state != 5
+                or self.port is None):
             return
         with self.port.lock:
             self.advance()
@@ -268,6 +275,8 @@ class CanopenEmulator(Component):
         # canopen calls this before it stores the value: the model runs up to now on the
         # old set-point, and from now on the new one
         self.advance()
+        if index in self.sdo_aborts:
+            raise SdoAbortedError(self.sdo_aborts[index])  # the SDO server sends the abort
         if od.data_type in odmod.NUMBER_TYPES:
             self.write_object(index, subindex, od.decode_raw(data))
 
@@ -365,9 +374,26 @@ class CanopenEmulator(Component):
                 m.saturate = float(kw.get("limit_rad_s", 1.0))
         elif fault == "bus_off":
             lockstep_hub(self.runtime).inject_bus_off(self.port.channel)
+        elif fault == "error_passive":
+            lockstep_hub(self.runtime).inject_error_frame(
+                self.port.channel, CAN_ERR_CRTL, bytes([0, int(kw.get("bits", 0x30))]) + bytes(6))
+        elif fault == "nmt":  # the device leaves OPERATIONAL on its own (internal error)
+            self.node.nmt._state = int(kw.get("state", 127))
+            self._nmt_seen = self.node.nmt._state
+            self._cancel_event_timers()
+        elif fault == "reboot":  # power cycle or watchdog reset: boot-up frame, pre-operational
+            self._cancel_event_timers()
+            self.power_on()
+        elif fault == "tpdo_stop":  # heartbeat and SDO go on, TPDOs stop
+            self.faults.add("tpdo_stop")
+        elif fault == "fault_no_emcy":  # CiA 402 FAULT, no EMCY frame
+            self.device_fault(int(kw.get("code", 0x2310)), int(kw.get("register", 0x03)))
+        elif fault == "sdo_abort":  # writes of this object are refused with this abort code
+            self.sdo_aborts[int(kw.get("index", 0x1A00))] = int(kw.get("code", 0x06040041))
         else:
             raise ValueError(f"{self.name}: unknown fault {fault!r} (silent, emcy, "
-                             "refuse_enable, saturate, bus_off)")
+                             "refuse_enable, saturate, bus_off, error_passive, nmt, reboot, "
+                             "tpdo_stop, fault_no_emcy, sdo_abort)")
 
     def clear(self, fault: str | None = None) -> None:
         """Undo faults on demand (all, or one)."""
@@ -380,6 +406,8 @@ class CanopenEmulator(Component):
             elif f == "saturate":
                 for m in self.models.values():
                     m.saturate = None
+        if fault in (None, "sdo_abort"):
+            self.sdo_aborts.clear()
         self.clear_device_fault()
 
     def device_fault(self, code: int, register: int) -> None:

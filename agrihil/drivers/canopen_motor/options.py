@@ -50,6 +50,15 @@ class MotorOptions(Strict):
     command_timeout_s: Annotated[float, Field(gt=0)] = 0.5  # stale command → zero velocity
     auto_enable: bool = True
     boot_retry_s: Annotated[float, Field(gt=0)] = 1.0
+    # supervision: no TPDO for this many control periods (with the heartbeat still there) is
+    # a fault; more than the heartbeat timeout, so a silent node is reported as heartbeat loss
+    tpdo_timeout_periods: Annotated[int, Field(ge=2, le=10000)] = 20
+    # after a node left OPERATIONAL, rebooted, lost its TPDOs or its bus: "none" reports only;
+    # "restart" brings the node back (NMT start, or configure again after a reboot) and keeps
+    # the fault latched until a fault_reset; "re_enable" also clears that communication fault
+    # and re-enables once the node is OPERATIONAL with TPDOs flowing (device faults, EMCY or
+    # statusword, always wait for a fault_reset)
+    recovery: Literal["none", "restart", "re_enable"] = "restart"
     profile_accel_rad_s2: Annotated[float, Field(gt=0)] = 20.0  # at the joint
     profile_velocity_rad_s: Annotated[float, Field(gt=0)] = 2.0  # position mode cruise speed
     # emulator's motor model (first-order velocity response with an acceleration limit)
