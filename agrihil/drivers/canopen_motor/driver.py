@@ -342,7 +342,10 @@ class MotorController(Component):
                              f"period {self.opts.heartbeat_ms} ms)")
         period_ns = NS_PER_S / self.opts.control_rate_hz
         quiet = now - self._last_tpdo_ns
-        if (heard and self.nmt_state == OPERATIONAL and not self._comm
+        # the node must have been heard *since* its TPDOs stopped: a process starved of CPU
+        # (no frames handed in at all) is not a drive that stopped its TPDOs
+        talking = self.last_heartbeat_ns - self._last_tpdo_ns > 2 * period_ns
+        if (heard and talking and self.nmt_state == OPERATIONAL and not self._comm
                 and quiet > self.opts.tpdo_timeout_periods * period_ns):
             self.counts["tpdo_timeout"] = self.counts.get("tpdo_timeout", 0) + 1
             self._comm_fault(f"node {self.node_id}: no TPDO for {quiet / 1e6:.0f} ms (expected "
