@@ -9,6 +9,9 @@ URLs (the ``url`` of a ``cia402``/``roboteq`` device)::
     can://virtual/<channel>                  python-can's in-process virtual bus (threads)
     can://lockstep/<channel>                 the in-memory bus below (no threads)
 
+``?reconnect_max_s=S`` (any URL; default 1 s, about a USB-CAN adapter's re-enumeration) caps the
+backoff with which a driver retries a bus that is not there; python-can never sees it.
+
 A :class:`CanPort` is one attachment to a wire: a python-can bus, the ``canopen.Network`` on
 it, and the hand-off of every frame in and out to ``/<channel>/raw`` as ``CanFrame``. Drivers
 on the same channel of one runtime share one host port (one CAN controller, many nodes), as on
@@ -42,7 +45,9 @@ import canopen
 from agrihil.messages import CanFrame
 from agrihil.runtime import Runtime, Scheduler
 
-CAN_ERR_BUSOFF = 0x40  # SocketCAN error-frame class bit (linux/can/error.h)
+CAN_ERR_BUSOFF = 0x40  # SocketCAN error-frame class bits (linux/can/error.h)
+CAN_ERR_CRTL = 0x04  # controller problems, detail in data[1]
+CAN_ERR_CRTL_PASSIVE = 0x30  # data[1]: RX (0x10) or TX (0x20) error-passive
 SDO_TIMEOUT_LOCKSTEP_S = 0.002  # an answer is there at once or never; do not wait on the wall
 
 
@@ -53,6 +58,7 @@ class CanUrl:
     interface: str
     channel: str
     kwargs: dict[str, Any]
+    reconnect_max_s: float = 1.0  # ?reconnect_max_s=: longest wait between two opens
 
     @property
     def lockstep(self) -> bool:
@@ -86,6 +92,9 @@ def parse_can_url(url: str) -> CanUrl:
         raise ValueError(f"CAN URL {url!r} names no interface (can://socketcan/can0)")
     channel = parts.path[1:] if parts.path.startswith("/") else parts.path
     kwargs = {k: _num(v) for k, v in parse_qsl(parts.query)}
+    cap = kwargs.pop("reconnect_max_s", 1.0)  # ours, not python-can's
+    if not isinstance(cap, (int, float)) or isinstance(cap, bool) or cap <= 0:
+        raise ValueError(f"CAN URL {url!r}: reconnect_max_s={cap!r} must be a number > 0")
     if interface == "socketcand":
         # can://socketcand/host:port/channel → python-can's socketcand(host, port, channel)
         hostport, _, chan = channel.partition("/")
@@ -94,7 +103,7 @@ def parse_can_url(url: str) -> CanUrl:
         channel = chan or "can0"
     if not channel:
         raise ValueError(f"CAN URL {url!r} names no channel (can://{interface}/can0)")
-    return CanUrl(interface, channel, kwargs)
+    return CanUrl(interface, channel, kwargs, float(cap))
 
 
 # --------------------------------------------------------------------------- lockstep bus
@@ -124,7 +133,11 @@ class LockstepHub:
 
     def inject_bus_off(self, channel: str) -> None:
         """Fault on demand: every controller on ``channel`` sees a bus-off error frame."""
-        msg = can.Message(arbitration_id=CAN_ERR_BUSOFF, is_error_frame=True, data=bytes(8),
+        self.inject_error_frame(channel, CAN_ERR_BUSOFF, bytes(8))
+
+    def inject_error_frame(self, channel: str, error_class: int, data: bytes) -> None:
+        """Fault on demand: an error frame (SocketCAN layout) for every controller on ``channel``."""
+        msg = can.Message(arbitration_id=error_class, is_error_frame=True, data=data,
                           is_extended_id=False)
         self.deliver(None, channel, msg)
 
