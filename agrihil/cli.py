@@ -16,6 +16,7 @@ from agrihil.commands import camera_cmd
 from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import decode
+from agrihil.commands import devices
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
 from agrihil.commands import logs
@@ -47,6 +48,7 @@ app.add_typer(emulate.app, name="emulate")
 emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
+app.command("devices")(devices.devices)
 
 _state = {"debug": False}
 

@@ -1,0 +1,89 @@
+"""`agrihil devices` against emulated devices on ptys with by-id-style links, a silent port,
+a receiver at another baud rate, and a CANopen drive behind socketcand."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from agrihil.config import Device
+from hil_tests.field_fixtures import (
+    BAUD_LINK,
+    GNSS_LINK,
+    HOKUYO_LINK,
+    SILENT_LINK,
+    XSENS_LINK,
+    FieldBench,
+)
+
+
+def _run(*args):
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture
+def bench(tmp_path):
+    b = FieldBench(tmp_path, can=True)
+    yield b
+    b.close()
+
+
+def test_devices_probe_names_every_port_and_scan_finds_the_drive(bench):
+    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+             "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    by_link = {p["by_id"].rsplit("/", 1)[-1]: p for p in out["serial"] if p["by_id"]}
+    assert set(by_link) == {HOKUYO_LINK, XSENS_LINK, GNSS_LINK, SILENT_LINK, BAUD_LINK}
+    probe = {k: v["probe"] for k, v in by_link.items()}
+    assert probe[HOKUYO_LINK]["kind"] == "hokuyo" and probe[HOKUYO_LINK]["fields"]["PROT"].startswith("SCIP")
+    assert probe[XSENS_LINK]["kind"] == "xsens"
+    assert probe[GNSS_LINK]["kind"] == "gnss" and int(probe[GNSS_LINK]["fields"]["nmea"]) >= 2
+    assert probe[SILENT_LINK]["kind"] == "silent" and probe[SILENT_LINK]["bytes_seen"] == 0
+    # the receiver talks 38400 Bd: noise at 115200, NMEA once the port runs at its rate
+    assert probe[BAUD_LINK]["kind"] == "gnss" and probe[BAUD_LINK]["baudrate"] == 38400
+    assert by_link[HOKUYO_LINK]["device"].startswith("/dev/pts/")
+    (can_if,) = [c for c in out["can"] if c["url"] == bench.can_url]
+    (node,) = can_if["nodes"]  # node 5 answers; no other ID does
+    assert node["node_id"] == 5 and node["profile"] == "CiA 402"
+    assert node["vendor_id"] is not None
+
+
+def test_devices_wrong_baud_rate_is_reported_as_such(bench):
+    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+             "--no-cameras", "--json")
+    out = json.loads(r.stdout)
+    (p,) = [p for p in out["serial"] if (p["by_id"] or "").endswith(BAUD_LINK)]
+    assert p["probe"]["kind"] == "unknown" and p["probe"]["bytes_seen"] > 0
+    assert "wrong baud rate" in p["probe"]["detail"]
+
+
+def test_devices_scan_of_an_empty_bus_lists_no_node(bench):
+    bench.motor.stop()  # the drive is powered off: nothing answers
+    r = _run("devices", "--by-id-dir", str(bench.by_id), "--can", bench.can_url, "--scan",
+             "--no-cameras", "--json")
+    assert r.exit_code == 0, r.output
+    (can_if,) = [c for c in json.loads(r.stdout)["can"] if c["url"] == bench.can_url]
+    assert can_if["nodes"] == [] and can_if["error"] is None
+
+
+def test_devices_suggest_is_a_devices_block_with_by_id_paths(bench):
+    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+             "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--suggest")
+    assert r.exit_code == 0, r.output
+    devices = yaml.safe_load(r.stdout)["devices"]
+    assert {d["driver"] for d in devices.values()} == {"hokuyo", "xsens", "gnss", "cia402"}
+    lidar = devices["front_lidar"]
+    assert lidar["url"] == f"serial://{bench.link(HOKUYO_LINK)}?baudrate=115200"
+    gnss = sorted(d["url"] for d in devices.values() if d["driver"] == "gnss")
+    assert gnss == sorted([f"serial://{bench.link(BAUD_LINK)}?baudrate=38400",
+                           f"serial://{bench.link(GNSS_LINK)}?baudrate=115200"])
+    assert devices["drive"]["options"]["node_id"] == 5
+    for d in devices.values():
+        Device.model_validate(d)  # each entry is a valid vehicle-file device
