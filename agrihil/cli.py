@@ -17,6 +17,7 @@ from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import decode
 from agrihil.commands import devices
+from agrihil.commands import doctor
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
 from agrihil.commands import logs
@@ -49,6 +50,7 @@ emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
 app.command("devices")(devices.devices)
+app.command("doctor")(doctor.doctor)
 
 _state = {"debug": False}
 

@@ -107,8 +107,6 @@ def _rerun(view: bool, rrd: Path | None) -> Any:
 
 def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
           duration: float | None, rerun_rec: Any) -> None:
-    from agrihil.drivers.pairs import build_pair
-    from agrihil.drivers.registry import build_driver
     from agrihil.logging.recorder import Recorder
     from agrihil.runtime import Runtime
 
@@ -116,10 +114,34 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
     rec = Recorder(out, options=opts, vehicle=vehicle, raw=rc.raw, queue_size=rc.queue_size,
                    metadata=meta, on_stop_recording=lambda why: rt.scheduler.request_stop())
     rt.add(rec)
+    add_devices(rt, vehicle)
+    if rerun_rec is not None:
+        from agrihil.logging.view import bus_bridge
+
+        rt.add(bus_bridge(rerun_rec, vehicle))
+    print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop")
+    try:
+        if duration is None:
+            rt.start()
+            rt.scheduler.run()
+        else:
+            rt.run_for(duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        rt.stop()
+    _done(rec)
+
+
+def add_devices(rt: Any, vehicle: Any) -> None:
+    """The vehicle's drivers on the live runtime ``rt``; a device with ``emulate: true`` gets
+    its emulator behind a pty / loopback TCP (CAN: python-can's virtual bus). Shared with
+    ``agrihil doctor``, which runs the same drivers without recording."""
     from urllib.parse import urlsplit
 
     from agrihil.config import DriverType
-    from agrihil.drivers.registry import build_emulator
+    from agrihil.drivers.pairs import build_pair
+    from agrihil.drivers.registry import build_driver, build_emulator
 
     for name, dev in vehicle.devices.items():
         if dev.emulate and dev.driver in (DriverType.CIA402, DriverType.ROBOTEQ):
@@ -137,22 +159,6 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
             rt.add(drv)
         else:
             rt.add(build_driver(name, dev))
-    if rerun_rec is not None:
-        from agrihil.logging.view import bus_bridge
-
-        rt.add(bus_bridge(rerun_rec, vehicle))
-    print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop")
-    try:
-        if duration is None:
-            rt.start()
-            rt.scheduler.run()
-        else:
-            rt.run_for(duration)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        rt.stop()
-    _done(rec)
 
 
 def _done(rec: Any) -> None:

@@ -1,0 +1,87 @@
+"""`agrihil doctor` on emulated devices behind ptys and socketcand: a healthy vehicle exits 0;
+a silent port, a receiver at another baud rate, a port that does not exist and a CANopen
+node that does not answer each get their own verdict, and the exit code is 1."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from hil_tests.field_fixtures import (
+    BAUD_LINK,
+    GNSS_LINK,
+    HOKUYO_LINK,
+    MOTOR_OPTS,
+    SILENT_LINK,
+    XSENS_LINK,
+    FieldBench,
+)
+
+
+def _run(*args):
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture
+def bench(tmp_path):
+    b = FieldBench(tmp_path, can=True)
+    yield b
+    b.close()
+
+
+def _vehicle(tmp_path, devices):
+    f = tmp_path / "vehicle.yaml"
+    f.write_text(yaml.safe_dump({
+        "name": "bench", "kind": "differential",
+        "dimensions": {"length_m": 1.0, "width_m": 0.8, "track_m": 0.6, "wheel_radius_m": 0.2},
+        "devices": devices}))
+    return f
+
+
+def _serial(bench, link, baud):
+    return f"serial://{bench.link(link)}?baudrate={baud}"
+
+
+def test_doctor_healthy_vehicle_exits_0_with_figures(bench, tmp_path):
+    cfg = _vehicle(tmp_path, {
+        "front_lidar": {"driver": "hokuyo", "url": _serial(bench, HOKUYO_LINK, 115200),
+                        "options": {"model": "UST-10LX"}},
+        "ahrs": {"driver": "xsens", "url": _serial(bench, XSENS_LINK, 921600), "options": {"rate_hz": 25}},
+        "gnss": {"driver": "gnss", "url": _serial(bench, GNSS_LINK, 115200), "options": {"rate_hz": 5}},
+        "drive": {"driver": "cia402", "url": bench.can_url, "options": MOTOR_OPTS}})
+    r = _run("doctor", str(cfg), "--seconds", "3", "--json")
+    out = json.loads(r.stdout)
+    by = {d["device"]: d for d in out["devices"]}
+    assert r.exit_code == 0, [d["verdict"] for d in out["devices"]]
+    assert out["healthy"] and all(d["healthy"] for d in by.values())
+    assert by["front_lidar"]["expected_hz"] == pytest.approx(40.0)
+    assert by["front_lidar"]["rate_hz"] == pytest.approx(40.0, rel=0.2)
+    assert by["ahrs"]["rate_hz"] == pytest.approx(25.0, rel=0.2) and by["ahrs"]["bytes_count"] > 0
+    assert by["gnss"]["fix_quality"] == "RTK_FIXED" and by["gnss"]["satellites_count"] == 14
+    assert by["gnss"]["first_message"].startswith("fix RTK_FIXED 48.1173")
+    assert by["drive"]["nmt_state"] == "operational" and by["drive"]["drive_state"] == "enabled"
+    assert by["drive"]["heartbeat_age_ms"] is not None and by["drive"]["emcy_count"] == 0
+
+
+def test_doctor_names_what_is_wrong_with_each_device_and_exits_1(bench, tmp_path):
+    cfg = _vehicle(tmp_path, {
+        "quiet": {"driver": "gnss", "url": _serial(bench, SILENT_LINK, 115200)},
+        "wrong_baud": {"driver": "gnss", "url": _serial(bench, BAUD_LINK, 115200)},
+        "unplugged": {"driver": "xsens", "url": f"serial://{tmp_path}/by-id/usb-Xsens_gone-if00"},
+        "drive": {"driver": "cia402", "url": bench.can_url, "options": {**MOTOR_OPTS, "node_id": 6}}})
+    r = _run("doctor", str(cfg), "--seconds", "2", "--json")
+    assert r.exit_code == 1
+    out = json.loads(r.stdout)
+    by = {d["device"]: d for d in out["devices"]}
+    assert not out["healthy"] and not any(d["healthy"] for d in by.values())
+    assert by["quiet"]["verdict"].startswith("silent: no bytes")
+    assert "nothing decoded: wrong baud rate" in by["wrong_baud"]["verdict"]
+    assert by["wrong_baud"]["bytes_count"] > 0 and by["wrong_baud"]["messages_count"] == 0
+    assert by["unplugged"]["verdict"].startswith("cannot open")
+    assert "node 6 did not boot" in by["drive"]["verdict"]
