@@ -13,6 +13,8 @@ import time
 import tty
 from pathlib import Path
 
+import pytest
+
 from agrihil.config import Device
 from agrihil.drivers.canopen_motor.bridges import SocketcandServer
 from agrihil.drivers.canopen_motor.emulator import Cia402Emulator
@@ -118,3 +120,19 @@ class FieldBench:
         self.baud_dev.close()
         for fd in (self.silent_master, self.silent_slave):
             os.close(fd)
+
+
+def run_cli(*args: str):  # noqa: ANN201 - typer's Result
+    """An `agrihil` command in-process, through typer's test runner on the one app."""
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture
+def bench(tmp_path: Path):  # noqa: ANN201
+    b = FieldBench(tmp_path, can=True)
+    yield b
+    b.close()

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 
-import pytest
 import yaml
 
 from agrihil.config import Device
@@ -15,28 +14,14 @@ from hil_tests.field_fixtures import (
     HOKUYO_LINK,
     SILENT_LINK,
     XSENS_LINK,
-    FieldBench,
+    bench,  # noqa: F401 - the fixture
+    run_cli,
 )
 
 
-def _run(*args):
-    from typer.testing import CliRunner
-
-    from agrihil.cli import app
-
-    return CliRunner().invoke(app, list(args))
-
-
-@pytest.fixture
-def bench(tmp_path):
-    b = FieldBench(tmp_path, can=True)
-    yield b
-    b.close()
-
-
 def test_devices_probe_names_every_port_and_scan_finds_the_drive(bench):
-    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
-             "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--json")
+    r = run_cli("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+                "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--json")
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     by_link = {p["by_id"].rsplit("/", 1)[-1]: p for p in out["serial"] if p["by_id"]}
@@ -56,8 +41,8 @@ def test_devices_probe_names_every_port_and_scan_finds_the_drive(bench):
 
 
 def test_devices_wrong_baud_rate_is_reported_as_such(bench):
-    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
-             "--no-cameras", "--json")
+    r = run_cli("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+                "--no-cameras", "--json")
     out = json.loads(r.stdout)
     (p,) = [p for p in out["serial"] if (p["by_id"] or "").endswith(BAUD_LINK)]
     assert p["probe"]["kind"] == "unknown" and p["probe"]["bytes_seen"] > 0
@@ -66,16 +51,16 @@ def test_devices_wrong_baud_rate_is_reported_as_such(bench):
 
 def test_devices_scan_of_an_empty_bus_lists_no_node(bench):
     bench.motor.stop()  # the drive is powered off: nothing answers
-    r = _run("devices", "--by-id-dir", str(bench.by_id), "--can", bench.can_url, "--scan",
-             "--no-cameras", "--json")
+    r = run_cli("devices", "--by-id-dir", str(bench.by_id), "--can", bench.can_url, "--scan",
+                "--no-cameras", "--json")
     assert r.exit_code == 0, r.output
     (can_if,) = [c for c in json.loads(r.stdout)["can"] if c["url"] == bench.can_url]
     assert can_if["nodes"] == [] and can_if["error"] is None
 
 
 def test_devices_suggest_is_a_devices_block_with_by_id_paths(bench):
-    r = _run("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
-             "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--suggest")
+    r = run_cli("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+                "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--suggest")
     assert r.exit_code == 0, r.output
     devices = yaml.safe_load(r.stdout)["devices"]
     assert {d["driver"] for d in devices.values()} == {"hokuyo", "xsens", "gnss", "cia402"}

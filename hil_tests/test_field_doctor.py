@@ -16,23 +16,9 @@ from hil_tests.field_fixtures import (
     MOTOR_OPTS,
     SILENT_LINK,
     XSENS_LINK,
-    FieldBench,
+    bench,  # noqa: F401 - the fixture
+    run_cli,
 )
-
-
-def _run(*args):
-    from typer.testing import CliRunner
-
-    from agrihil.cli import app
-
-    return CliRunner().invoke(app, list(args))
-
-
-@pytest.fixture
-def bench(tmp_path):
-    b = FieldBench(tmp_path, can=True)
-    yield b
-    b.close()
 
 
 def _vehicle(tmp_path, devices):
@@ -55,7 +41,7 @@ def test_doctor_healthy_vehicle_exits_0_with_figures(bench, tmp_path):
         "ahrs": {"driver": "xsens", "url": _serial(bench, XSENS_LINK, 921600), "options": {"rate_hz": 25}},
         "gnss": {"driver": "gnss", "url": _serial(bench, GNSS_LINK, 115200), "options": {"rate_hz": 5}},
         "drive": {"driver": "cia402", "url": bench.can_url, "options": MOTOR_OPTS}})
-    r = _run("doctor", str(cfg), "--seconds", "3", "--json")
+    r = run_cli("doctor", str(cfg), "--seconds", "3", "--json")
     out = json.loads(r.stdout)
     by = {d["device"]: d for d in out["devices"]}
     assert r.exit_code == 0, [d["verdict"] for d in out["devices"]]
@@ -75,7 +61,7 @@ def test_doctor_names_what_is_wrong_with_each_device_and_exits_1(bench, tmp_path
         "wrong_baud": {"driver": "gnss", "url": _serial(bench, BAUD_LINK, 115200)},
         "unplugged": {"driver": "xsens", "url": f"serial://{tmp_path}/by-id/usb-Xsens_gone-if00"},
         "drive": {"driver": "cia402", "url": bench.can_url, "options": {**MOTOR_OPTS, "node_id": 6}}})
-    r = _run("doctor", str(cfg), "--seconds", "2", "--json")
+    r = run_cli("doctor", str(cfg), "--seconds", "2", "--json")
     assert r.exit_code == 1
     out = json.loads(r.stdout)
     by = {d["device"]: d for d in out["devices"]}
