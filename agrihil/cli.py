@@ -21,6 +21,7 @@ from agrihil.commands import doctor
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
 from agrihil.commands import logs
+from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
 from agrihil.commands import sim_cmd
@@ -51,6 +52,7 @@ app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
 app.command("devices")(devices.devices)
 app.command("doctor")(doctor.doctor)
+app.add_typer(ntrip_cmd.app, name="ntrip")
 
 _state = {"debug": False}
 

@@ -75,12 +75,13 @@ class ChunkedDecoder:
         return bytes(out)
 
 
-def build_request(options: NtripOptions) -> tuple[tuple[str, int], bytes]:
-    """The caster's address and the request bytes (holding the credentials: never log them)."""
+def build_request(options: NtripOptions, mount: str | None = None) -> tuple[tuple[str, int], bytes]:
+    """The caster's address and the request bytes (holding the credentials: never log them).
+    ``mount=""`` asks for the caster's sourcetable (``GET /``) instead of the URL's mount."""
     u = urlsplit(options.url)
     if u.scheme != "ntrip" or not u.hostname or not u.path.strip("/"):
         raise ValueError(f"NTRIP URL {redact(options.url)} must look like ntrip://user:pass@host:port/MOUNT")
-    mount = u.path.lstrip("/")
+    mount = u.path.lstrip("/") if mount is None else mount
     lines = [f"GET /{mount} HTTP/{'1.0' if options.version == 1 else '1.1'}",
              "User-Agent: NTRIP agrihil/0.1"]
     if options.version == 2:
