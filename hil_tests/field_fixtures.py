@@ -124,11 +124,16 @@ class FieldBench:
 
 def run_cli(*args: str):  # noqa: ANN201 - typer's Result
     """An `agrihil` command in-process, through typer's test runner on the one app."""
+    return run_cli_input(None, *args)
+
+
+def run_cli_input(stdin: bytes | None, *args: str):  # noqa: ANN201
+    """The same, with ``stdin`` as the command's standard input."""
     from typer.testing import CliRunner
 
     from agrihil.cli import app
 
-    return CliRunner().invoke(app, list(args))
+    return CliRunner().invoke(app, list(args), input=stdin)
 
 
 @pytest.fixture

@@ -16,6 +16,7 @@ from hil_tests.field_fixtures import (
     XSENS_LINK,
     bench,  # noqa: F401 - the fixture
     run_cli,
+    run_cli_input,
 )
 
 
@@ -72,3 +73,19 @@ def test_devices_suggest_is_a_devices_block_with_by_id_paths(bench):
     assert devices["drive"]["options"]["node_id"] == 5
     for d in devices.values():
         Device.model_validate(d)  # each entry is a valid vehicle-file device
+
+
+def test_decode_a_live_port_and_stdin(bench):
+    url = f"serial://{bench.link(GNSS_LINK)}?baudrate=115200"
+    r = run_cli("decode", "nmea", "--port", url, "--seconds", "1.5", "--json")
+    assert r.exit_code == 0, r.output
+    fixes = [json.loads(line) for line in r.stdout.splitlines() if '"fix"' in line]
+    assert len(fixes) >= 3 and fixes[0]["quality"] == 4 and fixes[0]["sats"] == 14  # 5 Hz
+    gga = b"$GPGGA,120000.00,4807.0380,N,01131.0000,E,1,08,0.9,545.4,M,46.9,M,,*"
+    from agrihil.drivers.gnss import nmea
+
+    r = run_cli_input(nmea.with_checksum(gga[1:-1].decode()), "decode", "nmea", "-", "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout.splitlines()[0])["sats"] == 8
+    r = run_cli("decode", "nmea", "--port", f"serial://{bench.by_id}/usb-gone-if00", "--seconds", "0.5")
+    assert r.exit_code != 0 and "cannot open" in str(r.exception)

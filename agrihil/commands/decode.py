@@ -16,19 +16,12 @@ from typing import Any
 
 import typer
 
-from agrihil.errors import UserError
+from agrihil.commands.decode_input import read_input
 
 app = typer.Typer(help="Decode raw device captures (NMEA, UBX, SCIP 2.0, Xbus) into messages.",
                   no_args_is_help=True)
 
 CHUNK = 4096
-
-
-def _read(file: Path) -> bytes:
-    try:
-        return file.read_bytes()
-    except OSError as exc:
-        raise UserError(f"cannot read {file}: {exc.strerror}") from None
 
 
 def _clean(v: Any) -> Any:
@@ -185,29 +178,36 @@ def xbus_objects(data: bytes) -> Iterator[dict[str, Any]]:
         last = dict(dec.counts)
 
 
-_FILE = typer.Argument(..., help="Raw capture file", exists=False)
+_FILE = typer.Argument(None, help="Raw capture file, or - for standard input", exists=False)
 _JSON = typer.Option(False, "--json", help="One JSON object per line instead of text.")
+_PORT = typer.Option(None, "--port", help="Decode a live port instead: "
+                     "serial:///dev/ttyUSB0?baudrate=115200, tcp://host:port")
+_SECONDS = typer.Option(5.0, "--seconds", help="How long to listen to --port")
 
 
 @app.command("nmea")
-def nmea_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def nmea_cmd(file: Path | None = _FILE, as_json: bool = _JSON, port: str | None = _PORT,
+             seconds: float = _SECONDS) -> None:
     """NMEA 0183 sentences of a GNSS byte stream: fixes, velocity, heading, GST; bad ones as errors."""
-    _emit(nmea_objects(_read(file)), as_json)
+    _emit(nmea_objects(read_input(file, port, seconds)), as_json)
 
 
 @app.command("ubx")
-def ubx_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def ubx_cmd(file: Path | None = _FILE, as_json: bool = _JSON, port: str | None = _PORT,
+            seconds: float = _SECONDS) -> None:
     """u-blox UBX (NAV-PVT, NAV-HPPOSLLH, NAV-RELPOSNED, others by name) and RTCM3 frames."""
-    _emit(ubx_objects(_read(file)), as_json)
+    _emit(ubx_objects(read_input(file, port, seconds)), as_json)
 
 
 @app.command("scip")
-def scip_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def scip_cmd(file: Path | None = _FILE, as_json: bool = _JSON, port: str | None = _PORT,
+             seconds: float = _SECONDS) -> None:
     """Hokuyo SCIP 2.0 replies: scans (ranges in mm), VV/PP/II fields, other replies."""
-    _emit(scip_objects(_read(file)), as_json)
+    _emit(scip_objects(read_input(file, port, seconds)), as_json)
 
 
 @app.command("xbus")
-def xbus_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def xbus_cmd(file: Path | None = _FILE, as_json: bool = _JSON, port: str | None = _PORT,
+             seconds: float = _SECONDS) -> None:
     """Xsens Xbus frames: MTData2 packets with every item, other messages by MID."""
-    _emit(xbus_objects(_read(file)), as_json)
+    _emit(xbus_objects(read_input(file, port, seconds)), as_json)
