@@ -20,6 +20,7 @@ from agrihil.commands import devices
 from agrihil.commands import doctor
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
+from agrihil.commands import install
 from agrihil.commands import logs
 from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
@@ -53,6 +54,7 @@ app.add_typer(can_cmd.app, name="can")
 app.command("devices")(devices.devices)
 app.command("doctor")(doctor.doctor)
 app.add_typer(ntrip_cmd.app, name="ntrip")
+app.add_typer(install.app, name="install")
 
 _state = {"debug": False}
 

@@ -119,7 +119,13 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
         from agrihil.logging.view import bus_bridge
 
         rt.add(bus_bridge(rerun_rec, vehicle))
-    print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop")
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        # systemd stops a service with SIGTERM: close the bag as on Ctrl-C
+        signal.signal(signal.SIGTERM, signal.default_int_handler)
+    print(f"recording {len(vehicle.devices)} device(s) into {out} — Ctrl-C to stop", flush=True)
     try:
         if duration is None:
             rt.start()
