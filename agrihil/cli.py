@@ -18,6 +18,7 @@ from agrihil.commands import config_cmd
 from agrihil.commands import decode
 from agrihil.commands import devices
 from agrihil.commands import doctor
+from agrihil.commands import drive
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
 from agrihil.commands import install
@@ -55,6 +56,7 @@ app.command("devices")(devices.devices)
 app.command("doctor")(doctor.doctor)
 app.add_typer(ntrip_cmd.app, name="ntrip")
 app.add_typer(install.app, name="install")
+app.command("drive")(drive.drive)
 
 _state = {"debug": False}
 

@@ -219,6 +219,9 @@ def doctor(
     from agrihil.config import load_vehicle
     from agrihil.runtime import Runtime
 
+    import logging
+
+    logging.getLogger("canopen").setLevel(logging.WARNING)  # one INFO line per PDO entry
     vehicle = load_vehicle(config)
     rt = Runtime("live")
     add_devices(rt, vehicle)
