@@ -71,3 +71,31 @@ def test_doctor_names_what_is_wrong_with_each_device_and_exits_1(bench, tmp_path
     assert by["wrong_baud"]["bytes_count"] > 0 and by["wrong_baud"]["messages_count"] == 0
     assert by["unplugged"]["verdict"].startswith("cannot open")
     assert "node 6 did not boot" in by["drive"]["verdict"]
+
+
+@pytest.mark.slow
+def test_on_the_vehicle_order_devices_doctor_record_info(bench, tmp_path):
+    """README "On the vehicle", end to end on the bench: devices --suggest writes the devices
+    block, doctor passes it, record records it, info reads the recording back."""
+    r = run_cli("devices", "--by-id-dir", str(bench.by_id), "--probe", "--baud", "115200",
+                "--baud", "38400", "--can", bench.can_url, "--scan", "--no-cameras", "--suggest")
+    devices = yaml.safe_load(r.stdout)["devices"]
+    # what the engineer fills in: the drive maker's EDS, the receiver's configured rate; the
+    # bench's 38400 Bd port repeats one GGA time (a stand-in, not a receiver) and goes
+    devices["drive"]["options"].update(eds="e35.eds", heartbeat_ms=500)
+    gnss = [n for n, d in devices.items() if d["driver"] == "gnss"]
+    for n in gnss:
+        if "38400" in devices[n]["url"]:
+            del devices[n]
+        else:
+            devices[n]["options"] = {"rate_hz": 5}
+    cfg = _vehicle(tmp_path, devices)
+    r = run_cli("doctor", str(cfg), "--seconds", "3", "--json")
+    assert r.exit_code == 0, [d["verdict"] for d in json.loads(r.stdout)["devices"]]
+    r = run_cli("record", "--config", str(cfg), "--out", str(tmp_path / "run"), "--duration", "2")
+    assert r.exit_code == 0, r.output
+    r = run_cli("info", str(tmp_path / "run"), "--json")
+    assert r.exit_code == 0, r.output
+    gnss_topic = next(f"/{n}/fix" for n in devices if devices[n]["driver"] == "gnss")
+    for topic in ("/front_lidar/scan", "/ahrs/imu", gnss_topic, "/drive/state"):
+        assert topic in r.stdout

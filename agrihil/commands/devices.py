@@ -154,6 +154,8 @@ def suggest_block(ports: list[SerialPort], cans: list[CanInterface], cams: dict[
         lines.append(f"  {name(base)}:")
         lines.append(f"    driver: {driver}")
         lines.append(f'    url: "serial://{p.stable_path}?baudrate={baud}"')
+        if p.probe and p.probe.fields.get("model"):
+            lines.append(f"    options: {{model: {p.probe.fields['model']}}}")
         if p.by_id is None:
             lines.append("    # no /dev/serial/by-id link: this name can change at boot "
                          "(agrihil install udev)")

@@ -78,6 +78,10 @@ def _ask_hokuyo(port: Any, wait_s: float) -> Probe | None:
     for r in scip.ScipDecoder().feed(_read_for(port, wait_s)):
         if r.command == "VV" and r.status == "00":
             info = scip.parse_info(r)
+            # the model the driver needs (its step range and scan time), from the product name
+            known = [m for m in scip.MODELS if m in info.get("PROD", "")]
+            if known:
+                info["model"] = max(known, key=len)
             return Probe("hokuyo", detail=f"{info.get('PROD', '?')} serial {info.get('SERI', '?')}",
                          fields=info)
     return None
