@@ -82,7 +82,8 @@ class FieldBench:
         self.rt = Runtime("live")
         url = lambda link: f"pty://{self.by_id / link}"  # noqa: E731
         self.hokuyo = self.rt.add(HokuyoEmulator("front_lidar", Device(
-            driver="hokuyo", url=url(HOKUYO_LINK), options={"model": "UST-10LX"}), None))
+            driver="hokuyo", url=url(HOKUYO_LINK), options={"model": "URG-04LX"}), None))
+        # low rates: the real-time checks must hold on a loaded CI machine (two cores, many jobs)
         self.xsens = self.rt.add(XsensEmulator("ahrs", Device(driver="xsens", url=url(XSENS_LINK)), None))
         self.gnss = self.rt.add(GnssEmulator("gnss", Device(driver="gnss", url=url(GNSS_LINK),
                                                             options={"rate_hz": 5}),

@@ -67,7 +67,7 @@ def test_devices_suggest_is_a_devices_block_with_by_id_paths(bench):
     assert {d["driver"] for d in devices.values()} == {"hokuyo", "xsens", "gnss", "cia402"}
     lidar = devices["front_lidar"]
     assert lidar["url"] == f"serial://{bench.link(HOKUYO_LINK)}?baudrate=115200"
-    assert lidar["options"] == {"model": "UST-10LX"}  # from the VV product name
+    assert lidar["options"] == {"model": "URG-04LX"}  # from the VV product name
     gnss = sorted(d["url"] for d in devices.values() if d["driver"] == "gnss")
     assert gnss == sorted([f"serial://{bench.link(BAUD_LINK)}?baudrate=38400",
                            f"serial://{bench.link(GNSS_LINK)}?baudrate=115200"])

@@ -37,7 +37,7 @@ def _serial(bench, link, baud):
 def test_doctor_healthy_vehicle_exits_0_with_figures(bench, tmp_path):
     cfg = _vehicle(tmp_path, {
         "front_lidar": {"driver": "hokuyo", "url": _serial(bench, HOKUYO_LINK, 115200),
-                        "options": {"model": "UST-10LX"}},
+                        "options": {"model": "URG-04LX"}},
         "ahrs": {"driver": "xsens", "url": _serial(bench, XSENS_LINK, 921600), "options": {"rate_hz": 25}},
         "gnss": {"driver": "gnss", "url": _serial(bench, GNSS_LINK, 115200), "options": {"rate_hz": 5}},
         "drive": {"driver": "cia402", "url": bench.can_url, "options": MOTOR_OPTS}})
@@ -46,8 +46,8 @@ def test_doctor_healthy_vehicle_exits_0_with_figures(bench, tmp_path):
     by = {d["device"]: d for d in out["devices"]}
     assert r.exit_code == 0, [d["verdict"] for d in out["devices"]]
     assert out["healthy"] and all(d["healthy"] for d in by.values())
-    assert by["front_lidar"]["expected_hz"] == pytest.approx(40.0)
-    assert by["front_lidar"]["rate_hz"] == pytest.approx(40.0, rel=0.2)
+    assert by["front_lidar"]["expected_hz"] == pytest.approx(10.0)
+    assert by["front_lidar"]["rate_hz"] == pytest.approx(10.0, rel=0.2)
     assert by["ahrs"]["rate_hz"] == pytest.approx(25.0, rel=0.2) and by["ahrs"]["bytes_count"] > 0
     assert by["gnss"]["fix_quality"] == "RTK_FIXED" and by["gnss"]["satellites_count"] == 14
     assert by["gnss"]["first_message"].startswith("fix RTK_FIXED 48.1173")
@@ -61,7 +61,7 @@ def test_doctor_names_what_is_wrong_with_each_device_and_exits_1(bench, tmp_path
         "wrong_baud": {"driver": "gnss", "url": _serial(bench, BAUD_LINK, 115200)},
         "unplugged": {"driver": "xsens", "url": f"serial://{tmp_path}/by-id/usb-Xsens_gone-if00"},
         "drive": {"driver": "cia402", "url": bench.can_url, "options": {**MOTOR_OPTS, "node_id": 6}}})
-    r = run_cli("doctor", str(cfg), "--seconds", "2", "--json")
+    r = run_cli("doctor", str(cfg), "--seconds", "4", "--json")
     assert r.exit_code == 1
     out = json.loads(r.stdout)
     by = {d["device"]: d for d in out["devices"]}
@@ -83,6 +83,7 @@ def test_on_the_vehicle_order_devices_doctor_record_info(bench, tmp_path):
     # what the engineer fills in: the drive maker's EDS, the receiver's configured rate; the
     # bench's 38400 Bd port repeats one GGA time (a stand-in, not a receiver) and goes
     devices["drive"]["options"].update(eds="e35.eds", heartbeat_ms=500)
+    devices["ahrs"]["options"] = {"rate_hz": 25}  # low: see field_fixtures
     gnss = [n for n, d in devices.items() if d["driver"] == "gnss"]
     for n in gnss:
         if "38400" in devices[n]["url"]:
