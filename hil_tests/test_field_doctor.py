@@ -48,6 +48,7 @@ def test_doctor_healthy_vehicle_exits_0_with_figures(bench, tmp_path):
     assert out["healthy"] and all(d["healthy"] for d in by.values())
     assert by["front_lidar"]["expected_hz"] == pytest.approx(10.0)
     assert by["front_lidar"]["rate_hz"] == pytest.approx(10.0, rel=0.2)
+    assert by["front_lidar"]["clock_offset_ms"] is not None  # the scanner's clock is mapped
     assert by["ahrs"]["rate_hz"] == pytest.approx(25.0, rel=0.2) and by["ahrs"]["bytes_count"] > 0
     assert by["gnss"]["fix_quality"] == "RTK_FIXED" and by["gnss"]["satellites_count"] == 14
     assert by["gnss"]["first_message"].startswith("fix RTK_FIXED 48.1173")

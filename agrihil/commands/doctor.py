@@ -1,8 +1,9 @@
 """`agrihil doctor VEHICLE.yaml`: run the vehicle's drivers for a few seconds (as `record`
 does, without recording) and judge every device: bytes, messages and their rate against the
-configured rate, the first decoded message, decode errors, and per kind what matters in the
-field — GNSS fix quality, satellites, age of corrections and the NTRIP link; CANopen NMT
-state, heartbeat, EMCY and the drive's state machine.
+configured rate, the first decoded message, decode errors, the device clock's offset to the
+stack's clock (clock sync), and per kind what matters in the field — GNSS fix quality,
+satellites, age of corrections and the NTRIP link; CANopen NMT state, heartbeat, EMCY and
+the drive's state machine.
 
 The verdict is computed here from what the drivers published on the bus (message counts and
 rates, Diagnostics) and their counters, not from a driver's own OK/ERROR level, so it holds
@@ -124,6 +125,8 @@ def judge(w: Watch, drv: Any, seconds: float, since_ns: int) -> dict[str, Any]:
                            "expected_hz": w.expected_hz, "bytes_count": bytes_in,
                            "decode_errors_count": errors, "first_message": w.first,
                            "link": link.state.value if link is not None else None}
+    offset = getattr(getattr(drv, "clock", None), "offset_ns", None)  # DeviceClock: clock sync
+    out["clock_offset_ms"] = None if offset is None else round(offset / 1e6, 3)
     why: list[str] = []
     if w.messages == 0:
         if link is not None and link.state.value != "open":
@@ -196,6 +199,8 @@ def _table(rows: list[dict[str, Any]], title: str) -> Any:
             state = f"NMT {r['nmt_state']} hb {r['heartbeat_age_ms']} ms {r['drive_state'] or ''}"
             if r["emcy_count"]:
                 state += f" EMCY {r['emcy_count']}"
+        if r["clock_offset_ms"] is not None:
+            state = (state + " " if state else "") + f"clock {r['clock_offset_ms']:+.1f} ms"
         verdict = r.get("verdict", "…")
         t.add_row(r["device"], str(r["bytes_count"] if r["bytes_count"] is not None else "-"),
                   str(r["messages_count"]), rate + exp, str(r["decode_errors_count"]),
