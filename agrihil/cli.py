@@ -17,9 +17,14 @@ from agrihil.commands import camera_cmd
 from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
 from agrihil.commands import decode
+from agrihil.commands import devices
+from agrihil.commands import doctor
+from agrihil.commands import drive
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
+from agrihil.commands import install
 from agrihil.commands import logs
+from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
 from agrihil.commands import sim_cmd
@@ -49,6 +54,11 @@ emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
 app.add_typer(batch_cmd.app, name="batch")
+app.command("devices")(devices.devices)
+app.command("doctor")(doctor.doctor)
+app.add_typer(ntrip_cmd.app, name="ntrip")
+app.add_typer(install.app, name="install")
+app.command("drive")(drive.drive)
 
 _state = {"debug": False}
 
