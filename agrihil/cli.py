@@ -71,7 +71,7 @@ def _main(
 def main() -> None:
     """Entry point: run the typer app, turning user errors into one line and exit code 2."""
     try:
-        app(standalone_mode=False)
+        app(standalone_mode=False, prog_name="agrihil")
     except (ConfigError, UserError) as exc:
         if _state["debug"]:
             raise
@@ -82,14 +82,25 @@ def main() -> None:
     except typer.Abort:
         print("aborted", file=sys.stderr)
         sys.exit(130)
-    except Exception as exc:  # click usage errors carry their own exit code
-        import click
+    except typer.TyperException as exc:
+        _usage_error(exc)
 
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
 
+def _usage_error(exc: typer.TyperException) -> None:
+    """A usage mistake (missing or bad argument, unknown command or option): one line naming
+    it, one line pointing to --help, exit 2. typer >= 0.29 bundles its own click, so these are
+    ``typer.TyperException``, not ``click.ClickException``."""
+    ctx = getattr(exc, "ctx", None)
+    path = ctx.command_path if ctx is not None else "agrihil"
+    if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+        subs = getattr(ctx.command, "commands", {})
+        message = f"{path} needs a subcommand" + (f": {', '.join(subs)}" if subs else "")
+    else:
+        message = f"{path}: {exc.format_message()}"
+    print(f"error: {' '.join(message.split())}", file=sys.stderr)
+    print(f"usage: {ctx.get_usage().removeprefix('Usage: ')} (try '{path} --help')"
+          if ctx is not None else "try 'agrihil --help'", file=sys.stderr)
+    sys.exit(2)
 
 if __name__ == "__main__":
     main()
