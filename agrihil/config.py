@@ -269,11 +269,7 @@ M = TypeVar("M", bound=BaseModel)
 def load_model(model: type[M], path: str | Path) -> M:
     """Read a YAML file into ``model``; raise ConfigError with every problem found."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(str(p), [ConfigProblem(path="(file)", line=None, value=str(p),
-                                                 expected=f"a readable file ({exc.strerror})")])
+    text = read_config_text(p)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -288,6 +284,34 @@ def load_model(model: type[M], path: str | Path) -> M:
         return model.model_validate(data)
     except ValidationError as exc:
         raise ConfigError(str(p), problems_from(exc, _yaml_lines(text))) from None
+
+
+def read_config_text(path: Path) -> str:
+    """The file as text; a missing file or one that is not UTF-8 is one ConfigError line."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(str(path), [ConfigProblem(path="(file)", line=None, value=str(path),
+                                                    expected=f"a readable file ({exc.strerror})")])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        # refused rather than guessed: Latin-1 and CP-1252 both "decode" anything, wrongly
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(str(path), [ConfigProblem(
+            path="(encoding)", line=line, value=None, missing=True,
+            expected=f"byte 0x{raw[exc.start]:02x} is not UTF-8; save the file as UTF-8")]) from None
+
+
+def locate(problems: list[ConfigProblem], text: str) -> list[ConfigProblem]:
+    """The problems with the line of their YAML path in ``text`` filled in."""
+    lines = _yaml_lines(text)
+    out = []
+    for p in problems:
+        loc = tuple(p.path.split("."))
+        line = next((lines[loc[:n]] for n in range(len(loc), 0, -1) if loc[:n] in lines), None)
+        out.append(p.model_copy(update={"line": p.line or line}))
+    return out
 
 
 def load_vehicle(path: str | Path) -> Vehicle:

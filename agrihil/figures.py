@@ -86,12 +86,18 @@ class Figures:
         if as_json:
             print(self.to_json())
             return
-        import sys
+        console().print(self.table())
 
-        from rich.console import Console
 
-        # piped into a file or CI log there is no terminal width: do not cut figure names
-        Console(width=None if sys.stdout.isatty() else 200).print(self.table())
+def console(stderr: bool = False) -> Any:
+    """A rich Console for tables and reports: the terminal's width on a terminal; piped into a
+    file or CI log there is no width to cut to, so names and URLs are printed whole."""
+    import sys
+
+    from rich.console import Console
+
+    stream = sys.stderr if stderr else sys.stdout
+    return Console(stderr=stderr, width=None if stream.isatty() else 100_000)
 
 
 def _fmt(v: Any) -> str:

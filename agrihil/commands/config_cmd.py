@@ -1,14 +1,21 @@
-"""`agrihil config check FILE`: validate a vehicle file and show its devices and mounts."""
+"""`agrihil config check FILE`: validate a vehicle file and show its devices and mounts.
+
+Beyond the file's own schema it checks what this build makes of it, so that a file called OK
+is one `record` can start: each driver's options and URL (`agrihil.drivers.checks`), devices
+sharing a wire, and the pipelines and control mode against the pipeline registry. A pipeline
+the project plans but this build lacks is a warning ("not available in this build"); any
+other unknown name is an error."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
-from agrihil.config import load_vehicle
+from agrihil.config import (ConfigError, ConfigProblem, Vehicle, load_vehicle, locate,
+                            read_config_text)
+from agrihil.figures import console as _console
 
 app = typer.Typer(help="Check and show vehicle configuration files.", no_args_is_help=True)
 
@@ -19,7 +26,14 @@ def check(
 ) -> None:
     """Validate FILE; print its devices and mounts, or one line per problem (exit code 2)."""
     vehicle = load_vehicle(file)
-    console = Console()
+    from agrihil.drivers.checks import check_vehicle
+
+    text = read_config_text(file)
+    errors, warnings = _pipeline_problems(vehicle)
+    errors = locate(check_vehicle(vehicle) + errors, text)
+    if errors:
+        raise ConfigError(str(file), errors)
+    console = _console()
     console.print(f"[bold]{vehicle.name}[/bold] ({vehicle.kind.value}) — {vehicle.description}")
     table = Table("device", "driver", "url", "x m", "y m", "z m", "roll°", "pitch°", "yaw°")
     for col in table.columns[:3]:
@@ -34,4 +48,47 @@ def check(
         console.print("drive: " + ", ".join(f"{r}={d}" for r, d in roles.items() if d))
     console.print(f"pipelines: {', '.join(vehicle.pipelines) or '(none)'}; "
                   f"control: {vehicle.control.mode.value}")
+    for w in locate(warnings, text):
+        console.print(f"[yellow]warning:[/yellow] {w}", markup=True, highlight=False)
     console.print("[green]OK[/green]")
+
+
+def _pipeline_problems(vehicle: Vehicle) -> tuple[list[ConfigProblem], list[ConfigProblem]]:
+    """(errors, warnings) for the pipelines and the control mode, from the pipeline registry."""
+    import difflib
+
+    from agrihil.fusion.pipelines import PIPELINES, PLANNED
+
+    errors, warnings = [], []
+    known = [*PIPELINES, *PLANNED]
+    available = ", ".join(PIPELINES)
+    for i, name in enumerate(vehicle.pipelines):
+        if name in PIPELINES:
+            continue
+        where = f"pipelines.{i}"
+        if name in PLANNED:
+            warnings.append(ConfigProblem(path=where, line=None, value=name, expected=(
+                f"not available in this build (available: {available}); runs without it")))
+            continue
+        close = difflib.get_close_matches(name, known, n=1)
+        hint = f"did you mean {close[0]!r}? " if close else ""
+        errors.append(ConfigProblem(path=where, line=None, value=name, expected=(
+            f"{hint}no such pipeline; known: {', '.join(known)}")))
+    need = _pipeline_for_control(vehicle)
+    if need and need not in vehicle.pipelines:
+        errors.append(ConfigProblem(path="control.mode", line=None, value=vehicle.control.mode.value,
+                                    expected=f"needs pipeline {need!r} in pipelines"))
+    elif need and need not in PIPELINES:
+        warnings.append(ConfigProblem(path="control.mode", line=None,
+                                      value=vehicle.control.mode.value, expected=(
+            f"not available in this build (it needs pipeline {need!r})")))
+    return errors, warnings
+
+
+def _pipeline_for_control(vehicle: Vehicle) -> str | None:
+    mode = vehicle.control.mode.value
+    if mode == "row_following" and vehicle.control.row_source != "fused":
+        return f"rows_{vehicle.control.row_source}"
+    if mode == "leader_following":
+        return "leader"
+    return None

@@ -50,6 +50,21 @@ EMULATORS: dict[DriverType, str] = {
 }
 
 
+# Each driver's own options model (``devices.<name>.options``): ``config check`` validates
+# every device with it, so a typo is refused before the run, not when the driver starts.
+OPTIONS: dict[DriverType, str] = {
+    DriverType.HOKUYO: "agrihil.drivers.hokuyo.driver:HokuyoOptions",
+    DriverType.XSENS: "agrihil.drivers.xsens.driver:XsensOptions",
+    DriverType.GNSS: "agrihil.drivers.gnss.driver:GnssOptions",
+    DriverType.DEPTHAI: "agrihil.drivers.camera.depthai_camera:DepthaiOptions",
+    DriverType.REALSENSE: "agrihil.drivers.camera.realsense_camera:RealsenseOptions",
+    DriverType.RECORDED_CAMERA: "agrihil.drivers.camera.recorded_camera:RecordedCameraOptions",
+    DriverType.SIM_CAMERA: "agrihil.drivers.camera.sim_camera:SimCameraOptions",
+    DriverType.CIA402: "agrihil.drivers.canopen_motor.options:MotorOptions",
+    DriverType.ROBOTEQ: "agrihil.drivers.canopen_motor.options:MotorOptions",
+}
+
+
 def _load(path: str, what: str) -> Any:
     module, _, attr = path.partition(":")
     try:
@@ -64,6 +79,10 @@ def driver_class(kind: DriverType) -> Any:
 
 def emulator_class(kind: DriverType) -> Any:
     return _load(EMULATORS[kind], f"emulator for {kind.value}")
+
+
+def options_model(kind: DriverType) -> Any:
+    return _load(OPTIONS[kind], f"options of {kind.value}")
 
 
 def build_driver(name: str, device: Device) -> Any:

@@ -16,6 +16,11 @@ PIPELINES: dict[str, tuple[str, Callable[[Vehicle], list[Component]]]] = {
                "sensor time offsets (/fusion/...)", fusion_components),
 }
 
+# Names the example vehicles already list whose pipelines have not landed: `config check`
+# says "not available in this build" for them (a warning) and refuses any other unknown name.
+# A name registered in PIPELINES above is available, whether or not it is also listed here.
+PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera", "leader")
+
 
 def build_pipeline(name: str, vehicle: Vehicle) -> list[Component]:
     """The components of pipeline ``name`` for ``vehicle``; a clear error for unknown names."""
