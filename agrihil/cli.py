@@ -22,7 +22,7 @@ from agrihil.commands import logs
 from agrihil.commands import record
 from agrihil.commands import replay
 from agrihil.commands import sim_cmd
-from agrihil.config import ConfigError
+from agrihil.config import ConfigError, redact_secrets
 from agrihil.errors import UserError
 
 app = typer.Typer(
@@ -66,6 +66,19 @@ def _main(
     _state["debug"] = debug
     logging.basicConfig(level=logging.DEBUG if debug else logging.INFO,
                         format="%(levelname)s %(message)s")
+    for handler in logging.getLogger().handlers:
+        handler.setFormatter(_RedactingFormatter(handler.formatter))
+
+
+class _RedactingFormatter(logging.Formatter):
+    """Log lines with URL passwords masked, whichever module wrote them."""
+
+    def __init__(self, inner: logging.Formatter | None) -> None:
+        super().__init__()
+        self.inner = inner or logging.Formatter()
+
+    def format(self, record: logging.LogRecord) -> str:
+        return redact_secrets(self.inner.format(record))
 
 
 def main() -> None:
@@ -75,7 +88,7 @@ def main() -> None:
     except (ConfigError, UserError) as exc:
         if _state["debug"]:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {redact_secrets(str(exc))}", file=sys.stderr)
         sys.exit(2)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)

@@ -13,6 +13,7 @@ options with :func:`validate_options`, so this bottom-layer module never imports
 from __future__ import annotations
 
 import math
+import re
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -202,8 +203,8 @@ class ConfigProblem(BaseModel):
     def __str__(self) -> str:
         where = f"{self.path} (line {self.line})" if self.line else self.path
         if self.missing:
-            return f"{where}: {self.expected}"
-        return f"{where}: got {self.value!r}; {self.expected}"
+            return redact_secrets(f"{where}: {self.expected}")
+        return redact_secrets(f"{where}: got {self.value!r}; {self.expected}")
 
 
 class ConfigError(Exception):
@@ -325,3 +326,21 @@ def validate_options(model: type[M], device: str, options: dict[str, Any]) -> M:
     except ValidationError as exc:
         raise ConfigError(f"device {device}",
                           problems_from(exc, {}, ("devices", device, "options"))) from None
+
+
+# --------------------------------------------------------------------------- secrets
+
+SECRET_MASK = "***"
+# scheme://user:password@ — the password stops at the first @, / or quote (a URL must
+# percent-encode those inside a password)
+_URL_PASSWORD = re.compile(r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^:/@\s\"'\\]*):[^@/\s\"'\\]+@")
+
+
+def redact_secrets(text: str) -> str:
+    """``text`` with every URL password masked (``ntrip://user:***@caster:2101/MOUNT``).
+
+    The one redaction of the stack: everything that stores or prints a config (recording
+    metadata, the ``/agrihil/metadata`` message, CSV export, log lines, error messages) passes
+    its text through here. A password kept out of the file (``password_env``,
+    ``password_file``) never needs it."""
+    return _URL_PASSWORD.sub(lambda m: f"{m['head']}:{SECRET_MASK}@", text)

@@ -14,7 +14,7 @@ import typer
 from rich.table import Table
 
 from agrihil.config import (ConfigError, ConfigProblem, Vehicle, load_vehicle, locate,
-                            read_config_text)
+                            read_config_text, redact_secrets)
 from agrihil.figures import console as _console
 
 app = typer.Typer(help="Check and show vehicle configuration files.", no_args_is_help=True)
@@ -40,7 +40,7 @@ def check(
         col.overflow = "fold"
     for name, dev in vehicle.devices.items():
         m = dev.mount
-        table.add_row(name, dev.driver.value, dev.url, *(f"{v:.3f}" for v in (m.x_m, m.y_m, m.z_m)),
+        table.add_row(name, dev.driver.value, redact_secrets(dev.url), *(f"{v:.3f}" for v in (m.x_m, m.y_m, m.z_m)),
                       *(f"{v:.2f}" for v in (m.roll_deg, m.pitch_deg, m.yaw_deg)))
     console.print(table)
     if vehicle.drive:

@@ -2,7 +2,7 @@
 
 Every ROS message is flattened: nested fields become dotted columns (``header.stamp.sec``),
 arrays of up to 16 numbers become one column each (``position_covariance.0``), longer arrays
-one space-separated cell, ``uint8[]`` data one hex cell. The first columns are the log time
+one space-separated cell, ``uint8[]`` data one hex cell. URL passwords in strings are masked. The first columns are the log time
 and, where there is a header, the stamp in seconds.
 """
 
@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from agrihil.config import redact_secrets
 from agrihil.logging import bagio, rosmsgs
 
 SPREAD_MAX = 16
@@ -48,7 +49,8 @@ def flatten(msg: Any, prefix: str = "") -> dict[str, Any]:
             else:
                 out[key] = " ".join(str(x) for x in v)
         else:
-            out[key] = v
+            # a log written before passwords were masked still never puts one in a CSV
+            out[key] = redact_secrets(v) if isinstance(v, str) else v
     return out
 
 

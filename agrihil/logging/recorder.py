@@ -46,6 +46,7 @@ from typing import Any
 import numpy as np
 
 from agrihil.clock import NS_PER_S
+from agrihil.config import redact_secrets
 from agrihil.logging import rosmsgs
 from agrihil.messages import CanFrame, DiagnosticLevel, RawChunk
 from agrihil.runtime import Component
@@ -123,7 +124,8 @@ class BagWriter:
         w = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
         if self.opt.compression == "zstd":
             w.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
-        for k, v in self.metadata.items():
+        stored = {k: redact_secrets(v) for k, v in self.metadata.items()}  # no passwords
+        for k, v in stored.items():
             w.set_custom_data(k, v)
         w.set_custom_data("agrihil.part", str(len(self.parts)))
         w.open()
@@ -138,7 +140,7 @@ class BagWriter:
         self._writer, self._conns = w, {}
         self.parts.append(path)
         self._part_start_ns, self._bytes_in_part, self._chunk_first_ns = first_ns, 0, None
-        meta = json.dumps({**self.metadata, "agrihil.part": str(len(self.parts) - 1)},
+        meta = json.dumps({**stored, "agrihil.part": str(len(self.parts) - 1)},
                           sort_keys=True)
         self._write_now(METADATA_TOPIC, "std_msgs/msg/String", first_ns,
                         rosmsgs.serialize(rosmsgs.string_msg(meta), "std_msgs/msg/String"))
@@ -209,7 +211,7 @@ class BagWriter:
         self.closed = True
         if self._writer is not None and extra_metadata:
             for k, v in extra_metadata.items():
-                self._writer.set_custom_data(k, v)
+                self._writer.set_custom_data(k, redact_secrets(v))
         self._close_part()
 
 

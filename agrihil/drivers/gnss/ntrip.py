@@ -3,7 +3,9 @@ driver, which forwards them to its receiver. Sends the receiver's own GGA for VR
 mountpoints; reconnects with backoff; credentials never reach a log, a Diagnostic or a
 recording (only ``redact``-ed URLs are reported and the request is never published).
 
-URL: ``ntrip://user:password@caster.example:2101/MOUNTPOINT``. v1 asks ``GET /MOUNT HTTP/1.0``
+URL: ``ntrip://user:password@caster.example:2101/MOUNTPOINT``; to share a vehicle file, leave
+the password out (``ntrip://user@caster:2101/MOUNT``) and name where it is kept:
+``password_env: NTRIP_PASSWORD`` or ``password_file: ~/.config/agrihil/ntrip``. v1 asks ``GET /MOUNT HTTP/1.0``
 and expects ``ICY 200 OK``; v2 asks ``HTTP/1.1`` with ``Ntrip-Version: Ntrip/2.0`` and reads
 a (usually chunked) ``HTTP/1.1 200 OK`` body. Written on plain sockets: the protocol is a
 single HTTP request followed by a byte stream, which no maintained Python library covers
@@ -16,15 +18,17 @@ and stays idle — lockstep runs feed corrections through the emulator instead.
 from __future__ import annotations
 
 import base64
+import os
 import socket
 from collections.abc import Callable
 from typing import Literal
 from urllib.parse import unquote, urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from agrihil.clock import NS_PER_S, WallClock
 from agrihil.drivers.transport import redact
+from agrihil.errors import UserError
 from agrihil.messages import DiagnosticLevel
 from agrihil.runtime import Component
 
@@ -36,6 +40,34 @@ class NtripOptions(BaseModel):
     gga_interval_s: float = Field(10.0, ge=0, description="0: never send GGA (non-VRS mount)")
     timeout_s: float = Field(5.0, gt=0)
     max_backoff_s: float = Field(30.0, gt=0)
+    password_env: str | None = Field(None, description="environment variable holding the password")
+    password_file: str | None = Field(None, description="file holding the password (first line)")
+
+    @model_validator(mode="after")
+    def _one_password_source(self) -> NtripOptions:
+        given = [n for n, v in (("the URL", urlsplit(self.url).password),
+                                ("password_env", self.password_env),
+                                ("password_file", self.password_file)) if v]
+        if len(given) > 1:
+            raise ValueError(f"the password comes from {' and '.join(given)}; give it once")
+        return self
+
+    def password(self) -> str:
+        """The caster password from the URL, the environment or the file; UserError if the
+        named variable or file is not there."""
+        if self.password_env:
+            if self.password_env not in os.environ:
+                raise UserError(f"NTRIP password_env: environment variable {self.password_env} "
+                                "is not set")
+            return os.environ[self.password_env]
+        if self.password_file:
+            path = os.path.expanduser(self.password_file)
+            try:
+                with open(path, encoding="utf-8") as f:
+                    return f.readline().rstrip("\r\n")
+            except OSError as exc:
+                raise UserError(f"NTRIP password_file {path}: {exc.strerror}") from None
+        return unquote(urlsplit(self.url).password or "")
 
 
 class ChunkedDecoder:
@@ -86,7 +118,7 @@ def build_request(options: NtripOptions) -> tuple[tuple[str, int], bytes]:
     if options.version == 2:
         lines += [f"Host: {u.hostname}:{u.port or 2101}", "Ntrip-Version: Ntrip/2.0", "Connection: close"]
     if u.username is not None:
-        cred = f"{unquote(u.username)}:{unquote(u.password or '')}".encode()
+        cred = f"{unquote(u.username)}:{options.password()}".encode()
         lines.append("Authorization: Basic " + base64.b64encode(cred).decode())
     return (u.hostname, u.port or 2101), ("\r\n".join(lines) + "\r\n\r\n").encode()
 
