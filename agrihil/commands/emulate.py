@@ -5,11 +5,19 @@ The emulator is fed by a small synthetic scene (a scanner in a 4 m × 6 m room, 
 turning slowly, a receiver standing still with RTK fixed) unless a vehicle file supplies the
 device options. It prints where it listens and runs until Ctrl-C (or ``--seconds``).
 A sub-app, so other device kinds (``emulate motor``) are one more command.
+
+``--url`` is checked before anything opens: ``pty://`` (a new pseudo-terminal),
+``pty://PATH`` (plus a symlink at PATH; a relative path is relative to the current
+directory, its folder must exist) or ``tcp://HOST:PORT``. A port that cannot be bound is an
+error (exit 2), and a HOST other than loopback gets one warning line: the emulator is then
+reachable from the network.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -85,6 +93,44 @@ def _device(kind: str, url: str, config: Path | None, name: str | None, options:
     return name or kind, Device(driver=kind, url=url, options=options)
 
 
+def emulator_url(url: str) -> str:
+    """``--url`` as the emulator's transport wants it; UserError naming what is wrong."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url)
+    if parts.scheme == "pty":
+        # pty://relative/path puts "relative" in the host part: it is a path like any other
+        given = parts.netloc + parts.path
+        if not given:
+            return "pty://"
+        path = os.path.abspath(os.path.expanduser(given))
+        folder = os.path.dirname(path)
+        if not os.path.isdir(folder):
+            raise UserError(f"--url {url}: folder {folder} does not exist (the symlink goes there)")
+        return "pty://" + path + (f"?{parts.query}" if parts.query else "")
+    if parts.scheme == "tcp":
+        try:
+            port = parts.port
+        except ValueError:
+            raise UserError(f"--url {url}: the port must be a number 0..65535") from None
+        if not parts.hostname or port is None:
+            raise UserError(f"--url {url}: expected tcp://HOST:PORT, e.g. tcp://127.0.0.1:10940")
+        if not _loopback(parts.hostname):
+            typer.echo(f"warning: --url {url}: listening on {parts.hostname}, not loopback — the "
+                       "emulator is reachable from the network", err=True)
+        return url
+    raise UserError(f"--url {url}: an emulator listens on pty://, pty://PATH or tcp://HOST:PORT")
+
+
+def _loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: whatever it resolves to, say so
+
+
 def _replay_chunks(file: Path, baud: float, device: str) -> list[Any]:
     """A raw capture as RawChunks paced at ``baud`` (10 bits a byte), 64 bytes each."""
     from agrihil.messages import RawChunk
@@ -104,7 +150,9 @@ def _run(kind: str, url: str, seconds: float | None, config: Path | None, name: 
     from agrihil.drivers.transport import LinkError
     from agrihil.runtime import Runtime
 
-    dev_name, dev = _device(kind, url, config, name, options)
+    from agrihil.drivers.transport import LinkState
+
+    dev_name, dev = _device(kind, emulator_url(url), config, name, options)
     cls = emulator_class(dev.driver)
     emu = cls(dev_name, dev, None)
     emu.set_source(source_of(emu))
@@ -114,6 +162,10 @@ def _run(kind: str, url: str, seconds: float | None, config: Path | None, name: 
         rt.start()
     except LinkError as exc:
         raise UserError(str(exc)) from None
+    if emu.link.state != LinkState.OPEN:  # the link would keep retrying: nobody could connect
+        error = emu.link.last_error or emu.link.state.value
+        rt.stop()
+        raise UserError(f"--url {url}: {error}")
     if replay is not None:  # the device model keeps quiet; the capture goes out byte for byte
         start = rt.clock.now_ns() + int(replay_delay_s * 1e9)  # time to open the port first
         n = emu.replay_raw(_replay_chunks(replay, replay_baud, dev_name), offset_ns=start)

@@ -3,12 +3,16 @@
 The drive (a CiA 402 servo or a Roboteq controller, from its EDS) runs on an in-memory CAN
 wire, reachable through SLCAN on a pseudo-terminal or a socketcand server on 127.0.0.1, or
 directly on a python-can bus (``--bus can://socketcan/vcan0``). Prints the python-can line
-to open it, then serves until Ctrl-C (or ``--seconds``).
+to open it, then serves until Ctrl-C (or ``--seconds``). ``--url`` names the same three as
+the other emulators do: ``pty://[PATH]`` (SLCAN; a symlink at PATH), ``tcp://127.0.0.1:PORT``
+(socketcand) or a ``can://`` bus.
 
 Register in cli.py on the ``emulate`` sub-app: ``emulate.app.command("motor")(emulate_motor.motor)``.
 """
 
 from __future__ import annotations
+
+import os
 
 import typer
 
@@ -26,8 +30,15 @@ def motor(
     encoder_cpr: int = typer.Option(4096, "--encoder-cpr", help="encoder increments per motor turn"),
     channel: str = typer.Option("can0", "--channel", help="channel name served by socketcand"),
     seconds: float = typer.Option(0.0, "--seconds", help="stop after this many seconds (0: until Ctrl-C)"),
+    url: str = typer.Option("", "--url", help="pty://[PATH] (SLCAN), tcp://127.0.0.1:PORT "
+                            "(socketcand) or can://INTERFACE/CHANNEL, instead of the three above"),
 ) -> None:
     """Start an emulated CANopen motor drive and print the channel to open."""
+    link_path = ""
+    if url:
+        if slcan or socketcand or bus:
+            raise UserError("--url replaces --slcan, --socketcand and --bus: give one of them")
+        slcan, socketcand, bus, link_path = _from_url(url)
     from agrihil.config import Device
     from agrihil.drivers.canopen_motor.bridges import SlcanBridge, SocketcandServer
     from agrihil.drivers.canopen_motor.emulator import Cia402Emulator, RoboteqEmulator
@@ -46,7 +57,9 @@ def motor(
     bridge = None
     if slcan:
         bridge = SlcanBridge(rt, channel)
-        line = f'can.Bus(interface="slcan", channel="{bridge.path}")'
+        if link_path:
+            _symlink(bridge.path, link_path)
+        line = f'can.Bus(interface="slcan", channel="{link_path or bridge.path}")'
     elif socketcand:
         bridge = SocketcandServer(rt, channel, socketcand)
         line = (f'can.Bus(interface="socketcand", host="127.0.0.1", port={bridge.port}, '
@@ -64,4 +77,31 @@ def motor(
     finally:
         if bridge is not None:
             bridge.close()  # ends the bridge's reader threads before the runtime joins them
+        if link_path and os.path.islink(link_path):
+            os.unlink(link_path)
         rt.stop()
+
+
+def _from_url(url: str) -> tuple[bool, int, str, str]:
+    """``--url`` as (slcan, socketcand port, bus URL, pty symlink path)."""
+    from urllib.parse import urlsplit
+
+    from agrihil.commands.emulate import emulator_url
+
+    scheme = urlsplit(url).scheme
+    if scheme == "can":
+        return False, 0, url, ""
+    if scheme == "tcp" and urlsplit(url).hostname not in ("127.0.0.1", "localhost"):
+        raise UserError(f"--url {url}: the socketcand bridge serves loopback only (tcp://127.0.0.1:PORT)")
+    parts = urlsplit(emulator_url(url))  # the same pty/tcp rules as every emulator
+    if parts.scheme == "pty":
+        return True, 0, "", parts.path
+    if not parts.port:
+        raise UserError(f"--url {url}: socketcand needs a port, e.g. tcp://127.0.0.1:29536")
+    return False, parts.port, "", ""
+
+
+def _symlink(target: str, path: str) -> None:
+    tmp = f"{path}.tmp{os.getpid()}"
+    os.symlink(target, tmp)
+    os.replace(tmp, path)
