@@ -84,7 +84,9 @@ class _RedactingFormatter(logging.Formatter):
 def main() -> None:
     """Entry point: run the typer app, turning user errors into one line and exit code 2."""
     try:
-        app(standalone_mode=False, prog_name="agrihil")
+        rc = app(standalone_mode=False, prog_name="agrihil")
+        if isinstance(rc, int) and rc:  # typer.Exit(code) inside a command lands here
+            sys.exit(rc)
     except (ConfigError, UserError) as exc:
         if _state["debug"]:
             raise

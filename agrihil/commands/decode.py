@@ -4,6 +4,12 @@ NMEA and UBX files are a receiver's byte stream as saved (mixed NMEA/UBX/RTCM3 i
 SCIP and Xbus files are the device's replies as saved. With ``--json`` every line is one JSON
 object (GNSS: ``fix``, ``velocity``, ``heading``, ``gst``; a bad sentence gives
 ``{"kind":"error","reason":...}`` and decoding goes on); without it, the same as short text.
+
+Errors are counted, and only the first ``--errors N`` (default 5) are shown — a file of
+garbage would otherwise print one line per bad sentence. Text output escapes anything that
+is not printable ASCII, so a capture's binary never reaches the terminal raw. The last line
+(stderr) counts what was decoded, the errors and the bytes skipped; a file from which nothing
+decoded exits with code 1.
 """
 
 from __future__ import annotations
@@ -41,17 +47,49 @@ def _clean(v: Any) -> Any:
     return v
 
 
-def _emit(objs: Iterator[dict[str, Any]], as_json: bool) -> None:
+def _text(v: Any) -> str:
+    """A value for a text line: strings with control bytes and non-ASCII escaped."""
+    return ascii(v)[1:-1] if isinstance(v, str) else str(v)
+
+
+def _emit(objs: Iterator[dict[str, Any]], as_json: bool, file: Path, max_errors: int,
+          stats: dict[str, int]) -> None:
     counts: dict[str, int] = {}
+    lines = []
     for o in objs:
         counts[o["kind"]] = counts.get(o["kind"], 0) + 1
+        if o["kind"] == "error" and counts["error"] > max_errors:
+            continue
         o = _clean(o)
         if as_json:
-            typer.echo(json.dumps(o, separators=(",", ":")))
+            lines.append(json.dumps(o, separators=(",", ":")))
         else:
             kind = o.pop("kind")
-            typer.echo(f"{kind:9s} " + " ".join(f"{k}={v}" for k, v in o.items() if v is not None))
-    typer.echo("decoded: " + ", ".join(f"{k}={v}" for k, v in sorted(counts.items())), err=True)
+            lines.append(f"{kind:9s} " + " ".join(f"{k}={_text(v)}" for k, v in o.items()
+                                                  if v is not None))
+        if len(lines) >= 256:  # one write per batch: a line per call costs more than decoding
+            typer.echo("\n".join(lines))
+            lines = []
+    if lines:
+        typer.echo("\n".join(lines))
+    errors = counts.pop("error", 0)
+    decoded = sum(counts.values())
+    summary = ", ".join(f"{k}={v}" for k, v in sorted(counts.items())) or "nothing"
+    if errors:
+        summary += f"; {errors} error(s)" + (f", first {max_errors} shown" if errors > max_errors
+                                             else "")
+    if stats.get("skipped_bytes"):
+        summary += f"; {stats['skipped_bytes']} byte(s) skipped"
+    typer.echo(f"decoded: {summary}", err=True)
+    if decoded == 0:
+        typer.echo(f"error: nothing decoded from {file} ({stats.get('bytes', 0)} bytes) — is it "
+                   "the right format?", err=True)
+        raise typer.Exit(1)
+
+
+def _count(stats: dict[str, int] | None, data: bytes, counts: dict[str, int]) -> None:
+    if stats is not None:
+        stats.update(bytes=len(data), skipped_bytes=counts.get("skipped_bytes", 0))
 
 
 def _splitter_errors(sp: Any) -> Iterator[dict[str, Any]]:
@@ -63,7 +101,7 @@ def _splitter_errors(sp: Any) -> Iterator[dict[str, Any]]:
 # --------------------------------------------------------------------------- GNSS
 
 
-def nmea_objects(data: bytes) -> Iterator[dict[str, Any]]:
+def nmea_objects(data: bytes, stats: dict[str, int] | None = None) -> Iterator[dict[str, Any]]:
     from agrihil.drivers.gnss import nmea, ubx
 
     sp = ubx.StreamSplitter()
@@ -82,9 +120,10 @@ def nmea_objects(data: bytes) -> Iterator[dict[str, Any]]:
                     o["utc"] = utc
                 yield o
         yield from (e for e in _splitter_errors(sp) if "NMEA" in e["reason"])
+    _count(stats, data, sp.counts)
 
 
-def ubx_objects(data: bytes) -> Iterator[dict[str, Any]]:
+def ubx_objects(data: bytes, stats: dict[str, int] | None = None) -> Iterator[dict[str, Any]]:
     from agrihil.drivers.gnss import ubx
 
     sp = ubx.StreamSplitter()
@@ -104,6 +143,7 @@ def ubx_objects(data: bytes) -> Iterator[dict[str, Any]]:
             except (AttributeError, TypeError, ValueError) as exc:
                 yield {"kind": "error", "reason": f"UBX {m.identity}: {exc}"}
         yield from (e for e in _splitter_errors(sp) if "NMEA" not in e["reason"])
+    _count(stats, data, sp.counts)
 
 
 def _ubx_message(m: Any) -> Iterator[dict[str, Any]]:
@@ -132,7 +172,7 @@ def _ubx_message(m: Any) -> Iterator[dict[str, Any]]:
 # --------------------------------------------------------------------------- devices
 
 
-def scip_objects(data: bytes) -> Iterator[dict[str, Any]]:
+def scip_objects(data: bytes, stats: dict[str, int] | None = None) -> Iterator[dict[str, Any]]:
     from agrihil.drivers.hokuyo import scip
 
     dec = scip.ScipDecoder()
@@ -155,9 +195,10 @@ def scip_objects(data: bytes) -> Iterator[dict[str, Any]]:
                 yield {"kind": "error", "reason": f"{dec.counts[k] - last[k]} {k.replace('_', ' ')} "
                                                   f"reply(s) near byte {i}"}
         last = dict(dec.counts)
+    _count(stats, data, dec.counts)
 
 
-def xbus_objects(data: bytes) -> Iterator[dict[str, Any]]:
+def xbus_objects(data: bytes, stats: dict[str, int] | None = None) -> Iterator[dict[str, Any]]:
     from agrihil.drivers.xsens import xbus
 
     names = {v: k for k, v in vars(xbus.MID).items() if not k.startswith("_")}
@@ -183,31 +224,38 @@ def xbus_objects(data: bytes) -> Iterator[dict[str, Any]]:
                 yield {"kind": "error", "reason": f"{dec.counts[k] - last[k]} {k.replace('_', ' ')} "
                                                   f"frame(s) near byte {i}"}
         last = dict(dec.counts)
+    _count(stats, data, dec.counts)
 
 
 _FILE = typer.Argument(..., help="Raw capture file", exists=False)
 _JSON = typer.Option(False, "--json", help="One JSON object per line instead of text.")
+_ERRORS = typer.Option(5, "--errors", min=0, help="Show the first N errors (all are counted).")
+
+
+def _decode(objects: Any, file: Path, as_json: bool, max_errors: int) -> None:
+    stats: dict[str, int] = {}
+    _emit(objects(_read(file), stats), as_json, file, max_errors, stats)
 
 
 @app.command("nmea")
-def nmea_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def nmea_cmd(file: Path = _FILE, as_json: bool = _JSON, max_errors: int = _ERRORS) -> None:
     """NMEA 0183 sentences of a GNSS byte stream: fixes, velocity, heading, GST; bad ones as errors."""
-    _emit(nmea_objects(_read(file)), as_json)
+    _decode(nmea_objects, file, as_json, max_errors)
 
 
 @app.command("ubx")
-def ubx_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def ubx_cmd(file: Path = _FILE, as_json: bool = _JSON, max_errors: int = _ERRORS) -> None:
     """u-blox UBX (NAV-PVT, NAV-HPPOSLLH, NAV-RELPOSNED, others by name) and RTCM3 frames."""
-    _emit(ubx_objects(_read(file)), as_json)
+    _decode(ubx_objects, file, as_json, max_errors)
 
 
 @app.command("scip")
-def scip_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def scip_cmd(file: Path = _FILE, as_json: bool = _JSON, max_errors: int = _ERRORS) -> None:
     """Hokuyo SCIP 2.0 replies: scans (ranges in mm), VV/PP/II fields, other replies."""
-    _emit(scip_objects(_read(file)), as_json)
+    _decode(scip_objects, file, as_json, max_errors)
 
 
 @app.command("xbus")
-def xbus_cmd(file: Path = _FILE, as_json: bool = _JSON) -> None:
+def xbus_cmd(file: Path = _FILE, as_json: bool = _JSON, max_errors: int = _ERRORS) -> None:
     """Xsens Xbus frames: MTData2 packets with every item, other messages by MID."""
-    _emit(xbus_objects(_read(file)), as_json)
+    _decode(xbus_objects, file, as_json, max_errors)

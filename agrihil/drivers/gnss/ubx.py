@@ -10,6 +10,7 @@ and counts what it skipped (``bad_checksum``, ``truncated``, ``skipped_bytes``) 
 from __future__ import annotations
 
 import math
+import re
 import struct
 from dataclasses import dataclass
 from typing import Any
@@ -67,6 +68,9 @@ def rtcm_frame(payload: bytes) -> bytes:
     """An RTCM3 transport frame: D3, 10-bit length, payload, CRC-24Q."""
     head = bytes([0xD3, (len(payload) >> 8) & 0x03, len(payload) & 0xFF]) + payload
     return head + crc24q(head).to_bytes(3, "big")
+
+
+_SYNC = re.compile(rb"[$!\xb5\xd3]")  # the bytes a packet can start with
 
 
 class StreamSplitter:
@@ -143,9 +147,12 @@ class StreamSplitter:
                 self.by_protocol["rtcm"] += 1
                 i += 6 + ln
             else:
-                if b not in (0x0A, 0x0D):
-                    self._skip(1)
-                i += 1
+                # garbage: jump to the next byte that can start a packet (a search in C, not
+                # a Python step per byte — random data would otherwise cost ~2.5 µs a byte)
+                m = _SYNC.search(buf, i + 1)
+                j = m.start() if m else n
+                self._skip(j - i - buf.count(b"\r", i, j) - buf.count(b"\n", i, j))
+                i = j
         del buf[:i]
         return out
 
