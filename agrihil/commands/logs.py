@@ -85,6 +85,8 @@ def view(
     save: Path | None = typer.Option(None, "--save", help="Write a .rrd file instead of opening "
                                                           "a viewer (works without a display)."),
     topic: list[str] | None = typer.Option(None, "--topic", help="Only these topics (repeatable)."),
+    bind: str = typer.Option("127.0.0.1", "--bind", help="Address the viewer listens on "
+                             "(0.0.0.0: reachable from the network)."),
 ) -> None:
     """Show a log in rerun (or save it as an .rrd file).
 
@@ -95,6 +97,6 @@ def view(
 
     if save is not None and save.suffix != ".rrd":
         raise UserError(f"--save {save}: the file name must end in .rrd")
-    counts = view_log(log, save=save, spawn=save is None, topics=topic or None)
+    counts = view_log(log, save=save, spawn=save is None, topics=topic or None, bind=bind)
     print(f"logged {sum(counts.values())} items to {len(counts)} entities"
           + (f"; saved {save}" if save else ""))

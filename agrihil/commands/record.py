@@ -101,7 +101,7 @@ def _rerun(view: bool, rrd: Path | None) -> Any:
     if view:
         from agrihil.logging.view import spawn_viewer
 
-        spawn_viewer(rec, connect=rrd is None)
+        spawn_viewer(rec, connect=rrd is None, save_hint="--rrd FILE.rrd")
     return rec
 
 

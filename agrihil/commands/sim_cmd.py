@@ -186,7 +186,10 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
             out.mkdir(parents=True, exist_ok=True)
             rerun_rec.save(str(out / "run.rrd" if rrd is True else rrd))
         if view:
-            rerun_rec.spawn(connect=not rrd)
+            from agrihil.logging.view import spawn_viewer
+
+            spawn_viewer(rerun_rec, connect=not rrd, save_hint="--rrd FILE.rrd" if command ==
+                         "record" else f"the {out / 'run.rrd'} it writes")
         rt.add(view_bridge(rerun_rec, cfg))
     t_build = time.perf_counter() - t_wall
     end = to_ns(dur)

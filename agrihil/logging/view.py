@@ -223,20 +223,71 @@ class RerunSink:
         self.log("log/safety", self.rr.TextLog(f"{msg.state}: {msg.reason}"))
 
 
-def spawn_viewer(rec: Any, connect: bool = True) -> None:
-    """Start a rerun viewer for ``rec``, or say in one line why not (no display, no binary)."""
+VIEWER_PORT = 9876
+
+
+def has_display() -> bool:
+    """False on a Linux machine without X11 or Wayland (a tractor's computer over ssh)."""
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def viewer_command(exe: str, port: int = VIEWER_PORT, bind: str = "127.0.0.1") -> list[str]:
+    """The rerun viewer's command line. rerun's own ``spawn`` has no bind address and the
+    viewer's default is 0.0.0.0 — every machine on the field network could read the stream."""
+    return [exe, "--port", str(port), "--bind", bind, "--memory-limit", "75%"]
+
+
+def spawn_viewer(rec: Any, connect: bool = True, save_hint: str = "--save FILE.rrd",
+                 bind: str = "127.0.0.1", port: int = VIEWER_PORT) -> None:
+    """Start a rerun viewer for ``rec`` listening on ``bind`` only, or say in one line why
+    not (no display, no binary), pointing to ``save_hint``."""
+    import shutil
+    import subprocess
+    import sys
+    import time
+
     from agrihil.errors import UserError
 
+    if not has_display():
+        raise UserError(f"no display here (DISPLAY is not set), so no viewer: use {save_hint} "
+                        "and open it with `rerun FILE.rrd` where there is a screen")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    host = "127.0.0.1" if bind in ("0.0.0.0", "::") else bind
+    if not _listening(host, port):  # a viewer already running takes the stream as it is
+        try:
+            subprocess.Popen(viewer_command(exe, port, bind), stdin=subprocess.DEVNULL,
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                             start_new_session=True)
+        except OSError as exc:
+            raise UserError(f"could not start a rerun viewer ({exe}: {exc.strerror}); use "
+                            f"{save_hint} and open it elsewhere") from None
+        deadline = time.monotonic() + 10.0
+        while not _listening(host, port):
+            if time.monotonic() > deadline:
+                raise UserError(f"the rerun viewer did not open {host}:{port} within 10 s; use "
+                                f"{save_hint} and open it elsewhere")
+            time.sleep(0.1)
+    if connect:
+        rec.connect_grpc(f"rerun+http://{host}:{port}/proxy")
+
+
+def _listening(host: str, port: int) -> bool:
+    import socket
+
     try:
-        rec.spawn(connect=connect)
-    except Exception as exc:
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
-        raise UserError(f"could not start a rerun viewer ({first}); on a machine without a "
-                        "display use --save FILE.rrd and open it elsewhere") from exc
+        with socket.create_connection((host, port), timeout=0.2):
+            return True
+    except OSError:
+        return False
 
 
 def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = False,
-             topics: list[str] | None = None) -> dict[str, int]:
+             topics: list[str] | None = None, bind: str = "127.0.0.1") -> dict[str, int]:
     """Feed a whole log into rerun; returns how many times each entity was logged."""
     import rerun as rr
 
@@ -246,7 +297,7 @@ def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = Fals
     if save is not None:
         rec.save(str(save))
     elif spawn:
-        spawn_viewer(rec)
+        spawn_viewer(rec, bind=bind)
     sink = RerunSink(rec)
     for m in bagio.iter_messages(log, topics):
         sink.add(m.topic, m.msgtype, m.msg, m.log_ns)
