@@ -62,19 +62,23 @@ class Figures:
         Path(path).write_text(json.dumps(self.to_dict(), indent=2) + "\n")
 
     def table(self) -> Any:
-        """A rich Table: one row per figure, and one column per method when there are methods."""
+        """A rich Table: one row per figure, and one column per method when there are methods;
+        figures of the whole run then have their own column, never a method's."""
         from rich.table import Table
 
         t = Table(title=self.command)
         if self.by_method:
             names = sorted({n for f in self.by_method.values() for n in f})
             t.add_column("figure")
+            if self.figures:
+                t.add_column("whole run", justify="right")
             for m in self.by_method:
                 t.add_column(m, justify="right")
-            for n in names:
-                t.add_row(n, *(_fmt(self.by_method[m].get(n)) for m in self.by_method))
+            run = [""] if self.figures else []
             for n, v in self.figures.items():
-                t.add_row(n, _fmt(v), *([""] * (len(self.by_method) - 1)))
+                t.add_row(n, _fmt(v), *([""] * len(self.by_method)))
+            for n in names:
+                t.add_row(n, *run, *(_fmt(self.by_method[m].get(n)) for m in self.by_method))
         else:
             t.add_column("figure")
             t.add_column("value", justify="right")

@@ -205,12 +205,7 @@ def main() -> None:
     bench_scip(fig)
     bench_xbus(fig)
     bench_cpu(fig, args.seconds)
-    if args.json:
-        print(fig.to_json())
-    else:
-        from rich.console import Console
-
-        Console().print(fig.table())
+    fig.print(args.json)
 
 
 if __name__ == "__main__":

@@ -231,6 +231,9 @@ def test_raw_replay_reproduces_decoded_topics_exactly(tmp_path):
     out = tmp_path / "out"
     summary = replay(rec, out)
     assert summary["inputs"]["modes"] == {"front_lidar": "raw", "ahrs": "raw", "gnss": "raw"}
+    # every replayed device has its column in the figures, raw ones too
+    assert set(summary["by_method"]) == {"front_lidar", "ahrs", "gnss"}
+    assert summary["by_method"]["ahrs"]["output_messages_count"] >= 600
     for topic, least in (("/front_lidar/scan", 15), ("/ahrs/imu", 300), ("/ahrs/imu_extras", 300),
                          ("/gnss/fix", 15), ("/gnss/fix_extras", 15), ("/ahrs/raw", 100),
                          ("/gnss/raw", 15)):

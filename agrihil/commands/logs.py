@@ -35,10 +35,11 @@ def info(
     if as_json:
         print(json.dumps(report, indent=2, default=str))
         return
-    from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    from agrihil.figures import console
+
+    con = console()
     for r in repaired:
         con.print(f"[yellow]repaired[/yellow] {r['part']}: kept {r['recovered_messages_count']} "
                   f"messages in {r['recovered_chunks_count']} chunks ({r['stopped_at']})")

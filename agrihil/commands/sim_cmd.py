@@ -32,9 +32,9 @@ def _vehicle_path(ref: str) -> Path:
 
 
 def _list() -> None:
-    from rich.console import Console
     from rich.table import Table
 
+    from agrihil.figures import console
     from agrihil.sim.scenario import builtin_names, load_scenario
 
     t = Table("scenario", "vehicle", "description", title="built-in scenarios")
@@ -42,7 +42,7 @@ def _list() -> None:
     for n in builtin_names():
         s = load_scenario(n)
         t.add_row(n, s.vehicle, s.description)
-    Console().print(t)
+    console().print(t)
     print("Write your own: docs/scenarios.md (or `agrihil sim --reference`) lists every field.")
 
 

@@ -377,6 +377,11 @@ def _summary(p: bag_import.ReplayPlan, out: Path, log: Any, outputs: Outputs,
     fig.add("decode_errors_count", n_err)
     fig.add("handler_errors_count", handler_errors)
     fig.add("unmapped_topics_count", len(p.unmapped))
+    for name in p.feeds:  # a column for every replayed device, raw or decoded
+        fig.add("output_messages_count", sum(t["count"] for t in report["topics"]
+                                             if t["topic"].startswith(f"/{name}/")), method=name)
+        fig.add("decode_errors_count", sum(int(float(v)) for v in decode_errors.get(name, {})
+                                           .values() if _is_number(v)), method=name)
     for name, src in sources.items():
         fig.add("samples_used_count", src.used, method=name)
         fig.add("samples_skipped_count", src.skipped, method=name)
