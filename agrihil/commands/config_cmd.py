@@ -26,13 +26,7 @@ def check(
 ) -> None:
     """Validate FILE; print its devices and mounts, or one line per problem (exit code 2)."""
     vehicle = load_vehicle(file)
-    from agrihil.drivers.checks import check_vehicle
-
-    text = read_config_text(file)
-    errors, warnings = _pipeline_problems(vehicle)
-    errors = locate(check_vehicle(vehicle) + errors, text)
-    if errors:
-        raise ConfigError(str(file), errors)
+    warnings = check_build(file, vehicle)
     console = _console()
     console.print(f"[bold]{vehicle.name}[/bold] ({vehicle.kind.value}) — {vehicle.description}")
     table = Table("device", "driver", "url", "x m", "y m", "z m", "roll°", "pitch°", "yaw°")
@@ -48,9 +42,22 @@ def check(
         console.print("drive: " + ", ".join(f"{r}={d}" for r, d in roles.items() if d))
     console.print(f"pipelines: {', '.join(vehicle.pipelines) or '(none)'}; "
                   f"control: {vehicle.control.mode.value}")
-    for w in locate(warnings, text):
+    for w in warnings:
         console.print(f"[yellow]warning:[/yellow] {w}", markup=True, highlight=False)
     console.print("[green]OK[/green]")
+
+
+def check_build(file: Path, vehicle: Vehicle) -> list[ConfigProblem]:
+    """What this build makes of ``vehicle`` (loaded from ``file``): ConfigError with every
+    error, or the warnings (with their lines) to show. `record` runs it too."""
+    from agrihil.drivers.checks import check_vehicle
+
+    text = read_config_text(file)
+    errors, warnings = _pipeline_problems(vehicle)
+    errors = locate(check_vehicle(vehicle) + errors, text)
+    if errors:
+        raise ConfigError(str(file), errors)
+    return locate(warnings, text)
 
 
 def _pipeline_problems(vehicle: Vehicle) -> tuple[list[ConfigProblem], list[ConfigProblem]]:

@@ -43,6 +43,9 @@ def record(
     from agrihil.logging.recorder import Recorder, WriterOptions
 
     vehicle = load_vehicle(config)
+    from agrihil.commands.config_cmd import check_build
+
+    check_build(config, vehicle)  # what config check refuses, record refuses before it starts
     if duration is not None and duration <= 0:
         raise UserError(f"--duration {duration}: must be > 0")
     rc = vehicle.recording
