@@ -50,8 +50,10 @@ def _valid_sample(kind: str) -> bytes | None:
 def _run(kind: str, path: Path, pythonpath: str) -> float:
     env = {**os.environ, "PYTHONPATH": pythonpath}
     t0 = time.perf_counter()
+    # cwd too: `python -m` puts the current directory ahead of PYTHONPATH
     subprocess.run([sys.executable, "-m", "agrihil", "decode", kind, str(path)], env=env,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, check=False)
+                   cwd=pythonpath, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                   check=False)
     return time.perf_counter() - t0
 
 
