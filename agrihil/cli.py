@@ -117,5 +117,6 @@ def _usage_error(exc: typer.TyperException) -> None:
           if ctx is not None else "try 'agrihil --help'", file=sys.stderr)
     sys.exit(2)
 
+
 if __name__ == "__main__":
     main()

@@ -8,6 +8,9 @@ value found and what was expected — so a field engineer fixes all of them in o
 Angles are degrees in YAML (people write "54.5° from vertical"), radians everywhere after
 :meth:`Mount.pose`. Device options are a free mapping here; each driver validates its own
 options with :func:`validate_options`, so this bottom-layer module never imports a driver.
+
+:func:`redact_secrets` is the one place URL passwords are masked before a config is stored
+or printed.
 """
 
 from __future__ import annotations

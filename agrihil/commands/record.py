@@ -39,12 +39,11 @@ def record(
     The recording is rosbag2/MCAP: raw traffic of every device, decoded messages in standard
     ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata.
     Stops on Ctrl-C or after --duration."""
+    from agrihil.commands.config_cmd import check_build
     from agrihil.config import load_vehicle
     from agrihil.logging.recorder import Recorder, WriterOptions
 
     vehicle = load_vehicle(config)
-    from agrihil.commands.config_cmd import check_build
-
     check_build(config, vehicle)  # what config check refuses, record refuses before it starts
     if duration is not None and duration <= 0:
         raise UserError(f"--duration {duration}: must be > 0")
