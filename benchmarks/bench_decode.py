@@ -11,7 +11,8 @@ command in a subprocess (start-up included, as a user sees it), stdout discarded
 
 ``--pythonpath DIR`` runs another tree's agrihil (e.g. the main checkout) for a before/after.
 
-Run: ``python benchmarks/bench_decode.py [--mb 50] [--kinds nmea,ubx] [--pythonpath DIR] [--json]``.
+Run: ``python benchmarks/bench_decode.py [--mb 50] [--kinds nmea,ubx] [--pythonpath DIR]
+[--garbage-only] [--json]``.
 """
 
 from __future__ import annotations
@@ -62,6 +63,7 @@ def main() -> None:
     ap.add_argument("--mb", type=float, default=10.0)
     ap.add_argument("--kinds", default="nmea,ubx,scip,xbus")
     ap.add_argument("--pythonpath", default=str(ROOT))
+    ap.add_argument("--garbage-only", action="store_true", help="skip the valid captures")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     size = int(a.mb * 1e6)
@@ -71,7 +73,7 @@ def main() -> None:
         garbage.write_bytes(random.Random(1).randbytes(size))
         for kind in a.kinds.split(","):
             fig.add("garbage_s", round(_run(kind, garbage, a.pythonpath), 2), method=kind)
-            sample = _valid_sample(kind)
+            sample = None if a.garbage_only else _valid_sample(kind)
             if sample:
                 valid = Path(tmp) / f"valid.{kind}"
                 valid.write_bytes((sample * (size // len(sample) + 1))[:size])
