@@ -28,7 +28,7 @@ from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
 from agrihil.commands import sim_cmd
-from agrihil.config import ConfigError
+from agrihil.config import ConfigError, redact_secrets
 from agrihil.errors import UserError
 
 app = typer.Typer(
@@ -78,29 +78,56 @@ def _main(
     _state["debug"] = debug
     logging.basicConfig(level=logging.DEBUG if debug else logging.INFO,
                         format="%(levelname)s %(message)s")
+    for handler in logging.getLogger().handlers:
+        handler.setFormatter(_RedactingFormatter(handler.formatter))
+
+
+class _RedactingFormatter(logging.Formatter):
+    """Log lines with URL passwords masked, whichever module wrote them."""
+
+    def __init__(self, inner: logging.Formatter | None) -> None:
+        super().__init__()
+        self.inner = inner or logging.Formatter()
+
+    def format(self, record: logging.LogRecord) -> str:
+        return redact_secrets(self.inner.format(record))
 
 
 def main() -> None:
     """Entry point: run the typer app, turning user errors into one line and exit code 2."""
     try:
-        app(standalone_mode=False)
+        rc = app(standalone_mode=False, prog_name="agrihil")
+        if isinstance(rc, int) and rc:  # typer.Exit(code) inside a command lands here
+            sys.exit(rc)
     except (ConfigError, UserError) as exc:
         if _state["debug"]:
             raise
-        print(f"error: {exc}", file=sys.stderr)
+        print(f"error: {redact_secrets(str(exc))}", file=sys.stderr)
         sys.exit(2)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)
     except typer.Abort:
         print("aborted", file=sys.stderr)
         sys.exit(130)
-    except Exception as exc:  # click usage errors carry their own exit code
-        import click
+    except typer.TyperException as exc:
+        _usage_error(exc)
 
-        if isinstance(exc, click.ClickException):
-            exc.show()
-            sys.exit(exc.exit_code)
-        raise
+
+def _usage_error(exc: typer.TyperException) -> None:
+    """A usage mistake (missing or bad argument, unknown command or option): one line naming
+    it, one line pointing to --help, exit 2. typer >= 0.29 bundles its own click, so these are
+    ``typer.TyperException``, not ``click.ClickException``."""
+    ctx = getattr(exc, "ctx", None)
+    path = ctx.command_path if ctx is not None else "agrihil"
+    if type(exc).__name__ == "NoArgsIsHelpError" and ctx is not None:
+        subs = getattr(ctx.command, "commands", {})
+        message = f"{path} needs a subcommand" + (f": {', '.join(subs)}" if subs else "")
+    else:
+        message = f"{path}: {exc.format_message()}"
+    print(f"error: {' '.join(message.split())}", file=sys.stderr)
+    print(f"usage: {ctx.get_usage().removeprefix('Usage: ')} (try '{path} --help')"
+          if ctx is not None else "try 'agrihil --help'", file=sys.stderr)
+    sys.exit(2)
 
 
 if __name__ == "__main__":

@@ -8,11 +8,15 @@ value found and what was expected — so a field engineer fixes all of them in o
 Angles are degrees in YAML (people write "54.5° from vertical"), radians everywhere after
 :meth:`Mount.pose`. Device options are a free mapping here; each driver validates its own
 options with :func:`validate_options`, so this bottom-layer module never imports a driver.
+
+:func:`redact_secrets` is the one place URL passwords are masked before a config is stored
+or printed.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from enum import StrEnum
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -202,8 +206,8 @@ class ConfigProblem(BaseModel):
     def __str__(self) -> str:
         where = f"{self.path} (line {self.line})" if self.line else self.path
         if self.missing:
-            return f"{where}: {self.expected}"
-        return f"{where}: got {self.value!r}; {self.expected}"
+            return redact_secrets(f"{where}: {self.expected}")
+        return redact_secrets(f"{where}: got {self.value!r}; {self.expected}")
 
 
 class ConfigError(Exception):
@@ -269,11 +273,7 @@ M = TypeVar("M", bound=BaseModel)
 def load_model(model: type[M], path: str | Path) -> M:
     """Read a YAML file into ``model``; raise ConfigError with every problem found."""
     p = Path(path)
-    try:
-        text = p.read_text()
-    except OSError as exc:
-        raise ConfigError(str(p), [ConfigProblem(path="(file)", line=None, value=str(p),
-                                                 expected=f"a readable file ({exc.strerror})")])
+    text = read_config_text(p)
     try:
         data = yaml.safe_load(text)
     except yaml.YAMLError as exc:
@@ -290,6 +290,34 @@ def load_model(model: type[M], path: str | Path) -> M:
         raise ConfigError(str(p), problems_from(exc, _yaml_lines(text))) from None
 
 
+def read_config_text(path: Path) -> str:
+    """The file as text; a missing file or one that is not UTF-8 is one ConfigError line."""
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(str(path), [ConfigProblem(path="(file)", line=None, value=str(path),
+                                                    expected=f"a readable file ({exc.strerror})")])
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        # refused rather than guessed: Latin-1 and CP-1252 both "decode" anything, wrongly
+        line = raw.count(b"\n", 0, exc.start) + 1
+        raise ConfigError(str(path), [ConfigProblem(
+            path="(encoding)", line=line, value=None, missing=True,
+            expected=f"byte 0x{raw[exc.start]:02x} is not UTF-8; save the file as UTF-8")]) from None
+
+
+def locate(problems: list[ConfigProblem], text: str) -> list[ConfigProblem]:
+    """The problems with the line of their YAML path in ``text`` filled in."""
+    lines = _yaml_lines(text)
+    out = []
+    for p in problems:
+        loc = tuple(p.path.split("."))
+        line = next((lines[loc[:n]] for n in range(len(loc), 0, -1) if loc[:n] in lines), None)
+        out.append(p.model_copy(update={"line": p.line or line}))
+    return out
+
+
 def load_vehicle(path: str | Path) -> Vehicle:
     return load_model(Vehicle, path)
 
@@ -301,3 +329,21 @@ def validate_options(model: type[M], device: str, options: dict[str, Any]) -> M:
     except ValidationError as exc:
         raise ConfigError(f"device {device}",
                           problems_from(exc, {}, ("devices", device, "options"))) from None
+
+
+# --------------------------------------------------------------------------- secrets
+
+SECRET_MASK = "***"
+# scheme://user:password@ — the password stops at the first @, / or quote (a URL must
+# percent-encode those inside a password)
+_URL_PASSWORD = re.compile(r"(?P<head>\b[A-Za-z][A-Za-z0-9+.-]*://[^:/@\s\"'\\]*):[^@/\s\"'\\]+@")
+
+
+def redact_secrets(text: str) -> str:
+    """``text`` with every URL password masked (``ntrip://user:***@caster:2101/MOUNT``).
+
+    The one redaction of the stack: everything that stores or prints a config (recording
+    metadata, the ``/agrihil/metadata`` message, CSV export, log lines, error messages) passes
+    its text through here. A password kept out of the file (``password_env``,
+    ``password_file``) never needs it."""
+    return _URL_PASSWORD.sub(lambda m: f"{m['head']}:{SECRET_MASK}@", text)

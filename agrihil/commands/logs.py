@@ -40,16 +40,16 @@ def info(
         print(json.dumps(report, indent=2, default=str))
     else:
         _print_report(report)
-    if report["status"] != "ok":  # SystemExit: cli.main runs typer with standalone_mode=False,
-        # where a typer.Exit's code is returned and lost
+    if report["status"] != "ok":
         raise SystemExit(2 if report["status"] == "unreadable" else 1)
 
 
 def _print_report(report: dict) -> None:
-    from rich.console import Console
     from rich.table import Table
 
-    con = Console()
+    from agrihil.figures import console
+
+    con = console()
     for r in report["repaired"]:
         con.print(f"[yellow]repaired[/yellow] {r['part']}: kept {r['recovered_messages_count']} "
                   f"messages in {r['recovered_chunks_count']} chunks ({r['stopped_at']})")
@@ -119,6 +119,8 @@ def view(
     save: Path | None = typer.Option(None, "--save", help="Write a .rrd file instead of opening "
                                                           "a viewer (works without a display)."),
     topic: list[str] | None = typer.Option(None, "--topic", help="Only these topics (repeatable)."),
+    bind: str = typer.Option("127.0.0.1", "--bind", help="Address the viewer listens on "
+                             "(0.0.0.0: reachable from the network)."),
 ) -> None:
     """Show a log in rerun (or save it as an .rrd file).
 
@@ -129,6 +131,6 @@ def view(
 
     if save is not None and save.suffix != ".rrd":
         raise UserError(f"--save {save}: the file name must end in .rrd")
-    counts = view_log(log, save=save, spawn=save is None, topics=topic or None)
+    counts = view_log(log, save=save, spawn=save is None, topics=topic or None, bind=bind)
     print(f"logged {sum(counts.values())} items to {len(counts)} entities"
           + (f"; saved {save}" if save else ""))

@@ -40,10 +40,12 @@ def record(
     The recording is rosbag2/MCAP: raw traffic of every device, decoded messages in standard
     ROS 2 types, the stack's outputs as agrihil_msgs, config and calibration in the metadata.
     Stops on Ctrl-C or after --duration."""
+    from agrihil.commands.config_cmd import check_build
     from agrihil.config import load_vehicle
     from agrihil.logging.recorder import Recorder, WriterOptions
 
     vehicle = load_vehicle(config)
+    check_build(config, vehicle)  # what config check refuses, record refuses before it starts
     if duration is not None and duration <= 0:
         raise UserError(f"--duration {duration}: must be > 0")
     rc = vehicle.recording
@@ -114,7 +116,7 @@ def _rerun(view: bool, rrd: Path | None) -> Any:
     if view:
         from agrihil.logging.view import spawn_viewer
 
-        spawn_viewer(rec, connect=rrd is None)
+        spawn_viewer(rec, connect=rrd is None, save_hint="--rrd FILE.rrd")
     return rec
 
 

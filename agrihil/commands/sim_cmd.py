@@ -33,9 +33,9 @@ def _vehicle_path(ref: str) -> Path:
 
 
 def _list() -> None:
-    from rich.console import Console
     from rich.table import Table
 
+    from agrihil.figures import console
     from agrihil.sim.scenario import builtin_names, load_scenario
 
     t = Table("scenario", "vehicle", "description", title="built-in scenarios")
@@ -43,7 +43,7 @@ def _list() -> None:
     for n in builtin_names():
         s = load_scenario(n)
         t.add_row(n, s.vehicle, s.description)
-    Console().print(t)
+    console().print(t)
     print("Write your own: docs/scenarios.md (or `agrihil sim --reference`) lists every field.")
 
 
@@ -187,7 +187,10 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
             out.mkdir(parents=True, exist_ok=True)
             rerun_rec.save(str(out / "run.rrd" if rrd is True else rrd))
         if view:
-            rerun_rec.spawn(connect=not rrd)
+            from agrihil.logging.view import spawn_viewer
+
+            spawn_viewer(rerun_rec, connect=not rrd, save_hint="--rrd FILE.rrd" if command ==
+                         "record" else f"the {out / 'run.rrd'} it writes")
         rt.add(view_bridge(rerun_rec, cfg))
     t_build = time.perf_counter() - t_wall
     end = to_ns(dur)
