@@ -42,6 +42,7 @@ log = logging.getLogger("agrihil")
 
 Mode = Literal["lockstep", "live"]
 DIAGNOSTICS_TOPIC = "/diagnostics"
+_PRUNE_MIN = 64  # a component's timers / rate-limited lines before done ones are dropped
 
 
 class Handle:
@@ -288,7 +289,9 @@ class Component:
         self.name = name
         self.rt: Runtime | None = None
         self._timers: list[Handle] = []
+        self._prune_at = _PRUNE_MIN
         self._said: dict[str, int] = {}
+        self._said_prune_at = _PRUNE_MIN
 
     # -- lifecycle -------------------------------------------------------------------
     def start(self, rt: Runtime) -> None:
@@ -331,6 +334,11 @@ class Component:
     def after(self, delay_s: float, fn: Callable[..., Any], *args: Any) -> Handle:
         h = self.runtime.scheduler.call_later(to_ns(delay_s), fn, *args, owner=self.name)
         self._timers.append(h)
+        if len(self._timers) > self._prune_at:  # a driver re-arming a timeout per read
+            now = self.now_ns()
+            self._timers = [t for t in self._timers if not t.cancelled
+                            and (t.period_ns is not None or t.when_ns >= now)]
+            self._prune_at = max(_PRUNE_MIN, 2 * len(self._timers))
         return h
 
     def report(self, level: DiagnosticLevel, message: str, **values: Any) -> None:
@@ -343,6 +351,9 @@ class Component:
         if level >= DiagnosticLevel.WARN:
             last = self._said.get(message)
             if last is None or now - last >= 5 * NS_PER_S:
+                if len(self._said) >= self._said_prune_at:  # forget lines whose 5 s are over
+                    self._said = {m: t for m, t in self._said.items() if now - t < 5 * NS_PER_S}
+                    self._said_prune_at = max(_PRUNE_MIN, 2 * len(self._said))
                 self._said[message] = now
                 log.log(logging.ERROR if level >= DiagnosticLevel.ERROR else logging.WARNING,
                         "%s: %s", self.name, message)

@@ -4,10 +4,13 @@ the receiver over the same link.
 
 Epochs: NMEA sentences of one fix (GGA, RMC, VTG, GST, ZDA) arrive as separate lines in a
 vendor-specific order, so they are gathered by UTC time and one GnssFix is published when a
-sentence of a newer epoch arrives or ``epoch_gap_s`` after the last one (a timer on the runtime
-clock, so lockstep stays deterministic; by default three sentences' time at the link's baud
-rate, at least 20 ms; a sentence of an epoch already published is counted, not re-published). UBX NAV-PVT (+ NAV-HPPOSLLH of the same iTOW) is
-gathered the same way by iTOW. ``protocol`` picks which source gives fixes (``auto``: the first
+sentence of a newer epoch arrives or when the link has been silent for ``epoch_gap_s`` (a timer
+on the runtime clock, so lockstep stays deterministic; by default three sentences' time at the
+link's baud rate, at least 20 ms). Any bytes keep an epoch open, not only the sentences used: a
+u-blox sends a long GSV/GLL block between GGA and GST, and a NAV-SAT between NAV-PVT and
+NAV-HPPOSLLH. A sentence of an epoch already published is counted (``late_sentence``), not
+re-published. UBX NAV-PVT (+ NAV-HPPOSLLH of the same iTOW) is gathered the same way by iTOW.
+``protocol`` picks which source gives fixes (``auto``: the first
 one seen). Headings (HDT, THS, $PASHR, NAV-RELPOSNED) are published as they arrive.
 
 GnssFix.alt_m is the ellipsoidal height (GGA altitude + geoid separation; NAV-PVT height);
@@ -61,6 +64,13 @@ class _Epoch:
     parts: dict[str, Any] = field(default_factory=dict)
 
 
+def _sentence_type(text: str) -> str:
+    """The type of a sentence that failed, from the few this driver reads, else "NMEA": the
+    name keys the rate-limited log line, so it must never carry the garbage itself."""
+    kind = "PASHR" if text[1:6] == "PASHR" else text[3:6]
+    return kind if kind in nmea.USED_TYPES else "NMEA"
+
+
 class GnssDriver(StreamDriver):
     """Host side of a GNSS receiver (NMEA and/or UBX over serial or TCP)."""
 
@@ -105,6 +115,8 @@ class GnssDriver(StreamDriver):
 
     # -- bytes -----------------------------------------------------------------------
     def on_bytes(self, data: bytes, recv_ns: int) -> None:
+        if self._epoch is not None and data:
+            self._arm_flush()  # the receiver is still sending: its burst is not over
         for p in self.splitter.feed(data):
             first_ns = self.first_byte_ns(recv_ns, p.pending)
             if p.protocol == "nmea":
@@ -121,7 +133,7 @@ class GnssDriver(StreamDriver):
         if s is None:
             return
         if isinstance(s, nmea.NmeaError):
-            self.count_error(s.kind, f"{s.sentence[1:6] or 'NMEA'} sentence", s.reason)
+            self.count_error(s.kind, f"{_sentence_type(s.sentence)} sentence", s.reason)
             return
         self.counts["nmea"] += 1
         if isinstance(s, (nmea.Hdt, nmea.Ths, nmea.Pashr)):
@@ -175,6 +187,11 @@ class GnssDriver(StreamDriver):
         return self.fix_source == protocol
 
     # -- epochs ----------------------------------------------------------------------
+    def _arm_flush(self) -> None:
+        if self._flush_timer is not None:
+            self._flush_timer.cancel()
+        self._flush_timer = self.after(self.epoch_gap_s, self._flush)
+
     def _add(self, key: Any, kind: str, s: Any, recv_ns: int) -> None:
         ep = self._epoch
         if key is None:  # VTG has no time: it belongs to the epoch being gathered
@@ -188,9 +205,7 @@ class GnssDriver(StreamDriver):
                 self._flush()
             ep = self._epoch = _Epoch(key, recv_ns)
         ep.parts[kind] = s
-        if self._flush_timer is not None:
-            self._flush_timer.cancel()
-        self._flush_timer = self.after(self.epoch_gap_s, self._flush)
+        self._arm_flush()
 
     def _flush(self) -> None:
         ep, self._epoch = self._epoch, None

@@ -256,8 +256,17 @@ def _vtg(t: str, f: list[str]) -> Vtg:
     return Vtg(t, _f(at(0)), _f(at(2)), _f(at(3)), None)
 
 
+def _sigma(v: str, name: str) -> float | None:
+    """A GST standard deviation (m) whose square, the covariance, is a finite float."""
+    x = _f(v)
+    if x is not None and not math.isfinite(x * x):  # 1.4e154 parses, its square is inf
+        raise ValueError(f"{name} {v!r} m: its square overflows")
+    return x
+
+
 def _gst(t: str, f: list[str]) -> Gst:
-    return Gst(t, _time(f[0]), _f(f[1]), _f(f[2]), _f(f[3]), _f(f[4]), _f(f[5]), _f(f[6]), _f(f[7]))
+    return Gst(t, _time(f[0]), _f(f[1]), _f(f[2]), _f(f[3]), _f(f[4]), _sigma(f[5], "sigma_lat"),
+               _sigma(f[6], "sigma_lon"), _sigma(f[7], "sigma_alt"))
 
 
 def _gsa(t: str, f: list[str]) -> Gsa:
@@ -275,6 +284,7 @@ def _pashr(f: list[str]) -> Pashr:
 
 
 _MIN_FIELDS = {"GGA": 9, "RMC": 9, "VTG": 4, "GST": 8, "HDT": 1, "THS": 2, "GSA": 17, "ZDA": 4}
+USED_TYPES = frozenset(_MIN_FIELDS) | {"PASHR"}  # the sentence types parse() decodes
 
 
 def parse(line: bytes | str) -> Sentence | NmeaError | None:
@@ -357,7 +367,9 @@ def gst_covariance(g: Gst) -> tuple[float, ...] | None:
     if g.sigma_lat is None or g.sigma_lon is None:
         return None
     up = g.sigma_alt if g.sigma_alt is not None else math.nan
-    return (g.sigma_lon ** 2, 0.0, 0.0, 0.0, g.sigma_lat ** 2, 0.0, 0.0, 0.0, up * up)
+    # products, not ** 2: a float power raises OverflowError where a product gives inf
+    return (g.sigma_lon * g.sigma_lon, 0.0, 0.0, 0.0, g.sigma_lat * g.sigma_lat, 0.0, 0.0, 0.0,
+            up * up)
 
 
 def heading_message(s: Hdt | Ths | Pashr, *, stamp_ns: int, recv_ns: int, frame_id: str,

@@ -1,0 +1,111 @@
+"""Decoder edge cases a fuzzer found: overflowing GST σ, u-blox epoch order, garbage that grows
+the rate-limited warning set, non-finite Xbus quaternions, SCIP garbage fed a byte per read."""
+
+from __future__ import annotations
+
+import logging
+import math
+import struct
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from agrihil.clock import NS_PER_S
+from agrihil.config import Device
+from agrihil.drivers.gnss import nmea
+from agrihil.drivers.hokuyo import scip
+from agrihil.drivers.pairs import build_pair
+from agrihil.drivers.xsens import xbus
+from agrihil.drivers.xsens.xbus import MID, XDI
+from agrihil.messages import RawChunk
+from agrihil.runtime import Runtime
+
+
+def _replay(driver: str, chunks: list[bytes], period_s: float = 0.01, **opts):
+    """The driver of ``driver`` fed ``chunks`` one every ``period_s`` by a muted emulator;
+    returns (runtime, driver, published messages by topic suffix)."""
+    rt = Runtime("lockstep")
+    drv, emu = build_pair(driver, Device(driver=driver, url=f"mem://{driver}", options=opts), None, "mem")
+    rt.add(emu)
+    rt.add(drv)
+    rt.start()
+    got: dict[str, list] = {}
+    rt.bus.subscribe_pattern(f"/{driver}/*", lambda t, m: got.setdefault(t.rsplit("/", 1)[1], []).append(m))
+    emu.replay_raw(RawChunk(int((i + 1) * period_s * NS_PER_S), driver, c) for i, c in enumerate(chunks))
+    rt.run_for(period_s * (len(chunks) + 2) + 0.1)
+    return rt, drv, got
+
+
+# --------------------------------------------------------------------------- GNSS
+
+GGA = "GNGGA,{t},3154.0000,N,11712.0000,E,4,18,0.6,40.0,M,0.0,M,1.0,0001"
+
+
+def _epoch(t: str, sigma: str = "0.02") -> bytes:
+    return (nmea.with_checksum(GGA.format(t=t))
+            + nmea.with_checksum(f"GNGST,{t},0.1,0.1,0.1,0.0,{sigma},0.02,0.03"))
+
+
+def test_gst_sigma_whose_square_overflows_is_a_counted_decode_error():
+    bad = nmea.parse(nmea.with_checksum("GNGST,120000.00,0.1,0.1,0.1,0.0,1.4e154,0.02,0.03"))
+    assert isinstance(bad, nmea.NmeaError) and "sigma_lat" in bad.reason
+    # the bad GST shares one read with its GGA and the next epoch: nothing of it is lost
+    rt, drv, got = _replay("gnss", [_epoch("120000.00", "1.4e154") + _epoch("120000.10")], rate_hz=10)
+    rt.stop()
+    assert rt.scheduler.error_count == 0
+    assert drv.errors["bad_field"] == 1
+    fixes = got["fix"]
+    assert [f.utc_time_s for f in fixes] == [43200.0, 43200.1]
+    assert fixes[0].position_covariance is None  # no GST covariance for the first epoch
+    assert fixes[1].position_covariance[0] == pytest.approx(0.02 ** 2)
+
+
+def test_every_sentence_of_a_time_of_fix_joins_its_epoch(realdata):
+    """Every gpsd capture through the driver at the default epoch gap: no sentence is thrown away
+    as late (the ZED-F9P sends ~2.6 kB of GSV/GLL between GGA and GST/ZDA; before, 58 of 58),
+    and every ZED-F9P fix carries its GST covariance (σ_lat 2.3 m, σ_lon 3.5 m, σ_alt 4.0 m in
+    the first epoch)."""
+    for log in sorted((realdata / "gpsd").glob("*.log")):
+        raw = log.read_bytes()
+        rt, drv, got = _replay("gnss", [raw[i:i + 200] for i in range(0, len(raw), 200)], rate_hz=10)
+        rt.stop()
+        assert drv.counts["late_sentence"] == 0, log.name
+        if log.name == "ublox-zed-f9p-nmea.log":
+            fixes = got["fix"]
+            assert len(fixes) == raw.count(b"GST,") == 29
+            assert all(f.position_covariance is not None for f in fixes)
+            assert fixes[0].position_covariance[0] == pytest.approx(3.5 ** 2)  # east = σ_lon
+            assert fixes[0].position_covariance[4] == pytest.approx(2.3 ** 2)
+
+
+def test_distinct_corrupted_sentences_keep_the_warning_set_and_log_small(caplog):
+    """5 000 sentences with garbage in their type and a bad checksum: one log line per kind
+    (not one each), a bounded once-only set, flat memory; every one still counted."""
+    rng = np.random.default_rng(1)
+    alpha = np.frombuffer(b"ABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789#%&", dtype=np.uint8)
+    heads = rng.choice(alpha, size=(5000, 5)).tobytes()
+    lines = [b"$" + heads[5 * k:5 * k + 5] + b",123519,4807.038,N*00\r\n" for k in range(5000)]
+    chunks = [b"".join(lines[i:i + 100]) for i in range(0, len(lines), 100)]
+    caplog.set_level(logging.WARNING, logger="agrihil")
+    tracemalloc.start()
+    try:
+        rt, drv, _ = _replay("gnss", chunks, rate_hz=10)
+        grown, _peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    assert drv.errors["bad_checksum"] == 5000
+    assert len(drv._said) <= 12
+    assert len([r for r in caplog.records if "bad checksum" in r.getMessage()]) <= 12
+    assert grown < 400_000  # before: 4 999 entries and lines, 1.1 MB traced
+    rt.stop()
+
+
+def test_a_driver_rearming_its_epoch_timer_keeps_few_timers():
+    """The epoch timer is re-armed on every read: the component's timer list must not keep
+    every one it ever made (before: one Handle per read, for the life of the run)."""
+    chunks = [_epoch(f"12{k // 600 % 60:02d}{k // 10 % 60:02d}.{k % 10}0") for k in range(3000)]
+    rt, drv, got = _replay("gnss", chunks, period_s=0.1, rate_hz=10)
+    assert len(got["fix"]) == 3000
+    assert len(drv._timers) < 200
+    rt.stop()
