@@ -109,3 +109,34 @@ def test_a_driver_rearming_its_epoch_timer_keeps_few_timers():
     assert len(got["fix"]) == 3000
     assert len(drv._timers) < 200
     rt.stop()
+
+
+# --------------------------------------------------------------------------- Xbus
+
+
+def _quat_item(values: tuple[float, ...], fmt: str, precision: int) -> bytes:
+    data = struct.pack(f">4{fmt}", *values)
+    return struct.pack(">HB", XDI.QUATERNION | precision, len(data)) + data
+
+
+@pytest.mark.parametrize("values,fmt,precision", [
+    ((math.nan, 0.0, 0.0, 1.0), "f", 0),
+    ((math.inf, 0.0, 0.0, 0.0), "d", 3),
+    ((1e200, 1e200, 0.0, 0.0), "d", 3),  # finite, but its squared norm overflows
+    ((0.0, 0.0, 0.0, 0.0), "f", 0),  # no rotation can be made of it
+])
+def test_unusable_xbus_quaternion_is_rejected_and_counted(values, fmt, precision):
+    counter = struct.pack(">HBH", XDI.PACKET_COUNTER, 2, 7)
+    d = xbus.decode_mtdata2(counter + _quat_item(values, fmt, precision))
+    assert d.bad_items == 1 and d.get("quaternion") is None and d.get("packet_counter") == 7
+    assert xbus.to_imu_sample(d, stamp_ns=0, recv_ns=0, frame_id="imu").orientation is None
+    frame = xbus.encode_frame(MID.MTDATA2, counter + _quat_item(values, fmt, precision))
+    rt, drv, got = _replay("xsens", [frame])
+    rt.stop()
+    assert drv.errors["bad_item"] == 1
+    assert [m.orientation for m in got["imu"]] == [None]
+
+
+def test_a_good_xbus_quaternion_still_passes():
+    d = xbus.decode_mtdata2(_quat_item((1.0, 0.0, 0.0, 0.0), "f", 0))
+    assert d.bad_items == 0 and d.get("quaternion") == (1.0, 0.0, 0.0, 0.0)

@@ -213,8 +213,23 @@ class MtData2:
         return self.values.get(name)
 
 
+def _usable(group: int, vals: tuple[float, ...]) -> bool:
+    """Finite values, and an orientation that can be normalised: a Float32/Float64 item may carry
+    NaN, inf or a quaternion whose squared norm overflows (or is 0), which would be published as
+    NaN or (0, 0, 0, 0) (the NMEA path refuses such values the same way)."""
+    if not all(math.isfinite(v) for v in vals):
+        return False
+    if group == XDI.QUATERNION:
+        return 1e-12 < math.fsum(v * v for v in vals) < math.inf
+    if group == XDI.ROTATION_MATRIX:
+        return all(math.isfinite(v) for v in quat_from_matrix(
+            np.array(vals, dtype=float).reshape(3, 3).T))
+    return True
+
+
 def decode_mtdata2(payload: bytes) -> MtData2:
-    """Walk the items; a malformed item (size overrun, wrong size for its type) is counted."""
+    """Walk the items; a malformed item (size overrun, wrong size for its type, a non-finite
+    value or an orientation that cannot be normalised) is counted, not kept."""
     out = MtData2()
     i, n = 0, len(payload)
     while i + 3 <= n:
@@ -234,7 +249,7 @@ def decode_mtdata2(payload: bytes) -> MtData2:
             out.values[NAMES[group]] = struct.unpack(fmt, data)[0]
         elif group in FLOAT_COUNTS:
             vals = _decode_floats(data, xdi & 0x3)
-            if vals is None or len(vals) != FLOAT_COUNTS[group]:
+            if vals is None or len(vals) != FLOAT_COUNTS[group] or not _usable(group, vals):
                 out.bad_items += 1
                 continue
             name = NAMES[group]
