@@ -6,6 +6,8 @@
   "all fields" read once); ours converts every field of the sentences it knows;
 - SCIP 2.0 MD scans/s (682 readings, URG-04LX), decode to LaserScan and encode;
 - Xbus MTData2 packets/s (the real MTi-300 "Packet Breakdown" frame, 11 items) to ImuSample;
+- garbage: seconds for each incremental decoder (SCIP, Xbus, UBX/NMEA splitter) to skip 64 KiB
+  of random bytes fed one byte per read (a decoder that rescans its buffer is quadratic);
 - driver CPU share at the real device rates (10 Hz scans, 400 Hz IMU, 20 Hz GNSS): the
   drivers run in lockstep on a recording of their emulators' bytes, so only driver work
   (transport hand-off, decoding, stamping, publishing) is timed.
@@ -144,6 +146,21 @@ def bench_xbus(fig: Figures) -> None:
     fig.add("xbus_mtdata2_frame_bytes", len(frame))
 
 
+GARBAGE_BYTES = 64 * 1024
+
+
+def bench_garbage(fig: Figures) -> None:
+    junk = np.random.default_rng(7).integers(0, 256, GARBAGE_BYTES, dtype=np.uint8).tobytes()
+    decoders = {"scip": lambda: scip.ScipDecoder().feed, "xbus": lambda: xbus.XbusDecoder().feed,
+                "ubx_nmea_rtcm": lambda: ubx.StreamSplitter().feed}
+    for name, make in decoders.items():
+        feed = make()
+        t0 = time.perf_counter()
+        for i in range(len(junk)):
+            feed(junk[i:i + 1])
+        fig.add("garbage_64k_bytewise_s", round(time.perf_counter() - t0, 3), name)
+
+
 def _sources(seconds: float):
     p = scip.MODELS["URG-04LX"]
     n_scan, n_imu, n_gnss = int(seconds * 10) + 2, int(seconds * 400) + 2, int(seconds * 20) + 2
@@ -204,6 +221,7 @@ def main() -> None:
     bench_nmea(fig)
     bench_scip(fig)
     bench_xbus(fig)
+    bench_garbage(fig)
     bench_cpu(fig, args.seconds)
     if args.json:
         print(fig.to_json())

@@ -140,3 +140,42 @@ def test_unusable_xbus_quaternion_is_rejected_and_counted(values, fmt, precision
 def test_a_good_xbus_quaternion_still_passes():
     d = xbus.decode_mtdata2(_quat_item((1.0, 0.0, 0.0, 0.0), "f", 0))
     assert d.bad_items == 0 and d.get("quaternion") == (1.0, 0.0, 0.0, 0.0)
+
+
+# --------------------------------------------------------------------------- SCIP
+
+
+class _CountingBuffer(bytearray):
+    """A bytearray that adds up how many bytes its ``find`` calls had to look at."""
+
+    searched = 0
+
+    def find(self, sub, start=0, *rest):  # type: ignore[override]
+        type(self).searched += len(self) - start
+        return super().find(sub, start, *rest)
+
+
+def test_scip_decoder_searches_each_byte_once_when_fed_a_byte_per_read():
+    junk = np.random.default_rng(7).integers(0, 256, 16384, dtype=np.uint8).tobytes()
+    junk = junk.replace(b"\n", b"x")  # no reply boundary at all: the buffer only grows
+    dec = scip.ScipDecoder()
+    dec._buf = _CountingBuffer()
+    _CountingBuffer.searched = 0
+    for i in range(len(junk)):
+        dec.feed(junk[i:i + 1])
+    assert _CountingBuffer.searched <= 2 * len(junk)  # before: n²/2, 134 M for 16 KiB
+
+
+def test_scip_reply_fed_a_byte_per_read_decodes_as_when_fed_whole():
+    p = scip.MODELS["URG-04LX"]
+    req = scip.ScanRequest("MD", 44, 725, 1, 0, 0)
+    ranges = np.arange(p.amin, p.amax + 1, dtype=np.int64) % 4000 + 20
+    scans = [scip.encode_scan(req, "99", 1234 + k, ranges) for k in range(2)]
+    wire = b"\n" + scans[0] + b"garbage\n\n" + scans[1]
+    whole = scip.ScipDecoder().feed(wire)
+    dec = scip.ScipDecoder()
+    bytewise = [r for i in range(len(wire)) for r in dec.feed(wire[i:i + 1])]
+    assert len(whole) == 2 and dec.counts["truncated"] == 1
+    assert [(r.echo, r.body) for r in bytewise] == [(r.echo, r.body) for r in whole]
+    # each reply was complete with its last byte: it began its own length before the read end
+    assert [r.pending for r in bytewise] == [len(s.replace(b"\r", b"")) for s in scans]

@@ -187,32 +187,39 @@ class ScipDecoder:
 
     def __init__(self) -> None:
         self._buf = bytearray()
+        self._searched = 0  # bytes of _buf already known to hold no reply end
         self.counts = {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
         self.bad_replies: list[Reply] = []
 
     def feed(self, data: bytes) -> list[Reply]:
         """Complete replies of this read, each with ``pending``: how many bytes (CR not counted)
-        from its first byte to the end of ``data``, so a driver can tell when it began arriving."""
+        from its first byte to the end of ``data``, so a driver can tell when it began arriving.
+        Each byte is searched once: a read resumes the search for the blank line where the last
+        one stopped (garbage fed a byte at a time would otherwise cost O(n²) up to MAX_BUFFER)."""
         buf = self._buf
         buf += data.replace(b"\r", b"")
         out: list[Reply] = []
+        start = 0
         while True:
-            end = buf.find(b"\n\n")
+            while buf[start:start + 1] == b"\n":  # stray blank lines before a reply
+                start += 1
+            end = buf.find(b"\n\n", max(start, self._searched - 1))
             if end < 0:
                 break
-            pending = len(buf)
-            block = bytes(buf[:end])
-            del buf[: end + 2]
-            while buf[:1] == b"\n":  # stray blank lines between replies
-                del buf[:1]
+            pending = len(buf) - start
+            block = bytes(buf[start:end])
+            start = self._searched = end + 2
             reply = self._parse_block(block)
             if reply is not None:
                 reply.pending = pending
                 out.append(reply)
+        del buf[:start]  # once per read, not once per reply
+        self._searched = len(buf)
         if len(buf) > MAX_BUFFER:
             self.counts["truncated"] += 1
             self.counts["skipped_bytes"] += len(buf)
             buf.clear()
+            self._searched = 0
         return out
 
     def _parse_block(self, block: bytes) -> Reply | None:
