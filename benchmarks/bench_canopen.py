@@ -37,7 +37,7 @@ from agrihil.messages import MotorCommand, MotorMode, SteeringCommand  # noqa: E
 from agrihil.runtime import Runtime  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-E35 = dict(eds="e35.eds", gear_ratio=50.0, encoder_cpr=4096)
+SERVO = dict(eds="agrihil_cia402_servo.eds", gear_ratio=50.0, encoder_cpr=4096)
 
 
 def _p95(xs: list[float]) -> float:
@@ -137,7 +137,7 @@ def bench_live(seconds: float) -> dict[str, float]:
     ch = "bench_agrihil"
     rt = Runtime("live")
     for node in (2, 3):
-        dev = Device(driver="cia402", url=f"can://virtual/{ch}", options=dict(node_id=node, **E35))
+        dev = Device(driver="cia402", url=f"can://virtual/{ch}", options=dict(node_id=node, **SERVO))
         rt.add(build_emulator(f"d{node}_emu", dev, None))
         rt.add(build_driver(f"d{node}", dev))
     tap, seen = _device_tap(ch, 0x202, 2)

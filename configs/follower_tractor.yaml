@@ -25,11 +25,11 @@ devices:
   traction:
     driver: cia402
     url: can://socketcan/can0?bitrate=250000
-    options: {node_id: 10, eds: e35.eds, gear_ratio: 20.0, encoder_cpr: 4096, wheel_radius_m: 0.55}
+    options: {node_id: 10, eds: agrihil_cia402_servo.eds, gear_ratio: 20.0, encoder_cpr: 4096, wheel_radius_m: 0.55}
   steering:
     driver: cia402
     url: can://socketcan/can0?bitrate=250000
-    options: {node_id: 11, eds: e35.eds, mode: profile_position, gear_ratio: 100.0, encoder_cpr: 4096}
+    options: {node_id: 11, eds: agrihil_cia402_servo.eds, mode: profile_position, gear_ratio: 100.0, encoder_cpr: 4096}
 drive:
   traction: traction
   steering: steering

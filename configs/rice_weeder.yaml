@@ -37,11 +37,11 @@ devices:
   left_drive:
     driver: cia402
     url: can://socketcan/can0?bitrate=500000
-    options: {node_id: 2, eds: e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}
+    options: {node_id: 2, eds: agrihil_cia402_servo.eds, gear_ratio: 50.0, encoder_cpr: 4096}
   right_drive:
     driver: cia402
     url: can://socketcan/can0?bitrate=500000
-    options: {node_id: 3, eds: e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}
+    options: {node_id: 3, eds: agrihil_cia402_servo.eds, gear_ratio: 50.0, encoder_cpr: 4096}
 drive:
   left: left_drive
   right: right_drive

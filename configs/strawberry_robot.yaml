@@ -20,7 +20,7 @@ devices:
   drive_controller:
     driver: roboteq
     url: can://socketcan/can0?bitrate=500000
-    options: {node_id: 1, eds: roboteq_motor_controllers_v80_21a.eds, gear_ratio: 30.0,
+    options: {node_id: 1, eds: agrihil_roboteq_dual.eds, gear_ratio: 30.0,
               encoder_cpr: 1024, wheel_radius_m: 0.2}
 drive:
   left: drive_controller:1

@@ -24,7 +24,7 @@ from agrihil.drivers.canopen_motor.emulator import Cia402Emulator
 from agrihil.messages import DriveState, MotorCommand, MotorMode
 from agrihil.runtime import Runtime
 
-OPTS = dict(node_id=4, eds="e35.eds", gear_ratio=10.0, encoder_cpr=4096)
+OPTS = dict(node_id=4, eds="agrihil_cia402_servo.eds", gear_ratio=10.0, encoder_cpr=4096)
 
 
 def test_slcan_and_socketcand_codecs():
@@ -95,7 +95,7 @@ def test_driver_over_socketcand_loopback():
 def test_emulate_motor_command_prints_the_channel():
     out = subprocess.run(
         [sys.executable, "-c", "from agrihil.commands.emulate_motor import motor; import typer;"
-         "typer.run(motor)", "--eds", "e35.eds", "--node-id", "5", "--slcan",
+         "typer.run(motor)", "--eds", "agrihil_cia402_servo.eds", "--node-id", "5", "--slcan",
          "--seconds", "0.3"], capture_output=True, text=True, timeout=30)
     assert out.returncode == 0, out.stderr
     assert 'can.Bus(interface="slcan", channel="/dev/pts/' in out.stdout

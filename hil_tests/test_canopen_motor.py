@@ -30,8 +30,8 @@ from agrihil.messages import (
 )
 from agrihil.runtime import Runtime
 
-E35 = dict(node_id=2, eds="e35.eds", gear_ratio=50.0, encoder_cpr=4096)
-RQ = dict(node_id=1, eds="roboteq_motor_controllers_v80_21a.eds", gear_ratio=30.0,
+SERVO = dict(node_id=2, eds="agrihil_cia402_servo.eds", gear_ratio=50.0, encoder_cpr=4096)
+RQ = dict(node_id=1, eds="agrihil_roboteq_dual.eds", gear_ratio=30.0,
           encoder_cpr=1024, wheel_radius_m=0.2)
 
 
@@ -40,7 +40,7 @@ class Rig:
 
     def __init__(self, kind: str = "cia402", url: str = "can://socketcan/can0?bitrate=500000",
                  rt_mode: str = "lockstep", source=None, **opts) -> None:
-        base = dict(E35 if kind == "cia402" else RQ)
+        base = dict(SERVO if kind == "cia402" else RQ)
         base.update(opts)
         self.dev = Device(driver=kind, url=url, options=base)
         self.rt = Runtime(rt_mode, strict=(rt_mode == "lockstep"))
@@ -378,10 +378,10 @@ def test_live_on_socketcan_vcan(rig):
 # --------------------------------------------------------------------------- EDS mappings
 
 
-def test_cia402_with_the_eds_own_pdo_mapping(rig):
+def test_cia402_with_the_eds_own_pdo_mapping(rig, realdata):
     """pdo_mapping: eds — e35.eds's RPDO1 is [target velocity, controlword] (target first)
     and its position travels in TPDO3 with a manufacturer object."""
-    r = rig("cia402", pdo_mapping="eds")
+    r = rig("cia402", pdo_mapping="eds", eds="e35.eds", eds_path=[str(realdata / "canopen")])
     r.rt.run_for(0.1)
     assert r.last().state == DriveState.ENABLED
     r.hold(0.6, ch1=2.5)
@@ -393,10 +393,11 @@ def test_cia402_with_the_eds_own_pdo_mapping(rig):
     assert r.last().position_rad == pytest.approx(r.emu.joint_state(1)[1], abs=0.03)
 
 
-def test_roboteq_with_the_eds_own_pdo_mapping(rig):
+def test_roboteq_with_the_eds_own_pdo_mapping(rig, realdata):
     """pdo_mapping: eds — the Roboteq EDS default (what Panther uses): speed only as ‰ of
     max RPM (0x2107), so the read-back resolution is 3 rpm at the motor."""
-    r = rig("roboteq", pdo_mapping="eds")
+    r = rig("roboteq", pdo_mapping="eds", eds="roboteq_motor_controllers_v80_21a.eds",
+            eds_path=[str(realdata / "roboteq_panther_ros")])
     r.rt.run_for(0.2)
     assert r.last(1).state == DriveState.ENABLED
     r.hold(0.6, ch1=1.0, ch2=-2.0)

@@ -173,7 +173,7 @@ devices:
     driver: cia402
     url: can://socketcan/can0?bitrate=500000
     emulate: true
-    options: {{node_id: 2, eds: e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}}
+    options: {{node_id: 2, eds: agrihil_cia402_servo.eds, gear_ratio: 50.0, encoder_cpr: 4096}}
 recording: {{disk_floor_mb: 1}}
 """)
     r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "live"), "--duration", "2")

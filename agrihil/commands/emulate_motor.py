@@ -16,7 +16,8 @@ from agrihil.errors import UserError
 
 
 def motor(
-    eds: str = typer.Option(..., "--eds", help="EDS/DCF file (path or bare name, e.g. e35.eds)"),
+    eds: str = typer.Option(..., "--eds", help="EDS/DCF file (path or bare name, e.g. "
+                            "agrihil_cia402_servo.eds)"),
     node_id: int = typer.Option(..., "--node-id", min=1, max=127, help="CANopen node ID"),
     profile: str = typer.Option("cia402", "--profile", help="cia402 or roboteq"),
     slcan: bool = typer.Option(False, "--slcan", help="serve SLCAN on a pseudo-terminal"),
@@ -42,7 +43,7 @@ def motor(
         node_id=node_id, eds=eds, gear_ratio=gear_ratio, encoder_cpr=encoder_cpr))
     rt = Runtime("live")
     cls = Cia402Emulator if profile == "cia402" else RoboteqEmulator
-    rt.add(cls(f"{profile}_{node_id}", dev, None))
+    emu = rt.add(cls(f"{profile}_{node_id}", dev, None))
     bridge = None
     if slcan:
         bridge = SlcanBridge(rt, channel)
@@ -56,7 +57,7 @@ def motor(
     rt.start()
     if bridge is not None:
         bridge.start()
-    typer.echo(f"emulated {profile} drive, node {node_id}, EDS {eds}: {line}", err=False)
+    typer.echo(f"emulated {profile} drive, node {node_id}, EDS {emu.eds_file}: {line}", err=False)
     try:
         rt.scheduler.run(rt.clock.now_ns() + int(seconds * 1e9) if seconds > 0 else None)
     except KeyboardInterrupt:

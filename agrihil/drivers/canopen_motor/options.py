@@ -4,9 +4,11 @@ an EDS file named in a vehicle file is found.
 One model serves the driver and its emulator: both read the same device entry, so the
 emulator's own knobs (time constant, acceleration limit) live here too, with defaults.
 
-EDS files are never copied into the repository: a bare name (``e35.eds``) is looked up in the
-``eds_path`` option, then ``$AGRIHIL_EDS_PATH`` (``:``-separated), then the working directory,
-then the project's ``../shared/realdata`` folders (where the example vehicles' files are).
+A bare EDS name is looked up in the ``eds_path`` option, then ``$AGRIHIL_EDS_PATH``
+(``:``-separated), then the working directory, then the files shipped in the package
+(:data:`SHIPPED_EDS_DIR`: the object dictionaries of agrihil's own emulated drives, a CiA 402
+servo and a Roboteq-style dual-channel controller, which the example vehicles use). A vendor's
+EDS (e35.eds, Roboteq's) is never copied into the package: point ``eds_path`` at it.
 """
 
 from __future__ import annotations
@@ -20,11 +22,9 @@ from pydantic import Field
 from agrihil.config import Device, Strict, validate_options
 from agrihil.errors import UserError
 
-PROJECT_ROOT = Path(__file__).resolve().parents[3]
-REALDATA_EDS_DIRS = (
-    PROJECT_ROOT.parent / "shared" / "realdata" / "canopen",
-    PROJECT_ROOT.parent / "shared" / "realdata" / "roboteq_panther_ros",
-)
+SHIPPED_EDS_DIR = Path(__file__).resolve().parent / "eds"
+SERVO_EDS = "agrihil_cia402_servo.eds"  # CiA 301 + the CiA 402 objects driver and emulator use
+ROBOTEQ_EDS = "agrihil_roboteq_dual.eds"  # CiA 301 + Roboteq-style runtime objects, 2 channels
 
 
 class MotorOptions(Strict):
@@ -73,7 +73,7 @@ def find_eds(name: str, device: str, extra: list[str] | tuple[str, ...] = ()) ->
     dirs: list[Path] = [Path(d).expanduser() for d in extra]
     env = os.environ.get("AGRIHIL_EDS_PATH", "")
     dirs += [Path(d) for d in env.split(os.pathsep) if d]
-    dirs += [Path.cwd(), *REALDATA_EDS_DIRS]
+    dirs += [Path.cwd(), SHIPPED_EDS_DIR]
     for d in dirs:
         if (d / p).is_file():
             return d / p
