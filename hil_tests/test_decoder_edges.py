@@ -137,6 +137,12 @@ def test_unusable_xbus_quaternion_is_rejected_and_counted(values, fmt, precision
     assert [m.orientation for m in got["imu"]] == [None]
 
 
+def test_xbus_rotation_matrix_that_is_no_rotation_is_rejected():
+    data = struct.pack(">9d", 1e300, 0, 0, 0, 1e300, 0, 0, 0, 1.0)  # before: NaN orientation
+    d = xbus.decode_mtdata2(struct.pack(">HB", XDI.ROTATION_MATRIX | 3, len(data)) + data)
+    assert d.bad_items == 1 and d.get("rotation_matrix") is None
+
+
 def test_a_good_xbus_quaternion_still_passes():
     d = xbus.decode_mtdata2(_quat_item((1.0, 0.0, 0.0, 0.0), "f", 0))
     assert d.bad_items == 0 and d.get("quaternion") == (1.0, 0.0, 0.0, 0.0)

@@ -221,9 +221,8 @@ def _usable(group: int, vals: tuple[float, ...]) -> bool:
         return False
     if group == XDI.QUATERNION:
         return 1e-12 < math.fsum(v * v for v in vals) < math.inf
-    if group == XDI.ROTATION_MATRIX:
-        return all(math.isfinite(v) for v in quat_from_matrix(
-            np.array(vals, dtype=float).reshape(3, 3).T))
+    if group == XDI.ROTATION_MATRIX:  # entries are cosines; a little slack for rounding
+        return all(abs(v) <= 1.001 for v in vals)
     return True
 
 
