@@ -18,6 +18,7 @@ from agrihil.commands import config_cmd
 from agrihil.commands import decode
 from agrihil.commands import emulate
 from agrihil.commands import emulate_motor
+from agrihil.commands import eval_cmd
 from agrihil.commands import logs
 from agrihil.commands import record
 from agrihil.commands import replay
@@ -41,6 +42,7 @@ app.command("replay")(replay.replay)
 app.command("info")(logs.info)
 app.command("view")(logs.view)
 app.command("export")(logs.export)
+app.add_typer(eval_cmd.app, name="eval")
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")

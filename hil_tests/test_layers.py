@@ -8,8 +8,10 @@ from pathlib import Path
 PKG = Path(__file__).resolve().parents[1] / "agrihil"
 BOTTOM = {"messages", "clock", "config", "runtime", "figures", "errors", "geodesy"}
 MIDDLE = {"drivers", "fusion", "perception", "control"}
-TOP = {"logging", "sim", "commands", "cli", "__main__"}
+TOP = {"logging", "stack", "sim", "commands", "cli", "__main__"}
 RANK = {**{m: 0 for m in BOTTOM}, **{m: 1 for m in MIDDLE}, **{m: 2 for m in TOP}}
+# DESIGN.md: perception sits above fusion and may use its geometry (never the reverse)
+ABOVE = {("perception", "fusion")}
 
 
 def _module_name(path: Path) -> str:
@@ -60,7 +62,7 @@ def _violations(graph: dict[str, set[str]]) -> list[str]:
             continue
         for imp in imps:
             b = _area(imp)
-            if b == a or b not in RANK:
+            if b == a or b not in RANK or (a, b) in ABOVE:
                 continue
             if RANK[b] > RANK[a] or (RANK[a] == RANK[b] == 1):
                 bad.append(f"{mod} imports {imp}")
@@ -70,8 +72,10 @@ def _violations(graph: dict[str, set[str]]) -> list[str]:
 def test_the_check_sees_a_wrong_import():
     graph = {"agrihil.drivers.x": {"agrihil.sim.world"}, "agrihil.fusion.y": {"agrihil.control.z"},
              "agrihil.sim.world": {"agrihil.drivers.x"}}
+    graph["agrihil.fusion.w"] = {"agrihil.perception.rows"}
     assert _violations(graph) == ["agrihil.drivers.x imports agrihil.sim.world",
-                                  "agrihil.fusion.y imports agrihil.control.z"]
+                                  "agrihil.fusion.y imports agrihil.control.z",
+                                  "agrihil.fusion.w imports agrihil.perception.rows"]
 
 
 def test_imports_point_down():

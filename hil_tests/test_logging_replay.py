@@ -424,9 +424,12 @@ def test_real_receiver_bytes_replay_to_gpsd_positions(tmp_path, realdata):
 
 
 def test_replay_runs_the_fusion_pipeline_on_the_replayed_drivers(tmp_path):
-    """--pipeline fusion: the replayed Hokuyo/MTi/GNSS drive clock sync, pose and the cloud."""
+    """--pipeline rows_lidar: the replayed Hokuyo/MTi/GNSS drive clock sync, pose and the
+    cloud (the fusion it pulls in), and the row detector answers every cloud."""
+    from agrihil.stack import pipeline_factory
+
     rec = record_hil_run(tmp_path / "rec", heading=True)
-    s = replay(rec, tmp_path / "out", pipeline="fusion")
+    s = replay(rec, tmp_path / "out", pipeline=pipeline_factory("rows_lidar"))
     counts = s["topics"] if "topics" in s else s["output_counts"]
     poses = [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
              for m in bagio.iter_messages(tmp_path / "out/replay.mcap", ["/fusion/pose"])]
@@ -437,5 +440,7 @@ def test_replay_runs_the_fusion_pipeline_on_the_replayed_drivers(tmp_path):
     dy = poses[-1].position[1] - poses[0].position[1]
     span_s = (poses[-1].stamp_ns - poses[0].stamp_ns) / 1e9
     assert dy / span_s == pytest.approx(1.11, rel=0.1)
+    rows = list(bagio.iter_messages(tmp_path / "out/replay.mcap", ["/rows/lidar"]))
+    assert len(rows) == len(clouds)
     with pytest.raises(UserError, match="no such pipeline"):
-        replay(rec, tmp_path / "out2", pipeline="rows_lidar")
+        pipeline_factory("rows_lidarr")

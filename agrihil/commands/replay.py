@@ -20,7 +20,8 @@ def replay(
                                        "bag feeds (default: the one stored in the recording, "
                                        "or one made up from the bag's topics)"),
     pipeline: str | None = typer.Option(None, "--pipeline", help="Run this pipeline on the "
-                                        "replayed data: fusion (clock sync, pose, clouds)"),
+                                        "replayed data: fusion (clock sync, pose, clouds), "
+                                        "rows_lidar, rows_gridmap"),
     speed: float | None = typer.Option(None, "--speed", help="Hold the replay to X times real "
                                        "time (default: as fast as possible, --max)"),
     max_: bool = typer.Option(False, "--max", help="As fast as possible (the default)."),
@@ -44,9 +45,11 @@ def replay(
         raise UserError("--speed and --max exclude each other")
     if speed is not None and speed <= 0:
         raise UserError(f"--speed {speed}: must be > 0")
+    from agrihil.stack import pipeline_factory
+
     vehicle = load_vehicle(config) if config else None
     s = run(log, out, mapping=bag_import.parse_map(map_), vehicle=vehicle, speed=speed,
-            pipeline=pipeline, progress=not no_progress and not as_json, reencode=reencode)
+            pipeline=pipeline_factory(pipeline) if pipeline else None, progress=not no_progress and not as_json, reencode=reencode)
     if as_json:
         import json
 

@@ -59,7 +59,8 @@ def sim(
                                "motors: move from the emulated motor controllers"),
     seed: int | None = typer.Option(None, "--seed", help="Override the scenario's seed"),
     fusion: bool = typer.Option(False, "--fusion", help="Also run fusion (clock sync, pose, "
-                                "clouds) and record its output."),
+                                "clouds) and the vehicle's pipelines (e.g. rows_lidar), and "
+                                "record their output."),
     render_scale: float | None = typer.Option(None, "--render-scale", help="Camera render size "
                                               "as a fraction of the configured resolution"),
     list_: bool = typer.Option(False, "--list", help="List the built-in scenarios and exit."),
@@ -167,15 +168,18 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
                    accept=accept)
     rt.add(rec)
     stamps = rt.add(StampCheck(sim))
+    pipelines: tuple[list[str], list[str]] = ([], [])
     if fusion:
-        from agrihil.fusion.components import fusion_components
+        from agrihil.stack import build_pipelines, configured
 
         # fusion's local plane on the simulator's world origin, so /fusion/pose and
         # /truth/pose share a frame
         f = sc.field
         proj = cfg.projection.model_copy(update={"origin_lat_deg": f.origin_lat_deg,
                                                  "origin_lon_deg": f.origin_lon_deg})
-        for comp in fusion_components(cfg.model_copy(update={"projection": proj})):
+        pipelines = configured(cfg)
+        for comp in build_pipelines(["fusion", *pipelines[0]],
+                                    cfg.model_copy(update={"projection": proj})):
             rt.add(comp)
     rerun_rec = None
     if rrd or view:
@@ -219,6 +223,10 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         figs.add(f"world_{k}", v)
     if sim.missing:
         figs.inputs["not_emulated"] = sim.missing
+    if fusion:
+        figs.inputs["pipelines"] = pipelines[0]
+        if pipelines[1]:
+            figs.inputs["pipelines_not_in_this_build"] = pipelines[1]
     _link_mcap(out, s["parts"])
     out.mkdir(parents=True, exist_ok=True)
     figs.write(out / "summary.json")

@@ -26,7 +26,7 @@ import math
 import shutil
 import time as _wall  # wall-clock reads for the speed-up figure only, never for ordering
 from collections import Counter
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -35,7 +35,6 @@ from agrihil.clock import NS_PER_S, WallClock, to_ns
 from agrihil.config import DriverType
 from agrihil.errors import UserError
 from agrihil.figures import Figures
-from agrihil.fusion.pipelines import build_pipeline
 from agrihil.logging import bag_import, integrity
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.messages import LeaderEstimate, RawChunk, RowEstimate
@@ -307,9 +306,13 @@ def build_graph(p: bag_import.ReplayPlan, *, seed: int = 0) -> ReplayGraph:
 
 
 def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None = None,
-           vehicle: Any = None, speed: float | None = None, pipeline: str | None = None,
+           vehicle: Any = None, speed: float | None = None,
+           pipeline: Callable[[Any], list[Component]] | None = None,
            progress: bool = False, seed: int = 0, reencode: bool = False) -> dict[str, Any]:
     """Replay ``log``; writes OUT/replay.mcap and OUT/summary.json and returns the summary.
+
+    ``pipeline``: builds the components to run on the replayed drivers for the replay's
+    vehicle (``agrihil.stack.pipeline_factory``); replay runs whatever graph it is given.
 
     ``reencode``: feed the emulators from the decoded topics even where raw traffic exists
     (checks the codecs end to end on a recording of ours)."""
@@ -331,7 +334,7 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     rt.add(rec)
     rt.add(outputs)
     if pipeline is not None:
-        for c in build_pipeline(pipeline, p.vehicle):
+        for c in pipeline(p.vehicle):
             rt.add(c)
     if speed is not None:
         rt.add(Pacer(speed))

@@ -1,0 +1,349 @@
+"""Rice rows from the LiDAR/AHRS/GNSS world cloud (seed 001 §2.2): ``/rows/lidar``.
+
+Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
+
+1. **posture-aware variable threshold** (eqs. 5–8): L_X = H_l·tan β and
+   L_Y = |tan θ|·H_l / cos β from the mount (β = 90° − α, α the scan plane's dip below the
+   horizontal, θ the half field of view used); the roll at the scan line a_x1 predicted by
+   exponential smoothing of the last ten rolls (eq. 6, k_a = 0.5); Z_chai = L_Y·|tan a_x1|
+   (eq. 5); Z_T = mean ground Z + Z_chai + PTh (eqs. 7–8, PTh = 30 mm by default; weedy
+   fields ≤ 40 mm direct-seeded, ≤ 140 mm transplanted). ``mode="fixed"`` uses
+   Z_T = mean ground Z + ``fixed_threshold_m`` instead, for the comparison of seed 001 Fig. 6;
+2. **centre points** (eq. 9): the non-ground points, in scan order (lateral), form classes no
+   wider than T_lidar LiDAR steps (T_lidar = line_space·w_l / (L_Y/|θ|·0.36°), 23.5–23.7 for
+   the seed's rig); the midpoint of each class is a centre point;
+3. **travel-path classification** (eqs. 10–11): dis = Y_V of each centre point in the current
+   vehicle frame; label = the row bin of width line_space. The seed's eq. 11 assumes the path
+   lies between two rows (bins centred on ±line_space/2 from the path). Here the bins are
+   centred on the lane the detector last saw (its guidance offset, 0 at the start: the
+   seed's bins), so a vehicle that drifts across the rows keeps its labels; centre points
+   farther than w_l·line_space/2 from their bin's centre are inter-row noise and dropped;
+4. **weed rejection**: classes with fewer centre points than T_number = mean points per class
+   are noise and dropped;
+5. **a robust line per row**: ``cv2.fitLine`` with the Welsch M-estimator on the centre points
+   of the last ``window_m`` of travel. The seed fits with "robust regression" that disregards
+   points with strong influence; a *redescending* M-estimator does exactly that (a Huber
+   weight never reaches zero), fitLine minimises perpendicular distance (a row may lie at any
+   angle in the world) and costs microseconds. Coordinates are scaled by ``robust_scale_m`` so
+   fitLine's default Welsch constant (2.98) is ≈ 3 cm on the ground.
+
+Frames: seed 001's vehicle frame X_V forward, Y_V left, Z_V up is base_link (see
+``agrihil.fusion.lidar_cloud``); the seed's geodetic X_W/Y_W are the world's local ENU x/y.
+The estimate's guidance line is the **lane centre** — the mid-line between the nearest row on
+the left and on the right (the weeder drives between two rows, seed 001 Fig. 8); with only one
+side seen it is that row shifted by half a row spacing.
+
+A scan with no ground in it (LiDAR pitched too high, a wrong mount) gives ``valid=False`` with
+the reason in ``/diagnostics``; nothing raises.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from agrihil.fusion.buffers import PoseBuffer
+from agrihil.messages import DiagnosticLevel, PointCloud, PoseEstimate, Pose, RowEstimate, RowLine
+from agrihil.runtime import Component
+
+LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
+POSE_TOPIC = "/fusion/pose"
+ROWS_LIDAR_TOPIC = "/rows/lidar"
+URG04LX_RESOLUTION_DEG = 360.0 / 1024  # 0.3516°, the seed rounds it to 0.36°
+
+
+@dataclass
+class LidarRowsConfig:
+    """Every threshold of seed 001 §2.2; defaults are the paper's (rig of §3)."""
+
+    line_space_m: float = 0.30  # row spacing (25 or 30 cm by seeder type)
+    w_l: float = 0.75  # row-spacing variation coefficient of eq. 9
+    pth_m: float = 0.030  # PTh of eq. 8
+    k_a: float = 0.5  # smoothing coefficient of eq. 6
+    smoothing_terms: int = 10  # eq. 6 sums a_x,i … a_x,i−9
+    mode: str = "variable"  # variable (eqs. 5–8) | fixed (Fig. 6's comparison)
+    fixed_threshold_m: float = 0.030  # fixed mode: Z_T = mean ground Z + this
+    fov_half_deg: float = 12.0  # θ of eqs. 5 and 9: the seed's field of view 10–12°
+    angular_resolution_deg: float = 0.36  # eq. 9 (URG-04LX)
+    window_m: float = 2.0  # travel over which centre points feed the line fit
+    min_line_points: int = 6
+    robust_scale_m: float = 0.01
+    ground_band_m: float = 0.30  # |z| in base_link within which a point can be ground
+    min_ground_points: int = 20  # fewer in a scan: "no ground"
+    max_rows: int = 4  # rows nearest the path that are reported
+
+
+@dataclass
+class Mount:
+    """The scan geometry eqs. 5 and 9 need: H_l and β from the LiDAR's mount pose."""
+
+    h_l_m: float
+    alpha_rad: float  # dip of the scan plane below the horizontal (REP-103 pitch)
+
+    @classmethod
+    def from_pose(cls, pose: Pose) -> Mount:
+        return cls(h_l_m=pose.z, alpha_rad=pose.pitch)
+
+    @property
+    def sees_ground(self) -> bool:
+        """A scan plane that dips below the horizontal from above the ground meets it."""
+        return self.h_l_m > 0 and 0 < self.alpha_rad < math.pi / 2
+
+    @property
+    def beta_rad(self) -> float:  # seed 001: β = 90° − α
+        return math.pi / 2 - self.alpha_rad
+
+    def l_x(self) -> float:
+        """Seed 001, eq. 5: distance of the scan line ahead of the LiDAR, L_X = H_l·tan β."""
+        return self.h_l_m * math.tan(self.beta_rad)
+
+    def l_y(self, theta_rad: float) -> float:
+        """Seed 001, eq. 5: half-width of the scan line on the ground, |tan θ|·H_l / cos β."""
+        return abs(math.tan(theta_rad)) * self.h_l_m / math.cos(self.beta_rad)
+
+
+def t_lidar(cfg: LidarRowsConfig, mount: Mount) -> float:
+    """Seed 001, eq. 9: the clustering threshold in LiDAR steps (NaN: no scan line on the
+    ground)."""
+    if not mount.sees_ground:
+        return math.nan
+    th = math.radians(cfg.fov_half_deg)
+    step_on_ground = mount.l_y(th) / abs(cfg.fov_half_deg) * cfg.angular_resolution_deg
+    return cfg.line_space_m * cfg.w_l / step_on_ground
+
+
+def smoothed_roll(history: list[float], k_a: float, terms: int) -> float:
+    """Seed 001, eq. 6: a_x1 = Σ_{j<terms} k_a (1 − k_a)^j a_x,i−j (newest first in history)."""
+    r = history[-terms:][::-1]
+    return float(sum(k_a * (1 - k_a) ** j * a for j, a in enumerate(r)))
+
+
+def z_threshold(z: np.ndarray, z_chai: float, extra_m: float) -> float:
+    """Seed 001, eqs. 7–8: Z_T = mean(Z of the ground points) + Z_chai + PTh.
+
+    "The ground points" are not known before the threshold is; the mean of all points is the
+    first guess and the mean of the points under that first threshold the ground mean."""
+    first = float(np.mean(z)) + z_chai + extra_m
+    ground = z[z <= first]
+    return float(np.mean(ground if len(ground) else z)) + z_chai + extra_m
+
+
+def centre_points(lateral: np.ndarray, forward: np.ndarray, width_m: float) -> np.ndarray:
+    """Seed 001 §2.2.2 (1): classes of non-ground points, each no wider than ``width_m``
+    (T_lidar steps on the ground) along the scan, and each class's midpoint (N, 2) as
+    (forward, lateral). One class gives the midpoint of all points."""
+    if len(lateral) == 0:
+        return np.zeros((0, 2))
+    order = np.argsort(lateral)
+    y, x = lateral[order], forward[order]
+    out = []
+    start = 0
+    for i in range(1, len(y) + 1):
+        if i == len(y) or y[i] - y[start] > width_m:
+            out.append(((x[start:i].mean()), 0.5 * (y[start] + y[i - 1])))
+            start = i
+    return np.asarray(out, float)
+
+
+def row_labels(dis: np.ndarray, line_space: float, lane_m: float = 0.0,
+               gate_m: float | None = None) -> np.ndarray:
+    """Seed 001, eq. 11: the row bin of each centre point; rows at lane_m ± line_space/2 are
+    labels 0 (left) and −1 (right). With ``gate_m``, points farther than that from their bin's
+    centre get the label ``NOISE``."""
+    rel = (dis - lane_m - line_space / 2) / line_space
+    labels = np.round(rel).astype(int)
+    if gate_m is not None:
+        labels[np.abs(rel - labels) * line_space > gate_m] = NOISE
+    return labels
+
+
+NOISE = -(1 << 30)
+
+
+def keep_rows(labels: np.ndarray) -> set[int]:
+    """Seed 001 §2.2.2 (2): T_number = mean points per class; classes below it are weeds."""
+    if len(labels) == 0:
+        return set()
+    ids, counts = np.unique(labels[labels != NOISE], return_counts=True)
+    if len(ids) == 0:
+        return set()
+    t_number = counts.mean()
+    return {int(i) for i, c in zip(ids, counts) if c >= t_number}
+
+
+def robust_line(xy: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of the Welsch M-estimator line through ``xy`` (N, 2)."""
+    c = xy.mean(axis=0)
+    pts = ((xy - c) / scale_m).astype(np.float32)
+    vx, vy, x0, y0 = cv2.fitLine(pts, cv2.DIST_WELSCH, 0, 0.01, 0.01).ravel()
+    d = np.array([vx, vy], float)
+    return c + np.array([x0, y0], float) * scale_m, d / np.linalg.norm(d)
+
+
+@dataclass
+class ScanResult:
+    """What one scan gave: the estimate and the intermediate figures tests pin."""
+
+    estimate: RowEstimate
+    z_threshold_m: float = math.nan
+    z_chai_m: float = math.nan
+    roll_pred_rad: float = math.nan
+    non_ground_count: int = 0
+    centres: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
+    reason: str = ""
+
+
+class LidarRowDetector:
+    """Seed 001's pipeline over successive scans; :meth:`add_scan` returns each frame's result."""
+
+    def __init__(self, mount: Mount, config: LidarRowsConfig | None = None) -> None:
+        self.cfg = config or LidarRowsConfig()
+        self.mount = mount
+        self.t_lidar_steps = t_lidar(self.cfg, mount)
+        th = math.radians(self.cfg.fov_half_deg)
+        self.half_width_m = mount.l_y(th) if mount.sees_ground else math.nan  # L_Y: the part of the scan line used
+        self.class_width_m = self.cfg.line_space_m * self.cfg.w_l  # T_lidar steps on the ground
+        self.rolls: deque[float] = deque(maxlen=self.cfg.smoothing_terms)
+        # centre points in the world with the vehicle position they were seen from
+        self.history: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self.lane_m = 0.0  # lateral offset of the lane the rows are binned around
+
+    def add_scan(self, stamp_ns: int, points_world: np.ndarray, pose: Pose) -> ScanResult:
+        cfg = self.cfg
+        r_wv = pose.rotation()
+        o = np.array([pose.x, pose.y, pose.z])
+        p_v = (np.asarray(points_world, float) - o) @ r_wv  # world → base_link (eq. 4 inverted)
+        self.rolls.append(pose.roll)
+        if not self.mount.sees_ground:
+            return ScanResult(RowEstimate(stamp_ns, "lidar", (), False),
+                              reason=f"the LiDAR mount (height {self.mount.h_l_m:.2f} m, pitch "
+                                     f"{math.degrees(self.mount.alpha_rad):.1f}°) puts no scan "
+                                     "line on the ground; check the mount in the config")
+        near = p_v[(np.abs(p_v[:, 2]) < cfg.ground_band_m)] if len(p_v) else p_v
+        if len(near) < cfg.min_ground_points:
+            return ScanResult(RowEstimate(stamp_ns, "lidar", (), False),
+                              reason=f"no ground in the scan: {len(near)} of {len(p_v)} points "
+                                     f"within ±{cfg.ground_band_m} m of the ground plane "
+                                     "(LiDAR pitched too high or wrong mount?)")
+        line = near[np.abs(near[:, 1]) <= self.half_width_m]
+        a_x1 = smoothed_roll(list(self.rolls), cfg.k_a, cfg.smoothing_terms)  # eq. 6
+        z_chai = self.half_width_m * abs(math.tan(a_x1))  # eq. 5
+        z_w = np.asarray(points_world, float)[(np.abs(p_v[:, 2]) < cfg.ground_band_m)]
+        z_w = z_w[np.abs(near[:, 1]) <= self.half_width_m][:, 2]
+        if cfg.mode == "fixed":
+            zt = z_threshold(z_w, 0.0, cfg.fixed_threshold_m)
+        else:
+            zt = z_threshold(z_w, z_chai, cfg.pth_m)  # eq. 8
+        plant = line[z_w > zt]
+        cen = centre_points(plant[:, 1], plant[:, 0], self.class_width_m)
+        if len(cen):
+            world = np.column_stack([cen[:, 0], cen[:, 1], np.zeros(len(cen))]) @ r_wv.T + o
+            self.history.append((world[:, :2], o[:2].copy()))
+        while self.history and np.linalg.norm(self.history[0][1] - o[:2]) > cfg.window_m:
+            self.history.popleft()
+        est = self._estimate(stamp_ns, r_wv, o)
+        return ScanResult(est, zt, z_chai, a_x1, len(plant), cen)
+
+    def _estimate(self, stamp_ns: int, r_wv: np.ndarray, o: np.ndarray) -> RowEstimate:
+        cfg = self.cfg
+        if not self.history:
+            return RowEstimate(stamp_ns, "lidar", (), False)
+        world = np.concatenate([h[0] for h in self.history])
+        # eq. 10: dis = Y_V, in the current vehicle frame (planar part of the rotation)
+        yaw = math.atan2(r_wv[1, 0], r_wv[0, 0])
+        c, s = math.cos(yaw), math.sin(yaw)
+        rel = world - o[:2]
+        fwd = rel[:, 0] * c + rel[:, 1] * s
+        dis = -rel[:, 0] * s + rel[:, 1] * c
+        half = cfg.line_space_m / 2
+        labels = row_labels(dis, cfg.line_space_m, self.lane_m, self.class_width_m / 2)  # eq. 11
+        rows: list[RowLine] = []
+        for lab in sorted(keep_rows(labels), key=lambda k: abs(half + k * cfg.line_space_m)):
+            sel = labels == lab
+            if np.count_nonzero(sel) < cfg.min_line_points:
+                continue
+            p, d = robust_line(np.column_stack([fwd[sel], dis[sel]]), cfg.robust_scale_m)
+            if d[0] < 0:
+                d = -d
+            if abs(d[0]) < 1e-6:
+                continue
+            y0 = p[1] - p[0] * d[1] / d[0]  # where the row crosses base_link's y axis
+            rows.append(RowLine(int(lab), (0.0, float(y0), 0.0), (float(d[0]), float(d[1]), 0.0),
+                                float(min(1.0, np.count_nonzero(sel) / (2 * cfg.min_line_points)))))
+            if len(rows) == cfg.max_rows:
+                break
+        est = self._guidance(stamp_ns, rows)
+        if est.valid:
+            self.lane_m = est.lateral_offset_m
+        return est
+
+    def _guidance(self, stamp_ns: int, rows: list[RowLine]) -> RowEstimate:
+        half = self.cfg.line_space_m / 2
+        left = min((r for r in rows if r.point[1] >= 0), key=lambda r: r.point[1], default=None)
+        right = max((r for r in rows if r.point[1] < 0), key=lambda r: r.point[1], default=None)
+        if left is None and right is None:
+            return RowEstimate(stamp_ns, "lidar", tuple(rows), False)
+        if left is not None and right is not None:
+            off = 0.5 * (left.point[1] + right.point[1])
+            head = 0.5 * (_heading(left) + _heading(right))
+        else:
+            r = left if left is not None else right
+            assert r is not None
+            off = r.point[1] - half if r is left else r.point[1] + half
+            head = _heading(r)
+        return RowEstimate(stamp_ns, "lidar", tuple(rows), True, lateral_offset_m=off,
+                           heading_error_rad=head,
+                           steering_command=float(np.clip(off + 2.0 * math.tan(head), -1, 1)))
+
+
+def _heading(r: RowLine) -> float:
+    return math.atan2(r.direction[1], r.direction[0])
+
+
+class LidarRowsComponent(Component):
+    """``/fusion/lidar_cloud`` (+ ``/fusion/pose``) → ``/rows/lidar``, one estimate per scan."""
+
+    def __init__(self, mount: Pose, config: LidarRowsConfig | None = None, *,
+                 name: str = "rows_lidar", cloud_topic: str = LIDAR_CLOUD_TOPIC,
+                 out_topic: str = ROWS_LIDAR_TOPIC) -> None:
+        super().__init__(name)
+        self.detector = LidarRowDetector(Mount.from_pose(mount), config)
+        self.cloud_topic = cloud_topic
+        self.out_topic = out_topic
+        self.poses = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.2)
+        self.failed = 0
+
+    def on_start(self) -> None:
+        self.subscribe(POSE_TOPIC, self.on_pose)
+        self.subscribe(self.cloud_topic, self.on_cloud)
+
+    def on_pose(self, est: PoseEstimate) -> None:
+        self.poses.add_estimate(est)
+
+    def on_cloud(self, cloud: PointCloud) -> None:
+        result = process_cloud(self.detector, self.poses, cloud)
+        if result.reason:
+            self.failed += 1
+            self.report(DiagnosticLevel.WARN, result.reason, failed_count=self.failed)
+        self.publish(self.out_topic, result.estimate)
+
+
+def newest_scan(cloud: PointCloud) -> np.ndarray:
+    """The points of the newest scan line in fusion's rolling cloud (its times ≥ its stamp)."""
+    pts = np.asarray(cloud.points, float)
+    if cloud.times_ns is None or len(cloud.times_ns) != len(pts):
+        return pts
+    return pts[np.asarray(cloud.times_ns) >= cloud.stamp_ns]
+
+
+def process_cloud(detector: LidarRowDetector, poses: PoseBuffer, cloud: PointCloud) -> ScanResult:
+    """One fusion cloud message through the detector (shared by the component and eval)."""
+    pose = poses.pose_at(cloud.stamp_ns)
+    if pose is None:
+        return ScanResult(RowEstimate(cloud.stamp_ns, "lidar", (), False),
+                          reason="no vehicle pose for the scan's time")
+    return detector.add_scan(cloud.stamp_ns, newest_scan(cloud), pose)
