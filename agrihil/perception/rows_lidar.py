@@ -11,15 +11,18 @@ Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
    Z_T = mean ground Z + ``fixed_threshold_m`` instead, for the comparison of seed 001 Fig. 6;
 2. **centre points** (eq. 9): the non-ground points, in scan order (lateral), form classes no
    wider than T_lidar LiDAR steps (T_lidar = line_space·w_l / (L_Y/|θ|·0.36°), 23.5–23.7 for
-   the seed's rig); the midpoint of each class is a centre point;
+   the seed's rig) — and, added here, no gap wider than ``class_gap_m`` (5 cm) inside one, so
+   a weed beside a row is a class of its own; the midpoint of each class is a centre point;
 3. **travel-path classification** (eqs. 10–11): dis = Y_V of each centre point in the current
    vehicle frame; label = the row bin of width line_space. The seed's eq. 11 assumes the path
    lies between two rows (bins centred on ±line_space/2 from the path). Here the bins are
-   centred on the lane the detector last saw (its guidance offset, 0 at the start: the
-   seed's bins), so a vehicle that drifts across the rows keeps its labels; centre points
+   centred on the rows' measured phase (circular mean of dis modulo line_space), taking the
+   lane nearest the one seen before (0 at the start: the seed's bins), so a vehicle that
+   drifts across the rows keeps its labels; centre points
    farther than w_l·line_space/2 from their bin's centre are inter-row noise and dropped;
 4. **weed rejection**: classes with fewer centre points than T_number = mean points per class
-   are noise and dropped;
+   are noise and dropped (scaled by ``t_number_ratio``, 0.5 by default: at the seed's 1.0 the
+   weaker of two clean rows falls below the mean whenever no weed class lowers it);
 5. **a robust line per row**: ``cv2.fitLine`` with the Welsch M-estimator on the centre points
    of the last ``window_m`` of travel. The seed fits with "robust regression" that disregards
    points with strong influence; a *redescending* M-estimator does exactly that (a Huber
@@ -69,9 +72,15 @@ class LidarRowsConfig:
     fixed_threshold_m: float = 0.030  # fixed mode: Z_T = mean ground Z + this
     fov_half_deg: float = 12.0  # θ of eqs. 5 and 9: the seed's field of view 10–12°
     angular_resolution_deg: float = 0.36  # eq. 9 (URG-04LX)
+    class_gap_m: float = 0.05  # a gap this wide also ends a class (not in the seed)
+    # T_number = ratio · mean points per class. The seed's 1.0 drops the weaker of two clean
+    # rows whenever no weed class pulls the mean down; half the mean keeps both and still
+    # drops a weed class of a few points
+    t_number_ratio: float = 0.5
     window_m: float = 2.0  # travel over which centre points feed the line fit
     min_line_points: int = 6
     robust_scale_m: float = 0.01
+    max_jump_m: float = 0.05  # change of per-scan travel that is a pose jump, not motion
     ground_band_m: float = 0.30  # |z| in base_link within which a point can be ground
     min_ground_points: int = 20  # fewer in a scan: "no ground"
     max_rows: int = 4  # rows nearest the path that are reported
@@ -132,10 +141,12 @@ def z_threshold(z: np.ndarray, z_chai: float, extra_m: float) -> float:
     return float(np.mean(ground if len(ground) else z)) + z_chai + extra_m
 
 
-def centre_points(lateral: np.ndarray, forward: np.ndarray, width_m: float) -> np.ndarray:
+def centre_points(lateral: np.ndarray, forward: np.ndarray, width_m: float,
+                  gap_m: float = math.inf) -> np.ndarray:
     """Seed 001 §2.2.2 (1): classes of non-ground points, each no wider than ``width_m``
     (T_lidar steps on the ground) along the scan, and each class's midpoint (N, 2) as
-    (forward, lateral). One class gives the midpoint of all points."""
+    (forward, lateral). One class gives the midpoint of all points. A gap wider than
+    ``gap_m`` also ends a class, so a weed beside a row does not drag its midpoint."""
     if len(lateral) == 0:
         return np.zeros((0, 2))
     order = np.argsort(lateral)
@@ -143,7 +154,7 @@ def centre_points(lateral: np.ndarray, forward: np.ndarray, width_m: float) -> n
     out = []
     start = 0
     for i in range(1, len(y) + 1):
-        if i == len(y) or y[i] - y[start] > width_m:
+        if i == len(y) or y[i] - y[start] > width_m or y[i] - y[i - 1] > gap_m:
             out.append(((x[start:i].mean()), 0.5 * (y[start] + y[i - 1])))
             start = i
     return np.asarray(out, float)
@@ -151,28 +162,36 @@ def centre_points(lateral: np.ndarray, forward: np.ndarray, width_m: float) -> n
 
 def row_labels(dis: np.ndarray, line_space: float, lane_m: float = 0.0,
                gate_m: float | None = None) -> np.ndarray:
-    """Seed 001, eq. 11: the row bin of each centre point; rows at lane_m ± line_space/2 are
-    labels 0 (left) and −1 (right). With ``gate_m``, points farther than that from their bin's
-    centre get the label ``NOISE``."""
+    """Seed 001, eq. 11: the class of each centre point, coded 2k for row bin k (rows at
+    lane_m ± line_space/2 are k = 0 on the left and k = −1 on the right) and 2k + 1 for the
+    inter-row strip after row k: the points farther than ``gate_m`` from every row centre."""
     rel = (dis - lane_m - line_space / 2) / line_space
-    labels = np.round(rel).astype(int)
+    k = np.round(rel).astype(int)
+    code = 2 * k
     if gate_m is not None:
-        labels[np.abs(rel - labels) * line_space > gate_m] = NOISE
-    return labels
+        off = (rel - k) * line_space
+        far = np.abs(off) > gate_m
+        code[far] = 2 * np.floor(rel[far]).astype(int) + 1
+    return code
 
 
-NOISE = -(1 << 30)
+def lane_of(dis: np.ndarray, line_space: float, previous_m: float) -> float:
+    """The lane (mid-line between two rows) nearest ``previous_m``, from the rows' phase: the
+    circular mean of the centre points' dis modulo line_space (rows outnumber noise)."""
+    ang = 2 * math.pi * dis / line_space
+    phase = math.atan2(float(np.sin(ang).sum()), float(np.cos(ang).sum())) / (2 * math.pi) * line_space
+    lane0 = phase - line_space / 2
+    return lane0 + round((previous_m - lane0) / line_space) * line_space
 
 
-def keep_rows(labels: np.ndarray) -> set[int]:
-    """Seed 001 §2.2.2 (2): T_number = mean points per class; classes below it are weeds."""
-    if len(labels) == 0:
+def keep_rows(codes: np.ndarray, ratio: float = 1.0) -> set[int]:
+    """Seed 001 §2.2.2 (2): T_number = mean points per class (rows and inter-row strips);
+    row classes with fewer points than ``ratio``·T_number are weeds. Returns the kept bins k."""
+    if len(codes) == 0:
         return set()
-    ids, counts = np.unique(labels[labels != NOISE], return_counts=True)
-    if len(ids) == 0:
-        return set()
-    t_number = counts.mean()
-    return {int(i) for i, c in zip(ids, counts) if c >= t_number}
+    ids, counts = np.unique(codes, return_counts=True)
+    t_number = ratio * counts.mean()
+    return {int(i) // 2 for i, c in zip(ids, counts) if i % 2 == 0 and c >= t_number}
 
 
 def robust_line(xy: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -211,42 +230,62 @@ class LidarRowDetector:
         # centre points in the world with the vehicle position they were seen from
         self.history: deque[tuple[np.ndarray, np.ndarray]] = deque()
         self.lane_m = 0.0  # lateral offset of the lane the rows are binned around
+        self._last_xy: np.ndarray | None = None
+        self._last_step: np.ndarray | None = None
+        self.resets = 0
 
     def add_scan(self, stamp_ns: int, points_world: np.ndarray, pose: Pose) -> ScanResult:
         cfg = self.cfg
-        r_wv = pose.rotation()
         o = np.array([pose.x, pose.y, pose.z])
-        p_v = (np.asarray(points_world, float) - o) @ r_wv  # world → base_link (eq. 4 inverted)
+        self._check_jump(o[:2])
+        # the scan line in the level vehicle frame (yaw only): lateral Y_V of eq. 10 as seen on
+        # the ground, heights as in the world (Z_w of eq. 7); a rolled base_link would shift a
+        # 20 cm plant's top sideways by 3 cm at 8° of roll
+        r_yaw = Pose(yaw=pose.yaw).rotation()
+        world = np.asarray(points_world, float).reshape(-1, 3)
+        p_h = (world - o) @ r_yaw
         self.rolls.append(pose.roll)
         if not self.mount.sees_ground:
             return ScanResult(RowEstimate(stamp_ns, "lidar", (), False),
                               reason=f"the LiDAR mount (height {self.mount.h_l_m:.2f} m, pitch "
                                      f"{math.degrees(self.mount.alpha_rad):.1f}°) puts no scan "
                                      "line on the ground; check the mount in the config")
-        near = p_v[(np.abs(p_v[:, 2]) < cfg.ground_band_m)] if len(p_v) else p_v
+        near = p_h[np.abs(p_h[:, 2]) < cfg.ground_band_m]
         if len(near) < cfg.min_ground_points:
             return ScanResult(RowEstimate(stamp_ns, "lidar", (), False),
-                              reason=f"no ground in the scan: {len(near)} of {len(p_v)} points "
+                              reason=f"no ground in the scan: {len(near)} of {len(p_h)} points "
                                      f"within ±{cfg.ground_band_m} m of the ground plane "
                                      "(LiDAR pitched too high or wrong mount?)")
         line = near[np.abs(near[:, 1]) <= self.half_width_m]
         a_x1 = smoothed_roll(list(self.rolls), cfg.k_a, cfg.smoothing_terms)  # eq. 6
         z_chai = self.half_width_m * abs(math.tan(a_x1))  # eq. 5
-        z_w = np.asarray(points_world, float)[(np.abs(p_v[:, 2]) < cfg.ground_band_m)]
-        z_w = z_w[np.abs(near[:, 1]) <= self.half_width_m][:, 2]
+        z_w = line[:, 2] + o[2]
         if cfg.mode == "fixed":
             zt = z_threshold(z_w, 0.0, cfg.fixed_threshold_m)
         else:
             zt = z_threshold(z_w, z_chai, cfg.pth_m)  # eq. 8
         plant = line[z_w > zt]
-        cen = centre_points(plant[:, 1], plant[:, 0], self.class_width_m)
+        cen = centre_points(plant[:, 1], plant[:, 0], self.class_width_m, cfg.class_gap_m)
         if len(cen):
-            world = np.column_stack([cen[:, 0], cen[:, 1], np.zeros(len(cen))]) @ r_wv.T + o
-            self.history.append((world[:, :2], o[:2].copy()))
+            cw = np.column_stack([cen[:, 0], cen[:, 1], np.zeros(len(cen))]) @ r_yaw.T + o
+            self.history.append((cw[:, :2], o[:2].copy()))
         while self.history and np.linalg.norm(self.history[0][1] - o[:2]) > cfg.window_m:
             self.history.popleft()
-        est = self._estimate(stamp_ns, r_wv, o)
+        est = self._estimate(stamp_ns, r_yaw, o)
         return ScanResult(est, zt, z_chai, a_x1, len(plant), cen)
+
+    def _check_jump(self, xy: np.ndarray) -> None:
+        """A pose that jumps (a GNSS fix re-converging) would smear the centre points seen
+        before it against those after: start over, from the seed's prior lane."""
+        if self._last_xy is not None:
+            step = xy - self._last_xy
+            if self._last_step is not None and \
+                    np.linalg.norm(step - self._last_step) > self.cfg.max_jump_m:
+                self.history.clear()
+                self.lane_m = 0.0
+                self.resets += 1
+            self._last_step = step
+        self._last_xy = xy.copy()
 
     def _estimate(self, stamp_ns: int, r_wv: np.ndarray, o: np.ndarray) -> RowEstimate:
         cfg = self.cfg
@@ -260,10 +299,11 @@ class LidarRowDetector:
         fwd = rel[:, 0] * c + rel[:, 1] * s
         dis = -rel[:, 0] * s + rel[:, 1] * c
         half = cfg.line_space_m / 2
-        labels = row_labels(dis, cfg.line_space_m, self.lane_m, self.class_width_m / 2)  # eq. 11
+        self.lane_m = lane_of(dis, cfg.line_space_m, self.lane_m)
+        codes = row_labels(dis, cfg.line_space_m, self.lane_m, self.class_width_m / 2)  # eq. 11
         rows: list[RowLine] = []
-        for lab in sorted(keep_rows(labels), key=lambda k: abs(half + k * cfg.line_space_m)):
-            sel = labels == lab
+        for lab in sorted(keep_rows(codes, cfg.t_number_ratio), key=lambda k: abs(half + k * cfg.line_space_m)):
+            sel = codes == 2 * lab
             if np.count_nonzero(sel) < cfg.min_line_points:
                 continue
             p, d = robust_line(np.column_stack([fwd[sel], dis[sel]]), cfg.robust_scale_m)
@@ -276,10 +316,7 @@ class LidarRowDetector:
                                 float(min(1.0, np.count_nonzero(sel) / (2 * cfg.min_line_points)))))
             if len(rows) == cfg.max_rows:
                 break
-        est = self._guidance(stamp_ns, rows)
-        if est.valid:
-            self.lane_m = est.lateral_offset_m
-        return est
+        return self._guidance(stamp_ns, rows)
 
     def _guidance(self, stamp_ns: int, rows: list[RowLine]) -> RowEstimate:
         half = self.cfg.line_space_m / 2
