@@ -12,7 +12,8 @@ Input: fusion's ``/fusion/ground_cloud`` (base_link, ground plane at z = 0). Per
    rectangles, width and angle limits, deviation from the mean slope ≤ 20°, clusters whose
    lateral offsets differ by < 25 cm merged; or ``window`` — horizontal strips, one search
    window per row that follows it up the map;
-4. **line** (§3.2.3): ``hough`` (probabilistic Hough, average line), ``ransac`` (the seed's
+4. **line** (§3.2.3): ``hough`` (probabilistic Hough on the cluster's mid-line, average
+   line), ``ransac`` (the seed's
    name for ``cv2.fitLine`` with DIST_HUBER), ``l2`` (``cv2.fitLine`` DIST_L2), ``lsq`` (least
    squares lateral = a + b·forward) or ``rect`` (centre line of the minimum-area rectangle);
 5. **row definition** (§3.2.4): the centre row; the mean of the two outer rows when the centre
@@ -63,7 +64,7 @@ class GridMapConfig:
     kernel_px: int = 5  # dilation then erosion
     row_spacing_m: float = 1.0
     # contour clustering
-    min_cluster_px: int = 40
+    min_cluster_px: int = 200  # 0.08 m² at 2 cm: smaller clusters are weeds or noise
     max_row_width_m: float = 0.7
     max_angle_deg: float = 40.0  # row direction within this of base_link x
     max_slope_deviation_deg: float = 20.0
@@ -71,10 +72,10 @@ class GridMapConfig:
     centre_max_offset_m: float = 0.25
     # window clustering
     strips: int = 6
-    window_width_m: float = 0.5
+    window_width_m: float = 0.4  # about a row wide: weeds beside it stay outside
     min_window_px: int = 5
     # line methods
-    hough_threshold: int = 15
+    hough_threshold: int = 10
     hough_min_length_m: float = 0.2
     hough_max_gap_m: float = 0.3
     # row definition and steering
@@ -273,11 +274,17 @@ def fit_line(c: Cluster, method: str, cfg: GridMapConfig) -> Line2 | None:
 
 
 def _hough(c: Cluster, cfg: GridMapConfig) -> Line2 | None:
-    """Probabilistic Hough on the cluster's own mask; the average of the segments found."""
+    """Probabilistic Hough on the cluster's mid-line (per map row, the mean column of its
+    pixels); the average of the segments found. On the whole blob of a 30–40 cm wide row the
+    segments run along its edges and corners, and their average lands off the centre."""
     v0, u0 = c.vu.min(axis=0)
     v1, u1 = c.vu.max(axis=0)
     mask = np.zeros((v1 - v0 + 1, u1 - u0 + 1), np.uint8)
-    mask[c.vu[:, 0] - v0, c.vu[:, 1] - u0] = 255
+    rows_v = c.vu[:, 0] - v0
+    sums = np.bincount(rows_v, weights=c.vu[:, 1] - u0, minlength=mask.shape[0])
+    counts = np.bincount(rows_v, minlength=mask.shape[0])
+    vv = np.flatnonzero(counts)
+    mask[vv, np.round(sums[vv] / counts[vv]).astype(int)] = 255
     segs = cv2.HoughLinesP(mask, 1, math.pi / 180, cfg.hough_threshold,
                            minLineLength=cfg.hough_min_length_m / cfg.resolution_m,
                            maxLineGap=cfg.hough_max_gap_m / cfg.resolution_m)
