@@ -44,6 +44,8 @@ def rows(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the error distribution per "
                                      "method to this PNG."),
+    only: str | None = typer.Option(None, "--only", help="lidar or gridmap: run only that "
+                                    "detector offline (recorded estimates are always scored)"),
 ) -> None:
     """Seed 001 Tables 1–2 (LiDAR) and seed 003 Tables 4.1–4.4 (grid map) from a recording.
 
@@ -58,7 +60,9 @@ def rows(
     if truth_csv is None and not any(t in types for t in TRUTH_TOPICS[:2]):
         raise UserError(f"{recording}: no row truth in this recording (no /truth/row_lines or "
                         "/truth/plants); pass --truth rows.csv (row_id,x_m,y_m or row_id,lat,lon)")
-    figs, samples = evaluate(recording, types, truth_csv)
+    if only not in (None, "lidar", "gridmap"):
+        raise UserError(f"--only {only}: expected lidar or gridmap")
+    figs, samples = evaluate(recording, types, truth_csv, only)
     figs.print(as_json)
     if plot is not None:
         write_plot(plot, samples)
@@ -72,7 +76,8 @@ def _decode(m: Any) -> Any:
     return rosmsgs.decode(m.msgtype, m.msg, m.log_ns)
 
 
-def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None) -> tuple[Any, dict]:
+def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
+             only: str | None = None) -> tuple[Any, dict]:
     """(Figures, error samples per method) of one recording."""
     from agrihil.config import Vehicle
     from agrihil.figures import Figures
@@ -95,11 +100,11 @@ def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None) -> 
     estimates: dict[str, list[Any]] = defaultdict(list)
     cost: dict[str, list[float]] = defaultdict(list)
     detectors: dict[str, LidarRowDetector] = {}
-    if lidar_mount is not None and all(t in types for t in LIDAR_TOPICS):
+    if lidar_mount is not None and all(t in types for t in LIDAR_TOPICS) and only != "gridmap":
         for name, mode in (("lidar", "variable"), ("lidar_fixed", "fixed")):
             detectors[name] = LidarRowDetector(Mount.from_pose(lidar_mount),
                                                LidarRowsConfig(mode=mode))
-    grid = GridMapRowDetector() if GRID_TOPIC in types else None
+    grid = GridMapRowDetector() if GRID_TOPIC in types and only != "lidar" else None
     wanted = [*TRUTH_TOPICS, "/truth/pose", *LIDAR_TOPICS, GRID_TOPIC, *RECORDED, "/gnss/fix"]
     for m in bagio.iter_messages(recording, [t for t in wanted if t in types]):
         msg = _decode(m)
