@@ -44,6 +44,9 @@ def rows(
     as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
     plot: Path | None = typer.Option(None, "--plot", help="Write the error distribution per "
                                      "method to this PNG."),
+    start_s: float = typer.Option(0.0, "--start", help="Score only estimates this many seconds "
+                                  "after the recording's first message (e.g. once the RTK pose "
+                                  "has settled)"),
     only: str | None = typer.Option(None, "--only", help="lidar or gridmap: run only that "
                                     "detector offline (recorded estimates are always scored)"),
 ) -> None:
@@ -62,7 +65,7 @@ def rows(
                         "/truth/plants); pass --truth rows.csv (row_id,x_m,y_m or row_id,lat,lon)")
     if only not in (None, "lidar", "gridmap"):
         raise UserError(f"--only {only}: expected lidar or gridmap")
-    figs, samples = evaluate(recording, types, truth_csv, only)
+    figs, samples = evaluate(recording, types, truth_csv, only, start_s)
     figs.print(as_json)
     if plot is not None:
         write_plot(plot, samples)
@@ -77,7 +80,7 @@ def _decode(m: Any) -> Any:
 
 
 def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
-             only: str | None = None) -> tuple[Any, dict]:
+             only: str | None = None, start_s: float = 0.0) -> tuple[Any, dict]:
     """(Figures, error samples per method) of one recording."""
     from agrihil.config import Vehicle
     from agrihil.figures import Figures
@@ -106,8 +109,10 @@ def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
                                                LidarRowsConfig(mode=mode))
     grid = GridMapRowDetector() if GRID_TOPIC in types and only != "lidar" else None
     wanted = [*TRUTH_TOPICS, "/truth/pose", *LIDAR_TOPICS, GRID_TOPIC, *RECORDED, "/gnss/fix"]
+    t0_ns: int | None = None
     for m in bagio.iter_messages(recording, [t for t in wanted if t in types]):
         msg = _decode(m)
+        t0_ns = m.log_ns if t0_ns is None else t0_ns
         if m.topic == "/fusion/pose":
             fused.add_estimate(msg)
         elif m.topic == "/truth/pose":
@@ -135,7 +140,12 @@ def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
     else:
         poses, source = (truth_poses, "simulator") if len(truth_poses) else (fused, "simulator")
     truth = metrics.RowTruth([lines[k] for k in sorted(lines)], plants, poses, source)
-    return _figures(recording, truth, estimates, cost, Figures, metrics)
+    if start_s > 0 and t0_ns is not None:
+        first = t0_ns + int(start_s * 1e9)
+        estimates = {k: [e for e in v if e.stamp_ns >= first] for k, v in estimates.items()}
+    figs, samples = _figures(recording, truth, estimates, cost, Figures, metrics)
+    figs.inputs["start_s"] = start_s
+    return figs, samples
 
 
 def _grid_frame(grid: Any, msg: Any, estimates: dict, cost: dict, clusterings: tuple,

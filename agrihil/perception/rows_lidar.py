@@ -257,6 +257,9 @@ class LidarRowDetector:
                                      f"within ±{cfg.ground_band_m} m of the ground plane "
                                      "(LiDAR pitched too high or wrong mount?)")
         line = near[np.abs(near[:, 1]) <= self.half_width_m]
+        if len(line) == 0:  # ground, but none across the rows (a gap in the returns)
+            self.history.append((np.zeros((0, 2)), o[:2].copy()))
+            return ScanResult(self._estimate(stamp_ns, r_yaw, o))
         a_x1 = smoothed_roll(list(self.rolls), cfg.k_a, cfg.smoothing_terms)  # eq. 6
         z_chai = self.half_width_m * abs(math.tan(a_x1))  # eq. 5
         z_w = line[:, 2] + o[2]
