@@ -47,6 +47,9 @@ def rows(
     start_s: float = typer.Option(0.0, "--start", help="Score only estimates this many seconds "
                                   "after the recording's first message (e.g. once the RTK pose "
                                   "has settled)"),
+    row_spacing: float | None = typer.Option(None, "--row-spacing", help="Row spacing in m for "
+                                             "the offline detectors (default: seed 001's 0.30 "
+                                             "for the LiDAR, seed 003's 1.0 for the grid map)"),
     only: str | None = typer.Option(None, "--only", help="lidar or gridmap: run only that "
                                     "detector offline (recorded estimates are always scored)"),
 ) -> None:
@@ -65,7 +68,9 @@ def rows(
                         "/truth/plants); pass --truth rows.csv (row_id,x_m,y_m or row_id,lat,lon)")
     if only not in (None, "lidar", "gridmap"):
         raise UserError(f"--only {only}: expected lidar or gridmap")
-    figs, samples = evaluate(recording, types, truth_csv, only, start_s)
+    if row_spacing is not None and row_spacing <= 0:
+        raise UserError(f"--row-spacing {row_spacing}: must be > 0")
+    figs, samples = evaluate(recording, types, truth_csv, only, start_s, row_spacing)
     figs.print(as_json)
     if plot is not None:
         write_plot(plot, samples)
@@ -80,14 +85,15 @@ def _decode(m: Any) -> Any:
 
 
 def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
-             only: str | None = None, start_s: float = 0.0) -> tuple[Any, dict]:
+             only: str | None = None, start_s: float = 0.0,
+             row_spacing: float | None = None) -> tuple[Any, dict]:
     """(Figures, error samples per method) of one recording."""
     from agrihil.config import Vehicle
     from agrihil.figures import Figures
     from agrihil.fusion.buffers import PoseBuffer
     from agrihil.logging import bagio
     from agrihil.perception import metrics
-    from agrihil.perception.rows_gridmap import CLUSTERINGS, LINES, GridMapRowDetector
+    from agrihil.perception.rows_gridmap import CLUSTERINGS, LINES, GridMapConfig, GridMapRowDetector
     from agrihil.perception.rows_lidar import (LidarRowDetector, LidarRowsConfig, Mount,
                                                process_cloud)
 
@@ -103,11 +109,13 @@ def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
     estimates: dict[str, list[Any]] = defaultdict(list)
     cost: dict[str, list[float]] = defaultdict(list)
     detectors: dict[str, LidarRowDetector] = {}
+    spacing = {} if row_spacing is None else {"line_space_m": row_spacing}
     if lidar_mount is not None and all(t in types for t in LIDAR_TOPICS) and only != "gridmap":
         for name, mode in (("lidar", "variable"), ("lidar_fixed", "fixed")):
             detectors[name] = LidarRowDetector(Mount.from_pose(lidar_mount),
-                                               LidarRowsConfig(mode=mode))
-    grid = GridMapRowDetector() if GRID_TOPIC in types and only != "lidar" else None
+                                               LidarRowsConfig(mode=mode, **spacing))
+    grid_cfg = GridMapConfig() if row_spacing is None else GridMapConfig(row_spacing_m=row_spacing)
+    grid = GridMapRowDetector(grid_cfg) if GRID_TOPIC in types and only != "lidar" else None
     wanted = [*TRUTH_TOPICS, "/truth/pose", *LIDAR_TOPICS, GRID_TOPIC, *RECORDED, "/gnss/fix"]
     t0_ns: int | None = None
     for m in bagio.iter_messages(recording, [t for t in wanted if t in types]):
@@ -145,6 +153,7 @@ def evaluate(recording: Path, types: dict[str, str], truth_csv: Path | None,
         estimates = {k: [e for e in v if e.stamp_ns >= first] for k, v in estimates.items()}
     figs, samples = _figures(recording, truth, estimates, cost, Figures, metrics)
     figs.inputs["start_s"] = start_s
+    figs.inputs["row_spacing_m"] = row_spacing
     return figs, samples
 
 
