@@ -84,7 +84,7 @@ def test_unknown_pipeline_is_an_error_with_a_suggestion(tmp_path, monkeypatch, c
 
 
 def test_planned_pipeline_and_control_mode_are_not_available_in_this_build(monkeypatch, capsys):
-    from agrihil.fusion.pipelines import PIPELINES
+    from agrihil.stack import PIPELINES
 
     rc, out, _ = _check(RICE, monkeypatch, capsys)
     assert rc == 0 and "OK" in out

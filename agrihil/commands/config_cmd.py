@@ -64,7 +64,7 @@ def _pipeline_problems(vehicle: Vehicle) -> tuple[list[ConfigProblem], list[Conf
     """(errors, warnings) for the pipelines and the control mode, from the pipeline registry."""
     import difflib
 
-    from agrihil.fusion.pipelines import PIPELINES, PLANNED
+    from agrihil.stack import PIPELINES, PLANNED
 
     errors, warnings = [], []
     known = [*PIPELINES, *PLANNED]
