@@ -197,3 +197,25 @@ def test_a_cluster_that_is_not_there_is_one_line(tmp_path):
                  "--address", f"127.0.0.1:{_free_port()}")
     assert r.returncode == 2, r.stdout + r.stderr
     assert "Traceback" not in r.stderr and "cannot reach a Ray cluster" in r.stderr
+
+
+@pytest.mark.slow
+def test_batch_eval_rows_scores_each_recording_like_eval_rows(sweep, tmp_path):
+    from agrihil.commands.eval_cmd import rows_figures
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    (logs / "paddy").symlink_to(sweep / "rice-paddy" / "0")  # has /truth/row_lines
+    out = tmp_path / "evals"
+    r = _agrihil("batch", "eval", "rows", str(logs), "--out", str(out), "--workers", "1",
+                 "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    run = json.loads(r.stdout)["runs"][0]
+    assert run["ok"] and run["task"]["kind"] == "eval"
+    alone = rows_figures(sweep / "rice-paddy" / "0")[0].to_dict()
+    batch_run = json.loads((out / "paddy" / "summary.json").read_text())
+    assert batch_run["command"] == alone["command"]
+    assert set(batch_run["figures"]) == set(alone["figures"])
+    assert set(batch_run["by_method"]) == set(alone["by_method"])
+    r2 = _agrihil("batch", "eval", "leader", str(logs), "--out", str(tmp_path / "e2"))
+    assert r2.returncode == 2 and "not in this build" in r2.stderr

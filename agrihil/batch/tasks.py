@@ -57,13 +57,32 @@ class ReplayTask:
         return self.log
 
 
-Task = SimTask | ReplayTask
+@dataclass(frozen=True)
+class EvalTask:
+    """One recording scored by an `agrihil eval` command (``kind``: rows)."""
+
+    kind: str
+    log: str
+    out: str
+    start_s: float = 0.0
+
+    @property
+    def group(self) -> str:
+        return f"eval {self.kind}"
+
+    @property
+    def label(self) -> str:
+        return self.log
+
+
+Task = SimTask | ReplayTask | EvalTask
+EVAL_KINDS = ("rows",)  # the eval commands this build has; leader, camera-rows, monitor to come
 
 
 def describe(task: Task) -> dict[str, Any]:
     """The task's inputs as JSON-ready values, with its kind."""
     d = asdict(task)
-    d["kind"] = "sim" if isinstance(task, SimTask) else "replay"
+    d["kind"] = {SimTask: "sim", ReplayTask: "replay", EvalTask: "eval"}[type(task)]
     if isinstance(task, SimTask):
         d["pipelines"] = list(task.pipelines)
     return d
@@ -88,7 +107,8 @@ def run_task(task: Task) -> dict[str, Any]:
     out = Path(task.out)
     attempt = _fresh_out(out)
     t0 = time.perf_counter()
-    summary = _run_sim(task, out) if isinstance(task, SimTask) else _run_replay(task, out)
+    run = {SimTask: _run_sim, ReplayTask: _run_replay, EvalTask: _run_eval}[type(task)]
+    summary = run(task, out)
     return {"summary": summary, "task_wall_s": round(time.perf_counter() - t0, 3),
             "attempts": attempt}
 
@@ -100,8 +120,8 @@ def _run_sim(task: SimTask, out: Path) -> dict[str, Any]:
     if unknown:
         from agrihil.errors import UserError
 
-        raise UserError(f"--pipelines {','.join(sorted(unknown))}: not run by `agrihil sim` in "
-                        "this build (available: fusion)")
+        raise UserError(f"--pipelines {','.join(sorted(unknown))}: `agrihil sim` runs fusion "
+                        "and then the vehicle's own pipelines; name only fusion here")
     figs = run_recorded(task.scenario, task.vehicle, task.duration_s, out, motion="script",
                         seed=task.seed, render_scale=None, command="sim", rrd=False, view=False,
                         progress=False, fusion="fusion" in task.pipelines)
@@ -118,3 +138,11 @@ def _run_replay(task: ReplayTask, out: Path) -> dict[str, Any]:
     summary = replay(task.log, out, mapping=dict(task.mapping) or None, vehicle=vehicle,
                      pipeline=task.pipeline, progress=False)
     return json.loads(json.dumps(summary, default=str))
+
+
+def _run_eval(task: EvalTask, out: Path) -> dict[str, Any]:
+    from agrihil.commands.eval_cmd import rows_figures
+
+    figs, _ = rows_figures(Path(task.log), start_s=task.start_s)
+    figs.write(out / "summary.json")
+    return figs.to_dict()

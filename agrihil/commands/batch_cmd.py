@@ -1,4 +1,4 @@
-"""`agrihil batch sim|replay`: many simulated runs or many recordings, one Ray task each.
+"""`agrihil batch sim|replay|eval`: many simulated runs or many recordings, one Ray task each.
 
 Local Ray by default (CPUs from the machine, ``--workers N`` to cap), an existing cluster with
 ``--address auto`` or ``--address ray://host:port``. Writes every run under ``OUT/`` plus
@@ -47,8 +47,9 @@ def sim(
                                           "run (default: each scenario's)"),
     vehicle: str | None = typer.Option(None, "--vehicle", help="Vehicle YAML for every run "
                                        "(default: each scenario's own)"),
-    pipelines: str | None = typer.Option(None, "--pipelines", help="Comma-separated pipelines "
-                                         "to run in every simulation (fusion)"),
+    pipelines: str | None = typer.Option(None, "--pipelines", help="fusion: run fusion and the "
+                                         "vehicle's configured pipelines (rows_lidar, ...) in "
+                                         "every simulation, as `agrihil sim --fusion`"),
     address: str | None = ADDRESS, workers: int | None = WORKERS,
     compare_to: Path | None = COMPARE, as_json: bool = JSON,
 ) -> None:
@@ -100,6 +101,34 @@ def replay(
     _run("batch replay", {"logs": logs, "recordings": [str(p) for p in found],
                           "pipeline": pipeline, "config": str(config) if config else None},
          tasks, out, address, workers, compare_to, as_json)
+
+
+@app.command("eval")
+def eval_(
+    kind: str = typer.Argument(..., help="Which eval: rows (agrihil eval rows)"),
+    logs: str = typer.Argument(..., help="A directory of recordings (searched below), a glob "
+                               "or one recording"),
+    out: Path = typer.Option(..., "--out", help="Batch directory: OUT/<recording>/summary.json, "
+                             "batch.json, batch.csv"),
+    start_s: float = typer.Option(0.0, "--start", help="Score only from this many seconds "
+                                  "into each recording"),
+    address: str | None = ADDRESS, workers: int | None = WORKERS,
+    compare_to: Path | None = COMPARE, as_json: bool = JSON,
+) -> None:
+    """An `agrihil eval` command over many recordings, one task each."""
+    from agrihil.batch.tasks import EVAL_KINDS, EvalTask
+
+    if kind not in EVAL_KINDS:
+        raise UserError(f"batch eval {kind}: not in this build (available: "
+                        f"{', '.join(EVAL_KINDS)})")
+    found = find_recordings(logs)
+    if not found:
+        raise UserError(f"{logs}: no recordings found")
+    tasks = [EvalTask(kind, str(p), str(out / n), start_s)
+             for p, n in zip(found, _unique_names(found))]
+    _run(f"batch eval {kind}", {"logs": logs, "recordings": [str(p) for p in found],
+                                "start_s": start_s}, tasks, out, address, workers, compare_to,
+         as_json)
 
 
 def _run(command: str, inputs: dict[str, Any], tasks: list[Any], out: Path,

@@ -58,6 +58,17 @@ def rows(
     LiDAR: distance of the true plants to the fitted rows (max, min, SD mm), mean angular
     error, cost per scan. Grid map: deviation of the centre row 2 m ahead (SD cm), rejected
     frames per 1000, clustering and line cost, one entry per clustering × line method."""
+    figs, samples = rows_figures(recording, truth_csv, only, start_s, row_spacing)
+    figs.print(as_json)
+    if plot is not None:
+        write_plot(plot, samples)
+        if not as_json:
+            print(f"wrote {plot}")
+
+
+def rows_figures(recording: Path, truth_csv: Path | None = None, only: str | None = None,
+                 start_s: float = 0.0, row_spacing: float | None = None) -> tuple[Any, dict]:
+    """`eval rows` of one recording, its inputs checked first (also `agrihil batch eval rows`)."""
     from agrihil.logging import bagio
 
     if not Path(recording).exists():
@@ -70,12 +81,7 @@ def rows(
         raise UserError(f"--only {only}: expected lidar or gridmap")
     if row_spacing is not None and row_spacing <= 0:
         raise UserError(f"--row-spacing {row_spacing}: must be > 0")
-    figs, samples = evaluate(recording, types, truth_csv, only, start_s, row_spacing)
-    figs.print(as_json)
-    if plot is not None:
-        write_plot(plot, samples)
-        if not as_json:
-            print(f"wrote {plot}")
+    return evaluate(recording, types, truth_csv, only, start_s, row_spacing)
 
 
 def _decode(m: Any) -> Any:
