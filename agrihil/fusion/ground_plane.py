@@ -7,9 +7,14 @@ also says why a bare plane fit failed: vegetation and unevenness. So here:
 
 1. **prior gate**: only points within ``gate_m`` (+3σ of the prediction) of the predicted
    plane enter the fit — mounds and plants standing above it are left out before RANSAC;
-2. **open3d ``segment_plane``** (RANSAC, seeded per frame so lockstep runs repeat exactly) on
-   the gated points, refined by least squares on its inliers, giving z = a·x + b·y + c in
-   base_link and its covariance;
+2. **RANSAC** (:func:`ransac_plane`, every sample drawn from the estimator's own seeded RNG)
+   on the gated points, refined by least squares on its inliers, giving z = a·x + b·y + c in
+   base_link and its covariance. Not open3d's ``segment_plane``: it runs its iterations on
+   OpenMP threads that draw their samples from one shared generator in whatever order the
+   threads get there, so even seeded it gave a different plane on every run (two identical
+   demos differed in ``/fusion/ground_cloud``; three 60 s demos suggested pitch corrections of
+   −0.18/−0.05/−0.20°). Here all samples are drawn up front and scored in one numpy product,
+   so a lockstep run repeats byte for byte;
 3. **sanity**: too few inliers, or a tilt far from the prior, rejects the frame (counted);
 4. **Kalman filter** on (a, b, c). Without an AHRS the state is the plane itself, with process
    noise sized for bumps. With an AHRS (``gravity``) the vehicle's own roll/pitch predict the
@@ -32,12 +37,30 @@ import numpy as np
 from agrihil.messages import PointCloud, Pose
 
 
+def ransac_plane(pts: np.ndarray, threshold_m: float, iterations: int,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The plane through 3 of ``pts`` with the most points within ``threshold_m``, over
+    ``iterations`` samples from ``rng`` (ties: the first drawn). Returns ((a, b, c, d) of
+    a·x + b·y + c·z + d = 0 with a unit normal, inlier indices)."""
+    idx = rng.integers(0, len(pts), size=(iterations, 3))
+    p0, p1, p2 = pts[idx[:, 0]], pts[idx[:, 1]], pts[idx[:, 2]]
+    n = np.cross(p1 - p0, p2 - p0)
+    norm = np.linalg.norm(n, axis=1)
+    ok = norm > 1e-12  # a sample of collinear (or repeated) points spans no plane
+    if not ok.any():
+        return np.zeros(4), np.zeros(0, np.int64)
+    n = n[ok] / norm[ok, None]
+    d = -np.einsum("ij,ij->i", n, p0[ok])
+    near = np.abs(pts @ n.T + d) < threshold_m  # (points, samples)
+    best = int(np.argmax(near.sum(axis=0)))
+    return np.append(n[best], d[best]), np.flatnonzero(near[:, best])
+
+
 @dataclass
 class GroundPlaneConfig:
     gate_m: float = 0.08  # half-width of the band around the predicted plane
     gate_growth_max_m: float = 0.04  # most the band widens when the prediction is uncertain
     distance_threshold_m: float = 0.02  # RANSAC inlier distance
-    ransac_n: int = 3
     iterations: int = 100
     max_points: int = 8000  # gated points handed to RANSAC (random subset, seeded)
     min_inliers: int = 300
@@ -142,8 +165,6 @@ class GroundPlaneEstimator:
     # ------------------------------------------------------------------ update
     def update(self, points: np.ndarray, t_ns: int) -> bool:
         """One cloud (N, 3) in base_link; returns whether the plane was updated."""
-        import open3d as o3d
-
         self.stats.frames += 1
         self._predict(t_ns)
         cfg = self.cfg
@@ -162,10 +183,7 @@ class GroundPlaneEstimator:
         rng = np.random.default_rng([cfg.seed, self.stats.frames])
         if len(gated) > cfg.max_points:
             gated = gated[rng.choice(len(gated), cfg.max_points, replace=False)]
-        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(gated))
-        o3d.utility.random.seed(int(rng.integers(0, 2 ** 31 - 1)))  # lockstep repeats exactly
-        model, inl = pc.segment_plane(cfg.distance_threshold_m, cfg.ransac_n, cfg.iterations)
-        inl = np.asarray(inl, dtype=np.int64)
+        model, inl = ransac_plane(gated, cfg.distance_threshold_m, cfg.iterations, rng)
         if len(inl) < cfg.min_inliers or abs(model[2]) < 1e-3:
             self._reject("too_few_inliers")
             return False
