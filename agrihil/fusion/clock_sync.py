@@ -26,6 +26,14 @@ To keep the cost flat, the window holds one representative per ``bin_s`` of devi
 the sample with the least delay in that bin (only those can be hull vertices). A window of
 60 s in 0.1 s bins is 600 points; the fit is redone once per new bin.
 
+One clock domain. A counter that starts at boot (Hokuyo, Xsens) is placed on the stack's
+clock by the fit alone. A GNSS time is absolute but repeats (NMEA: UTC time of day, no date;
+u-blox iTOW: GPS time of week, 18 s ahead of UTC): given the stack clock's calendar time
+(``stack_unix_ns``: the UTC instant of stack time 0), :class:`DeviceEpoch` puts the first
+sample in the day (week) that lies nearest its arrival, GPS − UTC applied, so the model's
+``offset_ms`` is what it should be on any date — transmission delay plus the host clock's
+error — and not the device's epoch (the −7 200 000 ms of a 02:00 UTC start).
+
 Counters wrap: :class:`CounterUnwrapper` turns a wrapping counter into a monotonic tick
 count (2**24 ms for the Hokuyo ≈ 4.66 h, 2**32 × 100 µs for Xsens ≈ 4.97 days, 86 400 s
 for a GNSS UTC time of day, one week for a GNSS time of week).
@@ -80,6 +88,30 @@ GNSS_UTC_TIME_OF_DAY_MS = (86_400_000, 1_000_000.0)  # ms since midnight, wraps 
 # GNSS time in ns: u-blox iTOW is time of week, so count modulo one week (a time since the
 # GPS epoch reduces to the same time of week, so both forms unwrap alike)
 GNSS_TIME_NS = (604_800 * 1_000_000_000, 1.0)
+
+
+GPS_EPOCH_UNIX_NS = 315_964_800 * NS_PER_S  # 1980-01-06T00:00:00Z
+GPS_UTC_LEAP_S = 18  # GPS − UTC since 2017-01-01 (IERS Bulletin C: no leap second since)
+CALENDAR_MIN_NS = 946_684_800 * NS_PER_S  # 2000-01-01: a stack clock this large is UTC (ROS time)
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceEpoch:
+    """Where a device time that repeats every ``period_ns`` sits on UTC: its zero is at
+    ``zero_unix_ns + k·period_ns`` (Unix ns, UTC) for some whole k."""
+
+    period_ns: int
+    zero_unix_ns: int
+
+    def stack_ns_of_zero(self, device_ns: float, recv_ns: int, stack_unix_ns: int) -> int:
+        """Stack time of device time 0 of the period that puts this sample nearest its arrival."""
+        k = round((recv_ns + stack_unix_ns - self.zero_unix_ns - device_ns) / self.period_ns)
+        return self.zero_unix_ns + k * self.period_ns - stack_unix_ns
+
+
+UTC_TIME_OF_DAY = DeviceEpoch(86_400 * NS_PER_S, 0)
+# GPS time of week 0 is Sunday 00:00 GPS time, which is 18 s *earlier* in UTC
+GPS_TIME_OF_WEEK = DeviceEpoch(604_800 * NS_PER_S, GPS_EPOCH_UNIX_NS - GPS_UTC_LEAP_S * NS_PER_S)
 
 
 def lower_hull(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -151,8 +183,12 @@ class ClockSync:
 
     def __init__(self, modulus: int | None = None, tick_ns: float = 1.0, *,
                  window_s: float = 60.0, bin_s: float = 0.1, min_latency_ns: int = 0,
-                 reset_s: float = 1.0, tick_phase: float = 0.5) -> None:
+                 reset_s: float = 1.0, tick_phase: float = 0.5,
+                 epoch: DeviceEpoch | None = None, stack_unix_ns: int | None = None) -> None:
         self.unwrap = CounterUnwrapper(modulus, tick_ns)
+        self.epoch = epoch if stack_unix_ns is not None else None
+        self.stack_unix_ns = stack_unix_ns or 0
+        self.epoch_ns = 0  # stack time of device time 0 (0: the device's epoch is unknown)
         self.tick_phase = tick_phase
         self.window_ns = window_s * NS_PER_S
         self.bin_ns = bin_s * NS_PER_S
@@ -178,6 +214,8 @@ class ClockSync:
         """Add one pair; return the corrected acquisition stamp (stack ns) of this sample."""
         dev = self.unwrap(device_time)
         if self._x0 is None:
+            if self.epoch is not None:
+                self.epoch_ns = self.epoch.stack_ns_of_zero(dev, recv_ns, self.stack_unix_ns)
             self._x0, self._y0 = dev, float(recv_ns)
         x, y = dev - self._x0, float(recv_ns) - self._y0
         if self._fitted and self._inconsistent(x, y):
@@ -293,7 +331,10 @@ class ClockSync:
         d = np.asarray(self._delays) if self._delays else np.zeros(1)
         span = (self._bins[-1][1] - self._bins[0][1]) / NS_PER_S if self._bins else 0.0
         x = self._last_dev
-        offset = self._y0 + self._line(x) - self.min_latency_ns - (self._x0 or 0.0) - x
+        # stamps need no epoch (the fit maps device time since the first sample onto arrival
+        # time); the offset does: device time 0 sits at stack time epoch_ns
+        offset = (self._y0 + self._line(x) - self.min_latency_ns - (self._x0 or 0.0) - x
+                  - self.epoch_ns)
         return SyncStats(
             samples=self.samples,
             offset_ms=offset / 1e6,

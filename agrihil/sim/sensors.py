@@ -42,6 +42,7 @@ import numpy as np
 
 from agrihil.clock import NS_PER_S
 from agrihil.config import Device, DriverType, Projection, Vehicle
+from agrihil.fusion.clock_sync import GPS_EPOCH_UNIX_NS, GPS_UTC_LEAP_S
 from agrihil.messages import (
     CameraIntrinsics, FixQuality, GnssFix, GnssHeading, ImuSample, LaserScan, PointCloud, Pose,
     RgbdFrame, RowEstimate, RowLine, quat_from_rpy,
@@ -490,6 +491,8 @@ HDOP = {FixQuality.NONE: 99.0, FixQuality.SINGLE: 1.4, FixQuality.DGPS: 1.0,
         FixQuality.RTK_FLOAT: 0.9, FixQuality.RTK_FIXED: 0.7}
 UTC_START_S = 2 * 3600.0  # field time 0 is 02:00:00 UTC (10:00 in the seeds' Chinese fields)
 GPS_EPOCH_TO_START_NS = 1_403_056_818 * NS_PER_S  # 2024-06-22T02:00:00Z in GPS time (+18 s)
+# the same instant in UTC (Unix ns): the calendar time of the simulator's stack clock 0
+UNIX_AT_START_NS = GPS_EPOCH_TO_START_NS + GPS_EPOCH_UNIX_NS - GPS_UTC_LEAP_S * NS_PER_S
 
 
 class Projector:

@@ -4,8 +4,8 @@ times the simulator handed to the emulators.
 The emulators put their own device clocks on the wire (Hokuyo 24-bit ms counter, Xsens
 SampleTimeFine, GNSS UTC, camera device clock); the drivers turn those back into stack time.
 ``StampCheck`` subscribes to each sensor's decoded topic and, at the end of a run, matches
-every decoded stamp to the nearest true one: the signed mean says how far a driver's clock
-model is off, the median/p95 of the absolute error how well it tracks. These are the
+every decoded stamp to the nearest true one: the signed mean and median say how far a driver's
+clock model is off, the p95 of the absolute error how well it tracks. These are the
 clock-sync figures of ``agrihil demo``'s summary, together with the same errors for fusion's
 clock-synced copies (``/fusion/sync/<dev>/<stream>``) and the clock model's own telemetry
 (offset, drift, jitter, latency from its ``"<dev>/<stream> clock"`` Diagnostics).
@@ -110,8 +110,9 @@ class StampCheck(Component):
             if len(e) == 0:
                 continue
             a = np.abs(e)
+            # mean and median both signed (a clock model's bias), p95 of the size
             out[f"{prefix}_error_mean_ms"] = round(float(e.mean()), 4)
-            out[f"{prefix}_error_median_ms"] = round(float(np.median(a)), 4)
+            out[f"{prefix}_error_median_ms"] = round(float(np.median(e)), 4)
             out[f"{prefix}_error_p95_ms"] = round(float(np.percentile(a, 95)), 4)
         for key, fig in (("offset_ms", "clock_offset_ms"), ("drift_ppm", "clock_drift_ppm"),
                          ("jitter_ms", "clock_jitter_ms"), ("latency_ms", "clock_latency_ms")):
