@@ -7,8 +7,8 @@ measures what fusion contributes, per input, on this machine:
 - ``lidar_scan``: one URG-04LX scan (682 steps, steps 44–725) → world points through seed 001
   eqs. 1–4 with per-step pose interpolation (deskew) and Pauta 3σ; also without deskew, to
   show what per-step timing costs;
-- ``depth_frame``: one 640×400 depth frame → base_link points (``rgbd_to_base_points``: the
-  camera helper's ``depth_cloud`` when present, else the built-in pinhole fallback), then the
+- ``depth_frame``: one 640×400 depth frame → base_link points (``rgbd_to_base_points``, i.e.
+  ``depth_cloud``), then the
   ground plane (prior gate, open3d RANSAC, least squares, Kalman) and the ground-aligned cloud;
 - per-sample costs of clock sync and the pose EKF, which run at sensor rate.
 

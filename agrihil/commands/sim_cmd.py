@@ -163,19 +163,21 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     def accept(topic: str, msg: Any) -> bool:
         return not (topic.startswith("/fusion/sync/") and type(msg).__name__ == "RgbdFrame")
 
-    rec = Recorder(out, options=opts, vehicle=cfg, raw=cfg.recording.raw, metadata=meta,
-                   accept=accept)
+    # fusion's local plane on the simulator's world origin, so /fusion/pose and /truth/pose
+    # share a frame; recorded with the vehicle, so a replay puts its world frame there too
+    f = sc.field
+    proj = cfg.projection.model_copy(update={"origin_lat_deg": f.origin_lat_deg,
+                                             "origin_lon_deg": f.origin_lon_deg})
+    fused_cfg = cfg.model_copy(update={"projection": proj})
+    rec = Recorder(out, options=opts, vehicle=fused_cfg if fusion else cfg, raw=cfg.recording.raw,
+                   metadata=meta, accept=accept)
     rt.add(rec)
     stamps = rt.add(StampCheck(sim))
     if fusion:
         from agrihil.fusion.components import fusion_components
+        from agrihil.sim.sensors import UNIX_AT_START_NS
 
-        # fusion's local plane on the simulator's world origin, so /fusion/pose and
-        # /truth/pose share a frame
-        f = sc.field
-        proj = cfg.projection.model_copy(update={"origin_lat_deg": f.origin_lat_deg,
-                                                 "origin_lon_deg": f.origin_lon_deg})
-        for comp in fusion_components(cfg.model_copy(update={"projection": proj})):
+        for comp in fusion_components(fused_cfg, stack_unix_ns=UNIX_AT_START_NS):
             rt.add(comp)
     rerun_rec = None
     if rrd or view:

@@ -29,22 +29,28 @@ import numpy as np
 
 from agrihil.clock import NS_PER_S
 from agrihil.config import DriverType, Vehicle
+from agrihil.fusion import depth_cloud
 from agrihil.fusion.buffers import PoseBuffer
 from agrihil.fusion.clock_sync import (
+    CALENDAR_MIN_NS,
     GNSS_TIME_NS,
     GNSS_UTC_TIME_OF_DAY_MS,
+    GPS_TIME_OF_WEEK,
     HOKUYO_MS,
+    UTC_TIME_OF_DAY,
     XSENS_SAMPLE_TIME_FINE,
     ClockSync,
+    DeviceEpoch,
 )
 from agrihil.geodesy import LocalProjection
 from agrihil.fusion.ground_plane import GroundPlaneConfig, GroundPlaneEstimator
 from agrihil.fusion.lidar_cloud import LidarCloudBuilder, RollingCloud
-from agrihil.fusion.pose import PoseEstimator
+from agrihil.fusion.pose import QUALITY_RANK, PoseEstimator
 from agrihil.fusion.time_offset import estimate_lag, heading_rate
 from agrihil.messages import (
     Diagnostic,
     DiagnosticLevel,
+    FixQuality,
     GnssFix,
     GnssHeading,
     ImuSample,
@@ -62,6 +68,7 @@ POSE_TOPIC = "/fusion/pose"
 LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
 GROUND_CLOUD_TOPIC = "/fusion/ground_cloud"
 ODOM_TOPIC = "/odom"
+AHRS_YAW_SIGMA_RAD = math.radians(2.0)  # a magnetometer yaw on a vehicle, as a heading
 
 # default device counters by driver type: (modulus, tick_ns)
 COUNTERS: dict[DriverType, tuple[int | None, float]] = {
@@ -108,18 +115,24 @@ class StreamClock:
     tick_ns: float
     min_latency_ns: int = 0
     lead_steps: int = 0
+    epoch: DeviceEpoch | None = None  # where an absolute device time (GNSS) sits on UTC
 
 
 class ClockSyncComponent(Component):
     """Corrects ``stamp_ns`` of every message that carries a device clock; publishes telemetry.
 
     Messages without a device clock pass through with the driver's stamp (counted).
+    ``stack_unix_ns``: the UTC instant (Unix ns) of stack time 0, which places absolute device
+    times (GNSS) on the stack's clock; when not given and the stack's clock reads calendar
+    time (a bag's ROS time: beyond 2000), it is 0; otherwise GNSS offsets keep their epoch.
     """
 
     def __init__(self, streams: dict[str, StreamClock],
-                 name: str = "clock_sync", window_s: float = 60.0, report_s: float = 1.0) -> None:
+                 name: str = "clock_sync", window_s: float = 60.0, report_s: float = 1.0,
+                 stack_unix_ns: int | None = None) -> None:
         super().__init__(name)
         self.streams = streams
+        self.stack_unix_ns = stack_unix_ns
         self.window_s = window_s
         self.report_s = report_s
         self.sync: dict[str, ClockSync] = {}
@@ -127,25 +140,35 @@ class ClockSyncComponent(Component):
         self.passthrough: dict[str, int] = {}
 
     def on_start(self) -> None:
-        for topic, sc in self.streams.items():
-            self.sync[topic] = ClockSync(sc.modulus, sc.tick_ns, window_s=self.window_s,
-                                         min_latency_ns=sc.min_latency_ns)
+        for topic in self.streams:
             self.passthrough[topic] = 0
             self.subscribe(topic, lambda m, t=topic: self.on_message(t, m))
         self.every(self.report_s, self.publish_stats)
 
+    def _stack_unix(self, recv_ns: int) -> int | None:
+        if self.stack_unix_ns is None and recv_ns >= CALENDAR_MIN_NS:
+            self.stack_unix_ns = 0
+        return self.stack_unix_ns
+
     def _sync_for(self, topic: str, msg: Any) -> tuple[ClockSync, int] | None:
+        sc = self.streams[topic]
         dev_time = getattr(msg, "device_time", None)
         if dev_time is not None:
-            return self.sync[topic], int(dev_time)
+            s = self.sync.get(topic)
+            if s is None:
+                s = self.sync[topic] = ClockSync(
+                    sc.modulus, sc.tick_ns, window_s=self.window_s, min_latency_ns=sc.min_latency_ns,
+                    epoch=sc.epoch, stack_unix_ns=self._stack_unix(msg.recv_ns))
+            return s, int(dev_time)
         utc = getattr(msg, "utc_time_s", None)
         if utc is not None and math.isfinite(utc):  # GNSS time of day: wraps at midnight
             s = self._utc.get(topic)
             if s is None:
-                lat = self.streams[topic].min_latency_ns
                 # the time of fix is the epoch itself, not a truncated counter: no half tick
-                s = self._utc[topic] = ClockSync(*GNSS_UTC_TIME_OF_DAY_MS, window_s=self.window_s,
-                                                 min_latency_ns=lat, tick_phase=0.0)
+                s = self._utc[topic] = ClockSync(
+                    *GNSS_UTC_TIME_OF_DAY_MS, window_s=self.window_s,
+                    min_latency_ns=sc.min_latency_ns, tick_phase=0.0, epoch=UTC_TIME_OF_DAY,
+                    stack_unix_ns=self._stack_unix(msg.recv_ns))
             return s, int(round(utc * 1000))
         return None
 
@@ -214,13 +237,27 @@ class PoseComponent(Component):
     Inputs are held ``delay_s`` in a reorder queue (GNSS fixes arrive ~50–100 ms after their
     epoch, later than the IMU samples of the same instant), then processed by stamp. The pose
     therefore lags real time by ``delay_s``; clouds are built for past scan times anyway.
+
+    The local plane's origin is the configured one or, without one, the first fix of the best
+    quality seen within ``origin_window_s`` of the first fix (at once on an RTK fixed one), so
+    every run over the same data puts the world frame in the same place; it is published in a
+    ``"<name>"`` Diagnostic (``origin_lat_deg`` …) every second, so the recording holds it.
+    ``ahrs_yaw_sigma_rad``: feed the AHRS's own yaw as a heading (config: the xsens device's
+    ``yaw_trusted``), every ``ahrs_yaw_every_s``.
     """
 
     def __init__(self, *, imu_topic: str, fix_topic: str | None, heading_topic: str | None,
                  odom_topic: str | None = ODOM_TOPIC, estimator: PoseEstimator,
                  projection: LocalProjection, name: str = "pose", delay_s: float = 0.15,
-                 publish_hz: float = 50.0) -> None:
+                 publish_hz: float = 50.0, origin_window_s: float = 10.0,
+                 ahrs_yaw_sigma_rad: float | None = None, ahrs_yaw_every_s: float = 0.1) -> None:
         super().__init__(name)
+        self.origin_window_ns = int(origin_window_s * NS_PER_S)
+        self._origin_candidates: list[GnssFix] = []
+        self.origin_fix: GnssFix | None = None
+        self.ahrs_yaw_sigma = ahrs_yaw_sigma_rad
+        self.ahrs_yaw_every_ns = int(ahrs_yaw_every_s * NS_PER_S)
+        self._last_ahrs_yaw_ns: int | None = None
         self.topics = {"imu": imu_topic, "fix": fix_topic, "heading": heading_topic,
                        "odom": odom_topic}
         self.ekf = estimator
@@ -260,6 +297,7 @@ class PoseComponent(Component):
         ekf = self.ekf
         if kind == "imu":
             ekf.imu_update(msg)
+            self._ahrs_yaw(msg)
         elif kind == "odom":
             ekf.odom_update(msg)
         elif kind == "fix":
@@ -271,6 +309,8 @@ class PoseComponent(Component):
                             "not a valid position, fix ignored",
                             lat_deg=fix.lat_deg, lon_deg=fix.lon_deg)
                 return
+            if not self.proj.ready and not self._choose_origin(fix):
+                return
             enu = self.proj.to_local(fix.lat_deg, fix.lon_deg, fix.alt_m)
             if self._convergence is None:
                 self._convergence = self.proj.convergence_rad(fix.lat_deg, fix.lon_deg)
@@ -280,6 +320,36 @@ class PoseComponent(Component):
             if self._convergence is None:
                 return  # no fix yet: convergence (and so grid yaw) unknown
             ekf.heading_msg_update(h, self._convergence)
+
+    def _choose_origin(self, fix: GnssFix) -> bool:
+        """Collect fixes until the origin can be chosen; True once it is (from this fix on)."""
+        if fix.quality == FixQuality.NONE:
+            return False
+        cands = self._origin_candidates
+        cands.append(fix)
+        top = QUALITY_RANK[FixQuality.RTK_FIXED]
+        if QUALITY_RANK[FixQuality(fix.quality)] < top and \
+                fix.stamp_ns - cands[0].stamp_ns < self.origin_window_ns:
+            return False
+        best = max(QUALITY_RANK[FixQuality(c.quality)] for c in cands)
+        self.origin_fix = o = next(c for c in cands if QUALITY_RANK[FixQuality(c.quality)] == best)
+        cands.clear()
+        self.proj.origin_from(o.lat_deg, o.lon_deg, self.proj.config.origin_alt_m or o.alt_m)
+        self.report_state()
+        return True
+
+    def _ahrs_yaw(self, msg: ImuSample) -> None:
+        """The AHRS's yaw as a heading, when trusted (true yaw → grid through convergence)."""
+        ekf = self.ekf
+        if self.ahrs_yaw_sigma is None or self._convergence is None or ekf.ahrs_yaw is None \
+                or msg.orientation is None:
+            return
+        if self._last_ahrs_yaw_ns is not None and \
+                msg.stamp_ns - self._last_ahrs_yaw_ns < self.ahrs_yaw_every_ns:
+            return
+        self._last_ahrs_yaw_ns = msg.stamp_ns
+        ekf.heading_update(msg.stamp_ns, ekf.ahrs_yaw - self._convergence, self.ahrs_yaw_sigma,
+                           of_baseline=False)
 
     def _maybe_publish(self) -> None:
         est = self.ekf.estimate()
@@ -294,10 +364,18 @@ class PoseComponent(Component):
     def report_state(self) -> None:
         st = self.ekf.stats
         degraded = self.ekf.degraded()
+        why = self.ekf.untrusted() if self.ekf.initialised else "no_position"
+        origin: dict[str, Any] = {}
+        if self.proj.origin is not None:
+            lat, lon, alt = self.proj.to_geodetic(0.0, 0.0, 0.0)
+            origin = {"origin_lat_deg": f"{lat:.9f}", "origin_lon_deg": f"{lon:.9f}",
+                      "origin_alt_m": f"{alt:.3f}", "origin_from": "config"
+                      if self.origin_fix is None else f"fix_{self.origin_fix.quality.name.lower()}"}
         self.publish(DIAGNOSTICS_TOPIC, _diag(
             self.now_ns(), self.name,
-            DiagnosticLevel.WARN if degraded else DiagnosticLevel.OK,
-            "dead reckoning: no GNSS" if degraded else "RTK + heading",
+            DiagnosticLevel.WARN if degraded or why else DiagnosticLevel.OK,
+            "dead reckoning: no GNSS" if degraded else f"untrusted: {why}" if why else "trusted",
+            **origin,
             position_sigma_m=self.ekf.position_sigma_m(), gnss_accepted=st.gnss_accepted,
             gnss_rejected=st.gnss_rejected, heading_rejected=st.heading_rejected,
             gyro_bias_deg_s=math.degrees(float(self.ekf.s[3])), odom_scale=float(self.ekf.s[4]),
@@ -361,25 +439,8 @@ class LidarCloudComponent(Component):
 # --------------------------------------------------------------------------- ground plane
 
 
-def _pinhole_to_base(frame: RgbdFrame, stride: int = 4) -> np.ndarray:
-    """Fallback back-projection (no distortion) used until fusion/depth_cloud.py is present."""
-    k = frame.intrinsics
-    d = np.asarray(frame.depth, np.float64)[::stride, ::stride]
-    v, u = np.mgrid[0:frame.depth.shape[0]:stride, 0:frame.depth.shape[1]:stride]
-    ok = np.isfinite(d) & (d > 0)
-    z = d[ok]
-    x = (u[ok] - k.cx) / k.fx * z
-    y = (v[ok] - k.cy) / k.fy * z
-    body = np.column_stack([z, -x, -y])  # optical (z fwd, x right, y down) → REP-103 body
-    m = frame.mount.matrix()
-    return body @ m[:3, :3].T + m[:3, 3]
-
-
 def rgbd_to_base_points(frame: RgbdFrame) -> np.ndarray:
-    try:  # the camera helper's back-projection (ROI, voxels, distortion) when it is present
-        from agrihil.fusion import depth_cloud  # type: ignore[attr-defined]
-    except ImportError:
-        return _pinhole_to_base(frame)
+    """An RGB-D frame as base_link points (depth_cloud: distortion, ROI, voxel centroids)."""
     return np.asarray(depth_cloud.rgbd_to_cloud(frame).points, np.float64)
 
 
@@ -516,11 +577,13 @@ def _first(vehicle: Vehicle, *types: DriverType) -> str | None:
 
 def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
                       pose_delay_s: float = 0.15,
-                      min_latency_ms: dict[str, float] | None = None) -> list[Component]:
+                      min_latency_ms: dict[str, float] | None = None,
+                      stack_unix_ns: int | None = None) -> list[Component]:
     """The fusion graph a vehicle config asks for (devices found by their driver type).
 
     ``min_latency_ms`` per device: the delay no sample avoids (transmission time), which clock
     sync cannot see; a device option ``min_latency_ms`` gives it from the config instead.
+    ``stack_unix_ns``: UTC of stack time 0, where known (see :class:`ClockSyncComponent`).
     """
     devs = vehicle.devices
     lidars = [n for n, d in devs.items() if d.driver == DriverType.HOKUYO]
@@ -541,7 +604,8 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
         lat = int(float(lat_ms) * 1e6)
         topic = f"/{dev}/{stream}"
         lead = int(opts.get("first_step") or 0) if devs[dev].driver == DriverType.HOKUYO else 0
-        streams[topic] = StreamClock(dev, modulus, tick, lat, lead)
+        epoch = GPS_TIME_OF_WEEK if devs[dev].driver == DriverType.GNSS else None
+        streams[topic] = StreamClock(dev, modulus, tick, lat, lead, epoch)
         return synced(topic)
 
     scan_topics = [add(n, "scan") for n in lidars]
@@ -549,7 +613,7 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
     fix = add(gnss, "fix")
     heading = add(gnss, "heading")
     rgbd = add(camera, "rgbd")
-    comps: list[Component] = [ClockSyncComponent(streams)]
+    comps: list[Component] = [ClockSyncComponent(streams, stack_unix_ns=stack_unix_ns)]
     ahrs_mount = devs[ahrs].mount.pose() if ahrs else Pose()
     lever = devs[gnss].mount if gnss else None
     heading_offset = 0.0
@@ -562,10 +626,12 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
         ekf = PoseEstimator(
             gnss_lever_arm=(lever.x_m, lever.y_m, lever.z_m) if lever else (0.0, 0.0, 0.0),
             ahrs_mount=ahrs_mount, heading_offset_rad=heading_offset)
+        trust_yaw = bool(ahrs and devs[ahrs].options.get("yaw_trusted"))
         comps.append(PoseComponent(imu_topic=imu or "", fix_topic=fix, heading_topic=heading,
                                    odom_topic=odom_topic, estimator=ekf,
                                    projection=LocalProjection(vehicle.projection),
-                                   delay_s=pose_delay_s))
+                                   delay_s=pose_delay_s,
+                                   ahrs_yaw_sigma_rad=AHRS_YAW_SIGMA_RAD if trust_yaw else None))
     for n, topic in zip(lidars, scan_topics):
         assert topic is not None
         comps.append(LidarCloudComponent(topic, devs[n].mount.pose(),

@@ -16,6 +16,20 @@ stays small and observable:
   5° roll a 1.5 m high antenna moves 13 cm sideways, so the full rotation matters). Noise from
   the fix's covariance or its quality; χ² gate against jumps (counted);
 - GNSS heading: yaw, with the projection's meridian convergence applied by the caller.
+  Without a dual-antenna receiver the yaw comes from whatever the vehicle has: the AHRS's
+  own yaw when the config trusts it (the caller feeds it through ``heading_update``), else
+  the GNSS track once the antenna has moved ``track_baseline_m`` (forward driving assumed:
+  a track says where the antenna went, not which way the vehicle faces). Until a yaw is
+  known, a pose is published with the yaw's variance at π² and flagged ``degraded``
+  (GNSS only, at standstill).
+
+Trust. The filter starts (position and, when known, yaw set, every cross-covariance zero, so
+the covariance stays positive definite) on the first fix of at least ``min_init_quality``;
+only if none comes within ``init_wait_s`` of the first fix does it start on a worse one.
+A pose is flagged ``degraded`` while it cannot be trusted: before a yaw is known, while it
+rests on fixes below ``min_init_quality``, while fixes are being gated (a jump being
+resolved), for ``settle_s`` after a (re)start, and without GNSS for ``gnss_timeout_s``. A
+better fix that disagrees re-anchors the filter at once (a worse one must disagree ten times).
 
 Without GNSS the filter keeps going on odometry + AHRS with the last learnt bias and scale;
 ``degraded`` is set once the last accepted fix is older than ``gnss_timeout_s`` and the
@@ -51,6 +65,13 @@ QUALITY_SIGMA_M = {
     FixQuality.MANUAL: 0.05, FixQuality.SIMULATION: 0.02,
 }
 
+
+# how much a fix of each quality is to be believed, for initialisation and re-anchoring
+QUALITY_RANK = {
+    FixQuality.NONE: 0, FixQuality.DEAD_RECKONING: 1, FixQuality.SINGLE: 2, FixQuality.PPS: 2,
+    FixQuality.DGPS: 3, FixQuality.RTK_FLOAT: 4, FixQuality.RTK_FIXED: 5, FixQuality.MANUAL: 5,
+    FixQuality.SIMULATION: 5,
+}
 
 ODOM_STALE_NS = NS_PER_S // 2  # wheel odometry older than this no longer drives the prediction
 
@@ -90,8 +111,18 @@ class PoseEstimator:
 
     def __init__(self, gnss_lever_arm: tuple[float, float, float] = (0.0, 0.0, 0.0),
                  ahrs_mount: Pose = Pose(), noise: PoseNoise | None = None,
-                 gnss_timeout_s: float = 1.0, heading_offset_rad: float = 0.0) -> None:
+                 gnss_timeout_s: float = 1.0, heading_offset_rad: float = 0.0,
+                 min_init_quality: FixQuality = FixQuality.RTK_FLOAT, init_wait_s: float = 5.0,
+                 settle_s: float = 0.5, track_baseline_m: float = 0.5) -> None:
         self.lever = np.asarray(gnss_lever_arm, float)
+        self.min_rank = QUALITY_RANK[FixQuality(min_init_quality)]
+        self.init_wait_ns = int(init_wait_s * NS_PER_S)
+        self.settle_ns = int(settle_s * NS_PER_S)
+        self.track_baseline_m = track_baseline_m
+        self._first_fix_ns: int | None = None
+        self._anchor_rank = 0  # quality rank of the fixes the position rests on
+        self._trusted_from_ns: int | None = None
+        self._track: list[tuple[int, np.ndarray, float]] = []  # (t, antenna, σ) for track yaw
         self.ahrs_mount_rot = ahrs_mount.rotation()
         self.noise = noise or PoseNoise()
         self.gnss_timeout_ns = int(gnss_timeout_s * NS_PER_S)
@@ -113,9 +144,11 @@ class PoseEstimator:
         self._prev_fix: tuple[int, np.ndarray] | None = None
         self.odom_rate = 0.0
         self.gyro_rate: float | None = None
+        self.ahrs_yaw: float | None = None
         self.last_gnss_ns: int | None = None
         self.last_quality = FixQuality.NONE
         self._bad_run = 0
+        self._bad_heading_run = 0
         self.stats = PoseStats()
 
     # ---------------------------------------------------------------- prediction
@@ -134,7 +167,7 @@ class PoseEstimator:
         use_gyro = self.gyro_rate is not None
         odom = self.last_odom_ns is not None and t_ns - self.last_odom_ns < ODOM_STALE_NS
         rate = (self.gyro_rate - bg) if use_gyro else (self.odom_rate if odom else 0.0)
-        v = kv * self.v if odom else self.v_gnss
+        v = kv * self.v if odom else (self.v_gnss if self._has_heading else 0.0)
         c, s_ = math.cos(yaw), math.sin(yaw)
         self.s[0] += v * c * dt
         self.s[1] += v * s_ * dt
@@ -170,6 +203,7 @@ class PoseEstimator:
             r_wb = r_ws @ self.ahrs_mount_rot.T
             self.pitch = -math.asin(max(-1.0, min(1.0, r_wb[2, 0])))
             self.roll = math.atan2(r_wb[2, 1], r_wb[2, 2])
+            self.ahrs_yaw = math.atan2(r_wb[1, 0], r_wb[0, 0])  # true ENU yaw, if trusted
         if msg.angular_velocity is not None and not all(map(math.isfinite, msg.angular_velocity)):
             self._reason("imu_rate_not_finite")
         elif msg.angular_velocity is not None:
@@ -208,17 +242,19 @@ class PoseEstimator:
                 R = c
         zvar = R[0, 0] * 4  # vertical is ~2× worse than horizontal
         self.last_quality = FixQuality(quality)
+        rank = QUALITY_RANK[self.last_quality]
         meas = np.asarray(enu[:2], float)
+        if self._first_fix_ns is None:
+            self._first_fix_ns = t_ns
         if not self._has_position:
-            lev = self._rotation(self.s[2]) @ self.lever
-            self.s[0:2] = meas - lev[:2]
-            self.P[0:2, 0:2] = R + np.eye(2) * 1e-4
-            self.z, self.z_var = enu[2] - lev[2], zvar
-            self._has_position = True
-            self.initialised = self._has_position and self._has_heading
-            self.last_gnss_ns = t_ns
-            self.stats.gnss_accepted += 1
+            waited = t_ns - self._first_fix_ns >= self.init_wait_ns
+            if rank < self.min_rank and not waited:
+                self._reason("init_waiting_for_quality")
+                return False
+            self._anchor(t_ns, meas, enu[2], R, zvar, rank)
             return True
+        if not self._has_heading:
+            self._track_heading(t_ns, meas, math.sqrt(max(R[0, 0], R[1, 1])))
         yaw = self.s[2]
         lev = self._rotation(yaw) @ self.lever
         h = self.s[0:2] + lev[:2]
@@ -227,7 +263,12 @@ class PoseEstimator:
         H[0, 0] = H[1, 1] = 1.0
         H[:, 2] = (dR[:2] - lev[:2]) / 1e-6
         if not self._update(meas - h, H, R, "gnss"):
+            if rank > self._anchor_rank:  # a better fix disagrees: trust it, start over from it
+                self.stats.reinit += 1
+                self._anchor(t_ns, meas, enu[2], R, zvar, rank)
+                return True
             return False
+        self._anchor_rank = rank
         self._track_speed(t_ns, meas)
         # height: scalar filter on the antenna's height through the lever arm
         zm = enu[2] - lev[2]
@@ -236,6 +277,45 @@ class PoseEstimator:
         self.z_var *= (1 - k)
         self.last_gnss_ns = t_ns
         return True
+
+    def _anchor(self, t_ns: int, meas: np.ndarray, height: float, R: np.ndarray, zvar: float,
+                rank: int) -> None:
+        """(Re)start the position on one fix. Every covariance between the position and the
+        rest of the state is zeroed: a stale cross term against a reset block is what made
+        the diagonal negative (−803 m²) and the pose jump 27 m."""
+        lev = self._rotation(self.s[2]) @ self.lever
+        self.s[0:2] = meas - lev[:2]
+        self.P[0:2, :] = 0.0
+        self.P[:, 0:2] = 0.0
+        self.P[0:2, 0:2] = R + np.eye(2) * 1e-4 + np.eye(2) * (
+            0.0 if self._has_heading else float(lev[:2] @ lev[:2]))
+        self.z, self.z_var = height - lev[2], zvar
+        self._has_position = True
+        self.initialised = True
+        self._anchor_rank = rank
+        self._bad_run = 0
+        self._prev_fix = None
+        self._track = []
+        self._trusted_from_ns = t_ns + self.settle_ns
+        self.last_gnss_ns = t_ns
+        self.stats.gnss_accepted += 1
+
+    def _track_heading(self, t_ns: int, meas: np.ndarray, sigma: float) -> None:
+        """Yaw from the antenna's track once it moved far enough (no other heading yet)."""
+        self._track.append((t_ns, meas.copy(), sigma))
+        while self._track and t_ns - self._track[0][0] > 3 * NS_PER_S:
+            self._track.pop(0)
+        t0, p0, s0 = self._track[0]
+        d = meas - p0
+        base = float(math.hypot(*d))
+        noise = math.hypot(sigma, s0)
+        if base < max(self.track_baseline_m, 10 * noise):
+            return
+        # the chord's direction is the yaw at its middle, not now: the gyro bridges the gap
+        # when there is one; without it the yaw's σ covers the turn over half the chord
+        turn = abs(self.gyro_rate or self.odom_rate) * (t_ns - t0) / NS_PER_S / 2
+        self.heading_update((t0 + t_ns) // 2, math.atan2(d[1], d[0]),
+                            math.hypot(noise / base, turn, math.radians(1.0)), of_baseline=False)
 
     def _track_speed(self, t_ns: int, meas: np.ndarray) -> None:
         """Along-track antenna speed from consecutive accepted fixes, lightly smoothed."""
@@ -247,21 +327,29 @@ class PoseEstimator:
                 self.v_gnss += 0.5 * (along - self.v_gnss)
         self._prev_fix = (t_ns, meas.copy())
 
-    def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None) -> bool:
+    def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None,
+                       of_baseline: bool = True) -> bool:
+        """A yaw in the grid: of the dual-antenna baseline (``of_baseline``, the receiver's
+        heading) or of base_link itself (AHRS yaw, GNSS track)."""
         self.predict_to(t_ns)
         if not math.isfinite(yaw_grid_rad):
             self._reason("heading_not_finite")
             return False
-        yaw_meas = wrap(yaw_grid_rad - self.heading_offset)
+        yaw_meas = wrap(yaw_grid_rad - (self.heading_offset if of_baseline else 0.0))
         sig = sigma_rad if sigma_rad and math.isfinite(sigma_rad) and sigma_rad > 0 \
             else self.noise.heading_rad
         if not self._has_heading:
+            self._bad_heading_run = 0
+            if self._has_position:
+                self._trusted_from_ns = t_ns + self.settle_ns
+            # the antenna stays where it is; base_link moves with the now-known lever direction
+            moved = self._rotation(self.s[2]) @ self.lever - self._rotation(yaw_meas) @ self.lever
+            self.s[0:2] += moved[:2]
             self.s[2] = yaw_meas
+            self.P[2, :] = 0.0
+            self.P[:, 2] = 0.0
             self.P[2, 2] = sig ** 2
             self._has_heading = True
-            if self._has_position:  # re-anchor position with the now-known lever direction
-                self._has_position = False
-            self.initialised = self._has_position and self._has_heading
             self.stats.heading_accepted += 1
             return True
         H = np.zeros((1, 5))
@@ -276,23 +364,30 @@ class PoseEstimator:
         S = H @ self.P @ H.T + R
         d2 = float(innov @ np.linalg.solve(S, innov))
         if d2 > self.noise.gate_chi2 * len(innov):
-            self._bad_run += 1
             self._reason(f"{what}_gated")
             if what == "gnss":
+                self._bad_run += 1  # the pose is untrusted until a fix agrees again
                 self.stats.gnss_rejected += 1
                 if self._bad_run >= 10:  # consistently far: we are lost, not the GNSS
-                    self._bad_run = 0
                     self._has_position = False
                     self.stats.reinit += 1
             else:
                 self.stats.heading_rejected += 1
+                self._bad_heading_run += 1
+                if self._bad_heading_run >= 10:  # the yaw is wrong, not ten headings in a row
+                    self._has_heading = False
+                    self.stats.reinit += 1
             return False
-        self._bad_run = 0
+        if what == "gnss":
+            self._bad_run = 0
+        else:
+            self._bad_heading_run = 0
         K = self.P @ H.T @ np.linalg.inv(S)
         self.s = self.s + K @ innov
         self.s[2] = wrap(self.s[2])
         I_KH = np.eye(5) - K @ H
-        self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: stays symmetric PSD
+        P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: positive semi-definite
+        self.P = 0.5 * (P + P.T)  # and exactly symmetric, whatever the rounding
         if what == "gnss":
             self.stats.gnss_accepted += 1
         else:
@@ -304,8 +399,22 @@ class PoseEstimator:
 
     # ---------------------------------------------------------------- output
     def degraded(self) -> bool:
+        """No GNSS for ``gnss_timeout_s`` (dead reckoning): the covariance says how far to trust it."""
         return (self.last_gnss_ns is None or self.t_ns is None
                 or self.t_ns - self.last_gnss_ns > self.gnss_timeout_ns)
+
+    def untrusted(self) -> str | None:
+        """Why the pose cannot be trusted yet, or None (see the module docstring)."""
+        if not self._has_heading:
+            return "no_heading"
+        if self._anchor_rank < self.min_rank:
+            return "fix_quality"
+        if self._bad_run > 0:
+            return "gnss_gated"
+        if self._trusted_from_ns is not None and self.t_ns is not None \
+                and self.t_ns < self._trusted_from_ns:
+            return "settling"
+        return None
 
     def pose(self) -> Pose:
         return Pose(float(self.s[0]), float(self.s[1]), float(self.z), self.roll, self.pitch,
@@ -321,7 +430,10 @@ class PoseEstimator:
         cov[5, 5] = self.P[2, 2]
         cov[2, 2] = self.z_var
         cov[3, 3] = cov[4, 4] = self.noise.roll_pitch_rad ** 2
+        if not self._has_heading:
+            cov[5, 5] = math.pi ** 2  # yaw unknown
         degraded = self.degraded()
+        why = self.untrusted()
         rate = (self.gyro_rate - self.s[3]) if self.gyro_rate is not None else self.odom_rate
         return PoseEstimate(
             stamp_ns=self.t_ns, frame_id=frame_id, child_frame_id=child,
@@ -330,9 +442,10 @@ class PoseEstimator:
             covariance=tuple(float(v) for v in cov.ravel()),
             linear_velocity=(float(self.s[4] * self.v), 0.0, 0.0),
             angular_velocity=(0.0, 0.0, float(rate)),
-            degraded=degraded,
-            source="odom+ahrs" if degraded else
-            f"gnss_{self.last_quality.name.lower()}+heading+odom+ahrs",
+            degraded=degraded or why is not None,
+            source=("odom+ahrs" if degraded else
+                    f"gnss_{self.last_quality.name.lower()}+heading+odom+ahrs")
+            + (f" untrusted:{why}" if why else ""),
         )
 
     def position_sigma_m(self) -> float:

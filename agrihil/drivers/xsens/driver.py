@@ -38,6 +38,9 @@ class XsensOptions(Options):
                                  "magnetic_field", "status_word"])
     frame_id: str | None = None
     reply_timeout_s: float = Field(0.5, gt=0)
+    # fusion: the orientation's yaw is a true heading good enough to steer by (a clean
+    # magnetic field, declination applied); otherwise fusion takes yaw from GNSS only
+    yaw_trusted: bool = False
     # emulator side
     device_id: int = 0x037003F8
     product_code: str = "MTi-300-2A5G4"
