@@ -15,6 +15,8 @@ from agrihil.fusion.components import (
 )
 from agrihil.messages import (
     CameraIntrinsics,
+    FixQuality,
+    GnssFix,
     ImuSample,
     Odometry,
     Pose,
@@ -164,3 +166,50 @@ def test_clock_sync_component_corrects_frames_and_their_imu_samples():
         for s in f.imu:
             assert abs(s.stamp_ns - (exposure - (f.imu[-1].device_time - s.device_time)
                                      / (1 + 100e-6))) < 1e6
+
+
+class NmeaReceiver(Component):
+    """10 Hz fixes whose only clock is the NMEA UTC time of day, arriving 25–30 ms after
+    their epoch; the stack's clock is ``unix0`` (UTC, Unix ns) at stack time 0."""
+
+    def __init__(self, unix0: int) -> None:
+        super().__init__("gnss")
+        self.unix0 = unix0
+
+    def on_start(self):
+        self.rng = self.runtime.rng(self.name)
+        self.every(0.1, self.epoch)
+
+    def epoch(self):
+        t = self.now_ns()
+        tod = ((self.unix0 + t) % (86_400 * 10**9)) / 1e9
+        late = int(25e6 + self.rng.uniform(0, 5e6))
+        self.runtime.scheduler.call_later(late, self.publish, "/gnss/fix", GnssFix(
+            t + late, t + late, "gnss", 23.24, 113.64, 20.0, FixQuality.RTK_FIXED,
+            utc_time_s=round(tod, 3)))
+
+
+@pytest.mark.parametrize("stack", ["calendar", "from_zero"])
+def test_nmea_time_of_day_lands_on_the_stack_clock_across_a_date_change(stack):
+    """A replayed bag's clock reads UTC (calendar); a lockstep sim's starts at 0 with its UTC
+    known. Either way the GNSS clock model's offset is the 25 ms delay, across midnight."""
+    from agrihil.fusion.components import ClockSyncComponent, StreamClock
+    from agrihil.fusion.clock_sync import GNSS_TIME_NS
+
+    midnight = 1_704_067_200 * 10**9  # 2024-01-01T00:00:00Z
+    unix0 = midnight - 5 * 10**9
+    rt = Runtime("lockstep", seed=1, strict=True, start_ns=unix0 if stack == "calendar" else 0)
+    got, diags = [], []
+    rt.bus.subscribe("/fusion/sync/gnss/fix", got.append)
+    rt.bus.subscribe(DIAGNOSTICS_TOPIC, diags.append)
+    rt.add(NmeaReceiver(0 if stack == "calendar" else unix0))
+    known = {} if stack == "calendar" else {"stack_unix_ns": unix0}
+    rt.add(ClockSyncComponent({"/gnss/fix": StreamClock("gnss", *GNSS_TIME_NS)}, **known))
+    rt.run_for(10.0)
+    rt.stop()
+    t = np.array([f.stamp_ns for f in got])
+    assert len(t) > 90
+    # once the model has a few samples: 100 ms steps, no jump of a day at midnight
+    assert np.all(np.abs(np.diff(t[10:]) - 100_000_000) < 5_000_000)
+    offsets = [float(dict(d.values)["offset_ms"]) for d in diags if d.name == "gnss/fix clock"]
+    assert offsets and 24.0 < offsets[-1] < 26.0, offsets[-3:]
