@@ -349,7 +349,7 @@ class PoseComponent(Component):
             return
         self._last_ahrs_yaw_ns = msg.stamp_ns
         ekf.heading_update(msg.stamp_ns, ekf.ahrs_yaw - self._convergence, self.ahrs_yaw_sigma,
-                           of_baseline=False)
+                           of_baseline=False, source="ahrs_yaw")
 
     def _maybe_publish(self) -> None:
         est = self.ekf.estimate()

@@ -145,6 +145,7 @@ class PoseEstimator:
         self.odom_rate = 0.0
         self.gyro_rate: float | None = None
         self.ahrs_yaw: float | None = None
+        self.heading_source = ""
         self.last_gnss_ns: int | None = None
         self.last_quality = FixQuality.NONE
         self._bad_run = 0
@@ -315,7 +316,8 @@ class PoseEstimator:
         # when there is one; without it the yaw's σ covers the turn over half the chord
         turn = abs(self.gyro_rate or self.odom_rate) * (t_ns - t0) / NS_PER_S / 2
         self.heading_update((t0 + t_ns) // 2, math.atan2(d[1], d[0]),
-                            math.hypot(noise / base, turn, math.radians(1.0)), of_baseline=False)
+                            math.hypot(noise / base, turn, math.radians(1.0)), of_baseline=False,
+                            source="gnss_track")
 
     def _track_speed(self, t_ns: int, meas: np.ndarray) -> None:
         """Along-track antenna speed from consecutive accepted fixes, lightly smoothed."""
@@ -328,9 +330,11 @@ class PoseEstimator:
         self._prev_fix = (t_ns, meas.copy())
 
     def heading_update(self, t_ns: int, yaw_grid_rad: float, sigma_rad: float | None = None,
-                       of_baseline: bool = True) -> bool:
+                       of_baseline: bool = True, source: str = "gnss_heading") -> bool:
         """A yaw in the grid: of the dual-antenna baseline (``of_baseline``, the receiver's
-        heading) or of base_link itself (AHRS yaw, GNSS track)."""
+        heading) or of base_link itself (AHRS yaw, GNSS track); ``source`` names it in the
+        pose's ``source``."""
+        self.heading_source = source
         self.predict_to(t_ns)
         if not math.isfinite(yaw_grid_rad):
             self._reason("heading_not_finite")
@@ -443,10 +447,18 @@ class PoseEstimator:
             linear_velocity=(float(self.s[4] * self.v), 0.0, 0.0),
             angular_velocity=(0.0, 0.0, float(rate)),
             degraded=degraded or why is not None,
-            source=("odom+ahrs" if degraded else
-                    f"gnss_{self.last_quality.name.lower()}+heading+odom+ahrs")
-            + (f" untrusted:{why}" if why else ""),
+            source=self._sources(degraded) + (f" untrusted:{why}" if why else ""),
         )
+
+    def _sources(self, degraded: bool) -> str:
+        """What the pose rests on now, e.g. ``gnss_rtk_fixed+gnss_track+ahrs``."""
+        odom = self.last_odom_ns is not None and self.t_ns is not None \
+            and self.t_ns - self.last_odom_ns < ODOM_STALE_NS
+        parts = [] if degraded else [f"gnss_{self.last_quality.name.lower()}"]
+        parts += [self.heading_source] if self._has_heading and self.heading_source else []
+        parts += ["odom"] if odom else []
+        parts += ["ahrs"] if self.gyro_rate is not None else []
+        return "+".join(parts)
 
     def position_sigma_m(self) -> float:
         return math.sqrt(max(self.P[0, 0] + self.P[1, 1], 0.0))

@@ -16,6 +16,12 @@ Hokuyo model and steps chosen to match the bag's scan geometry.
 
 A device gets either its raw wire traffic (``/<device>/raw`` RawChunks from the device: our
 recordings) or the decoded samples (everything else), as stack messages in time order.
+
+One clock domain: a foreign bag's stamps are ROS time (UTC since 1970), except where a GNSS
+driver stamped its fixes with the receiver's time of day (seconds since midnight). Such a
+topic is moved onto the date of the bag's other stamps (:func:`calendar_shift_ns`), and a fix
+with a calendar stamp but no UTC time of its own gets the stamp's time of day, so the
+re-encoded NMEA carries the time the fix was taken.
 """
 
 from __future__ import annotations
@@ -24,7 +30,7 @@ import math
 import heapq
 from collections import defaultdict
 from collections.abc import Callable, Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -32,8 +38,9 @@ import numpy as np
 
 from agrihil.config import Device, DriverType, Vehicle
 from agrihil.errors import UserError
+from agrihil.fusion.clock_sync import CALENDAR_MIN_NS
 from agrihil.logging import bagio, rosmsgs
-from agrihil.messages import RawChunk
+from agrihil.messages import GnssFix, RawChunk
 
 CAMERAS = {DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
            DriverType.SIM_CAMERA}
@@ -47,6 +54,7 @@ TYPE_DRIVERS: dict[str, set[DriverType]] = {
 DEFAULT_NAMES = {DriverType.HOKUYO: "front_lidar", DriverType.XSENS: "ahrs",
                  DriverType.GNSS: "gnss", DriverType.RECORDED_CAMERA: "camera"}
 RAW_TYPE = "agrihil_msgs/msg/RawChunk"
+DAY_NS = 86_400 * 1_000_000_000
 
 
 @dataclass
@@ -266,6 +274,9 @@ def _read_feeds(log: Path, types: dict[str, str], chosen: dict[str, str],
         stamps[m.topic].append(rosmsgs.stamp_of(m.msg.header))
         if len(firsts[m.topic]) < 50:  # enough to guess a made-up device's rate and grid
             firsts[m.topic].append((m.log_ns, m.msg))
+    shifts = calendar_shift_ns({t: stamps[t] for t in chosen})
+    for t, shift in shifts.items():
+        stamps[t] = [st + shift for st in _unwrap_days(stamps[t])]
     feeds: dict[str, DeviceFeed] = {}
     for dev, topic in raw_devs.items():
         feeds[dev] = DeviceFeed(dev, devices[dev], "raw", topic, _sorted(stamps[topic]),
@@ -277,9 +288,47 @@ def _read_feeds(log: Path, types: dict[str, str], chosen: dict[str, str],
             depth_t, info_t = cams[topic]
             opener = _opener(_camera_stream, log, topic, depth_t, info_t)
         else:
-            opener = _opener(_decoded_stream, log, topic, typ, extras.get(topic))
+            opener = _opener(_calendar_stream, log, topic, typ, extras.get(topic),
+                             shifts.get(topic, 0))
         feeds[dev] = DeviceFeed(dev, device, "decoded", topic, _sorted(stamps[topic]), opener)
     return feeds, count
+
+
+def calendar_shift_ns(stamps: dict[str, list[int]]) -> dict[str, int]:
+    """Per topic stamped with a time of day while others carry calendar time: the shift to
+    the day that puts its first stamp nearest the others' first one."""
+    firsts = {t: min(v) for t, v in stamps.items() if v}
+    calendar = [f for f in firsts.values() if f >= CALENDAR_MIN_NS]
+    if not calendar:
+        return {}
+    ref = min(calendar)
+    return {t: round((ref - f) / DAY_NS) * DAY_NS for t, f in firsts.items() if f < 2 * DAY_NS}
+
+
+def _unwrap_days(stamps: list[int]) -> Iterator[int]:
+    """Time-of-day stamps (in bag order) made monotonic across midnight."""
+    day, last = 0, None
+    for st in stamps:
+        if last is not None and st - last < -DAY_NS // 2:
+            day += DAY_NS
+        last = st
+        yield st + day
+
+
+def _calendar_stream(log: Path, topic: str, typ: str, extras_topic: str | None,
+                     shift_ns: int) -> Iterator[Any]:
+    """:func:`_decoded_stream` on the bag's calendar time: a time-of-day stamp shifted (and
+    unwrapped at midnight), a fix without UTC given its stamp's time of day."""
+    day, last = 0, None
+    for m in _decoded_stream(log, topic, typ, extras_topic):
+        if shift_ns:
+            if last is not None and m.stamp_ns - last < -DAY_NS // 2:
+                day += DAY_NS
+            last = m.stamp_ns
+            m = replace(m, stamp_ns=m.stamp_ns + day + shift_ns)
+        if isinstance(m, GnssFix) and m.utc_time_s is None and m.stamp_ns >= CALENDAR_MIN_NS:
+            m = replace(m, utc_time_s=(m.stamp_ns % DAY_NS) / 1e9)
+        yield m
 
 
 def _sorted(v: list[int]) -> np.ndarray:

@@ -330,9 +330,11 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     outputs = Outputs()
     rt.add(rec)
     rt.add(outputs)
+    pipeline_names: set[str] = set()
     if pipeline is not None:
         for c in build_pipeline(pipeline, p.vehicle):
             rt.add(c)
+            pipeline_names.add(c.name)
     if speed is not None:
         rt.add(Pacer(speed))
     if progress:
@@ -347,7 +349,8 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
     shutil.move(str(part), out / "replay.mcap")
     shutil.rmtree(tmp)
     return _summary(p, out, log, outputs, g.sources, g.missing, wall,
-                    (g.end_ns - g.start_ns) / NS_PER_S, speed, rt.scheduler.error_count, g.window)
+                    (g.end_ns - g.start_ns) / NS_PER_S, speed, rt.scheduler.error_count, g.window,
+                    pipeline_names)
 
 
 def plan_or_fail(log: str | Path, mapping: dict[str, str] | None, vehicle: Any,
@@ -361,11 +364,15 @@ def plan_or_fail(log: str | Path, mapping: dict[str, str] | None, vehicle: Any,
 
 def _summary(p: bag_import.ReplayPlan, out: Path, log: Any, outputs: Outputs,
              sources: dict[str, Any], missing: dict[str, str], wall: float, span_s: float,
-             speed: float | None, handler_errors: int, window: Window) -> dict[str, Any]:
+             speed: float | None, handler_errors: int, window: Window,
+             pipeline_names: set[str] | None = None) -> dict[str, Any]:
     report = integrity.inspect(out / "replay.mcap")
-    decode_errors = report["decode_errors"]
-    n_err = sum(int(float(v)) for vals in decode_errors.values() for v in vals.values()
-                if _is_number(v))
+    # what a pipeline dropped (a scan without a pose, a clock sample rejected) is the
+    # pipeline's figure, not a device's decode error
+    drops = {n: v for n, v in report["decode_errors"].items()
+             if n in (pipeline_names or set()) or n.endswith(" clock")}
+    decode_errors = {n: v for n, v in report["decode_errors"].items() if n not in drops}
+    n_err = _total(decode_errors)
     fig = Figures("replay", inputs={
         "log": str(log), "mapping": p.mapping,
         "modes": {n: f.mode for n, f in p.feeds.items()}, "speed": speed or "max"})
@@ -375,6 +382,7 @@ def _summary(p: bag_import.ReplayPlan, out: Path, log: Any, outputs: Outputs,
     fig.add("input_messages_count", p.input_count)
     fig.add("output_messages_count", sum(outputs.counts.values()))
     fig.add("decode_errors_count", n_err)
+    fig.add("pipeline_dropped_count", _total(drops))
     fig.add("handler_errors_count", handler_errors)
     fig.add("unmapped_topics_count", len(p.unmapped))
     for name, src in sources.items():
@@ -384,12 +392,17 @@ def _summary(p: bag_import.ReplayPlan, out: Path, log: Any, outputs: Outputs,
     d["topics"] = {t["topic"]: {"count": t["count"], "rate_hz": t["rate_hz"]}
                    for t in report["topics"]}
     d["decode_errors"] = decode_errors
+    d["pipeline_drops"] = drops
     d["pipeline_outputs"] = outputs.pipeline_summary()
     d["unmapped_topics"] = p.unmapped
     d["outside_bag_span"] = dict(window.outside)
     d["devices_not_replayed"] = missing
     (out / "summary.json").write_text(json.dumps(d, indent=2, default=str) + "\n")
     return d
+
+
+def _total(counts: dict[str, dict[str, str]]) -> int:
+    return sum(int(float(v)) for vals in counts.values() for v in vals.values() if _is_number(v))
 
 
 def _is_number(v: str) -> bool:
