@@ -166,3 +166,63 @@ def test_without_wheel_odometry_the_pose_follows_the_fixes():
             errs.append(ekf.s[0] - (x_true + 0.06))
     assert ekf.stats.gnss_rejected == 0
     assert max(abs(e) for e in errs) < 0.02  # predicted half a period ahead to 2 cm
+
+
+def test_single_fixes_do_not_start_the_filter_and_a_better_fix_re_anchors_it():
+    """Single fixes 5 m off for 2 s, then RTK float: the filter starts on the float fix (not
+    on the single ones), never with a negative variance; after ``init_wait_s`` of single fixes
+    only, it starts on them, flagged until a good fix takes over."""
+    ekf = PoseEstimator()
+    ekf.heading_update(0, 0.0)
+    for k in range(20):
+        assert not ekf.gnss_update(k * 10**8, (5.0, -4.0, 0.0), FixQuality.SINGLE)
+    assert ekf.estimate() is None
+    assert ekf.gnss_update(2 * 10**9, (0.0, 0.0, 0.0), FixQuality.RTK_FLOAT)
+    est = ekf.estimate()
+    assert est is not None and math.hypot(*est.position[:2]) < 0.01
+    assert min(np.diag(np.reshape(est.covariance, (6, 6)))) >= 0
+
+    late = PoseEstimator(init_wait_s=1.0)
+    late.heading_update(0, 0.0)
+    for k in range(12):
+        late.gnss_update(k * 10**8, (5.0, -4.0, 0.0), FixQuality.SINGLE)
+    est = late.estimate()
+    assert est is not None and est.degraded and "fix_quality" in est.source
+    late.gnss_update(12 * 10**8, (0.0, 0.0, 0.0), FixQuality.RTK_FIXED)
+    est = late.estimate()
+    assert math.hypot(*est.position[:2]) < 0.01 and "fix_quality" not in est.source
+
+
+def test_projection_origin_is_the_first_best_fix_of_the_first_seconds():
+    """Replays of the same data put the world frame in the same place: not on the first
+    (single) fix, but on the first fix of the best quality seen within the window."""
+    from agrihil.fusion.components import PoseComponent
+    from agrihil.messages import GnssFix
+    from agrihil.runtime import DIAGNOSTICS_TOPIC, Component, Runtime
+
+    class Receiver(Component):
+        def on_start(self):
+            self.k = 0
+            self.every(0.1, self.fix)
+
+        def fix(self):
+            t = self.now_ns()
+            q = FixQuality.SINGLE if self.k < 20 else FixQuality.RTK_FLOAT
+            self.publish("/fusion/sync/gnss/fix", GnssFix(
+                t, t, "gnss", 48.0 + self.k * 1e-7, 9.0, 300.0, q))
+            self.k += 1
+
+    rt = Runtime("lockstep", seed=0, strict=True)
+    diags = []
+    rt.bus.subscribe(DIAGNOSTICS_TOPIC, diags.append)
+    rt.add(Receiver("gnss"))
+    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
+                                heading_topic=None, estimator=PoseEstimator(),
+                                projection=LocalProjection(Projection()), origin_window_s=4.0))
+    rt.run_for(6.0)
+    rt.stop()
+    assert comp.origin_fix is not None and comp.origin_fix.quality == FixQuality.RTK_FLOAT
+    assert comp.origin_fix.lat_deg == pytest.approx(48.0 + 20 * 1e-7)
+    said = [dict(d.values) for d in diags if d.name == "pose" and "origin_lat_deg" in dict(d.values)]
+    assert said and float(said[-1]["origin_lat_deg"]) == pytest.approx(48.0 + 20 * 1e-7, abs=1e-9)
+    assert said[-1]["origin_from"] == "fix_rtk_float"
