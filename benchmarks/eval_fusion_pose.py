@@ -5,7 +5,7 @@ drive, fusion on the field's origin so /fusion/pose and /truth/pose share a fram
 the recorder. For each scenario it prints the horizontal error of every published pose
 (median, p95, max, from the first pose on: a start-up jump counts), the largest step between
 consecutive poses, the count of negative variances on the covariance diagonal and how many
-poses were flagged ``degraded``.
+poses were flagged ``degraded``; ``trusted_*`` are the same over the poses not flagged.
 
     python benchmarks/eval_fusion_pose.py [--duration 30] [--scenario rice-paddy ...]
                                           [--root CHECKOUT] [--json]
@@ -66,7 +66,19 @@ def evaluate(name: str, duration_s: float) -> dict[str, float]:
     yaw_err = np.degrees(np.abs((yaw - true_yaw + np.pi) % (2 * np.pi) - np.pi))
     steps = np.hypot(*np.diff(est, axis=0).T) if len(est) > 1 else np.zeros(1)
     neg = sum(1 for p in poses if p.covariance and min(p.covariance[i * 7] for i in range(6)) < 0)
-    return {
+    ok = np.array([not p.degraded for p in poses])
+    trusted: dict[str, float] = {}
+    if ok.sum() > 1:
+        both = ok[1:] & ok[:-1]  # a step between two trusted poses, not across a flagged gap
+        steps_ok = steps[both] if both.any() else np.zeros(1)
+        trusted = {
+            "trusted_pose_error_median_m": round(float(np.median(err[ok])), 3),
+            "trusted_pose_error_p95_m": round(float(np.percentile(err[ok], 95)), 3),
+            "trusted_pose_error_max_m": round(float(err[ok].max()), 3),
+            "trusted_yaw_error_p95_deg": round(float(np.percentile(yaw_err[ok], 95)), 3),
+            "trusted_max_step_m": round(float(steps_ok.max()), 3),
+        }
+    return {**trusted,
         "pose_error_median_m": round(float(np.median(err)), 3),
         "pose_error_p95_m": round(float(np.percentile(err, 95)), 3),
         "pose_error_max_m": round(float(err.max()), 3),

@@ -247,11 +247,14 @@ class PoseEstimator:
         meas = np.asarray(enu[:2], float)
         if self._first_fix_ns is None:
             self._first_fix_ns = t_ns
-        if not self._has_position:
+        if not self._has_position or self._anchor_rank < self.min_rank <= rank:
+            # start, or restart on the first good fix after a start on poor ones: a fix
+            # metres off must not be averaged into the good ones
             waited = t_ns - self._first_fix_ns >= self.init_wait_ns
             if rank < self.min_rank and not waited:
                 self._reason("init_waiting_for_quality")
                 return False
+            self.stats.reinit += int(self._has_position)
             self._anchor(t_ns, meas, enu[2], R, zvar, rank)
             return True
         if not self._has_heading:
