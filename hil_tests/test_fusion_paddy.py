@@ -12,6 +12,8 @@ from agrihil.fusion.components import fusion_components
 from agrihil.sim.run import build_simulation
 from agrihil.sim.scenario import load_scenario
 
+pytestmark = pytest.mark.slow  # ~10 s of CPU: 8 s of field time through every driver
+
 
 def paddy_poses(duration_s: float = 8.0, speed_mps: float = 1.0):
     """/fusion/pose of a lockstep run of rice-paddy (LiDAR, AHRS, dual-antenna GNSS) at
