@@ -131,12 +131,14 @@ def _run_sim(task: SimTask, out: Path) -> dict[str, Any]:
 def _run_replay(task: ReplayTask, out: Path) -> dict[str, Any]:
     from agrihil.config import load_vehicle
     from agrihil.logging.replay import replay
+    from agrihil.stack import pipeline_factory
 
     vehicle = load_vehicle(Path(task.config)) if task.config else None
     # replay refuses a directory that already holds replay.mcap; the attempt file is all
     # that _fresh_out left there
     summary = replay(task.log, out, mapping=dict(task.mapping) or None, vehicle=vehicle,
-                     pipeline=task.pipeline, progress=False)
+                     pipeline=pipeline_factory(task.pipeline) if task.pipeline else None,
+                     progress=False)
     return json.loads(json.dumps(summary, default=str))
 
 
