@@ -91,6 +91,10 @@ def replay(
     """Every recording (ours or another team's bags) replayed through the drivers, one task each."""
     from agrihil.batch.tasks import ReplayTask
 
+    if pipeline is not None:
+        from agrihil.stack import check_names
+
+        check_names([pipeline])  # a typo fails here, before any worker starts
     found = find_recordings(logs)
     if not found:
         raise UserError(f"{logs}: no recordings found (directories with part_NNN/ or "

@@ -334,7 +334,8 @@ def replay(log: str | Path, out: str | Path, *, mapping: dict[str, str] | None =
 
 
 def _replay_plan(p: bag_import.ReplayPlan, log: str | Path, out: Path, speed: float | None,
-                 pipeline: Callable[[Any], list[Component]] | None, progress: bool, seed: int) -> dict[str, Any]:
+                 pipeline: Callable[[Any], list[Component]] | None, progress: bool,
+                 seed: int) -> dict[str, Any]:
     out.mkdir(parents=True, exist_ok=True)
     g = build_graph(p, seed=seed)
     rt = g.rt
