@@ -32,7 +32,7 @@ GNSS_LINK = "usb-u-blox_AG_-_www.u-blox.com_u-blox_GNSS_receiver-if00"
 SILENT_LINK = "usb-FTDI_FT232R_USB_UART_A50285BI-if00-port0"
 BAUD_LINK = "usb-Prolific_Technology_Inc._USB-Serial_Controller-if00-port0"
 # a 500 ms heartbeat: two loaded CPUs delay frames through socketcand by 100 ms at times
-MOTOR_OPTS = dict(node_id=5, eds="e35.eds", gear_ratio=10.0, encoder_cpr=4096, heartbeat_ms=500)
+MOTOR_OPTS = dict(node_id=5, eds="agrihil_cia402_servo.eds", gear_ratio=10.0, encoder_cpr=4096, heartbeat_ms=500)
 
 
 def gnss_fix(quality: FixQuality = FixQuality.RTK_FIXED) -> GnssFix:

@@ -17,7 +17,7 @@ from agrihil.drivers.registry import build_emulator
 from agrihil.messages import DiagnosticLevel, DriveState, MotorAction
 from agrihil.runtime import Runtime
 
-E35 = dict(node_id=2, eds="e35.eds", gear_ratio=1.0, encoder_cpr=4096)
+E35 = dict(node_id=2, eds="agrihil_cia402_servo.eds", gear_ratio=1.0, encoder_cpr=4096)
 COUNTS_PER_RAD = 4096 / (2 * 3.141592653589793)
 
 
@@ -35,7 +35,7 @@ def test_outside_client_reading_only_0x606c_sees_the_motion_and_a_new_target_at_
     net = canopen.Network()
     net.connect(interface="virtual", channel=channel)
     try:
-        node = net.add_node(canopen.RemoteNode(2, str(find_eds("e35.eds", "client"))))
+        node = net.add_node(canopen.RemoteNode(2, str(find_eds("agrihil_cia402_servo.eds", "client"))))
         node.sdo.RESPONSE_TIMEOUT = 1.0
 
         def run(seconds):

@@ -106,9 +106,9 @@ def test_two_drives_with_one_node_id_on_one_bus(tmp_path, monkeypatch, capsys):
     # the same ID on another bus is no conflict
     other = tmp_path / "other.yaml"
     other.write_text(p.read_text().replace(
-        "can0?bitrate=500000\n    options: {node_id: 2, eds: e35.eds, gear_ratio: 50.0, "
+        "can0?bitrate=500000\n    options: {node_id: 2, eds: agrihil_cia402_servo.eds, gear_ratio: 50.0, "
         "encoder_cpr: 4096}\ndrive", "can1?bitrate=500000\n    options: {node_id: 2, eds: "
-        "e35.eds, gear_ratio: 50.0, encoder_cpr: 4096}\ndrive"))
+        "agrihil_cia402_servo.eds, gear_ratio: 50.0, encoder_cpr: 4096}\ndrive"))
     assert "can1" in other.read_text()
     rc, _, err = _check(other, monkeypatch, capsys)
     assert rc == 0, err

@@ -210,7 +210,7 @@ def test_absent_can_bus_is_error_and_retried_in_the_driver():
     rt.bus.subscribe("/diagnostics", diags.append)
     rt.bus.subscribe("/m/state", states.append)
     rt.add(build_driver("m", Device(driver="cia402", url="can://socketcan/agrihil_none0",
-                                    options={"node_id": 2, "eds": "e35.eds"})))
+                                    options={"node_id": 2, "eds": "agrihil_cia402_servo.eds"})))
     rt.run_for(0.8)  # on_start does not raise: the bus is retried at 0.1, 0.2, 0.4 s
     rt.stop()
     errs = [d for d in diags if d.name == "m" and d.level == DiagnosticLevel.ERROR]
@@ -236,7 +236,7 @@ def test_record_keeps_recording_the_serial_devices_without_the_can_bus(tmp_path)
   left_drive:
     driver: cia402
     url: can://socketcan/agrihil_none0?bitrate=500000
-    options: {{node_id: 2, eds: e35.eds}}
+    options: {{node_id: 2, eds: agrihil_cia402_servo.eds}}
 """)
     root = Path(__file__).resolve().parents[1]
 

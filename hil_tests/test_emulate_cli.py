@@ -60,9 +60,9 @@ def test_non_loopback_address_warns_once(tmp_path):
 
 
 def test_motor_takes_url_like_the_others(tmp_path):
-    r = _emulate(tmp_path, "motor", "--eds", "e35.eds", "--node-id", "5", "--url", "pty://slcan0")
+    r = _emulate(tmp_path, "motor", "--eds", "agrihil_cia402_servo.eds", "--node-id", "5", "--url", "pty://slcan0")
     assert r.returncode == 0, r.stderr
     assert f'can.Bus(interface="slcan", channel="{tmp_path / "slcan0"}")' in r.stdout
     assert not (tmp_path / "slcan0").exists()  # the symlink goes with the emulator
-    r = _emulate(tmp_path, "motor", "--eds", "e35.eds", "--node-id", "5", "--url", "tcp://0.0.0.0:1")
+    r = _emulate(tmp_path, "motor", "--eds", "agrihil_cia402_servo.eds", "--node-id", "5", "--url", "tcp://0.0.0.0:1")
     assert r.returncode == 2 and "loopback only" in r.stderr and "Traceback" not in r.stderr

@@ -83,7 +83,7 @@ def test_on_the_vehicle_order_devices_doctor_record_info(bench, tmp_path):
     devices = yaml.safe_load(r.stdout)["devices"]
     # what the engineer fills in: the drive maker's EDS, the receiver's configured rate; the
     # bench's 38400 Bd port repeats one GGA time (a stand-in, not a receiver) and goes
-    devices["drive"]["options"].update(eds="e35.eds", heartbeat_ms=500)
+    devices["drive"]["options"].update(eds="agrihil_cia402_servo.eds", heartbeat_ms=500)
     devices["ahrs"]["options"] = {"rate_hz": 25}  # low: see field_fixtures
     gnss = [n for n, d in devices.items() if d["driver"] == "gnss"]
     for n in gnss:

@@ -31,7 +31,7 @@ def test_udev_rules_name_the_configs_devices(tmp_path):
         "front_lidar": {"driver": "hokuyo", "url": f"serial:///dev/serial/by-id/{HOKUYO_LINK}"},
         "gnss": {"driver": "gnss", "url": "serial:///dev/ttyUSB9?baudrate=115200"},
         "drive": {"driver": "cia402", "url": "can://socketcan/can0?bitrate=250000",
-                  "options": {"node_id": 1, "eds": "e35.eds"}}})
+                  "options": {"node_id": 1, "eds": "agrihil_cia402_servo.eds"}}})
     r = run_cli("install", "udev", "--config", str(cfg), "--print")
     assert r.exit_code == 0, r.output
     rules = r.stdout

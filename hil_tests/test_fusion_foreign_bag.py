@@ -17,6 +17,7 @@ from agrihil.config import Vehicle
 from agrihil.logging import bagio, rosmsgs
 from agrihil.logging.replay import replay
 from agrihil.messages import rpy_from_quat
+from agrihil.stack import pipeline_factory
 
 T0 = 1_686_000_000 * 10**9  # 2023-06-05T21:20:00Z
 DAY = 86_400 * 10**9
@@ -97,7 +98,7 @@ def team_vehicle(yaw_trusted: bool) -> Vehicle:
 
 def run(tmp_path: Path, *, yaw_trusted: bool, gnss_time_of_day: bool = False):
     bag = write_team_bag(tmp_path / "team_bag", gnss_time_of_day)
-    s = replay(bag, tmp_path / "out", vehicle=team_vehicle(yaw_trusted), pipeline="fusion",
+    s = replay(bag, tmp_path / "out", vehicle=team_vehicle(yaw_trusted), pipeline=pipeline_factory("fusion"),
                mapping={"/scan": "front_lidar", "/imu/data": "ahrs", "/gps/fix": "gnss"})
     mcap = tmp_path / "out" / "replay.mcap"
     poses = [rosmsgs.decode(m.msgtype, m.msg, m.log_ns)

@@ -102,8 +102,10 @@ def test_no_password_in_recording_export_replay_or_log(tmp_path):
         _cli("export", str(out / "live"), "--topic", "/agrihil/metadata", "--csv",
              str(out / "live.csv"), cwd=tmp_path),
     ]
-    for r in runs:
-        assert r.returncode == 0, r.stderr
+    for i, r in enumerate(runs):
+        # the live run's emulated GNSS has no data source: its recording is whole but the
+        # device delivered nothing, which `record` reports with exit code 1
+        assert r.returncode == (1 if i == 1 else 0), r.stderr
         assert PASSWORD not in r.stdout + r.stderr
     # the recordings did store the configs — masked
     for rec in ("sim", "live"):

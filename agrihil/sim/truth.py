@@ -51,7 +51,9 @@ class TruthPublisher(Component):
         self._polylines = world.row_polylines()
 
     def on_start(self) -> None:
-        self.publish_static()
+        # at time zero but after every component has started, so the recorder (added to the
+        # graph after the simulation) has the field's static truth even in a short run
+        self.after(0.0, self.publish_static)
         self.every(1.0 / self.pose_hz, self.publish_pose)
         if self.world.rows is not None:
             self.every(1.0 / self.rows_hz, self.publish_rows)
