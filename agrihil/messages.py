@@ -249,6 +249,20 @@ class RgbdFrame:
     sequence: int | None = None
 
 
+@dataclass(frozen=True, slots=True, eq=False)
+class LabelImage:
+    """Per-pixel ground truth of a (simulated) camera frame, aligned with its colour image:
+    ``labels`` (H, W) uint8 classes and ``instances`` (H, W) int32 object ids (0 = none).
+    The simulator's class values are listed in ``agrihil.sim.segmentation``."""
+
+    stamp_ns: int
+    recv_ns: int
+    frame_id: str
+    labels: np.ndarray
+    instances: np.ndarray
+    intrinsics: CameraIntrinsics
+
+
 @dataclass(frozen=True, slots=True)
 class CanFrame:
     """One CAN frame as seen on a bus, in either direction."""

@@ -133,6 +133,21 @@ def test_rgbd_png_and_16bit_depth_within_a_millimetre():
     assert np.nanmax(np.abs(b.depth - f.depth)) <= 0.0005 + 1e-6
 
 
+def test_label_image_records_as_two_images_exactly():
+    from agrihil.messages import LabelImage
+
+    rng = np.random.default_rng(3)
+    k = CameraIntrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
+    m = LabelImage(7, 9, "cam_optical", rng.integers(0, 7, (6, 8), dtype=np.uint8),
+                   rng.integers(0, 100_000, (6, 8)).astype(np.int32), k)
+    out = {suffix: (t, msg) for suffix, t, msg in R.encode(m)}
+    assert set(out) == {"/labels", "/instances", "/camera_info"}
+    back = {s: R.deserialize(R.serialize(msg, t), t) for s, (t, msg) in out.items()}
+    assert np.array_equal(R.image_array(back["/labels"]), m.labels)
+    assert np.array_equal(R.image_array(back["/instances"]), m.instances)
+    assert R.intrinsics_of(back["/camera_info"]) == k
+
+
 def test_pointcloud_roundtrip_all_channels():
     rng = np.random.default_rng(2)
     n = 50

@@ -32,7 +32,8 @@ def flat(**over) -> Scenario:
         "path": {"speed_mps": 0.0, "start_x_m": 0.0},
         "sensors": {
             "lidar": {"range_sigma_m": 0.0, "range_sigma_ratio": 0.0, "dropout_ratio": 0.0},
-            "camera": {"disparity_sigma_px": 0.0, "hole_ratio": 0.0, "render_scale": 0.1},
+            "camera": {"disparity_sigma_px": 0.0, "disparity_step_px": 0.0, "hole_ratio": 0.0,
+                       "render_scale": 0.1},
             "ahrs": {"gyro_noise_rad_s": 0.0, "gyro_bias_rad_s": 0.0, "accel_noise_mps2": 0.0,
                      "accel_bias_mps2": 0.0, "roll_pitch_sigma_deg": 0.0, "yaw_sigma_deg": 0.0},
             "gnss": {"schedule": [{"from_s": 0, "quality": "rtk_fixed"}], "correlation_s": 0.0},
@@ -295,7 +296,7 @@ def _backproject(frame, cam: CameraSource, t_s: float) -> np.ndarray:
 
 def test_depth_camera_sees_a_plane_as_a_plane():
     w, v, src = sim(flat(sensors__camera={"render_scale": 0.2, "disparity_sigma_px": 0.0,
-                                          "hole_ratio": 0.0}))
+                                          "disparity_step_px": 0.0, "hole_ratio": 0.0}))
     cam: CameraSource = src["cam"]
     f = cam.sample(500_000_000)
     pts = _backproject(f, cam, 0.5)
@@ -314,19 +315,63 @@ def test_depth_camera_sees_a_plane_as_a_plane():
     assert f.intrinsics.width == 128 and f.intrinsics.fx == pytest.approx(64 / math.tan(math.radians(34.5)))
 
 
-def test_depth_noise_grows_with_distance_squared():
-    sc = flat(sensors__camera={"render_scale": 0.2, "disparity_sigma_px": 0.5, "hole_ratio": 0.0})
-    w, v, src = sim(sc)
-    cam: CameraSource = src["cam"]
-    clean = World(flat(sensors__camera={"render_scale": 0.2}))
-    _, _, src0 = sim(flat(sensors__camera={"render_scale": 0.2, "disparity_sigma_px": 0.0, "hole_ratio": 0.0}))
+def _plane_frames(n: int, **camera) -> tuple[list, np.ndarray, CameraSource]:
+    """``n`` frames of the flat ground with the given camera model, and the exact depth."""
+    exact = {"render_scale": 0.5, "disparity_sigma_px": 0.0, "disparity_step_px": 0.0,
+             "hole_ratio": 0.0}
+    _, _, src = sim(flat(sensors__camera={**exact, **camera}))
+    _, _, src0 = sim(flat(sensors__camera=exact))
     z0 = src0["cam"].sample(0).depth
-    errs = np.stack([cam.sample(k * 100_000_000).depth - z0 for k in range(10)])
-    ok = np.isfinite(errs).all(0) & np.isfinite(z0)
-    predicted = z0**2 * 0.5 / (cam.f_full * 0.075)
-    ratio = errs[:, ok].std(0) / predicted[ok]
-    assert np.median(ratio) == pytest.approx(1.0, abs=0.12)
-    assert clean.scene is not None
+    cam: CameraSource = src["cam"]
+    return [cam.sample(k * 100_000_000) for k in range(n)], z0, cam
+
+
+def test_depth_error_grows_with_z_squared_as_the_disparity_model_says():
+    """On a plane seen from 1 m up, pitched 30°: the depth error's spread follows
+    σz = z²·σd·(1 + 2·cost/255)/(f·b) (f of the 640-px stereo imagers, cost = the frame's
+    confidence map), and its growth with distance has exponent 2."""
+    frames, z0, cam = _plane_frames(8, disparity_sigma_px=0.3)
+    errs = np.stack([f.depth - z0 for f in frames])
+    conf = np.stack([f.confidence for f in frames]).astype(float)
+    ok = np.isfinite(errs) & np.isfinite(z0)
+    z = np.broadcast_to(z0, errs.shape)[ok]
+    f_stereo = 320 / math.tan(math.radians(34.5))
+    assert cam.stereo.focal_px == pytest.approx(f_stereo)
+    predicted = z**2 * 0.3 * (1 + 2 * conf[ok] / 255) / (f_stereo * 0.075)
+    r = errs[ok] / predicted
+    assert np.std(r) == pytest.approx(1.0, abs=0.1)
+    # e = z²·k·N: log|e| = 2·log z + const on average, whatever the distribution of N
+    e = np.abs(errs[ok] / (1 + 2 * conf[ok] / 255))
+    slope = np.polyfit(np.log(z[e > 0]), np.log(e[e > 0]), 1)[0]
+    assert slope == pytest.approx(2.0, abs=0.15)
+    assert z.max() > 3 * z.min()  # a range of distances was seen
+
+
+def test_depth_comes_in_disparity_steps_and_ends_at_the_matchers_range():
+    """Subpixel matching at 1/8 px: every depth is f·b/(k/8); beyond max_depth_m (and
+    above the horizon) there is no depth."""
+    frames, z0, cam = _plane_frames(1, disparity_step_px=0.125, max_depth_m=4.0)
+    d = frames[0].depth
+    k = cam.stereo.fb / d[np.isfinite(d)] * 8
+    assert np.abs(k - np.round(k)).max() < 1e-2
+    assert np.nanmax(d) <= 4.0 and np.isfinite(z0[z0 > 4.5]).all() and np.isnan(d[z0 > 4.5]).all()
+
+
+def test_confidence_threshold_drops_textureless_pixels():
+    """A lower confidence threshold drops more pixels; the sky and the far, smooth ground
+    cost most."""
+    sc = load_scenario("strawberry")
+    counts = {}
+    for thr in (255, 120):
+        cfg = robot({"cam": {"driver": "depthai", "url": "depthai://",
+                             "mount": {"z_m": 0.95, "pitch_deg": 30},
+                             "options": {"rgb_resolution": [640, 400], "confidence_threshold": thr}}})
+        _, _, src = sim(sc.model_copy(update={"sensors": sc.sensors.model_copy(update={
+            "camera": sc.sensors.camera.model_copy(update={"render_scale": 0.5})})}), cfg)
+        f = src["cam"].sample(int(3e9))
+        counts[thr] = int(np.isfinite(f.depth).sum())
+        assert f.confidence.dtype == np.uint8 and f.confidence.shape == f.depth.shape
+    assert counts[120] < counts[255]
 
 
 def test_illumination_changes_the_picture_and_sun_casts_shadows():
@@ -464,6 +509,38 @@ def test_camera_truth_reports_visible_plants_and_image_rows():
     # the robot straddles the middle row: it runs up the middle of the image
     assert abs(centre.point[0] - f.intrinsics.cx) < 3 and abs(centre.direction[0]) < 0.02
     assert R_BODY_OPTICAL @ np.array([0, 0, 1.0]) == pytest.approx([1, 0, 0])
+
+
+def test_camera_truth_image_labels_every_pixel_and_names_the_plants():
+    """The segmentation truth is aligned with the frame: crop pixels carry the id of a crop
+    plant in front of the camera, sky pixels have no depth, mulch and soil are labelled."""
+    from agrihil.sim import segmentation as S
+
+    sc = load_scenario("strawberry")
+    cfg = robot({"cam": {"driver": "depthai", "url": "depthai://", "mount": {"z_m": 0.95, "pitch_deg": 30},
+                         "options": {"rgb_resolution": [640, 400]}}})
+    w, _, src = sim(sc, cfg)
+    got = {}
+    cam = src["cam"]
+    cam.truth = lambda topic, m: got.setdefault(topic, m)
+    f = cam.sample(int(5e9))
+    seg = got["/truth/cam/segmentation"]
+    assert seg.labels.shape == f.depth.shape == seg.instances.shape
+    present = set(np.unique(seg.labels))
+    assert {S.SOIL, S.MULCH, S.CROP} <= present <= set(range(len(S.LABEL_NAMES)))
+    crop = seg.labels == S.CROP
+    ids = np.unique(seg.instances[crop])
+    assert len(ids) > 5 and ids.min() >= 1
+    assert (w.plants.cls[ids - 1] == crops.CROP_CLASS).all()
+    assert (seg.instances[~np.isin(seg.labels, (S.CROP, S.WEED))] == 0).all()
+    assert np.isnan(f.depth[seg.labels == S.SKY]).all()
+    # a crop pixel's depth is the distance to its own plant (not to the ground behind it)
+    c, R = cam.camera_pose(5.0)
+    v, u = np.argwhere(crop & np.isfinite(f.depth))[len(ids) // 2]
+    K = f.intrinsics
+    p = R @ np.array([(u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0]) * f.depth[v, u] + c
+    stem = w.plants.position[seg.instances[v, u] - 1]
+    assert np.hypot(*(p - stem)[:2]) < 0.5
 
 
 def test_a_field_too_big_for_memory_is_one_clear_line():

@@ -16,6 +16,8 @@ GnssFix            sensor_msgs/NavSatFix (+ agrihil_msgs/GnssFixExtras)
 GnssHeading        agrihil_msgs/GnssHeading                      —
 RgbdFrame          sensor_msgs/Image|CompressedImage (color),    confidence, imu, device_time
                    sensor_msgs/Image (depth), CameraInfo
+LabelImage         sensor_msgs/Image mono8 (/labels), 32SC1      —
+                   (/instances), CameraInfo
 PointCloud         sensor_msgs/PointCloud2 (x y z [intensity rgb label t])
 PoseEstimate       agrihil_msgs/PoseEstimate                     —
 Odometry           nav_msgs/Odometry                             steering_angle_rad
@@ -55,6 +57,7 @@ from agrihil.messages import (
     GnssFix,
     GnssHeading,
     ImuSample,
+    LabelImage,
     LaserScan,
     LeaderEstimate,
     MotorAction,
@@ -493,7 +496,7 @@ def image_msg(stamp_ns: int, frame_id: str, array: np.ndarray, encoding: str) ->
 _ENCODINGS = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "mono8": (np.uint8, 1),
               "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4), "mono16": (np.uint16, 1),
               "16UC1": (np.uint16, 1), "32FC1": (np.float32, 1), "8UC1": (np.uint8, 1),
-              "8UC3": (np.uint8, 3)}
+              "8UC3": (np.uint8, 3), "32SC1": (np.int32, 1)}
 
 
 def image_array(img: Any) -> np.ndarray:
@@ -579,6 +582,14 @@ def rgbd_from_ros(color: Any, depth: Any, info: Any, log_ns: int, mount: Pose = 
     return RgbdFrame(stamp_ns=stamp_of(color.header), recv_ns=log_ns,
                      frame_id=color.header.frame_id, rgb=rgb, depth=depth_from_ros(depth),
                      intrinsics=intrinsics_of(info), mount=mount)
+
+
+def _enc_labels(m: LabelImage) -> Encoded:
+    return [("/labels", "sensor_msgs/msg/Image", image_msg(m.stamp_ns, m.frame_id, m.labels, "mono8")),
+            ("/instances", "sensor_msgs/msg/Image",
+             image_msg(m.stamp_ns, m.frame_id, m.instances.astype(np.int32, copy=False), "32SC1")),
+            ("/camera_info", "sensor_msgs/msg/CameraInfo",
+             camera_info(m.stamp_ns, m.frame_id, m.intrinsics))]
 
 
 # -- clouds
@@ -870,7 +881,7 @@ def _dec_diags(r: Any, log_ns: int) -> list[Diagnostic]:
 
 ENCODERS: dict[type, Any] = {
     LaserScan: _enc_scan, ImuSample: _enc_imu, GnssFix: _enc_fix, GnssHeading: _enc_heading,
-    RgbdFrame: _enc_rgbd, PointCloud: _enc_cloud, PoseEstimate: _enc_pose, Odometry: _enc_odom,
+    RgbdFrame: _enc_rgbd, LabelImage: _enc_labels, PointCloud: _enc_cloud, PoseEstimate: _enc_pose, Odometry: _enc_odom,
     SteeringCommand: _enc_steer, MotorState: _enc_motor_state, MotorCommand: _enc_motor_cmd,
     MotorControl: _enc_motor_control,
     RawChunk: _enc_raw, CanFrame: _enc_can, RowEstimate: _enc_rows, LeaderEstimate: _enc_leader,

@@ -245,15 +245,20 @@ class LidarModel(Strict):
 class CameraModel(Strict):
     """RGB-D camera: stereo depth error grows with distance squared (σz = z²·σd/(f·b))."""
 
-    render_scale: Annotated[float, Field(gt=0, le=1, description=(
-        "fraction of the configured resolution that is rendered (intrinsics scale with it); "
-        "1 renders full size, slower"))] = 0.25
+    render_scale: Annotated[float | None, Field(gt=0, le=1, description=(
+        "fraction of the configured colour resolution that is rendered (intrinsics scale "
+        "with it); unset renders the perception resolution, the stereo pair's "
+        "(mono_resolution, OAK 400p: 640x400)"))] = None
     hfov_deg: Annotated[float | None, Field(gt=10, lt=170, description=(
         "horizontal field of view, degrees; default from the device options or 69 (OAK-D, D435)"))] = None
     baseline_m: Annotated[float, Field(gt=0, le=1, description=(
         "stereo baseline, m (OAK-D 0.075, ZED 2 0.12)"))] = 0.075
     disparity_sigma_px: Annotated[float, Field(ge=0, le=5, description=(
-        "disparity noise at full resolution, px (subpixel matching ≈ 0.1)"))] = 0.1
+        "disparity noise on texture at the stereo imagers' resolution, px (subpixel "
+        "matching ≈ 0.1); grows where texture fades"))] = 0.1
+    disparity_step_px: Annotated[float | None, Field(ge=0, le=1, description=(
+        "disparity quantisation, px; unset: 1/8 with the device's subpixel mode, else 1; "
+        "0: continuous"))] = None
     hole_ratio: Annotated[float, Field(ge=0, le=1, description=(
         "probability that a valid depth pixel is a hole"))] = 0.01
     water_hole_ratio: Annotated[float, Field(ge=0, le=1, description=(

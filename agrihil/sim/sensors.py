@@ -10,11 +10,16 @@ runs stay causal):
   stamp + i·time_increment, each ray-cast from the pose the vehicle had at that instant
   (per-step timing while moving). Range noise σ = range_sigma_m up to 1 m, range_sigma_ratio·r beyond; dropouts
   (random, and most returns from water); NaN beyond range.
-- ``CameraSource``  → RgbdFrame exposed at t_ns; pinhole intrinsics from the device options
-  (``rgb_resolution``, ``hfov_deg``) scaled by ``render_scale``; depth with stereo noise
-  σz = z²·σd/(f·b) and holes; RGB from material albedo under sunny (sun + cast shadows +
-  glare on water) / cloudy / overcast light with world-anchored texture and pixel noise;
-  the camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each frame.
+- ``CameraSource``  → RgbdFrame exposed at t_ns, rasterised (``agrihil.sim.raster``: one GL
+  context per camera, the static field uploaded once in 2 m tiles); pinhole intrinsics from
+  the device options (``hfov_deg``) at the perception resolution (the stereo pair's
+  ``mono_resolution``, 640×400 on an OAK) or ``render_scale`` × ``rgb_resolution``; depth
+  as a stereo matcher measures it (``agrihil.sim.stereo``: disparity noise, 1/8-px steps,
+  left/right occlusion, range, confidence map and threshold); RGB under sunny / cloudy /
+  overcast skies with soft sun shadows, world-anchored texture, auto-exposure, white balance
+  and sensor noise; the camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each
+  frame. Per-camera truth (visible plants, image rows, leader boxes) comes from the same
+  buffers as the picture.
 - ``AhrsSource``    → ImuSample at t_ns: orientation, rates (body frame), specific force,
   free acceleration and magnetic field from the vehicle's motion (finite differences over
   2 ms), with white noise and constant biases drawn at start.
@@ -43,12 +48,16 @@ import numpy as np
 from agrihil.clock import NS_PER_S
 from agrihil.config import Device, DriverType, Projection, Vehicle
 from agrihil.messages import (
-    CameraIntrinsics, FixQuality, GnssFix, GnssHeading, ImuSample, LaserScan, PointCloud, Pose,
+    CameraIntrinsics, FixQuality, GnssFix, GnssHeading, ImuSample, LabelImage, LaserScan,
+    PointCloud, Pose,
     RgbdFrame, RowEstimate, RowLine, quat_from_rpy,
 )
+from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
+from agrihil.sim.segmentation import instances_of, labels_of
+from agrihil.sim.stereo import StereoModel, local_contrast
 from agrihil.sim.vehicle import SimVehicle
-from agrihil.sim.world import Material, World
+from agrihil.sim.world import Hits, Material, World
 
 TruthSink = Callable[[str, Any], None]
 G = 9.80665
@@ -175,33 +184,43 @@ class LidarSource:
 # optical frame (z forward, x right, y down) in the camera body frame (REP-103)
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
+# reflectance per material as it looks in a photo (sRGB-like); rendering works on its linear value
 ALBEDO = np.zeros((16, 3))
 for _m, _c in {
     Material.SOIL: (0.40, 0.32, 0.24), Material.WATER: (0.30, 0.34, 0.36),
     Material.CROP: (0.22, 0.52, 0.16), Material.WEED: (0.34, 0.50, 0.14),
-    Material.MOUND: (0.46, 0.36, 0.27), Material.MULCH_FOIL: (0.05, 0.05, 0.06),
+    Material.MOUND: (0.46, 0.36, 0.27), Material.MULCH_FOIL: (0.07, 0.07, 0.08),
     Material.TRACTOR_BODY: (0.70, 0.12, 0.08), Material.CAB_WINDOW: (0.10, 0.13, 0.16),
     Material.TYRE: (0.04, 0.04, 0.04),
 }.items():
     ALBEDO[_m] = _c
+ALBEDO_LINEAR = ALBEDO ** 2.2
 
-ALBEDO32 = ALBEDO.astype(np.float32)
 
-# ambient, direct (sun), shadows?, sensor gain noise factor, sky colour
-LIGHT = {
-    Illumination.SUNNY: (0.35, 0.95, True, 1.0, (0.55, 0.70, 0.95)),
-    Illumination.CLOUDY: (0.80, 0.25, False, 1.0, (0.80, 0.82, 0.85)),
-    Illumination.OVERCAST: (0.45, 0.08, False, 2.0, (0.55, 0.56, 0.58)),
+@dataclass(frozen=True)
+class Sky:
+    """Linear-light sky of one illumination (seed 000's three): sun and sky-dome irradiance,
+    the sky as seen, shadow softness, and the sensor gain (ISO) the camera needs."""
+
+    sun: tuple[float, float, float]
+    dome: tuple[float, float, float]
+    zenith: tuple[float, float, float]
+    horizon: tuple[float, float, float]
+    shadows: bool
+    penumbra: float  # shadow-filter radius per metre between blocker and ground
+    iso: float
+
+
+SKIES = {
+    Illumination.SUNNY: Sky((3.0, 2.85, 2.55), (0.30, 0.40, 0.60), (0.35, 0.55, 1.10),
+                            (1.00, 1.10, 1.25), True, 0.02, 1.0),
+    Illumination.CLOUDY: Sky((0.8, 0.78, 0.74), (0.90, 0.93, 1.00), (1.30, 1.33, 1.38),
+                             (1.50, 1.52, 1.55), True, 0.30, 1.0),
+    Illumination.OVERCAST: Sky((0.0, 0.0, 0.0), (0.45, 0.47, 0.52), (0.65, 0.67, 0.71),
+                               (0.75, 0.75, 0.77), False, 0.0, 2.0),
 }
-
-
-def _hash_noise(x: np.ndarray, y: np.ndarray, cell: float, salt: int) -> np.ndarray:
-    """Deterministic value in [0, 1) per world cell: texture that stays put as the camera moves."""
-    i = np.floor(x / cell).astype(np.int64)
-    j = np.floor(y / cell).astype(np.int64)
-    h = (i * 73856093) ^ (j * 19349663) ^ (salt * 83492791)
-    h = (h ^ (h >> 13)) * 1274126177
-    return ((h ^ (h >> 16)) & 0xFFFF) / 65536.0
+AE_TARGET = 0.18  # linear mean the auto-exposure aims at (mid grey)
+AE_MAX_GAIN = 2.0  # exposure × ISO limit at 30 fps: overcast frames stay darker
 
 
 class CameraSource:
@@ -211,24 +230,31 @@ class CameraSource:
         self.world = world
         self.vehicle = vehicle
         self.model = scenario.sensors.camera
-        self.light = LIGHT[scenario.illumination]
+        self.sky = SKIES[scenario.illumination]
         el = math.radians(scenario.sun_elevation_deg)
         az = math.radians(scenario.sun_azimuth_deg)
         self.sun = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
         opts = device.options
         w_full, h_full = opts.get("rgb_resolution", [1280, 720])
+        w_st, h_st = opts.get("mono_resolution", [640, 400])
         hfov = math.radians(self.model.hfov_deg or float(opts.get("hfov_deg", 69.0)))
-        self.f_full = (w_full / 2) / math.tan(hfov / 2)
+        # disparity is matched on the stereo imagers, at their resolution
+        self.f_stereo = (w_st / 2) / math.tan(hfov / 2)
         s = self.model.render_scale
-        W, H = max(8, int(round(w_full * s))), max(8, int(round(h_full * s)))
+        if s is None:  # the perception resolution: the stereo pair's (OAK 400p: 640×400)
+            W, H = int(w_st), int(h_st)
+        else:
+            W, H = max(8, int(round(w_full * s))), max(8, int(round(h_full * s)))
         fx = (W / 2) / math.tan(hfov / 2)
         self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2)
         self.max_depth = min(self.model.max_depth_m, float(opts.get("max_depth_m", 1e9)))
+        m = self.model
+        subpixel = bool(opts.get("subpixel", True))
+        self.stereo = StereoModel(
+            self.f_stereo, m.baseline_m, m.disparity_sigma_px,
+            m.disparity_step_px if m.disparity_step_px is not None else (0.125 if subpixel else 1.0),
+            m.min_depth_m, self.max_depth, int(opts.get("confidence_threshold", 255)), m.hole_ratio)
         self.mount_p, self.mount_R, self.mount_pose = mount_of(device)
-        u, v = np.meshgrid(np.arange(W), np.arange(H))
-        d = np.stack([(u - self.intr.cx) / fx, (v - self.intr.cy) / fx, np.ones_like(u, float)], -1)
-        norm = np.linalg.norm(d, axis=-1, keepdims=True)
-        self.dirs_opt = (d / norm).reshape(-1, 3)
         self.rng = world.rng(f"{name}/camera")
         # the camera's own IMU (OAK: BMI270), in the optical frame as the depthai driver gives it
         self.imu_rate_hz = float(opts.get("imu_rate_hz", 200 if device.driver == DriverType.DEPTHAI else 0))
@@ -236,6 +262,8 @@ class CameraSource:
         self._imu_next = 1
         self.truth: TruthSink | None = None
         self._rows_all: tuple[np.ndarray, np.ndarray] | None = None
+        self._raster: Rasteriser | None = None
+        self._gain: float | None = None
         self.seq = 0
         self._last: tuple[int, RgbdFrame] | None = None
         self.stamps: list[int] = []
@@ -246,26 +274,106 @@ class CameraSource:
         c, R = P.compose(self.mount_p, self.mount_R)
         return c[0], R[0] @ R_BODY_OPTICAL
 
+    # ------------------------------------------------------------------ rendering
+    def _rasteriser(self) -> Rasteriser:
+        """The GL context with the static field uploaded in 2 m tiles (once per camera), the
+        leader, and a far ground plane under everything (tiles beyond the cull distance are
+        not drawn; the plane fills the horizon they leave)."""
+        if self._raster is None:
+            i = self.intr
+            r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
+                           stereo_size=(max(8, i.width // 2), max(8, i.height // 2)),
+                           noise_rng=self.world.rng(f"{self.name}/camera_noise"))
+            mesh = self.world.mesh
+            parts = [(mesh.vertices, mesh.triangles, mesh.material, mesh.instance, 2.0)]
+            if self.world.leader is not None:
+                lm = self.world.leader_scene.mesh
+                parts.append((lm.vertices, lm.triangles, lm.material,
+                              np.full(len(lm.triangles), -1, np.int32), None))
+            z0 = float(mesh.vertices[:, 2].min()) - 0.02 if len(mesh.vertices) else 0.0
+            far = np.array([[-2e3, -2e3, z0], [2e3, -2e3, z0], [2e3, 2e3, z0], [-2e3, 2e3, z0]])
+            parts.append((far, np.array([[0, 1, 2], [0, 2, 3]]),
+                          np.full(2, Material.SOIL, np.uint8), np.full(2, -1, np.int32), None))
+            self._parts = len(parts)
+            for v, t, mat, inst, tile in parts:
+                r.add_mesh(v, t, mat, inst, tile)
+            idx = r.caller_index()  # prim → 1 + triangle in the order above
+            mat_of = np.concatenate([[Material.NONE], *(p[2] for p in parts)]).astype(np.uint8)
+            inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
+            self._mat_of, self._inst_of = mat_of[idx], inst_of[idx]
+            self._raster = r
+        return self._raster
+
+    def _light(self) -> Light:
+        k = self.sky
+        return Light(tuple(float(v) for v in self.sun), k.sun, k.dome, k.zenith, k.horizon,
+                     k.shadows and self.sun[2] > 0.05, k.penumbra)
+
+    def _exposure(self) -> tuple[float, float, float]:
+        """Exposure × white balance: the auto-exposure of the previous frame (first frame:
+        from the sky's irradiance), and a daylight white balance that leaves the light's tint."""
+        k = self.sky
+        if self._gain is None:
+            e = 0.12 * (np.mean(k.sun) * max(self.sun[2], 0.0) + np.mean(k.dome))
+            self._gain = min(AE_TARGET / max(e, 1e-3), AE_MAX_GAIN)
+        tint = np.asarray(k.sun) * max(self.sun[2], 0.0) + np.asarray(k.dome)
+        wb = (tint[1] / np.maximum(tint, 1e-6)) ** 0.8
+        g = self._gain * wb
+        return float(g[0]), float(g[1]), float(g[2])
+
+    def _adapt(self, rgb: np.ndarray) -> None:
+        """Auto-exposure step from this frame's linear mean (half-way to the target)."""
+        thumb = (rgb[::8, ::8].astype(np.float32) / 255.0) ** 2.2
+        mean = float(thumb.mean()) / max(self._gain or 1.0, 1e-6)
+        want = AE_TARGET / max(mean, 1e-4)
+        assert self._gain is not None
+        self._gain = float(min(math.sqrt(self._gain * want), AE_MAX_GAIN))
+
     def sample(self, t_ns: int) -> RgbdFrame:
         if self._last is not None and self._last[0] == t_ns:
             return self._last[1]
         t_s = t_ns / NS_PER_S
         c, R = self.camera_pose(t_s)
-        dirs = self.dirs_opt @ R.T
-        origins = np.broadcast_to(c, dirs.shape)
-        hits = self.world.cast(origins, dirs, t_s)
+        r = self._rasteriser()
+        poses: list[np.ndarray | None] = [None] * self._parts
+        if self.world.leader is not None:
+            P = self.world.leader_poses(t_s)
+            M = np.eye(4)
+            M[:3, :3], M[:3, 3] = P.R[0], P.p[0]
+            poses[1] = M
+        poses[-1] = np.eye(4)
+        fwd = R[:, 2].copy()
+        fwd[2] = 0.0
+        fwd /= max(float(np.linalg.norm(fwd)), 1e-9)
+        reach = min(self.max_depth, 24.0) / 2
+        box = (c + fwd * reach - np.array([0.0, 0.0, c[2]]), reach + 1.0)
+        tex = self.model.texture_noise
+        shift = self.rng.integers(0, 512, 2)
+        buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
+                       0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])),
+                       self.model.baseline_m, box)
+        self._adapt(buf.rgb)
         H, W = self.intr.height, self.intr.width
-        z_true = hits.t * self.dirs_opt[:, 2]
-        depth = self._depth(z_true, hits.material)
-        rgb = self._shade(origins, dirs, hits, t_s)
+        hit = buf.prim > 0
+        z_true = np.where(hit, np.abs(buf.z), np.inf).astype(np.float32)
+        material = self._mat_of[buf.prim]
+        grey = buf.rgb.mean(2, dtype=np.float32) * np.float32(1 / 255)
+        contrast = local_contrast(grey)
+        contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
+        depth, conf = self.stereo.measure(z_true, buf.z >= 0, contrast, self.rng)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
-                          rgb=rgb.reshape(H, W, 3), depth=depth.reshape(H, W).astype(np.float32),
-                          intrinsics=self.intr, mount=self.mount_pose, sequence=self.seq,
-                          imu=self._imu_burst(t_ns))
+                          rgb=buf.rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
+                          confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
         self.seq += 1
         self.stamps.append(t_ns)
         if self.truth is not None:
-            self._publish_truth(t_ns, z_true, hits, c, R)
+            inst = self._inst_of[buf.prim]
+            self.truth(f"/truth/{self.name}/segmentation", LabelImage(
+                t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
+                self.intr))
+            hits = Hits(z_true.reshape(-1), material.reshape(-1), inst.reshape(-1),
+                        np.zeros((0, 3), np.float32))
+            self._publish_truth(t_ns, z_true.reshape(-1), hits, c, R)
         self._last = (t_ns, frame)
         return frame
 
@@ -290,50 +398,6 @@ class CameraSource:
                                linear_acceleration=tuple(float(v) for v in fi),
                                packet_counter=int(k) & 0xFFFF)
                      for t, wi, fi, k in zip(ts_ns, w, f, ks))
-
-    def _depth(self, z: np.ndarray, material: np.ndarray) -> np.ndarray:
-        m = self.model
-        n = len(z)
-        with np.errstate(invalid="ignore"):
-            zf = np.where(np.isfinite(z), z, 0.0).astype(np.float32)
-            sigma = zf * zf * np.float32(m.disparity_sigma_px / (self.f_full * m.baseline_m))
-            noisy = zf + self.rng.standard_normal(n, dtype=np.float32) * sigma
-            u = self.rng.random(n, dtype=np.float32)
-            hole = (u < m.hole_ratio) | ((material == Material.WATER) & (u < m.hole_ratio + m.water_hole_ratio))
-            bad = ~np.isfinite(z) | hole | (z > self.max_depth) | (z < m.min_depth_m)
-        noisy[bad] = np.nan
-        return noisy
-
-    def _shade(self, origins: np.ndarray, dirs: np.ndarray, hits: Any, t_s: float) -> np.ndarray:
-        ambient, direct, shadows, gain, sky = self.light
-        hit = np.isfinite(hits.t)
-        n = hits.normal.astype(np.float32)
-        d32 = dirs.astype(np.float32)
-        sun = self.sun.astype(np.float32)
-        facing = np.where(np.einsum("ij,ij->i", n, d32) > 0, -1.0, 1.0).astype(np.float32)
-        lam = np.clip(facing * (n @ sun), 0.0, 1.0)  # normals turned towards the camera
-        p = origins + dirs * np.where(hit, hits.t, 0.0)[:, None]
-        if shadows and hit.any():
-            idx = np.flatnonzero(hit)
-            start = p[idx] + (n[idx] * facing[idx, None]) * 2e-3
-            sh = self.world.cast(start, np.broadcast_to(self.sun, (len(idx), 3)), t_s)
-            lam[idx[np.isfinite(sh.t)]] = 0.0
-        tex = self.model.texture_noise
-        t1 = _hash_noise(p[:, 0], p[:, 1], 0.02, 1)
-        t2 = _hash_noise(p[:, 0], p[:, 1], 0.09, 2)
-        shade = (ambient + direct * lam) * (1.0 + tex * 2.0 * (0.6 * t1 + 0.4 * t2 - 0.5))
-        col = ALBEDO32[hits.material] * shade.astype(np.float32)[:, None]
-        water = np.flatnonzero(hits.material == Material.WATER)
-        if len(water):  # water mirrors the sky; the sun's glint when sunny
-            col[water] = 0.5 * col[water] + 0.45 * np.array(sky, np.float32)
-            if shadows:
-                nw = n[water] * facing[water, None]
-                refl = d32[water] - 2 * np.einsum("ij,ij->i", d32[water], nw)[:, None] * nw
-                col[water[(refl @ sun) > math.cos(math.radians(6))]] = 1.0
-        col[~hit] = sky
-        col += self.rng.standard_normal(col.shape, dtype=np.float32) * np.float32(tex * 0.15 * gain)
-        np.clip(col, 0, 1, out=col)
-        return (col * 255 + 0.5).astype(np.uint8)
 
     def _publish_truth(self, t_ns: int, z: np.ndarray, hits: Any, c: np.ndarray,
                        R: np.ndarray) -> None:

@@ -1,0 +1,93 @@
+"""Stereo depth as an OAK-D (or any block-matching stereo camera) measures it, from the true
+depth of every pixel: what the colour camera's aligned depth image would hold.
+
+The model works in disparity, the quantity the device matches, at the stereo imagers' own
+resolution (OAK: 640×400, f = 320 / tan(hfov/2)):
+
+- d = f·b / z; matching noise σd (subpixel matching ≈ 0.1 px on texture) grows where the
+  image has little texture, so σz = z²·σd / (f·b) — the error grows with z²;
+- d is quantised to the matcher's step (OAK subpixel mode: 3 fractional bits, 1/8 px; without
+  subpixel: 1 px), so depth comes in steps that widen with z²;
+- invalid (NaN) where one imager cannot see the point (occlusion edges, from the
+  rasteriser's left/right visibility), where the disparity falls below one step or the depth
+  beyond ``max_depth_m`` (the matcher's range), closer than ``min_depth_m``, and where the
+  matching cost exceeds the confidence threshold;
+- the cost (depthai's confidence map: 0 = sure, 255 = unsure) rises as local contrast falls:
+  sky, water and shadowed dull soil are where real stereo fails; a device drops pixels whose
+  cost is above ``confidence_threshold`` (200 in our configs).
+
+Numbers: ``sigma_z(z)`` is the formula a test checks the noisy output against.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class StereoModel:
+    focal_px: float  # focal length of the stereo imagers at their resolution
+    baseline_m: float
+    sigma_px: float  # disparity noise on well-textured surfaces
+    step_px: float  # disparity quantisation (0: continuous)
+    min_depth_m: float
+    max_depth_m: float
+    confidence_threshold: int = 255  # 255 keeps every matched pixel
+    hole_ratio: float = 0.0  # random dropouts on top
+    contrast_ref: float = 0.04  # local grey-level std-dev (0..1) at which texture is "enough"
+
+    @property
+    def fb(self) -> float:
+        return self.focal_px * self.baseline_m
+
+    def sigma_z(self, z: np.ndarray | float) -> np.ndarray:
+        """Depth noise σz = z²·σd/(f·b) on a well-textured surface (no quantisation)."""
+        z = np.asarray(z, float)
+        return z * z * self.sigma_px / self.fb
+
+    def cost(self, contrast: np.ndarray) -> np.ndarray:
+        """Matching cost 0..255 from the local contrast (std-dev of grey, 0..1)."""
+        return 255.0 * np.exp(-np.asarray(contrast, np.float32) / np.float32(self.contrast_ref))
+
+    def measure(self, z: np.ndarray, seen_by_both: np.ndarray, contrast: np.ndarray,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """(depth float32 with NaN where invalid, confidence uint8) from the true depth ``z``
+        (inf or 0 where nothing was hit)."""
+        f32 = np.float32
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            d = f32(self.fb) / z.astype(f32, copy=False)  # inf depth → 0 disparity
+            cost = self.cost(contrast)
+            noise = rng.standard_normal((2, *z.shape), dtype=f32)
+            cost += noise[0] * f32(12.0)
+            np.clip(cost, 0, 255, out=cost)
+            # matching noise rises as texture fades: ×1 on texture, ×3 where the cost is high
+            sig = cost * f32(2.0 * self.sigma_px / 255.0) + f32(self.sigma_px)
+            d += noise[1] * sig
+            if self.step_px > 0:
+                d = np.round(d * f32(1 / self.step_px)) * f32(self.step_px)
+            depth = f32(self.fb) / d
+            fin = math.isfinite(self.max_depth_m)
+            min_d = max(self.step_px, self.fb / self.max_depth_m if fin else 0.0)
+            bad = ~seen_by_both | (d < min_d) | (depth < self.min_depth_m) | (cost > self.confidence_threshold)
+            if fin:
+                bad |= depth > self.max_depth_m
+            if self.hole_ratio > 0:
+                bad |= rng.random(z.shape, dtype=f32) < self.hole_ratio
+        depth[bad] = np.nan
+        conf = cost.astype(np.uint8)
+        conf[~(z > 0) | ~np.isfinite(z)] = 255
+        return depth, conf
+
+
+def local_contrast(grey: np.ndarray, window: int = 5) -> np.ndarray:
+    """Std-dev of grey levels (0..1) in a ``window``² box around each pixel (the texture a
+    block matcher sees)."""
+    import cv2
+
+    g = grey.astype(np.float32)
+    m = cv2.blur(g, (window, window))
+    m2 = cv2.blur(g * g, (window, window))
+    return np.sqrt(np.maximum(m2 - m * m, 0.0))
