@@ -11,11 +11,14 @@ recorded), and the figures are:
   simulator plus encoding on the wire; the camera has no wire);
 - ``build_s``: building the world (meshes, BVH) and the graph.
 
-Reference: 1.0 x is real time — what a HIL run on the wall clock needs. The camera renders
-at ``--render-scale`` of its configured resolution (the `agrihil sim` default is 0.25,
-`agrihil demo` uses 0.1).
+Reference: 1.0 x is real time — what a HIL run on the wall clock needs; a 30 fps camera has
+33 ms per frame. The camera renders at the perception resolution (the stereo pair's
+640x400) unless ``--render-scale`` gives a fraction of its colour resolution (1 = 1280x720);
+``camera_pixels_count`` says which. The machine may be shared: the ``*_ms`` figures are CPU
+time of this process (all its threads, the rasteriser's included), wall time is in
+``realtime_x``.
 
-    python benchmarks/bench_sim.py [--seconds 5] [--render-scale 0.25] [--only strawberry] [--json]
+    python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
 """
 
 from __future__ import annotations
@@ -57,7 +60,7 @@ class _OwnerClock:
         runtime_mod.Scheduler._dispatch = self._orig  # type: ignore[method-assign]
 
 
-def bench(name: str, seconds: float, render_scale: float) -> dict[str, float]:
+def bench(name: str, seconds: float, render_scale: float | None) -> dict[str, float]:
     sc = load_scenario(name)
     cfg = load_vehicle(ROOT / "configs" / f"{sc.vehicle}.yaml")
     t0 = time.perf_counter()
@@ -78,13 +81,17 @@ def bench(name: str, seconds: float, render_scale: float) -> dict[str, float]:
         n = max(1, len(getattr(src, "stamps", [])))
         owner = f"{dev}/emulator" if f"{dev}/emulator" in owners.cpu else dev  # camera: itself
         out[f"{dev}_ms_per_sample_ms"] = 1000 * owners.cpu.get(owner, 0.0) / n
+        intr = getattr(src, "intr", None)
+        if intr is not None:
+            out["camera_pixels_count"] = intr.width * intr.height
     return out
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="field seconds per scenario")
-    ap.add_argument("--render-scale", type=float, default=0.25)
+    ap.add_argument("--render-scale", type=float, default=None,
+                    help="fraction of the colour resolution (default: perception resolution)")
     ap.add_argument("--only", action="append", help="scenario name (repeatable)")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()

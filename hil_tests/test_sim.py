@@ -493,11 +493,16 @@ def test_truth_rows_and_leader():
     assert le.speed_mps == pytest.approx(0.88, abs=1e-3)
 
 
-def test_camera_truth_reports_visible_plants_and_image_rows():
+def test_camera_truth_reports_visible_plants_image_rows_and_labels():
+    """Per-camera truth from the frame's own buffers: visible plants, image rows, and the
+    segmentation image — crop pixels carry the id of a crop plant in front of the camera,
+    sky pixels have no depth, mulch and soil are labelled."""
+    from agrihil.sim import segmentation as S
+
     sc = load_scenario("strawberry")
     cfg = robot({"cam": {"driver": "depthai", "url": "depthai://", "mount": {"z_m": 0.95, "pitch_deg": 30},
                          "options": {"rgb_resolution": [640, 400]}}})
-    _, _, src = sim(sc, cfg)
+    w, _, src = sim(sc, cfg)
     got = {}
     cam = src["cam"]
     cam.truth = lambda topic, m: got.setdefault(topic, m)
@@ -509,21 +514,6 @@ def test_camera_truth_reports_visible_plants_and_image_rows():
     # the robot straddles the middle row: it runs up the middle of the image
     assert abs(centre.point[0] - f.intrinsics.cx) < 3 and abs(centre.direction[0]) < 0.02
     assert R_BODY_OPTICAL @ np.array([0, 0, 1.0]) == pytest.approx([1, 0, 0])
-
-
-def test_camera_truth_image_labels_every_pixel_and_names_the_plants():
-    """The segmentation truth is aligned with the frame: crop pixels carry the id of a crop
-    plant in front of the camera, sky pixels have no depth, mulch and soil are labelled."""
-    from agrihil.sim import segmentation as S
-
-    sc = load_scenario("strawberry")
-    cfg = robot({"cam": {"driver": "depthai", "url": "depthai://", "mount": {"z_m": 0.95, "pitch_deg": 30},
-                         "options": {"rgb_resolution": [640, 400]}}})
-    w, _, src = sim(sc, cfg)
-    got = {}
-    cam = src["cam"]
-    cam.truth = lambda topic, m: got.setdefault(topic, m)
-    f = cam.sample(int(5e9))
     seg = got["/truth/cam/segmentation"]
     assert seg.labels.shape == f.depth.shape == seg.instances.shape
     present = set(np.unique(seg.labels))

@@ -102,10 +102,11 @@ def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="Output directory: run.mcap, "
                              "run.rrd, summary.json (replaced if it holds an earlier demo)"),
     view: bool = typer.Option(False, "--view", help="Also open a rerun viewer on the run."),
-    render_scale: float | None = typer.Option(None, "--render-scale", help="Camera render "
-                                              "size as a fraction of the configured colour "
-                                              "resolution (default: the perception resolution, "
-                                              "the stereo pair's 640x400)"),
+    render_scale: float = typer.Option(0.1, "--render-scale", help="Camera render size as a "
+                                       "fraction of the configured resolution (speed vs "
+                                       "detail; `agrihil sim` renders the perception "
+                                       "resolution, 640x400, which is slower than real time "
+                                       "on a 2-core CPU)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Run the built-in simulated field end to end and record it (the project's main job).

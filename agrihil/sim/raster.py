@@ -1,32 +1,30 @@
-"""Rasterise the simulated field for a camera: colour, depth, primitive ids and stereo
-visibility in one OpenGL pass (moderngl on a headless EGL context; Mesa's llvmpipe when the
+"""Rasterise the simulated field for a camera: colour, depth and primitive ids in one OpenGL
+pass (moderngl on a headless EGL context; Mesa's llvmpipe when the
 machine has no GPU).
 
-Why a rasteriser and not the ray caster the LiDAR uses: a 640×400 frame is 256 000 primary
-rays plus as many shadow rays; open3d's ``RaycastingScene.cast_rays`` spends ~100 ms on them
-on this 2-core machine, the rasteriser ~10 ms for the same triangles (see
-``benchmarks/bench_sim.py --renderer``). The static field is uploaded once (a vertex and an
-index buffer, the per-triangle material table as a texture) and stays on the context; only the
-leader's pose and the camera's pose change per frame.
+Why a rasteriser and not the ray caster the LiDAR uses: colour, depth and ids come out of one
+pass, per-pixel shading runs compiled (llvmpipe JITs the shaders)
+instead of as a chain of numpy temporaries, and the same code uses a GPU where there is one.
+The static field is uploaded once (a vertex and an index buffer sorted into 2 m tiles, the
+per-triangle material table as a texture) and each pass draws only the tiles in its view;
+only the leader's pose and the camera's change per frame. What it costs per frame, next to
+the ray caster it replaced, is measured by ``benchmarks/bench_sim.py``.
 
 Passes per frame:
 
-1. sun shadow map (sunny and cloudy skies): depth from an orthographic view along the sun
-   over the ground in front of the camera; the main pass filters it with a Poisson-disc PCF
-   whose radius grows with the blocker distance (soft plant shadows, wide under cloud);
-2. stereo depth maps of the left and right imagers (±baseline/2 along optical x): the main pass
-   checks every pixel against both, as the device's left-right check does, and marks pixels
-   that one imager cannot see (occlusion edges) with a negative depth;
-3. the colour pass: sky (elevation gradient and sun halo), then every triangle with Lambert
-   sun + sky ambient, world-anchored procedural texture per material (soil clods, mulch foil
-   wrinkles with a specular sheen, leaf veins and per-plant hue), water mirroring the sky,
-   exposure, white balance, gamma and sensor noise (shot + read, from a per-frame seed the
-   caller draws from its own generator — so the noise is seeded and the run deterministic).
+1. sun shadow map (sunny skies): depth from an orthographic view along the sun over the
+   ground in front of the camera; the main pass filters it with four hardware-filtered taps
+   spread over the penumbra (soft plant shadows);
+2. the colour pass: every triangle with Lambert sun + sky ambient, world-anchored procedural texture per material (soil clods, mulch foil
+   wrinkles with a specular sheen, leaf veins and per-plant hue, from a seeded noise tile),
+   water mirroring the sky, exposure, white balance, gamma 2 and sensor noise (shot + read:
+   Gaussian values of the noise tile at a per-frame offset the caller draws from its own
+   generator — so the noise is seeded and the run deterministic); then the sky (elevation
+   gradient and sun halo), only where no triangle was.
 
 Outputs (rows top to bottom, as images are stored): ``rgb`` (H, W, 3) uint8, ``z`` (H, W)
-float32 optical-axis depth (0 = sky, negative = visible to the colour camera but occluded for a
-stereo imager), ``prim`` (H, W) uint32: 0 = sky, 1 + triangle index of the static mesh,
-``1 + n_static + k`` = triangle k of the leader.
+float32 optical-axis depth (0 = sky), ``prim`` (H, W) uint32: 0 = sky, else 1 + the rasteriser's triangle index
+(:meth:`Rasteriser.caller_index` maps it to the caller's triangle order across the parts).
 """
 
 from __future__ import annotations
@@ -85,7 +83,7 @@ void main() {
 _VS_DEPTH = """
 #version 330
 uniform mat4 model;
-uniform mat4 view_proj;  // world -> clip of the light / a stereo imager
+uniform mat4 view_proj;  // world -> clip of the sun's view
 in vec3 pos;
 void main() { gl_Position = view_proj * (model * vec4(pos, 1.0)); }
 """
@@ -159,28 +157,12 @@ uniform bool use_shadow;
 uniform sampler2DShadow shadow_map;  // light depth, compared with linear filtering (2×2 PCF)
 uniform mat4 light_vp;
 uniform float shadow_r;           // penumbra radius, texture units
-uniform bool use_stereo;
-uniform sampler2D stereo_l;
-uniform sampler2D stereo_r;
-uniform mat4 left_vp;
-uniform mat4 right_vp;
-uniform vec2 nf;
 in vec3 wpos;
 in float zopt;
 layout(location = 0) out vec4 colour;
 layout(location = 1) out uint prim;
 layout(location = 2) out float zout;
 
-float lin_depth(float d) {  // window depth -> view depth of a perspective imager
-    float zn = d * 2.0 - 1.0;
-    return 2.0 * nf.x * nf.y / (nf.y + nf.x - zn * (nf.y - nf.x));
-}
-bool seen_by(sampler2D m, mat4 vp) {
-    vec4 c = vp * vec4(wpos, 1.0);
-    vec2 p = c.xy / c.w * 0.5 + 0.5;
-    if (c.w <= 0.0 || p.x < 0.0 || p.x > 1.0 || p.y < 0.0 || p.y > 1.0) return true;
-    return c.w <= lin_depth(texture(m, p).r) * 1.01 + 0.01;
-}
 float sunlit(vec3 n) {
     vec4 c = light_vp * vec4(wpos + n * 0.004, 1.0);
     vec3 p = c.xyz * 0.5 + 0.5;
@@ -227,8 +209,7 @@ void main() {
     }
     colour = vec4(sensor(lin), 1.0);
     prim = pid + 1u;
-    bool both = !use_stereo || (seen_by(stereo_l, left_vp) && seen_by(stereo_r, right_vp));
-    zout = both ? zopt : -zopt;
+    zout = zopt;
 }
 """
 
@@ -295,7 +276,7 @@ class Rasteriser:
 
     def __init__(self, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
                  albedo: np.ndarray, near: float = 0.05, far: float = 400.0,
-                 shadow_size: int = 1024, stereo_size: tuple[int, int] | None = None,
+                 shadow_size: int = 1024,
                  cull_m: float | None = 60.0,
                  noise_rng: np.random.Generator | None = None) -> None:
         import moderngl
@@ -326,17 +307,9 @@ class Rasteriser:
         self.shadow_size = shadow_size
         self.shadow = ctx.depth_texture((shadow_size, shadow_size))
         self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow)
-        sw, sh = stereo_size or (width, height)
-        self.stereo_size = (sw, sh)
-        self.stereo = [ctx.depth_texture((sw, sh)) for _ in range(2)]
-        self.stereo_fbo = [ctx.framebuffer(depth_attachment=t) for t in self.stereo]
         self.shadow.compare_func = "<="  # a shadow sampler: linear filtering = 2×2 PCF
         self.shadow.filter = (ctx.LINEAR, ctx.LINEAR)
         self.shadow.repeat_x = self.shadow.repeat_y = False
-        for t in self.stereo:  # plain depth reads
-            t.compare_func = ""
-            t.filter = (ctx.NEAREST, ctx.NEAREST)
-            t.repeat_x = t.repeat_y = False
         nz = np.empty((512, 512, 4), np.uint8)  # value noise (r, g) and N(0, 1) (b, a)
         nz[..., :2] = noise_rng.integers(0, 256, (512, 512, 2), dtype=np.uint8)
         nz[..., 2:] = np.clip((noise_rng.standard_normal((512, 512, 2)) + 4) / 8 * 255 + 0.5,
@@ -426,7 +399,7 @@ class Rasteriser:
     # ------------------------------------------------------------------ per frame
     def render(self, c_w: np.ndarray, R_wo: np.ndarray, poses: list[np.ndarray | None],
                light: Light, gain_rgb: tuple[float, float, float], read_sigma: float,
-               shot_k: float, noise_shift: tuple[int, int], baseline_m: float = 0.0,
+               shot_k: float, noise_shift: tuple[int, int],
                shadow_box: tuple[np.ndarray, float] | None = None) -> Buffers:
         """One frame from the optical centre ``c_w`` with rotation ``R_wo`` (world ← optical);
         ``poses[i]`` is the 4×4 world ← body pose of part i (None: skip it; part 0 is
@@ -451,16 +424,6 @@ class Rasteriser:
             self.shadow.use(location=1)
             _set(mp, "shadow_map", 1)
         _set(mp, "use_shadow", use_shadow)
-        use_stereo = baseline_m > 0
-        if use_stereo:
-            for k, sign in enumerate((-0.5, 0.5)):
-                vp = self._stereo_vp(c_w + R_wo[:, 0] * sign * baseline_m, R_ow)
-                self._depth_pass(self.stereo_fbo[k], vp, drawn, models, c_w)
-                _write(mp, "left_vp" if k == 0 else "right_vp", _gl(vp))
-                self.stereo[k].use(location=2 + k)
-            _set(mp, "stereo_l", 2)
-            _set(mp, "stereo_r", 3)
-        _set(mp, "use_stereo", use_stereo)
         self.fbo.use()
         ctx.viewport = (0, 0, self.W, self.H)
         self.fbo.clear(depth=1.0)
@@ -504,8 +467,7 @@ class Rasteriser:
         z = np.frombuffer(self.zbuf.read(), np.float32).reshape(H, W)
         return Buffers(np.ascontiguousarray(rgb), z, prim)
 
-    def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray],
-                    eye: np.ndarray | None = None) -> None:
+    def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
         import moderngl
 
         fbo.use()
@@ -516,17 +478,8 @@ class Rasteriser:
         for i in drawn:
             _, dvao, _, _ = self.parts[i]
             _write(self.depth_prog, "model", _gl(models[i]))
-            for first, count in self._visible_runs(i, vp, models[i], self.cull_m, eye):
+            for first, count in self._visible_runs(i, vp, models[i], None, None):
                 dvao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-
-    def _stereo_vp(self, c: np.ndarray, R_ow: np.ndarray) -> np.ndarray:
-        fx, fy, cx, cy = self.K
-        sw, sh = self.stereo_size
-        s = sw / self.W
-        P = perspective(fx * s, fy * s, (cx + 0.5) * s - 0.5, (cy + 0.5) * s - 0.5, sw, sh,
-                        self.near, self.far)
-        V = _mat4(R_ow, -R_ow @ c)
-        return P @ V
 
     def _light_view(self, light: Light, centre: np.ndarray, half: float
                     ) -> tuple[np.ndarray, float]:

@@ -55,7 +55,7 @@ from agrihil.messages import (
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
 from agrihil.sim.segmentation import instances_of, labels_of
-from agrihil.sim.stereo import StereoModel, local_contrast
+from agrihil.sim.stereo import StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
 from agrihil.sim.world import Hits, Material, World
 
@@ -184,17 +184,19 @@ class LidarSource:
 # optical frame (z forward, x right, y down) in the camera body frame (REP-103)
 R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 
-# reflectance per material as it looks in a photo (sRGB-like); rendering works on its linear value
+# reflectance per material as it looks in a photo (display values, near the colour statistics
+# of the CRBD and CRDLDv2 photos: benchmarks/camera_realism.py); rendering works on their
+# linear values (the rasteriser encodes with gamma 2)
 ALBEDO = np.zeros((16, 3))
 for _m, _c in {
-    Material.SOIL: (0.40, 0.32, 0.24), Material.WATER: (0.30, 0.34, 0.36),
-    Material.CROP: (0.22, 0.52, 0.16), Material.WEED: (0.34, 0.50, 0.14),
-    Material.MOUND: (0.46, 0.36, 0.27), Material.MULCH_FOIL: (0.07, 0.07, 0.08),
+    Material.SOIL: (0.46, 0.40, 0.33), Material.WATER: (0.30, 0.34, 0.36),
+    Material.CROP: (0.28, 0.46, 0.17), Material.WEED: (0.36, 0.46, 0.18),
+    Material.MOUND: (0.50, 0.43, 0.35), Material.MULCH_FOIL: (0.07, 0.07, 0.08),
     Material.TRACTOR_BODY: (0.70, 0.12, 0.08), Material.CAB_WINDOW: (0.10, 0.13, 0.16),
     Material.TYRE: (0.04, 0.04, 0.04),
 }.items():
     ALBEDO[_m] = _c
-ALBEDO_LINEAR = ALBEDO ** 2.2
+ALBEDO_LINEAR = ALBEDO ** 2
 
 
 @dataclass(frozen=True)
@@ -214,8 +216,9 @@ class Sky:
 SKIES = {
     Illumination.SUNNY: Sky((3.0, 2.85, 2.55), (0.30, 0.40, 0.60), (0.35, 0.55, 1.10),
                             (1.00, 1.10, 1.25), True, 0.02, 1.0),
+    # under cloud the sun is a bright patch of sky: shading, no shadow map (a pass saved)
     Illumination.CLOUDY: Sky((0.8, 0.78, 0.74), (0.90, 0.93, 1.00), (1.30, 1.33, 1.38),
-                             (1.50, 1.52, 1.55), True, 0.30, 1.0),
+                             (1.50, 1.52, 1.55), False, 0.0, 1.0),
     Illumination.OVERCAST: Sky((0.0, 0.0, 0.0), (0.45, 0.47, 0.52), (0.65, 0.67, 0.71),
                                (0.75, 0.75, 0.77), False, 0.0, 2.0),
 }
@@ -282,7 +285,6 @@ class CameraSource:
         if self._raster is None:
             i = self.intr
             r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
-                           stereo_size=(max(8, i.width // 2), max(8, i.height // 2)),
                            noise_rng=self.world.rng(f"{self.name}/camera_noise"))
             mesh = self.world.mesh
             parts = [(mesh.vertices, mesh.triangles, mesh.material, mesh.instance, 2.0)]
@@ -323,7 +325,7 @@ class CameraSource:
 
     def _adapt(self, rgb: np.ndarray) -> None:
         """Auto-exposure step from this frame's linear mean (half-way to the target)."""
-        thumb = (rgb[::8, ::8].astype(np.float32) / 255.0) ** 2.2
+        thumb = np.square(rgb[::8, ::8].astype(np.float32) / 255.0)
         mean = float(thumb.mean()) / max(self._gain or 1.0, 1e-6)
         want = AE_TARGET / max(mean, 1e-4)
         assert self._gain is not None
@@ -350,17 +352,17 @@ class CameraSource:
         tex = self.model.texture_noise
         shift = self.rng.integers(0, 512, 2)
         buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
-                       0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])),
-                       self.model.baseline_m, box)
+                       0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
         self._adapt(buf.rgb)
         H, W = self.intr.height, self.intr.width
         hit = buf.prim > 0
-        z_true = np.where(hit, np.abs(buf.z), np.inf).astype(np.float32)
+        z_true = np.where(hit, buf.z, np.inf).astype(np.float32)
         material = self._mat_of[buf.prim]
         grey = buf.rgb.mean(2, dtype=np.float32) * np.float32(1 / 255)
         contrast = local_contrast(grey)
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
-        depth, conf = self.stereo.measure(z_true, buf.z >= 0, contrast, self.rng)
+        hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
+        depth, conf = self.stereo.measure(z_true, ~hidden, contrast, self.rng)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
                           rgb=buf.rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
                           confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))

@@ -8,8 +8,8 @@ resolution (OAK: 640×400, f = 320 / tan(hfov/2)):
   image has little texture, so σz = z²·σd / (f·b) — the error grows with z²;
 - d is quantised to the matcher's step (OAK subpixel mode: 3 fractional bits, 1/8 px; without
   subpixel: 1 px), so depth comes in steps that widen with z²;
-- invalid (NaN) where one imager cannot see the point (occlusion edges, from the
-  rasteriser's left/right visibility), where the disparity falls below one step or the depth
+- invalid (NaN) where one imager cannot see the point (occlusion edges: :func:`occluded`,
+  the left/right check on the colour camera's own depth), where the disparity falls below one step or the depth
   beyond ``max_depth_m`` (the matcher's range), closer than ``min_depth_m``, and where the
   matching cost exceeds the confidence threshold;
 - the cost (depthai's confidence map: 0 = sure, 255 = unsure) rises as local contrast falls:
@@ -80,6 +80,31 @@ class StereoModel:
         conf = cost.astype(np.uint8)
         conf[~(z > 0) | ~np.isfinite(z)] = 255
         return depth, conf
+
+
+def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.25) -> np.ndarray:
+    """Pixels of a depth image (optical axis, inf/0 = nothing) that the left or the right
+    imager (±baseline/2 along x) cannot see: the left/right check of a stereo matcher.
+
+    Seen from the right imager, pixel u lands at x = u − d/2 (d = fx·b/z in this image's
+    pixels); a surface further right that lands left of it has crossed over it, and being
+    closer (larger d) hides it. So u is hidden from the right iff the running minimum of x
+    over the pixels to its right is below x(u) — one ``minimum.accumulate`` per image, and
+    the mirror image (running maximum from the left) for the left imager."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        d = np.where(np.isfinite(z) & (z > 0), np.float32(fx_px * baseline_m) / z, 0.0).astype(np.float32)
+    u = np.arange(z.shape[1], dtype=np.float32)
+    x_r = u - d / 2
+    right_min = np.minimum.accumulate(x_r[:, ::-1], axis=1)[:, ::-1]
+    hidden_r = np.empty_like(d, bool)
+    hidden_r[:, :-1] = right_min[:, 1:] < x_r[:, :-1] - tol_px
+    hidden_r[:, -1] = False
+    x_l = u + d / 2
+    left_max = np.maximum.accumulate(x_l, axis=1)
+    hidden_l = np.empty_like(d, bool)
+    hidden_l[:, 1:] = left_max[:, :-1] > x_l[:, 1:] + tol_px
+    hidden_l[:, 0] = False
+    return hidden_r | hidden_l
 
 
 def local_contrast(grey: np.ndarray, window: int = 5) -> np.ndarray:
