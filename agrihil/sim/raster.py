@@ -166,6 +166,7 @@ layout(location = 2) out float zout;
 float sunlit(vec3 n) {
     vec4 c = light_vp * vec4(wpos + n * 0.004, 1.0);
     vec3 p = c.xyz * 0.5 + 0.5;
+    if (p.x < 0.0 || p.x > 1.0 || p.y < 0.0 || p.y > 1.0) return 1.0;  // beyond the map: lit
     p.z -= 2e-4;
     // four hardware-filtered taps on a square of the penumbra's width: a soft edge
     return 0.25 * (texture(shadow_map, p + vec3(shadow_r, 0.3 * shadow_r, 0.0))
@@ -277,7 +278,7 @@ class Rasteriser:
     def __init__(self, width: int, height: int, fx: float, fy: float, cx: float, cy: float,
                  albedo: np.ndarray, near: float = 0.05, far: float = 400.0,
                  shadow_size: int = 1024,
-                 cull_m: float | None = 60.0,
+                 cull_m: float | None = 30.0,
                  noise_rng: np.random.Generator | None = None) -> None:
         import moderngl
 
