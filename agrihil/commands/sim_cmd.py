@@ -105,7 +105,10 @@ def demo(
                              "run.rrd, summary.json (replaced if it holds an earlier demo)"),
     view: bool = typer.Option(False, "--view", help="Also open a rerun viewer on the run."),
     render_scale: float = typer.Option(0.1, "--render-scale", help="Camera render size as a "
-                                       "fraction of the configured resolution (speed vs detail)"),
+                                       "fraction of the configured resolution (speed vs "
+                                       "detail; `agrihil sim` renders the perception "
+                                       "resolution, 640x400, which is slower than real time "
+                                       "on a 2-core CPU)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Run the built-in simulated field end to end and record it (the project's main job).
