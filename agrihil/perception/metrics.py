@@ -98,17 +98,25 @@ def _line_of(point: tuple[float, float, float], direction: tuple[float, float, f
     return point[1] - point[0] * slope, slope
 
 
-def add_lidar(err: Errors, est: RowEstimate, truth: RowTruth, *, plant_span: tuple[float, float]
-              = (-1.0, 1.5), max_match_m: float = 0.1) -> None:
-    """Seed 001 Tables 1–2 samples of one estimate: every detected row against its true row."""
+def _scored_pose(err: Errors, est: RowEstimate, truth: RowTruth) -> Pose | None:
+    """The true pose at the estimate's time, counting the frame (and why it is not scored)."""
     err.frames += 1
     if not est.valid:
-        return
+        return None
     pose = truth.poses.pose_at(est.stamp_ns)
     if pose is None:
         err.no_pose += 1
-        return
+        return None
     err.valid += 1
+    return pose
+
+
+def add_lidar(err: Errors, est: RowEstimate, truth: RowTruth, *, plant_span: tuple[float, float]
+              = (-1.0, 1.5), max_match_m: float = 0.1) -> None:
+    """Seed 001 Tables 1–2 samples of one estimate: every detected row against its true row."""
+    pose = _scored_pose(err, est, truth)
+    if pose is None:
+        return
     rows = truth_rows(truth, pose, 0.0, plant_span)
     plants = to_base(truth.plants, pose) if len(truth.plants) else np.zeros((0, 2))
     plants = plants[(plants[:, 0] >= plant_span[0]) & (plants[:, 0] <= plant_span[1])]
@@ -130,16 +138,11 @@ def add_lidar(err: Errors, est: RowEstimate, truth: RowTruth, *, plant_span: tup
 def add_gridmap(err: Errors, est: RowEstimate, truth: RowTruth, lookahead_m: float = 2.0,
                 cost_ms: float | None = None) -> None:
     """Seed 003 Table 4.3 sample: the guidance row ``lookahead_m`` ahead against the truth."""
-    err.frames += 1
     if cost_ms is not None:
         err.cost_ms.append(cost_ms)
-    if not est.valid:
-        return
-    pose = truth.poses.pose_at(est.stamp_ns)
+    pose = _scored_pose(err, est, truth)
     if pose is None:
-        err.no_pose += 1
         return
-    err.valid += 1
     rows = [r for r in truth_rows(truth, pose, lookahead_m, (0.0, lookahead_m))
             if r.y_ahead is not None]
     if not rows:
