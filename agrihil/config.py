@@ -128,6 +128,16 @@ class ControlConfig(Strict):
     follow_gap_m: Annotated[float, Field(gt=0)] = 10.0
     stop_gap_m: Annotated[float, Field(gt=0)] = 4.0
     watchdog_s: Annotated[float, Field(gt=0)] = 0.5
+    # safety supervisor (agrihil.control.safety): a stop decelerates at stop_decel_mps2
+    # (estop_decel_mps2 for an e-stop); N consecutive failed perception frames stop (seed 003
+    # §3.2.4); input_max_age_s adds topic → age limits to the ones the mode needs
+    stop_decel_mps2: Annotated[float, Field(gt=0)] = 0.5
+    estop_decel_mps2: Annotated[float, Field(gt=0)] = 1.5
+    max_invalid_frames: Annotated[int, Field(ge=1)] = 10
+    input_max_age_s: dict[str, Annotated[float, Field(gt=0)]] = Field(default_factory=dict)
+    # row following (agrihil.control.rows_follow)
+    steering: Literal["pure_pursuit", "seed003"] = "pure_pursuit"
+    headland_frames: Annotated[int, Field(ge=1)] = 5
 
 
 class RecordingConfig(Strict):

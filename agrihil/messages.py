@@ -448,6 +448,23 @@ class SafetyState:
     reason: str = ""
 
 
+class SafetyAction(enum.StrEnum):
+    ARM = "arm"
+    RESUME = "resume"
+    STOP = "stop"
+    ESTOP = "estop"
+
+
+@dataclass(frozen=True, slots=True)
+class SafetyCommand:
+    """An operator's (or an e-stop input's) request to the safety supervisor, on
+    ``/safety/command``; ``source`` names who asked (``cli``, ``demo``, a device)."""
+
+    stamp_ns: int
+    action: str  # a SafetyAction value
+    source: str = ""
+
+
 class DiagnosticLevel(enum.IntEnum):
     """As diagnostic_msgs/DiagnosticStatus."""
 

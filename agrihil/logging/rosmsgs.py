@@ -25,7 +25,7 @@ SteeringCommand    geometry_msgs/TwistStamped                    steering_angle_
                                                                  source (see below)
 Diagnostic         diagnostic_msgs/DiagnosticArray               —
 RawChunk, CanFrame, MotorState, MotorCommand, MotorControl, RowEstimate, LeaderEstimate,
-SafetyState:
+SafetyState, SafetyCommand:
                    agrihil_msgs/<same name>                      —
                    (can_msgs/msg/Frame, as ros2_socketcan records, is read too)
 mounts             tf2_msgs/TFMessage on /tf_static
@@ -74,6 +74,7 @@ from agrihil.messages import (
     RowEstimate,
     RowLine,
     SafetyLevel,
+    SafetyCommand,
     SafetyState,
     SteeringCommand,
     quat_from_rpy,
@@ -120,6 +121,11 @@ float32 seconds_since_seen
 std_msgs/Header header
 string state                  # idle | armed | active | stopping | stopped | fault
 string reason
+""",
+    "agrihil_msgs/msg/SafetyCommand": """\
+std_msgs/Header header
+string action                 # arm | resume | stop | estop
+string source                 # who asked: cli, demo, a device
 """,
     "agrihil_msgs/msg/CanFrame": """\
 # one CAN frame on a bus, either direction
@@ -858,6 +864,16 @@ def _dec_safety(r: Any, log_ns: int) -> SafetyState:
     return SafetyState(stamp_ns=stamp_of(r.header), state=SafetyLevel(r.state), reason=r.reason)
 
 
+def _enc_safety_cmd(m: SafetyCommand) -> Encoded:
+    msg = T("agrihil_msgs/msg/SafetyCommand")(header=_header(m.stamp_ns, ""), action=m.action,
+                                              source=m.source)
+    return [("", "agrihil_msgs/msg/SafetyCommand", msg)]
+
+
+def _dec_safety_cmd(r: Any, log_ns: int) -> SafetyCommand:
+    return SafetyCommand(stamp_ns=stamp_of(r.header), action=r.action, source=r.source)
+
+
 def _enc_diag(m: Diagnostic) -> Encoded:
     status = T("diagnostic_msgs/msg/DiagnosticStatus")(
         level=int(m.level), name=m.name, message=m.message, hardware_id=m.name,
@@ -885,7 +901,7 @@ ENCODERS: dict[type, Any] = {
     SteeringCommand: _enc_steer, MotorState: _enc_motor_state, MotorCommand: _enc_motor_cmd,
     MotorControl: _enc_motor_control,
     RawChunk: _enc_raw, CanFrame: _enc_can, RowEstimate: _enc_rows, LeaderEstimate: _enc_leader,
-    SafetyState: _enc_safety, Diagnostic: _enc_diag,
+    SafetyState: _enc_safety, Diagnostic: _enc_diag, SafetyCommand: _enc_safety_cmd,
 }
 
 # ROS type → decoder of one message (types that need a partner topic are joined elsewhere)
@@ -900,6 +916,7 @@ DECODERS: dict[str, Any] = {
     "agrihil_msgs/msg/CanFrame": _dec_can, "can_msgs/msg/Frame": _dec_can_msgs,
     "agrihil_msgs/msg/RowEstimate": _dec_rows,
     "agrihil_msgs/msg/LeaderEstimate": _dec_leader, "agrihil_msgs/msg/SafetyState": _dec_safety,
+    "agrihil_msgs/msg/SafetyCommand": _dec_safety_cmd,
 }
 
 
