@@ -6,13 +6,24 @@ shared components only once (``rows_lidar`` and ``rows_gridmap`` both need fusio
 registry lives here, above fusion and perception (DESIGN.md "Layout": ``stack`` composes the
 graph, pipeline registry included), so no lower layer imports a higher one. ``agrihil sim``,
 ``agrihil demo`` and ``agrihil replay --pipeline NAME`` build their pipelines here.
+
+The vehicle graph (:func:`build_stack`): the configured pipelines, the controller of
+``control.mode`` (registry :data:`CONTROLLERS`), the safety supervisor every motion request
+passes through (``/control/request`` → ``/control/steering``) and ``Drive`` (steering →
+motor commands); :func:`add_devices` adds the live drivers (real, or the emulator of a device
+marked ``emulate: true``). ``agrihil run``, ``demo``, ``sim`` and ``record`` build here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 
-from agrihil.config import DriverType, Vehicle
+from typing import Any
+
+from agrihil.config import ControlMode, DriverType, Vehicle
+from agrihil.control.drive import Drive
+from agrihil.control.rows_follow import RowFollower
+from agrihil.control.safety import SafetySupervisor
 from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
@@ -85,3 +96,66 @@ def configured(vehicle: Vehicle) -> tuple[list[str], list[str]]:
     """(the vehicle's pipelines this build provides, the ones it does not)."""
     return ([n for n in vehicle.pipelines if n in PIPELINES],
             [n for n in vehicle.pipelines if n not in PIPELINES])
+
+
+# --------------------------------------------------------------------------- control
+
+# control.mode → the controller's components (each publishes SteeringCommand on
+# /control/request with its own source); "none" has no controller and no supervisor
+CONTROLLERS: dict[str, Factory] = {
+    ControlMode.ROW_FOLLOWING.value: lambda v: [RowFollower(v)],
+}
+
+
+def control_components(vehicle: Vehicle, *, drive: bool = True) -> list[Component]:
+    """The controller of ``control.mode``, the safety supervisor and (``drive``) ``Drive``.
+
+    A simulation adds its own ``Drive`` beside the emulated motors (``drive=False`` here)."""
+    mode = vehicle.control.mode.value
+    comps: list[Component] = []
+    if mode != ControlMode.NONE.value:
+        factory = CONTROLLERS.get(mode)
+        if factory is None:
+            raise UserError(f"control.mode {mode}: no controller in this build; available: "
+                            f"{', '.join(CONTROLLERS)}")
+        comps += factory(vehicle)
+        comps.append(SafetySupervisor(vehicle))
+    if drive and vehicle.drive is not None:
+        comps.append(Drive(vehicle))
+    return comps
+
+
+def build_stack(vehicle: Vehicle, *, fusion: Factory = fusion_components,
+                drive: bool = True) -> list[Component]:
+    """Everything above the drivers for ``vehicle``: configured pipelines (with fusion when
+    they need it), the controller of its mode, the supervisor, ``Drive``."""
+    names = configured(vehicle)[0]
+    comps = build_pipelines(names, vehicle, fusion=fusion) if names else []
+    return comps + control_components(vehicle, drive=drive)
+
+
+def add_devices(rt: Any, vehicle: Vehicle) -> None:
+    """The vehicle's drivers on the live runtime ``rt``; a device with ``emulate: true`` gets
+    its emulator behind a pty / loopback TCP (CAN: python-can's virtual bus). Shared by
+    ``agrihil record``, ``run`` and ``doctor``."""
+    from urllib.parse import urlsplit
+
+    from agrihil.drivers.pairs import build_pair
+    from agrihil.drivers.registry import build_driver, build_emulator
+
+    for name, dev in vehicle.devices.items():
+        if dev.emulate and dev.driver in (DriverType.CIA402, DriverType.ROBOTEQ):
+            # a CAN node's twin is another controller on the same wire: python-can's
+            # in-process virtual bus on the device's channel
+            channel = urlsplit(dev.url).path.strip("/").split("/")[-1] or "can0"
+            vdev = dev.model_copy(update={"url": f"can://virtual/{channel}"})
+            rt.add(build_emulator(f"{name}_emulator", vdev, None))
+            rt.add(build_driver(name, vdev))
+        elif dev.emulate:
+            wire = "tcp" if dev.url.startswith("tcp") else "pty"
+            drv, emu = build_pair(name, dev, None, wire, rt=rt if wire == "tcp" else None)
+            if wire != "tcp":
+                rt.add(emu)
+            rt.add(drv)
+        else:
+            rt.add(build_driver(name, dev))

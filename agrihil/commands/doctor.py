@@ -220,7 +220,7 @@ def doctor(
     from rich.console import Console
     from rich.live import Live
 
-    from agrihil.commands.record import add_devices
+    from agrihil.stack import add_devices
     from agrihil.config import load_vehicle
     from agrihil.runtime import Runtime
 

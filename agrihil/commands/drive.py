@@ -61,7 +61,7 @@ def build_runtime(vehicle: Any, emulate: bool) -> Any:
             rt.add(build_emulator(f"{name}_emulator", lock, None))
             rt.add(build_driver(name, lock))
     else:
-        from agrihil.commands.record import add_devices
+        from agrihil.stack import add_devices
 
         rt = Runtime("live")
         add_devices(rt, vehicle.model_copy(update={"devices": devices}))

@@ -125,6 +125,7 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
     from agrihil.clock import to_ns
     from agrihil.logging.recorder import Recorder
     from agrihil.runtime import Runtime
+    from agrihil.stack import add_devices
 
     rt = Runtime("live")
     rec = Recorder(out, options=opts, vehicle=vehicle, raw=rc.raw, queue_size=rc.queue_size,
@@ -147,34 +148,6 @@ def _live(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
             rt.stop()
     _said_stop(stop)
     _done(rec)
-
-
-def add_devices(rt: Any, vehicle: Any) -> None:
-    """The vehicle's drivers on the live runtime ``rt``; a device with ``emulate: true`` gets
-    its emulator behind a pty / loopback TCP (CAN: python-can's virtual bus). Shared with
-    ``agrihil doctor``, which runs the same drivers without recording."""
-    from urllib.parse import urlsplit
-
-    from agrihil.config import DriverType
-    from agrihil.drivers.pairs import build_pair
-    from agrihil.drivers.registry import build_driver, build_emulator
-
-    for name, dev in vehicle.devices.items():
-        if dev.emulate and dev.driver in (DriverType.CIA402, DriverType.ROBOTEQ):
-            # a CAN node's twin is another controller on the same wire: python-can's
-            # in-process virtual bus on the device's channel
-            channel = urlsplit(dev.url).path.strip("/").split("/")[-1] or "can0"
-            vdev = dev.model_copy(update={"url": f"can://virtual/{channel}"})
-            rt.add(build_emulator(f"{name}_emulator", vdev, None))
-            rt.add(build_driver(name, vdev))
-        elif dev.emulate:
-            wire = "tcp" if dev.url.startswith("tcp") else "pty"
-            drv, emu = build_pair(name, dev, None, wire, rt=rt if wire == "tcp" else None)
-            if wire != "tcp":
-                rt.add(emu)
-            rt.add(drv)
-        else:
-            rt.add(build_driver(name, dev))
 
 
 def _done(rec: Any) -> None:

@@ -109,6 +109,9 @@ def demo(
                                        "detail; `agrihil sim` renders the perception "
                                        "resolution, 640x400, which is slower than real time "
                                        "on a 2-core CPU)"),
+    camera_fps: float = typer.Option(10.0, "--camera-fps", help="Camera frame rate (the "
+                                     "config's 30 fps costs three times the CPU; seed 003's "
+                                     "camera gave about 10 point clouds a second)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Run the built-in simulated field end to end and record it (the project's main job).
@@ -118,11 +121,15 @@ def demo(
         shutil.rmtree(out)  # an earlier demo: replace it
     figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,
                         render_scale=render_scale, command="demo", rrd=True, view=view,
-                        progress=not as_json, fusion=True)
-    figs.print(as_json)
+                        progress=not as_json, fusion=True, control=True, camera_fps=camera_fps)
+    if as_json:
+        figs.print(as_json)
+        return
+    from agrihil.figures import console
+
     _say_missing(figs, as_json)
-    if not as_json:
-        print(f"wrote {out}/run.mcap, {out}/run.rrd, {out}/summary.json")
+    print(f"wrote {out}/run.mcap, {out}/run.rrd, {out}/summary.json (every figure)")
+    console().print(kpi_table(figs))
 
 
 # --------------------------------------------------------------------------- shared
@@ -130,10 +137,18 @@ def demo(
 
 def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | None, out: Path,
                  *, motion: str, seed: int | None, render_scale: float | None, command: str,
-                 rrd: bool | Path, view: bool, progress: bool, fusion: bool = False) -> Any:
+                 rrd: bool | Path, view: bool, progress: bool, fusion: bool = False,
+                 control: bool = False, camera_fps: float | None = None,
+                 vehicle_cfg: Any = None, setup: Any = None) -> Any:
     """Build the simulation, record it, and return its Figures (also in out/summary.json).
 
-    ``rrd``: True writes out/run.rrd, a path writes there, False writes none."""
+    ``rrd``: True writes out/run.rrd, a path writes there, False writes none. ``control``
+    closes the loop: the vehicle's stack (``agrihil.stack.build_stack``: pipelines, the
+    controller of its mode, the safety supervisor, armed at start) steers the emulated motors
+    instead of the scripted pilot, and the figures hold the row-following KPIs against the
+    truth, ``safety_events`` and ``devices``. ``camera_fps`` overrides every camera's frame
+    rate; ``vehicle_cfg`` replaces the loaded vehicle; ``setup(sim)`` runs before the start
+    (fault injection in tests)."""
     from agrihil.clock import to_ns
     from agrihil.config import load_vehicle
     from agrihil.figures import Figures
@@ -150,14 +165,18 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     if seed is not None:
         sc = sc.model_copy(update={"seed": seed})
     vpath = _vehicle_path(vehicle_ref or sc.vehicle)
-    cfg = load_vehicle(vpath)
+    cfg = vehicle_cfg if vehicle_cfg is not None else load_vehicle(vpath)
+    if camera_fps is not None:
+        cfg = _with_camera_fps(cfg, camera_fps)
     dur = duration if duration is not None else sc.duration_s
     if dur <= 0:
         raise UserError(f"--duration {dur}: must be > 0")
     if motion == "auto":
         motion = "motors" if cfg.drive is not None else "script"
     t_wall = time.perf_counter()
-    sim = build_simulation(sc, cfg, motion=motion, render_scale=render_scale)
+    if control:
+        motion, fusion = "motors", True
+    sim = build_simulation(sc, cfg, motion=motion, render_scale=render_scale, pilot=not control)
     rt = sim.rt
     opts = WriterOptions.from_config(cfg.recording)
     opts.split_size_mb = None  # one part, so run.mcap is the whole run
@@ -189,6 +208,9 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
                 ["fusion", *pipelines[0]], fused_cfg,
                 fusion=lambda v: fusion_components(v, stack_unix_ns=UNIX_AT_START_NS)):
             rt.add(comp)
+    loop = _closed_loop(rt, fused_cfg) if control else None
+    if setup is not None:
+        setup(sim)
     rerun_rec = None
     if rrd or view:
         import rerun as rr
@@ -236,6 +258,16 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         figs.add(k, v)
     for k, v in sim.world.summary().items():
         figs.add(f"world_{k}", v)
+    if loop is not None:
+        kpis, sup = loop
+        for k, v in kpis.figures().items():
+            figs.add(k, round(v, 4) if isinstance(v, float) else v)
+        figs.figures["safety_events"] = sup.figures()
+        figs.figures["devices"] = _devices(sim, dur)
+        figs.inputs["control"] = {"mode": cfg.control.mode.value,
+                                  "row_source": cfg.control.row_source,
+                                  "steering": cfg.control.steering,
+                                  "camera_fps": camera_fps}
     if sim.missing:
         figs.inputs["not_emulated"] = sim.missing
     if fusion:
@@ -255,6 +287,58 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
         logging.getLogger("agrihil").error("%s: run.mcap/summary.json not written: %s", out,
                                            exc.strerror or exc)
     return figs
+
+
+def _with_camera_fps(cfg: Any, fps: float) -> Any:
+    from agrihil.config import DriverType
+
+    cams = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.SIM_CAMERA)
+    devices = {n: d.model_copy(update={"options": {**d.options, "fps": fps}})
+               if d.driver in cams else d for n, d in cfg.devices.items()}
+    return cfg.model_copy(update={"devices": devices})
+
+
+def _closed_loop(rt: Any, cfg: Any) -> tuple[Any, Any]:
+    """The vehicle's controller and supervisor on the simulation (its pipelines are there
+    already, and the simulation has its ``Drive``), armed at start, and the KPI scorer."""
+    from agrihil.control.safety import SafetySupervisor
+    from agrihil.sim.closed_loop import AutoArm, RowKpis
+    from agrihil.stack import control_components
+
+    comps = control_components(cfg, drive=False)
+    for c in comps:
+        rt.add(c)
+    sup = next(c for c in comps if isinstance(c, SafetySupervisor))
+    rt.add(AutoArm())
+    return rt.add(RowKpis(cfg)), sup
+
+
+def _devices(sim: Any, dur: float) -> dict[str, dict[str, Any]]:
+    """Per device: frames, decode errors, reconnects (DESIGN "Figures" ``devices``)."""
+    from agrihil.sim.run import device_figures
+
+    out = {}
+    for name, vals in device_figures(sim, dur).items():
+        drv = sim.drivers.get(name)
+        link = getattr(drv, "link", None)
+        out[name] = {"frames_count": vals["frames_count"],
+                     "decode_errors_count": vals["decode_errors_count"],
+                     "reconnects_count": int(getattr(link, "reconnects", 0))}
+    return out
+
+
+def kpi_table(figs: Any) -> Any:
+    """The closed-loop KPIs for people: one row each, then the safety events."""
+    from rich.table import Table
+
+    t = Table("KPI", "value", title="row following against the truth")
+    for k in ("lateral_offset_p95_m", "lateral_offset_max_m", "lateral_offset_rms_m",
+              "distance_driven_m", "wheel_row_clearance_min_m"):
+        v = figs.figures.get(k)
+        t.add_row(k, "—" if v is None or v != v else f"{v:.4g}")
+    for e in figs.figures.get("safety_events", []):
+        t.add_row(f"safety @ {e['t_s']:.2f} s", f"{e['state']}: {e['reason']}")
+    return t
 
 
 # topics the rerun view does not draw: skip them before encoding (the recorder keeps them)

@@ -176,8 +176,10 @@ class RerunSink:
             strips.append([p - 3 * d, p + 8 * d])
             ids.append(int(r.id))
         src = msg.source or topic.strip("/").split("/")[-1]
+        # untracked rows (id -1) carry no class: a negative id made rerun warn per frame, and
+        # its warning walks the whole stack (most of a demo's time went there)
         self.log(f"world/vehicle/rows/{src}", self.rr.LineStrips3D(
-            strips, class_ids=ids or None, radii=0.02))
+            strips, class_ids=ids if ids and min(ids) >= 0 else None, radii=0.02))
         if msg.valid:
             self.log(f"plots/rows/{src}/lateral_offset_m", self.rr.Scalars(msg.lateral_offset_m))
             self.log(f"plots/rows/{src}/heading_error_rad", self.rr.Scalars(msg.heading_error_rad))
