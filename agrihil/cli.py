@@ -28,6 +28,7 @@ from agrihil.commands import logs
 from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
+from agrihil.commands import run_cmd
 from agrihil.commands import sim_cmd
 from agrihil.config import ConfigError, redact_secrets
 from agrihil.errors import UserError
@@ -42,6 +43,7 @@ app = typer.Typer(
 )
 # the main jobs first, then the tools
 app.command("demo")(sim_cmd.demo)
+app.command("run")(run_cmd.run)
 app.command("sim")(sim_cmd.sim)
 app.command("record")(record.record)
 app.command("replay")(replay.replay)

@@ -109,9 +109,10 @@ def demo(
                                        "detail; `agrihil sim` renders the perception "
                                        "resolution, 640x400, which is slower than real time "
                                        "on a 2-core CPU)"),
-    camera_fps: float = typer.Option(10.0, "--camera-fps", help="Camera frame rate (the "
-                                     "config's 30 fps costs three times the CPU; seed 003's "
-                                     "camera gave about 10 point clouds a second)"),
+    camera_fps: float = typer.Option(5.0, "--camera-fps", help="Camera frame rate (the "
+                                     "config's 30 fps costs six times the CPU; seed 003 "
+                                     "steered on every third of its camera's ~10 clouds a "
+                                     "second, about 3)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
     """Run the built-in simulated field end to end and record it (the project's main job).
@@ -369,7 +370,8 @@ def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float 
                 return
             kind = type(msg).__name__
             hz = camera_hz if topic.endswith("/rgbd") else (
-                pose_hz if kind in ("PoseEstimate", "Odometry", "PointCloud") else None)
+                pose_hz if kind in ("PoseEstimate", "Odometry", "PointCloud", "SteeringCommand",
+                                    "RowEstimate") else None)
             if hz is not None:
                 last = self.last_frame.get(topic)
                 if last is not None and msg.stamp_ns - last < 1e9 / hz - 1e6:
