@@ -126,12 +126,18 @@ def test_speed_ramps_at_the_drive_limit(configs_dir):
 def test_headland_stops_with_its_reason(configs_dir):
     robot, f, stops = _loop(configs_dir, 20.0, feeds=[Unicycle(row_y=0.0, row_end_x=3.0)])
     assert len(stops) == 1
-    assert stops[0].reason == ("headland: no crop row in view for 5 frames of /rows/gridmap "
-                               "(end of the rows)")
-    # requests end 5 frames (0.5 s, 0.2 m at 0.4 m/s) after the row's end; the supervisor
+    assert stops[0].reason == ("headland: no crop row in view for 13 frames of /rows/gridmap "
+                               "over 0.5 m (end of the rows)")
+    # requests end after 0.5 m without rows (HEADLAND_M) past the row's end; the supervisor
     # stops the vehicle on the stop request
-    assert 3.0 + 0.15 < robot.last_cmd_x < 3.0 + 0.25
+    assert 3.0 + 0.5 <= robot.last_cmd_x < 3.0 + 0.6
     assert f.headland
+
+
+def test_empty_frames_at_standstill_are_no_headland(configs_dir):
+    robot, f, stops = _loop(configs_dir, 20.0, control={"speed_mps": 0.01},
+                            feeds=[Unicycle(row_y=0.0, row_end_x=0.05)])
+    assert robot.x > 0.1 and not stops and not f.headland
 
 
 def test_fused_mean_of_two_sources_and_disagreement(configs_dir):

@@ -30,7 +30,9 @@ as a likely false detection), and the guidance is their mean (offset and heading
 alone guides when the others are stale, so losing one sensor does not stop the vehicle.
 
 **Headland**: ``control.headland_frames`` consecutive estimates with no crop row in them at
-all (after rows were followed) mean the rows have ended: a stop request (``SafetyState``
+all, over at least ``HEADLAND_M`` of travel (a detector that lost its pose for a few frames
+at standstill is not a headland), after rows were followed, mean the rows have ended: a stop
+request (``SafetyState``
 "stopping" on ``/control/rows/stop``) goes to the safety supervisor and no more requests are
 sent. A detector that fails on rows it sees (weeds, disagreement) sends rows with
 ``valid=False``; the supervisor counts those (seed 003 §3.2.4), not this.
@@ -50,6 +52,7 @@ from agrihil.runtime import Component
 
 STOP_TOPIC = "/control/rows/stop"
 FUSED_AGREEMENT_M = 0.15
+HEADLAND_M = 0.5  # travel without any row in view before the rows count as ended
 SEED003_FULL_SCALE_M = 1.0  # seed 003 §3.2.5: an offset of ±1 m (and beyond) is ±1
 
 
@@ -124,6 +127,8 @@ class RowFollower(Component):
         self.rate_hz = rate_hz
         self.out_topic = out_topic
         self.odom: deque[Odometry] = deque(maxlen=200)  # 4 s at Drive's 50 Hz
+        self.travel = 0.0  # odometry path length, m
+        self.travel_at_rows = 0.0
         self.lines: dict[str, tuple[int, Line]] = {}  # source → (received, line in odom)
         self.speed = 0.0
         self.followed = False
@@ -134,10 +139,15 @@ class RowFollower(Component):
     def on_start(self) -> None:
         for s in self.sources:
             self.subscribe(f"/rows/{s}", lambda m, s=s: self.on_rows(s, m))
-        self.subscribe("/odom", self.odom.append)
+        self.subscribe("/odom", self.on_odom)
         self.every(1.0 / self.rate_hz, self.tick)
 
     # -- inputs ----------------------------------------------------------------------
+    def on_odom(self, o: Odometry) -> None:
+        if self.odom:
+            self.travel += math.hypot(o.x - self.odom[-1].x, o.y - self.odom[-1].y)
+        self.odom.append(o)
+
     def _pose_at(self, stamp_ns: int) -> tuple[float, float, float]:
         """Odometry pose at ``stamp_ns`` (the newest one not after it; zero before any)."""
         best = None
@@ -162,10 +172,13 @@ class RowFollower(Component):
 
     def _headland(self, est: RowEstimate) -> None:
         self.empty = self.empty + 1 if not est.rows and not est.valid else 0
-        if self.followed and not self.headland and self.empty >= self.headland_frames:
+        if self.empty == 0:
+            self.travel_at_rows = self.travel
+        if (self.followed and not self.headland and self.empty >= self.headland_frames
+                and self.travel - self.travel_at_rows >= HEADLAND_M):
             self.headland = True
             why = (f"headland: no crop row in view for {self.empty} frames of /rows/"
-                   f"{est.source} (end of the rows)")
+                   f"{est.source} over {self.travel - self.travel_at_rows:.1f} m (end of the rows)")
             self.publish(STOP_TOPIC, SafetyState(self.now_ns(), SafetyLevel.STOPPING, why))
 
     # -- guidance --------------------------------------------------------------------

@@ -1,0 +1,57 @@
+"""Closed loop, row following: the stack steers the emulated motors on its own detections,
+scored against the simulator's truth (lockstep, deterministic).
+
+Short runs to keep the suite fast: strawberry 15 s (about 5 m after the ramp), rice paddy
+12 s (the weeder is armed at once and goes active when fusion's pose is up, about 3 s)."""
+
+from __future__ import annotations
+
+import pytest
+from closed_loop_fixtures import closed_loop, event, paddy_weeder
+
+from agrihil.drivers.stream import FaultConfig
+
+
+@pytest.fixture(scope="module")
+def paddy_clean(tmp_path_factory):
+    return closed_loop(tmp_path_factory.mktemp("paddy") / "run", "rice-paddy", paddy_weeder(), 12.0)
+
+
+@pytest.mark.slow
+def test_strawberry_gridmap_rows(tmp_path, configs_dir):
+    from agrihil.config import load_vehicle
+
+    v = load_vehicle(configs_dir / "strawberry_robot.yaml")
+    f = closed_loop(tmp_path / "run", "strawberry", v, 15.0, render_scale=0.1)
+    assert event(f, "active") is not None and event(f, "stopping") is None
+    assert f["distance_driven_m"] > 5.0
+    assert f["kpi_frames_count"] > 140
+    # seed 003's robot: max 9 cm on its field; the issue's goal is p95 ≤ 3 cm, max ≤ 6 cm
+    assert f["lateral_offset_p95_m"] <= 0.03
+    assert f["lateral_offset_max_m"] <= 0.06
+
+
+@pytest.mark.slow
+def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(paddy_clean):
+    f = paddy_clean
+    assert event(f, "active")["t_s"] < 4.0 and event(f, "stopping") is None
+    assert f["distance_driven_m"] > 2.0
+    assert f["lateral_offset_rms_m"] <= 0.02
+    # plants are up to 12 cm wide (6 cm each side of the row line); a wheel's half width on
+    # top of that is what "on a row" means — 10 cm of clearance keeps them apart
+    assert f["wheel_row_clearance_min_m"] >= 0.10
+
+
+@pytest.mark.slow
+def test_corrupted_serial_bytes_keep_kpis_within_ten_percent(tmp_path, paddy_clean):
+    def corrupt(sim):
+        for name in ("front_lidar", "ahrs", "gnss"):
+            sim.emulators[name].set_faults(FaultConfig(corrupt_rate=0.001))
+
+    f = closed_loop(tmp_path / "run", "rice-paddy", paddy_weeder(), 12.0, setup=corrupt)
+    errors = sum(d["decode_errors_count"] for d in f["devices"].values())
+    assert errors > 10  # the corruption reached the decoders
+    assert event(f, "stopping") is None
+    clean = paddy_clean
+    for k in ("distance_driven_m", "lateral_offset_rms_m"):
+        assert abs(f[k] - clean[k]) <= 0.1 * clean[k], (k, f[k], clean[k])
