@@ -30,6 +30,15 @@ def paddy_weeder(**control: Any) -> Vehicle:
     return v
 
 
+def paddy(tmp: Path, **gnss: Any) -> str:
+    """The rice paddy with the GNSS receiver at RTK fixed from the start (a receiver that
+    converged on the headland). With the default schedule (single, float, fixed at 5 s) the
+    fixed fix re-anchors the pose mid-row, the LiDAR row detector starts its row window
+    again, and ten failed frames later the supervisor stops the weeder, as it should."""
+    g = {"schedule": [{"from_s": 0.0, "quality": "rtk_fixed"}], **gnss}
+    return scenario_file(tmp, "rice-paddy", sensors={"gnss": g})
+
+
 def with_drive(v: Vehicle, **drive: Any) -> Vehicle:
     return v.model_copy(update={"drive": v.drive.model_copy(update=drive)})
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from closed_loop_fixtures import at, closed_loop, event, paddy_weeder, scenario_file, with_drive
+from closed_loop_fixtures import at, closed_loop, event, paddy, paddy_weeder, with_drive
 
 
 class Track:
@@ -52,8 +52,8 @@ def unplugged(tmp_path_factory):
             track(sim)
             at(sim, UNPLUG_S, sim.emulators["front_lidar"].unplug)
 
-        f = closed_loop(tmp_path_factory.mktemp(f"unplug{k}") / "run", "rice-paddy",
-                        _fast_weeder(), 8.0, setup=setup)
+        tmp = tmp_path_factory.mktemp(f"unplug{k}")
+        f = closed_loop(tmp / "run", paddy(tmp), _fast_weeder(), 8.0, setup=setup)
         runs.append((f, track))
     return runs
 
@@ -85,20 +85,19 @@ def test_drive_heartbeat_stops_within_two_periods(tmp_path):
     def setup(sim):
         at(sim, 5.0, lambda: sim.emulators["left_drive"].inject("silent"))
 
-    f = closed_loop(tmp_path / "run", "rice-paddy", paddy_weeder(), 6.0, setup=setup)
+    f = closed_loop(tmp_path / "run", paddy(tmp_path), paddy_weeder(), 6.0, setup=setup)
     fault = event(f, "fault")
     assert event(f, "active")["t_s"] < 5.0
     assert fault is not None and "heartbeat lost" in fault["reason"]
-    assert fault["reason"].startswith("drive left_drive:1")
+    assert fault["reason"].startswith("drive left_drive")  # its state or its diagnostic
     assert 5.0 < fault["t_s"] <= 5.0 + 2 * hb_s
 
 
 @pytest.mark.slow
 def test_rtk_fix_lost_for_10_s_rows_keep_guiding(tmp_path):
     track = Track()
-    sc = scenario_file(tmp_path, "rice-paddy",
-                       sensors={"gnss": {"outages": [{"start_s": 4.0, "duration_s": 10.0}]}})
-    f = closed_loop(tmp_path / "run", sc, paddy_weeder(), 15.0, setup=track)
+    sc = paddy(tmp_path, outages=[{"start_s": 4.0, "duration_s": 10.0}])
+    f = closed_loop(tmp_path / "run", sc, paddy_weeder(), 14.0, setup=track)
     assert event(f, "stopping") is None and event(f, "fault") is None  # never stopped
     assert track.distance(4.0, 14.0) > 2.5  # 0.3 m/s for 10 s, guided by the rows
     assert f["lateral_offset_rms_m"] <= 0.02

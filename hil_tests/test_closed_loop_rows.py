@@ -2,19 +2,20 @@
 scored against the simulator's truth (lockstep, deterministic).
 
 Short runs to keep the suite fast: strawberry 15 s (about 5 m after the ramp), rice paddy
-12 s (the weeder is armed at once and goes active when fusion's pose is up, about 3 s)."""
+12 s (armed at once, active when fusion's pose is up)."""
 
 from __future__ import annotations
 
 import pytest
-from closed_loop_fixtures import closed_loop, event, paddy_weeder
+from closed_loop_fixtures import closed_loop, event, paddy, paddy_weeder
 
 from agrihil.drivers.stream import FaultConfig
 
 
 @pytest.fixture(scope="module")
 def paddy_clean(tmp_path_factory):
-    return closed_loop(tmp_path_factory.mktemp("paddy") / "run", "rice-paddy", paddy_weeder(), 12.0)
+    tmp = tmp_path_factory.mktemp("paddy")
+    return closed_loop(tmp / "run", paddy(tmp), paddy_weeder(), 12.0)
 
 
 @pytest.mark.slow
@@ -48,7 +49,7 @@ def test_corrupted_serial_bytes_keep_kpis_within_ten_percent(tmp_path, paddy_cle
         for name in ("front_lidar", "ahrs", "gnss"):
             sim.emulators[name].set_faults(FaultConfig(corrupt_rate=0.001))
 
-    f = closed_loop(tmp_path / "run", "rice-paddy", paddy_weeder(), 12.0, setup=corrupt)
+    f = closed_loop(tmp_path / "run", paddy(tmp_path), paddy_weeder(), 12.0, setup=corrupt)
     errors = sum(d["decode_errors_count"] for d in f["devices"].values())
     assert errors > 10  # the corruption reached the decoders
     assert event(f, "stopping") is None

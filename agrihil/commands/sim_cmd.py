@@ -115,9 +115,9 @@ def demo(
                                      "second, about 3)"),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as one JSON object."),
 ) -> None:
-    """Run the built-in simulated field end to end and record it (the project's main job).
+    """Run the built-in simulated field closed loop and record it (the project's main job).
 
-    A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the emulated motor controllers move the vehicle over the lockstep CAN bus; fusion runs; the recorder writes DIR/run.mcap (raw traffic, decoded messages, ground truth), DIR/run.rrd (rerun) and DIR/summary.json (per-device frames, rates, decode errors, timestamp error against the simulator's truth)."""
+    A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the vehicle's stack (fusion, its row pipeline, the row follower and the safety supervisor, armed at start) steers the emulated motor controllers over the lockstep CAN bus. Writes DIR/run.mcap, DIR/run.rrd (detected rows, the vehicle path over the truth) and DIR/summary.json (KPIs against the truth, safety events, per-device figures), and prints the KPI table."""
     if out.exists() and (out / "summary.json").exists():
         shutil.rmtree(out)  # an earlier demo: replace it
     figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,

@@ -7,8 +7,8 @@ on ``/odom`` (``Drive``).
 
 Each valid estimate's guidance line is put into the odometry frame with the odometry pose *at
 the estimate's stamp* (the data's acquisition time), so the detector's latency is not steered
-on twice, and a command is computed from it at ``rate_hz`` with the current odometry pose —
-between two camera frames the vehicle keeps steering onto the same line on the ground.
+on twice, and a command is computed from it at once and then at ``rate_hz`` with the current odometry
+pose — between two camera frames the vehicle keeps steering onto the same line on the ground.
 
 Steering (``control.steering``):
 
@@ -135,6 +135,7 @@ class RowFollower(Component):
         self.empty = 0
         self.headland = False
         self.counts = {"estimates": 0, "used": 0, "disagreed": 0}
+        self._last_ns = 0
 
     def on_start(self) -> None:
         for s in self.sources:
@@ -169,6 +170,7 @@ class RowFollower(Component):
         self.lines[source] = (self.now_ns(), Line(px - s * y0, py + c * y0,
                                                   _wrap(yaw + est.heading_error_rad)))
         self.followed = True
+        self.tick()  # a new line is steered on at once, not at the next tick (latency)
 
     def _headland(self, est: RowEstimate) -> None:
         self.empty = self.empty + 1 if not est.rows and not est.valid else 0
@@ -226,4 +228,7 @@ class RowFollower(Component):
         if line is None:
             return
         self.counts["used"] += 1
-        self.publish(self.out_topic, self.command(line, 1.0 / self.rate_hz))
+        now = self.now_ns()
+        dt = min(1.0 / self.rate_hz, (now - self._last_ns) / 1e9)
+        self._last_ns = now
+        self.publish(self.out_topic, self.command(line, dt))

@@ -1,0 +1,173 @@
+"""End-to-end control latency: the last byte of a sensor frame → the CAN frame (RPDO) that
+carries the command computed from it, per row source; and the stack's CPU share at real-time
+rates.
+
+Method (lockstep closed loop, the same graph as ``agrihil demo``): a probe follows each row
+estimate back to the sensor frame it came from (the newest one published with a stamp not
+after the estimate's) and forward to the first ``/control/steering`` of source ``rows``, the
+first ``/<drive>/command`` after that and the first host RPDO on the CAN bus after that. In
+lockstep handlers take no virtual time, so that chain is the *scheduling* latency (timer
+phases: Drive's 50 Hz tick, the motor driver's control cycle). The CPU the chain costs on
+this machine is measured per handler (the thread's CPU time around every dispatch) and added: the
+detector's own time frame by frame, the other stages' mean per frame. Latency =
+scheduling + compute, as a live run would see it on an idle core.
+
+CPU share: CPU time in the stack's handlers (drivers, fusion, perception, control,
+recorder — not the simulator, its renderer or the emulators) per second of field time, in %
+of one core. Goal (issue 19): p99 ≤ 20 ms; one LiDAR period is 100 ms.
+
+    PYTHONPATH=. python benchmarks/bench_control_latency.py [--seconds 12]
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import sys
+import tempfile
+import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "hil_tests"))
+
+from closed_loop_fixtures import paddy, paddy_weeder  # noqa: E402
+
+from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
+from agrihil.config import load_vehicle  # noqa: E402
+from agrihil.messages import CanFrame  # noqa: E402
+
+SIM_OWNERS = ("sim/", "truth", "kpi", "auto_arm", "rerun", "test", "", "camera")
+
+
+class Probe:
+    """Publish times of the chain's messages, and wall time per handler owner."""
+
+    def __init__(self, sensor_topic: str, rows_topic: str, drive: str) -> None:
+        self.sensor_topic, self.rows_topic, self.drive = sensor_topic, rows_topic, drive
+        self.sensor: list[tuple[int, int]] = []  # (stamp, published)
+        self.rows: list[tuple[int, int]] = []
+        self.steer: list[int] = []
+        self.cmd: list[int] = []
+        self.can: list[int] = []
+        self.wall: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, list[float]] = defaultdict(list)
+        self.sim_names: set[str] = set()
+
+    def __call__(self, sim: Any) -> None:
+        rt = sim.rt
+        bus = rt.bus
+        now = rt.clock.now_ns
+        self.sim_names = {getattr(e, "name", "") for e in sim.emulators.values()}
+        bus.subscribe(self.sensor_topic, lambda m: self.sensor.append((m.stamp_ns, now())))
+        bus.subscribe(self.rows_topic, lambda m: m.valid and self.rows.append((m.stamp_ns, now())))
+        bus.subscribe("/control/steering", lambda m: m.source == "rows" and self.steer.append(now()))
+        bus.subscribe(f"/{self.drive}/command", lambda m: self.cmd.append(now()))
+        bus.subscribe_pattern("/*/raw", lambda topic, m: self._on_raw(m, now()))
+        sched = rt.scheduler
+        inner = sched._dispatch
+
+        def timed(h: Any) -> None:
+            # this thread's CPU time, not the wall: on a shared machine the wall clock also
+            # counts the time other processes had the core
+            t = time.thread_time()
+            inner(h)
+            dt = time.thread_time() - t
+            self.wall[h.owner] += dt
+            self.calls[h.owner].append(dt)
+
+        sched._dispatch = timed
+
+    def _on_raw(self, m: Any, t_ns: int) -> None:
+        # an RPDO (COB-ID 0x200/0x300/0x400/0x500 + node; TPDOs are 0x180/0x280/...)
+        if isinstance(m, CanFrame) and (m.arbitration_id & 0x780) in (0x200, 0x300, 0x400, 0x500):
+            self.can.append(t_ns)
+
+    def is_sim(self, owner: str) -> bool:
+        return owner.startswith(SIM_OWNERS[:1]) or owner in SIM_OWNERS or \
+            owner in self.sim_names or owner.endswith(("emulator", "_emu"))
+
+    def chains_ms(self) -> np.ndarray:
+        """Scheduling latency (virtual time) of every estimate's chain, ms."""
+        sensor_stamps = [s for s, _ in self.sensor]
+        out = []
+        for stamp, t_est in self.rows:
+            k = bisect.bisect_right(sensor_stamps, stamp) - 1
+            if k < 0:
+                continue
+            t0 = self.sensor[k][1]
+            t = t_est
+            for seq in (self.steer, self.cmd, self.can):
+                j = bisect.bisect_left(seq, t)
+                if j == len(seq):
+                    break
+                t = seq[j]
+            else:
+                out.append((t - t0) / 1e6)
+        return np.asarray(out)
+
+
+def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str, rows: str,
+            drive: str, detector: str, stages: tuple[str, ...],
+            render_scale: float | None = None) -> dict[str, float]:
+    probe = Probe(sensor, rows, drive)
+    with tempfile.TemporaryDirectory() as tmp:
+        sc = scenario if scenario != "paddy" else paddy(Path(tmp))
+        run_recorded(sc, None, seconds, Path(tmp) / "run", motion="motors", seed=None,
+                     render_scale=render_scale, command="bench", rrd=False, view=False,
+                     progress=False, control=True, vehicle_cfg=vehicle, setup=probe,
+                     camera_fps=5.0)
+    sched = probe.chains_ms()
+    det = np.asarray(probe.calls.get(detector, [0.0])) * 1e3
+    frames = max(1, len(probe.rows))
+    other = sum(probe.wall.get(s, 0.0) for s in stages) * 1e3 / frames
+    n = min(len(sched), len(det))
+    total = sched[-n:] + det[-n:] + other
+    stack_s = sum(w for o, w in probe.wall.items() if not probe.is_sim(o))
+    return {
+        "estimates_count": len(sched),
+        "scheduling_p50_ms": float(np.percentile(sched, 50)),
+        "scheduling_p99_ms": float(np.percentile(sched, 99)),
+        "detector_p50_ms": float(np.percentile(det, 50)),
+        "detector_p99_ms": float(np.percentile(det, 99)),
+        "other_stages_per_frame_ms": other,
+        "latency_p50_ms": float(np.percentile(total, 50)),
+        "latency_p99_ms": float(np.percentile(total, 99)),
+        "stack_cpu_share_pct": 100.0 * stack_s / seconds,
+        "owners": {o: round(w, 3) for o, w in sorted(probe.wall.items(), key=lambda kv: -kv[1])[:12]},
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seconds", type=float, default=12.0)
+    a = ap.parse_args()
+    res = {
+        "lidar": measure("lidar", "paddy", paddy_weeder(), a.seconds, "/front_lidar/scan",
+                         "/rows/lidar", "left_drive", "rows_lidar",
+                         ("front_lidar", "lidar_cloud", "rows_follow", "safety", "drive")),
+        "gridmap": measure("gridmap", "strawberry", load_vehicle(ROOT / "configs" /
+                                                                   "strawberry_robot.yaml"),
+                           a.seconds, "/camera/rgbd", "/rows/gridmap", "drive_controller",
+                           "rows_gridmap", ("camera_sync", "depth_cloud", "ground_plane",
+                                            "rows_follow", "safety", "drive")
+                           render_scale=0.1),
+    }
+    print(f"{'source':8} {'n':>4} {'sched p50':>9} {'sched p99':>9} {'det p50':>8} {'det p99':>8} "
+          f"{'other':>6} {'lat p50':>8} {'lat p99':>8} {'stack CPU':>9}")
+    for src, r in res.items():
+        print(f"{src:8} {r['estimates_count']:4d} {r['scheduling_p50_ms']:9.1f} "
+              f"{r['scheduling_p99_ms']:9.1f} {r['detector_p50_ms']:8.1f} {r['detector_p99_ms']:8.1f} "
+              f"{r['other_stages_per_frame_ms']:6.1f} {r['latency_p50_ms']:8.1f} "
+              f"{r['latency_p99_ms']:8.1f} {r['stack_cpu_share_pct']:8.1f}%")
+    for src, r in res.items():
+        print(f"{src}: heaviest handlers (s): {r['owners']}")
+    print("goal (issue 19): latency p99 <= 20 ms; one LiDAR period is 100 ms")
+
+
+if __name__ == "__main__":
+    main()
