@@ -124,7 +124,7 @@ class ControlConfig(Strict):
     mode: ControlMode = ControlMode.NONE
     row_source: Literal["lidar", "gridmap", "camera", "fused"] = "camera"
     speed_mps: Annotated[float, Field(ge=0)] = 0.5
-    lookahead_m: Annotated[float, Field(gt=0)] = 2.0  # seed 003: lateral offset 2 m ahead
+    lookahead_m: Annotated[float, Field(gt=0)] = 2.0  # pure pursuit look-ahead (seed 003: 2 m)
     follow_gap_m: Annotated[float, Field(gt=0)] = 10.0
     stop_gap_m: Annotated[float, Field(gt=0)] = 4.0
     watchdog_s: Annotated[float, Field(gt=0)] = 0.5

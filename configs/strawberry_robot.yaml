@@ -33,6 +33,7 @@ control:
   mode: row_following
   row_source: gridmap
   speed_mps: 0.4
-  lookahead_m: 2.0      # seed 003: lateral offset 2 m ahead → steering value in [-1, 1]
+  lookahead_m: 1.2      # pure pursuit: the stereo rows are better 1.2 m ahead than 2 m
+                        # (seed 003's own command, steering: seed003, uses 2 m)
 recording:
   out_dir: runs/strawberry

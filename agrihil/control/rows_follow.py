@@ -14,10 +14,13 @@ Steering (``control.steering``):
 
 - ``pure_pursuit`` (default; differential and Ackermann): the point of the guidance line at
   ``lookahead_m`` from base_link, κ = 2·y_t / |t|² (t in base_link); ω = v·κ; an Ackermann
-  vehicle gets δ = atan(κ·L) (bicycle model, base_link on the rear axle);
-- ``seed003`` (the reference method, seed 003 §3.2.5): the line's lateral offset
-  ``lookahead_m`` (2 m) ahead mapped to n ∈ [−1, 1] (±1 m and beyond saturate; seed 003's
-  x is lateral, here it is base_link y, positive left) and ω = n · ``max_yaw_rate_rad_s``.
+  vehicle gets δ = atan(κ·L) (bicycle model, base_link on the rear axle). On a straight row
+  the vehicle settles where the *estimated* line crosses its x axis at the look-ahead, so it
+  inherits the detector's lateral error that far ahead: the strawberry robot's stereo rows
+  are better at 1.2 m than at 2 m (closed loop: p95 1.7 cm against 3.7 cm);
+- ``seed003`` (the reference method, seed 003 §3.2.5): the line's lateral offset 2 m ahead
+  (``SEED003_AHEAD_M``) mapped to n ∈ [−1, 1] (±1 m and beyond saturate; seed 003's x is
+  lateral, here it is base_link y, positive left) and ω = n · ``max_yaw_rate_rad_s``.
 
 Speed: ``control.speed_mps`` (≤ ``drive.max_speed_mps``), lowered so |ω| stays within
 ``drive.max_yaw_rate_rad_s``, ramped at ``drive.max_accel_mps2``.
@@ -54,6 +57,7 @@ STOP_TOPIC = "/control/rows/stop"
 FUSED_AGREEMENT_M = 0.15
 HEADLAND_M = 0.5  # travel without any row in view before the rows count as ended
 SEED003_FULL_SCALE_M = 1.0  # seed 003 §3.2.5: an offset of ±1 m (and beyond) is ±1
+SEED003_AHEAD_M = 2.0  # seed 003 §3.2.5: the offset "2 m in front of the robot"
 
 
 @dataclass(frozen=True)
@@ -205,12 +209,12 @@ class RowFollower(Component):
 
     def command(self, line: Line, dt: float) -> SteeringCommand:
         if self.method == "seed003":
-            n = seed003_command(line, self.lookahead)
+            n = seed003_command(line, SEED003_AHEAD_M)
             want_w = n * self.max_yaw_rate
             kappa = want_w / max(self.speed, 0.05)
         else:
             kappa = pure_pursuit_curvature(line, self.lookahead)
-            n = max(-1.0, min(1.0, line.lateral_at(self.lookahead) / SEED003_FULL_SCALE_M))
+            n = seed003_command(line, SEED003_AHEAD_M)
         v_cap = self.cruise if abs(kappa) < 1e-9 else min(self.cruise,
                                                            self.max_yaw_rate / abs(kappa))
         self.speed = rate_limit(self.speed, v_cap, self.max_accel, dt)
