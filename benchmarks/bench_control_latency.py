@@ -153,8 +153,8 @@ def main() -> None:
         "gridmap": measure("gridmap", "strawberry", load_vehicle(ROOT / "configs" /
                                                                    "strawberry_robot.yaml"),
                            a.seconds, "/camera/rgbd", "/rows/gridmap", "drive_controller",
-                           "rows_gridmap", ("camera_sync", "depth_cloud", "ground_plane",
-                                            "rows_follow", "safety", "drive")
+                           "rows_gridmap", ("clock_sync", "ground_plane",
+                                            "rows_follow", "safety", "drive"),
                            render_scale=0.1),
     }
     print(f"{'source':8} {'n':>4} {'sched p50':>9} {'sched p99':>9} {'det p50':>8} {'det p99':>8} "
