@@ -1,6 +1,6 @@
-"""Rasterise the simulated field for a camera: colour, depth and primitive ids in one OpenGL
-pass (moderngl on a headless EGL context; Mesa's llvmpipe when the
-machine has no GPU).
+"""Rasterise the simulated field for a camera: colour, depth and primitive ids from one
+OpenGL frame (moderngl on a headless EGL context; Mesa's llvmpipe when the machine has no
+GPU).
 
 Why a rasteriser and not the ray caster the LiDAR uses: colour, depth and ids come out of one
 pass, per-pixel shading runs compiled (llvmpipe JITs the shaders)
@@ -13,14 +13,23 @@ the ray caster it replaced, is measured by ``benchmarks/bench_sim.py``.
 Passes per frame:
 
 1. sun shadow map (sunny skies): depth from an orthographic view along the sun over the
-   ground in front of the camera; the main pass filters it with four hardware-filtered taps
+   ground in front of the camera; shading filters it with four hardware-filtered taps
    spread over the penumbra (soft plant shadows);
-2. the colour pass: every triangle with Lambert sun + sky ambient, world-anchored procedural texture per material (soil clods, mulch foil
-   wrinkles with a specular sheen, leaf veins and per-plant hue, from a seeded noise tile),
-   water mirroring the sky, exposure, white balance, gamma 2 and sensor noise (shot + read:
-   Gaussian values of the noise tile at a per-frame offset the caller draws from its own
-   generator — so the noise is seeded and the run deterministic); then the sky (elevation
-   gradient and sun halo), only where no triangle was.
+2. geometry: every visible triangle writes only its primitive id, optical depth and face
+   normal (a trivial fragment shader, so overdraw and the partly covered pixel blocks of
+   small leaf triangles cost little);
+3. shading, once per pixel over the geometry buffers (deferred): Lambert sun + sky ambient,
+   world-anchored procedural texture per material (soil clods, mulch foil wrinkles with a
+   specular sheen, leaf veins and per-plant hue, from a seeded noise tile), water mirroring
+   the sky, the sky itself (elevation gradient and sun halo) where no triangle was, exposure,
+   white balance, gamma 2 and sensor noise (shot + read: Gaussian values of a noise tile at
+   a per-frame offset the caller draws from its own generator — so the noise is seeded and
+   the run deterministic). The shader is branch-free (per-material constants in uniform
+   arrays): llvmpipe executes both sides of a branch that differs within a pixel block, so
+   material branches cost every pixel all of them.
+
+Where a frame's time goes (640×400 maize, CPU time): ``benchmarks/bench_sim.py`` and the
+note of issue 14.
 
 Outputs (rows top to bottom, as images are stored): ``rgb`` (H, W, 3) uint8, ``z`` (H, W)
 float32 optical-axis depth (0 = sky), ``prim`` (H, W) uint32: 0 = sky, else 1 + the rasteriser's triangle index
@@ -93,16 +102,64 @@ _FS_DEPTH = """
 void main() {}
 """
 
-_COMMON = """
-uniform sampler2D noise_tex;  // 512² seeded noise: r, g uniform 0..1 (world texture), b, a Gaussian
+_VS_QUAD = """
+#version 330
+in vec2 xy;
+void main() { gl_Position = vec4(xy, 0.0, 1.0); }
+"""
+
+# pass 2 (geometry): only what shading needs, so the heavy shader runs once per pixel later
+_FS_GEOM = """
+#version 330
+uniform uint prim_offset;
+in vec3 wpos;
+in float zopt;
+layout(location = 0) out vec4 normal;
+layout(location = 1) out uint prim;
+layout(location = 2) out float zout;
+void main() {
+    normal = vec4(normalize(cross(dFdx(wpos), dFdy(wpos))), 0.0);
+    prim = uint(gl_PrimitiveID) + prim_offset + 1u;
+    zout = zopt;
+}
+"""
+
+# pass 3 (shading): one full-screen pass over the geometry buffers. llvmpipe runs both sides
+# of a branch whose condition differs within a pixel block, so the shading is branch-free:
+# every material is the same arithmetic with its own constants (uniform arrays), one world
+# texture fetch and one noise fetch per pixel, the sky mixed in by a select.
+_FS_SHADE = """
+#version 330
+uniform sampler2D world_tex;      // 512² seeded value noise: r fine, g coarse (both 0..1)
+uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8
+uniform usampler2D mat_tex;       // per triangle: material, plant hash
+uniform usampler2D prim_tex;      // the geometry pass's buffers
+uniform sampler2D z_tex;
+uniform sampler2D normal_tex;
+uniform vec3 albedo[16];          // linear albedo per material
+uniform vec4 tex_u[16];           // world texture coordinates per material: dot((wpos, 1), .)
+uniform vec4 tex_v[16];
+uniform vec4 tex_amp[16];         // a *= (x + y·fine) · (z + w·coarse)
+uniform vec4 surface[16];         // lit weight, unlit weight, sky reflection, sun glint
 uniform vec3 sky_zenith;
 uniform vec3 sky_horizon;
 uniform vec3 sun_dir;
-uniform vec3 gain_rgb;        // exposure × white balance
+uniform vec3 sun_rgb;
+uniform vec3 sky_rgb;
+uniform vec3 gain_rgb;            // exposure × white balance
 uniform float read_sigma;
 uniform float shot_k;
-uniform ivec2 noise_shift;    // per-frame offset into the noise (drawn from the caller's RNG)
-float tex1(vec2 p) { return texture(noise_tex, p).r; }
+uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
+uniform vec3 c_w;
+uniform mat3 R_wo;                // optical -> world
+uniform vec4 Kinv;                // fx, fy, cx, cy
+#ifdef SHADOWS
+uniform sampler2DShadow shadow_map;  // light depth, compared with linear filtering (2×2 PCF)
+uniform mat4 light_vp;
+uniform float shadow_r;           // penumbra radius, texture units
+#endif
+layout(location = 0) out vec4 colour;
+
 vec3 sky_colour(vec3 d) {
     float el = clamp(d.z, 0.0, 1.0);
     vec3 s = mix(sky_horizon, sky_zenith, sqrt(el));
@@ -110,109 +167,92 @@ vec3 sky_colour(vec3 d) {
     float c4 = cs * cs; c4 *= c4;
     return s + sky_horizon * (0.25 * c4 * c4);
 }
-vec3 sensor(vec3 lin) {
-    vec3 e = lin * gain_rgb;
-    ivec2 px = (ivec2(gl_FragCoord.xy) + noise_shift) & 511;
-    vec4 nz = texelFetch(noise_tex, px, 0);
-    vec4 nz2 = texelFetch(noise_tex, (px.yx * 3 + 17) & 511, 0);
-    vec3 n = vec3(nz.b, nz.a, nz2.b) * 8.0 - 4.0;  // N(0, 1) stored in 0..1
-    e = max(e + n * sqrt(read_sigma * read_sigma + shot_k * e), 0.0);
-    return sqrt(min(e, 1.0));  // gamma 2: the display encoding, cheap
-}
-"""
-
-_VS_SKY = """
-#version 330
-in vec2 xy;
-void main() { gl_Position = vec4(xy, 1.0, 1.0); }  // at the far plane: only where no mesh is
-"""
-
-_FS_SKY = """
-#version 330
-""" + _COMMON + """
-uniform mat3 R_wo;       // optical -> world
-uniform vec4 Kinv;       // fx, fy, cx, cy
-layout(location = 0) out vec4 colour;
-layout(location = 1) out uint prim;
-layout(location = 2) out float zout;
-void main() {
-    vec2 uv = gl_FragCoord.xy - 0.5;
-    vec3 d = normalize(R_wo * vec3((uv.x - Kinv.z) / Kinv.x, (uv.y - Kinv.w) / Kinv.y, 1.0));
-    colour = vec4(sensor(sky_colour(d)), 1.0);
-    prim = 0u;
-    zout = 0.0;
-}
-"""
-
-_FS_MESH = """
-#version 330
-""" + _COMMON + """
-uniform usampler2D mat_tex;       // per triangle: material, plant hash
-uniform vec3 albedo[16];          // linear albedo per material
-uniform uint prim_offset;
-uniform vec3 sun_rgb;
-uniform vec3 sky_rgb;
-uniform vec3 c_w;
-uniform bool use_shadow;
-uniform sampler2DShadow shadow_map;  // light depth, compared with linear filtering (2×2 PCF)
-uniform mat4 light_vp;
-uniform float shadow_r;           // penumbra radius, texture units
-in vec3 wpos;
-in float zopt;
-layout(location = 0) out vec4 colour;
-layout(location = 1) out uint prim;
-layout(location = 2) out float zout;
-
-float sunlit(vec3 n) {
+float sunlit(vec3 wpos, vec3 n) {
+#ifdef SHADOWS
     vec4 c = light_vp * vec4(wpos + n * 0.004, 1.0);
     vec3 p = c.xyz * 0.5 + 0.5;
-    if (p.x < 0.0 || p.x > 1.0 || p.y < 0.0 || p.y > 1.0) return 1.0;  // beyond the map: lit
     p.z -= 2e-4;
     // four hardware-filtered taps on a square of the penumbra's width: a soft edge
-    return 0.25 * (texture(shadow_map, p + vec3(shadow_r, 0.3 * shadow_r, 0.0))
-                 + texture(shadow_map, p + vec3(-shadow_r, -0.3 * shadow_r, 0.0))
-                 + texture(shadow_map, p + vec3(-0.3 * shadow_r, shadow_r, 0.0))
-                 + texture(shadow_map, p + vec3(0.3 * shadow_r, -shadow_r, 0.0)));
+    float v = 0.25 * (texture(shadow_map, p + vec3(shadow_r, 0.3 * shadow_r, 0.0))
+                    + texture(shadow_map, p + vec3(-shadow_r, -0.3 * shadow_r, 0.0))
+                    + texture(shadow_map, p + vec3(-0.3 * shadow_r, shadow_r, 0.0))
+                    + texture(shadow_map, p + vec3(0.3 * shadow_r, -shadow_r, 0.0)));
+    bool inside = all(greaterThanEqual(p.xy, vec2(0.0))) && all(lessThanEqual(p.xy, vec2(1.0)));
+    return inside ? v : 1.0;          // beyond the map: lit
+#else
+    return 1.0;
+#endif
 }
 void main() {
-    uint pid = uint(gl_PrimitiveID) + prim_offset;
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    vec2 uv = gl_FragCoord.xy - 0.5;
+    vec3 d = R_wo * vec3((uv.x - Kinv.z) / Kinv.x, (uv.y - Kinv.w) / Kinv.y, 1.0);
+    vec3 view = normalize(d);
+    uint p1 = texelFetch(prim_tex, px, 0).r;
+    bool sky = p1 == 0u;
+    uint pid = max(p1, 1u) - 1u;
+    vec3 wpos = c_w + d * texelFetch(z_tex, px, 0).r;  // z along the optical axis
     uvec4 m = texelFetch(mat_tex, ivec2(int(pid % 4096u), int(pid / 4096u)), 0);
-    uint mat = m.r;
-    vec3 n = normalize(cross(dFdx(wpos), dFdy(wpos)));
-    vec3 view = normalize(wpos - c_w);
-    if (dot(n, view) > 0.0) n = -n;          // the side the camera sees
-    vec3 a = albedo[mat];
-    vec2 g = wpos.xy;
-    float spec = 0.0;
-    if (mat == 1u || mat == 5u) {            // soil, mound: crumbs, clods, damp patches
-        a *= (0.45 + 1.1 * tex1(g * 8.0)) * (0.7 + 0.6 * tex1(g * 0.9 + 0.37));
-    } else if (mat == 6u) {                  // mulch foil: wrinkles and a plastic sheen
-        a *= 0.8 + 0.4 * tex1(g * vec2(1.5, 5.0));
-        spec = 0.5;
-    } else if (mat == 3u || mat == 4u) {     // leaves: veins and a hue per plant
-        float ph = float(m.g) * (1.0 / 255.0);
-        a *= vec3(0.85 + 0.3 * ph, 0.88 + 0.24 * fract(ph * 7.0), 0.8 + 0.4 * fract(ph * 13.0))
-             * (0.75 + 0.5 * tex1(vec2(wpos.x + wpos.z, wpos.y - wpos.z) * 40.0));
-    } else if (mat == 7u) {                  // tractor paint: a little glossy
-        spec = 0.3;
-    } else if (mat == 8u) {                  // cab glass reflects the sky
-        spec = 0.9;
-    }
+    uint mat = sky ? 0u : m.r;
+    vec3 n = texelFetch(normal_tex, px, 0).xyz;
+    n = dot(n, view) > 0.0 ? -n : n;  // the side the camera sees
+    vec4 w1 = vec4(wpos, 1.0);
+    vec4 t = texture(world_tex, vec2(dot(w1, tex_u[mat]), dot(w1, tex_v[mat])));
+    vec4 k = tex_amp[mat];
+    vec3 a = albedo[mat] * ((k.x + k.y * t.r) * (k.z + k.w * t.g));
+    // leaves: a hue per plant
+    float ph = float(m.g) * (1.0 / 255.0);
+    vec3 hue = vec3(0.85 + 0.3 * ph, 0.88 + 0.24 * fract(ph * 7.0), 0.8 + 0.4 * fract(ph * 13.0));
+    a *= (mat == 3u || mat == 4u) ? hue : vec3(1.0);
     float ndl = max(dot(n, sun_dir), 0.0);
-    float vis = (use_shadow && ndl > 0.0) ? sunlit(n) : 1.0;
-    vec3 lin = a * (sun_rgb * (ndl * vis) + sky_rgb * (0.6 + 0.4 * n.z));
-    if (mat == 2u || spec > 0.0) {           // water, foil, paint, glass: the sky mirrored, a glint
-        vec3 r = reflect(view, n);
-        float k = mat == 2u ? 0.6 : 0.15 * spec;
-        float h = max(dot(r, sun_dir), 0.0);
-        h *= h; h *= h; h *= h; h *= h; h *= h;  // ^32
-        lin = (mat == 2u ? 0.35 * a : lin) + k * sky_colour(r) + vis * (mat == 2u ? 3.0 : spec) * sun_rgb * h * h;
-    }
-    colour = vec4(sensor(lin), 1.0);
-    prim = pid + 1u;
-    zout = zopt;
+    float vis = sunlit(wpos, n);
+    vec4 f = surface[mat];
+    vec3 r = reflect(view, n);        // sky pixels: n = 0, r = the view ray
+    vec3 s = sky_colour(r);
+    float h = max(dot(r, sun_dir), 0.0);
+    h *= h; h *= h; h *= h; h *= h; h *= h; h *= h;  // ^64: the sun's glint
+    vec3 lin = a * (f.x * (sun_rgb * (ndl * vis) + sky_rgb * (0.6 + 0.4 * n.z)) + f.y)
+               + f.z * s + (f.w * vis * h) * sun_rgb;
+    lin = sky ? s : lin;
+    // sensor: shot + read noise on the exposed value, then gamma 2 (the display encoding)
+    vec3 e = lin * gain_rgb;
+    vec3 nz = texelFetch(gauss_tex, (px + noise_shift) & 511, 0).rgb * 8.0 - 4.0;
+    e = max(e + nz * sqrt(read_sigma * read_sigma + shot_k * e), 0.0);
+    colour = vec4(sqrt(min(e, 1.0)), 1.0);
 }
 """
+
+# per material (agrihil.sim.world.Material): world texture coordinates and contrast, surface
+_TEX_U = {1: (8, 0, 0, 0), 5: (8, 0, 0, 0), 6: (1.5, 0, 0, 0), 3: (40, 0, 40, 0), 4: (40, 0, 40, 0)}
+_TEX_V = {1: (0, 8, 0, 0), 5: (0, 8, 0, 0), 6: (0, 5, 0, 0), 3: (0, 40, -40, 0), 4: (0, 40, -40, 0)}
+_TEX_AMP = {1: (0.45, 1.1, 0.7, 0.6), 5: (0.45, 1.1, 0.7, 0.6),  # soil: crumbs, clods, damp patches
+            6: (0.8, 0.4, 1, 0),  # mulch foil wrinkles
+            3: (0.75, 0.5, 1, 0), 4: (0.75, 0.5, 1, 0)}  # leaf veins
+# (lit, unlit, sky reflection, glint): water mirrors the sky; foil, paint and glass are glossy
+_SURFACE = {0: (0, 0, 0, 0), 2: (0, 0.35, 0.6, 3.0), 6: (1, 0, 0.075, 0.5), 7: (1, 0, 0.045, 0.3),
+            8: (1, 0, 0.135, 0.9)}
+
+
+def _material_table(values: dict[int, tuple[float, ...]], default: tuple[float, ...]) -> bytes:
+    t = np.tile(np.asarray(default, np.float32), (16, 1))
+    for k, v in values.items():
+        t[k] = v
+    return t.tobytes()
+
+
+def _world_noise(rng: np.random.Generator) -> np.ndarray:
+    """The world texture tile (512², RGBA8): r uniform value noise (fine detail), g the same
+    kind of noise blurred over ~9 texels and stretched back to 0..1 (coarse patches at ~1/9
+    the frequency from the same fetch)."""
+    from scipy.ndimage import gaussian_filter
+
+    fine = rng.integers(0, 256, (512, 512), dtype=np.uint8)
+    coarse = gaussian_filter(rng.random((512, 512), dtype=np.float32), 4.0, mode="wrap")  # tiles
+    coarse = np.clip((coarse - 0.5) / (4 * coarse.std()) + 0.5, 0, 1)
+    out = np.zeros((512, 512, 4), np.uint8)
+    out[..., 0] = fine
+    out[..., 1] = np.round(coarse * 255).astype(np.uint8)
+    return out
 
 
 def _tile_order(vertices: np.ndarray, triangles: np.ndarray, tile_m: float | None
@@ -293,30 +333,42 @@ class Rasteriser:
             raise UserError(f"simulated camera: no headless OpenGL context ({exc}); install "
                             "libegl1 libegl-mesa0 libgl1-mesa-dri (scripts/system-deps.sh)") from exc
         ctx = self.ctx
-        self.mesh_prog = ctx.program(vertex_shader=_VS_MESH, fragment_shader=_FS_MESH)
+        self.mesh_prog = ctx.program(vertex_shader=_VS_MESH, fragment_shader=_FS_GEOM)
         self.depth_prog = ctx.program(vertex_shader=_VS_DEPTH, fragment_shader=_FS_DEPTH)
-        self.sky_prog = ctx.program(vertex_shader=_VS_SKY, fragment_shader=_FS_SKY)
-        if "albedo" in self.mesh_prog:
-            _write(self.mesh_prog, "albedo", np.asarray(albedo, np.float32)[:16].tobytes())
         quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], np.float32).tobytes())
-        self.sky_vao = ctx.vertex_array(self.sky_prog, [(quad, "2f", "xy")])
-        self.colour = ctx.texture((width, height), 4)
+        self.shade: dict[bool, tuple[object, object]] = {}  # shadows? -> (program, quad)
+        for shadows in (False, True):
+            fs = _FS_SHADE.replace("#version 330", "#version 330\n#define SHADOWS") if shadows else _FS_SHADE
+            prog = ctx.program(vertex_shader=_VS_QUAD, fragment_shader=fs)
+            for name, data in (("albedo", np.asarray(albedo, np.float32)[:16].tobytes()),
+                               ("tex_u", _material_table(_TEX_U, (0, 0, 0, 0))),
+                               ("tex_v", _material_table(_TEX_V, (0, 0, 0, 0))),
+                               ("tex_amp", _material_table(_TEX_AMP, (1, 0, 1, 0))),
+                               ("surface", _material_table(_SURFACE, (1, 0, 0, 0)))):
+                _write(prog, name, data)
+            self.shade[shadows] = (prog, ctx.vertex_array(prog, [(quad, "2f", "xy")]))
+        self.colour = ctx.texture((width, height), 3)  # RGB8: reads back as the image
+        self.normal = ctx.texture((width, height), 4, dtype="f2")
         self.prim = ctx.texture((width, height), 1, dtype="u4")
         self.zbuf = ctx.texture((width, height), 1, dtype="f4")
+        for t in (self.normal, self.prim, self.zbuf):
+            t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.depth = ctx.depth_renderbuffer((width, height))
-        self.fbo = ctx.framebuffer([self.colour, self.prim, self.zbuf], self.depth)
+        self.fbo = ctx.framebuffer([self.normal, self.prim, self.zbuf], self.depth)
+        self.shade_fbo = ctx.framebuffer([self.colour])
         self.shadow_size = shadow_size
         self.shadow = ctx.depth_texture((shadow_size, shadow_size))
         self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow)
         self.shadow.compare_func = "<="  # a shadow sampler: linear filtering = 2×2 PCF
         self.shadow.filter = (ctx.LINEAR, ctx.LINEAR)
         self.shadow.repeat_x = self.shadow.repeat_y = False
-        nz = np.empty((512, 512, 4), np.uint8)  # value noise (r, g) and N(0, 1) (b, a)
-        nz[..., :2] = noise_rng.integers(0, 256, (512, 512, 2), dtype=np.uint8)
-        nz[..., 2:] = np.clip((noise_rng.standard_normal((512, 512, 2)) + 4) / 8 * 255 + 0.5,
-                              0, 255).astype(np.uint8)
-        self.noise = ctx.texture((512, 512), 4, nz.tobytes())
-        self.noise.filter = (ctx.LINEAR, ctx.LINEAR)  # smooth value noise between texels
+        self.world_tex = ctx.texture((512, 512), 4, _world_noise(noise_rng).tobytes())
+        self.world_tex.filter = (ctx.LINEAR, ctx.LINEAR)  # smooth value noise between texels
+        gauss = np.zeros((512, 512, 4), np.uint8)
+        gauss[..., :3] = np.clip((noise_rng.standard_normal((512, 512, 3)) + 4) / 8 * 255 + 0.5,
+                                 0, 255).astype(np.uint8)
+        self.gauss_tex = ctx.texture((512, 512), 4, gauss.tobytes())
+        self.gauss_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.parts: list[tuple[object, object, int, int]] = []  # (vao mesh, vao depth, offset, n)
         self.tables: list[np.ndarray] = []
         self.tiles: list[np.ndarray] = []  # per part: (first, count, xmin, ymin, zmin, xmax, ymax, zmax)
@@ -420,37 +472,18 @@ class Rasteriser:
             assert shadow_box is not None
             light_vp, texel = self._light_view(light, *shadow_box)
             self._depth_pass(self.shadow_fbo, light_vp, drawn, models)
-            _write(mp, "light_vp", _gl(light_vp))
-            _set(mp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
-            self.shadow.use(location=1)
-            _set(mp, "shadow_map", 1)
-        _set(mp, "use_shadow", use_shadow)
+            sp = self.shade[True][0]
+            _write(sp, "light_vp", _gl(light_vp))
+            _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
         self.fbo.use()
         ctx.viewport = (0, 0, self.W, self.H)
-        self.fbo.clear(depth=1.0)
+        self.fbo.clear(depth=1.0)  # prim 0 (sky) where no triangle lands
         fx, fy, cx, cy = self.K
-        for prog in (self.sky_prog, mp):
-            _set(prog, "sky_zenith", light.zenith_rgb)
-            _set(prog, "sky_horizon", light.horizon_rgb)
-            _set(prog, "sun_dir", light.sun_dir)
-            _set(prog, "gain_rgb", gain_rgb)
-            _set(prog, "read_sigma", read_sigma)
-            _set(prog, "shot_k", shot_k)
-            _set(prog, "noise_shift", noise_shift)
-            _set(prog, "noise_tex", 4)
-        _write(self.sky_prog, "R_wo", _gl(R_wo))
-        _set(self.sky_prog, "Kinv", (fx, fy, cx, cy))
         _write(mp, "R_ow", _gl(R_ow))
         _set(mp, "c_w", tuple(float(v) for v in c_w))
         _set(mp, "K", (2 * fx / self.W, 2 * fy / self.H, 2 * (cx + 0.5) / self.W - 1,
                        2 * (cy + 0.5) / self.H - 1))
         _set(mp, "nf", (self.near, self.far))
-        _set(mp, "sun_rgb", light.sun_rgb)
-        _set(mp, "sky_rgb", light.sky_rgb)
-        assert self.mat_tex is not None
-        self.mat_tex.use(location=0)
-        self.noise.use(location=4)
-        _set(mp, "mat_tex", 0)
         main_vp = perspective(fx, fy, cx, cy, self.W, self.H, self.near, self.far) @ _mat4(R_ow, -R_ow @ c_w)
         for i in drawn:
             vao, _, off, _ = self.parts[i]
@@ -458,15 +491,41 @@ class Rasteriser:
             for first, count in self._visible_runs(i, main_vp, models[i], self.cull_m, c_w):
                 _set(mp, "prim_offset", off + first)
                 vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-        # the sky last, at the far plane: only the pixels no triangle covered are shaded
-        ctx.depth_func = "<="
-        self.sky_vao.render(moderngl.TRIANGLE_STRIP)
-        ctx.depth_func = "<"
+        self._shade(c_w, R_wo, light, gain_rgb, read_sigma, shot_k, noise_shift, use_shadow)
         W, H = self.W, self.H
-        rgb = np.frombuffer(self.colour.read(), np.uint8).reshape(H, W, 4)[..., :3]
-        prim = np.frombuffer(self.prim.read(), np.uint32).reshape(H, W)
-        z = np.frombuffer(self.zbuf.read(), np.float32).reshape(H, W)
-        return Buffers(np.ascontiguousarray(rgb), z, prim)
+        rgb = np.empty((H, W, 3), np.uint8)  # fresh, writable arrays: frames outlive the call
+        prim = np.empty((H, W), np.uint32)
+        z = np.empty((H, W), np.float32)
+        for tex, out in ((self.colour, rgb), (self.prim, prim), (self.zbuf, z)):
+            tex.read_into(out)
+        return Buffers(rgb, z, prim)
+
+    def _shade(self, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
+               gain_rgb: tuple[float, float, float], read_sigma: float, shot_k: float,
+               noise_shift: tuple[int, int], use_shadow: bool) -> None:
+        """The colour of every pixel from the geometry buffers, once per pixel: the heavy
+        shader does not run for hidden fragments nor for the idle lanes of the small
+        triangles' partial pixel blocks (llvmpipe shades in blocks)."""
+        import moderngl
+
+        sp, quad = self.shade[use_shadow]
+        for name, value in (("sky_zenith", light.zenith_rgb), ("sky_horizon", light.horizon_rgb),
+                            ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
+                            ("read_sigma", read_sigma), ("shot_k", shot_k),
+                            ("noise_shift", noise_shift), ("sun_rgb", light.sun_rgb),
+                            ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w)),
+                            ("Kinv", self.K), ("mat_tex", 0), ("shadow_map", 1),
+                            ("prim_tex", 2), ("z_tex", 3), ("world_tex", 4), ("normal_tex", 5),
+                            ("gauss_tex", 6)):
+            _set(sp, name, value)
+        _write(sp, "R_wo", _gl(R_wo))
+        assert self.mat_tex is not None
+        for loc, tex in enumerate((self.mat_tex, self.shadow, self.prim, self.zbuf,
+                                   self.world_tex, self.normal, self.gauss_tex)):
+            tex.use(location=loc)
+        self.ctx.disable(moderngl.DEPTH_TEST)
+        self.shade_fbo.use()
+        quad.render(moderngl.TRIANGLE_STRIP)
 
     def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
         import moderngl

@@ -41,7 +41,7 @@ for _m, _l in {Material.NONE: SKY, Material.SOIL: SOIL, Material.MOUND: SOIL,
 
 def labels_of(material: np.ndarray) -> np.ndarray:
     """Label image (uint8) from a material image."""
-    return LABEL_OF_MATERIAL[material]
+    return np.take(LABEL_OF_MATERIAL, material)
 
 
 def instances_of(instance: np.ndarray) -> np.ndarray:

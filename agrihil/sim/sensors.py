@@ -56,7 +56,7 @@ from agrihil.messages import (
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
 from agrihil.sim.segmentation import instances_of, labels_of
-from agrihil.sim.stereo import StereoModel, local_contrast, occluded
+from agrihil.sim.stereo import NormalPool, StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
 from agrihil.sim.world import Hits, Material, World
 
@@ -260,6 +260,7 @@ class CameraSource:
             m.min_depth_m, self.max_depth, int(opts.get("confidence_threshold", 255)), m.hole_ratio)
         self.mount_p, self.mount_R, self.mount_pose = mount_of(device)
         self.rng = world.rng(f"{name}/camera")
+        self.normals = NormalPool(world.rng(f"{name}/camera_pixels"))
         # the camera's own IMU (OAK: BMI270), in the optical frame as the depthai driver gives it
         self.imu_rate_hz = float(opts.get("imu_rate_hz", 200 if device.driver == DriverType.DEPTHAI else 0))
         self.imu = AhrsSource(f"{name}_imu", device, world, vehicle, scenario) if self.imu_rate_hz > 0 else None
@@ -333,6 +334,8 @@ class CameraSource:
         self._gain = float(min(math.sqrt(self._gain * want), AE_MAX_GAIN))
 
     def sample(self, t_ns: int) -> RgbdFrame:
+        import cv2
+
         if self._last is not None and self._last[0] == t_ns:
             return self._last[1]
         t_s = t_ns / NS_PER_S
@@ -356,21 +359,21 @@ class CameraSource:
                        0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
         self._adapt(buf.rgb)
         H, W = self.intr.height, self.intr.width
-        hit = buf.prim > 0
-        z_true = np.where(hit, buf.z, np.inf).astype(np.float32)
-        material = self._mat_of[buf.prim]
-        grey = buf.rgb.mean(2, dtype=np.float32) * np.float32(1 / 255)
-        contrast = local_contrast(grey)
+        z_true = buf.z.copy()
+        z_true[buf.prim == 0] = np.inf
+        material = np.take(self._mat_of, buf.prim)
+        contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
-        depth, conf = self.stereo.measure(z_true, ~hidden, contrast, self.rng)
+        depth, conf = self.stereo.measure(z_true, ~hidden, contrast,
+                                          self.normals.normals((3, H, W)))
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
                           rgb=buf.rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
                           confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
         self.seq += 1
         self.stamps.append(t_ns)
         if self.truth is not None:
-            inst = self._inst_of[buf.prim]
+            inst = np.take(self._inst_of, buf.prim)
             self.truth(f"/truth/{self.name}/segmentation", LabelImage(
                 t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
                 self.intr))

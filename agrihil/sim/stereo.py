@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from statistics import NormalDist
 
 import numpy as np
 
@@ -53,33 +54,63 @@ class StereoModel:
         return 255.0 * np.exp(-np.asarray(contrast, np.float32) / np.float32(self.contrast_ref))
 
     def measure(self, z: np.ndarray, seen_by_both: np.ndarray, contrast: np.ndarray,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(depth float32 with NaN where invalid, confidence uint8) from the true depth ``z``
-        (inf or 0 where nothing was hit)."""
+        (inf or 0 where nothing was hit); ``normals``: (3, H, W) standard normal draws
+        (cost noise, disparity noise, dropouts), e.g. from a :class:`NormalPool`."""
         f32 = np.float32
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             d = f32(self.fb) / z.astype(f32, copy=False)  # inf depth → 0 disparity
             cost = self.cost(contrast)
-            noise = rng.standard_normal((2, *z.shape), dtype=f32)
-            cost += noise[0] * f32(12.0)
+            cost += normals[0] * f32(12.0)
             np.clip(cost, 0, 255, out=cost)
             # matching noise rises as texture fades: ×1 on texture, ×3 where the cost is high
-            sig = cost * f32(2.0 * self.sigma_px / 255.0) + f32(self.sigma_px)
-            d += noise[1] * sig
+            sig = cost * f32(2.0 * self.sigma_px / 255.0)
+            sig += f32(self.sigma_px)
+            sig *= normals[1]
+            d += sig
             if self.step_px > 0:
-                d = np.round(d * f32(1 / self.step_px)) * f32(self.step_px)
+                d *= f32(1 / self.step_px)
+                np.round(d, out=d)
+                d *= f32(self.step_px)
             depth = f32(self.fb) / d
             fin = math.isfinite(self.max_depth_m)
             min_d = max(self.step_px, self.fb / self.max_depth_m if fin else 0.0)
-            bad = ~seen_by_both | (d < min_d) | (depth < self.min_depth_m) | (cost > self.confidence_threshold)
+            bad = d < f32(min_d)
+            bad |= depth < f32(self.min_depth_m)
+            bad |= cost > f32(self.confidence_threshold)
+            bad |= ~seen_by_both
             if fin:
-                bad |= depth > self.max_depth_m
-            if self.hole_ratio > 0:
-                bad |= rng.random(z.shape, dtype=f32) < self.hole_ratio
+                bad |= depth > f32(self.max_depth_m)
+            if self.hole_ratio > 0:  # P(N > Φ⁻¹(1 − p)) = p
+                bad |= normals[2] > f32(NormalDist().inv_cdf(1.0 - self.hole_ratio))
         depth[bad] = np.nan
         conf = cost.astype(np.uint8)
         conf[~(z > 0) | ~np.isfinite(z)] = 255
         return depth, conf
+
+
+class NormalPool:
+    """Standard normal draws for per-pixel noise at the cost of a slice: one pool drawn once
+    from ``rng``, and each call a window of it at an offset drawn from ``rng``.
+
+    Why not ``rng.standard_normal`` per frame: at 640×400 three fields cost ~20 ms, most of
+    the stereo model's time. Within a frame the values are independent draws; two frames see
+    the same pool at different offsets, so each pixel's noise still changes from frame to
+    frame (what a detector can observe); the run stays seeded and deterministic."""
+
+    SLACK = 1 << 20  # offsets to choose from
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self.rng = rng
+        self.values = np.zeros(0, np.float32)
+
+    def normals(self, shape: tuple[int, ...]) -> np.ndarray:
+        n = math.prod(shape)
+        if len(self.values) < n + self.SLACK:
+            self.values = self.rng.standard_normal(n + self.SLACK, dtype=np.float32)
+        o = int(self.rng.integers(0, len(self.values) - n + 1))
+        return self.values[o:o + n].reshape(shape)
 
 
 def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.25) -> np.ndarray:
@@ -109,10 +140,13 @@ def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.2
 
 def local_contrast(grey: np.ndarray, window: int = 5) -> np.ndarray:
     """Std-dev of grey levels (0..1) in a ``window``² box around each pixel (the texture a
-    block matcher sees)."""
+    block matcher sees); ``grey`` float in 0..1 or uint8 (0..255)."""
     import cv2
 
-    g = grey.astype(np.float32)
+    g = grey.astype(np.float32) * np.float32(1 / 255) if grey.dtype == np.uint8 else grey.astype(np.float32)
     m = cv2.blur(g, (window, window))
     m2 = cv2.blur(g * g, (window, window))
-    return np.sqrt(np.maximum(m2 - m * m, 0.0))
+    m *= m
+    m2 -= m
+    np.maximum(m2, 0.0, out=m2)
+    return np.sqrt(m2, out=m2)
