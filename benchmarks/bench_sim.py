@@ -18,7 +18,17 @@ Reference: 1.0 x is real time — what a HIL run on the wall clock needs; a 30 f
 time of this process (all its threads, the rasteriser's included), wall time is in
 ``realtime_x``.
 
+With ``--camera`` it times the camera source alone, frame by frame, at the perception
+resolution (640x400) and the full colour resolution (1280x720) side by side, CPU ms per frame
+(``time.process_time``: this process's threads, llvmpipe's included — the machine is shared,
+so wall time says little) split into where it goes: ``render_ms`` (rasteriser: shadow,
+geometry and shading passes, read-back), ``stereo_ms`` (contrast, left/right occlusion, the
+disparity model), ``optics_ms`` (motion blur, lens warp: 0 unless the scenario turns them
+on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) and
+``frame_ms`` (all of ``CameraSource.sample``; the rest is per-frame Python).
+
     python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
+    python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
 """
 
 from __future__ import annotations
@@ -87,15 +97,83 @@ def bench(name: str, seconds: float, render_scale: float | None) -> dict[str, fl
     return out
 
 
+class _Sections:
+    """CPU time inside named functions (patched for the run, restored after)."""
+
+    def __init__(self, targets: dict[str, list[tuple[object, str]]]) -> None:
+        self.cpu: collections.Counter[str] = collections.Counter()
+        self._orig: list[tuple[object, str, object]] = []
+        for section, funcs in targets.items():
+            for owner, attr in funcs:
+                self._wrap(section, owner, attr)
+
+    def _wrap(self, section: str, owner: object, attr: str) -> None:
+        orig = getattr(owner, attr)
+        cpu = self.cpu
+
+        def timed(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            t = time.process_time()
+            try:
+                return orig(*a, **k)
+            finally:
+                cpu[section] += time.process_time() - t
+
+        self._orig.append((owner, attr, orig))
+        setattr(owner, attr, timed)
+
+    def restore(self) -> None:
+        for owner, attr, orig in reversed(self._orig):
+            setattr(owner, attr, orig)
+
+
+def bench_camera(name: str, frames: int, render_scale: float | None) -> dict[str, float]:
+    """CPU ms per frame of the scenario's camera source, by section."""
+    from agrihil.sim import optics, raster, sensors, stereo
+
+    sc = load_scenario(name)
+    cfg = load_vehicle(ROOT / "configs" / f"{sc.vehicle}.yaml")
+    sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
+    cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
+    cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
+    sec = _Sections({
+        "render_ms": [(raster.Rasteriser, "render")],
+        "stereo_ms": [(sensors, "local_contrast"), (sensors, "occluded"),
+                      (stereo.StereoModel, "measure")],
+        "optics_ms": [(sensors, "motion_blur"), (optics.LensWarp, "colour"),
+                      (optics.LensWarp, "depth"), (optics.LensWarp, "nearest")],
+        "truth_ms": [(sensors, "labels_of"), (sensors, "instances_of"),
+                     (sensors.CameraSource, "_publish_truth")],
+        "frame_ms": [(sensors.CameraSource, "sample")]})
+    try:
+        for k in range(frames):
+            cam.sample(int((1.0 + k / 30) * 1e9))  # 30 fps of field time
+    finally:
+        sec.restore()
+    out = {k: 1000 * v / frames for k, v in sec.cpu.items()}
+    out["camera_pixels_count"] = cam.intr.width * cam.intr.height
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="field seconds per scenario")
     ap.add_argument("--render-scale", type=float, default=None,
                     help="fraction of the colour resolution (default: perception resolution)")
     ap.add_argument("--only", action="append", help="scenario name (repeatable)")
+    ap.add_argument("--camera", action="store_true",
+                    help="time the camera source alone at 640x400 and 1280x720, by section")
+    ap.add_argument("--frames", type=int, default=20, help="--camera: frames per resolution")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     logging.getLogger("canopen").setLevel(logging.WARNING)
+    if a.camera:
+        figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time"})
+        for name in a.only or ["maize", "leader-straight"]:
+            for label, scale in (("640x400", None), ("1280x720", 1.0)):
+                for k, v in bench_camera(name, a.frames, scale).items():
+                    figs.add(k, round(v, 2), method=f"{name}_{label}")
+        figs.print(a.json)
+        return
     figs = Figures("bench_sim", inputs={"seconds": a.seconds, "render_scale": a.render_scale,
                                         "reference": "1.0 x = real time"})
     for name in a.only or builtin_names():

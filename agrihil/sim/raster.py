@@ -244,10 +244,12 @@ def _world_noise(rng: np.random.Generator) -> np.ndarray:
     """The world texture tile (512², RGBA8): r uniform value noise (fine detail), g the same
     kind of noise blurred over ~9 texels and stretched back to 0..1 (coarse patches at ~1/9
     the frequency from the same fetch)."""
-    from scipy.ndimage import gaussian_filter
+    import cv2
 
     fine = rng.integers(0, 256, (512, 512), dtype=np.uint8)
-    coarse = gaussian_filter(rng.random((512, 512), dtype=np.float32), 4.0, mode="wrap")  # tiles
+    pad = 24  # blurred with wrapped borders, so the tile repeats seamlessly
+    coarse = cv2.GaussianBlur(np.pad(rng.random((512, 512), dtype=np.float32), pad, mode="wrap"),
+                              (0, 0), 4.0)[pad:-pad, pad:-pad]
     coarse = np.clip((coarse - 0.5) / (4 * coarse.std()) + 0.5, 0, 1)
     out = np.zeros((512, 512, 4), np.uint8)
     out[..., 0] = fine

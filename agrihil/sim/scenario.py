@@ -269,6 +269,14 @@ class CameraModel(Strict):
         "no depth closer than this, m"))] = 0.2
     texture_noise: Annotated[float, Field(ge=0, le=1, description=(
         "relative amplitude of colour texture and pixel noise"))] = 0.08
+    exposure_ms: Annotated[float, Field(ge=0, le=100, description=(
+        "colour exposure time, ms: motion blur at the vehicle's speed (an OAK outdoors: "
+        "0.1-5; at most the frame period); 0: an instantaneous exposure, no blur"))] = 0.0
+    distortion: Annotated[tuple[float, float, float, float, float] | None, Field(description=(
+        "Brown-Conrady lens distortion k1 k2 p1 p2 k3 (OpenCV order) of the colour lens; the "
+        "frames are distorted and their intrinsics carry the coefficients (plumb_bob). An "
+        "OAK with undistort_rgb: true (its default) undistorts on the device: no effect "
+        "there. Unset: an ideal pinhole"))] = None
 
 
 class AhrsModel(Strict):

@@ -53,6 +53,8 @@ from agrihil.messages import (
     PointCloud, Pose,
     RgbdFrame, RowEstimate, RowLine, quat_from_rpy,
 )
+from agrihil.drivers.camera.convert import normalise_distortion
+from agrihil.sim.optics import LensWarp, motion_blur
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
 from agrihil.sim.segmentation import instances_of, labels_of
@@ -251,6 +253,16 @@ class CameraSource:
             W, H = max(8, int(round(w_full * s))), max(8, int(round(h_full * s)))
         fx = (W / 2) / math.tan(hfov / 2)
         self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2)
+        # lens distortion: render a pinhole canvas, warp it to the lens (an OAK that
+        # undistorts on the device publishes undistorted frames: nothing to warp)
+        self.warp: LensWarp | None = None
+        on_device = device.driver == DriverType.DEPTHAI and bool(opts.get("undistort_rgb", True))
+        if self.model.distortion is not None and not on_device:
+            model, coeffs = normalise_distortion("plumb_bob", self.model.distortion)
+            if model != "none":
+                self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2, model, coeffs)
+                self.warp = LensWarp(self.intr)
+        self.render_intr = self.warp.canvas if self.warp is not None else self.intr
         self.max_depth = min(self.model.max_depth_m, float(opts.get("max_depth_m", 1e9)))
         m = self.model
         subpixel = bool(opts.get("subpixel", True))
@@ -285,7 +297,7 @@ class CameraSource:
         leader, and a far ground plane under everything (tiles beyond the cull distance are
         not drawn; the plane fills the horizon they leave)."""
         if self._raster is None:
-            i = self.intr
+            i = self.render_intr
             r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
                            noise_rng=self.world.rng(f"{self.name}/camera_noise"))
             mesh = self.world.mesh
@@ -358,22 +370,32 @@ class CameraSource:
         buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
                        0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
         self._adapt(buf.rgb)
-        H, W = self.intr.height, self.intr.width
         z_true = buf.z.copy()
-        z_true[buf.prim == 0] = np.inf
-        material = np.take(self._mat_of, buf.prim)
+        prim = buf.prim
+        z_true[prim == 0] = np.inf
+        material = np.take(self._mat_of, prim)
         contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
         depth, conf = self.stereo.measure(z_true, ~hidden, contrast,
-                                          self.normals.normals((3, H, W)))
+                                          self.normals.normals((3, *z_true.shape)))
+        rgb = buf.rgb
+        if self.model.exposure_ms > 0:
+            half = self.model.exposure_ms / 2000
+            rgb = motion_blur(rgb, z_true, self.render_intr, (c, R), self.camera_pose(t_s - half),
+                              self.camera_pose(t_s + half))
+        if self.warp is not None:
+            rgb = self.warp.colour(rgb)
+            depth, z_true = self.warp.depth(depth), self.warp.depth(z_true)
+            conf, prim = self.warp.nearest(conf), self.warp.nearest(prim)
+            material = np.take(self._mat_of, prim)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
-                          rgb=buf.rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
+                          rgb=rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
                           confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
         self.seq += 1
         self.stamps.append(t_ns)
         if self.truth is not None:
-            inst = np.take(self._inst_of, buf.prim)
+            inst = np.take(self._inst_of, prim)
             self.truth(f"/truth/{self.name}/segmentation", LabelImage(
                 t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
                 self.intr))
@@ -426,9 +448,12 @@ class CameraSource:
                               if pls else np.zeros(0, int))
         pts, ids = self._rows_all
         q = (pts - c) @ R  # every row vertex in the optical frame at once
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
-            v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
+        if self.warp is not None:  # (points behind the camera are dropped below)
+            u, v = self.warp.project(q)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
+                v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
         ok = ((q[:, 2] > 0.3) & (q[:, 2] < self.max_depth) & (u >= 0) & (u < self.intr.width)
               & (v >= 0) & (v < self.intr.height))
         for i in np.unique(ids[ok]):
