@@ -257,27 +257,28 @@ def _world_noise(rng: np.random.Generator) -> np.ndarray:
     return out
 
 
-def _tile_order(vertices: np.ndarray, triangles: np.ndarray, tile_m: float | None
-                ) -> tuple[np.ndarray, np.ndarray]:
+def _tile_order(vertices: np.ndarray, triangles: np.ndarray, tile_m: float | None,
+                casts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Triangle order grouping them by square tile of their centroid (x-major, so the tiles
-    of one stretch of field are adjacent), and per tile (first, count, bbox min, bbox max)."""
+    of one stretch of field are adjacent), shadow casters first within a tile, and per
+    group (first, count, bbox min, bbox max, casts)."""
     v = vertices[triangles]  # (T, 3, 3)
+    ground = (~casts).astype(np.int64)
     if tile_m is None:
-        order = np.arange(len(triangles))
-        key = np.zeros(len(triangles), np.int64)
+        key = ground
     else:
         cen = v.mean(1)
         i = np.floor(cen[:, 0] / tile_m).astype(np.int64)
         j = np.floor(cen[:, 1] / tile_m).astype(np.int64)
-        key = (i - i.min()) * (j.max() - j.min() + 1) + (j - j.min())
-        order = np.argsort(key, kind="stable")
-        key = key[order]
-        v = v[order]
+        key = 2 * ((i - i.min()) * (j.max() - j.min() + 1) + (j - j.min())) + ground
+    order = np.argsort(key, kind="stable")
+    key = key[order]
+    v = v[order]
     starts = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])
     counts = np.diff(np.r_[starts, len(key)])
     lo = np.minimum.reduceat(v.min(1), starts, axis=0)
     hi = np.maximum.reduceat(v.max(1), starts, axis=0)
-    return order, np.column_stack([starts, counts, lo, hi])
+    return order, np.column_stack([starts, counts, lo, hi, 1 - key[starts] % 2])
 
 
 def _mat4(R: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -373,25 +374,30 @@ class Rasteriser:
         self.gauss_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.parts: list[tuple[object, object, int, int]] = []  # (vao mesh, vao depth, offset, n)
         self.tables: list[np.ndarray] = []
-        self.tiles: list[np.ndarray] = []  # per part: (first, count, xmin, ymin, zmin, xmax, ymax, zmax)
+        self.tiles: list[np.ndarray] = []  # per part: (first, count, xyz min, xyz max, casts)
         self.prim_index: list[np.ndarray] = []
         self.mat_tex = None
 
     # ------------------------------------------------------------------ geometry
     def add_mesh(self, vertices: np.ndarray, triangles: np.ndarray, material: np.ndarray,
-                 plant: np.ndarray, tile_m: float | None = None) -> int:
+                 plant: np.ndarray, tile_m: float | None = None,
+                 casts_shadow: np.ndarray | None = None) -> int:
         """Upload a mesh once; returns its part index (draw it with a pose per frame).
 
         ``tile_m``: sort the triangles into square tiles of that size, so a frame draws only
-        the tiles in view (static geometry; the leader is one tile). ``prim_index`` maps the
-        rasteriser's primitive ids back to the caller's triangle order."""
+        the tiles in view (static geometry; the leader is one tile). ``casts_shadow``: per
+        triangle, False for surfaces that only receive the sun's shadows (flat ground: most
+        of a field's triangles, and of the shadow map's pixels); default all cast.
+        ``prim_index`` maps the rasteriser's primitive ids back to the caller's triangle
+        order."""
         offset = sum(len(t) for t in self.tables)
         if len(triangles) == 0:
             self.parts.append((None, None, offset, 0))
-            self.tiles.append(np.zeros((0, 8)))
+            self.tiles.append(np.zeros((0, 9)))
             return len(self.parts) - 1
         triangles = np.asarray(triangles)
-        order, tiles = _tile_order(np.asarray(vertices, float), triangles, tile_m)
+        casts = np.ones(len(triangles), bool) if casts_shadow is None else np.asarray(casts_shadow, bool)
+        order, tiles = _tile_order(np.asarray(vertices, float), triangles, tile_m, casts)
         triangles, material, plant = triangles[order], np.asarray(material)[order], np.asarray(plant)[order]
         self.prim_index.append(order + sum(len(p) for p in self.prim_index))
         self.tiles.append(tiles)
@@ -416,10 +422,14 @@ class Rasteriser:
         return np.concatenate([[0], *(p + 1 for p in self.prim_index)]).astype(np.int64)
 
     def _visible_runs(self, part: int, vp: np.ndarray, model: np.ndarray,
-                      max_dist: float | None, eye: np.ndarray | None) -> list[tuple[int, int]]:
+                      max_dist: float | None, eye: np.ndarray | None,
+                      casters_only: bool = False) -> list[tuple[int, int]]:
         """(first triangle, count) of the tiles of ``part`` whose bounding sphere meets the
-        clip volume of ``vp`` (and lies within ``max_dist`` of ``eye``), adjacent ones merged."""
+        clip volume of ``vp`` (and lies within ``max_dist`` of ``eye``; only shadow casters
+        if ``casters_only``), adjacent ones merged."""
         t = self.tiles[part]
+        if casters_only:
+            t = t[t[:, 8] > 0]
         if len(t) <= 1:
             return [(int(r[0]), int(r[1])) for r in t]
         cen = (t[:, 2:5] + t[:, 5:8]) / 2 @ model[:3, :3].T + model[:3, 3]
@@ -540,7 +550,7 @@ class Rasteriser:
         for i in drawn:
             _, dvao, _, _ = self.parts[i]
             _write(self.depth_prog, "model", _gl(models[i]))
-            for first, count in self._visible_runs(i, vp, models[i], None, None):
+            for first, count in self._visible_runs(i, vp, models[i], None, None, casters_only=True):
                 dvao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
 
     def _light_view(self, light: Light, centre: np.ndarray, half: float

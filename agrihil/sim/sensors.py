@@ -311,8 +311,8 @@ class CameraSource:
             parts.append((far, np.array([[0, 1, 2], [0, 2, 3]]),
                           np.full(2, Material.SOIL, np.uint8), np.full(2, -1, np.int32), None))
             self._parts = len(parts)
-            for v, t, mat, inst, tile in parts:
-                r.add_mesh(v, t, mat, inst, tile)
+            for v, t, mat, inst, tile in parts:  # flat ground only receives shadows
+                r.add_mesh(v, t, mat, inst, tile, ~np.isin(mat, (Material.SOIL, Material.WATER)))
             idx = r.caller_index()  # prim → 1 + triangle in the order above
             mat_of = np.concatenate([[Material.NONE], *(p[2] for p in parts)]).astype(np.uint8)
             inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
