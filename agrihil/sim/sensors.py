@@ -17,7 +17,9 @@ runs stay causal):
   as a stereo matcher measures it (``agrihil.sim.stereo``: disparity noise, 1/8-px steps,
   left/right occlusion, range, confidence map and threshold); RGB under sunny / cloudy /
   overcast skies with soft sun shadows, world-anchored texture, auto-exposure, white balance
-  and sensor noise; the camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each
+  and sensor noise; optionally motion blur over ``exposure_ms`` and Brown–Conrady lens
+  distortion (``agrihil.sim.optics``; the frames' intrinsics then carry the coefficients); the
+  camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each
   frame. Per-camera truth (visible plants, image rows, leader boxes) comes from the same
   buffers as the picture.
 - ``AhrsSource``    → ImuSample at t_ns: orientation, rates (body frame), specific force,
