@@ -92,24 +92,21 @@ def motion_blur(rgb: np.ndarray, z: np.ndarray, intr: CameraIntrinsics,
     H, W = z.shape
     u = np.arange(W, dtype=f32)[None, :]
     v = np.arange(H, dtype=f32)[:, None]
-    rays = np.empty((H, W, 3), f32)
-    rays[..., 0] = (u - f32(intr.cx)) / f32(intr.fx)
-    rays[..., 1] = (v - f32(intr.cy)) / f32(intr.fy)
-    rays[..., 2] = 1.0
+    rx = (u - f32(intr.cx)) / f32(intr.fx)  # (1, W): the ray of each column ...
+    ry = (v - f32(intr.cy)) / f32(intr.fy)  # (H, 1): ... and row, at unit depth
     c, R = pose_mid
     sky = ~np.isfinite(z)
-    depth = np.where(sky, f32(1.0), z).astype(f32)[..., None]
+    depth = np.where(sky, f32(1.0), z).astype(f32)
+    ground = (~sky).astype(f32)
     ends = []
     for c1, R1 in (pose_start, pose_end):
         M = (R1.T @ R).astype(f32)  # optical(1) ← optical(mid)
         t = (R1.T @ (c - c1)).astype(f32)
         # q1 = M·(ray·z) + t, and for the sky (a point at infinity) M·ray
-        q = rays @ M.T
-        q *= depth
-        q += np.where(sky[..., None], f32(0.0), t)
+        qx, qy, qz = ((M[i, 0] * rx + M[i, 1] * ry + M[i, 2]) * depth + t[i] * ground
+                      for i in range(3))
         with np.errstate(divide="ignore", invalid="ignore"):
-            ends.append((q[..., 0] / q[..., 2] * f32(intr.fx) + f32(intr.cx),
-                         q[..., 1] / q[..., 2] * f32(intr.fy) + f32(intr.cy)))
+            ends.append((qx / qz * f32(intr.fx) + f32(intr.cx), qy / qz * f32(intr.fy) + f32(intr.cy)))
     (ua, va), (ub, vb) = ends
     du, dv = ub - ua, vb - va
     ok = np.isfinite(du) & np.isfinite(dv)
