@@ -102,6 +102,7 @@ class _Sections:
 
     def __init__(self, targets: dict[str, list[tuple[object, str]]]) -> None:
         self.cpu: collections.Counter[str] = collections.Counter()
+        self.active: set[str] = set()
         self._orig: list[tuple[object, str, object]] = []
         for section, funcs in targets.items():
             for owner, attr in funcs:
@@ -109,14 +110,18 @@ class _Sections:
 
     def _wrap(self, section: str, owner: object, attr: str) -> None:
         orig = getattr(owner, attr)
-        cpu = self.cpu
+        cpu, active = self.cpu, self.active
 
         def timed(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            if section in active:  # nested in the same section: counted by the outer call
+                return orig(*a, **k)
+            active.add(section)
             t = time.process_time()
             try:
                 return orig(*a, **k)
             finally:
                 cpu[section] += time.process_time() - t
+                active.discard(section)
 
         self._orig.append((owner, attr, orig))
         setattr(owner, attr, timed)
@@ -135,7 +140,7 @@ def bench_camera(name: str, frames: int, render_scale: float | None) -> dict[str
     sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
     cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
     cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
-    sec = _Sections({
+    sections = {
         "render_ms": [(raster.Rasteriser, "render")],
         "stereo_ms": [(sensors, "local_contrast"), (sensors, "occluded"),
                       (stereo.StereoModel, "measure")],
@@ -143,13 +148,14 @@ def bench_camera(name: str, frames: int, render_scale: float | None) -> dict[str
                       (optics.LensWarp, "depth"), (optics.LensWarp, "nearest")],
         "truth_ms": [(sensors, "labels_of"), (sensors, "instances_of"),
                      (sensors.CameraSource, "_publish_truth")],
-        "frame_ms": [(sensors.CameraSource, "sample")]})
+        "frame_ms": [(sensors.CameraSource, "sample")]}
+    sec = _Sections(sections)
     try:
         for k in range(frames):
             cam.sample(int((1.0 + k / 30) * 1e9))  # 30 fps of field time
     finally:
         sec.restore()
-    out = {k: 1000 * v / frames for k, v in sec.cpu.items()}
+    out = {k: 1000 * sec.cpu[k] / frames for k in sections}
     out["camera_pixels_count"] = cam.intr.width * cam.intr.height
     return out
 
