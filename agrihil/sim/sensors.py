@@ -17,7 +17,9 @@ runs stay causal):
   as a stereo matcher measures it (``agrihil.sim.stereo``: disparity noise, 1/8-px steps,
   left/right occlusion, range, confidence map and threshold); RGB under sunny / cloudy /
   overcast skies with soft sun shadows, world-anchored texture, auto-exposure, white balance
-  and sensor noise; the camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each
+  and sensor noise; optionally motion blur over ``exposure_ms`` and Brown–Conrady lens
+  distortion (``agrihil.sim.optics``; the frames' intrinsics then carry the coefficients); the
+  camera's own IMU (``imu_rate_hz``, 200 Hz on an OAK) rides in each
   frame. Per-camera truth (visible plants, image rows, leader boxes) comes from the same
   buffers as the picture.
 - ``AhrsSource``    → ImuSample at t_ns: orientation, rates (body frame), specific force,
@@ -53,10 +55,12 @@ from agrihil.messages import (
     PointCloud, Pose,
     RgbdFrame, RowEstimate, RowLine, quat_from_rpy,
 )
+from agrihil.drivers.camera.convert import normalise_distortion
+from agrihil.sim.optics import LensWarp, motion_blur
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
 from agrihil.sim.segmentation import instances_of, labels_of
-from agrihil.sim.stereo import StereoModel, local_contrast, occluded
+from agrihil.sim.stereo import NormalPool, StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
 from agrihil.sim.world import Hits, Material, World
 
@@ -251,6 +255,16 @@ class CameraSource:
             W, H = max(8, int(round(w_full * s))), max(8, int(round(h_full * s)))
         fx = (W / 2) / math.tan(hfov / 2)
         self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2)
+        # lens distortion: render a pinhole canvas, warp it to the lens (an OAK that
+        # undistorts on the device publishes undistorted frames: nothing to warp)
+        self.warp: LensWarp | None = None
+        on_device = device.driver == DriverType.DEPTHAI and bool(opts.get("undistort_rgb", True))
+        if self.model.distortion is not None and not on_device:
+            model, coeffs = normalise_distortion("plumb_bob", self.model.distortion)
+            if model != "none":
+                self.intr = CameraIntrinsics(W, H, fx, fx, (W - 1) / 2, (H - 1) / 2, model, coeffs)
+                self.warp = LensWarp(self.intr)
+        self.render_intr = self.warp.canvas if self.warp is not None else self.intr
         self.max_depth = min(self.model.max_depth_m, float(opts.get("max_depth_m", 1e9)))
         m = self.model
         subpixel = bool(opts.get("subpixel", True))
@@ -260,6 +274,7 @@ class CameraSource:
             m.min_depth_m, self.max_depth, int(opts.get("confidence_threshold", 255)), m.hole_ratio)
         self.mount_p, self.mount_R, self.mount_pose = mount_of(device)
         self.rng = world.rng(f"{name}/camera")
+        self.normals = NormalPool(world.rng(f"{name}/camera_pixels"))
         # the camera's own IMU (OAK: BMI270), in the optical frame as the depthai driver gives it
         self.imu_rate_hz = float(opts.get("imu_rate_hz", 200 if device.driver == DriverType.DEPTHAI else 0))
         self.imu = AhrsSource(f"{name}_imu", device, world, vehicle, scenario) if self.imu_rate_hz > 0 else None
@@ -284,7 +299,7 @@ class CameraSource:
         leader, and a far ground plane under everything (tiles beyond the cull distance are
         not drawn; the plane fills the horizon they leave)."""
         if self._raster is None:
-            i = self.intr
+            i = self.render_intr
             r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
                            noise_rng=self.world.rng(f"{self.name}/camera_noise"))
             mesh = self.world.mesh
@@ -298,8 +313,8 @@ class CameraSource:
             parts.append((far, np.array([[0, 1, 2], [0, 2, 3]]),
                           np.full(2, Material.SOIL, np.uint8), np.full(2, -1, np.int32), None))
             self._parts = len(parts)
-            for v, t, mat, inst, tile in parts:
-                r.add_mesh(v, t, mat, inst, tile)
+            for v, t, mat, inst, tile in parts:  # flat ground only receives shadows
+                r.add_mesh(v, t, mat, inst, tile, ~np.isin(mat, (Material.SOIL, Material.WATER)))
             idx = r.caller_index()  # prim → 1 + triangle in the order above
             mat_of = np.concatenate([[Material.NONE], *(p[2] for p in parts)]).astype(np.uint8)
             inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
@@ -333,6 +348,8 @@ class CameraSource:
         self._gain = float(min(math.sqrt(self._gain * want), AE_MAX_GAIN))
 
     def sample(self, t_ns: int) -> RgbdFrame:
+        import cv2
+
         if self._last is not None and self._last[0] == t_ns:
             return self._last[1]
         t_s = t_ns / NS_PER_S
@@ -355,22 +372,32 @@ class CameraSource:
         buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
                        0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
         self._adapt(buf.rgb)
-        H, W = self.intr.height, self.intr.width
-        hit = buf.prim > 0
-        z_true = np.where(hit, buf.z, np.inf).astype(np.float32)
-        material = self._mat_of[buf.prim]
-        grey = buf.rgb.mean(2, dtype=np.float32) * np.float32(1 / 255)
-        contrast = local_contrast(grey)
+        z_true = buf.z.copy()
+        prim = buf.prim
+        z_true[prim == 0] = np.inf
+        material = np.take(self._mat_of, prim)
+        contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
-        depth, conf = self.stereo.measure(z_true, ~hidden, contrast, self.rng)
+        depth, conf = self.stereo.measure(z_true, ~hidden, contrast,
+                                          self.normals.normals((3, *z_true.shape)))
+        rgb = buf.rgb
+        if self.model.exposure_ms > 0:
+            half = self.model.exposure_ms / 2000
+            rgb = motion_blur(rgb, z_true, self.render_intr, (c, R), self.camera_pose(t_s - half),
+                              self.camera_pose(t_s + half))
+        if self.warp is not None:
+            rgb = self.warp.colour(rgb)
+            depth, z_true = self.warp.depth(depth), self.warp.depth(z_true)
+            conf, prim = self.warp.nearest(conf), self.warp.nearest(prim)
+            material = np.take(self._mat_of, prim)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
-                          rgb=buf.rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
+                          rgb=rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
                           confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
         self.seq += 1
         self.stamps.append(t_ns)
         if self.truth is not None:
-            inst = self._inst_of[buf.prim]
+            inst = np.take(self._inst_of, prim)
             self.truth(f"/truth/{self.name}/segmentation", LabelImage(
                 t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
                 self.intr))
@@ -423,9 +450,12 @@ class CameraSource:
                               if pls else np.zeros(0, int))
         pts, ids = self._rows_all
         q = (pts - c) @ R  # every row vertex in the optical frame at once
-        with np.errstate(divide="ignore", invalid="ignore"):
-            u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
-            v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
+        if self.warp is not None:  # (points behind the camera are dropped below)
+            u, v = self.warp.project(q)
+        else:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                u = self.intr.fx * q[:, 0] / q[:, 2] + self.intr.cx
+                v = self.intr.fy * q[:, 1] / q[:, 2] + self.intr.cy
         ok = ((q[:, 2] > 0.3) & (q[:, 2] < self.max_depth) & (u >= 0) & (u < self.intr.width)
               & (v >= 0) & (v < self.intr.height))
         for i in np.unique(ids[ok]):
