@@ -125,9 +125,18 @@ class ControlConfig(Strict):
     row_source: Literal["lidar", "gridmap", "camera", "fused"] = "camera"
     speed_mps: Annotated[float, Field(ge=0)] = 0.5
     lookahead_m: Annotated[float, Field(gt=0)] = 2.0  # seed 003: lateral offset 2 m ahead
-    follow_gap_m: Annotated[float, Field(gt=0)] = 10.0
-    stop_gap_m: Annotated[float, Field(gt=0)] = 4.0
+    follow_gap_m: Annotated[float, Field(gt=0)] = 8.0  # leader following: the gap kept
+    stop_gap_m: Annotated[float, Field(gt=0)] = 4.0  # minimum gap: never closer, stop here
+    max_gap_m: Annotated[float, Field(gt=0)] = 20.0  # farther: stop (beyond stereo range)
+    leader_lost_s: Annotated[float, Field(gt=0)] = 1.0  # leader unseen this long: stop
     watchdog_s: Annotated[float, Field(gt=0)] = 0.5
+
+    @model_validator(mode="after")
+    def _gaps_in_order(self) -> ControlConfig:
+        if not self.stop_gap_m < self.follow_gap_m < self.max_gap_m:
+            raise ValueError(f"control: need stop_gap_m < follow_gap_m < max_gap_m, got "
+                             f"{self.stop_gap_m} / {self.follow_gap_m} / {self.max_gap_m}")
+        return self
 
 
 class RecordingConfig(Strict):

@@ -13,6 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from agrihil.config import DriverType, Vehicle
+from agrihil.control.leader_follow import LeaderFollowComponent
 from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
@@ -48,6 +49,12 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
 # says "not available in this build" for them (a warning) and refuses any other unknown name.
 # A name registered in PIPELINES above is available, whether or not it is also listed here.
 PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera", "leader")
+
+
+# vehicle.control.mode → the controller's components (each publishes /control/request)
+CONTROLLERS: dict[str, Factory] = {
+    "leader_following": lambda v: [LeaderFollowComponent(v)],
+}
 
 
 def check_names(names: list[str]) -> None:

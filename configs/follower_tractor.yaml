@@ -39,7 +39,7 @@ drive:
 pipelines: [stereo_cloud, leader]
 control:
   mode: leader_following
-  follow_gap_m: 10.0
+  follow_gap_m: 8.0
   stop_gap_m: 4.0
 recording:
   out_dir: runs/follower
