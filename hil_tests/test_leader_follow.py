@@ -10,11 +10,13 @@ from pydantic import ValidationError
 
 from agrihil.config import ControlConfig, load_vehicle
 from agrihil.control.leader_follow import (
+    STANDSTILL_MPS,
     FollowParams,
     LeaderFollowComponent,
     gap_speed,
     goal_point,
     leader_kpis,
+    leader_kpis_from_truth,
     project,
     pursuit_curvature,
     smooth_path,
@@ -138,13 +140,13 @@ def test_gap_law_stops_before_the_minimum_gap() -> None:
     """A standing leader 14 m ahead: the follower approaches and stops, never inside the
     minimum gap, at no more than the braking deceleration."""
     dt, gap, v_f = 0.05, 14.0, 0.0
-    for _ in range(int(60 / dt)):
+    for _ in range(int(20 / dt)):
         v_new = rate_limit(v_f, gap_speed(gap, 0.0, P), 0.5, dt)
         gap -= v_new * dt
         v_f = v_new
         assert gap >= P.min_gap_m
-    assert v_f < 1e-3
-    assert P.min_gap_m <= gap <= P.gap_m + 0.05
+    assert v_f == 0.0  # standing within 20 s, not creeping
+    assert P.min_gap_m <= gap <= P.gap_m + STANDSTILL_MPS / P.gap_gain_per_s + 0.01
     assert gap_speed(P.min_gap_m - 0.1, 2.0, P) == 0.0
 
 
@@ -156,6 +158,24 @@ def test_kpis_from_known_offsets() -> None:
     assert k["lateral_error_rms_m"] == pytest.approx(0.1)
     assert k["gap_error_rms_m"] == pytest.approx(0.2)
     assert k["samples_count"] == 11
+
+
+def test_kpis_from_truth_messages_skip_a_standing_leaders_repeats() -> None:
+    """The leader stands at x = 10 for a while (repeated poses), then drives along +x; the
+    follower, 0.05 m left of that line, is scored only once it is on the driven track."""
+    q = quat_from_rpy(0, 0, 0)
+    lead = [PoseEstimate(i * 100_000_000, "world", "leader/base_link",
+                         (10.0 + max(0, i - 20) * 0.1, 0.0, 0.0), q) for i in range(200)]
+    fol = [PoseEstimate(i * 20_000_000, "world", "base_link", (i * 0.02, 0.05, 0.0), q)
+           for i in range(1000)]
+    rel = [LeaderEstimate(i * 100_000_000, True, (8.1, 0.0, 1.9)) for i in range(200)]
+    k = leader_kpis_from_truth(fol, rel, lead, 8.0, from_ns=1_000_000_000)
+    assert k["gap_error_rms_m"] == pytest.approx(0.1)
+    assert k["lateral_error_rms_m"] == pytest.approx(0.05)
+    assert k["samples_count"] == 190
+    standing = leader_kpis_from_truth(fol, rel, lead[:10], 8.0)
+    assert math.isnan(standing["lateral_error_rms_m"])  # no driven path to score against
+    assert standing["gap_error_rms_m"] == pytest.approx(0.1)
 
 
 def test_config_wants_the_gaps_in_order() -> None:

@@ -6,25 +6,26 @@ follower's own pose on ``/fusion/pose``. Output: ``SteeringCommand`` with source
 on a topic given to the component (``/control/request``, where the safety supervisor takes it).
 
 - **Steering**: pure pursuit on the breadcrumb path (smoothed, :func:`smooth_path`), not on
-  the leader itself — aiming at the
-  leader cuts every corner by the chord of the gap (8 m on seed 004's 30 m S-curve: ~0.7 m).
-  The goal point is ``lookahead_m`` of arc length past the follower's nearest point on the
-  path; curvature κ = 2·y_g / (x_g² + y_g²) in base_link (REP-103, y left), which on a path
-  of constant curvature is exactly that curvature, so arcs are tracked without offset. The
-  Ackermann angle is δ = atan(L·κ) (``drive.ackermann_steer_angle``: ω = v·κ), clipped to the
+  the leader itself: aiming at the leader 8 m ahead turns as soon as the leader turns, and
+  so cuts every corner the follower has not reached yet. The goal point is ``lookahead_m``
+  of arc length past the follower's nearest point on the path; curvature
+  κ = 2·y_g / (x_g² + y_g²) in base_link (REP-103, y left), which on a path of constant
+  curvature is exactly that curvature, so arcs are tracked without offset. The Ackermann
+  angle is δ = atan(L·κ) (``drive.ackermann_steer_angle``: ω = v·κ), clipped to the
   steering limit. The fusion pose lags the clock by its reorder delay (0.15 s), so it is
   carried forward to now with its own body velocities before the path is read.
 - **Gap**: the straight distance from base_link to the leader's cab rear-window centre (what
   seed 004 measures). v = v_leader + k·(gap − gap_set), clipped to [0, max speed] and to the
   braking curve v ≤ √(2·a_brake·(gap − min_gap)), so the follower can always stop before the
-  minimum gap; at or below the minimum gap it stops.
+  minimum gap; at or below the minimum gap it stops, and behind a standing leader it stops
+  once the law asks less than 5 cm/s (instead of creeping up on the gap for ever).
 - **Stops**: the leader standing still ends in a stop by the gap law itself; a leader unseen
   longer than ``leader_lost_s`` (or farther than ``max_gap_m``, beyond reliable stereo range)
   ramps the speed to zero at ``a_brake`` while still steering along the known path. During a
   shorter dropout the last speed is held.
 
-``leader_kpis`` scores a run against the simulator's truth (``agrihil demo``): gap error RMS
-and lateral error RMS to the leader's true path.
+``leader_kpis`` (arrays) and ``leader_kpis_from_truth`` (the simulator's truth messages, for
+``agrihil demo``) score a run: gap error RMS and lateral error RMS to the leader's true path.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from agrihil.messages import (
 from agrihil.runtime import Component
 
 SOURCE = "leader"
+STANDSTILL_MPS = 0.05  # below this, with the leader standing too, the follower stands
 
 
 @dataclass(frozen=True)
@@ -168,6 +170,8 @@ def gap_speed(gap_m: float, leader_speed_mps: float, p: FollowParams) -> float:
         return 0.0
     v = leader_speed_mps + p.gap_gain_per_s * (gap_m - p.gap_m)
     v = min(v, math.sqrt(2.0 * p.brake_mps2 * room), p.max_speed_mps)
+    if v < STANDSTILL_MPS and leader_speed_mps < STANDSTILL_MPS:
+        return 0.0  # the proportional law's creeping tail behind a standing leader: stop
     return max(0.0, v)
 
 
@@ -297,7 +301,9 @@ def leader_kpis(follower_xy: np.ndarray, gap_m: np.ndarray, leader_track_xy: np.
     short of where the track begins has no error to score)."""
     f = np.asarray(follower_xy, float)
     g = np.asarray(gap_m, float) - gap_set_m
-    lat = [pr.lateral_m for pr in (project(leader_track_xy, tuple(q)) for q in f) if pr.interior]
+    track = np.asarray(leader_track_xy, float)
+    lat = ([pr.lateral_m for pr in (project(track, tuple(q)) for q in f) if pr.interior]
+           if len(track) >= 2 else [])  # a leader that never moved drove no path
     return {
         "gap_error_rms_m": float(np.sqrt(np.mean(g * g))) if len(g) else math.nan,
         "gap_error_max_m": float(np.abs(g).max()) if len(g) else math.nan,
@@ -305,3 +311,20 @@ def leader_kpis(follower_xy: np.ndarray, gap_m: np.ndarray, leader_track_xy: np.
         "lateral_error_max_m": float(np.abs(lat).max()) if lat else math.nan,
         "samples_count": float(len(f)),
     }
+
+
+def leader_kpis_from_truth(follower: list[PoseEstimate], leader: list[LeaderEstimate],
+                           leader_pose: list[PoseEstimate], gap_set_m: float,
+                           from_ns: int = 0) -> dict[str, float]:
+    """:func:`leader_kpis` from a run's truth messages (``/truth/pose``, ``/truth/leader``,
+    ``/truth/leader_pose``), scored from ``from_ns`` on: what ``agrihil demo`` records."""
+    le = [m for m in leader if m.stamp_ns >= from_ns and m.detected]
+    if not le or not follower or not leader_pose:
+        return leader_kpis(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), gap_set_m)
+    ft = np.array([p.stamp_ns for p in follower])
+    fxy = np.array([p.position[:2] for p in follower], float)
+    k = np.clip(np.searchsorted(ft, [m.stamp_ns for m in le]), 0, len(ft) - 1)
+    track = np.array([p.position[:2] for p in leader_pose], float)
+    keep = np.r_[True, np.hypot(*np.diff(track, axis=0).T) > 1e-6]  # a standing leader repeats
+    return leader_kpis(fxy[k], np.array([math.hypot(*m.position[:2]) for m in le]),
+                       track[keep], gap_set_m)

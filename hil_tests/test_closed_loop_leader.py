@@ -1,0 +1,176 @@
+"""Closed loop, lockstep: the follower tractor steered by leader following through CANopen.
+
+Simulator + GNSS emulator and driver + both CiA 402 drives on the lockstep CAN bus + fusion's
+pose + the leader pipeline (``leader_truth.leader_perception`` until issue 17's detector
+lands) + ``LeaderFollowComponent``, publishing straight to ``/control/steering`` (no safety
+supervisor on this branch). Figures against the simulator's truth: the gap to the leader's
+cab rear window (``/truth/leader``) and the follower's true base_link against the leader's
+true path. The camera is left out: nothing here reads it and it costs ~0.4 s of CPU per frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from agrihil.commands.sim_cmd import _vehicle_path
+from agrihil.config import load_vehicle
+from agrihil.control.leader_follow import LeaderFollowComponent, leader_kpis_from_truth
+from agrihil.fusion.components import fusion_components
+from agrihil.messages import LeaderEstimate, PoseEstimate
+from agrihil.sim.run import build_simulation
+from agrihil.sim.scenario import Scenario, load_scenario
+from hil_tests.leader_truth import leader_perception
+
+pytestmark = pytest.mark.slow
+
+SETTLE_S = 4.0  # scored from here: the follower first closes from the 10 m start gap to 8 m
+
+
+@dataclass
+class Run:
+    truth_pose: list[PoseEstimate]  # /truth/pose: the follower's true base_link, 50 Hz
+    truth_leader: list[LeaderEstimate]  # /truth/leader: the true cab window in base_link, 10 Hz
+    leader_pose: list[PoseEstimate]  # /truth/leader_pose: the leader's true base_link
+    states: list[tuple[float, str]]  # controller state changes
+    gap_set_m: float
+
+    @property
+    def t_s(self) -> np.ndarray:
+        return np.array([m.stamp_ns / 1e9 for m in self.truth_leader])
+
+    @property
+    def gap_m(self) -> np.ndarray:
+        return np.array([math.hypot(*m.position[:2]) for m in self.truth_leader])
+
+    @property
+    def follower_xy(self) -> np.ndarray:
+        """At the truth_leader stamps (both on 10 Hz multiples)."""
+        by_t = {p.stamp_ns: p.position[:2] for p in self.truth_pose}
+        return np.array([by_t[m.stamp_ns] for m in self.truth_leader])
+
+    def kpis(self, from_s: float = SETTLE_S) -> dict[str, float]:
+        return leader_kpis_from_truth(self.truth_pose, self.truth_leader, self.leader_pose,
+                                      self.gap_set_m, from_ns=int(from_s * 1e9))
+
+
+def scenario(name: str, **leader: float) -> Scenario:
+    sc = load_scenario(name)
+    if leader:
+        sc = sc.model_copy(update={"leader": sc.leader.model_copy(update=leader)})
+    return sc
+
+
+def run_follow(sc: Scenario, duration_s: float, **perception: float) -> Run:
+    cfg = load_vehicle(_vehicle_path(sc.vehicle))
+    cfg = cfg.model_copy(update={"devices": {n: d for n, d in cfg.devices.items() if n != "camera"}})
+    proj = cfg.projection.model_copy(update={"origin_lat_deg": sc.field.origin_lat_deg,
+                                             "origin_lon_deg": sc.field.origin_lon_deg})
+    cfg = cfg.model_copy(update={"projection": proj})
+    sim = build_simulation(sc, cfg, motion="motors", pilot=False)
+    rt = sim.rt
+    for c in fusion_components(cfg) + leader_perception(**perception):
+        rt.add(c)
+    ctl = rt.add(LeaderFollowComponent(cfg, output_topic="/control/steering"))
+    run = Run([], [], [], [], cfg.control.follow_gap_m)
+    rt.bus.subscribe("/truth/pose", run.truth_pose.append)
+    rt.bus.subscribe("/truth/leader", run.truth_leader.append)
+    rt.bus.subscribe("/truth/leader_pose", run.leader_pose.append)
+    last = [ctl.state]
+
+    def watch(_msg: object) -> None:
+        if ctl.state != last[0]:
+            last[0] = ctl.state
+            run.states.append((rt.clock.now_ns() / 1e9, ctl.state))
+
+    rt.bus.subscribe("/control/steering", watch)
+    rt.run_until(int(duration_s * 1e9))
+    rt.stop()
+    return run
+
+
+@pytest.fixture(scope="module")
+def straight() -> Run:
+    return run_follow(scenario("leader-straight"), 30.0)
+
+
+@pytest.fixture(scope="module")
+def s_curve() -> Run:
+    return run_follow(scenario("leader-s-curve"), 30.0)
+
+
+def _print(name: str, k: dict[str, float]) -> None:
+    print(f"\n{name}: " + ", ".join(f"{n} {v:.3f}" for n, v in k.items()))
+
+
+def test_follows_straight_leader_at_the_gap(straight: Run) -> None:
+    k = straight.kpis()
+    _print("leader-straight", k)
+    assert k["gap_error_rms_m"] <= 0.3
+    assert k["lateral_error_rms_m"] <= 0.1
+    assert straight.follower_xy[-1][0] - straight.follower_xy[0][0] > 15.0  # it did drive
+
+
+def test_follows_s_curve_on_the_leaders_path(s_curve: Run) -> None:
+    k = s_curve.kpis()
+    _print("leader-s-curve", k)
+    assert k["gap_error_rms_m"] <= 0.3
+    assert k["lateral_error_rms_m"] <= 0.1
+
+
+STOP_S = 12.0  # leader-standing run
+LOST_AT_S = 10.0  # the leader vanishes (no detections) from here in the lost run
+
+
+@pytest.fixture(scope="module")
+def standing() -> Run:
+    """The leader never moves; the follower starts 12 m behind it."""
+    return run_follow(scenario("leader-straight", wait_s=600.0, start_gap_m=12.0), STOP_S)
+
+
+@pytest.fixture(scope="module")
+def lost() -> Run:
+    return run_follow(scenario("leader-straight"), LOST_AT_S + 5.0, lost_from_s=LOST_AT_S)
+
+
+def true_speed(r: Run) -> np.ndarray:
+    return np.r_[0.0, np.hypot(*np.diff(r.follower_xy, axis=0).T) / np.diff(r.t_s)]
+
+
+def test_follower_stops_behind_a_standing_leader_at_no_less_than_the_min_gap(standing: Run) -> None:
+    v = true_speed(standing)
+    gap_min = standing.gap_m.min()
+    print(f"\nstanding leader: gap {standing.gap_m[0]:.2f} m -> {standing.gap_m[-1]:.2f} m "
+          f"(min {gap_min:.2f} m), top speed {v.max():.2f} m/s, final {v[-5:].max():.3f} m/s")
+    assert standing.gap_m[0] - standing.gap_m[-1] > 3.0  # it approached
+    assert gap_min >= 4.0  # the configured minimum gap (stop_gap_m)
+    assert v[-5:].max() < 0.02  # standing at the end
+    assert abs(standing.gap_m[-1] - standing.gap_set_m) < 0.3
+
+
+def test_follower_stops_smoothly_when_the_leader_is_lost(lost: Run) -> None:
+    """Within the timeout the last speed is held, then a ramp at the braking deceleration:
+    the stop takes v·leader_lost_s + v²/(2·a_brake) ≈ 0.88 + 1.29 m, stated as ≤ 2.5 m."""
+    v = true_speed(lost)
+    k0 = int(np.searchsorted(lost.t_s, LOST_AT_S))
+    moved = float(np.hypot(*(lost.follower_xy[-1] - lost.follower_xy[k0])))
+    decel = -np.diff(v[k0:]) / np.diff(lost.t_s[k0:])
+    print(f"\nleader lost at {v[k0]:.2f} m/s: stopped after {moved:.2f} m, "
+          f"peak deceleration {decel.max():.2f} m/s², states {lost.states}")
+    assert v[k0] > 0.8
+    assert v[-5:].max() < 0.02
+    assert moved <= 2.5
+    assert decel.max() < 0.6  # the drive's limit is 0.5 m/s², the ramp 0.3: no jolt
+    assert [s for _, s in lost.states][-1] == "lost"
+
+
+def test_closed_loop_is_deterministic(lost: Run) -> None:
+    """The lost run again (following, dropout, lost, stop): the same figures, sample for sample."""
+    again = run_follow(scenario("leader-straight"), LOST_AT_S + 5.0, lost_from_s=LOST_AT_S)
+    assert np.array_equal(again.gap_m, lost.gap_m)
+    assert np.array_equal(again.follower_xy, lost.follower_xy)
+    np.testing.assert_equal(again.kpis(), lost.kpis())
+    assert again.states == lost.states
