@@ -99,7 +99,9 @@ def straight() -> Run:
 
 @pytest.fixture(scope="module")
 def s_curve() -> Run:
-    return run_follow(scenario("leader-s-curve"), 30.0)
+    """With noisy detections: σ 5 cm on x and y, 5 cm/s on speed (issue 17's goals on the
+    S-curve are 8 cm / 4 cm RMS within 10 m)."""
+    return run_follow(scenario("leader-s-curve"), 30.0, sigma_m=0.05, speed_sigma_mps=0.05)
 
 
 def _print(name: str, k: dict[str, float]) -> None:
@@ -116,7 +118,7 @@ def test_follows_straight_leader_at_the_gap(straight: Run) -> None:
 
 def test_follows_s_curve_on_the_leaders_path(s_curve: Run) -> None:
     k = s_curve.kpis()
-    _print("leader-s-curve", k)
+    _print("leader-s-curve, noisy detections", k)
     assert k["gap_error_rms_m"] <= 0.3
     assert k["lateral_error_rms_m"] <= 0.1
 

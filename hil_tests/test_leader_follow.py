@@ -199,13 +199,15 @@ class Bench:
         self.x = 0.0
         self.seen = 0
 
-    def step(self, seconds: float, v: float, leader: bool, gap: float = 8.0) -> None:
+    def step(self, seconds: float, v: float, leader: bool, gap: float = 8.0,
+             degraded: bool = False) -> None:
         for _ in range(round(seconds / 0.1)):
             now = self.rt.clock.now_ns()
             self.x += v * 0.1
             self.rt.bus.publish("/fusion/pose", PoseEstimate(
                 now, "world", "base_link", (self.x, 0.5, 0.0), quat_from_rpy(0, 0, 0),
-                linear_velocity=(v, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0)))
+                linear_velocity=(v, 0.0, 0.0), angular_velocity=(0.0, 0.0, 0.0),
+                degraded=degraded))
             pts = np.zeros((100, 3), np.float32)
             pts[:, 0] = np.linspace(self.x - 20, self.x + gap, 100)
             self.rt.bus.publish("/leader/path", PointCloud(now, "world", pts))
@@ -228,6 +230,15 @@ def test_component_steers_back_to_the_path_and_keeps_speed(configs_dir) -> None:
     assert b.ctl.state == "following"
 
 
+def test_component_waits_for_a_trusted_pose_then_keeps_it_through_an_outage(configs_dir) -> None:
+    b = Bench(configs_dir)
+    b.step(1.0, 0.0, True, degraded=True)
+    assert b.ctl.state == "waiting" and all(c.speed_mps == 0.0 for c in b.cmds)
+    b.step(1.0, 0.88, True)
+    b.step(1.0, 0.88, True, degraded=True)  # an outage after the start: keeps following
+    assert b.ctl.state == "following" and b.cmds[-1].speed_mps > 0.8
+
+
 def test_component_stops_smoothly_when_the_leader_is_lost(configs_dir) -> None:
     b = Bench(configs_dir)
     b.step(2.0, 0.88, True)
@@ -248,3 +259,32 @@ def test_component_ignores_a_path_in_another_frame(configs_dir) -> None:
     b.rt.bus.publish("/leader/path", PointCloud(0, "base_link", np.ones((3, 3), np.float32)))
     b.rt.run_for(0.1)
     assert len(b.ctl.path) == 0
+
+
+def test_truth_adapter_publishes_the_contracts_path() -> None:
+    """hil_tests/leader_truth.py (the stand-in for issue 17): world frame, oldest first,
+    points ≥ 0.2 m apart, at most 60 m, a time per point, placed with fusion's pose."""
+    from hil_tests.leader_truth import LeaderTruthAdapter
+
+    rt = Runtime("lockstep", strict=True)
+    rt.add(LeaderTruthAdapter())
+    paths: list[PointCloud] = []
+    leaders: list[LeaderEstimate] = []
+    rt.bus.subscribe("/leader/path", paths.append)
+    rt.bus.subscribe("/leader", leaders.append)
+    q = quat_from_rpy(0, 0, math.pi / 2)  # follower heading +y (north)
+    for i in range(800):  # 80 s at 10 Hz, the follower at 1 m/s, the leader 8 m ahead
+        t = i * 100_000_000
+        rt.bus.publish("/fusion/pose", PoseEstimate(t, "world", "base_link", (0.0, i * 0.1, 0.0), q))
+        rt.bus.publish("/truth/leader", LeaderEstimate(t, True, (8.0, 0.0, 1.9), 0.0, 1.0, 0.0))
+        rt.run_for(0.1)
+    path = paths[-1]
+    assert path.frame_id == "world" and path.points.dtype == np.float32
+    steps = np.hypot(*np.diff(path.points[:, :2], axis=0).T)
+    assert steps.min() >= 0.2 - 1e-4  # float32 at 80 m
+    assert 59.0 < steps.sum() <= 60.0
+    assert np.all(np.diff(path.times_ns) > 0) and len(path.times_ns) == len(path.points)
+    assert path.points[-1, 0] == pytest.approx(0.0, abs=1e-4)  # turned by the pose's yaw
+    assert 79.9 + 8.0 - path.points[-1, 1] < 0.2 + 1e-4  # the newest sample, or one 0.2 m short
+    assert np.all(path.points[:, 2] == 0.0)
+    assert leaders[-1].detected and leaders[-1].position[0] == 8.0

@@ -202,7 +202,7 @@ def predict_pose(pose: PoseEstimate, now_ns: int) -> tuple[float, float, float]:
 class LeaderFollowComponent(Component):
     """``/leader`` + ``/leader/path`` + ``/fusion/pose`` → ``SteeringCommand`` (source leader).
 
-    ``state`` says why it commands what it does: ``waiting`` (no pose or leader yet),
+    ``state`` says why it commands what it does: ``waiting`` (no trusted pose or leader yet),
     ``following``, ``dropout`` (leader unseen, within the timeout), ``lost``, ``too_far``;
     each change is reported as a Diagnostic.
     """
@@ -238,7 +238,10 @@ class LeaderFollowComponent(Component):
         self.path = smooth_path(m.points)
 
     def on_pose(self, m: PoseEstimate) -> None:
-        self.pose = m
+        # wait for the first trusted pose; later degraded ones (a GNSS outage) are kept, as
+        # the path was laid with the same drifting pose and stays consistent with it
+        if self.pose is not None or not m.degraded:
+            self.pose = m
 
     def _unseen_s(self, now: int) -> float:
         le = self.leader
