@@ -17,11 +17,11 @@ marked ``emulate: true``). ``agrihil run``, ``demo``, ``sim`` and ``record`` bui
 from __future__ import annotations
 
 from collections.abc import Callable
-
 from typing import Any
 
 from agrihil.config import ControlMode, DriverType, Vehicle
 from agrihil.control.drive import Drive
+from agrihil.control.leader_follow import LeaderFollowComponent
 from agrihil.control.rows_follow import RowFollower
 from agrihil.control.safety import SafetySupervisor
 from agrihil.errors import UserError
@@ -61,6 +61,7 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
 PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera", "leader")
 
 
+# vehicle.control.mode → the controller's components (each publishes /control/request)
 def check_names(names: list[str]) -> None:
     unknown = [n for n in names if n not in PIPELINES]
     if unknown:
@@ -104,6 +105,7 @@ def configured(vehicle: Vehicle) -> tuple[list[str], list[str]]:
 # /control/request with its own source); "none" has no controller and no supervisor
 CONTROLLERS: dict[str, Factory] = {
     ControlMode.ROW_FOLLOWING.value: lambda v: [RowFollower(v)],
+    ControlMode.LEADER_FOLLOWING.value: lambda v: [LeaderFollowComponent(v)],
 }
 
 
