@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 from agrihil.config import DriverType, Vehicle
 from agrihil.errors import UserError
-from agrihil.fusion.components import fusion_components
+from agrihil.fusion.components import SYNC_PREFIX, fusion_components
+from agrihil.perception.rows_camera.component import CameraRowsComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
 from agrihil.runtime import Component
@@ -34,6 +35,18 @@ def _rows_gridmap(vehicle: Vehicle) -> list[Component]:
     return [GridMapRowsComponent()]
 
 
+CAMERAS = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
+           DriverType.SIM_CAMERA)
+
+
+def _rows_camera(vehicle: Vehicle) -> list[Component]:
+    """Seed 000 on the first camera's frames as fusion syncs them (the camera fusion uses)."""
+    cam = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    if cam is None:
+        raise UserError(f"pipeline rows_camera: vehicle {vehicle.name!r} has no camera device")
+    return [CameraRowsComponent(f"{SYNC_PREFIX}/{cam}/rgbd")]
+
+
 # name → (one-line description, fusion needed, its own components)
 PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "fusion": ("clock sync, vehicle pose, LiDAR/AHRS/GNSS cloud, stereo ground plane, "
@@ -41,13 +54,15 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "rows_lidar": ("seed 001 rice rows from the LiDAR cloud (/rows/lidar)", True, _rows_lidar),
     "rows_gridmap": ("seed 003 crop rows on a stereo grid map (/rows/gridmap)", True,
                      _rows_gridmap),
+    "rows_camera": ("seed 000 crop rows from the camera image, tracked (/rows/camera)", True,
+                    _rows_camera),
 }
 
 
 # Names the example vehicles already list whose pipelines have not landed: `config check`
 # says "not available in this build" for them (a warning) and refuses any other unknown name.
 # A name registered in PIPELINES above is available, whether or not it is also listed here.
-PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera", "leader")
+PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "leader")
 
 
 def check_names(names: list[str]) -> None:

@@ -1,0 +1,70 @@
+"""Image rows onto the ground, in base_link: camera mount + fusion's ground plane.
+
+A pixel (u, v) is a ray from the camera's optical centre, d = ((u − cx)/fx, (v − cy)/fy, 1)
+in the optical frame (z forward, x right, y down), turned into base_link by the camera mount
+(``camera_optical_to_base``). It meets the ground plane z = a·x + b·y + c (base_link; fusion's
+``ground_plane`` estimate, published in its diagnostics as plane_a, plane_b, plane_c_m; the
+flat z = 0 until one arrives) at t = (a·oₓ + b·o_y + c − o_z)/(d_z − a·dₓ − b·d_y). Each image
+row's sampled points land on the ground and a least-squares line lateral = y₀ + slope·x
+through them is the row in base_link.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrihil.messages import CameraIntrinsics, Pose, camera_optical_to_base
+
+
+@dataclass(frozen=True)
+class GroundLine:
+    """A row on the ground in base_link: lateral y = y0 + slope·x, over [x_near, x_far]."""
+
+    y0: float
+    slope: float
+    x_near: float
+    x_far: float
+
+    def at(self, x: float) -> float:
+        return self.y0 + self.slope * x
+
+
+def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
+                     plane: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                     max_range_m: float = 15.0) -> np.ndarray:
+    """(N, 2) pixels → (N, 3) base_link points on the plane; NaN where the ray misses it
+    (above the horizon) or lands beyond ``max_range_m``."""
+    uv = np.asarray(uv, float).reshape(-1, 2)
+    T = camera_optical_to_base(mount)
+    d_opt = np.column_stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy,
+                             np.ones(len(uv))])
+    d = d_opt @ T[:3, :3].T
+    o = T[:3, 3]
+    a, b, c = plane
+    den = d[:, 2] - a * d[:, 0] - b * d[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (a * o[0] + b * o[1] + c - o[2]) / den
+    p = o + t[:, None] * d
+    bad = ~(t > 0) | (np.hypot(p[:, 0], p[:, 1]) > max_range_m)
+    p[bad] = np.nan
+    return p
+
+
+def ground_line(polyline: np.ndarray, intr: CameraIntrinsics, mount: Pose,
+                plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> GroundLine | None:
+    """The least-squares ground line of an image polyline (x, y pixels); None if fewer than
+    two of its points land on the ground."""
+    p = pixels_to_ground(polyline, intr, mount, plane)
+    p = p[np.isfinite(p[:, 0])]
+    if len(p) < 2 or np.ptp(p[:, 0]) < 0.05:
+        return None
+    slope, y0 = np.polyfit(p[:, 0], p[:, 1], 1)
+    return GroundLine(float(y0), float(slope), float(p[:, 0].min()), float(p[:, 0].max()))
+
+
+def heading(line: GroundLine) -> float:
+    """Angle from base_link x to the row, counter-clockwise (DESIGN: heading_error_rad)."""
+    return math.atan(line.slope)

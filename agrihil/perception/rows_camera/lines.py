@@ -1,0 +1,299 @@
+"""Row lines from a centre-line mask (seed 000 §2.4): fragments, IoU-Plus merge, filters.
+
+1. **clean-up and fragments**: the mask is cut into horizontal bands; in each band the
+   connected components (OpenCV) of at least ``min_px`` pixels are fragments. Banding keeps
+   two rows that touch far away (perspective) from becoming one component; the merge below
+   puts each row back together.
+2. **least squares** (eqs. 1–3) per fragment. Seed 000 writes y = m·x + b, which cannot hold
+   a vertical row (rows run bottom to top in the image); here every line is x = a·y + b
+   (seed axes swapped once: a = 1/m), fitted by the same normal equations with x and y
+   exchanged.
+3. **IoU-Plus merge** (eqs. 4–7): two lines belong to one row when their expanded boxes
+   overlap (2D IoU > 0, eq. 4) or, when they do not, overlap horizontally (H IoU ≥
+   ``h_iou_min``, eq. 5), their angles differ by < ``max_dslope_deg`` (ΔSlope) and each
+   centroid lies within ``max_dcentroid_frac`` of the image width of the other's line
+   (ΔCentroid, measured across the row: two fragments of one broken row lie far apart along
+   it). Merged lines are refitted on the union of their pixels, until nothing merges. A
+   merge must also leave a row one quadratic explains (RMS ≤ ``merge_rms_frac``·W): far
+   off, where rows converge, fragments of two rows pass IoU-Plus but bend like no row.
+4. **direction filter**: lines more than ``max_angle_deg`` from the image vertical are
+   horizontal noise.
+5. **second stage** deduplication: lines sharing image rows whose x at their common middle
+   y differs by less
+   than ``dedup_px_frac``·W and whose angles differ by < ``dedup_deg``: the one covering
+   more pixels stays.
+6. **curved rows**: where the straight line's RMS residual exceeds ``curve_rms_px`` a
+   quadratic x = c₂y² + c₁y + c₀ is the row model (CRBD's rows are mostly curved).
+
+Every IoU-Plus part and the second stage can be switched off (``LineConfig``), so seed 000
+Table 2's ablation can be rerun (``agrihil eval camera-rows --ablation``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class LineConfig:
+    bands: int = 8
+    min_px_frac: float = 2e-4  # of the image area: smaller fragments are weeds or noise
+    max_fragment_w_frac: float = 0.2  # wider band pieces are rows that touch, or weed patches
+    expand_px_frac: float = 0.02  # box expansion (of the image width)
+    use_iou: bool = True  # eq. 4
+    use_h_iou: bool = True  # eq. 5
+    use_dslope: bool = True
+    use_dcentroid: bool = True
+    h_iou_min: float = 0.1
+    max_dslope_deg: float = 12.0
+    max_dcentroid_frac: float = 0.04
+    max_angle_deg: float = 60.0  # from the image vertical
+    second_stage: bool = True
+    dedup_px_frac: float = 0.03
+    dedup_deg: float = 6.0
+    curve_rms_px: float = 1.5
+    merge_rms_frac: float = 0.008  # a merged row must fit one quadratic this well (of W)
+    min_rows_frac: float = 0.15  # a final row spans at least this much of the image height
+
+
+@dataclass
+class RowFit:
+    """One row in the image: x = poly(y) over [y_top, y_bottom], and the pixels behind it."""
+
+    coef: np.ndarray  # numpy.polyval order: highest power first (degree 1 or 2)
+    line: tuple[float, float]  # (a, b) of the straight least-squares fit x = a·y + b
+    y_top: float
+    y_bottom: float
+    pixels: np.ndarray  # (N, 2) x, y
+    box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x, y, w, h (eqs. 6–7)
+    centroid: tuple[float, float] = (0.0, 0.0)  # eq. 3
+    id: int = -1
+
+    @property
+    def coverage(self) -> int:
+        return len(self.pixels)
+
+    def x_at(self, y: np.ndarray | float) -> np.ndarray:
+        """x of the row at image row(s) y; a curve goes on as its tangent beyond its ends
+        (a quadratic extrapolated bends away fast)."""
+        y = np.asarray(y, float)
+        if len(self.coef) < 3:
+            return np.polyval(self.coef, y)
+        yc = np.clip(y, self.y_top, self.y_bottom)
+        return np.polyval(self.coef, yc) + np.polyval(np.polyder(self.coef), yc) * (y - yc)
+
+    @property
+    def slope(self) -> float:
+        """dx/dy of the straight fit."""
+        return self.line[0]
+
+    def line_x(self, y: float) -> float:
+        return self.line[0] * y + self.line[1]
+
+    @property
+    def angle_deg(self) -> float:
+        """Angle from the image vertical (positive: leaning right going down)."""
+        return math.degrees(math.atan(self.slope))
+
+    def scaled(self, s: float) -> RowFit:
+        """The same row on an image ``s`` times as large (x and y both)."""
+        deg = len(self.coef) - 1
+        coef = np.array([c * s ** (1 - (deg - k)) for k, c in enumerate(self.coef)])
+        bx, by, bw, bh = self.box
+        return RowFit(coef, (self.line[0], self.line[1] * s), self.y_top * s, self.y_bottom * s,
+                      self.pixels * s, (bx * s, by * s, bw * s, bh * s),
+                      (self.centroid[0] * s, self.centroid[1] * s), self.id)
+
+    def polyline(self, n: int = 12) -> np.ndarray:
+        """(n, 2) points x, y top to bottom."""
+        ys = np.linspace(self.y_top, self.y_bottom, n)
+        return np.column_stack([self.x_at(ys), ys])
+
+
+def least_squares(px: np.ndarray) -> tuple[float, float]:
+    """Seed 000 eqs. 1–3 with x and y exchanged: x = a·y + b through the centroid."""
+    x, y = px[:, 0].astype(float), px[:, 1].astype(float)
+    xm, ym = x.mean(), y.mean()  # eq. 3
+    dy = y - ym
+    syy = float(dy @ dy)
+    a = float((x - xm) @ dy / syy) if syy > 0 else 0.0  # eq. 2
+    return a, float(xm - a * ym)
+
+
+def fit(px: np.ndarray, cfg: LineConfig, pad: float, curve: bool = False) -> RowFit:
+    """The straight fit of ``px``; with ``curve``, a quadratic where the line fits badly."""
+    a, b = least_squares(px)
+    coef = np.array([a, b])
+    y = px[:, 1].astype(float)
+    if curve and cfg.curve_rms_px > 0 and np.ptp(y) > 20:
+        rms = float(np.sqrt(np.mean((px[:, 0] - (a * y + b)) ** 2)))
+        if rms > cfg.curve_rms_px:
+            coef = np.polyfit(y, px[:, 0].astype(float), 2)
+    x0, x1 = float(px[:, 0].min()), float(px[:, 0].max())
+    y0, y1 = float(y.min()), float(y.max())
+    return RowFit(coef, (a, b), y0, y1 + 1.0, px,
+                  (x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad),
+                  (float(px[:, 0].mean()), float(y.mean())))
+
+
+def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
+    """Per horizontal band, its connected components as fitted fragments."""
+    h, w = mask.shape
+    pad = cfg.expand_px_frac * w
+    min_px = max(3, int(cfg.min_px_frac * h * w))
+    edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
+    out: list[RowFit] = []
+    for y0, y1 in zip(edges[:-1], edges[1:]):
+        band = np.ascontiguousarray(mask[y0:y1])
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(band, connectivity=8)
+        for k in range(1, n):
+            if stats[k, cv2.CC_STAT_AREA] < min_px:
+                continue
+            if stats[k, cv2.CC_STAT_WIDTH] > cfg.max_fragment_w_frac * w:
+                continue
+            yy, xx = np.nonzero(labels == k)
+            out.append(fit(np.column_stack([xx, yy + y0]), cfg, pad))
+    return out
+
+
+def _overlap(a0: float, a1: float, b0: float, b1: float) -> float:
+    return max(0.0, min(a1, b1) - max(a0, b0))
+
+
+def iou_2d(bi: tuple[float, ...], bj: tuple[float, ...]) -> float:
+    """Seed 000 eq. 4 with eqs. 6–7 (boxes x, y, w, h)."""
+    iw = _overlap(bi[0], bi[0] + bi[2], bj[0], bj[0] + bj[2])
+    ih = _overlap(bi[1], bi[1] + bi[3], bj[1], bj[1] + bj[3])
+    inter = iw * ih
+    return inter / (bi[2] * bi[3] + bj[2] * bj[3] - inter)
+
+
+def h_iou(bi: tuple[float, ...], bj: tuple[float, ...]) -> float:
+    """Seed 000 eq. 5: overlap of the boxes' x-ranges."""
+    iw = _overlap(bi[0], bi[0] + bi[2], bj[0], bj[0] + bj[2])
+    return iw / (bi[2] + bj[2] - iw)
+
+
+def d_slope_deg(li: RowFit, lj: RowFit) -> float:
+    return abs(li.angle_deg - lj.angle_deg)
+
+
+def d_centroid_px(li: RowFit, lj: RowFit) -> float:
+    """Across-row centroid distance: the shorter line's centroid to the longer line's straight
+    fit (x at the centroid's y) — the longer line's slope is the one to trust so far out."""
+    short, long_ = sorted((li, lj), key=lambda l: l.y_bottom - l.y_top)
+    x, y = short.centroid
+    return abs(x - long_.line_x(y))
+
+
+def same_row(li: RowFit, lj: RowFit, cfg: LineConfig, width: int) -> bool:
+    """IoU-Plus: the four criteria of seed 000 §2.4, each switchable."""
+    if cfg.use_iou or cfg.use_h_iou:
+        overlap = cfg.use_iou and iou_2d(li.box, lj.box) > 0
+        if not overlap and cfg.use_h_iou:
+            overlap = h_iou(li.box, lj.box) >= cfg.h_iou_min
+        if not overlap:
+            return False
+    if cfg.use_dslope and d_slope_deg(li, lj) >= cfg.max_dslope_deg:
+        return False
+    if cfg.use_dcentroid and d_centroid_px(li, lj) >= cfg.max_dcentroid_frac * width:
+        return False
+    return True
+
+
+def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
+    """IoU-Plus merge until no pair merges (the nearest pair along y first)."""
+    if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
+        return list(lines)  # the baseline (Table 2 row A): every fragment is a line
+    pad = cfg.expand_px_frac * width
+    rows = sorted(lines, key=lambda l: l.centroid[1])
+    changed = True
+    while changed:
+        changed = False
+        i = 0
+        while i < len(rows):
+            j = i + 1
+            while j < len(rows):
+                px = np.vstack([rows[i].pixels, rows[j].pixels])
+                if same_row(rows[i], rows[j], cfg, width) and _one_curve(px, cfg, width):
+                    rows[i] = fit(px, cfg, pad)
+                    del rows[j]
+                    changed = True
+                    j = i + 1  # the grown line may now reach fragments it did not before
+                else:
+                    j += 1
+            i += 1
+    return rows
+
+
+def _one_curve(px: np.ndarray, cfg: LineConfig, width: int) -> bool:
+    """Whether a quadratic x(y) explains the union of two lines' pixels: where rows converge
+    far away, fragments of two rows pass IoU-Plus, but together they bend like no row."""
+    if cfg.merge_rms_frac <= 0:
+        return True
+    y, x = px[:, 1].astype(float), px[:, 0].astype(float)
+    deg = 2 if np.ptp(y) > 20 else 1
+    res = x - np.polyval(np.polyfit(y, x, deg), y)
+    return float(np.sqrt(np.mean(res ** 2))) <= cfg.merge_rms_frac * width
+
+
+def direction_filter(lines: list[RowFit], cfg: LineConfig) -> list[RowFit]:
+    return [l for l in lines if abs(l.angle_deg) <= cfg.max_angle_deg]
+
+
+def deduplicate(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
+    """Second stage: of lines close in x (at their shared middle y) and angle, the largest."""
+    keep: list[RowFit] = []
+    for l in sorted(lines, key=lambda l: -l.coverage):
+        dup = False
+        for k in keep:
+            top, bottom = max(l.y_top, k.y_top), min(l.y_bottom, k.y_bottom)
+            if bottom <= top:
+                continue  # one above the other: fragments of a row, not two lines on it
+            y = 0.5 * (top + bottom)
+            if (abs(float(l.x_at(y) - k.x_at(y))) < cfg.dedup_px_frac * width
+                    and d_slope_deg(l, k) < cfg.dedup_deg):
+                dup = True
+                break
+        if not dup:
+            keep.append(l)
+    return keep
+
+
+def fit_rows(mask: np.ndarray, cfg: LineConfig | None = None) -> list[RowFit]:
+    """The whole §2.4 chain on one mask; rows left to right (at the image bottom)."""
+    cfg = cfg or LineConfig()
+    h, w = mask.shape
+    rows = merge(fragments(mask, cfg), cfg, w)
+    rows = direction_filter(rows, cfg)
+    if cfg.second_stage:
+        rows = deduplicate(rows, cfg, w)
+    rows = [r for r in rows if r.y_bottom - r.y_top >= cfg.min_rows_frac * h]
+    rows = [fit(r.pixels, cfg, cfg.expand_px_frac * w, curve=True) for r in rows]
+    return sorted(rows, key=lambda r: float(r.x_at(r.y_bottom)))
+
+
+def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
+    """Seed 000 Table 2's rows A–D on this pipeline."""
+    b = base or LineConfig()
+    off = dict(use_iou=False, use_h_iou=False, use_dslope=False, use_dcentroid=False,
+               second_stage=False)
+    return {
+        "A_baseline": replace(b, **off),
+        "B1_iou_hiou": replace(b, **{**off, "use_iou": True, "use_h_iou": True}),
+        "B2_iou_hiou_dslope": replace(b, **{**off, "use_iou": True, "use_h_iou": True,
+                                             "use_dslope": True}),
+        "B3_iou_hiou_dcentroid": replace(b, **{**off, "use_iou": True, "use_h_iou": True,
+                                                "use_dcentroid": True}),
+        "B4_dslope_dcentroid": replace(b, **{**off, "use_dslope": True, "use_dcentroid": True}),
+        "C_iou_plus": replace(b, second_stage=False),
+        "D_iou_plus_dedup": b,
+    }
+
+
+__all__ = ["LineConfig", "RowFit", "fit_rows", "fragments", "merge", "same_row", "iou_2d",
+           "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares"]

@@ -1,0 +1,122 @@
+"""Row centre-line segmentation behind one interface (seed 000 §2.2 i), picked by name.
+
+A segmenter takes an RGB image (H, W, 3) uint8 and returns a binary mask (H, W) uint8 0/255
+of crop-row pixels, in the image's own pixel grid. ``classical`` needs no training: excess
+green ExG = 2g − r − b on chromaticity-normalised channels, Otsu's threshold on it (OpenCV),
+an opening against speckle; then, since the line stage wants *centre lines* like the
+network's masks, each horizontal band's column profile of vegetation is smoothed and its
+peaks (scipy ``find_peaks``) are the row centres, joined band to band into a thin mask. A
+component-per-plant mask would make every seedling its own "row"; the profile does not care
+whether the crop is separate seedlings or a closed canopy.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
+
+Segmenter = Callable[[np.ndarray], np.ndarray]
+
+
+@dataclass
+class ClassicalConfig:
+    """ExG + Otsu, then centre lines from band profiles; sizes are fractions of the image, so
+    any image size works."""
+
+    open_frac: float = 0.006  # speckle: weeds' specks, single pixels
+    min_exg: float = 0.02  # Otsu on a frame with no green at all must not invent rows
+    bands: int = 30  # centre-line bands over the image height
+    sigma_frac: float = 0.012  # profile smoothing (of the width): about a row's half width
+    prominence: float = 0.12  # of the band's plant fraction, what a row peak must stand out
+    min_fill: float = 0.05  # a band needs this much plant fraction at a peak
+    link_frac: float = 0.03  # peaks of adjacent bands this close (of the width) are one line
+    line_frac: float = 0.008  # drawn centre-line width (of the width)
+
+
+def exg(rgb: np.ndarray) -> np.ndarray:
+    """Excess green 2g − r − b on r, g, b = channel / (R + G + B), in [−1, 2]."""
+    f = rgb.astype(np.float32)
+    s = f.sum(axis=2) + 1e-6
+    r, g, b = f[..., 0] / s, f[..., 1] / s, f[..., 2] / s
+    return 2.0 * g - r - b
+
+
+def plant_mask(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
+    """ExG, Otsu's threshold (OpenCV), an opening: the vegetation pixels (0/255)."""
+    cfg = cfg or ClassicalConfig()
+    e = exg(rgb)
+    e8 = np.clip((e + 1.0) * 85.0, 0, 255).astype(np.uint8)  # [−1, 2] → [0, 255]
+    thr, mask = cv2.threshold(e8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    if thr / 85.0 - 1.0 < cfg.min_exg:
+        mask = (e > cfg.min_exg).astype(np.uint8) * 255
+    k = max(1, int(round(cfg.open_frac * rgb.shape[0])))
+    if k > 1:
+        mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
+    return mask
+
+
+def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.ndarray]]:
+    """Per horizontal band: (band centre y, x of the row centres): peaks of the band's
+    smoothed column profile of vegetation — a row is where plants are densest across it,
+    whether the crop is sparse seedlings or a closed canopy."""
+    h, w = mask.shape
+    edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
+    sigma = max(1.0, cfg.sigma_frac * w)
+    # every band's column profile at once: cumulative sums over y, differences at the edges
+    cum = np.vstack([np.zeros((1, w)), np.cumsum(mask > 0, axis=0, dtype=np.float64)])
+    span = np.maximum(np.diff(edges), 1)[:, None]
+    prof = gaussian_filter1d((cum[edges[1:]] - cum[edges[:-1]]) / span, sigma, axis=1,
+                             mode="nearest")
+    out = []
+    for k in range(cfg.bands):
+        if edges[k + 1] <= edges[k]:
+            continue
+        p = prof[k]
+        peaks, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
+                              height=cfg.min_fill, distance=max(1, int(2 * sigma)))
+        out.append((0.5 * (edges[k] + edges[k + 1]), peaks.astype(np.float64)))
+    return out
+
+
+def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
+    """A centre-line mask from a vegetation mask: each band's peaks joined to the nearest
+    peak of the band below (within ``link_frac``), drawn ``line_frac`` wide; the mask runs
+    from the top band's centre to the bottom band's."""
+    cfg = cfg or ClassicalConfig()
+    h, w = mask.shape
+    out = np.zeros((h, w), np.uint8)
+    thick = max(1, int(round(cfg.line_frac * w)))
+    link = cfg.link_frac * w
+    bands = band_peaks(mask, cfg)
+    # a peak with no partner in the band below (or above) is a weed or a clod, not a row
+    for (ya, xa), (yb, xb) in zip(bands[:-1], bands[1:]):
+        if not len(xa) or not len(xb):
+            continue
+        d = np.abs(xa[:, None] - xb[None, :])
+        for i in range(len(xa)):
+            j = int(np.argmin(d[i]))
+            if d[i, j] < link:
+                cv2.line(out, (int(round(xa[i])), int(round(ya))),
+                         (int(round(xb[j])), int(round(yb))), 255, thick)
+    return out
+
+
+def classical(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
+    """ExG + Otsu + opening, then the rows' centre lines (a mask like the network's)."""
+    cfg = cfg or ClassicalConfig()
+    return centre_lines(plant_mask(rgb, cfg), cfg)
+
+
+SEGMENTERS: dict[str, Callable[[], Segmenter]] = {"classical": lambda: classical}
+
+
+def segmenter(name: str) -> Segmenter:
+    """The segmenter called ``name``."""
+    if name not in SEGMENTERS:
+        raise ValueError(f"segmentation {name!r}: expected one of {', '.join(SEGMENTERS)}")
+    return SEGMENTERS[name]()

@@ -1,0 +1,138 @@
+"""Row-line tracking across frames (seed 000 §2.5): Kalman filter + Hungarian assignment.
+
+Each track is a Kalman filter (eqs. 8–12) on x = (μx, μy, a, h, vx, vy): the line's centroid,
+its slope a = dx/dy (seed 000's m with the image axes swapped, see ``lines``), its vertical
+extent h, and the centroid's velocity, under eq. 13's constant-velocity transition (the
+centroid moves by its velocity each frame; slope and extent are held). Detections are
+z = (μx, μy, a, h). Association: ``scipy.optimize.linear_sum_assignment`` on eq. 14,
+C = β₁(1 − IoU(B, B′)) + β₂‖μ − μ′‖/W + β₃|a − a′| with β = (0.5, 0.3, 0.2); a pair costing
+more than ``max_cost`` is no match. Track states: ``initial`` (new), ``active`` (matched
+again), ``inactive`` (missed); a track missed more than ``max_missed`` (3) frames in a row is
+removed, so a row lost for up to three frames keeps its id. A filterpy-style library would
+add a dependency for 20 lines of matrix algebra on a 6-state model, so the filter is written
+out here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from agrihil.perception.rows_camera.lines import RowFit, iou_2d
+
+# seed 000 eq. 13
+A = np.eye(6)
+A[0, 4] = A[1, 5] = 1.0
+H = np.hstack([np.eye(4), np.zeros((4, 2))])
+
+
+@dataclass
+class TrackerConfig:
+    betas: tuple[float, float, float] = (0.5, 0.3, 0.2)  # seed 000 eq. 14
+    max_cost: float = 0.45
+    max_missed: int = 3
+    q_pos_px: float = 2.0  # process noise per frame (px, slope, px)
+    q_slope: float = 0.02
+    q_extent_px: float = 5.0
+    q_vel_px: float = 1.0
+    r_pos_px: float = 3.0  # detection noise
+    r_slope: float = 0.05
+    r_extent_px: float = 10.0
+
+
+@dataclass
+class Track:
+    id: int
+    x: np.ndarray
+    P: np.ndarray
+    state: str = "initial"  # initial | active | inactive
+    hits: int = 1
+    missed: int = 0
+    row: RowFit | None = None  # the last detection matched
+
+    def box(self) -> tuple[float, float, float, float]:
+        """The predicted line's box (x, y, w, h): its end points at μy ± h/2."""
+        mx, my, a, h = self.x[:4]
+        xs = (mx - a * h / 2, mx + a * h / 2)
+        return (min(xs), my - h / 2, abs(xs[1] - xs[0]) + 1.0, max(h, 1.0))
+
+
+def measurement(r: RowFit) -> np.ndarray:
+    mx, my = r.centroid
+    return np.array([mx, my, r.slope, r.y_bottom - r.y_top])
+
+
+def line_box(r: RowFit) -> tuple[float, float, float, float]:
+    """The detection's line box in the same terms as :meth:`Track.box`."""
+    mx, my, a, h = measurement(r)
+    xs = (mx - a * h / 2, mx + a * h / 2)
+    return (min(xs), my - h / 2, abs(xs[1] - xs[0]) + 1.0, max(h, 1.0))
+
+
+@dataclass
+class RowTracker:
+    width: int
+    cfg: TrackerConfig = field(default_factory=TrackerConfig)
+    tracks: list[Track] = field(default_factory=list)
+    next_id: int = 0
+
+    def __post_init__(self) -> None:
+        c = self.cfg
+        self.Q = np.diag([c.q_pos_px, c.q_pos_px, c.q_slope, c.q_extent_px, c.q_vel_px,
+                          c.q_vel_px]) ** 2
+        self.R = np.diag([c.r_pos_px, c.r_pos_px, c.r_slope, c.r_extent_px]) ** 2
+
+    def cost(self, t: Track, r: RowFit) -> float:
+        """Seed 000 eq. 14."""
+        b1, b2, b3 = self.cfg.betas
+        z = measurement(r)
+        iou = iou_2d(t.box(), line_box(r))
+        dist = float(np.hypot(t.x[0] - z[0], t.x[1] - z[1])) / self.width
+        return b1 * (1.0 - iou) + b2 * dist + b3 * abs(float(t.x[2] - z[2]))
+
+    def _new(self, r: RowFit) -> Track:
+        x = np.zeros(6)
+        x[:4] = measurement(r)
+        P = np.diag([self.cfg.r_pos_px, self.cfg.r_pos_px, self.cfg.r_slope,
+                     self.cfg.r_extent_px, 10.0, 10.0]) ** 2
+        t = Track(self.next_id, x, P, row=r)
+        self.next_id += 1
+        return t
+
+    def update(self, rows: list[RowFit]) -> list[Track]:
+        """One frame: predict (eqs. 8–9), assign (eq. 14), correct (eqs. 10–12); the tracks
+        that are shown: matched this frame, or missed for at most ``max_missed`` frames
+        (their prediction). Each matched row gets its track's id."""
+        for t in self.tracks:
+            t.x = A @ t.x  # eq. 8
+            t.P = A @ t.P @ A.T + self.Q  # eq. 9
+        matched_t: set[int] = set()
+        matched_r: set[int] = set()
+        if self.tracks and rows:
+            C = np.array([[self.cost(t, r) for r in rows] for t in self.tracks])
+            ti, ri = linear_sum_assignment(C)
+            for i, j in zip(ti, ri):
+                if C[i, j] > self.cfg.max_cost:
+                    continue
+                t = self.tracks[i]
+                S = H @ t.P @ H.T + self.R
+                K = t.P @ H.T @ np.linalg.inv(S)  # eq. 10
+                t.x = t.x + K @ (measurement(rows[j]) - H @ t.x)  # eq. 11
+                t.P = (np.eye(6) - K @ H) @ t.P  # eq. 12
+                t.state, t.hits, t.missed, t.row = "active", t.hits + 1, 0, rows[j]
+                rows[j].id = t.id
+                matched_t.add(i)
+                matched_r.add(j)
+        for i, t in enumerate(self.tracks):
+            if i not in matched_t:
+                t.missed += 1
+                t.state = "inactive"
+        self.tracks = [t for t in self.tracks if t.missed <= self.cfg.max_missed]
+        for j, r in enumerate(rows):
+            if j not in matched_r:
+                t = self._new(r)
+                r.id = t.id
+                self.tracks.append(t)
+        return list(self.tracks)

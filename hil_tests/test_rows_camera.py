@@ -1,0 +1,197 @@
+"""Camera rows (seed 000): IoU-Plus on hand-made fragments, the tracker's ids through a
+dropout, the ablation switches, and the whole pipeline on a simulated paddy frame against
+the simulator's truth (image lines and base_link rows)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from agrihil.perception.rows_camera.lines import (
+    LineConfig, RowFit, ablation_configs, deduplicate, fit, fit_rows, h_iou, iou_2d, merge,
+    same_row,
+)
+from agrihil.perception.rows_camera.tracker import RowTracker
+
+W = 320
+CFG = LineConfig()
+PAD = CFG.expand_px_frac * W
+
+
+def _segment(x0: float, y0: float, x1: float, y1: float, width: int = 3) -> np.ndarray:
+    """Pixels (x, y) of a straight stroke ``width`` px wide from (x0, y0) to (x1, y1)."""
+    ys = np.arange(int(y0), int(y1))
+    xs = x0 + (x1 - x0) * (ys - y0) / (y1 - y0)
+    return np.array([(round(x) + k, y) for x, y in zip(xs, ys) for k in range(width)])
+
+
+def _frag(*a: float) -> RowFit:
+    return fit(_segment(*a), CFG, PAD)
+
+
+def test_iou_and_h_iou_are_seed_000_eqs_4_and_5():
+    a, b = (0.0, 0.0, 10.0, 10.0), (5.0, 5.0, 10.0, 10.0)
+    assert iou_2d(a, b) == pytest.approx(25 / 175)
+    assert iou_2d(a, (20.0, 0.0, 5.0, 5.0)) == 0.0
+    # no 2D overlap, but the x-ranges overlap by 5 of 15
+    assert h_iou(a, (5.0, 30.0, 10.0, 10.0)) == pytest.approx(5 / 15)
+
+
+def test_a_broken_row_is_merged_and_its_neighbour_kept_apart():
+    # one row leaning right, broken by a 40 px gap (missing seedlings); its neighbour 30 px
+    # to the right with nearly the same lean
+    top, bottom = _frag(150, 100, 160, 140), _frag(170, 180, 180, 220)
+    neighbour = _frag(180, 100, 190, 140)
+    assert iou_2d(top.box, bottom.box) == 0.0 and h_iou(top.box, bottom.box) > 0  # eq. 5 case
+    assert same_row(top, bottom, CFG, W)
+    assert not same_row(top, neighbour, CFG, W)
+    rows = merge([top, neighbour, bottom], CFG, W)
+    assert len(rows) == 2
+    merged = max(rows, key=lambda r: r.coverage)
+    assert merged.coverage == top.coverage + bottom.coverage
+    assert merged.slope == pytest.approx(0.25, abs=0.01)  # the whole row's lean, refitted
+
+
+def test_ablation_switches_change_the_merge():
+    top, bottom = _frag(150, 100, 160, 140), _frag(170, 180, 180, 220)
+    cross = _frag(150, 180, 120, 220)  # leaning the other way below the gap
+    cfgs = ablation_configs(CFG)
+    assert len(merge([top, bottom], cfgs["A_baseline"], W)) == 2  # nothing merges
+    assert len(merge([top, bottom], cfgs["D_iou_plus_dedup"], W)) == 1
+    # without ΔSlope the crossing fragment is taken for the same row
+    assert same_row(top, cross, cfgs["B3_iou_hiou_dcentroid"], W) is False  # ΔCentroid stops it
+    assert same_row(top, cross, cfgs["B1_iou_hiou"], W) is True
+    assert same_row(top, cross, cfgs["C_iou_plus"], W) is False
+
+
+def test_second_stage_keeps_the_larger_of_two_lines_on_one_row():
+    big, small = _frag(100, 0, 110, 240), _frag(104, 0, 114, 240)
+    small.pixels = small.pixels[::3]  # covers a third as many pixels
+    other = _frag(160, 0, 170, 240)
+    kept = deduplicate([small, big, other], CFG, W)
+    assert len(kept) == 2 and kept[0] is big and kept[1] is other
+    # the switch: fragments of two touching strokes, no merge; the second stage halves them
+    mask = np.zeros((240, W), np.uint8)
+    mask[:, 100:104] = 255
+    mask[:, 105:107] = 255
+    a = replace(ablation_configs(CFG)["A_baseline"], min_rows_frac=0.0)
+    assert len(fit_rows(mask, a)) == 2 * CFG.bands
+    assert len(fit_rows(mask, replace(a, second_stage=True))) == CFG.bands
+
+
+def _rows_at(xs: list[float]) -> list[RowFit]:
+    return [_frag(x, 60, x + 5, 220) for x in xs]
+
+
+def test_tracker_keeps_ids_through_a_three_frame_dropout_and_drops_after_four():
+    tr = RowTracker(W)
+    ids = []
+    for k in range(5):  # the rows drift 2 px right per frame (the vehicle turns)
+        rows = _rows_at([80 + 2 * k, 160 + 2 * k, 240 + 2 * k])
+        tr.update(rows)
+        ids.append([r.id for r in rows])
+    assert ids[0] == [0, 1, 2] and all(i == ids[0] for i in ids)
+    assert {t.state for t in tr.tracks} == {"active"}
+    for k in range(5, 8):  # row 1 missing for three frames
+        rows = _rows_at([80 + 2 * k, 240 + 2 * k])
+        tr.update(rows)
+        assert [r.id for r in rows] == [0, 2]
+    assert [t.state for t in tr.tracks if t.id == 1] == ["inactive"]
+    rows = _rows_at([96, 176, 256])  # frame 8
+    tr.update(rows)
+    assert [r.id for r in rows] == [0, 1, 2]  # the prediction carried it to where it reappears
+    for k in range(9, 13):  # a four-frame dropout: the track is gone, the row comes back new
+        tr.update(_rows_at([80 + 2 * k, 240 + 2 * k]))
+    rows = _rows_at([106, 186, 266])  # frame 13
+    tr.update(rows)
+    assert [r.id for r in rows] == [0, 3, 2] and 1 not in {t.id for t in tr.tracks}
+
+
+# --------------------------------------------------------------------------- simulated frame
+
+
+@pytest.fixture(scope="module")
+def paddy_frame():
+    """One rendered rice-paddy frame from the rice weeder's camera (320 × 180) with truth."""
+    from pathlib import Path
+
+    from agrihil.config import load_vehicle
+    from agrihil.sim.scenario import load_scenario
+    from agrihil.sim.sensors import build_sources
+    from agrihil.sim.truth import TruthPublisher
+    from agrihil.sim.vehicle import ScriptedVehicle
+    from agrihil.sim.world import World
+
+    sc = load_scenario("rice-paddy")
+    cam = sc.sensors.camera.model_copy(update={"render_scale": 0.25})
+    sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"camera": cam})})
+    veh = load_vehicle(Path(__file__).resolve().parents[1] / "configs" / "rice_weeder.yaml")
+    w = World(sc)
+    v = ScriptedVehicle(w, veh, sc)
+    src = build_sources(veh, w, v, sc)["camera"]
+    got: dict = {}
+    src.truth = lambda topic, m: got.__setitem__(topic, m)
+    t_ns = 2_000_000_000
+    frame = src.sample(t_ns)
+    return frame, got["/truth/camera/rows"], TruthPublisher(w, v).rows_estimate(t_ns, 2.0)
+
+
+def test_lines_on_a_simulated_frame_match_the_truth(paddy_frame):
+    """The rows either side of the image centre within 6 px (of 320) of
+    ``/truth/camera/rows`` on the lower half of the image, and within 3° of its direction."""
+    from agrihil.perception.rows_camera.detector import CameraRowDetector
+
+    frame, truth, _ = paddy_frame
+    H, Wf = frame.rgb.shape[:2]
+    res = CameraRowDetector().detect(frame.stamp_ns, frame.rgb, frame.intrinsics, frame.mount)
+    ys = np.linspace(0.5 * H, 0.95 * H, 5)
+    centre = sorted(truth.rows, key=lambda r: abs(r.point[0] + r.direction[0] / r.direction[1]
+                                                  * (H - 1 - r.point[1]) - Wf / 2))[:2]
+    assert len(centre) == 2
+    for t in centre:
+        (u0, v0, _), (du, dv, _) = t.point, t.direction
+        xt = u0 + du / dv * (ys - v0)
+        best = min(res.rows, key=lambda r: float(np.abs(r.x_at(ys) - xt).mean()))
+        assert np.abs(best.x_at(ys) - xt).max() < 6.0
+        assert abs(math.degrees(math.atan(best.slope) - math.atan(du / dv))) < 3.0
+
+
+def test_the_guidance_row_in_base_link_matches_truth(paddy_frame):
+    """Through the mount and the flat ground: /rows/camera's guidance row within 4 cm and 3°
+    of the nearest true row (/truth/rows), published by the component on a lockstep bus."""
+    from agrihil.perception.rows_camera.component import CameraRowsComponent
+    from agrihil.runtime import Runtime
+
+    frame, _, truth = paddy_frame
+    got: dict[str, list] = {"/rows/camera": [], "/rows/camera/image": []}
+    with Runtime("lockstep", seed=0, strict=True) as rt:
+        rt.add(CameraRowsComponent("/camera/rgbd"))
+        for topic, box in got.items():
+            rt.bus.subscribe(topic, box.append)
+        rt.run_for(0.01)
+        rt.bus.publish("/camera/rgbd", frame)
+        rt.run_for(0.01)
+    (est,), (img,) = got["/rows/camera"], got["/rows/camera/image"]
+    assert est.valid and est.source == "camera" and est.frame_id == "base_link"
+    assert img.frame_id == "camera_image" and len(img.rows) >= 4
+    true = min(truth.rows, key=lambda r: abs(r.point[1] - est.lateral_offset_m))
+    assert abs(est.lateral_offset_m - true.point[1]) < 0.04
+    assert abs(est.heading_error_rad - math.atan2(true.direction[1], true.direction[0])) < math.radians(3)
+    assert -1.0 <= est.steering_command <= 1.0
+
+
+def test_rows_camera_is_a_pipeline_on_the_camera_fusion_syncs():
+    from pathlib import Path
+
+    from agrihil.config import load_vehicle
+    from agrihil.perception.rows_camera.component import CameraRowsComponent
+    from agrihil.stack import PIPELINES, PLANNED
+
+    assert "rows_camera" in PIPELINES and "rows_camera" not in PLANNED
+    veh = load_vehicle(Path(__file__).resolve().parents[1] / "configs" / "rice_weeder.yaml")
+    comps = PIPELINES["rows_camera"][2](veh)
+    assert [type(c) for c in comps] == [CameraRowsComponent]
+    assert comps[0].rgbd_topic == "/fusion/sync/camera/rgbd"
