@@ -28,6 +28,7 @@ from agrihil.commands import logs
 from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
+from agrihil.commands import rows_cmd
 from agrihil.commands import sim_cmd
 from agrihil.config import ConfigError, redact_secrets
 from agrihil.errors import UserError
@@ -49,6 +50,7 @@ app.command("info")(logs.info)
 app.command("view")(logs.view)
 app.command("export")(logs.export)
 app.add_typer(eval_cmd.app, name="eval")
+app.add_typer(rows_cmd.app, name="rows")
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(decode.app, name="decode")
 app.add_typer(emulate.app, name="emulate")

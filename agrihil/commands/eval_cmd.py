@@ -296,3 +296,9 @@ def write_plot(path: Path, samples: dict[str, list[float]]) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# seed 000's camera rows: real labelled images and simulated sequences (its own module)
+from agrihil.commands.eval_camera import camera_rows  # noqa: E402
+
+app.command("camera-rows")(camera_rows)

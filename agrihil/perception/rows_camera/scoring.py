@@ -7,8 +7,8 @@
 - **line fitting** (seed 000 §3.3, eqs. 15–16): a predicted row is correct when its mean
   perpendicular error to the labelled centre line (eq. 15, over N points of the predicted
   line) is < 14 px at 512 × 512 and its angle differs by < 3° (eq. 16). Labelled lines come
-  from a label mask (white centre lines on black): per labelled row, the mean x of each run on
-  each image row, runs linked into rows by connected components of the thresholded label.
+  from a label mask (white centre lines on black): connected components of the thresholded
+  label below the image row where the rows stop touching, the mean x per image row each.
 - **Table 2 counts**: AvgLines (lines per frame), FP (predicted lines with no labelled row
   of their own: a second line on a row, or none), FAF = FP per frame (%), Frag (labelled rows
   covered by more than one predicted line, or none).
@@ -55,16 +55,29 @@ class LabelRow:
 
 
 def label_rows(label: np.ndarray, min_px: int = 30) -> list[LabelRow]:
-    """The labelled rows of a label mask (uint8; > 127 is a centre line)."""
+    """The labelled rows of a label mask (uint8; > 127 is a centre line). Labelled rows
+    converge towards a vanishing point and touch there, so the mask is cut below the image
+    row (tried every 1/16 of the height, upper half) from which it has the most connected
+    components; each component's mean x per image row is its centre line."""
     fg = (np.asarray(label) > 127).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=8)
+    h = fg.shape[0]
+    best: tuple[int, int, np.ndarray, np.ndarray] | None = None
+    for cut in range(0, h // 2 + 1, max(1, h // 16)):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(fg[cut:], connectivity=8)
+        big = int(np.sum((stats[1:, cv2.CC_STAT_AREA] >= min_px)
+                         & (stats[1:, cv2.CC_STAT_HEIGHT] >= 10)))
+        if best is None or big > best[0]:
+            best = (big, cut, lab, stats)
+    assert best is not None
+    _, cut, lab, stats = best
     out = []
-    for k in range(1, n):
+    for k in range(1, len(stats)):
         if stats[k, cv2.CC_STAT_AREA] < min_px or stats[k, cv2.CC_STAT_HEIGHT] < 10:
             continue
         yy, xx = np.nonzero(lab == k)
         ys = np.unique(yy)
         xs = np.bincount(yy, weights=xx)[ys] / np.bincount(yy)[ys]
+        ys = ys + cut
         a, b = np.polyfit(ys.astype(float), xs, 1)
         out.append(LabelRow(np.column_stack([xs, ys.astype(float)]), float(a), float(b)))
     return out
