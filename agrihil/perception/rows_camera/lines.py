@@ -150,13 +150,17 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     for y0, y1 in zip(edges[:-1], edges[1:]):
         band = np.ascontiguousarray(mask[y0:y1])
         n, labels, stats, _ = cv2.connectedComponentsWithStats(band, connectivity=8)
+        yy, xx = np.nonzero(labels)
+        lab = labels[yy, xx]
+        order = np.argsort(lab, kind="stable")
+        starts = np.searchsorted(lab[order], np.arange(1, n + 1))
         for k in range(1, n):
             if stats[k, cv2.CC_STAT_AREA] < min_px:
                 continue
             if stats[k, cv2.CC_STAT_WIDTH] > cfg.max_fragment_w_frac * w:
                 continue
-            yy, xx = np.nonzero(labels == k)
-            out.append(fit(np.column_stack([xx, yy + y0]), cfg, pad))
+            sel = order[starts[k - 1]:starts[k]]
+            out.append(fit(np.column_stack([xx[sel], yy[sel] + y0]), cfg, pad))
     return out
 
 
@@ -211,19 +215,27 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
     pad = cfg.expand_px_frac * width
     rows = sorted(lines, key=lambda l: l.centroid[1])
+    # with an overlap criterion on, boxes apart in x can never merge: skip them unscored
+    need_x = cfg.use_iou or cfg.use_h_iou
     changed = True
     while changed:
         changed = False
         i = 0
         while i < len(rows):
             j = i + 1
+            bi = rows[i].box
             while j < len(rows):
-                px = np.vstack([rows[i].pixels, rows[j].pixels])
-                if same_row(rows[i], rows[j], cfg, width) and _one_curve(px, cfg, width):
+                bj = rows[j].box
+                if need_x and (bj[0] >= bi[0] + bi[2] or bi[0] >= bj[0] + bj[2]):
+                    j += 1
+                    continue
+                px = (np.vstack([rows[i].pixels, rows[j].pixels])
+                      if same_row(rows[i], rows[j], cfg, width) else None)
+                if px is not None and _one_curve(px, cfg, width):
                     rows[i] = fit(px, cfg, pad)
-                    del rows[j]
-                    changed = True
-                    j = i + 1  # the grown line may now reach fragments it did not before
+                    bi = rows[i].box
+                    del rows[j]  # the grown line goes on along the row; the outer loop
+                    changed = True  # comes back for fragments it reaches only now
                 else:
                     j += 1
             i += 1

@@ -1,0 +1,87 @@
+"""Camera row detector cost (seed 000): the whole pipeline per frame, by stage and input size.
+
+Real images from ``../shared/realdata`` (CRBD 320 × 240, CRDLD 512 × 512) and a rendered
+rice-paddy frame (640 × 360, the rice weeder's camera at render scale 0.5), each through
+segmentation → lines (fragments, IoU-Plus, filters, dedup, curves) → tracker → ground
+projection, as ``CameraRowDetector.detect`` runs it on the stack. Frames wider than the
+detector's ``work_width`` (320) are scaled down first; the input size and the working size
+are both printed. Goal (issue 16): classical ≥ 30 FPS on this 2-core CPU; seed 000: 18.7 FPS
+on an RTX 3090 (DeepLabv3+, Table 3). The deeplab front end is not in this build.
+
+Wall-clock medians over ``--repeats`` (the machine is shared: the best run is printed too).
+
+    python benchmarks/bench_rows_camera.py [--repeats 30] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # this checkout's agrihil
+
+from agrihil.figures import Figures  # noqa: E402
+from agrihil.messages import CameraIntrinsics, Pose  # noqa: E402
+from agrihil.perception.rows_camera.detector import CameraRowDetector  # noqa: E402
+
+REAL = ROOT.parent / "shared" / "realdata"
+
+
+def _images() -> dict[str, np.ndarray]:
+    import cv2
+
+    out = {}
+    for name, p in (("crbd_320x240", REAL / "CRBD" / "images" / "crop_row_001.JPG"),
+                    ("crdld_512x512", REAL / "CRDLDv2_test_subset" / "image" / "0.jpg")):
+        bgr = cv2.imread(str(p))
+        if bgr is not None:
+            out[name] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    from agrihil.commands.eval_camera import simulate
+
+    out["sim_640x360"] = simulate("cloudy", 1, 0.5).frames[0].rgb
+    return out
+
+
+def measure(rgb: np.ndarray, repeats: int) -> dict[str, float]:
+    h, w = rgb.shape[:2]
+    intr = CameraIntrinsics(w, h, 0.73 * w, 0.73 * w, (w - 1) / 2, (h - 1) / 2)
+    mount = Pose(0.6, 0.0, 1.3, 0.0, 0.698, 0.0)
+    det = CameraRowDetector()
+    det.detect(0, rgb, intr, mount)  # warm-up (imports, first allocation)
+    total, seg, lines, trk = [], [], [], []
+    for k in range(repeats):
+        t0 = time.perf_counter()
+        r = det.detect(k, rgb, intr, mount)
+        total.append((time.perf_counter() - t0) * 1e3)
+        seg.append(r.segment_ms)
+        lines.append(r.lines_ms)
+        trk.append(r.track_ms)
+    med = statistics.median(total)
+    return {"frame_median_ms": med, "frame_best_ms": min(total), "frame_rate_fps": 1e3 / med,
+            "segment_median_ms": statistics.median(seg),
+            "lines_median_ms": statistics.median(lines),
+            "track_median_ms": statistics.median(trk),
+            "work_width_count": min(w, det.cfg.work_width or w), "rows_count": len(r.rows)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=30)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "method": "classical"})
+    for name, rgb in _images().items():
+        for k, v in measure(rgb, a.repeats).items():
+            figs.add(k, v, method=f"classical_{name}")
+    figs.add("seed_000_rtx3090_fps", 18.7)
+    figs.print(a.json)
+
+
+if __name__ == "__main__":
+    main()
