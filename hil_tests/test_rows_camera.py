@@ -177,10 +177,32 @@ def test_the_guidance_row_in_base_link_matches_truth(paddy_frame):
     (est,), (img,) = got["/rows/camera"], got["/rows/camera/image"]
     assert est.valid and est.source == "camera" and est.frame_id == "base_link"
     assert img.frame_id == "camera_image" and len(img.rows) >= 4
+    assert all(0 < r.confidence <= 1 and r.direction[1] < 0 for r in img.rows)  # bottom → top
     true = min(truth.rows, key=lambda r: abs(r.point[1] - est.lateral_offset_m))
     assert abs(est.lateral_offset_m - true.point[1]) < 0.04
     assert abs(est.heading_error_rad - math.atan2(true.direction[1], true.direction[0])) < math.radians(3)
     assert -1.0 <= est.steering_command <= 1.0
+
+
+def test_a_frame_without_a_colour_image_is_counted_not_fatal(paddy_frame):
+    from dataclasses import replace as dc_replace
+
+    from agrihil.perception.rows_camera.component import CameraRowsComponent
+    from agrihil.runtime import Runtime
+
+    frame = paddy_frame[0]
+    diags, rows = [], []
+    with Runtime("lockstep", seed=0, strict=True) as rt:
+        comp = CameraRowsComponent("/camera/rgbd")
+        rt.add(comp)
+        rt.bus.subscribe("/diagnostics", diags.append)
+        rt.bus.subscribe("/rows/camera", rows.append)
+        rt.run_for(0.01)
+        rt.bus.publish("/camera/rgbd", dc_replace(frame, rgb=frame.rgb[..., 0]))  # grey
+        rt.run_for(0.01)
+    assert comp.failures == 1 and rows == []
+    warn = [d for d in diags if d.name == "rows_camera"]
+    assert len(warn) == 1 and "rgb: expected an (H, W, 3) image" in warn[0].message
 
 
 def test_rows_camera_is_a_pipeline_on_the_camera_fusion_syncs():

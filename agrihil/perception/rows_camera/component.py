@@ -52,7 +52,8 @@ class CameraRowsComponent(Component):
         r = self.detector.detect(frame.stamp_ns, frame.rgb, frame.intrinsics, frame.mount,
                                  self.plane)
         cam = frame.frame_id.removesuffix("_frame").removesuffix("_optical")
-        self.publish(self.image_topic, image_rows(r.rows, frame.stamp_ns, f"{cam}_image"))
+        self.publish(self.image_topic, image_rows(r.rows, frame.stamp_ns, f"{cam}_image",
+                                                   frame.rgb.shape[0]))
         self.publish(self.out_topic, r.estimate)
         if not r.estimate.valid:
             self.failures += 1

@@ -50,16 +50,18 @@ class CameraFrameResult:
     track_ms: float = 0.0
 
 
-def image_rows(rows: list[RowFit], stamp_ns: int, frame_id: str) -> RowEstimate:
+def image_rows(rows: list[RowFit], stamp_ns: int, frame_id: str, height: int) -> RowEstimate:
     """Rows as image lines, like the simulator's ``/truth/<camera>/rows``: point = the row's
-    bottom (nearest) pixel, direction = unit vector towards its top (farthest)."""
+    bottom (nearest) pixel, direction = unit vector towards its top (farthest), confidence =
+    the fraction of the image height the row spans."""
     out = []
     for r in rows:
         (x0, y0), (x1, y1) = r.polyline(2)[::-1]
         d = np.array([x1 - x0, y1 - y0])
         n = float(np.hypot(*d)) or 1.0
         out.append(RowLine(int(r.id), (float(x0), float(y0), 0.0),
-                           (float(d[0] / n), float(d[1] / n), 0.0), float(r.coverage)))
+                           (float(d[0] / n), float(d[1] / n), 0.0),
+                           min(1.0, (r.y_bottom - r.y_top) / max(height, 1))))
     return RowEstimate(stamp_ns, "camera", tuple(out), bool(out), frame_id=frame_id)
 
 
