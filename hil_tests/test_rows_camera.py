@@ -77,7 +77,7 @@ def test_second_stage_keeps_the_larger_of_two_lines_on_one_row():
     mask = np.zeros((240, W), np.uint8)
     mask[:, 100:104] = 255
     mask[:, 105:107] = 255
-    a = replace(ablation_configs(CFG)["A_baseline"], min_rows_frac=0.0)
+    a = replace(ablation_configs(CFG)["A_baseline"], min_rows_frac=0.0, bands=CFG.bands)
     assert len(fit_rows(mask, a)) == 2 * CFG.bands
     assert len(fit_rows(mask, replace(a, second_stage=True))) == CFG.bands
 

@@ -295,7 +295,9 @@ def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
     off = dict(use_iou=False, use_h_iou=False, use_dslope=False, use_dcentroid=False,
                second_stage=False)
     return {
-        "A_baseline": replace(b, **off),
+        # the seed's baseline: one line per connected component of the whole mask (the bands
+        # exist only for the merge to put rows back together)
+        "A_baseline": replace(b, **off, bands=1),
         "B1_iou_hiou": replace(b, **{**off, "use_iou": True, "use_h_iou": True}),
         "B2_iou_hiou_dslope": replace(b, **{**off, "use_iou": True, "use_h_iou": True,
                                              "use_dslope": True}),
