@@ -130,6 +130,14 @@ class ControlConfig(Strict):
     watchdog_s: Annotated[float, Field(gt=0)] = 0.5
 
 
+class LeaderConfig(Strict):
+    """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
+
+    detector: Literal["depth"] = Field("depth", description=(
+        "depth: nearest large object in the driving corridor (no training)"))
+    camera: str | None = Field(None, description="camera device name (default: the first camera)")
+
+
 class RecordingConfig(Strict):
     out_dir: str = "runs"
     raw: bool = True
@@ -167,6 +175,7 @@ class Vehicle(Strict):
     drive: DriveConfig | None = None
     pipelines: list[str] = Field(default_factory=list)
     control: ControlConfig = ControlConfig()
+    leader: LeaderConfig = LeaderConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
 

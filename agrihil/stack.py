@@ -14,7 +14,8 @@ from collections.abc import Callable
 
 from agrihil.config import DriverType, Vehicle
 from agrihil.errors import UserError
-from agrihil.fusion.components import fusion_components
+from agrihil.fusion.components import fusion_components, synced
+from agrihil.perception.leader.component import LeaderComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
 from agrihil.runtime import Component
@@ -34,6 +35,20 @@ def _rows_gridmap(vehicle: Vehicle) -> list[Component]:
     return [GridMapRowsComponent()]
 
 
+CAMERAS = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA, DriverType.SIM_CAMERA)
+
+
+def _leader(vehicle: Vehicle) -> list[Component]:
+    """Seed 004's leader tractor from the configured camera's clock-synced frames."""
+    name = vehicle.leader.camera or next(
+        (n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    if name is None or name not in vehicle.devices:
+        raise UserError(f"pipeline leader: vehicle {vehicle.name!r} has no camera "
+                        f"{'named ' + repr(name) if name else 'device'}")
+    return [LeaderComponent(synced(f"/{name}/rgbd"), vehicle.devices[name].mount.pose(),
+                            vehicle.leader.detector)]
+
+
 # name → (one-line description, fusion needed, its own components)
 PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "fusion": ("clock sync, vehicle pose, LiDAR/AHRS/GNSS cloud, stereo ground plane, "
@@ -41,13 +56,15 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "rows_lidar": ("seed 001 rice rows from the LiDAR cloud (/rows/lidar)", True, _rows_lidar),
     "rows_gridmap": ("seed 003 crop rows on a stereo grid map (/rows/gridmap)", True,
                      _rows_gridmap),
+    "leader": ("seed 004 leader tractor from the stereo camera (/leader, /leader/path)", True,
+               _leader),
 }
 
 
 # Names the example vehicles already list whose pipelines have not landed: `config check`
 # says "not available in this build" for them (a warning) and refuses any other unknown name.
 # A name registered in PIPELINES above is available, whether or not it is also listed here.
-PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera", "leader")
+PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "rows_camera")
 
 
 def check_names(names: list[str]) -> None:

@@ -1,0 +1,54 @@
+"""The leader-detector interface: an RGB-D frame in, image boxes of the leader out.
+
+Every detector returns :class:`Detection` boxes in pixels of the frame's colour image (which
+the depth is aligned to). ``label`` is ``cab_window`` (the box seed 004 positions the leader
+by: the centre of the cab's rear window) or ``tractor`` (the whole machine). Detectors are
+picked by name from the vehicle config (``leader.detector``); the registry is
+``agrihil.perception.leader.component.DETECTORS``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+from agrihil.messages import RgbdFrame
+
+CAB_WINDOW = "cab_window"
+TRACTOR = "tractor"
+
+
+@dataclass(frozen=True, slots=True)
+class Detection:
+    """An axis-aligned image box: columns [u0, u1), rows [v0, v1), pixels."""
+
+    u0: float
+    v0: float
+    u1: float
+    v1: float
+    score: float
+    label: str = CAB_WINDOW
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        return (self.u0 + self.u1) / 2, (self.v0 + self.v1) / 2
+
+    @property
+    def width(self) -> float:
+        return self.u1 - self.u0
+
+    @property
+    def height(self) -> float:
+        return self.v1 - self.v0
+
+
+class Detector(Protocol):
+    name: str
+
+    def detect(self, frame: RgbdFrame) -> list[Detection]:
+        """The leader's boxes in this frame, best first (empty: not seen)."""
+        ...
+
+
+def cab_windows(dets: list[Detection]) -> list[Detection]:
+    return [d for d in dets if d.label == CAB_WINDOW]

@@ -1,0 +1,232 @@
+"""Seed 004's leader pipeline on hand-made frames: positioning, the depth detector, the track,
+the lost leader and the component's topics."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agrihil.fusion.depth_cloud import base_rays
+from agrihil.messages import (CameraIntrinsics, LeaderEstimate, PointCloud, Pose, PoseEstimate,
+                              RgbdFrame, camera_optical_to_base, quat_from_rpy)
+from agrihil.perception.leader.depth_detector import DepthDetector
+from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
+from agrihil.perception.leader.estimator import LeaderEstimator
+from agrihil.perception.leader.positioning import locate, robust_depth
+from agrihil.perception.leader.track import LeaderTrack
+from agrihil.runtime import Runtime
+
+INTR = CameraIntrinsics(640, 400, 466.0, 466.0, 319.5, 199.5)
+MOUNT = Pose(x=2.9, z=1.6, pitch=math.radians(5.0))  # the follower tractor's camera
+FB = 466.0 * 0.075  # OAK-D: focal (px) × baseline (m)
+
+
+def _optical(p_base: np.ndarray, mount: Pose = MOUNT) -> np.ndarray:
+    """base_link point → the camera's optical frame."""
+    T = np.linalg.inv(camera_optical_to_base(mount))
+    return (T @ np.append(p_base, 1.0))[:3]
+
+
+def _frame(depth: np.ndarray, t_ns: int = 0) -> RgbdFrame:
+    return RgbdFrame(t_ns, t_ns, "camera_optical", np.zeros((*depth.shape, 3), np.uint8),
+                     depth.astype(np.float32), INTR, MOUNT)
+
+
+def _stereo(z: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.1,
+            step_px: float = 0.125) -> np.ndarray:
+    """Depth as an OAK measures it: Gaussian noise and 1/8-px steps in disparity."""
+    d = FB / z + rng.normal(0.0, sigma_px, z.shape)
+    d = np.round(d / step_px) * step_px
+    return (FB / d).astype(np.float32)
+
+
+# --------------------------------------------------------------------------- positioning
+
+
+def test_positioning_on_a_box_over_a_known_depth_plane() -> None:
+    """A fronto-parallel plane 8 m deep behind a box, background 30 m, holes and outliers:
+    the box centre's ray at 8 m, through the mount, is where the leader is."""
+    rng = np.random.default_rng(1)
+    depth = np.full((INTR.height, INTR.width), 30.0, np.float32)
+    box = Detection(300, 120, 372, 170, 1.0)
+    depth[120:170, 300:372] = 8.0
+    holes = rng.random(depth.shape) < 0.1
+    depth[holes] = np.nan
+    depth[130:133, 330:334] = 2.0  # a bird in front of the window
+    pos = locate(depth, box, INTR, MOUNT)
+    assert pos is not None
+    uc, vc = box.centre
+    ray = np.array([(uc - 0.5 - INTR.cx) / INTR.fx, (vc - 0.5 - INTR.cy) / INTR.fy, 1.0])
+    truth = (camera_optical_to_base(MOUNT) @ np.append(ray * 8.0, 1.0))[:3]
+    assert pos.depth_m == pytest.approx(8.0, abs=1e-5)
+    np.testing.assert_allclose(pos.base, truth, atol=2e-3)
+    assert pos.base[0] > 10.5  # 8 m of optical depth ahead of a camera 2.9 m ahead of base_link
+
+
+def test_robust_depth_undoes_the_disparity_steps_a_median_snaps_to() -> None:
+    """At 10 m an OAK's depth comes in 0.36 m steps; the median lands on one, the inverse-depth
+    mean of the inliers averages across them."""
+    rng = np.random.default_rng(2)
+    z_true = 10.3
+    z = _stereo(np.full(800, z_true), rng)
+    med = float(np.median(z))
+    est, n = robust_depth(z)
+    assert n > 700
+    assert abs(est - z_true) < 0.05
+    assert abs(est - z_true) < abs(med - z_true)
+
+
+def test_positioning_needs_depth_in_the_box() -> None:
+    depth = np.full((INTR.height, INTR.width), np.nan, np.float32)
+    assert locate(depth, Detection(300, 120, 372, 170, 1.0), INTR, MOUNT) is None
+
+
+# --------------------------------------------------------------------------- depth detector
+
+
+def _scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True) -> np.ndarray:
+    """Optical depth of ground (z = 0), a tractor's rear (a vertical face 2.3 m wide, up to
+    2.75 m) and, nearer, a thin 0.8 m post: ray casts in base_link."""
+    rays, o = base_rays(INTR, MOUNT)
+    rays = rays.astype(np.float64)
+    best = np.full(rays.shape[1], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -o[2] / rays[2]  # ground
+    best = np.where(t > 0, t, best)
+
+    def face(x: float, y0: float, y1: float, z0: float, z1: float) -> None:
+        nonlocal best
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (x - o[0]) / rays[0]
+        y, z = o[1] + t * rays[1], o[2] + t * rays[2]
+        hit = (t > 0) & (y >= y0) & (y <= y1) & (z >= z0) & (z <= z1) & (t < best)
+        best = np.where(hit, t, best)
+
+    face(leader_x, leader_y - 1.15, leader_y + 1.15, 0.0, 2.75)
+    if post:
+        face(6.0, -0.6, -0.5, 0.0, 0.8)
+    return best.reshape(INTR.height, INTR.width).astype(np.float32)
+
+
+def test_depth_detector_picks_the_nearest_large_object_not_the_post() -> None:
+    depth = _scene()
+    dets = DepthDetector().detect(_frame(depth))
+    labels = [d.label for d in dets]
+    assert labels == [CAB_WINDOW, TRACTOR]
+    pos = locate(depth, dets[0], INTR, MOUNT)
+    assert pos is not None
+    assert pos.base[0] == pytest.approx(10.0, abs=0.03)
+    assert pos.base[1] == pytest.approx(0.3, abs=0.05)
+    assert 1.5 < pos.base[2] < 2.45  # the upper rear face, where the window is
+
+
+def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:
+    rays, o = base_rays(INTR, MOUNT)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -o[2] / rays[2].astype(np.float64)
+    depth = np.where(t > 0, t, np.nan).reshape(INTR.height, INTR.width)
+    assert DepthDetector().detect(_frame(depth)) == []
+
+
+# --------------------------------------------------------------------------- track
+
+
+def test_track_gives_heading_and_speed_of_a_straight_constant_speed_leader() -> None:
+    """The leader drives at 0.88 m/s on a 30° course; measurements carry stereo-like noise."""
+    rng = np.random.default_rng(3)
+    tr = LeaderTrack()
+    heading, v = math.radians(30.0), 0.88
+    for k in range(300):  # 10 s at 30 fps
+        t = k / 30
+        p = np.array([5.0, 2.0]) + v * t * np.array([math.cos(heading), math.sin(heading)])
+        tr.update(int(t * 1e9), p + rng.normal(0.0, 0.05, 2), 10.0, heading)
+    assert tr.speed() == pytest.approx(v, abs=0.03)
+    assert tr.heading == pytest.approx(heading, abs=math.radians(2.0))
+    pts, times = tr.path()
+    assert np.all(np.diff(times) > 0)
+    gaps = np.hypot(*np.diff(pts[:, :2], axis=0).T)
+    assert gaps.min() >= 0.2 and gaps.max() < 0.5
+    assert np.all(pts[:, 2] == 0)
+
+
+def test_track_rejects_a_jump_and_restarts_after_repeated_ones() -> None:
+    tr = LeaderTrack()
+    for k in range(30):
+        tr.update(k * 33_000_000, np.array([10.0, 0.0]), 10.0, 0.0)
+    assert not tr.update(30 * 33_000_000, np.array([14.0, 3.0]), 10.0, 0.0)
+    assert tr.stats.rejected == 1
+    for k in range(31, 36):
+        tr.update(k * 33_000_000, np.array([14.0, 3.0]), 10.0, 0.0)
+    assert tr.stats.resets == 1
+    assert tr.x is not None and tr.x[0] == pytest.approx(14.0)
+
+
+class _Scripted:
+    """A detector that sees the leader in the first ``n`` frames only."""
+
+    name = "scripted"
+
+    def __init__(self, n: int) -> None:
+        self.n, self.k = n, 0
+
+    def detect(self, frame: RgbdFrame) -> list[Detection]:
+        self.k += 1
+        return [Detection(300, 120, 372, 170, 1.0)] if self.k <= self.n else []
+
+
+def test_a_lost_leader_stays_undetected_with_seconds_since_seen_counting() -> None:
+    depth = np.full((INTR.height, INTR.width), 8.0, np.float32)
+    est = LeaderEstimator(_Scripted(10), MOUNT)
+    out = [est.process(_frame(depth, int(k * 1e8)), Pose()).estimate for k in range(45)]
+    assert all(e.detected for e in out[:10])
+    lost = out[10:]
+    assert not any(e.detected for e in lost)
+    since = [e.seconds_since_seen for e in lost]
+    assert since == pytest.approx([0.1 * (k + 1) for k in range(len(lost))])
+    assert math.isfinite(lost[0].position[0])  # coasting on the track's prediction
+    assert math.isnan(lost[-1].position[0])  # beyond lost_after_s: no position
+
+
+# --------------------------------------------------------------------------- component
+
+
+def test_leader_pipeline_publishes_estimates_and_the_world_path() -> None:
+    """The registered pipeline on the bus: the follower drives east at 1 m/s, the leader 10 m
+    ahead at the same speed; /leader holds x ≈ 10, /leader/path the world track."""
+    from agrihil.config import load_vehicle
+    from agrihil.perception.leader.component import LeaderComponent
+    from agrihil.stack import PIPELINES
+    from hil_tests.conftest import ROOT
+
+    vehicle = load_vehicle(ROOT / "configs" / "follower_tractor.yaml")
+    comps = PIPELINES["leader"][2](vehicle)
+    assert [type(c) for c in comps] == [LeaderComponent]
+    comp = comps[0]
+    assert comp.rgbd_topic == "/fusion/sync/camera/rgbd"
+    got: dict[str, list] = {"/leader": [], "/leader/path": []}
+    rt = Runtime("lockstep")
+    rt.add(comp)
+    rt.start()
+    for topic in got:
+        rt.bus.subscribe(topic, got[topic].append)
+    depth = _scene(leader_x=10.0 - 0.55, leader_y=0.0, post=False)
+    for k in range(40):
+        t_ns = int(k * 1e8)
+        pose = PoseEstimate(t_ns, "world", "base_link", (k * 0.1, 0.0, 0.0),
+                            quat_from_rpy(0.0, 0.0, 0.0), linear_velocity=(1.0, 0.0, 0.0),
+                            angular_velocity=(0.0, 0.0, 0.0))
+        rt.bus.publish("/fusion/pose", pose)
+        rt.bus.publish(comp.rgbd_topic, _frame(depth, t_ns))
+        rt.run_until(t_ns)
+    rt.stop()
+    est: list[LeaderEstimate] = got["/leader"]
+    assert len(est) == 40 and all(e.detected for e in est)
+    assert est[-1].position[0] == pytest.approx(9.45, abs=0.05)
+    assert est[-1].speed_mps == pytest.approx(1.0, abs=0.1)
+    assert abs(est[-1].heading_rad) < math.radians(5)
+    path: PointCloud = got["/leader/path"][-1]
+    assert path.frame_id == "world" and path.points.dtype == np.float32
+    assert path.times_ns is not None and len(path.times_ns) == len(path.points) >= 10
+    assert path.points[-1, 0] == pytest.approx(3.9 + 9.45, abs=0.1)
