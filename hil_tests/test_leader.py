@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from agrihil.fusion.depth_cloud import base_rays
-from agrihil.messages import (CameraIntrinsics, LeaderEstimate, PointCloud, Pose, PoseEstimate,
+from agrihil.messages import (LeaderEstimate, PointCloud, Pose, PoseEstimate,
                               RgbdFrame, camera_optical_to_base, quat_from_rpy)
 from agrihil.perception.leader.depth_detector import DepthDetector
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
@@ -17,29 +17,7 @@ from agrihil.perception.leader.estimator import LeaderEstimator
 from agrihil.perception.leader.positioning import locate, robust_depth
 from agrihil.perception.leader.track import LeaderTrack
 from agrihil.runtime import Runtime
-
-INTR = CameraIntrinsics(640, 400, 466.0, 466.0, 319.5, 199.5)
-MOUNT = Pose(x=2.9, z=1.6, pitch=math.radians(5.0))  # the follower tractor's camera
-FB = 466.0 * 0.075  # OAK-D: focal (px) × baseline (m)
-
-
-def _optical(p_base: np.ndarray, mount: Pose = MOUNT) -> np.ndarray:
-    """base_link point → the camera's optical frame."""
-    T = np.linalg.inv(camera_optical_to_base(mount))
-    return (T @ np.append(p_base, 1.0))[:3]
-
-
-def _frame(depth: np.ndarray, t_ns: int = 0) -> RgbdFrame:
-    return RgbdFrame(t_ns, t_ns, "camera_optical", np.zeros((*depth.shape, 3), np.uint8),
-                     depth.astype(np.float32), INTR, MOUNT)
-
-
-def _stereo(z: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.1,
-            step_px: float = 0.125) -> np.ndarray:
-    """Depth as an OAK measures it: Gaussian noise and 1/8-px steps in disparity."""
-    d = FB / z + rng.normal(0.0, sigma_px, z.shape)
-    d = np.round(d / step_px) * step_px
-    return (FB / d).astype(np.float32)
+from hil_tests.leader_fixtures import INTR, MOUNT, frame, scene, stereo
 
 
 # --------------------------------------------------------------------------- positioning
@@ -70,7 +48,7 @@ def test_robust_depth_undoes_the_disparity_steps_a_median_snaps_to() -> None:
     mean of the inliers averages across them."""
     rng = np.random.default_rng(2)
     z_true = 10.3
-    z = _stereo(np.full(800, z_true), rng)
+    z = stereo(np.full(800, z_true), rng)
     med = float(np.median(z))
     est, n = robust_depth(z)
     assert n > 700
@@ -86,33 +64,9 @@ def test_positioning_needs_depth_in_the_box() -> None:
 # --------------------------------------------------------------------------- depth detector
 
 
-def _scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True) -> np.ndarray:
-    """Optical depth of ground (z = 0), a tractor's rear (a vertical face 2.3 m wide, up to
-    2.75 m) and, nearer, a thin 0.8 m post: ray casts in base_link."""
-    rays, o = base_rays(INTR, MOUNT)
-    rays = rays.astype(np.float64)
-    best = np.full(rays.shape[1], np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = -o[2] / rays[2]  # ground
-    best = np.where(t > 0, t, best)
-
-    def face(x: float, y0: float, y1: float, z0: float, z1: float) -> None:
-        nonlocal best
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (x - o[0]) / rays[0]
-        y, z = o[1] + t * rays[1], o[2] + t * rays[2]
-        hit = (t > 0) & (y >= y0) & (y <= y1) & (z >= z0) & (z <= z1) & (t < best)
-        best = np.where(hit, t, best)
-
-    face(leader_x, leader_y - 1.15, leader_y + 1.15, 0.0, 2.75)
-    if post:
-        face(6.0, -0.6, -0.5, 0.0, 0.8)
-    return best.reshape(INTR.height, INTR.width).astype(np.float32)
-
-
 def test_depth_detector_picks_the_nearest_large_object_not_the_post() -> None:
-    depth = _scene()
-    dets = DepthDetector().detect(_frame(depth))
+    depth = scene()
+    dets = DepthDetector().detect(frame(depth))
     labels = [d.label for d in dets]
     assert labels == [CAB_WINDOW, TRACTOR]
     pos = locate(depth, dets[0], INTR, MOUNT)
@@ -127,7 +81,7 @@ def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:
     with np.errstate(divide="ignore", invalid="ignore"):
         t = -o[2] / rays[2].astype(np.float64)
     depth = np.where(t > 0, t, np.nan).reshape(INTR.height, INTR.width)
-    assert DepthDetector().detect(_frame(depth)) == []
+    assert DepthDetector().detect(frame(depth)) == []
 
 
 # --------------------------------------------------------------------------- track
@@ -179,7 +133,7 @@ class _Scripted:
 def test_a_lost_leader_stays_undetected_with_seconds_since_seen_counting() -> None:
     depth = np.full((INTR.height, INTR.width), 8.0, np.float32)
     est = LeaderEstimator(_Scripted(10), MOUNT)
-    out = [est.process(_frame(depth, int(k * 1e8)), Pose()).estimate for k in range(45)]
+    out = [est.process(frame(depth, int(k * 1e8)), Pose()).estimate for k in range(45)]
     assert all(e.detected for e in out[:10])
     lost = out[10:]
     assert not any(e.detected for e in lost)
@@ -211,14 +165,14 @@ def test_leader_pipeline_publishes_estimates_and_the_world_path() -> None:
     rt.start()
     for topic in got:
         rt.bus.subscribe(topic, got[topic].append)
-    depth = _scene(leader_x=10.0 - 0.55, leader_y=0.0, post=False)
+    depth = scene(leader_x=10.0 - 0.55, leader_y=0.0, post=False)
     for k in range(40):
         t_ns = int(k * 1e8)
         pose = PoseEstimate(t_ns, "world", "base_link", (k * 0.1, 0.0, 0.0),
                             quat_from_rpy(0.0, 0.0, 0.0), linear_velocity=(1.0, 0.0, 0.0),
                             angular_velocity=(0.0, 0.0, 0.0))
         rt.bus.publish("/fusion/pose", pose)
-        rt.bus.publish(comp.rgbd_topic, _frame(depth, t_ns))
+        rt.bus.publish(comp.rgbd_topic, frame(depth, t_ns))
         rt.run_until(t_ns)
     rt.stop()
     est: list[LeaderEstimate] = got["/leader"]
@@ -229,4 +183,4 @@ def test_leader_pipeline_publishes_estimates_and_the_world_path() -> None:
     path: PointCloud = got["/leader/path"][-1]
     assert path.frame_id == "world" and path.points.dtype == np.float32
     assert path.times_ns is not None and len(path.times_ns) == len(path.points) >= 10
-    assert path.points[-1, 0] == pytest.approx(3.9 + 9.45, abs=0.1)
+    assert path.points[-1, 0] == pytest.approx(3.9 + 9.45, abs=0.25)  # ≤ one crumb behind

@@ -66,6 +66,37 @@ def rows(
             print(f"wrote {plot}")
 
 
+@app.command("leader")
+def leader(
+    recording: Path = typer.Argument(..., help="A recording with camera frames (agrihil sim, "
+                                               "agrihil record) and leader truth or --leader-gnss"),
+    leader_gnss: Path | None = typer.Option(None, "--leader-gnss", help="The leader's own GNSS "
+                                            "log (NMEA GGA with UTC times, HDT optional) as the "
+                                            "reference instead of the simulator's truth"),
+    behind_m: float = typer.Option(0.0, "--window-behind-antenna", help="With --leader-gnss: "
+                                   "how far the cab window is behind the leader's antenna along "
+                                   "its heading, m (seed 004 eq. 10)"),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object."),
+    plot: Path | None = typer.Option(None, "--plot", help="Write error against distance to this "
+                                     "PNG."),
+    start_s: float = typer.Option(0.0, "--start", help="Score only frames this many seconds "
+                                  "after the recording's first message"),
+) -> None:
+    """Seed 004 Table 4 from a recording: max |error|, mean and RMS of the longitudinal and
+    lateral position of the leader's cab window, overall and within 10 m of the camera;
+    detection rate within 15 m in clear view, false detections, frames per second."""
+    from agrihil.commands.eval_leader import leader_figures, write_plot
+
+    figs, samples = leader_figures(recording, leader_gnss, window_behind_antenna_m=behind_m,
+                                   start_s=start_s)
+    figs.print(as_json)
+    if plot is not None:
+        write_plot(plot, samples, f"{figs.inputs.get('scenario') or recording}: "
+                                  f"{figs.inputs['detector']} vs {figs.inputs['reference']}")
+        if not as_json:
+            print(f"wrote {plot}")
+
+
 def rows_figures(recording: Path, truth_csv: Path | None = None, only: str | None = None,
                  start_s: float = 0.0, row_spacing: float | None = None) -> tuple[Any, dict]:
     """`eval rows` of one recording, its inputs checked first (also `agrihil batch eval rows`)."""

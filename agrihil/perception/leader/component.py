@@ -109,6 +109,6 @@ class LeaderComponent(Component):
                     "leader tracked" if s.detected else "leader not seen yet",
                     frames_count=s.frames, detected_count=s.detected,
                     rejected_count=tr.rejected, track_resets_count=tr.resets,
-                    no_depth_count=s.no_depth, no_pose_count=s.no_pose,
+                    no_depth_count=s.no_depth, no_pose_count=s.no_pose, jumps_count=s.jumps,
                     detect_time_ms=round(float(np.mean(ms)), 2) if ms else math.nan)
         del s.detect_ms[:-30]

@@ -41,8 +41,11 @@ class DepthDetectorConfig:
     min_width_m: float = 0.8
     min_height_m: float = 1.0
     face_depth_m: float = 0.5
-    window_top_m: float = 0.35
-    window_bottom_m: float = 1.2
+    # a cab's rear window: its centre ~0.8 m below the roof (seed 004's tractors, ours: 0.8 m);
+    # the band stays above the fenders and rear tyres, which are wider than the cab
+    window_top_m: float = 0.5
+    window_bottom_m: float = 1.1
+    edge_pct: float = 1.0  # the box spans these percentiles of the points' columns
 
 
 class DepthDetector:
@@ -66,14 +69,27 @@ class DepthDetector:
             return []
         sel = labels == best
         W = frame.intrinsics.width
-        out = [self._box(idx[sel], W, TRACTOR, score=1.0)]
+        body = self._box(idx[sel], W, TRACTOR, score=1.0)
         xs, zs = x[sel], z[sel]
         top = float(np.percentile(zs, 99))
-        face = ((xs <= np.percentile(xs, 5) + c.face_depth_m) & (zs <= top - c.window_top_m)
-                & (zs >= top - c.window_bottom_m))
-        if face.sum() >= 4:
-            out.insert(0, self._box(idx[sel][face], W, CAB_WINDOW, score=1.0))
-        return out
+        near = float(np.percentile(xs, 5))
+        face = self._face(frame, body, near, top)
+        return [face, body] if face is not None else [body]
+
+    def _face(self, frame: RgbdFrame, body: Detection, near_x: float, top_z: float
+              ) -> Detection | None:
+        """The window band of the object's rear face, at full resolution inside its box (the
+        coarse pass's stride would quantise the box's centre by ``stride`` pixels)."""
+        c = self.cfg
+        u0, v0, u1, v1 = (int(body.u0), int(body.v0), int(np.ceil(body.u1)), int(np.ceil(body.v1)))
+        crop = np.full_like(frame.depth, np.nan)
+        crop[v0:v1, u0:u1] = frame.depth[v0:v1, u0:u1]
+        x, _, z, idx = depth_to_base_xyz(crop, frame.intrinsics, frame.mount)
+        face = ((x <= near_x + c.face_depth_m) & (x >= near_x - c.face_depth_m)
+                & (z <= top_z - c.window_top_m) & (z >= top_z - c.window_bottom_m))
+        if face.sum() < 4:
+            return None
+        return self._box(idx[face], frame.intrinsics.width, CAB_WINDOW, score=1.0, pct=c.edge_pct)
 
     def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""
@@ -107,7 +123,11 @@ class DepthDetector:
         return best
 
     @staticmethod
-    def _box(idx: np.ndarray, width: int, label: str, score: float) -> Detection:
+    def _box(idx: np.ndarray, width: int, label: str, score: float, pct: float = 0.0
+             ) -> Detection:
+        """The box of the pixels ``idx``; ``pct`` trims stray points (stereo noise at the
+        silhouette) off each side."""
         u, v = idx % width, idx // width
-        return Detection(float(u.min()), float(v.min()), float(u.max() + 1), float(v.max() + 1),
-                         score, label)
+        u0, u1 = np.percentile(u, (pct, 100 - pct))
+        v0, v1 = np.percentile(v, (pct, 100 - pct))
+        return Detection(float(u0), float(v0), float(u1 + 1), float(v1 + 1), score, label)

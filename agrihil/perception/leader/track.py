@@ -5,7 +5,7 @@ cab-window centre on the ground plane, ``[x, y, vx, vy]``. The process noise is 
 acceleration (``accel_sigma_mps2``); a measurement is the window centre from the camera,
 rotated into the world with the follower's pose, its noise along the camera's line of sight
 growing with distance squared as a stereo camera's does (``sigma_long_m`` at 1 m ·z², plus a
-floor) and across it with distance (``sigma_lat_ratio``·z).
+floor) and across it with distance (``sigma_lat_ratio``·z: the follower's yaw noise).
 
 Heading and speed come from the velocity once the leader moves faster than
 ``moving_mps`` (a standing leader keeps its last heading; before it ever moved, the
@@ -27,10 +27,14 @@ import numpy as np
 
 @dataclass
 class TrackConfig:
-    accel_sigma_mps2: float = 0.5
-    sigma_long_m: float = 0.002  # per m² of distance (OAK-D: z²·σd/(f·b) over the box's pixels)
+    accel_sigma_mps2: float = 0.2  # a tractor's gentle speed and course changes
+    # per m² of distance from the camera: an OAK-D's z²·σd/(f·b) = 0.003·z² per pixel, over
+    # the ~300 pixels of a shrunk window box at 6–10 m
+    sigma_long_m: float = 0.0005
     sigma_floor_m: float = 0.02
-    sigma_lat_ratio: float = 0.002
+    # across the line of sight: the box centre (~1 px) and, larger, the follower's own yaw
+    # noise (fusion: ~0.3°) that rotates a world-frame measurement
+    sigma_lat_ratio: float = 0.006
     gate_sigma: float = 6.0
     reset_after: int = 5
     moving_mps: float = 0.2
