@@ -133,9 +133,16 @@ class ControlConfig(Strict):
 class LeaderConfig(Strict):
     """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
 
-    detector: Literal["depth"] = Field("depth", description=(
-        "depth: nearest large object in the driving corridor (no training)"))
+    detector: Literal["depth", "learned"] = Field("depth", description=(
+        "depth: nearest large object in the driving corridor (no training); learned: a YOLO "
+        "network in ONNX (model)"))
     camera: str | None = Field(None, description="camera device name (default: the first camera)")
+    model: str | None = Field(None, description="learned: a YOLOv5/v8 ONNX file of the cab window")
+    input_size: Annotated[int, Field(ge=32, le=2048)] = 640
+    layout: Literal["auto", "v5", "v8"] = "auto"
+    window_class: Annotated[int, Field(ge=0)] = 0
+    tractor_class: Annotated[int, Field(ge=0)] | None = None
+    score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.25
 
 
 class RecordingConfig(Strict):

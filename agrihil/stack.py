@@ -45,8 +45,11 @@ def _leader(vehicle: Vehicle) -> list[Component]:
     if name is None or name not in vehicle.devices:
         raise UserError(f"pipeline leader: vehicle {vehicle.name!r} has no camera "
                         f"{'named ' + repr(name) if name else 'device'}")
-    return [LeaderComponent(synced(f"/{name}/rgbd"), vehicle.devices[name].mount.pose(),
-                            vehicle.leader.detector)]
+    try:
+        return [LeaderComponent(synced(f"/{name}/rgbd"), vehicle.devices[name].mount.pose(),
+                                vehicle.leader)]
+    except ValueError as exc:
+        raise UserError(f"pipeline leader: {exc}") from exc
 
 
 # name → (one-line description, fusion needed, its own components)

@@ -81,6 +81,9 @@ def leader(
                                      "PNG."),
     start_s: float = typer.Option(0.0, "--start", help="Score only frames this many seconds "
                                   "after the recording's first message"),
+    detector: str | None = typer.Option(None, "--detector", help="depth or learned (default: "
+                                        "the recorded vehicle's leader.detector)"),
+    model: Path | None = typer.Option(None, "--model", help="learned: a YOLOv5/v8 ONNX file"),
 ) -> None:
     """Seed 004 Table 4 from a recording: max |error|, mean and RMS of the longitudinal and
     lateral position of the leader's cab window, overall and within 10 m of the camera;
@@ -88,7 +91,7 @@ def leader(
     from agrihil.commands.eval_leader import leader_figures, write_plot
 
     figs, samples = leader_figures(recording, leader_gnss, window_behind_antenna_m=behind_m,
-                                   start_s=start_s)
+                                   start_s=start_s, detector=detector, model=model)
     figs.print(as_json)
     if plot is not None:
         write_plot(plot, samples, f"{figs.inputs.get('scenario') or recording}: "

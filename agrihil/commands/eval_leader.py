@@ -72,8 +72,10 @@ class _Series:
 
 def leader_figures(recording: Path, leader_gnss: Path | None = None, *,
                    window_behind_antenna_m: float = 0.0, start_s: float = 0.0,
-                   near_m: float = 10.0) -> tuple[Any, dict]:
-    """(Figures, per-method error samples for the plot) of one recording."""
+                   near_m: float = 10.0, detector: str | None = None,
+                   model: Path | None = None) -> tuple[Any, dict]:
+    """(Figures, per-method error samples for the plot) of one recording; ``detector`` and
+    ``model`` override the recorded vehicle's ``leader`` section."""
     from agrihil.config import Vehicle
     from agrihil.logging import bagio
 
@@ -87,6 +89,16 @@ def leader_figures(recording: Path, leader_gnss: Path | None = None, *,
         raise UserError(f"{recording}: no vehicle config in this recording (the camera mount "
                         "comes from it); record with agrihil record/sim")
     vehicle = Vehicle.model_validate_json(meta["agrihil.vehicle"])
+    if detector is not None or model is not None:
+        from agrihil.config import LeaderConfig
+
+        over = {k: v for k, v in (("detector", detector), ("model", str(model) if model else None))
+                if v is not None}
+        try:
+            vehicle = vehicle.model_copy(update={"leader": LeaderConfig.model_validate(
+                {**vehicle.leader.model_dump(), **over})})
+        except ValueError as exc:
+            raise UserError(f"--detector {detector}: {str(exc).splitlines()[-1].strip()}") from exc
     cam = _camera(vehicle)
     cam_topics = [f"/{cam}/rgbd/color", f"/{cam}/rgbd/depth", f"/{cam}/rgbd/camera_info"]
     if cam_topics[0] not in types or cam_topics[1] not in types:
@@ -167,7 +179,10 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
     fused, truth_pose = first["fused"], first["truth_pose"]
     poses, pose_source = (fused, "fusion") if len(fused) else (truth_pose, "truth")
     detector = vehicle.leader.detector
-    est = LeaderEstimator(make_detector(detector), mount)
+    try:
+        est = LeaderEstimator(make_detector(vehicle.leader), mount)
+    except ValueError as exc:
+        raise UserError(f"{recording}: {exc}") from exc
     asm = RgbdAssembler(cam, mount)
     roles = dict(zip(cam_topics, ("color", "depth", "info")))
     stamps: list[int] = []

@@ -22,26 +22,39 @@ from collections.abc import Callable
 
 import numpy as np
 
+from agrihil.config import LeaderConfig
 from agrihil.fusion.buffers import PoseBuffer
 from agrihil.messages import DiagnosticLevel, PointCloud, Pose, PoseEstimate, RgbdFrame, rpy_from_quat
 from agrihil.perception.leader.depth_detector import DepthDetector
 from agrihil.perception.leader.detector import Detector
 from agrihil.perception.leader.estimator import LeaderEstimator
+from agrihil.perception.leader.yolo_onnx import YoloConfig, YoloOnnxDetector
 from agrihil.runtime import Component
 
 LEADER_TOPIC = "/leader"
 PATH_TOPIC = "/leader/path"
 POSE_TOPIC = "/fusion/pose"
 
-DETECTORS: dict[str, Callable[[], Detector]] = {
-    "depth": DepthDetector,
+def _learned(cfg: LeaderConfig) -> Detector:
+    if cfg.model is None:
+        raise ValueError("leader.detector learned needs leader.model: a YOLOv5/v8 ONNX file")
+    return YoloOnnxDetector(cfg.model, YoloConfig(cfg.input_size, cfg.layout, cfg.window_class,
+                                                  cfg.tractor_class, cfg.score_threshold))
+
+
+DETECTORS: dict[str, Callable[[LeaderConfig], Detector]] = {
+    "depth": lambda cfg: DepthDetector(),
+    "learned": _learned,
 }
 
 
-def make_detector(name: str) -> Detector:
-    if name not in DETECTORS:
-        raise ValueError(f"leader detector {name!r}: expected one of {', '.join(sorted(DETECTORS))}")
-    return DETECTORS[name]()
+def make_detector(config: LeaderConfig | str) -> Detector:
+    """The detector the vehicle's ``leader`` section names (or a bare name with defaults)."""
+    cfg = LeaderConfig(detector=config) if isinstance(config, str) else config
+    if cfg.detector not in DETECTORS:
+        raise ValueError(f"leader detector {cfg.detector!r}: expected one of "
+                         f"{', '.join(sorted(DETECTORS))}")
+    return DETECTORS[cfg.detector](cfg)
 
 
 class PoseTrail:
@@ -77,7 +90,7 @@ class PoseTrail:
 
 
 class LeaderComponent(Component):
-    def __init__(self, rgbd_topic: str, mount: Pose, detector: str = "depth", *,
+    def __init__(self, rgbd_topic: str, mount: Pose, detector: LeaderConfig | str = "depth", *,
                  name: str = "leader", out_topic: str = LEADER_TOPIC,
                  path_topic: str = PATH_TOPIC) -> None:
         super().__init__(name)

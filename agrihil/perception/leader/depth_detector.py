@@ -12,8 +12,9 @@ No training and no appearance model, so it finds any vehicle (or anything else b
 3. a component is *large* when it is at least ``min_width_m`` wide or ``min_height_m`` tall;
    the nearest large one (its 5th-percentile x) is the leader;
 4. its image box (``tractor``), and the box of its upper rear face, where a cab's rear window
-   is: points within ``face_depth_m`` of its nearest x and between ``window_top_m`` and
-   ``window_bottom_m`` below its top (``cab_window``) — the leader's roof is its top.
+   is (``cab_window``): at full resolution, the points within ``face_depth_m`` of its nearest
+   x and between ``window_top_m`` and ``window_bottom_m`` below its top (the leader's roof
+   is its top), less the cab's side face a turned leader shows (:meth:`DepthDetector._rear`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ class DepthDetectorConfig:
     min_points: int = 2
     min_width_m: float = 0.8
     min_height_m: float = 1.0
-    face_depth_m: float = 0.5
+    face_depth_m: float = 1.6  # the cab's depth: a turned leader shows a side too
+    bins: int = 16  # column strips that tell the rear face from a side face
     # a cab's rear window: its centre ~0.8 m below the roof (seed 004's tractors, ours: 0.8 m);
     # the band stays above the fenders and rear tyres, which are wider than the cab
     window_top_m: float = 0.5
@@ -84,12 +86,45 @@ class DepthDetector:
         u0, v0, u1, v1 = (int(body.u0), int(body.v0), int(np.ceil(body.u1)), int(np.ceil(body.v1)))
         crop = np.full_like(frame.depth, np.nan)
         crop[v0:v1, u0:u1] = frame.depth[v0:v1, u0:u1]
-        x, _, z, idx = depth_to_base_xyz(crop, frame.intrinsics, frame.mount)
-        face = ((x <= near_x + c.face_depth_m) & (x >= near_x - c.face_depth_m)
+        x, y, z, idx = depth_to_base_xyz(crop, frame.intrinsics, frame.mount)
+        band = ((x <= near_x + c.face_depth_m) & (x >= near_x - c.face_depth_m)
                 & (z <= top_z - c.window_top_m) & (z >= top_z - c.window_bottom_m))
-        if face.sum() < 4:
+        if band.sum() < 4:
             return None
-        return self._box(idx[face], frame.intrinsics.width, CAB_WINDOW, score=1.0, pct=c.edge_pct)
+        W = frame.intrinsics.width
+        keep = self._rear(x[band], y[band], idx[band] % W)
+        return self._box(idx[band][keep], W, CAB_WINDOW, score=1.0, pct=c.edge_pct)
+
+    def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Which band points lie on the rear face, not on a side face a turned leader shows.
+
+        The band is cut into ``bins`` column strips; the median (x, y) of each traces the
+        visible surface in plan view. A segment between neighbouring strips whose direction is
+        within 45° of base_link's y axis is rear face (a leader turned less than 45° from the
+        follower's heading), steeper is a side; the strips next to a rear segment are rear, and the longest run of
+        them is kept. With
+        too few strips, or no clear run, every point is kept."""
+        nb = self.cfg.bins
+        edges = np.linspace(u.min(), u.max() + 1, nb + 1)
+        k = np.clip(np.searchsorted(edges, u, side="right") - 1, 0, nb - 1)
+        counts = np.bincount(k, minlength=nb)
+        if (counts < 5).sum() > nb // 4:
+            return np.ones(len(u), bool)
+        xm = np.array([np.median(x[k == i]) if counts[i] else np.nan for i in range(nb)])
+        ym = np.array([np.median(y[k == i]) if counts[i] else np.nan for i in range(nb)])
+        alpha = np.arctan2(np.diff(xm), -np.diff(ym))  # 0: a face square to base_link x
+        flat = np.abs(alpha) < np.radians(45)
+        rear = np.zeros(nb, bool)  # a strip next to a rear segment
+        rear[:-1] |= flat
+        rear[1:] |= flat
+        best, run, start = (0, 0), 0, 0
+        for i, r in enumerate(rear):
+            run, start = (run + 1, start) if r else (0, i + 1)
+            if run > best[1] - best[0]:
+                best = (start, start + run)
+        if best[1] - best[0] < nb // 3:
+            return np.ones(len(u), bool)
+        return (k >= best[0]) & (k < best[1])
 
     def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""
