@@ -133,9 +133,9 @@ class ControlConfig(Strict):
 class LeaderConfig(Strict):
     """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
 
-    detector: Literal["depth", "learned"] = Field("depth", description=(
+    detector: Literal["depth", "learned", "marker"] = Field("depth", description=(
         "depth: nearest large object in the driving corridor (no training); learned: a YOLO "
-        "network in ONNX (model)"))
+        "network in ONNX (model); marker: an ArUco board centred on the rear window"))
     camera: str | None = Field(None, description="camera device name (default: the first camera)")
     model: str | None = Field(None, description="learned: a YOLOv5/v8 ONNX file of the cab window")
     input_size: Annotated[int, Field(ge=32, le=2048)] = 640
@@ -143,6 +143,10 @@ class LeaderConfig(Strict):
     window_class: Annotated[int, Field(ge=0)] = 0
     tractor_class: Annotated[int, Field(ge=0)] | None = None
     score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.25
+    marker_dictionary: str = "DICT_4X4_50"
+    marker_grid: tuple[int, int] = (3, 2)  # columns, rows
+    marker_size_m: Annotated[float, Field(gt=0)] = 0.30
+    marker_gap_m: Annotated[float, Field(gt=0)] = 0.05
 
 
 class RecordingConfig(Strict):

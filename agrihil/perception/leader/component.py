@@ -28,6 +28,7 @@ from agrihil.messages import DiagnosticLevel, PointCloud, Pose, PoseEstimate, Rg
 from agrihil.perception.leader.depth_detector import DepthDetector
 from agrihil.perception.leader.detector import Detector
 from agrihil.perception.leader.estimator import LeaderEstimator
+from agrihil.perception.leader.marker_detector import MarkerConfig, MarkerDetector
 from agrihil.perception.leader.yolo_onnx import YoloConfig, YoloOnnxDetector
 from agrihil.runtime import Component
 
@@ -42,9 +43,15 @@ def _learned(cfg: LeaderConfig) -> Detector:
                                                   cfg.tractor_class, cfg.score_threshold))
 
 
+def _marker(cfg: LeaderConfig) -> Detector:
+    return MarkerDetector(MarkerConfig(cfg.marker_dictionary, cfg.marker_grid, cfg.marker_size_m,
+                                       cfg.marker_gap_m))
+
+
 DETECTORS: dict[str, Callable[[LeaderConfig], Detector]] = {
     "depth": lambda cfg: DepthDetector(),
     "learned": _learned,
+    "marker": _marker,
 }
 
 

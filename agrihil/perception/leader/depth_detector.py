@@ -98,33 +98,40 @@ class DepthDetector:
     def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Which band points lie on the rear face, not on a side face a turned leader shows.
 
-        The band is cut into ``bins`` column strips; the median (x, y) of each traces the
+        The band is cut into ``bins`` column strips; the mean (x, y) of each traces the
         visible surface in plan view. A segment between neighbouring strips whose direction is
         within 45° of base_link's y axis is rear face (a leader turned less than 45° from the
-        follower's heading), steeper is a side; the strips next to a rear segment are rear, and the longest run of
-        them is kept. With
-        too few strips, or no clear run, every point is kept."""
+        follower's heading), steeper is a side; the strips next to a rear segment are rear. A
+        side shows at one end of the band: when the rear strips are one block at the other end
+        (at least half of them), only they are kept; otherwise every point is."""
         nb = self.cfg.bins
         edges = np.linspace(u.min(), u.max() + 1, nb + 1)
         k = np.clip(np.searchsorted(edges, u, side="right") - 1, 0, nb - 1)
         counts = np.bincount(k, minlength=nb)
         if (counts < 5).sum() > nb // 4:
             return np.ones(len(u), bool)
-        xm = np.array([np.median(x[k == i]) if counts[i] else np.nan for i in range(nb)])
-        ym = np.array([np.median(y[k == i]) if counts[i] else np.nan for i in range(nb)])
+        xm, ym = np.full(nb, np.nan), np.full(nb, np.nan)
+        for i in np.flatnonzero(counts):
+            xi, yi = x[k == i], y[k == i]
+            # a mean near the median: depth comes in disparity steps (0.15 m at 6.5 m on an
+            # OAK) that a median snaps to, which would fold a flat face into false corners
+            near = np.abs(xi - np.median(xi)) < 0.4
+            xm[i], ym[i] = float(xi[near].mean()), float(yi[near].mean())
         alpha = np.arctan2(np.diff(xm), -np.diff(ym))  # 0: a face square to base_link x
         flat = np.abs(alpha) < np.radians(45)
         rear = np.zeros(nb, bool)  # a strip next to a rear segment
         rear[:-1] |= flat
         rear[1:] |= flat
-        best, run, start = (0, 0), 0, 0
-        for i, r in enumerate(rear):
-            run, start = (run + 1, start) if r else (0, i + 1)
-            if run > best[1] - best[0]:
-                best = (start, start + run)
-        if best[1] - best[0] < nb // 3:
+        # a side face shows at one end of the band only: rear strips, then side strips (or the
+        # mirror); anything else is noise, and the whole band is kept
+        n = int(rear.sum())
+        if n == nb or n < nb // 2:
             return np.ones(len(u), bool)
-        return (k >= best[0]) & (k < best[1])
+        if rear[:n].all():
+            return k < n
+        if rear[nb - n:].all():
+            return k >= nb - n
+        return np.ones(len(u), bool)
 
     def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""

@@ -28,6 +28,9 @@ class Detection:
     v1: float
     score: float
     label: str = CAB_WINDOW
+    # where a detector measures the window centre itself (the marker board's pose), in the
+    # camera's optical frame, metres; None: positioning reads the depth inside the box
+    optical_point: tuple[float, float, float] | None = None
 
     @property
     def centre(self) -> tuple[float, float]:

@@ -69,7 +69,11 @@ def robust_depth(values: np.ndarray, k_mad: float = 2.5, floor_m: float = 0.02) 
 
 def locate(depth: np.ndarray, det: Detection, intr: CameraIntrinsics, mount: Pose,
            shrink: float = 0.5, min_pixels: int = 5) -> Position | None:
-    """The base_link point of the box's centre at its robust depth; None without enough depth."""
+    """The base_link point of the box's centre at its robust depth; None without enough depth.
+    A detection that measured its own point (``optical_point``) is only moved into base_link."""
+    if det.optical_point is not None:
+        p = camera_optical_to_base(mount) @ np.append(np.asarray(det.optical_point, float), 1.0)
+        return Position((float(p[0]), float(p[1]), float(p[2])), float(det.optical_point[2]), 0)
     u0, v0, u1, v1 = shrunk(det, shrink, intr)
     z, n = robust_depth(depth[v0:v1, u0:u1].ravel())
     if n < min_pixels:
