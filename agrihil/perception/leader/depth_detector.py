@@ -102,8 +102,9 @@ class DepthDetector:
         visible surface in plan view. A segment between neighbouring strips whose direction is
         within 45° of base_link's y axis is rear face (a leader turned less than 45° from the
         follower's heading), steeper is a side; the strips next to a rear segment are rear. A
-        side shows at one end of the band: when the rear strips are one block at the other end
-        (at least half of them), only they are kept; otherwise every point is."""
+        side shows at one end of the band: when the flags split into a rear block (at least
+        half the strips) and a side block (two or more) with at most one stray strip, only the
+        rear block is kept; otherwise every point is."""
         nb = self.cfg.bins
         edges = np.linspace(u.min(), u.max() + 1, nb + 1)
         k = np.clip(np.searchsorted(edges, u, side="right") - 1, 0, nb - 1)
@@ -123,15 +124,18 @@ class DepthDetector:
         rear[:-1] |= flat
         rear[1:] |= flat
         # a side face shows at one end of the band only: rear strips, then side strips (or the
-        # mirror); anything else is noise, and the whole band is kept
-        n = int(rear.sum())
-        if n == nb or n < nb // 2:
+        # mirror). The split that fits the flags best, one stray strip forgiven, a side of at
+        # least two strips and a rear of at least half; else the whole band is kept
+        best = (0, 0, 0)  # (agreement, split, side on the right?)
+        for j in range(nb // 2, nb - 1):
+            if (~rear[j:]).sum() >= 2:  # the side block holds two side strips at least
+                best = max(best, (int(rear[:j].sum() + (~rear[j:]).sum()), j, 1))
+            if (~rear[:nb - j]).sum() >= 2:
+                best = max(best, (int(rear[nb - j:].sum() + (~rear[:nb - j]).sum()), j, 0))
+        agree, j, side_right = best
+        if agree < nb - 1:
             return np.ones(len(u), bool)
-        if rear[:n].all():
-            return k < n
-        if rear[nb - n:].all():
-            return k >= nb - n
-        return np.ones(len(u), bool)
+        return k < j if side_right else k >= nb - j
 
     def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""
