@@ -4,8 +4,8 @@ No training and no appearance model, so it finds any vehicle (or anything else b
 
 1. every ``stride``-th depth pixel into base_link (fusion's cached rays,
    ``depth_to_base_xyz``), kept inside the corridor: ``x_min_m``–``x_max_m`` ahead, within
-   ``half_width_m`` of the centre line, ``z_min_m``–``z_max_m`` above the ground (the crop
-   and the ground's bumps stay below ``z_min_m``);
+   ``half_width_m`` of the centre line, ``z_min_m`` + ``z_min_slope``·x to ``z_max_m`` above
+   the ground (the crop, the ground's bumps and the follower's pitch stay below it);
 2. the points into a bird's-eye occupancy grid (``cell_m``), cells with at least
    ``min_points`` points; one cell of dilation bridges the gaps stereo holes leave; connected
    components (OpenCV);
@@ -36,6 +36,9 @@ class DepthDetectorConfig:
     x_max_m: float = 25.0
     half_width_m: float = 3.5
     z_min_m: float = 0.4
+    # the floor rises with distance: on rough ground the follower's pitch (±1–2°) lifts the
+    # far ground by a third of a metre at 20 m, which would join the leader to the ground
+    z_min_slope: float = 0.03
     z_max_m: float = 4.0
     cell_m: float = 0.25
     min_points: int = 2
@@ -61,7 +64,7 @@ class DepthDetector:
         x, y, z, idx = depth_to_base_xyz(frame.depth, frame.intrinsics, frame.mount,
                                          stride=c.stride)
         keep = ((x >= c.x_min_m) & (x <= c.x_max_m) & (np.abs(y) <= c.half_width_m)
-                & (z >= c.z_min_m) & (z <= c.z_max_m))
+                & (z >= c.z_min_m + c.z_min_slope * x) & (z <= c.z_max_m))
         if not keep.any():
             return []
         x, y, z, idx = x[keep], y[keep], z[keep], idx[keep]
