@@ -28,9 +28,11 @@ def stereo(z: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.1,
     return (FB / d).astype(np.float32)
 
 
-def scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True) -> np.ndarray:
+def scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True,
+          yaw: float = 0.0) -> np.ndarray:
     """Optical depth of ground (z = 0), a tractor's rear (a vertical face 2.3 m wide, up to
-    2.75 m) and, nearer, a thin 0.8 m post: ray casts in base_link."""
+    2.75 m, turned ``yaw`` rad counter-clockwise about its centre) and, nearer, a thin 0.8 m
+    post: ray casts in base_link."""
     rays, o = base_rays(INTR, MOUNT)
     rays = rays.astype(np.float64)
     best = np.full(rays.shape[1], np.inf)
@@ -38,15 +40,18 @@ def scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True) -> n
         t = -o[2] / rays[2]  # ground
     best = np.where(t > 0, t, best)
 
-    def face(x: float, y0: float, y1: float, z0: float, z1: float) -> None:
+    def face(cx: float, cy: float, half: float, z1: float, a: float) -> None:
         nonlocal best
+        n = np.array([math.cos(a), math.sin(a), 0.0])  # the face's normal, along its x
+        along = np.array([-math.sin(a), math.cos(a)])
         with np.errstate(divide="ignore", invalid="ignore"):
-            t = (x - o[0]) / rays[0]
-        y, z = o[1] + t * rays[1], o[2] + t * rays[2]
-        hit = (t > 0) & (y >= y0) & (y <= y1) & (z >= z0) & (z <= z1) & (t < best)
+            t = ((cx - o[0]) * n[0] + (cy - o[1]) * n[1]) / (n @ rays)
+        px, py, z = o[0] + t * rays[0], o[1] + t * rays[1], o[2] + t * rays[2]
+        s = (px - cx) * along[0] + (py - cy) * along[1]
+        hit = (t > 0) & (np.abs(s) <= half) & (z >= 0.0) & (z <= z1) & (t < best)
         best = np.where(hit, t, best)
 
-    face(leader_x, leader_y - 1.15, leader_y + 1.15, 0.0, 2.75)
+    face(leader_x, leader_y, 1.15, 2.75, yaw)
     if post:
-        face(6.0, -0.6, -0.5, 0.0, 0.8)
+        face(6.0, -0.55, 0.05, 0.8, 0.0)
     return best.reshape(INTR.height, INTR.width).astype(np.float32)

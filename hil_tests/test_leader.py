@@ -76,6 +76,18 @@ def test_depth_detector_picks_the_nearest_large_object_not_the_post() -> None:
     assert 1.5 < pos.base[2] < 2.45  # the upper rear face, where the window is
 
 
+def test_depth_detector_reads_a_turned_leaders_heading_from_its_rear_face() -> None:
+    for deg in (0.0, 20.0, -30.0):
+        depth = scene(leader_x=9.0, leader_y=0.0, post=False, yaw=math.radians(deg))
+        dets = DepthDetector().detect(frame(depth))
+        assert dets[0].label == CAB_WINDOW and dets[0].yaw_rad is not None
+        assert math.degrees(dets[0].yaw_rad) == pytest.approx(deg, abs=1.0)
+        pos = locate(depth, dets[0], INTR, MOUNT)
+        # the box's centre ray misses a turned face's centre by perspective: ~0.2·sin(yaw) m
+        off = math.hypot(pos.base[0] - 9.0, pos.base[1]) if pos is not None else math.inf
+        assert off < 0.02 + 0.2 * abs(math.sin(math.radians(deg)))
+
+
 def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:
     rays, o = base_rays(INTR, MOUNT)
     with np.errstate(divide="ignore", invalid="ignore"):

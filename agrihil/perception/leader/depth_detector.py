@@ -14,11 +14,14 @@ No training and no appearance model, so it finds any vehicle (or anything else b
 4. its image box (``tractor``), and the box of its upper rear face, where a cab's rear window
    is (``cab_window``): at full resolution, the points within ``face_depth_m`` of its nearest
    x and between ``window_top_m`` and ``window_bottom_m`` below its top (the leader's roof
-   is its top), less the cab's side face a turned leader shows (:meth:`DepthDetector._rear`).
+   is its top), less the cab's side face a turned leader shows (:meth:`DepthDetector._rear`);
+5. from the rear face's points in plan view, the leader's heading relative to base_link
+   (``yaw_rad``: a line fit, the face runs along the leader's y axis).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -96,7 +99,19 @@ class DepthDetector:
             return None
         W = frame.intrinsics.width
         keep = self._rear(x[band], y[band], idx[band] % W)
-        return self._box(idx[band][keep], W, CAB_WINDOW, score=1.0, pct=c.edge_pct)
+        box = self._box(idx[band][keep], W, CAB_WINDOW, score=1.0, pct=c.edge_pct)
+        # heading only: the face's centre from these points (tried) is worse on the stereo
+        # depth of a turned cab than the box's centre ray, as the fitted direction runs short
+        return dataclasses.replace(box, yaw_rad=self._face_yaw(x[band][keep], y[band][keep]))
+
+    @staticmethod
+    def _face_yaw(x: np.ndarray, y: np.ndarray) -> float | None:
+        """The leader's heading relative to base_link from its rear face in plan view: the
+        face runs along the leader's y axis, x = a + b·y with b = −tan(heading)."""
+        if len(x) < 20 or np.ptp(y) < 0.3:
+            return None
+        b = np.polyfit(y.astype(np.float64), x.astype(np.float64), 1)[0]
+        return float(-np.arctan(b))
 
     def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Which band points lie on the rear face, not on a side face a turned leader shows.

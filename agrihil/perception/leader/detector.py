@@ -31,6 +31,9 @@ class Detection:
     # where a detector measures the window centre itself (the marker board's pose), in the
     # camera's optical frame, metres; None: positioning reads the depth inside the box
     optical_point: tuple[float, float, float] | None = None
+    # the leader's heading relative to base_link where the detector sees it (the rear face's
+    # direction in plan view), radians counter-clockwise; None: the track's heading is used
+    yaw_rad: float | None = None
 
     @property
     def centre(self) -> tuple[float, float]:

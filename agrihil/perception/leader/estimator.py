@@ -4,13 +4,15 @@
 Per frame: the detector's best ``cab_window`` box → :func:`positioning.locate` → the window
 centre in base_link (the *measurement*) → into the world with the follower's pose →
 :class:`track.LeaderTrack`. The estimate holds the measurement (the track's prediction, back
-in base_link, while the leader is not seen), the track's heading relative to base_link and
-its speed. Without a pose (fusion
+in base_link, while the leader is not seen), the heading relative to base_link (the
+detector's, where it measures one — the depth detector's rear face —, else the track's) and
+the track's speed. Without a pose (fusion
 not running, no fix yet) the measurement is published as it is, heading and speed NaN.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -93,7 +95,10 @@ class LeaderEstimator:
                               pose.yaw + math.atan2(rel[1], rel[0]))
         else:
             self.track.predict(t)
-        return FrameResult(self._estimate(t, pose, meas if seen else None), meas, det, ms)
+        est = self._estimate(t, pose, meas if seen else None)
+        if seen and det is not None and det.yaw_rad is not None:
+            est = dataclasses.replace(est, heading_rad=det.yaw_rad)  # seen beats tracked
+        return FrameResult(est, meas, det, ms)
 
     def _plausible(self, t_ns: int, meas: Position) -> bool:
         if self._last is None:
