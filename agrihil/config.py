@@ -149,6 +149,25 @@ class ControlConfig(Strict):
         return self
 
 
+class LeaderConfig(Strict):
+    """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
+
+    detector: Literal["depth", "learned", "marker"] = Field("depth", description=(
+        "depth: nearest large object in the driving corridor (no training); learned: a YOLO "
+        "network in ONNX (model); marker: an ArUco board centred on the rear window"))
+    camera: str | None = Field(None, description="camera device name (default: the first camera)")
+    model: str | None = Field(None, description="learned: a YOLOv5/v8 ONNX file of the cab window")
+    input_size: Annotated[int, Field(ge=32, le=2048)] = 640
+    layout: Literal["auto", "v5", "v8"] = "auto"
+    window_class: Annotated[int, Field(ge=0)] = 0
+    tractor_class: Annotated[int, Field(ge=0)] | None = None
+    score_threshold: Annotated[float, Field(gt=0, lt=1)] = 0.25
+    marker_dictionary: str = "DICT_4X4_50"
+    marker_grid: tuple[int, int] = (3, 2)  # columns, rows
+    marker_size_m: Annotated[float, Field(gt=0)] = 0.30
+    marker_gap_m: Annotated[float, Field(gt=0)] = 0.05
+
+
 class RecordingConfig(Strict):
     out_dir: str = "runs"
     raw: bool = True
@@ -186,6 +205,7 @@ class Vehicle(Strict):
     drive: DriveConfig | None = None
     pipelines: list[str] = Field(default_factory=list)
     control: ControlConfig = ControlConfig()
+    leader: LeaderConfig = LeaderConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
 

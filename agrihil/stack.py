@@ -25,7 +25,8 @@ from agrihil.control.leader_follow import LeaderFollowComponent
 from agrihil.control.rows_follow import RowFollower
 from agrihil.control.safety import SafetySupervisor
 from agrihil.errors import UserError
-from agrihil.fusion.components import SYNC_PREFIX, fusion_components
+from agrihil.fusion.components import fusion_components, synced
+from agrihil.perception.leader.component import LeaderComponent
 from agrihil.perception.rows_camera.component import CameraRowsComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
@@ -55,7 +56,21 @@ def _rows_camera(vehicle: Vehicle) -> list[Component]:
     cam = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
     if cam is None:
         raise UserError(f"pipeline rows_camera: vehicle {vehicle.name!r} has no camera device")
-    return [CameraRowsComponent(f"{SYNC_PREFIX}/{cam}/rgbd")]
+    return [CameraRowsComponent(synced(f"/{cam}/rgbd"))]
+
+
+def _leader(vehicle: Vehicle) -> list[Component]:
+    """Seed 004's leader tractor from the configured camera's clock-synced frames."""
+    name = vehicle.leader.camera or next(
+        (n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    if name is None or name not in vehicle.devices:
+        raise UserError(f"pipeline leader: vehicle {vehicle.name!r} has no camera "
+                        f"{'named ' + repr(name) if name else 'device'}")
+    try:
+        return [LeaderComponent(synced(f"/{name}/rgbd"), vehicle.devices[name].mount.pose(),
+                                vehicle.leader)]
+    except ValueError as exc:
+        raise UserError(f"pipeline leader: {exc}") from exc
 
 
 # name → (one-line description, fusion needed, its own components)
@@ -67,16 +82,17 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
                      _rows_gridmap),
     "rows_camera": ("seed 000 crop rows from the camera image, tracked (/rows/camera)", True,
                     _rows_camera),
+    "leader": ("seed 004 leader tractor from the stereo camera (/leader, /leader/path)", True,
+               _leader),
 }
 
 
 # Names the example vehicles already list whose pipelines have not landed: `config check`
 # says "not available in this build" for them (a warning) and refuses any other unknown name.
 # A name registered in PIPELINES above is available, whether or not it is also listed here.
-PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap", "leader")
+PLANNED = ("lidar_cloud", "stereo_cloud", "rows_lidar", "rows_gridmap")
 
 
-# vehicle.control.mode → the controller's components (each publishes /control/request)
 def check_names(names: list[str]) -> None:
     unknown = [n for n in names if n not in PIPELINES]
     if unknown:

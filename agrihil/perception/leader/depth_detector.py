@@ -1,0 +1,197 @@
+"""The ``depth`` leader detector: the nearest large connected object in the driving corridor.
+
+No training and no appearance model, so it finds any vehicle (or anything else big) ahead:
+
+1. every ``stride``-th depth pixel into base_link (fusion's cached rays,
+   ``depth_to_base_xyz``), kept inside the corridor: ``x_min_m``–``x_max_m`` ahead, within
+   ``half_width_m`` of the centre line, ``z_min_m`` + ``z_min_slope``·x to ``z_max_m`` above
+   the ground (the crop, the ground's bumps and the follower's pitch stay below it);
+2. the points into a bird's-eye occupancy grid (``cell_m``), cells with at least
+   ``min_points`` points; one cell of dilation bridges the gaps stereo holes leave; connected
+   components (OpenCV);
+3. a component is *large* when it is at least ``min_width_m`` wide or ``min_height_m`` tall;
+   the nearest large one (its 5th-percentile x) is the leader;
+4. its image box (``tractor``), and the box of its upper rear face, where a cab's rear window
+   is (``cab_window``): at full resolution, the points within ``face_depth_m`` of its nearest
+   x and between ``window_top_m`` and ``window_bottom_m`` below its top (the leader's roof
+   is its top), less the cab's side face a turned leader shows (:meth:`DepthDetector._rear`);
+5. from the rear face's points in plan view, the leader's heading relative to base_link
+   (``yaw_rad``: a line fit, the face runs along the leader's y axis).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from agrihil.fusion.depth_cloud import depth_to_base_xyz
+from agrihil.messages import RgbdFrame
+from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
+
+
+@dataclass
+class DepthDetectorConfig:
+    stride: int = 2
+    x_min_m: float = 1.0
+    x_max_m: float = 25.0
+    half_width_m: float = 3.5
+    z_min_m: float = 0.4
+    # the floor rises with distance: on rough ground the follower's pitch (±1–2°) lifts the
+    # far ground by a third of a metre at 20 m, which would join the leader to the ground
+    z_min_slope: float = 0.03
+    z_max_m: float = 4.0
+    cell_m: float = 0.25
+    min_points: int = 2
+    min_width_m: float = 0.8
+    min_height_m: float = 1.0
+    face_depth_m: float = 1.6  # the cab's depth: a turned leader shows a side too
+    bins: int = 16  # column strips that tell the rear face from a side face
+    # a cab's rear window: its centre ~0.8 m below the roof (seed 004's tractors, ours: 0.8 m);
+    # the band stays above the fenders and rear tyres, which are wider than the cab
+    window_top_m: float = 0.5
+    window_bottom_m: float = 1.1
+    edge_pct: float = 1.0  # the box spans these percentiles of the points' columns
+
+
+class DepthDetector:
+    name = "depth"
+
+    def __init__(self, config: DepthDetectorConfig | None = None) -> None:
+        self.cfg = config or DepthDetectorConfig()
+
+    def detect(self, frame: RgbdFrame) -> list[Detection]:
+        c = self.cfg
+        x, y, z, idx = depth_to_base_xyz(frame.depth, frame.intrinsics, frame.mount,
+                                         stride=c.stride)
+        keep = ((x >= c.x_min_m) & (x <= c.x_max_m) & (np.abs(y) <= c.half_width_m)
+                & (z >= c.z_min_m + c.z_min_slope * x) & (z <= c.z_max_m))
+        if not keep.any():
+            return []
+        x, y, z, idx = x[keep], y[keep], z[keep], idx[keep]
+        labels = self._components(x, y)
+        best = self._nearest_large(x, y, z, labels)
+        if best is None:
+            return []
+        sel = labels == best
+        W = frame.intrinsics.width
+        body = self._box(idx[sel], W, TRACTOR, score=1.0)
+        xs, zs = x[sel], z[sel]
+        top = float(np.percentile(zs, 99))
+        near = float(np.percentile(xs, 5))
+        face = self._face(frame, body, near, top)
+        return [face, body] if face is not None else [body]
+
+    def _face(self, frame: RgbdFrame, body: Detection, near_x: float, top_z: float
+              ) -> Detection | None:
+        """The window band of the object's rear face, at full resolution inside its box (the
+        coarse pass's stride would quantise the box's centre by ``stride`` pixels)."""
+        c = self.cfg
+        u0, v0, u1, v1 = (int(body.u0), int(body.v0), int(np.ceil(body.u1)), int(np.ceil(body.v1)))
+        crop = np.full_like(frame.depth, np.nan)
+        crop[v0:v1, u0:u1] = frame.depth[v0:v1, u0:u1]
+        x, y, z, idx = depth_to_base_xyz(crop, frame.intrinsics, frame.mount)
+        band = ((x <= near_x + c.face_depth_m) & (x >= near_x - c.face_depth_m)
+                & (z <= top_z - c.window_top_m) & (z >= top_z - c.window_bottom_m))
+        if band.sum() < 4:
+            return None
+        W = frame.intrinsics.width
+        keep = self._rear(x[band], y[band], idx[band] % W)
+        box = self._box(idx[band][keep], W, CAB_WINDOW, score=1.0, pct=c.edge_pct)
+        # heading only: the face's centre from these points (tried) is worse on the stereo
+        # depth of a turned cab than the box's centre ray, as the fitted direction runs short
+        return dataclasses.replace(box, yaw_rad=self._face_yaw(x[band][keep], y[band][keep]))
+
+    @staticmethod
+    def _face_yaw(x: np.ndarray, y: np.ndarray) -> float | None:
+        """The leader's heading relative to base_link from its rear face in plan view: the
+        face runs along the leader's y axis, x = a + b·y with b = −tan(heading)."""
+        if len(x) < 20 or np.ptp(y) < 0.3:
+            return None
+        b = np.polyfit(y.astype(np.float64), x.astype(np.float64), 1)[0]
+        return float(-np.arctan(b))
+
+    def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Which band points lie on the rear face, not on a side face a turned leader shows.
+
+        The band is cut into ``bins`` column strips; the mean (x, y) of each traces the
+        visible surface in plan view. A segment between neighbouring strips whose direction is
+        within 45° of base_link's y axis is rear face (a leader turned less than 45° from the
+        follower's heading), steeper is a side; the strips next to a rear segment are rear. A
+        side shows at one end of the band: when the flags split into a rear block (at least
+        half the strips) and a side block (two or more) with at most one stray strip, only the
+        rear block is kept; otherwise every point is."""
+        nb = self.cfg.bins
+        edges = np.linspace(u.min(), u.max() + 1, nb + 1)
+        k = np.clip(np.searchsorted(edges, u, side="right") - 1, 0, nb - 1)
+        counts = np.bincount(k, minlength=nb)
+        if (counts < 5).sum() > nb // 4:
+            return np.ones(len(u), bool)
+        xm, ym = np.full(nb, np.nan), np.full(nb, np.nan)
+        for i in np.flatnonzero(counts):
+            xi, yi = x[k == i], y[k == i]
+            # a mean near the median: depth comes in disparity steps (0.15 m at 6.5 m on an
+            # OAK) that a median snaps to, which would fold a flat face into false corners
+            near = np.abs(xi - np.median(xi)) < 0.4
+            xm[i], ym[i] = float(xi[near].mean()), float(yi[near].mean())
+        alpha = np.arctan2(np.diff(xm), -np.diff(ym))  # 0: a face square to base_link x
+        flat = np.abs(alpha) < np.radians(45)
+        rear = np.zeros(nb, bool)  # a strip next to a rear segment
+        rear[:-1] |= flat
+        rear[1:] |= flat
+        # a side face shows at one end of the band only: rear strips, then side strips (or the
+        # mirror). The split that fits the flags best, one stray strip forgiven, a side of at
+        # least two strips and a rear of at least half; else the whole band is kept
+        best = (0, 0, 0)  # (agreement, split, side on the right?)
+        for j in range(nb // 2, nb - 1):
+            if (~rear[j:]).sum() >= 2:  # the side block holds two side strips at least
+                best = max(best, (int(rear[:j].sum() + (~rear[j:]).sum()), j, 1))
+            if (~rear[:nb - j]).sum() >= 2:
+                best = max(best, (int(rear[nb - j:].sum() + (~rear[:nb - j]).sum()), j, 0))
+        agree, j, side_right = best
+        if agree < nb - 1:
+            return np.ones(len(u), bool)
+        return k < j if side_right else k >= nb - j
+
+    def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""
+        c = self.cfg
+        nx = int(np.ceil((c.x_max_m - c.x_min_m) / c.cell_m)) + 1
+        ny = int(np.ceil(2 * c.half_width_m / c.cell_m)) + 1
+        i = ((x - c.x_min_m) / c.cell_m).astype(np.int32)
+        j = ((y + c.half_width_m) / c.cell_m).astype(np.int32)
+        counts = np.bincount(i * ny + j, minlength=nx * ny).reshape(nx, ny)
+        occ = (counts >= c.min_points).astype(np.uint8)
+        occ = cv2.dilate(occ, np.ones((3, 3), np.uint8))
+        _, grid = cv2.connectedComponents(occ, connectivity=8)
+        lab = grid[i, j]
+        lab[counts[i, j] < c.min_points] = 0  # a lone point in a dilated cell is not the object
+        return lab
+
+    def _nearest_large(self, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                       labels: np.ndarray) -> int | None:
+        c = self.cfg
+        best, best_x = None, np.inf
+        for lab in np.unique(labels[labels > 0]):
+            sel = labels == lab
+            if sel.sum() < 8:
+                continue
+            ys, zs = y[sel], z[sel]
+            wide = np.percentile(ys, 98) - np.percentile(ys, 2) >= c.min_width_m
+            tall = np.percentile(zs, 98) - np.percentile(zs, 2) >= c.min_height_m
+            near = float(np.percentile(x[sel], 5))
+            if (wide or tall) and near < best_x:
+                best, best_x = int(lab), near
+        return best
+
+    @staticmethod
+    def _box(idx: np.ndarray, width: int, label: str, score: float, pct: float = 0.0
+             ) -> Detection:
+        """The box of the pixels ``idx``; ``pct`` trims stray points (stereo noise at the
+        silhouette) off each side."""
+        u, v = idx % width, idx // width
+        u0, u1 = np.percentile(u, (pct, 100 - pct))
+        v0, v1 = np.percentile(v, (pct, 100 - pct))
+        return Detection(float(u0), float(v0), float(u1 + 1), float(v1 + 1), score, label)
