@@ -1,11 +1,18 @@
 """Closed loop, lockstep: the follower tractor steered by leader following through CANopen.
 
-Simulator + GNSS emulator and driver + both CiA 402 drives on the lockstep CAN bus + fusion's
-pose + the leader pipeline (``leader_truth.leader_perception`` until issue 17's detector
-lands) + ``LeaderFollowComponent``, publishing straight to ``/control/steering`` (no safety
-supervisor on this branch). Figures against the simulator's truth: the gap to the leader's
-cab rear window (``/truth/leader``) and the follower's true base_link against the leader's
-true path. The camera is left out: nothing here reads it and it costs ~0.4 s of CPU per frame.
+Two kinds of run, both scored against the simulator's truth (the gap to the leader's cab rear
+window, ``/truth/leader``; the follower's true base_link against the leader's true path):
+
+- the whole stack (``test_the_whole_stack_follows_the_leader_...``): simulated camera at
+  5 fps, fusion, the ``leader`` pipeline (the depth detector of issue 17), the leader
+  follower, the safety supervisor (armed at start) and ``Drive`` through both CiA 402 drives
+  on the lockstep CAN bus, built by ``agrihil demo``'s own ``run_recorded``;
+- the controller's own runs (the rest): the leader's detections come from
+  ``leader_truth.leader_perception`` (truth plus seeded noise, in the contract's shape), the
+  follower publishes straight to ``/control/steering``, and the camera is left out. The
+  camera and detector cost about 1.5 s of CPU per field second, so only one run pays for it;
+  these runs pin the controller's behaviour (standing leader, lost leader, determinism)
+  cheaply and without the detector's own errors.
 """
 
 from __future__ import annotations
@@ -23,6 +30,7 @@ from agrihil.fusion.components import fusion_components
 from agrihil.messages import LeaderEstimate, PoseEstimate
 from agrihil.sim.run import build_simulation
 from agrihil.sim.scenario import Scenario, load_scenario
+from hil_tests.closed_loop_fixtures import ROOT, closed_loop
 from hil_tests.leader_truth import leader_perception
 
 pytestmark = pytest.mark.slow
@@ -105,7 +113,8 @@ def s_curve() -> Run:
 
 
 def _print(name: str, k: dict[str, float]) -> None:
-    print(f"\n{name}: " + ", ".join(f"{n} {v:.3f}" for n, v in k.items()))
+    print(f"\n{name}: " + ", ".join(f"{n} {v:.3f}" for n, v in k.items()
+                                     if isinstance(v, float)))
 
 
 def test_follows_straight_leader_at_the_gap(straight: Run) -> None:
@@ -176,3 +185,14 @@ def test_closed_loop_is_deterministic(lost: Run) -> None:
     assert np.array_equal(again.follower_xy, lost.follower_xy)
     np.testing.assert_equal(again.kpis(), lost.kpis())
     assert again.states == lost.states
+
+
+def test_the_whole_stack_follows_the_leader_on_its_s_curve(tmp_path) -> None:
+    figs = closed_loop(tmp_path, "leader-s-curve", load_vehicle(ROOT / "configs" /
+                                                                "follower_tractor.yaml"), 30.0)
+    _print("whole stack, s-curve", figs)
+    states = [e["state"] for e in figs["safety_events"]]
+    assert "active" in states and "stopping" not in states, figs["safety_events"]
+    assert figs["distance_driven_m"] > 15.0
+    assert figs["gap_error_rms_m"] <= 0.3  # issue 19
+    assert figs["lateral_error_rms_m"] <= 0.1

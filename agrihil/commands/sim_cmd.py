@@ -303,7 +303,8 @@ def _closed_loop(rt: Any, cfg: Any) -> tuple[Any, Any]:
     """The vehicle's controller and supervisor on the simulation (its pipelines are there
     already, and the simulation has its ``Drive``), armed at start, and the KPI scorer."""
     from agrihil.control.safety import SafetySupervisor
-    from agrihil.sim.closed_loop import AutoArm, RowKpis
+    from agrihil.config import ControlMode
+    from agrihil.sim.closed_loop import AutoArm, LeaderKpis, RowKpis
     from agrihil.stack import control_components
 
     comps = control_components(cfg, drive=False)
@@ -311,7 +312,8 @@ def _closed_loop(rt: Any, cfg: Any) -> tuple[Any, Any]:
         rt.add(c)
     sup = next(c for c in comps if isinstance(c, SafetySupervisor))
     rt.add(AutoArm())
-    return rt.add(RowKpis(cfg)), sup
+    leader = cfg.control.mode == ControlMode.LEADER_FOLLOWING
+    return rt.add(LeaderKpis(cfg) if leader else RowKpis(cfg)), sup
 
 
 def _devices(sim: Any, dur: float) -> dict[str, dict[str, Any]]:
@@ -332,9 +334,14 @@ def kpi_table(figs: Any) -> Any:
     """The closed-loop KPIs for people: one row each, then the safety events."""
     from rich.table import Table
 
-    t = Table("KPI", "value", title="row following against the truth")
-    for k in ("lateral_offset_p95_m", "lateral_offset_max_m", "lateral_offset_rms_m",
-              "distance_driven_m", "wheel_row_clearance_min_m"):
+    leader = "gap_error_rms_m" in figs.figures
+    t = Table("KPI", "value", title=f"{'leader' if leader else 'row'} following against the truth")
+    keys = (("gap_error_rms_m", "gap_error_max_m", "lateral_error_rms_m", "lateral_error_max_m")
+            if leader else ("lateral_offset_p95_m", "lateral_offset_max_m",
+                            "lateral_offset_rms_m"))
+    for k in (*keys, "distance_driven_m", "wheel_row_clearance_min_m"):
+        if leader and k == "wheel_row_clearance_min_m":
+            continue
         v = figs.figures.get(k)
         t.add_row(k, "—" if v is None or v != v else f"{v:.4g}")
     for e in figs.figures.get("safety_events", []):

@@ -12,6 +12,11 @@ controller was told to follow, taken from the truth:
 It also measures the distance driven (``/truth/pose``, planar) and the smallest lateral
 clearance between a wheel (base_link y = ±track/2, wheels on the drive axle) and any row
 centre line, so a test can say "the wheels never ran on a row".
+
+:class:`LeaderKpis` scores leader following: it keeps ``/truth/pose``, ``/truth/leader`` and
+``/truth/leader_pose`` and hands them to ``leader_follow.leader_kpis_from_truth`` at the end
+(gap error against ``control.follow_gap_m`` from ``settle_s`` on; lateral error to the path
+the leader truly drove), plus the distance driven.
 """
 
 from __future__ import annotations
@@ -23,7 +28,15 @@ import numpy as np
 
 from agrihil.config import Vehicle
 from agrihil.control.safety import COMMAND_TOPIC
-from agrihil.messages import PoseEstimate, RowEstimate, SafetyCommand, SafetyLevel, SafetyState
+from agrihil.control.leader_follow import leader_kpis_from_truth
+from agrihil.messages import (
+    LeaderEstimate,
+    PoseEstimate,
+    RowEstimate,
+    SafetyCommand,
+    SafetyLevel,
+    SafetyState,
+)
 from agrihil.runtime import Component
 
 
@@ -104,3 +117,27 @@ class RowKpis(Component):
             else math.nan,
             "kpi_frames_count": n,
         }
+
+
+class LeaderKpis(Component):
+    """Gap and lateral error of leader following against the truth (see module doc)."""
+
+    def __init__(self, vehicle: Vehicle, settle_s: float = 4.0, name: str = "kpi") -> None:
+        super().__init__(name)
+        self.gap_set_m = vehicle.control.follow_gap_m
+        self.settle_ns = int(settle_s * 1e9)
+        self.follower: list[PoseEstimate] = []
+        self.leader: list[LeaderEstimate] = []
+        self.leader_pose: list[PoseEstimate] = []
+
+    def on_start(self) -> None:
+        self.subscribe("/truth/pose", self.follower.append)
+        self.subscribe("/truth/leader", self.leader.append)
+        self.subscribe("/truth/leader_pose", self.leader_pose.append)
+
+    def figures(self) -> dict[str, float]:
+        k = leader_kpis_from_truth(self.follower, self.leader, self.leader_pose,
+                                   self.gap_set_m, from_ns=self.settle_ns)
+        xy = np.array([p.position[:2] for p in self.follower], float).reshape(-1, 2)
+        k["distance_driven_m"] = float(np.hypot(*np.diff(xy, axis=0).T).sum()) if len(xy) > 1 else 0.0
+        return k
