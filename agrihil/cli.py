@@ -25,6 +25,7 @@ from agrihil.commands import emulate_motor
 from agrihil.commands import install
 from agrihil.commands import eval_cmd
 from agrihil.commands import logs
+from agrihil.commands import monitor_cmd
 from agrihil.commands import ntrip_cmd
 from agrihil.commands import record
 from agrihil.commands import replay
@@ -48,6 +49,7 @@ app.command("replay")(replay.replay)
 app.command("info")(logs.info)
 app.command("view")(logs.view)
 app.command("export")(logs.export)
+app.command("monitor")(monitor_cmd.monitor)
 app.add_typer(eval_cmd.app, name="eval")
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(decode.app, name="decode")

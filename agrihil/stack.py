@@ -15,6 +15,7 @@ from collections.abc import Callable
 from agrihil.config import DriverType, Vehicle
 from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components
+from agrihil.perception.monitoring.component import MonitoringComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
 from agrihil.runtime import Component
@@ -32,6 +33,18 @@ def _rows_lidar(vehicle: Vehicle) -> list[Component]:
 
 def _rows_gridmap(vehicle: Vehicle) -> list[Component]:
     return [GridMapRowsComponent()]
+
+
+CAMERAS = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
+           DriverType.SIM_CAMERA)
+
+
+def _monitoring(vehicle: Vehicle) -> list[Component]:
+    """Seed 002 crop monitoring on the first RGB-D camera, with fusion's pose."""
+    camera = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    if camera is None:
+        raise UserError(f"pipeline monitoring: vehicle {vehicle.name!r} has no RGB-D camera")
+    return [MonitoringComponent(camera)]
 
 
 # name → (one-line description, fusion needed, its own components)

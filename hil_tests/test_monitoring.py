@@ -1,0 +1,168 @@
+"""Crop monitoring (seed 002): area from depth, depth filter, reprojection, the segmenter's
+watershed and sub-classes, and Algorithm 1's counter on scripted sequences."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from agrihil.messages import Pose, camera_optical_to_base
+from agrihil.perception.monitoring.geometry import (area_m2, back_project, camera_motion,
+                                                    depth_share_pct, project, reproject_pixels)
+from agrihil.perception.monitoring.measure import FilterConfig, frame_detections, passes
+from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Instance
+from agrihil.perception.monitoring.tracker import CRITERIA, Detection, Tracker, TrackerConfig
+from hil_tests.monitoring_scene import K, MOUNT, WEED_RGB, Disc, base_pose, render
+
+E = camera_optical_to_base(MOUNT)
+
+
+def test_area_of_a_plane_square_at_a_known_depth() -> None:
+    # a 0.20 m square facing the camera at 1.25 m is 16 px wide at fx = 100: 0.04 m²
+    depth = np.full((K.height, K.width), 3.0, np.float32)
+    rgb = np.zeros((K.height, K.width, 3), np.uint8)
+    rgb[:] = (120, 100, 80)
+    depth[50:66, 70:86] = 1.25
+    rgb[50:66, 70:86] = (70, 120, 45)
+    from agrihil.messages import RgbdFrame
+    frame = RgbdFrame(0, 0, "camera_optical", rgb, depth, K, MOUNT)
+    (inst,) = ClassicalSegmenter().segment(frame)
+    assert len(inst.pixels) == 256
+    det = frame_detections(frame, [inst], np.eye(4), E, Tracker(TrackerConfig(), K, E),
+                           FilterConfig())[0]
+    assert det.area_m2 == pytest.approx(0.04, rel=1e-6)  # eq. 5: Σ d²/(fx·fy)
+    assert area_m2(np.full(4, 2.0), 100.0, 50.0) == pytest.approx(4 * 4.0 / 5000.0)
+
+
+def test_area_of_a_disc_seen_from_above() -> None:
+    disc = Disc(0.6, 0.0, 0.10, 0.3)
+    frame = render(base_pose(0.0), [disc])
+    (inst,) = ClassicalSegmenter().segment(frame)
+    det = frame_detections(frame, [inst], base_pose(0.0), E, Tracker(TrackerConfig(), K, E),
+                           FilterConfig())[0]
+    assert det.area_m2 == pytest.approx(math.pi * 0.1 ** 2, rel=0.05)
+    assert det.world_xyz[:2] == pytest.approx([0.6, 0.0], abs=0.01)
+    assert det.world_xyz[2] == pytest.approx(0.3, abs=0.01)
+
+
+def test_depth_share_keeps_masks_more_than_half_inside_the_band() -> None:
+    d = np.array([0.5, 1.0, 1.5, 3.0, np.nan])
+    assert depth_share_pct(d, 0.4, 2.0) == pytest.approx(60.0)  # a hole is not inside
+    cfg = FilterConfig(min_depth_m=0.4, max_depth_m=2.0)
+    inst = Instance(np.arange(4), K.width, "plant", "crop")
+
+    def det(share: float) -> Detection:
+        return Detection(inst, 0, np.ones(4), 0.0, share, np.zeros(3), np.eye(4))
+
+    assert passes(det(60.0), cfg) and not passes(det(50.0), cfg)  # q > 50 %, strictly
+    assert passes(det(10.0), FilterConfig(depth_filter=False))
+
+
+def test_reprojection_follows_a_known_motion() -> None:
+    wi = base_pose(2.0, 0.5, 0.1)
+    wj = base_pose(2.3, 0.55, 0.18)  # 30 cm on, turning
+    pts_world = np.array([[2.9, 0.4, 0.0], [3.1, 0.7, 0.25], [2.7, 0.3, 0.1]])
+
+    def to_cam(world_base: np.ndarray) -> np.ndarray:
+        cam = world_base @ E
+        return (np.linalg.inv(cam) @ np.c_[pts_world, np.ones(3)].T).T[:, :3]
+
+    pi, pj = to_cam(wi), to_cam(wj)
+    ui, vi, _ = project(pi, K)
+    h = camera_motion(wi, wj, E)  # eq. 7
+    assert h == pytest.approx(np.linalg.inv(wj @ E) @ (wi @ E))
+    uj, vj, ok = reproject_pixels(ui, vi, pi[:, 2], K, h)  # eq. 8
+    ej, fj, _ = project(pj, K)
+    assert ok.all()
+    assert uj == pytest.approx(ej, abs=1e-9) and vj == pytest.approx(fj, abs=1e-9)
+    assert back_project(ui, vi, pi[:, 2], K) == pytest.approx(pi)
+
+
+def test_watershed_splits_touching_plants_and_colour_gives_the_sub_class() -> None:
+    # two 12 cm discs whose edges overlap: one green component, two stems (highest centres)
+    frame = render(base_pose(0.0), [Disc(0.5, 0.06, 0.07, 0.30), Disc(0.5, -0.06, 0.07, 0.30,
+                                                                       WEED_RGB)])
+    seg = ClassicalSegmenter()
+    veg, _ = seg.masks(frame.rgb.astype(np.float32))
+    import cv2
+    assert cv2.connectedComponents(veg.astype(np.uint8))[0] == 2  # background + one blob
+    insts = seg.segment(frame)
+    assert len(insts) == 2
+    assert sorted(i.sub_class for i in insts) == ["crop", "weed"]
+
+
+ROW = [Disc(1.0 + 0.3 * i, 0.1 * (-1) ** i, 0.05 + 0.01 * (i % 3), 0.2) for i in range(6)]
+XS = np.arange(0.0, 2.6, 0.04)  # 4 cm per frame: a plant crosses the footprint in ~24
+
+
+@pytest.fixture(scope="module")
+def drive() -> list:
+    """The drive over ROW rendered and segmented once, for every criterion."""
+    seg = ClassicalSegmenter()
+    out = []
+    for x in XS:
+        pose = base_pose(float(x))
+        frame = render(pose, ROW)
+        out.append((pose, frame, seg.segment(frame)))
+    return out
+
+
+def _count(drive: list, criterion: str, skip: int = 1, min_matches: int = 10) -> int:
+    tr = Tracker(TrackerConfig(criterion=criterion, min_matches=min_matches), K, E)
+    for n, (pose, frame, insts) in enumerate(drive[::skip]):
+        tr.update(n, pose, frame_detections(frame, insts, pose, E, tr,
+                                            FilterConfig(max_depth_m=2.0)))
+    tr.close()
+    return len(tr.counted())
+
+
+@pytest.mark.parametrize("criterion", CRITERIA)
+def test_every_plant_of_a_drive_is_counted_once(drive: list, criterion: str) -> None:
+    assert _count(drive, criterion) == 6
+
+
+@pytest.mark.parametrize("criterion", ["iou_reprojection", "dynamic_radius_reprojection"])
+def test_reprojection_keeps_counting_over_five_frame_skips(drive: list, criterion: str) -> None:
+    # 20 cm between processed frames: more than a plant's size, so only reprojection matches
+    assert _count(drive, criterion, skip=5, min_matches=3) == 6
+    plain = criterion.replace("_reprojection", "")
+    assert _count(drive, plain, skip=5, min_matches=3) != 6
+
+
+def _det(u: float, v: float, r: float = 6.0) -> Detection:
+    vv, uu = np.mgrid[0:K.height, 0:K.width]
+    pix = np.flatnonzero((np.hypot(uu - u, vv - v) <= r).reshape(-1)).astype(np.int64)
+    return Detection(Instance(pix, K.width, "plant", "crop"), 0, np.ones(len(pix)), 0.0, 100.0,
+                     np.zeros(3), np.eye(4))
+
+
+@pytest.mark.parametrize("criterion", ["iou", "dynamic_radius"])
+def test_counter_on_a_scripted_sequence_with_an_object_leaving_and_reentering(criterion: str
+                                                                              ) -> None:
+    tr = Tracker(TrackerConfig(criterion=criterion), K, E)
+    # A: 12 frames, missed for 3 (< α = 5), 6 more → one tracklet of 18, counted once.
+    # B: 12 frames, out of view for 7 (≥ α), back for 12 → a second tracklet: counted twice.
+    # C: 6 frames only → fewer than 10 matches, never counted.
+    ended = []
+    for n in range(40):
+        dets = []
+        if n < 12 or 15 <= n < 21:
+            dets.append(_det(40, 20 + n))  # 4 px on after the gap
+        if n < 12 or 19 <= n < 31:
+            dets.append(_det(120, 20 + 2 * (n % 19)))
+        if 30 <= n < 36:
+            dets.append(_det(80, 30 + 2 * n - 60))
+        ended += tr.update(n, np.eye(4), dets)
+    ended += tr.close()
+    lengths = sorted(len(t.detections) for t in ended)
+    assert lengths == [12, 12, 18]
+    assert len(tr.counted()) == 3 and len(tr.finished) == 4
+
+
+def test_masks_touching_the_border_are_not_in_view() -> None:
+    tr = Tracker(TrackerConfig(), K, E)
+    assert tr.in_fov(_det(80, 60).instance)
+    assert not tr.in_fov(_det(3, 60).instance)
+    assert not tr.in_fov(_det(80, K.height - 4).instance)
