@@ -79,6 +79,7 @@ def report(recording: Path) -> Path:
     return out
 
 
+@pytest.mark.slow  # ~12 s idle: 56 frames rendered, then 16 trackers over them
 def test_monitor_counts_every_plant_per_row_with_every_criterion(report: Path) -> None:
     s = json.loads((report / "summary.json").read_text())
     assert s["command"] == "monitor"
@@ -93,6 +94,7 @@ def test_monitor_counts_every_plant_per_row_with_every_criterion(report: Path) -
     assert s["figures"]["subclass_accuracy_ratio"] == 1.0
 
 
+@pytest.mark.slow
 def test_monitor_writes_plants_rows_gaps_and_a_map(report: Path) -> None:
     plants = list(csv.DictReader(open(report / "plants.csv")))
     assert len(plants) == 11

@@ -9,11 +9,14 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
 1. vegetation by the excess-green index ExG = 2g − r − b on chromaticities (Woebbecke 1995),
    fruit by red dominance, both on pixels bright enough for a colour to mean something;
 2. opening/closing and connected components (OpenCV), small components dropped;
-3. touching plants split by a marker watershed (``scipy.ndimage.watershed_ift``: unlike
-   ``cv2.watershed`` it labels every pixel, so no boundary line is lost from the area) on the
-   height above the ground from depth and the mount — a plant is highest at its stem — with a
-   distance-transform term so frames without depth still split; markers are the local maxima
-   at least ``min_spacing_m`` apart at the component's depth;
+3. touching plants split at their stems: every pixel of a component goes to the ground
+   (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
+   and the peaks of that density at least ``min_spacing_m`` apart are the stems — leaves
+   spread from the stem, so seen from above a plant's area is densest over it; each pixel
+   joins the stem nearest on the ground (a Voronoi split in the field, not in the image,
+   where the plants' leaves cross). This replaced a height/distance-transform watershed in
+   the image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
+   without depth a component stays whole;
 4. sub-class by colour: plants by their median red/green ratio (weeds are yellower than the
    crop), fruit by hue (red = ripe, orange = turning).
 """
@@ -72,14 +75,14 @@ class ClassicalConfig:
     fruit_red_ratio: float = 1.6  # R > ratio·G and R > ratio·B
     min_pixels: int = 30
     min_spacing_m: float = 0.10  # closest two stems may stand
-    height_weight: float = 1.0  # elevation = height m + weight_dt · distance m
-    distance_weight: float = 0.3
+    join_px: int = 4  # closing radius that joins the leaves of one plant into one component
+    peak_ratio: float = 0.1  # a stem's area density is at least this share of the densest
     weed_rg_ratio: float = 0.70  # median R/G above this: weed (crop ≈ 0.61, weeds ≈ 0.78)
     turning_rg_ratio: float = 2.2  # fruit R/G below this: turning, above: ripe
 
 
 class ClassicalSegmenter:
-    """Colour thresholds, connected components and a height watershed (see module doc)."""
+    """Colour thresholds, connected components and a split at the stems (see module doc)."""
 
     name = "classical"
 
@@ -89,10 +92,10 @@ class ClassicalSegmenter:
     def segment(self, frame: RgbdFrame) -> list[Instance]:
         rgb = frame.rgb.astype(np.float32)
         veg, fruit = self.masks(rgb)
-        height = self._height(frame)
+        ground = self._ground(frame)
         out = []
         for mask, sup in ((veg, PLANT), (fruit, FRUIT)):
-            for pix in self._instances(mask, frame, height):
+            for pix in self._instances(mask, frame, ground):
                 out.append(Instance(pix, frame.rgb.shape[1], sup, self._sub_class(rgb, pix, sup)))
         return out
 
@@ -112,23 +115,32 @@ class ClassicalSegmenter:
                                   cv2.MORPH_CLOSE, k).astype(bool) for m in (veg, fruit)]
         return clean[0], clean[1]
 
-    def _height(self, frame: RgbdFrame) -> np.ndarray | None:
-        """Height above base_link's ground plane per pixel (NaN without depth)."""
+    def _ground(self, frame: RgbdFrame) -> np.ndarray | None:
+        """Per pixel (H, W, 3): x, y in base_link of the point it sees, and its area d²/(fx·fy)
+        (NaN without depth)."""
         d = frame.depth
         if d is None or d.shape != frame.rgb.shape[:2] or not np.isfinite(d).any():
             return None
         k = frame.intrinsics
         h, w = d.shape
         v, u = np.mgrid[0:h, 0:w]
-        e = camera_optical_to_base(frame.mount)
-        # z in base_link of the optical ray point (x, y, d): row 2 of E applied per pixel
         x = (u - k.cx) / k.fx * d
         y = (v - k.cy) / k.fy * d
-        return (e[2, 0] * x + e[2, 1] * y + e[2, 2] * d + e[2, 3]).astype(np.float32)
+        e = camera_optical_to_base(frame.mount)
+        out = np.empty((h, w, 3), np.float32)
+        for i in range(2):
+            out[..., i] = e[i, 0] * x + e[i, 1] * y + e[i, 2] * d + e[i, 3]
+        out[..., 2] = d * d / (k.fx * k.fy)
+        return out
 
     def _instances(self, mask: np.ndarray, frame: RgbdFrame,
-                   height: np.ndarray | None) -> list[np.ndarray]:
-        n, comp, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+                   ground: np.ndarray | None) -> list[np.ndarray]:
+        # components of the mask closed over small breaks (a leaf crossing another plant's),
+        # then each instance keeps only the pixels the colour rule found
+        r = self.cfg.join_px
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        joined = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
         out: list[np.ndarray] = []
         w = mask.shape[1]
         for i in range(1, n):
@@ -136,45 +148,50 @@ class ClassicalSegmenter:
                 continue
             x0, y0 = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
             x1, y1 = x0 + stats[i, cv2.CC_STAT_WIDTH], y0 + stats[i, cv2.CC_STAT_HEIGHT]
-            sub = comp[y0:y1, x0:x1] == i
-            hs = None if height is None else height[y0:y1, x0:x1]
-            ds = None if frame.depth is None else frame.depth[y0:y1, x0:x1]
-            for part in self._split(sub, hs, ds, frame.intrinsics.fx):
+            sub = (comp[y0:y1, x0:x1] == i) & mask[y0:y1, x0:x1]
+            gs = None if ground is None else ground[y0:y1, x0:x1]
+            for part in self._split(sub, gs):
                 vv, uu = np.nonzero(part)
-                out.append(np.sort((vv + y0) * w + (uu + x0)).astype(np.int64))
+                if len(vv) >= self.cfg.min_pixels:
+                    out.append(np.sort((vv + y0) * w + (uu + x0)).astype(np.int64))
         return out
 
-    def _split(self, sub: np.ndarray, height: np.ndarray | None, depth: np.ndarray | None,
-               fx: float) -> list[np.ndarray]:
-        """One component → its plants, by a marker watershed on the elevation."""
+    def _split(self, sub: np.ndarray, ground: np.ndarray | None) -> list[np.ndarray]:
+        """One component → its plants: stems are the peaks of the component's visible area
+        seen from above (leaves spread from the stem, so area is densest over it), at least
+        ``min_spacing_m`` apart; every pixel goes to the stem nearest on the ground."""
         c = self.cfg
-        d_med = np.nanmedian(depth[sub]) if depth is not None and np.isfinite(depth[sub]).any() \
-            else np.nan
-        if not np.isfinite(d_med):
-            d_med = 2.0
-        px_per_m = fx / d_med
-        spacing_px = max(3, int(round(c.min_spacing_m * px_per_m)))
-        if sub.sum() < 2 * c.min_pixels or max(sub.shape) < spacing_px:
+        if ground is None or sub.sum() < 2 * c.min_pixels:
             return [sub]
-        dist = cv2.distanceTransform(np.pad(sub, 1).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1]
-        elev = c.distance_weight * dist / px_per_m
-        if height is not None:
-            hm = np.where(sub & np.isfinite(height), height, np.nan)
-            if np.isfinite(hm).any():
-                elev = elev + c.height_weight * np.nan_to_num(hm - np.nanmin(hm), nan=0.0)
-        elev = cv2.GaussianBlur(elev.astype(np.float32), (0, 0), max(spacing_px / 6, 0.8))
-        elev[~sub] = -1.0
-        size = spacing_px | 1
-        peaks = sub & (elev >= ndimage.maximum_filter(elev, size=size)) & (dist >= 1.5)
-        markers, n = ndimage.label(peaks)
-        if n <= 1:
+        g = ground[sub]
+        ok = np.isfinite(g).all(axis=1)
+        if ok.sum() < c.min_pixels:
             return [sub]
-        top = float(elev[sub].max())
-        cost = np.where(sub, (top - elev) / max(top, 1e-6) * 60000, 65535).astype(np.uint16)
-        markers[~sub] = n + 1  # the background floods from outside
-        lab = ndimage.watershed_ift(cost, markers.astype(np.int32))
-        parts = [lab == j for j in range(1, n + 1)]
-        return [p for p in parts if p.sum() >= c.min_pixels] or [sub]
+        xy, area = g[ok, :2].astype(np.float64), g[ok, 2].astype(np.float64)
+        res = c.min_spacing_m / 10
+        lo = xy.min(0)
+        ij = np.floor((xy - lo) / res).astype(int)
+        shape = tuple(ij.max(0) + 1)
+        if max(shape) < 5:
+            return [sub]
+        dens = np.zeros(shape)
+        np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
+        dens = ndimage.gaussian_filter(dens, sigma=3.0, mode="constant")
+        peaks = (dens >= ndimage.maximum_filter(dens, size=11, mode="constant")) & \
+            (dens > c.peak_ratio * dens.max())
+        pk = np.argwhere(peaks)
+        if len(pk) <= 1:
+            return [sub]
+        stems = lo + (pk + 0.5) * res
+        d2 = ((xy[:, None, :] - stems[None]) ** 2).sum(2)
+        lab = np.zeros(sub.shape, np.int32)
+        vv, uu = np.nonzero(sub)
+        lab[vv[ok], uu[ok]] = np.argmin(d2, axis=1) + 1
+        if not ok.all():  # pixels without depth: the label of the nearest pixel with one
+            idx = ndimage.distance_transform_edt(lab == 0, return_distances=False,
+                                                 return_indices=True)
+            lab = lab[idx[0], idx[1]]
+        return [sub & (lab == j) for j in range(1, len(stems) + 1)]
 
     def _sub_class(self, rgb: np.ndarray, pix: np.ndarray, sup: str) -> str:
         flat = rgb.reshape(-1, 3)[pix]

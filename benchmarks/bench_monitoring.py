@@ -1,0 +1,119 @@
+"""Crop-monitoring cost per frame (seed 002): segmentation, measurement and each tracker.
+
+Reads ``--frames`` RGB-D frames (with their poses) from a recording (``agrihil sim … --fusion``)
+and times, per frame: the classical segmenter (ExG, components, height watershed) with its
+watershed by ``scipy.ndimage.watershed_ift`` (ours: labels every pixel) against
+``cv2.watershed`` (the OpenCV one, which leaves boundary pixels unlabelled), the measurement
+(eq. 5, eq. 9, world position) and one Algorithm 1 update per criterion (IoU, dynamic radius,
+each ± reprojection). Seed 002 gives no speed figure; the camera's frame period (15 fps:
+66.7 ms) is the budget a live pipeline must stay under.
+
+Wall-clock medians (the machine is shared: the minimum is printed too).
+
+    python benchmarks/bench_monitoring.py RECORDING [--frames 60] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's agrihil
+
+from agrihil.commands.monitor_cmd import _add_pose, _camera_prefix, _mount  # noqa: E402
+from agrihil.drivers.camera.recorded_camera import RgbdAssembler  # noqa: E402
+from agrihil.figures import Figures  # noqa: E402
+from agrihil.fusion.buffers import PoseBuffer  # noqa: E402
+from agrihil.logging import bagio, rosmsgs  # noqa: E402
+from agrihil.messages import camera_optical_to_base  # noqa: E402
+from agrihil.perception.monitoring import segmenter as seg_mod  # noqa: E402
+from agrihil.perception.monitoring.component import pose_matrix  # noqa: E402
+from agrihil.perception.monitoring.measure import FilterConfig, measure, passes  # noqa: E402
+from agrihil.perception.monitoring.segmenter import ClassicalSegmenter  # noqa: E402
+from agrihil.perception.monitoring.tracker import CRITERIA, Tracker, TrackerConfig  # noqa: E402
+
+
+def read_frames(rec: Path, n: int) -> list:
+    types = bagio.topic_types(rec)
+    prefix = _camera_prefix(types, None)
+    mount, _ = _mount(rec, types, prefix.strip("/").split("/")[0])
+    roles = {f"{prefix}/color": "color", f"{prefix}/depth": "depth",
+             f"{prefix}/camera_info": "info"}
+    pose_topic = "/fusion/pose" if "/fusion/pose" in types else "/odom"
+    asm, poses, frames = RgbdAssembler("camera", mount), PoseBuffer(1e9, 0.2), []
+    for m in bagio.iter_messages(rec, [*roles, pose_topic]):
+        if m.topic == pose_topic:
+            _add_pose(poses, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
+        else:
+            frames += asm.add(roles[m.topic], m.msg, m.log_ns)
+        if len(frames) >= n + 5:
+            break
+    return [(f, pose_matrix(poses, f.stamp_ns)) for f in frames[:n]
+            if pose_matrix(poses, f.stamp_ns) is not None]
+
+
+def _cv2_watershed(cost: np.ndarray, markers: np.ndarray) -> np.ndarray:
+    import cv2
+
+    img = np.repeat((cost >> 8).astype(np.uint8)[..., None], 3, axis=2)
+    m = markers.astype(np.int32).copy()
+    cv2.watershed(img, m)
+    return m
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("recording", type=Path)
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    frames = read_frames(a.recording, a.frames)
+    if not frames:
+        sys.exit(f"{a.recording}: no RGB-D frame with a pose")
+    seg, filters = ClassicalSegmenter(), FilterConfig()
+    k = frames[0][0].intrinsics
+    figs = Figures("bench_monitoring", {"recording": str(a.recording), "frames": len(frames),
+                                        "resolution": f"{k.width}x{k.height}"})
+    for name, ws in (("scipy_watershed_ift", None), ("cv2_watershed", _cv2_watershed)):
+        orig = seg_mod.ndimage.watershed_ift
+        if ws is not None:
+            seg_mod.ndimage.watershed_ift = ws
+        try:
+            t = []
+            for f, _ in frames:
+                t0 = time.perf_counter()
+                seg.segment(f)
+                t.append(1e3 * (time.perf_counter() - t0))
+        finally:
+            seg_mod.ndimage.watershed_ift = orig
+        figs.add("segment_median_ms", float(np.median(t)), name)
+        figs.add("segment_min_ms", float(np.min(t)), name)
+    e = camera_optical_to_base(frames[0][0].mount)
+    per_frame, t_meas = [], []
+    for f, pose in frames:
+        insts = seg.segment(f)
+        t0 = time.perf_counter()
+        dets = [d for d in (measure(f, i, pose, e, filters) for i in insts) if d is not None]
+        t_meas.append(1e3 * (time.perf_counter() - t0))
+        per_frame.append((pose, [d for d in dets if passes(d, filters)]))
+    figs.add("measure_median_ms", float(np.median(t_meas)))
+    figs.add("instances_per_frame_count", float(np.mean([len(d) for _, d in per_frame])))
+    for c in CRITERIA:
+        tr = Tracker(TrackerConfig(c), k, e)
+        t = []
+        for n, (pose, dets) in enumerate(per_frame):
+            keep = [d for d in dets if tr.in_fov(d.instance)]
+            t0 = time.perf_counter()
+            tr.update(n, pose, keep)
+            t.append(1e3 * (time.perf_counter() - t0))
+        figs.add("track_median_ms", float(np.median(t)), c)
+        figs.add("track_max_ms", float(np.max(t)), c)
+    figs.print(a.json)
+
+
+if __name__ == "__main__":
+    main()
