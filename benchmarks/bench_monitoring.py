@@ -1,9 +1,8 @@
 """Crop-monitoring cost per frame (seed 002): segmentation, measurement and each tracker.
 
 Reads ``--frames`` RGB-D frames (with their poses) from a recording (``agrihil sim … --fusion``)
-and times, per frame: the classical segmenter (ExG, components, height watershed) with its
-watershed by ``scipy.ndimage.watershed_ift`` (ours: labels every pixel) against
-``cv2.watershed`` (the OpenCV one, which leaves boundary pixels unlabelled), the measurement
+and times, per frame: the classical segmenter (ExG, components, split at the stems) with and
+without the stem split (the split is what costs beyond OpenCV's components), the measurement
 (eq. 5, eq. 9, world position) and one Algorithm 1 update per criterion (IoU, dynamic radius,
 each ± reprojection). Seed 002 gives no speed figure; the camera's frame period (15 fps:
 66.7 ms) is the budget a live pipeline must stay under.
@@ -30,7 +29,6 @@ from agrihil.figures import Figures  # noqa: E402
 from agrihil.fusion.buffers import PoseBuffer  # noqa: E402
 from agrihil.logging import bagio, rosmsgs  # noqa: E402
 from agrihil.messages import camera_optical_to_base  # noqa: E402
-from agrihil.perception.monitoring import segmenter as seg_mod  # noqa: E402
 from agrihil.perception.monitoring.component import pose_matrix  # noqa: E402
 from agrihil.perception.monitoring.measure import FilterConfig, measure, passes  # noqa: E402
 from agrihil.perception.monitoring.segmenter import ClassicalSegmenter  # noqa: E402
@@ -50,19 +48,10 @@ def read_frames(rec: Path, n: int) -> list:
             _add_pose(poses, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
         else:
             frames += asm.add(roles[m.topic], m.msg, m.log_ns)
-        if len(frames) >= n + 5:
+        if len(frames) >= n + 60:  # fusion's pose starts a few seconds in
             break
-    return [(f, pose_matrix(poses, f.stamp_ns)) for f in frames[:n]
-            if pose_matrix(poses, f.stamp_ns) is not None]
-
-
-def _cv2_watershed(cost: np.ndarray, markers: np.ndarray) -> np.ndarray:
-    import cv2
-
-    img = np.repeat((cost >> 8).astype(np.uint8)[..., None], 3, axis=2)
-    m = markers.astype(np.int32).copy()
-    cv2.watershed(img, m)
-    return m
+    posed = [(f, pose_matrix(poses, f.stamp_ns)) for f in frames]
+    return [(f, p) for f, p in posed if p is not None][:n]
 
 
 def main() -> None:
@@ -78,10 +67,10 @@ def main() -> None:
     k = frames[0][0].intrinsics
     figs = Figures("bench_monitoring", {"recording": str(a.recording), "frames": len(frames),
                                         "resolution": f"{k.width}x{k.height}"})
-    for name, ws in (("scipy_watershed_ift", None), ("cv2_watershed", _cv2_watershed)):
-        orig = seg_mod.ndimage.watershed_ift
-        if ws is not None:
-            seg_mod.ndimage.watershed_ift = ws
+    for name, split in (("stem_split", True), ("components_only", False)):
+        orig = ClassicalSegmenter._split
+        if not split:
+            ClassicalSegmenter._split = lambda self, sub, ground: [sub]  # type: ignore[method-assign]
         try:
             t = []
             for f, _ in frames:
@@ -89,7 +78,7 @@ def main() -> None:
                 seg.segment(f)
                 t.append(1e3 * (time.perf_counter() - t0))
         finally:
-            seg_mod.ndimage.watershed_ift = orig
+            ClassicalSegmenter._split = orig  # type: ignore[method-assign]
         figs.add("segment_median_ms", float(np.median(t)), name)
         figs.add("segment_min_ms", float(np.min(t)), name)
     e = camera_optical_to_base(frames[0][0].mount)
