@@ -54,6 +54,8 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "rows_lidar": ("seed 001 rice rows from the LiDAR cloud (/rows/lidar)", True, _rows_lidar),
     "rows_gridmap": ("seed 003 crop rows on a stereo grid map (/rows/gridmap)", True,
                      _rows_gridmap),
+    "monitoring": ("seed 002 plant counts and areas by tracking-via-segmentation "
+                   "(/monitoring/plants)", True, _monitoring),
 }
 
 

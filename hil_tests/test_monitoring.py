@@ -4,6 +4,7 @@ watershed and sub-classes, and Algorithm 1's counter on scripted sequences."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -166,3 +167,34 @@ def test_masks_touching_the_border_are_not_in_view() -> None:
     assert tr.in_fov(_det(80, 60).instance)
     assert not tr.in_fov(_det(3, 60).instance)
     assert not tr.in_fov(_det(80, K.height - 4).instance)
+
+
+def test_monitoring_pipeline_publishes_each_counted_plant_once(drive: list) -> None:
+    from dataclasses import replace
+
+    from agrihil.config import load_vehicle
+    from agrihil.messages import PoseEstimate, quat_from_rpy
+    from agrihil.perception.monitoring.component import PLANTS_TOPIC, MonitoringComponent
+    from agrihil.stack import build_pipelines
+
+    root = Path(__file__).resolve().parents[1]
+    built = build_pipelines(["monitoring"], load_vehicle(root / "configs" / "rice_weeder.yaml"),
+                            fusion=lambda v: [])
+    assert [type(c) for c in built] == [MonitoringComponent] and built[0].camera == "camera"
+    comp = MonitoringComponent("camera", filters=FilterConfig(max_depth_m=2.0))
+    out: list = []
+    comp.publish = lambda topic, msg: out.append((topic, msg))  # type: ignore[method-assign]
+    comp.now_ns = lambda: 0  # type: ignore[method-assign]
+    comp._on_frame(replace(drive[0][1], stamp_ns=1))  # before any pose: skipped, counted
+    for n, (pose, frame, _) in enumerate(drive):
+        t = (n + 1) * 100_000_000
+        comp._on_pose(PoseEstimate(t, "world", "base_link", tuple(pose[:3, 3]),
+                                   quat_from_rpy(0.0, 0.0, 0.0)))
+        comp._on_frame(replace(frame, stamp_ns=t))
+    comp.on_stop()
+    pts = np.concatenate([m.points for topic, m in out if topic == PLANTS_TOPIC])
+    assert comp.counts["no_pose"] == 1 and len(pts) == 6
+    for d in ROW:
+        assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
+    areas = np.concatenate([m.intensities for _, m in out])
+    assert sorted(areas) == pytest.approx(sorted(math.pi * d.radius ** 2 for d in ROW), rel=0.08)
