@@ -27,6 +27,7 @@ from agrihil.control.safety import SafetySupervisor
 from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components, synced
 from agrihil.perception.leader.component import LeaderComponent
+from agrihil.perception.monitoring.component import MonitoringComponent
 from agrihil.perception.rows_camera.component import CameraRowsComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
@@ -73,6 +74,14 @@ def _leader(vehicle: Vehicle) -> list[Component]:
         raise UserError(f"pipeline leader: {exc}") from exc
 
 
+def _monitoring(vehicle: Vehicle) -> list[Component]:
+    """Seed 002 crop monitoring on the first RGB-D camera, with fusion's pose."""
+    camera = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    if camera is None:
+        raise UserError(f"pipeline monitoring: vehicle {vehicle.name!r} has no RGB-D camera")
+    return [MonitoringComponent(camera)]
+
+
 # name → (one-line description, fusion needed, its own components)
 PIPELINES: dict[str, tuple[str, bool, Factory]] = {
     "fusion": ("clock sync, vehicle pose, LiDAR/AHRS/GNSS cloud, stereo ground plane, "
@@ -84,6 +93,8 @@ PIPELINES: dict[str, tuple[str, bool, Factory]] = {
                     _rows_camera),
     "leader": ("seed 004 leader tractor from the stereo camera (/leader, /leader/path)", True,
                _leader),
+    "monitoring": ("seed 002 plant counts and areas by tracking-via-segmentation "
+                   "(/monitoring/plants)", True, _monitoring),
 }
 
 

@@ -1,0 +1,201 @@
+"""Instance segmentation for crop monitoring (seed 002 §4.1): the interface every segmenter
+implements, and the classical segmenter that ships.
+
+Seed 002 uses a Mask R-CNN with a super-class head (plant or fruit) and a parallel sub-class
+head (species or ripeness). :class:`Segmenter` is that contract: ``segment(frame)`` returns
+:class:`Instance` masks with a super-class and a sub-class, so a learned segmenter plugs in
+behind the same call. :class:`ClassicalSegmenter` needs no training:
+
+1. vegetation by the excess-green index ExG = 2g − r − b on chromaticities (Woebbecke 1995),
+   fruit by red dominance, both on pixels bright enough for a colour to mean something;
+2. opening/closing and connected components (OpenCV), small components dropped;
+3. touching plants split at their stems: every pixel of a component goes to the ground
+   (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
+   and the peaks of that density at least ``min_spacing_m`` apart are the stems — leaves
+   spread from the stem, so seen from above a plant's area is densest over it; each pixel
+   joins the stem nearest on the ground (a Voronoi split in the field, not in the image,
+   where the plants' leaves cross). This replaced a height/distance-transform watershed in
+   the image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
+   without depth a component stays whole;
+4. sub-class by colour: plants by their median red/green ratio (weeds are yellower than the
+   crop), fruit by hue (red = ripe, orange = turning).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from agrihil.messages import RgbdFrame, camera_optical_to_base
+
+PLANT, FRUIT = "plant", "fruit"
+
+
+@dataclass
+class Instance:
+    """One segmented object: its pixels (sorted linear indices into the image, row-major) and
+    classes."""
+
+    pixels: np.ndarray
+    width: int
+    super_class: str
+    sub_class: str
+    score: float = 1.0
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.pixels % self.width
+
+    @property
+    def v(self) -> np.ndarray:
+        return self.pixels // self.width
+
+    def bbox(self) -> tuple[int, int, int, int]:
+        """(u0, v0, u1, v1), inclusive."""
+        u, v = self.u, self.v
+        return int(u.min()), int(v.min()), int(u.max()), int(v.max())
+
+
+class Segmenter(Protocol):
+    """What the monitoring pipeline needs of a segmenter (classical or learned)."""
+
+    name: str
+
+    def segment(self, frame: RgbdFrame) -> list[Instance]: ...
+
+
+@dataclass
+class ClassicalConfig:
+    exg_threshold: float = 0.12  # ExG on chromaticities: crop ≈ 0.5, soil ≈ 0, water ≈ 0.02
+    min_brightness: int = 25  # R+G+B below 3× this: too dark for a colour (mulch foil)
+    fruit_red_ratio: float = 1.6  # R > ratio·G and R > ratio·B
+    min_pixels: int = 30
+    min_spacing_m: float = 0.10  # closest two stems may stand
+    join_px: int = 4  # closing radius that joins the leaves of one plant into one component
+    peak_ratio: float = 0.1  # a stem's area density is at least this share of the densest
+    weed_rg_ratio: float = 0.70  # median R/G above this: weed (crop ≈ 0.61, weeds ≈ 0.78)
+    turning_rg_ratio: float = 2.2  # fruit R/G below this: turning, above: ripe
+
+
+class ClassicalSegmenter:
+    """Colour thresholds, connected components and a split at the stems (see module doc)."""
+
+    name = "classical"
+
+    def __init__(self, config: ClassicalConfig | None = None) -> None:
+        self.cfg = config or ClassicalConfig()
+
+    def segment(self, frame: RgbdFrame) -> list[Instance]:
+        rgb = frame.rgb.astype(np.float32)
+        veg, fruit = self.masks(rgb)
+        ground = self._ground(frame)
+        out = []
+        for mask, sup in ((veg, PLANT), (fruit, FRUIT)):
+            for pix in self._instances(mask, frame, ground):
+                out.append(Instance(pix, frame.rgb.shape[1], sup, self._sub_class(rgb, pix, sup)))
+        return out
+
+    def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(vegetation, fruit) boolean masks of an RGB image (float)."""
+        c = self.cfg
+        s = rgb.sum(axis=2)
+        bright = s > 3 * c.min_brightness
+        with np.errstate(divide="ignore", invalid="ignore"):
+            chrom = rgb / np.maximum(s, 1.0)[..., None]
+        exg = 2 * chrom[..., 1] - chrom[..., 0] - chrom[..., 2]
+        r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+        fruit = bright & (r > c.fruit_red_ratio * g) & (r > c.fruit_red_ratio * b)
+        veg = bright & (exg > c.exg_threshold) & ~fruit
+        k = np.ones((3, 3), np.uint8)
+        clean = [cv2.morphologyEx(cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, k),
+                                  cv2.MORPH_CLOSE, k).astype(bool) for m in (veg, fruit)]
+        return clean[0], clean[1]
+
+    def _ground(self, frame: RgbdFrame) -> np.ndarray | None:
+        """Per pixel (H, W, 3): x, y in base_link of the point it sees, and its area d²/(fx·fy)
+        (NaN without depth)."""
+        d = frame.depth
+        if d is None or d.shape != frame.rgb.shape[:2] or not np.isfinite(d).any():
+            return None
+        k = frame.intrinsics
+        h, w = d.shape
+        v, u = np.mgrid[0:h, 0:w]
+        x = (u - k.cx) / k.fx * d
+        y = (v - k.cy) / k.fy * d
+        e = camera_optical_to_base(frame.mount)
+        out = np.empty((h, w, 3), np.float32)
+        for i in range(2):
+            out[..., i] = e[i, 0] * x + e[i, 1] * y + e[i, 2] * d + e[i, 3]
+        out[..., 2] = d * d / (k.fx * k.fy)
+        return out
+
+    def _instances(self, mask: np.ndarray, frame: RgbdFrame,
+                   ground: np.ndarray | None) -> list[np.ndarray]:
+        # components of the mask closed over small breaks (a leaf crossing another plant's),
+        # then each instance keeps only the pixels the colour rule found
+        r = self.cfg.join_px
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        joined = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, k)
+        n, comp, stats, _ = cv2.connectedComponentsWithStats(joined, connectivity=8)
+        out: list[np.ndarray] = []
+        w = mask.shape[1]
+        for i in range(1, n):
+            if stats[i, cv2.CC_STAT_AREA] < self.cfg.min_pixels:
+                continue
+            x0, y0 = stats[i, cv2.CC_STAT_LEFT], stats[i, cv2.CC_STAT_TOP]
+            x1, y1 = x0 + stats[i, cv2.CC_STAT_WIDTH], y0 + stats[i, cv2.CC_STAT_HEIGHT]
+            sub = (comp[y0:y1, x0:x1] == i) & mask[y0:y1, x0:x1]
+            gs = None if ground is None else ground[y0:y1, x0:x1]
+            for part in self._split(sub, gs):
+                vv, uu = np.nonzero(part)
+                if len(vv) >= self.cfg.min_pixels:
+                    out.append(np.sort((vv + y0) * w + (uu + x0)).astype(np.int64))
+        return out
+
+    def _split(self, sub: np.ndarray, ground: np.ndarray | None) -> list[np.ndarray]:
+        """One component → its plants: stems are the peaks of the component's visible area
+        seen from above (leaves spread from the stem, so area is densest over it), at least
+        ``min_spacing_m`` apart; every pixel goes to the stem nearest on the ground."""
+        c = self.cfg
+        if ground is None or sub.sum() < 2 * c.min_pixels:
+            return [sub]
+        g = ground[sub]
+        ok = np.isfinite(g).all(axis=1)
+        if ok.sum() < c.min_pixels:
+            return [sub]
+        xy, area = g[ok, :2].astype(np.float64), g[ok, 2].astype(np.float64)
+        res = c.min_spacing_m / 10
+        lo = xy.min(0)
+        ij = np.floor((xy - lo) / res).astype(int)
+        shape = tuple(ij.max(0) + 1)
+        if max(shape) < 5:
+            return [sub]
+        dens = np.zeros(shape)
+        np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
+        dens = ndimage.gaussian_filter(dens, sigma=3.0, mode="constant")
+        peaks = (dens >= ndimage.maximum_filter(dens, size=11, mode="constant")) & \
+            (dens > c.peak_ratio * dens.max())
+        pk = np.argwhere(peaks)
+        if len(pk) <= 1:
+            return [sub]
+        stems = lo + (pk + 0.5) * res
+        d2 = ((xy[:, None, :] - stems[None]) ** 2).sum(2)
+        lab = np.zeros(sub.shape, np.int32)
+        vv, uu = np.nonzero(sub)
+        lab[vv[ok], uu[ok]] = np.argmin(d2, axis=1) + 1
+        if not ok.all():  # pixels without depth: the label of the nearest pixel with one
+            idx = ndimage.distance_transform_edt(lab == 0, return_distances=False,
+                                                 return_indices=True)
+            lab = lab[idx[0], idx[1]]
+        return [sub & (lab == j) for j in range(1, len(stems) + 1)]
+
+    def _sub_class(self, rgb: np.ndarray, pix: np.ndarray, sup: str) -> str:
+        flat = rgb.reshape(-1, 3)[pix]
+        rg = float(np.median(flat[:, 0] / np.maximum(flat[:, 1], 1.0)))
+        if sup == FRUIT:
+            return "ripe" if rg > self.cfg.turning_rg_ratio else "turning"
+        return "weed" if rg > self.cfg.weed_rg_ratio else "crop"
