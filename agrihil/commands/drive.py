@@ -1,17 +1,22 @@
-"""`agrihil drive VEHICLE.yaml --twist V,W --seconds S`: move the vehicle by hand, through
+"""`agrihil drive VEHICLE.yaml [--twist V,W --seconds S]`: move the vehicle by hand, through
 the stack's own ``Drive`` component (speed, acceleration and yaw-rate limits of the config's
 ``drive`` section, the ``control.watchdog_s`` dead-man) and the real motor drivers, and show
 the drives' state and the wheel odometry while it moves.
 
 The scripted move sends the twist for ``S`` seconds, then zero until the vehicle has stopped
-(the ramp down is the config's deceleration). ``--emulate`` runs the drive's motor
-controllers as emulators on the lockstep CAN bus (no hardware, faster than real time);
-without it the devices open as ``record`` opens them. Keyboard teleoperation is not built.
+(the ramp down is the config's deceleration). Without ``--twist`` the keyboard drives
+(``agrihil.control.teleop``: WASD or arrows, dead-man 0.5 s, ``q`` quits) and the run follows
+the wall clock. ``--emulate`` runs the drive's motor controllers as emulators on the lockstep
+CAN bus (no hardware; a scripted move runs faster than real time); without it the devices
+open as ``record`` opens them.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import sys
+import time
 from typing import Any
 
 import typer
@@ -22,6 +27,9 @@ from agrihil.messages import MotorState, Odometry, SteeringCommand
 
 STEER_PERIOD_S = 0.1  # a teleop source sends 10 commands a second, well inside the watchdog
 SETTLE_S = 0.5  # after the ramp down: the drives report standstill
+STANDSTILL = 0.01  # m/s and rad/s below which the odometry counts as stopped
+KEY_HELP = ("keys: W/↑ forward  S/↓ back  A/← left  D/→ right (hold; stops 0.5 s after the "
+            "last key)  space stop  +/- speed  q quit")
 
 
 def parse_twist(text: str) -> tuple[float, float]:
@@ -76,12 +84,15 @@ class Watch:
         self.odom: Odometry | None = None
         self.states: dict[tuple[str, int], MotorState] = {}
         self.max_speed = 0.0
+        self.moving_ns: int | None = None  # the last odometry that was not standstill
         rt.bus.subscribe("/odom", self._odom)
         rt.bus.subscribe_pattern("/*/state", lambda _t, s: self._state(s))
 
     def _odom(self, o: Odometry) -> None:
         self.odom = o
         self.max_speed = max(self.max_speed, abs(o.linear_mps))
+        if abs(o.linear_mps) > STANDSTILL or abs(o.angular_rad_s) > STANDSTILL:
+            self.moving_ns = o.stamp_ns
 
     def _state(self, s: Any) -> None:
         if isinstance(s, MotorState):
@@ -98,13 +109,17 @@ class Watch:
 
 def drive(
     config: str = typer.Argument(..., help="Vehicle YAML with a drive section"),
-    twist: str = typer.Option(..., "--twist", help="V,W: speed (m/s) and yaw rate (rad/s)"),
+    twist: str | None = typer.Option(None, "--twist", help="V,W: speed (m/s) and yaw rate "
+                                     "(rad/s) of a scripted move; without it the keyboard drives"),
     seconds: float = typer.Option(2.0, "--seconds", min=0.1, help="How long to hold the twist"),
+    speed: float | None = typer.Option(None, "--speed", min=0.0, help="Keyboard: the speed "
+                                       "setting (m/s, at most the config's max; default half)"),
     emulate: bool = typer.Option(False, "--emulate", help="Emulated motor controllers on the "
                                  "lockstep CAN bus instead of the real ones"),
     as_json: bool = typer.Option(False, "--json", help="Print the figures as one JSON object."),
 ) -> None:
-    """Scripted move: hold a twist for --seconds, then stop; show drive states and odometry."""
+    """Keyboard teleoperation (WASD/arrows, dead-man 0.5 s), or a scripted move with --twist;
+    shows the drive states and odometry."""
     from agrihil.config import load_vehicle
     from agrihil.figures import Figures
 
@@ -112,9 +127,38 @@ def drive(
 
     logging.getLogger("canopen").setLevel(logging.WARNING)  # one INFO line per PDO entry
     vehicle = load_vehicle(config)
-    v, w = parse_twist(twist)
+    v_w = parse_twist(twist) if twist is not None else None
+    if v_w is None and not os.isatty(sys.stdin.fileno()):
+        raise UserError("keyboard teleop needs a terminal on stdin; "
+                        "hint: --twist V,W --seconds S for a scripted move")
     rt = build_runtime(vehicle, emulate)
     watch = Watch(rt)
+    if v_w is None:
+        fig = Figures("drive", inputs={"config": config, "keyboard": True, "speed": speed,
+                                       "emulate": emulate})
+        _keyboard(rt, watch, vehicle, speed, as_json, fig)
+    else:
+        fig = Figures("drive", inputs={"config": config, "twist": list(v_w), "seconds": seconds,
+                                       "emulate": emulate})
+        _scripted(rt, watch, vehicle, v_w, seconds, as_json)
+    o = watch.odom
+    if o is not None:
+        fig.add("x_m", round(o.x, 4))
+        fig.add("y_m", round(o.y, 4))
+        fig.add("yaw_deg", round(math.degrees(o.yaw), 3))
+        fig.add("final_speed_mps", round(o.linear_mps, 4))
+    fig.add("max_speed_mps", round(watch.max_speed, 4))
+    fig.add("drives_count", len(watch.states))
+    for (d, c), s in sorted(watch.states.items()):
+        fig.add("faults_count", len(s.faults), method=f"{d}:{c} {s.state.value}")
+    fig.print(as_json)
+    if o is None:
+        raise UserError("no odometry: the drives never reported a state (see the log above)")
+
+
+def _scripted(rt: Any, watch: Watch, vehicle: Any, v_w: tuple[float, float], seconds: float,
+              as_json: bool) -> None:
+    v, w = v_w
     cfg = vehicle.drive
     stop_s = abs(min(v, cfg.max_speed_mps)) / cfg.max_accel_mps2 + SETTLE_S
     t0 = rt.clock.now_ns()
@@ -139,18 +183,61 @@ def drive(
         pass
     finally:
         rt.stop()
-    fig = Figures("drive", inputs={"config": config, "twist": [v, w], "seconds": seconds,
-                                   "emulate": emulate})
-    o = watch.odom
-    if o is not None:
-        fig.add("x_m", round(o.x, 4))
-        fig.add("y_m", round(o.y, 4))
-        fig.add("yaw_deg", round(math.degrees(o.yaw), 3))
-        fig.add("final_speed_mps", round(o.linear_mps, 4))
-    fig.add("max_speed_mps", round(watch.max_speed, 4))
-    fig.add("drives_count", len(watch.states))
-    for (d, c), s in sorted(watch.states.items()):
-        fig.add("faults_count", len(s.faults), method=f"{d}:{c} {s.state.value}")
-    fig.print(as_json)
-    if o is None:
-        raise UserError("no odometry: the drives never reported a state (see the log above)")
+
+
+def _keyboard(rt: Any, watch: Watch, vehicle: Any, speed: float | None, as_json: bool,
+              fig: Any) -> None:
+    """Drive from the terminal until ``q`` (then zero until stopped) or Ctrl-C."""
+    from agrihil.commands.terminal_keys import TerminalKeys
+    from agrihil.control.teleop import KeyboardTeleop
+
+    redraw = sys.stdout.isatty()
+    with TerminalKeys(sys.stdin.fileno()) as keys:
+        # Drive consumes /control/steering until the safety supervisor exists (the lead
+        # re-wires teleop to /control/request, the supervisor's input, at merge)
+        tele = KeyboardTeleop(vehicle.drive, keys, topic="/control/steering", speed_mps=speed)
+        rt.add(tele)
+        typer.echo(KEY_HELP, err=True)
+        t0 = rt.clock.now_ns()
+        wall0 = time.monotonic()
+        shown = t0
+        end: int | None = None
+        try:
+            rt.start()
+            while end is None or rt.clock.now_ns() < end:
+                _follow_wall_clock(rt, t0, wall0)
+                now = rt.clock.now_ns()
+                if end is None and tele.teleop.quit:
+                    v = abs(watch.odom.linear_mps) if watch.odom else 0.0
+                    end = now + int((v / vehicle.drive.max_accel_mps2 + SETTLE_S) * NS_PER_S)
+                if not as_json and now - shown >= NS_PER_S // 2:
+                    shown = now
+                    line = f"{watch.line((now - t0) / NS_PER_S)}  set {tele.teleop.speed:.2f} m/s"
+                    sys.stdout.write(f"\r{line}\x1b[K" if redraw else line + "\n")
+                    sys.stdout.flush()
+        except KeyboardInterrupt:
+            pass
+        finally:
+            rt.stop()
+            if redraw and not as_json:
+                sys.stdout.write("\n")
+    fig.add("keys_count", tele.keys_count)
+    last = tele.teleop.last_motion_ns
+    if last is not None:
+        fig.add("last_motion_key_s", round((last - t0) / NS_PER_S, 3))
+        if tele.zero_after_motion_ns is not None:
+            # last motion key → the first zero command (the dead-man, or space/q)
+            fig.add("deadman_zero_s", round((tele.zero_after_motion_ns - last) / NS_PER_S, 3))
+        if watch.moving_ns is not None:
+            # last motion key → the last odometry above standstill
+            fig.add("stopped_after_key_s", round(max(0, watch.moving_ns - last) / NS_PER_S, 3))
+
+
+def _follow_wall_clock(rt: Any, t0: int, wall0: float) -> None:
+    """Advance the stack by the wall time gone: a lockstep (emulated) run is paced to it so
+    keys act when they are typed; a live run already waits on the wall clock."""
+    if rt.mode == "lockstep":
+        rt.scheduler.run(t0 + int((time.monotonic() - wall0) * NS_PER_S))
+        time.sleep(0.01)
+    else:
+        rt.scheduler.run(rt.clock.now_ns() + NS_PER_S // 20)
