@@ -462,7 +462,11 @@ def _digest_run(sc: Scenario, seconds: float = 1.0) -> str:
 
 
 def test_same_seed_same_samples_other_seed_other_samples():
-    sc = load_scenario("rice-paddy").model_copy(update={"path": load_scenario("rice-paddy").path})
+    sc = load_scenario("rice-paddy")
+    # a 64×40 render: a seed that does not reach the camera, its noise or its truth changes
+    # the digest at any resolution, and the full 640×400 stereo render cost most of the time
+    cam = sc.sensors.camera.model_copy(update={"render_scale": 0.1})
+    sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"camera": cam})})
     a = _digest_run(sc)
     assert a == _digest_run(sc)
     assert a != _digest_run(sc.model_copy(update={"seed": sc.seed + 1}))

@@ -18,11 +18,11 @@ from agrihil.sim.scenario import load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(scenario: str, config: str, seconds: float, motion: str = "script", outages=None, **kw):
+def _run(scenario: str, config: str, seconds: float, motion: str = "script", gnss=None, **kw):
     sc = load_scenario(scenario)
-    if outages is not None:
-        gnss = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), "outages": outages})
-        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": gnss})})
+    if gnss is not None:  # GnssModel fields to override (outages, schedule)
+        model = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), **gnss})
+        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": model})})
     cfg = load_vehicle(ROOT / "configs" / config)
     sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
     sim.rendered = {}  # every sample a source handed to its emulator, by device
@@ -71,13 +71,16 @@ def test_rice_weeder_decodes_cleanly_through_every_driver():
 
 
 def test_gnss_heading_lever_arm_and_outage_reach_the_bus():
-    sim, got = _run("rice-paddy", "rice_weeder.yaml", 7.0,
-                    outages=[{"start_s": 5.5, "duration_s": 0.5}])
+    # RTK fixed from the start (the default schedule reaches it after 5 s of simulated time
+    # this test does not need): the outage and the fixes after it come 4 s sooner
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 2.5,
+                    gnss={"outages": [{"start_s": 1.5, "duration_s": 0.5}],
+                          "schedule": [{"from_s": 0.0, "quality": "rtk_fixed"}]})
     assert sim.rt.scheduler.error_count == 0
-    lost = [f for f in got["/gnss/fix"] if 5.6e9 <= f.stamp_ns <= 5.9e9]
+    lost = [f for f in got["/gnss/fix"] if 1.6e9 <= f.stamp_ns <= 1.9e9]
     assert lost and all(f.quality == 0 and math.isnan(f.lat_deg) for f in lost)  # empty fields
     fixes = [f for f in got["/gnss/fix"] if isinstance(f, GnssFix) and f.quality == 4]
-    assert fixes, "RTK fixed after 5 s by the default schedule"
+    assert fixes and fixes[-1].stamp_ns > 2.0e9, "RTK fixed again after the outage"
     g = sim.sources["gnss"]
     pose = sim.vehicle.pose(fixes[-1].stamp_ns / 1e9)
     x, y, z = g.proj.to_world(fixes[-1].lat_deg, fixes[-1].lon_deg, fixes[-1].alt_m)
