@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from hil_tests.field_fixtures import run_cli
 from logging_fixtures import Traffic
 
 from agrihil.logging.recorder import Recorder, WriterOptions
@@ -41,7 +42,7 @@ def test_record_view_hint_names_an_option_record_has(tmp_path):
                   str(tmp_path / "run"), "--view", "--duration", "1", cwd=tmp_path)
     assert r.returncode == 2, r.stdout + r.stderr
     assert "--rrd" in r.stderr and "--save" not in r.stderr
-    help_text = _headless("record", "--help", cwd=tmp_path).stdout
+    help_text = run_cli("record", "--help").stdout  # in-process: no display is involved
     assert "--rrd" in help_text
 
 
