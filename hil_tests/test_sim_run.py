@@ -13,7 +13,7 @@ import pytest
 from agrihil.config import load_vehicle
 from agrihil.messages import GnssFix, LaserScan
 from agrihil.sim.run import build_simulation, device_figures
-from agrihil.sim.scenario import load_scenario
+from agrihil.sim.scenario import FixPhase, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -180,12 +180,15 @@ def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
 
 @pytest.fixture(scope="module")
 def fused_rice_paddy():
-    """10 s of rice-paddy with fusion on: emulators → mem:// at the URLs' wire rates → drivers
-    → fusion, with the simulator's truth checker."""
+    """6 s of rice-paddy with fusion on: emulators → mem:// at the URLs' wire rates → drivers
+    → fusion, with the simulator's truth checker. RTK fixed from the start: the default
+    schedule's 5 s of single fixes before it only delayed the pose check."""
     from agrihil.fusion.components import fusion_components
     from agrihil.sim.stamps import StampCheck
 
     sc = load_scenario("rice-paddy")
+    gnss = sc.sensors.gnss.model_copy(update={"schedule": [FixPhase(from_s=0.0, quality="rtk_fixed")]})
+    sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": gnss})})
     cfg = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
     sim = build_simulation(sc, cfg, render_scale=0.03)
     proj = cfg.projection.model_copy(update={"origin_lat_deg": sc.field.origin_lat_deg,
@@ -193,7 +196,7 @@ def fused_rice_paddy():
     for c in fusion_components(cfg.model_copy(update={"projection": proj})):
         sim.rt.add(c)
     check = sim.rt.add(StampCheck(sim))
-    sim.rt.run_for(10.0)
+    sim.rt.run_for(6.0)
     sim.rt.stop()
     return check
 
@@ -224,7 +227,7 @@ def test_gnss_stamps_on_simulated_data_match_the_truth(fused_rice_paddy):
 def test_fusion_pose_on_simulated_data_matches_the_truth(fused_rice_paddy):
     """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
     baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""
-    f = fused_rice_paddy.pose_figures(skip_s=6.0)
+    f = fused_rice_paddy.pose_figures(skip_s=2.0)  # RTK fixed from 0 s (the fixture)
     assert f["fusion_pose_count"] > 50
     assert f["fusion_pose_error_p95_m"] < 0.05  # RTK fixed: 1 cm noise
     assert f["fusion_yaw_error_p95_deg"] < 1.5
