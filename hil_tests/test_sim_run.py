@@ -13,16 +13,16 @@ import pytest
 from agrihil.config import load_vehicle
 from agrihil.messages import GnssFix, LaserScan
 from agrihil.sim.run import build_simulation, device_figures
-from agrihil.sim.scenario import load_scenario
+from agrihil.sim.scenario import FixPhase, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(scenario: str, config: str, seconds: float, motion: str = "script", outages=None, **kw):
+def _run(scenario: str, config: str, seconds: float, motion: str = "script", gnss=None, **kw):
     sc = load_scenario(scenario)
-    if outages is not None:
-        gnss = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), "outages": outages})
-        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": gnss})})
+    if gnss is not None:  # GnssModel fields to override (outages, schedule)
+        model = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), **gnss})
+        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": model})})
     cfg = load_vehicle(ROOT / "configs" / config)
     sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
     sim.rendered = {}  # every sample a source handed to its emulator, by device
@@ -71,13 +71,16 @@ def test_rice_weeder_decodes_cleanly_through_every_driver():
 
 
 def test_gnss_heading_lever_arm_and_outage_reach_the_bus():
-    sim, got = _run("rice-paddy", "rice_weeder.yaml", 7.0,
-                    outages=[{"start_s": 5.5, "duration_s": 0.5}])
+    # RTK fixed from the start (the default schedule reaches it after 5 s of simulated time
+    # this test does not need): the outage and the fixes after it come 4 s sooner
+    sim, got = _run("rice-paddy", "rice_weeder.yaml", 2.5,
+                    gnss={"outages": [{"start_s": 1.5, "duration_s": 0.5}],
+                          "schedule": [{"from_s": 0.0, "quality": "rtk_fixed"}]})
     assert sim.rt.scheduler.error_count == 0
-    lost = [f for f in got["/gnss/fix"] if 5.6e9 <= f.stamp_ns <= 5.9e9]
+    lost = [f for f in got["/gnss/fix"] if 1.6e9 <= f.stamp_ns <= 1.9e9]
     assert lost and all(f.quality == 0 and math.isnan(f.lat_deg) for f in lost)  # empty fields
     fixes = [f for f in got["/gnss/fix"] if isinstance(f, GnssFix) and f.quality == 4]
-    assert fixes, "RTK fixed after 5 s by the default schedule"
+    assert fixes and fixes[-1].stamp_ns > 2.0e9, "RTK fixed again after the outage"
     g = sim.sources["gnss"]
     pose = sim.vehicle.pose(fixes[-1].stamp_ns / 1e9)
     x, y, z = g.proj.to_world(fixes[-1].lat_deg, fixes[-1].lon_deg, fixes[-1].alt_m)
@@ -177,12 +180,15 @@ def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
 
 @pytest.fixture(scope="module")
 def fused_rice_paddy():
-    """10 s of rice-paddy with fusion on: emulators → mem:// at the URLs' wire rates → drivers
-    → fusion, with the simulator's truth checker."""
+    """6 s of rice-paddy with fusion on: emulators → mem:// at the URLs' wire rates → drivers
+    → fusion, with the simulator's truth checker. RTK fixed from the start: the default
+    schedule's 5 s of single fixes before it only delayed the pose check."""
     from agrihil.fusion.components import fusion_components
     from agrihil.sim.stamps import StampCheck
 
     sc = load_scenario("rice-paddy")
+    gnss = sc.sensors.gnss.model_copy(update={"schedule": [FixPhase(from_s=0.0, quality="rtk_fixed")]})
+    sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": gnss})})
     cfg = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
     sim = build_simulation(sc, cfg, render_scale=0.03)
     proj = cfg.projection.model_copy(update={"origin_lat_deg": sc.field.origin_lat_deg,
@@ -190,7 +196,7 @@ def fused_rice_paddy():
     for c in fusion_components(cfg.model_copy(update={"projection": proj})):
         sim.rt.add(c)
     check = sim.rt.add(StampCheck(sim))
-    sim.rt.run_for(10.0)
+    sim.rt.run_for(6.0)
     sim.rt.stop()
     return check
 
@@ -221,7 +227,7 @@ def test_gnss_stamps_on_simulated_data_match_the_truth(fused_rice_paddy):
 def test_fusion_pose_on_simulated_data_matches_the_truth(fused_rice_paddy):
     """The simulator's conventions (world plane = fusion's plane, true headings of the antenna
     baseline, lever arm, AHRS frame) agree with fusion's: its pose lands on the truth."""
-    f = fused_rice_paddy.pose_figures(skip_s=6.0)
+    f = fused_rice_paddy.pose_figures(skip_s=2.0)  # RTK fixed from 0 s (the fixture)
     assert f["fusion_pose_count"] > 50
     assert f["fusion_pose_error_p95_m"] < 0.05  # RTK fixed: 1 cm noise
     assert f["fusion_yaw_error_p95_deg"] < 1.5
