@@ -176,6 +176,8 @@ def test_drive_by_keys_through_a_pty_moves_and_stops_within_the_deadman():
     text = pty.out.decode(errors="replace")
     fig = json.loads(next(ln for ln in reversed(text.splitlines()) if ln.startswith("{")))["figures"]
     assert fig["keys_count"] == 31  # 15 w, 15 ↑, q
+    states = [e["state"] for e in fig["safety_events"]]  # keys went through the supervisor
+    assert states[:3] == ["idle", "armed", "active"] and "stopping" not in states, states
     assert 0.28 <= fig["max_speed_mps"] <= 0.3 * 1.02  # the --speed setting, reached
     assert fig["x_m"] > 0.2 and abs(fig["final_speed_mps"]) < 0.01
     assert fig["deadman_zero_s"] <= 0.5  # the command is zero 0.5 s after the last key

@@ -77,6 +77,32 @@ def build_runtime(vehicle: Any, emulate: bool) -> Any:
     return rt
 
 
+def add_supervisor(rt: Any, vehicle: Any) -> Any:
+    """The safety supervisor between the keyboard and ``Drive``, armed once the drives answer.
+
+    Teleop needs no perception: the supervisor watches the requests' age (``watchdog_s``),
+    the limits and the drives (a fault, heartbeat loss or EMCY stops the vehicle). Starting
+    ``agrihil drive`` is the operator's arming; after a stop, quit and start again. The
+    scripted ``--twist`` move goes to ``Drive`` directly, which clips it to the limits (a
+    twist beyond them is a test of those limits, not a reason to stop)."""
+    from agrihil.config import ControlMode
+    from agrihil.control.safety import COMMAND_TOPIC, SafetySupervisor
+    from agrihil.messages import SafetyCommand, SafetyLevel
+
+    teleop = vehicle.model_copy(update={"control": vehicle.control.model_copy(
+        update={"mode": ControlMode.NONE})})
+    sup = rt.add(SafetySupervisor(teleop))
+    armed = [False]
+
+    def arm() -> None:
+        if not armed[0] and sup.state == SafetyLevel.IDLE:
+            rt.bus.publish(COMMAND_TOPIC, SafetyCommand(rt.clock.now_ns(), "arm", "drive"))
+        armed[0] = armed[0] or sup.state != SafetyLevel.IDLE
+
+    rt.scheduler.call_every(NS_PER_S // 4, arm, owner="drive")
+    return sup
+
+
 class Watch:
     """Latest odometry and drive states, the largest speed seen, the line shown meanwhile."""
 
@@ -193,10 +219,10 @@ def _keyboard(rt: Any, watch: Watch, vehicle: Any, speed: float | None, as_json:
 
     redraw = sys.stdout.isatty()
     with TerminalKeys(sys.stdin.fileno()) as keys:
-        # Drive consumes /control/steering until the safety supervisor exists (the lead
-        # re-wires teleop to /control/request, the supervisor's input, at merge)
-        tele = KeyboardTeleop(vehicle.drive, keys, topic="/control/steering", speed_mps=speed)
+        # keys → /control/request → the safety supervisor → /control/steering → Drive
+        tele = KeyboardTeleop(vehicle.drive, keys, speed_mps=speed)
         rt.add(tele)
+        sup = add_supervisor(rt, vehicle)
         typer.echo(KEY_HELP, err=True)
         t0 = rt.clock.now_ns()
         wall0 = time.monotonic()
@@ -222,6 +248,7 @@ def _keyboard(rt: Any, watch: Watch, vehicle: Any, speed: float | None, as_json:
             if redraw and not as_json:
                 sys.stdout.write("\n")
     fig.add("keys_count", tele.keys_count)
+    fig.figures["safety_events"] = sup.figures()
     last = tele.teleop.last_motion_ns
     if last is not None:
         fig.add("last_motion_key_s", round((last - t0) / NS_PER_S, 3))

@@ -27,8 +27,8 @@ from typing import Any
 import numpy as np
 
 from agrihil.config import Vehicle
-from agrihil.control.safety import COMMAND_TOPIC
 from agrihil.control.leader_follow import leader_kpis_from_truth
+from agrihil.control.safety import COMMAND_TOPIC
 from agrihil.messages import (
     LeaderEstimate,
     PoseEstimate,
