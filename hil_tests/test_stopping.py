@@ -58,9 +58,9 @@ def test_record_stops_on_sigterm_and_sighup_with_a_finalised_bag(tmp_path, sig):
     out = tmp_path / "rec"
     proc = _agrihil("record", "--config", str(cfg), "--out", str(out))  # no --duration
     _wait_for(proc, "Ctrl-C to stop")
-    t0 = time.monotonic()
-    while not (tmp_path / "ahrs").is_symlink() and time.monotonic() - t0 < 30:
-        time.sleep(0.05)  # the emulator's pty is there: the graph has started
+    t0 = time.monotonic()  # the first part is open: the graph has started (an emulated
+    while not list(out.rglob("*.mcap")) and time.monotonic() - t0 < 30:  # device makes no
+        time.sleep(0.05)  # pty link of its own, so waiting for one only ran out the 30 s)
     time.sleep(2.0)
     proc.send_signal(sig)
     stdout, stderr = proc.communicate(timeout=60)
