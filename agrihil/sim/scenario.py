@@ -220,6 +220,9 @@ class PathSpec(Strict):
         "sideways weave of the path about its line, m"))] = 0.0
     weave_wavelength_m: Annotated[float, Field(gt=0.5, le=1000, description=(
         "wavelength of the weave along the path, m"))] = 12.0
+    wait_s: Annotated[float, Field(ge=0, le=600, description=(
+        "time the vehicle stands still before it drives off, s (a level standstill for "
+        "`agrihil calibrate`)"))] = 0.0
     follow_leader: Annotated[bool, Field(description=(
         "drive the leader's path behind it instead (leader scenarios)"))] = False
     min_gap_m: Annotated[float, Field(ge=0.5, le=100, description=(
@@ -349,6 +352,24 @@ class SensorModels(Strict):
     wheels: WheelModel = WheelModel()
 
 
+class MountError(Strict):
+    """How a device's true mount differs from the vehicle config's: the simulator measures
+    through config mount + this error, the stack still reads the config (a badly measured
+    mount, for `agrihil calibrate` to find)."""
+
+    x_m: Annotated[float, Field(ge=-1, le=1, description="forward error, m")] = 0.0
+    y_m: Annotated[float, Field(ge=-1, le=1, description="leftward error, m")] = 0.0
+    z_m: Annotated[float, Field(ge=-1, le=1, description="upward error, m")] = 0.0
+    roll_deg: Annotated[float, Field(ge=-20, le=20, description="roll error, degrees")] = 0.0
+    pitch_deg: Annotated[float, Field(ge=-20, le=20, description="pitch error, degrees")] = 0.0
+    yaw_deg: Annotated[float, Field(ge=-20, le=20, description=(
+        "yaw error, degrees (a GNSS receiver: its antenna baseline turned about the main "
+        "antenna)"))] = 0.0
+    time_offset_ms: Annotated[float, Field(ge=-500, le=500, description=(
+        "the device's data lag behind its stamps, ms: a sample stamped t shows the world at "
+        "t - offset"))] = 0.0
+
+
 class Scenario(Strict):
     """A whole scenario file."""
 
@@ -371,6 +392,9 @@ class Scenario(Strict):
     leader: Annotated[LeaderSpec | None, Field(description="a leader tractor; null = none")] = None
     path: PathSpec = PathSpec()
     sensors: SensorModels = SensorModels()
+    mount_errors: Annotated[dict[str, MountError], Field(description=(
+        "per device name of the vehicle config: the error of its configured mount (the "
+        "simulator uses the true mount, the stack the configured one)"))] = {}
 
     @model_validator(mode="after")
     def _check(self) -> Scenario:
@@ -471,7 +495,8 @@ def _fields(model: type[BaseModel], prefix: str = "") -> Iterator[tuple[str, str
         sub = _submodel(ann)
         if sub is not None and sub is not FixPhase and sub is not Outage:
             yield path, _type_name(ann), "", (f.description or (sub.__doc__ or "").split("\n")[0])
-            yield from _fields(sub, path + ".")
+            keyed = getattr(ann, "__origin__", None) is dict  # a mapping of name → model
+            yield from _fields(sub, path + (".<device>." if keyed else "."))
             continue
         rng = []
         for m in f.metadata:

@@ -724,18 +724,25 @@ SENSOR_KINDS = {
 
 def build_sources(vehicle_cfg: Vehicle, world: World, vehicle: SimVehicle, scenario: Scenario
                   ) -> dict[str, Any]:
-    """One source per sensor device of the vehicle config (motor controllers excluded)."""
+    """One source per sensor device of the vehicle config (motor controllers excluded), each
+    measuring through its true mount (the config's plus the scenario's ``mount_errors``)."""
+    from agrihil.sim.mount_errors import check_names, true_device, vehicle_for
+
+    check_names(scenario, vehicle_cfg)
     out: dict[str, Any] = {}
-    for name, dev in vehicle_cfg.devices.items():
-        kind = SENSOR_KINDS.get(dev.driver)
+    for name, cfg_dev in vehicle_cfg.devices.items():
+        kind = SENSOR_KINDS.get(cfg_dev.driver)
+        err = scenario.mount_errors.get(name)
+        dev, veh = true_device(cfg_dev, err), vehicle_for(vehicle, err)
         if kind == "lidar":
-            out[name] = LidarSource(name, dev, world, vehicle, scenario)
+            out[name] = LidarSource(name, dev, world, veh, scenario)
         elif kind == "camera":
-            out[name] = CameraSource(name, dev, world, vehicle, scenario)
+            out[name] = CameraSource(name, dev, world, veh, scenario)
+            out[name].mount_pose = cfg_dev.mount.pose()  # frames carry the mount the stack knows
         elif kind == "ahrs":
-            out[name] = AhrsSource(name, dev, world, vehicle, scenario)
+            out[name] = AhrsSource(name, dev, world, veh, scenario)
         elif kind == "gnss":
-            out[name] = GnssSource(name, dev, world, vehicle, scenario, vehicle_cfg.projection)
+            out[name] = GnssSource(name, dev, world, veh, scenario, vehicle_cfg.projection)
     return out
 
 

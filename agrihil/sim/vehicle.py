@@ -120,7 +120,7 @@ class ScriptedVehicle(SimVehicle):
             self.start_s = world.scenario.leader.wait_s  # type: ignore[union-attr]
         else:
             self.path = self._row_path(world, scenario)
-            self.start_s = 0.0
+            self.start_s = p.wait_s
 
     @staticmethod
     def _row_path(world: World, scenario: Scenario) -> Polyline:
