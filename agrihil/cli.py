@@ -13,6 +13,7 @@ import typer
 
 from agrihil import __version__
 from agrihil.commands import batch_cmd
+from agrihil.commands import calibrate_cmd
 from agrihil.commands import camera_cmd
 from agrihil.commands import can_cmd
 from agrihil.commands import config_cmd
@@ -56,6 +57,7 @@ emulate.app.command("motor")(emulate_motor.motor)
 app.add_typer(camera_cmd.app, name="camera")
 app.add_typer(can_cmd.app, name="can")
 app.add_typer(batch_cmd.app, name="batch")
+app.add_typer(calibrate_cmd.app, name="calibrate")
 app.command("devices")(devices.devices)
 app.command("doctor")(doctor.doctor)
 app.add_typer(ntrip_cmd.app, name="ntrip")

@@ -25,6 +25,7 @@ from urllib.parse import urlsplit
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from agrihil.calibration_file import CalibrationFile, apply as apply_calibration, resolve
 from agrihil.messages import Pose
 
 
@@ -77,6 +78,7 @@ class Device(Strict):
     url: str = Field(description="transport URL, e.g. serial:///dev/ttyACM0?baudrate=115200")
     mount: Mount = Mount()
     emulate: bool = Field(False, description="swap the device for its emulator")
+    serial: str | None = Field(None, description="serial number the calibration file must match")
     options: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("url")
@@ -169,6 +171,10 @@ class Vehicle(Strict):
     control: ControlConfig = ControlConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
+    calibration: str | None = Field(None, description=(
+        "calibration file (agrihil calibrate), relative to this file; its mounts override "
+        "the ones above"))
+    calibration_max_age_days: Annotated[float, Field(gt=0)] = 365.0
 
     @field_validator("devices")
     @classmethod
@@ -319,7 +325,15 @@ def locate(problems: list[ConfigProblem], text: str) -> list[ConfigProblem]:
 
 
 def load_vehicle(path: str | Path) -> Vehicle:
-    return load_model(Vehicle, path)
+    """The vehicle with its calibration file's mounts laid over the hand-measured ones."""
+    vehicle = load_model(Vehicle, path)
+    if vehicle.calibration is None:
+        return vehicle
+    return apply_calibration(vehicle, load_calibration(resolve(path, vehicle.calibration)))
+
+
+def load_calibration(path: str | Path) -> CalibrationFile:
+    return load_model(CalibrationFile, path)
 
 
 def validate_options(model: type[M], device: str, options: dict[str, Any]) -> M:

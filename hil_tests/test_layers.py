@@ -6,9 +6,10 @@ import ast
 from pathlib import Path
 
 PKG = Path(__file__).resolve().parents[1] / "agrihil"
-BOTTOM = {"messages", "clock", "config", "runtime", "figures", "errors", "geodesy"}
+BOTTOM = {"messages", "clock", "config", "runtime", "figures", "errors", "geodesy",
+          "calibration_file"}
 MIDDLE = {"drivers", "fusion", "perception", "control"}
-TOP = {"logging", "stack", "sim", "batch", "commands", "cli", "__main__"}
+TOP = {"logging", "stack", "sim", "batch", "calibration", "commands", "cli", "__main__"}
 RANK = {**{m: 0 for m in BOTTOM}, **{m: 1 for m in MIDDLE}, **{m: 2 for m in TOP}}
 # DESIGN.md: perception sits above fusion and may use its geometry (never the reverse)
 ABOVE = {("perception", "fusion")}

@@ -42,9 +42,19 @@ def check(
         console.print("drive: " + ", ".join(f"{r}={d}" for r, d in roles.items() if d))
     console.print(f"pipelines: {', '.join(vehicle.pipelines) or '(none)'}; "
                   f"control: {vehicle.control.mode.value}")
-    for w in warnings:
+    for w in [*warnings, *_calibration_warnings(file, vehicle)]:
         console.print(f"[yellow]warning:[/yellow] {w}", markup=True, highlight=False)
     console.print("[green]OK[/green]")
+
+
+def _calibration_warnings(file: Path, vehicle: Vehicle) -> list[str]:
+    from agrihil.calibration_file import resolve, staleness
+    from agrihil.config import load_calibration
+
+    if vehicle.calibration is None:
+        return []
+    path = resolve(file, vehicle.calibration)
+    return [f"{path}: {w}" for w in staleness(vehicle, load_calibration(path))]
 
 
 def check_build(file: Path, vehicle: Vehicle) -> list[ConfigProblem]:

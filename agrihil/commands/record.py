@@ -50,7 +50,10 @@ def record(
         raise UserError(f"--duration {duration}: must be > 0")
     rc = vehicle.recording
     opts = WriterOptions.from_config(rc)
-    meta = {"agrihil.config_file": str(config), "agrihil.config_yaml": config.read_text()}
+    from agrihil.calibration_file import metadata as calibration_metadata
+
+    meta = {"agrihil.config_file": str(config), "agrihil.config_yaml": config.read_text(),
+            **calibration_metadata(config, vehicle.calibration)}
     for cal in calibration or []:
         if not cal.is_file():
             raise UserError(f"--calibration {cal}: no such file")

@@ -161,7 +161,10 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     rt = sim.rt
     opts = WriterOptions.from_config(cfg.recording)
     opts.split_size_mb = None  # one part, so run.mcap is the whole run
+    from agrihil.calibration_file import metadata as calibration_metadata
+
     meta = {"agrihil.config_file": str(vpath), "agrihil.scenario": sc.model_dump_json(),
+            **calibration_metadata(vpath, cfg.calibration),
             "agrihil.emulate": f"sim:{sc.name}"}
     # fusion's clock-synced copy of each camera frame has the same pixels as the driver's
     # /<camera>/rgbd (only the stamp differs, and the truth gives it): not stored twice

@@ -1,0 +1,104 @@
+"""What a calibration reads from a recording: the vehicle config in force, and one device's
+scans, IMU samples or depth images as numpy arrays, with a progress bar while it reads.
+
+The vehicle comes from ``--config`` or, for a recording of ours, from its metadata
+(``agrihil.vehicle``, the config as the recorder saw it). Topics are the stack's
+(``/<device>/scan``, ``/<device>/imu``, ``/<device>/rgbd/{depth,camera_info}``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrihil.config import DriverType, Vehicle, load_vehicle
+from agrihil.errors import UserError
+from agrihil.logging import bagio, rosmsgs
+from agrihil.messages import CameraIntrinsics
+
+KIND = {"lidar": (DriverType.HOKUYO,), "ahrs": (DriverType.XSENS,), "gnss": (DriverType.GNSS,),
+        "camera": (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
+                   DriverType.SIM_CAMERA)}
+
+
+def vehicle_of(log: Path, config: Path | None) -> Vehicle:
+    if config is not None:
+        return load_vehicle(config)
+    text = bagio.custom_data(log).get("agrihil.vehicle")
+    if not text:
+        raise UserError(f"{log}: the recording carries no vehicle config; pass --config VEHICLE.yaml")
+    return Vehicle.model_validate_json(text)
+
+
+def pick_device(vehicle: Vehicle, kind: str, name: str | None) -> str:
+    """The named device, or the vehicle's only device of this kind."""
+    if name is not None:
+        if name not in vehicle.devices:
+            raise UserError(f"--device {name}: not a device of {vehicle.name} "
+                            f"({', '.join(vehicle.devices)})")
+        return name
+    found = [n for n, d in vehicle.devices.items() if d.driver in KIND[kind]]
+    if len(found) != 1:
+        raise UserError(f"{vehicle.name} has {len(found)} {kind} devices "
+                        f"({', '.join(found) or 'none'}); name one with --device")
+    return found[0]
+
+
+def _messages(log: Path, topics: list[str], label: str, progress: bool) -> Iterator[bagio.BagMessage]:
+    if not progress:
+        yield from bagio.iter_messages(log, topics)
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    total = _count(log, topics)
+    with Progress(TextColumn(f"[bold]{label}"), BarColumn(), MofNCompleteColumn(),
+                  transient=True) as bar:
+        task = bar.add_task(label, total=total)
+        for m in bagio.iter_messages(log, topics):
+            bar.advance(task)
+            yield m
+
+
+def _count(log: Path, topics: list[str]) -> int | None:
+    n = 0
+    for group in bagio.log_sources(log):
+        with bagio.open_any(group) as reader:
+            n += sum(c.msgcount for c in reader.connections if c.topic in topics)
+    return n or None
+
+
+def scans(log: Path, device: str, progress: bool = False) -> list[tuple[np.ndarray, float, float]]:
+    return [(np.asarray(m.msg.ranges, np.float32), float(m.msg.angle_min), float(m.msg.angle_increment))
+            for m in _messages(log, [f"/{device}/scan"], f"reading /{device}/scan", progress)]
+
+
+def imu(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    t, acc, gyro = [], [], []
+    for m in _messages(log, [f"/{device}/imu"], f"reading /{device}/imu", progress):
+        a, w = m.msg.linear_acceleration, m.msg.angular_velocity
+        t.append(rosmsgs.stamp_of(m.msg.header))
+        acc.append((a.x, a.y, a.z))
+        gyro.append((w.x, w.y, w.z))
+    return np.asarray(t, np.int64), np.asarray(acc, float).reshape(-1, 3), np.asarray(gyro, float).reshape(-1, 3)
+
+
+def depth_frames(log: Path, device: str, every: int = 1, progress: bool = False
+                 ) -> list[tuple[np.ndarray, CameraIntrinsics]]:
+    """Every ``every``-th depth image with the intrinsics recorded beside it."""
+    base = f"/{device}/rgbd"
+    info: dict[int, CameraIntrinsics] = {}
+    depth: list[tuple[int, Any]] = []
+    for m in _messages(log, [f"{base}/depth", f"{base}/camera_info"], f"reading {base}", progress):
+        stamp = rosmsgs.stamp_of(m.msg.header)
+        if m.topic.endswith("camera_info"):
+            info[stamp] = rosmsgs.intrinsics_of(m.msg)
+        else:
+            depth.append((stamp, m.msg))
+    out = []
+    for stamp, msg in depth[::max(1, every)]:
+        if stamp in info:
+            out.append((rosmsgs.depth_from_ros(msg), info[stamp]))
+    return out

@@ -1,0 +1,186 @@
+"""`agrihil calibrate ...`: guided calibration of one device from a recording of the manoeuvre
+it needs, a pass/fail verdict, a calibration file entry and a PNG report.
+
+Each subcommand prints what the technician has to do, reads the recording (progress bar),
+fits, and prints its figures (``--json``: one Figures object). A passing result is written
+into ``--out`` (other devices' entries are kept); a failing one is not (exit 1) unless
+``--keep-failed``. A recording with nothing usable is refused with one line naming what is
+missing (exit 2). ``calibrate diff A B`` compares two files.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from agrihil.errors import UserError
+
+app = typer.Typer(help="Guided calibration: LiDAR mount, camera ground pose, AHRS alignment; "
+                       "calibration files.", no_args_is_help=True)
+
+INSTRUCTIONS = {
+    "lidar-mount": "Stand (or drive slowly, straight) on flat, bare ground with a flat step of "
+                   "measured height (a bed, a beam, boxes) across the LiDAR's scan line; record "
+                   "20-60 s: agrihil record --config VEHICLE.yaml --duration 30 --out cal-lidar",
+    "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m; "
+                     "record 10 s: agrihil record --config VEHICLE.yaml --duration 10 --out cal-cam",
+    "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead; "
+                     "record it: agrihil record --config VEHICLE.yaml --duration 10 --out cal-imu",
+}
+
+FROM = typer.Option(..., "--from", help="Recording of the manoeuvre (agrihil record / sim)")
+CONFIG = typer.Option(None, "--config", help="Vehicle YAML (default: the one in the recording)")
+DEVICE = typer.Option(None, "--device", help="Device name (default: the vehicle's only one of "
+                                             "this kind)")
+OUT = typer.Option(Path("calibration.yaml"), "--out", help="Calibration file to write into "
+                                                           "(created, or its entry replaced)")
+REPORT = typer.Option(None, "--report", help="PNG report (default: beside --out, "
+                                             "<out>-<command>-<device>.png)")
+TECH = typer.Option("", "--technician", help="Who calibrated (stored in the file)")
+SERIAL = typer.Option(None, "--serial", help="The device's serial number (stored in the file)")
+KEEP = typer.Option(False, "--keep-failed", help="Write the entry even when the verdict fails")
+JSON = typer.Option(False, "--json", help="Print the figures as one JSON object")
+
+
+def _start(command: str, as_json: bool) -> None:
+    if not as_json:
+        print(f"{command}: {INSTRUCTIONS[command]}")
+
+
+def _finish(result: Any, vehicle: Any, out: Path, report: Path | None, technician: str,
+            serial: str | None, keep_failed: bool, as_json: bool, inputs: dict[str, Any]) -> None:
+    from agrihil import calibration_file as cf
+    from agrihil.calibration.report import write_png
+    from agrihil.figures import Figures
+
+    figs = Figures(f"calibrate {result.command}", inputs={**inputs, "device": result.device})
+    for k, v in result.estimates.items():
+        figs.add(k, round(float(v), 6) if isinstance(v, float) else v)
+    for k, v in result.residuals.items():
+        figs.add(k, round(float(v), 6))
+    for c in result.checks:
+        figs.add(c.name, round(float(c.value), 6), method="value")
+        figs.add(c.name, c.limit, method="limit")
+    png = report or out.with_name(f"{out.stem}-{result.command}-{result.device}.png")
+    write_png(result, png)
+    figs.inputs.update({"verdict": "pass" if result.passed else "fail", "report": str(png)})
+    written = result.passed or keep_failed
+    if written:
+        from agrihil.config import load_calibration
+
+        cal = load_calibration(out) if out.exists() else cf.CalibrationFile(vehicle=vehicle.name)
+        cf.save(cal.with_device(result.device, result.entry(serial=serial, technician=technician)), out)
+        figs.inputs["calibration_file"] = str(out)
+    figs.print(as_json)
+    if not as_json:
+        verdict = "PASS" if result.passed else "FAIL"
+        print(f"{verdict}: {result.command} {result.device}; report {png}"
+              + (f"; written to {out}" if written else "; not written (--keep-failed to keep it)"))
+    if not result.passed:
+        raise typer.Exit(1)
+
+
+def _vehicle(log: Path, config: Path | None) -> Any:
+    from agrihil.calibration.logdata import vehicle_of
+
+    return vehicle_of(log, config)
+
+
+@app.command("lidar-mount")
+def lidar_mount(
+    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    step_height_m: float = typer.Option(0.40, "--step-height-m", help="Measured height of the "
+                                        "step across the scan line, m"),
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """Height, angle from vertical (pitch) and roll of a 2D LiDAR from flat ground and a step."""
+    from agrihil.calibration import lidar_mount as lm
+    from agrihil.calibration.logdata import pick_device, scans
+
+    _start("lidar-mount", as_json)
+    if not 0.02 <= step_height_m <= 2.0:
+        raise UserError(f"--step-height-m {step_height_m}: expected 0.02 to 2 m")
+    v = _vehicle(log, config)
+    dev = pick_device(v, "lidar", device)
+    result = lm.calibrate(scans(log, dev, progress=not as_json), dev, v.devices[dev].mount,
+                          lm.Settings(step_height_m=step_height_m))
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json,
+            {"log": str(log), "step_height_m": step_height_m})
+
+
+@app.command("camera-ground")
+def camera_ground(
+    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    every: int = typer.Option(1, "--every", min=1, help="Use every N-th depth image"),
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """Camera pitch, roll and height above flat ground from a RANSAC plane on its depth."""
+    from agrihil.calibration import camera_ground as cg
+    from agrihil.calibration.logdata import depth_frames, pick_device
+
+    _start("camera-ground", as_json)
+    v = _vehicle(log, config)
+    dev = pick_device(v, "camera", device)
+    result = cg.calibrate(depth_frames(log, dev, every, progress=not as_json), dev, v.devices[dev].mount)
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json,
+            {"log": str(log), "every": every})
+
+
+@app.command("imu-alignment")
+def imu_alignment(
+    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """The AHRS's mounting rotation (roll, pitch, yaw) from a level standstill and a drive-off."""
+    from agrihil.calibration import imu_alignment as ia
+    from agrihil.calibration.logdata import imu, pick_device
+
+    _start("imu-alignment", as_json)
+    v = _vehicle(log, config)
+    dev = pick_device(v, "ahrs", device)
+    t, acc, gyro = imu(log, dev, progress=not as_json)
+    result = ia.calibrate(t, acc, gyro, dev, v.devices[dev].mount)
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json, {"log": str(log)})
+
+
+@app.command("diff")
+def diff(
+    a: Path = typer.Argument(..., help="Calibration file (the one in force)"),
+    b: Path = typer.Argument(..., help="Calibration file (the new one)"),
+    matters_m: float = typer.Option(0.02, "--matters-m", help="Lateral error 2 m ahead that "
+                                    "makes a change matter, m"),
+    as_json: bool = JSON,
+) -> None:
+    """What changed from A to B, and the lateral error 2 m ahead that using A would cause."""
+    from agrihil.calibration.diff import changes, lateral_error_m
+    from agrihil.config import load_calibration
+    from agrihil.figures import Figures
+
+    ca, cb = load_calibration(a), load_calibration(b)
+    chs = changes(ca, cb)
+    heights = {d: (c.mount.z_m if c.mount.z_m is not None else 1.0)
+               for cal in (ca, cb) for d, c in cal.devices.items()}
+    lat = lateral_error_m(chs, heights)
+    figs = Figures("calibrate diff", inputs={"a": str(a), "b": str(b), "matters_m": matters_m})
+    figs.add("changes_count", len(chs))
+    for dev, e in lat.items():
+        figs.add("lateral_error_2m_m", round(e, 4), method=dev)
+    figs.inputs["changes"] = [{"device": c.device, "field": c.field, "old": c.old, "new": c.new}
+                              for c in chs]
+    figs.inputs["matters"] = sorted(d for d, e in lat.items() if e >= matters_m)
+    if as_json:
+        figs.print(True)
+        return
+    for c in chs:
+        print(f"{c.device}.{c.field}: {c.old} -> {c.new}")
+    if not chs:
+        print("no changes")
+    for dev, e in lat.items():
+        verdict = "MATTERS" if e >= matters_m else "negligible"
+        print(f"{dev}: {e * 100:.1f} cm lateral error 2 m ahead ({verdict}, limit "
+              f"{matters_m * 100:g} cm)")
