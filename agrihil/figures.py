@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 UNITS = ("_m", "_mm", "_cm", "_deg", "_rad", "_s", "_ms", "_us", "_ns", "_fps", "_hz", "_pct",
-         "_count", "_ratio", "_mps", "_mps2", "_ppm", "_mb", "_mbps", "_bytes", "_x")
+         "_count", "_ratio", "_mps", "_mps2", "_px", "_ppm", "_mb", "_mbps", "_bytes", "_x")
 _NAME = re.compile(r"^[a-z][a-z0-9_]*$")
 
 

@@ -178,3 +178,97 @@ def test_diff_names_changes_and_the_lateral_error_they_cause(tmp_path):
     # 1° of roll at 1.2 m height: 1.2·tan 1° = 2.1 cm across, above the 2 cm that matters
     assert out["by_method"]["front_lidar"]["lateral_error_2m_m"] == pytest.approx(0.0209, abs=1e-4)
     assert out["inputs"]["matters"] == ["front_lidar"]
+
+
+# --------------------------------------------------------------------------- intrinsics
+
+K_TRUE = np.array([[520.0, 0.0, 318.0], [0.0, 515.0, 243.0], [0.0, 0.0, 1.0]])
+DIST_TRUE = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
+
+
+def _board_images(n: int) -> list[np.ndarray]:
+    """Checkerboards (9x6 inner corners, 25 mm squares) rendered at known intrinsics: every
+    square's corners through cv2.projectPoints (distortion included), filled as polygons."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    sq = 0.025
+    out = []
+    for _ in range(n):
+        img = np.full((480, 640), 255, np.uint8)
+        rvec = rng.uniform(-0.45, 0.45, 3)
+        tvec = np.array([rng.uniform(-0.12, 0.02), rng.uniform(-0.1, 0.02), rng.uniform(0.35, 0.55)])
+        for i in range(-1, 9):
+            for j in range(-1, 6):
+                if (i + j) % 2:
+                    continue
+                quad = np.array([[i, j, 0], [i + 1, j, 0], [i + 1, j + 1, 0], [i, j + 1, 0]], float) * sq
+                # subdivided edges, so the polygon follows the lens's curved lines
+                t = np.linspace(0, 1, 6)[:-1, None]
+                edge = np.concatenate([quad[k] + t * (quad[(k + 1) % 4] - quad[k]) for k in range(4)])
+                uv, _ = cv2.projectPoints(edge, rvec, tvec, K_TRUE, DIST_TRUE)
+                cv2.fillPoly(img, [np.round(uv.reshape(-1, 2) * 16).astype(np.int32)], 0,
+                             lineType=cv2.LINE_AA, shift=4)
+        out.append(cv2.cvtColor(cv2.GaussianBlur(img, (3, 3), 0.7), cv2.COLOR_GRAY2RGB))
+    return out
+
+
+def test_camera_intrinsics_recovers_known_intrinsics_from_rendered_boards():
+    from agrihil.calibration import camera_intrinsics
+
+    r = camera_intrinsics.calibrate(_board_images(12), "camera")
+    e = r.estimates
+    assert e["views_count"] >= 10
+    assert e["fx_px"] == pytest.approx(520.0, rel=0.01) and e["fy_px"] == pytest.approx(515.0, rel=0.01)
+    assert e["cx_px"] == pytest.approx(318.0, abs=3) and e["cy_px"] == pytest.approx(243.0, abs=3)
+    assert e["k1_ratio"] == pytest.approx(-0.12, abs=0.03)
+    assert r.residuals["reprojection_rms_px"] < 0.5
+
+
+def test_camera_intrinsics_without_a_board_is_refused():
+    from agrihil.calibration import camera_intrinsics
+
+    blank = [np.full((480, 640, 3), 128, np.uint8)] * 4
+    with pytest.raises(Refusal, match="no 9x6 checkerboard"):
+        camera_intrinsics.calibrate(blank, "camera")
+
+
+# --------------------------------------------------------------------------- time offsets
+
+
+def _weave(lag_s: float, n_s: float = 30.0) -> tuple:
+    """An AHRS yaw rate at 100 Hz and a GNSS heading at 10 Hz ``lag_s`` behind it."""
+    from agrihil.calibration import time_offsets  # noqa: F401  (imported by the tests below)
+
+    t = np.arange(0, n_s, 0.01)
+    yaw = 0.3 * np.sin(2 * np.pi * t / 5.0) + 0.1 * np.sin(2 * np.pi * t / 3.1)
+    rate = np.gradient(yaw, t)
+    th = np.arange(0, n_s, 0.1)
+    heading = np.interp(th - lag_s, t, yaw)
+    return (t * 1e9).astype(np.int64), rate, (th * 1e9).astype(np.int64), heading
+
+
+def test_time_offsets_finds_a_late_gnss_heading():
+    from agrihil.calibration import time_offsets
+
+    r = time_offsets.calibrate(*_weave(0.060), "gnss")
+    assert r.time_offset_ms == pytest.approx(60.0, abs=2.0)
+    assert r.passed
+
+
+def test_time_offsets_on_a_straight_drive_is_refused():
+    from agrihil.calibration import time_offsets
+
+    t, rate, th, _ = _weave(0.0)
+    with pytest.raises(Refusal, match="not enough motion"):
+        time_offsets.calibrate(t, rate * 0, th, np.zeros(len(th)), "gnss")
+
+
+def test_recordings_embed_the_calibration_in_force(tmp_path):
+    from agrihil.calibration_file import metadata
+
+    (tmp_path / "c.yaml").write_text("format: agrihil-calibration\n")
+    meta = metadata(tmp_path / "v.yaml", "c.yaml")
+    assert meta == {"agrihil.calibration_in_force": str(tmp_path / "c.yaml"),
+                    "agrihil.calibration.c.yaml": "format: agrihil-calibration\n"}
+    assert metadata(tmp_path / "v.yaml", None) == {}

@@ -102,3 +102,33 @@ def depth_frames(log: Path, device: str, every: int = 1, progress: bool = False
         if stamp in info:
             out.append((rosmsgs.depth_from_ros(msg), info[stamp]))
     return out
+
+
+def colour_images(log: Path, device: str, every: int = 1, progress: bool = False) -> list[np.ndarray]:
+    """Every ``every``-th colour image of the camera (RGB)."""
+    out = []
+    msgs = _messages(log, [f"/{device}/rgbd/color"], f"reading /{device}/rgbd/color", progress)
+    for i, m in enumerate(msgs):
+        if i % max(1, every) == 0:
+            img = m.msg
+            out.append(rosmsgs.compressed_array(img) if hasattr(img, "format") else rosmsgs.image_array(img))
+    return out
+
+
+def image_files(folder: Path) -> list[np.ndarray]:
+    """The PNG/JPEG images of a folder, in name order, as RGB."""
+    import cv2
+
+    paths = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))
+    if not paths:
+        raise UserError(f"--images {folder}: no .png or .jpg files")
+    return [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in paths]
+
+
+def headings(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Stamps and yaw (rad) of a dual-antenna receiver's /<device>/heading."""
+    t, yaw = [], []
+    for m in _messages(log, [f"/{device}/heading"], f"reading /{device}/heading", progress):
+        t.append(rosmsgs.stamp_of(m.msg.header))
+        yaw.append(float(m.msg.yaw_rad))
+    return np.asarray(t, np.int64), np.asarray(yaw, float)

@@ -26,6 +26,11 @@ INSTRUCTIONS = {
                    "20-60 s: agrihil record --config VEHICLE.yaml --duration 30 --out cal-lidar",
     "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m; "
                      "record 10 s: agrihil record --config VEHICLE.yaml --duration 10 --out cal-cam",
+    "camera-intrinsics": "Show a flat checkerboard (its inner corners: --board, its squares: "
+                         "--square-m) to the camera from 10-20 poses, tilted, near every edge "
+                         "and corner of the image; save the images or record them",
+    "time-offsets": "Drive a weaving path (turns both ways) for 20-60 s with the AHRS and the "
+                    "dual-antenna GNSS running; record it",
     "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead; "
                      "record it: agrihil record --config VEHICLE.yaml --duration 10 --out cal-imu",
 }
@@ -130,6 +135,44 @@ def camera_ground(
             {"log": str(log), "every": every})
 
 
+@app.command("camera-intrinsics")
+def camera_intrinsics(
+    log: Path | None = typer.Option(None, "--from", help="Recording with the camera's colour images"),
+    images: Path | None = typer.Option(None, "--images", help="Folder of board images (.png/.jpg)"),
+    config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    board: str = typer.Option("9x6", "--board", help="Inner corners, columns x rows"),
+    square_m: float = typer.Option(0.025, "--square-m", help="Side of one board square, m"),
+    every: int = typer.Option(1, "--every", min=1, help="Use every N-th recorded image"),
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """Pinhole intrinsics and distortion from checkerboard views (OpenCV)."""
+    from agrihil.calibration import camera_intrinsics as ci
+    from agrihil.calibration.logdata import colour_images, image_files, pick_device
+
+    _start("camera-intrinsics", as_json)
+    cols, _, rows = board.partition("x")
+    if not (cols.isdigit() and rows.isdigit() and int(cols) >= 3 and int(rows) >= 3):
+        raise UserError(f"--board {board!r}: expected inner corners as COLSxROWS, e.g. 9x6")
+    if (log is None) == (images is None):
+        raise UserError("give exactly one of --from LOG and --images DIR")
+    settings = ci.Settings(columns=int(cols), rows=int(rows), square_m=square_m)
+    if images is not None:
+        if config is None:
+            raise UserError("--images needs --config VEHICLE.yaml (whose camera it is)")
+        v = _vehicle(Path("."), config)
+        dev = pick_device(v, "camera", device)
+        pictures = image_files(images)
+    else:
+        assert log is not None
+        v = _vehicle(log, config)
+        dev = pick_device(v, "camera", device)
+        pictures = colour_images(log, dev, every, progress=not as_json)
+    result = ci.calibrate(pictures, dev, settings)
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json,
+            {"log": str(log or images), "board": board, "square_m": square_m})
+
+
 @app.command("imu-alignment")
 def imu_alignment(
     log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
@@ -184,3 +227,27 @@ def diff(
         verdict = "MATTERS" if e >= matters_m else "negligible"
         print(f"{dev}: {e * 100:.1f} cm lateral error 2 m ahead ({verdict}, limit "
               f"{matters_m * 100:g} cm)")
+
+
+@app.command("time-offsets")
+def time_offsets(
+    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """The GNSS heading's lag behind the AHRS yaw rate (fusion's estimator), into the file."""
+    import numpy as np
+
+    from agrihil.calibration import time_offsets as to
+    from agrihil.calibration.logdata import headings, imu, pick_device
+
+    _start("time-offsets", as_json)
+    v = _vehicle(log, config)
+    dev = pick_device(v, "gnss", device)
+    ahrs = pick_device(v, "ahrs", None)
+    t, _, gyro = imu(log, ahrs, progress=not as_json)
+    yaw_rate = gyro @ v.devices[ahrs].mount.pose().rotation()[2]  # base_link's yaw rate
+    th, yaw = headings(log, dev, progress=not as_json)
+    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev)
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json,
+            {"log": str(log), "reference": ahrs})

@@ -1,0 +1,109 @@
+"""Calibration accuracy and repeatability (issue 20's "done when"): the `calibration`
+scenario's injected mount errors recovered by each `agrihil calibrate` method on simulated
+recordings, over several seeds.
+
+Per method and estimated field: the mean error against the true mount (config + injected
+error), the worst error over the seeds and the spread (max − min) of the estimates, side by
+side with the tolerance and half of it (the repeatability target).
+
+    python benchmarks/eval_calibration.py [--seeds 5] [--duration 20] [--render-scale 0.1]
+        [--methods lidar-mount,camera-ground,imu-alignment,time-offsets] [--json]
+
+time-offsets runs on ``calibration-weave`` (turns to correlate), the others on ``calibration``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from agrihil.calibration import camera_ground, imu_alignment, lidar_mount, logdata, time_offsets  # noqa: E402
+from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
+from agrihil.config import load_vehicle  # noqa: E402
+from agrihil.figures import Figures  # noqa: E402
+from agrihil.sim.scenario import load_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+# method → (device, fields with their tolerance)
+METHODS = {
+    "lidar-mount": ("front_lidar", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1}),
+    "camera-ground": ("camera", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1}),
+    "imu-alignment": ("ahrs", {"roll_deg": 0.2, "pitch_deg": 0.2, "yaw_deg": 0.2}),
+    "time-offsets": ("gnss", {"time_offset_ms": 5.0}),
+}
+SCENARIO = {"time-offsets": "calibration-weave"}  # the others: "calibration"
+EST = {"z_m": "height_m", "time_offset_ms": "lag_ms"}
+
+
+def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]:
+    if method == "time-offsets":
+        t, _, gyro = logdata.imu(log, "ahrs")
+        rate = gyro @ CFG.devices["ahrs"].mount.pose().rotation()[2]
+        r = time_offsets.calibrate(t, rate, *logdata.headings(log, device), device)
+    elif method == "lidar-mount":
+        r = lidar_mount.calibrate(logdata.scans(log, device), device, mount)
+    elif method == "camera-ground":
+        r = camera_ground.calibrate(logdata.depth_frames(log, device, every=3), device, mount)
+    else:
+        r = imu_alignment.calibrate(*logdata.imu(log, device), device, mount)
+    return {**r.estimates, "passed": float(r.passed)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--render-scale", type=float, default=0.1)
+    ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated")
+    ap.add_argument("--json", action="store_true")
+    a = ap.parse_args()
+    methods = [m for m in a.methods.split(",") if m]
+    scenarios = sorted({SCENARIO.get(m, "calibration") for m in methods})
+    got: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
+    truth: dict[str, dict[str, float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in scenarios:
+            sc = load_scenario(name)
+            mine = [m for m in methods if SCENARIO.get(m, "calibration") == name]
+            for m in mine:
+                dev, fields = METHODS[m]
+                truth[m] = {f: getattr(CFG.devices[dev].mount, f, 0.0) + getattr(sc.mount_errors[dev], f)
+                            for f in fields}
+            for seed in range(a.seeds):
+                log = Path(tmp) / f"{name}-{seed}"
+                run_recorded(name, None, a.duration, log, motion="script", seed=1000 + seed,
+                             render_scale=a.render_scale, command="sim", rrd=False, view=False,
+                             progress=False)
+                for m in mine:
+                    dev = METHODS[m][0]
+                    got[m].append(_run(log, m, dev, CFG.devices[dev].mount))
+                    print(f"seed {1000 + seed} {m}: " + ", ".join(
+                        f"{k} {v:.4f}" for k, v in got[m][-1].items() if not k.endswith("_count")),
+                        file=sys.stderr)
+    figs = Figures("eval calibration", inputs={"scenarios": scenarios, "seeds": a.seeds,
+                                               "duration_s": a.duration,
+                                               "render_scale": a.render_scale})
+    for m in methods:
+        dev, fields = METHODS[m]
+        figs.add("passed_count", int(sum(r["passed"] for r in got[m])), method=m)
+        for f, tol in fields.items():
+            vals = [r[EST.get(f, f)] for r in got[m]]
+            errs = [v - truth[m][f] for v in vals]
+            unit = "mm" if f == "z_m" else f.rsplit("_", 1)[1]
+            k = 1000.0 if f == "z_m" else 1.0
+            name = f.removesuffix("_m").removesuffix("_deg").removesuffix("_ms")
+            figs.add(f"{name}_injected_{unit}", round((truth[m][f] - getattr(CFG.devices[dev].mount, f, 0.0)) * k, 4), method=m)
+            figs.add(f"{name}_mean_error_{unit}", round(sum(errs) / len(errs) * k, 4), method=m)
+            figs.add(f"{name}_worst_error_{unit}", round(max(abs(e) for e in errs) * k, 4), method=m)
+            figs.add(f"{name}_spread_{unit}", round((max(vals) - min(vals)) * k, 4), method=m)
+            figs.add(f"{name}_tolerance_{unit}", tol * k, method=m)
+    figs.print(a.json)
+
+
+if __name__ == "__main__":
+    main()
