@@ -46,7 +46,8 @@ def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]
         rate = gyro @ CFG.devices["ahrs"].mount.pose().rotation()[2]
         r = time_offsets.calibrate(t, rate, *logdata.headings(log, device), device)
     elif method == "lidar-mount":
-        r = lidar_mount.calibrate(logdata.scans(log, device), device, mount)
+        sweeps, stamps = logdata.scans(log, device)
+        r = lidar_mount.calibrate(sweeps, device, mount, moving=logdata.moving_at(log, CFG, stamps))
     elif method == "camera-ground":
         r = camera_ground.calibrate(logdata.depth_frames(log, device, every=3), device, mount)
     else:

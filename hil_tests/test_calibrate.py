@@ -51,7 +51,11 @@ def _true(device: str, field: str) -> float:
 
 
 def test_lidar_mount_finds_the_injected_error(log, tmp_path):
-    f = _calibrate(log, tmp_path, "lidar-mount")["figures"]
+    out = _calibrate(log, tmp_path, "lidar-mount")
+    f = out["figures"]
+    # 1.5 s standing, then driving (GNSS speed): both give the pose, and they agree
+    assert f["standing_pitch_deg"] == pytest.approx(f["driving_pitch_deg"], abs=0.1)
+    assert out["by_method"]["limit"]["standing_vs_driving_height_mm"] == 5.0
     # the config is off by 12 mm, 0.8° and -0.5°; the fit lands near the truth
     assert f["height_m"] == pytest.approx(_true("front_lidar", "z_m"), abs=0.005)
     assert f["pitch_deg"] == pytest.approx(_true("front_lidar", "pitch_deg"), abs=0.15)

@@ -30,7 +30,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agrihil.calibration.verdict import Refusal, Result, height_pitch_roll
+from agrihil.calibration.verdict import (
+    ANGLE_TOLERANCE_DEG, HEIGHT_TOLERANCE_MM, Check, Refusal, Result, height_pitch_roll, robust_mean,
+)
 from agrihil.config import Mount
 
 
@@ -146,9 +148,10 @@ def fit_scan(q: np.ndarray, s: Settings, rng: np.random.Generator) -> ScanLine |
 
 
 def calibrate(scans: list[tuple[np.ndarray, float, float]], device: str, configured: Mount,
-              settings: Settings = Settings()) -> Result:
-    """Every scan fitted; the median pose, its spread, the verdict. Refuses a recording whose
-    scans show no flat ground or no step of known height."""
+              settings: Settings = Settings(), moving: np.ndarray | None = None) -> Result:
+    """Every scan fitted; the trimmed-mean pose, its spread, the verdict. Refuses a recording
+    whose scans show no flat ground or no step of known height. With ``moving`` (per scan),
+    the poses found standing and driving are compared too (within the tolerances)."""
     if not scans:
         raise Refusal(f"{device}: the recording has no scans of /{device}/scan")
     rng = np.random.default_rng(settings.seed)
@@ -157,13 +160,33 @@ def calibrate(scans: list[tuple[np.ndarray, float, float]], device: str, configu
     if len(flat) < max(3, len(scans) // 4):
         raise Refusal(f"{device}: no flat ground in the scans ({len(flat)} of {len(scans)} hold a "
                       "straight ground line); stand on flat, bare ground")
-    lines = [f for f in flat if f.step_points and f.rms_mm <= 3 * settings.max_line_rms_mm]
+    keep = [f is not None and f.step_points > 0 and f.rms_mm <= 3 * settings.max_line_rms_mm
+            for f in fits]
+    lines = [f for f, k in zip(fits, keep) if k and f is not None]
     if len(lines) < max(3, len(scans) // 4):
         raise Refusal(f"{device}: no raised step of known height across the scan line ({len(lines)} "
                       f"of {len(scans)} scans show one); lay a flat board or beam "
                       f"{settings.step_height_m * 100:.0f} cm high across it (--step-height-m)")
-    return height_pitch_roll(
-        "lidar-mount", device, configured, np.array([f.height_m for f in lines]),
-        np.array([f.pitch_deg for f in lines]), np.array([f.roll_deg for f in lines]),
-        np.array([f.rms_mm for f in lines]), "line_rms", settings.max_line_rms_mm,
-        "scan_lines_count")
+    arr = {k: np.array([getattr(f, k) for f in lines]) for k in ("height_m", "pitch_deg", "roll_deg", "rms_mm")}
+    res = height_pitch_roll("lidar-mount", device, configured, arr["height_m"], arr["pitch_deg"],
+                            arr["roll_deg"], arr["rms_mm"], "line_rms", settings.max_line_rms_mm,
+                            "scan_lines_count")
+    if moving is not None:
+        _standing_vs_driving(res, arr, np.asarray(moving, bool)[np.asarray(keep)])
+    return res
+
+
+def _standing_vs_driving(res: Result, arr: dict[str, np.ndarray], moving: np.ndarray) -> None:
+    """Estimates from the standing and the driving scans, and a check that they agree."""
+    if min(moving.sum(), (~moving).sum()) < 3:
+        return
+    limits = {"height_m": HEIGHT_TOLERANCE_MM / 1000, "pitch_deg": ANGLE_TOLERANCE_DEG,
+              "roll_deg": ANGLE_TOLERANCE_DEG}
+    for k, lim in limits.items():
+        still, drive = robust_mean(arr[k][~moving]), robust_mean(arr[k][moving])
+        scale, unit = (1000.0, "mm") if k == "height_m" else (1.0, "deg")
+        name = k.removesuffix("_m").removesuffix("_deg")
+        res.estimates[f"standing_{name}_{unit}"] = still * scale
+        res.estimates[f"driving_{name}_{unit}"] = drive * scale
+        res.checks.append(Check(f"standing_vs_driving_{name}_{unit}", abs(still - drive) * scale,
+                                lim * scale))

@@ -70,9 +70,32 @@ def _count(log: Path, topics: list[str]) -> int | None:
     return n or None
 
 
-def scans(log: Path, device: str, progress: bool = False) -> list[tuple[np.ndarray, float, float]]:
-    return [(np.asarray(m.msg.ranges, np.float32), float(m.msg.angle_min), float(m.msg.angle_increment))
-            for m in _messages(log, [f"/{device}/scan"], f"reading /{device}/scan", progress)]
+def scans(log: Path, device: str, progress: bool = False
+          ) -> tuple[list[tuple[np.ndarray, float, float]], np.ndarray]:
+    """(ranges, angle_min, angle_increment) of every scan, and the scans' stamps."""
+    out, stamps = [], []
+    for m in _messages(log, [f"/{device}/scan"], f"reading /{device}/scan", progress):
+        out.append((np.asarray(m.msg.ranges, np.float32), float(m.msg.angle_min),
+                    float(m.msg.angle_increment)))
+        stamps.append(rosmsgs.stamp_of(m.msg.header))
+    return out, np.asarray(stamps, np.int64)
+
+
+def moving_at(log: Path, vehicle: Vehicle, stamps: np.ndarray, min_speed_mps: float = 0.05
+              ) -> np.ndarray | None:
+    """Whether the vehicle moved at each stamp, from the GNSS speed over ground; None when
+    the recording has no GNSS speeds."""
+    gnss = [n for n, d in vehicle.devices.items() if d.driver == DriverType.GNSS]
+    if not gnss:
+        return None
+    t, v = [], []
+    for m in bagio.iter_messages(log, [f"/{gnss[0]}/fix_extras"]):
+        if np.isfinite(m.msg.speed_mps):
+            t.append(rosmsgs.stamp_of(m.msg.header))
+            v.append(float(m.msg.speed_mps))
+    if len(t) < 2:
+        return None
+    return np.interp(stamps, np.asarray(t, float), np.asarray(v)) > min_speed_mps
 
 
 def imu(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -103,15 +103,16 @@ def lidar_mount(
 ) -> None:
     """Height, angle from vertical (pitch) and roll of a 2D LiDAR from flat ground and a step."""
     from agrihil.calibration import lidar_mount as lm
-    from agrihil.calibration.logdata import pick_device, scans
+    from agrihil.calibration.logdata import moving_at, pick_device, scans
 
     _start("lidar-mount", as_json)
     if not 0.02 <= step_height_m <= 2.0:
         raise UserError(f"--step-height-m {step_height_m}: expected 0.02 to 2 m")
     v = _vehicle(log, config)
     dev = pick_device(v, "lidar", device)
-    result = lm.calibrate(scans(log, dev, progress=not as_json), dev, v.devices[dev].mount,
-                          lm.Settings(step_height_m=step_height_m))
+    sweeps, stamps = scans(log, dev, progress=not as_json)
+    result = lm.calibrate(sweeps, dev, v.devices[dev].mount, lm.Settings(step_height_m=step_height_m),
+                          moving=moving_at(log, v, stamps))
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": str(log), "step_height_m": step_height_m})
 
