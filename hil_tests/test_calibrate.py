@@ -276,3 +276,14 @@ def test_recordings_embed_the_calibration_in_force(tmp_path):
     assert meta == {"agrihil.calibration_in_force": str(tmp_path / "c.yaml"),
                     "agrihil.calibration.c.yaml": "format: agrihil-calibration\n"}
     assert metadata(tmp_path / "v.yaml", None) == {}
+
+
+def test_config_check_warns_about_an_old_calibration(tmp_path):
+    cal = CalibrationFile(devices={"front_lidar": _entry(400, z_m=1.2345)})
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cal.model_dump(exclude_none=True)))
+    text = (ROOT / "configs" / "rice_weeder.yaml").read_text()
+    (tmp_path / "v.yaml").write_text(text + "calibration: c.yaml\n")
+    r = run_cli("config", "check", str(tmp_path / "v.yaml"))
+    assert r.exit_code == 0, r.output
+    assert "front_lidar (lidar-mount) is 400 days old" in r.output.replace("\n", " ")
+    assert "1.234" in r.output  # the calibrated height is the one in force
