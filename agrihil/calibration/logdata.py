@@ -148,10 +148,12 @@ def image_files(folder: Path) -> list[np.ndarray]:
     return [cv2.cvtColor(cv2.imread(str(p)), cv2.COLOR_BGR2RGB) for p in paths]
 
 
-def headings(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
-    """Stamps and yaw (rad) of a dual-antenna receiver's /<device>/heading."""
-    t, yaw = [], []
+def headings(log: Path, device: str, progress: bool = False
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stamps, yaw (rad) and the receiver's yaw σ (rad, NaN unknown) of /<device>/heading."""
+    t, yaw, sig = [], [], []
     for m in _messages(log, [f"/{device}/heading"], f"reading /{device}/heading", progress):
         t.append(rosmsgs.stamp_of(m.msg.header))
         yaw.append(float(m.msg.yaw_rad))
-    return np.asarray(t, np.int64), np.asarray(yaw, float)
+        sig.append(float(m.msg.yaw_sigma_rad))
+    return np.asarray(t, np.int64), np.asarray(yaw, float), np.asarray(sig, float)

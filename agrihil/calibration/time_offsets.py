@@ -4,7 +4,8 @@ normalised cross-correlation of yaw rates with sub-sample refinement).
 
 The AHRS gyro's yaw rate (through its mount, so the rate is base_link's) is the reference:
 its own latency is what clock sync cannot see either, so offsets are relative to it. The
-dual-antenna GNSS heading is differentiated into a yaw rate (``heading_rate``). The lag is
+dual-antenna GNSS heading is differentiated into a yaw rate (``heading_rate``), from the
+stretch where the receiver reports its best heading σ (RTK fixed) only. The lag is
 estimated on each half of the recording too; their difference is the repeatability check.
 """
 
@@ -29,13 +30,30 @@ def _lag(ta: np.ndarray, a: np.ndarray, tb: np.ndarray, b: np.ndarray, device: s
     return est.lag_s * 1000.0, est.correlation
 
 
+def best_headings(t: np.ndarray, yaw: np.ndarray, sigma: np.ndarray | None
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """The headings of the receiver's best fix (RTK fixed reports a tenth of float's σ),
+    from the first to the last of them: a float stretch's noise would swamp the rate."""
+    if sigma is None or not np.isfinite(sigma).any():
+        return t, yaw
+    good = np.isfinite(sigma) & (sigma <= 2.0 * np.nanmin(sigma))
+    idx = np.flatnonzero(good)
+    keep = np.zeros(len(t), bool)
+    keep[idx[0]:idx[-1] + 1] = good[idx[0]:idx[-1] + 1]
+    return t[keep], yaw[keep]
+
+
 def calibrate(t_imu: np.ndarray, yaw_rate: np.ndarray, t_heading: np.ndarray,
-              heading: np.ndarray, device: str) -> Result:
-    """The lag of ``device``'s heading behind the AHRS's yaw rate."""
+              heading: np.ndarray, device: str, heading_sigma: np.ndarray | None = None) -> Result:
+    """The lag of ``device``'s heading behind the AHRS's yaw rate (``heading_sigma``: the
+    receiver's own σ per heading, to keep its best stretch)."""
     if len(t_imu) < 100:
         raise Refusal(f"{device}: the recording has too few AHRS samples ({len(t_imu)})")
+    t_heading, heading = best_headings(np.asarray(t_heading), np.asarray(heading), heading_sigma)
     if len(t_heading) < 20:
         raise Refusal(f"{device}: the recording has no dual-antenna headings of /{device}/heading")
+    inside = (t_imu >= t_heading[0]) & (t_imu <= t_heading[-1])
+    t_imu, yaw_rate = t_imu[inside], yaw_rate[inside]
     tb, b = heading_rate(t_heading, heading)
     lag, corr = _lag(t_imu, yaw_rate, tb, b, device)
     mid = (t_imu[0] + t_imu[-1]) // 2

@@ -248,7 +248,7 @@ def time_offsets(
     ahrs = pick_device(v, "ahrs", None)
     t, _, gyro = imu(log, ahrs, progress=not as_json)
     yaw_rate = gyro @ v.devices[ahrs].mount.pose().rotation()[2]  # base_link's yaw rate
-    th, yaw = headings(log, dev, progress=not as_json)
-    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev)
+    th, yaw, sigma = headings(log, dev, progress=not as_json)
+    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev, sigma)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": str(log), "reference": ahrs})
