@@ -51,6 +51,9 @@ def _true(device: str, field: str) -> float:
 
 
 def test_lidar_mount_finds_the_injected_error(log, tmp_path):
+    # an earlier command's entry in the file is kept
+    (tmp_path / "cal.yaml").write_text(yaml.safe_dump(CalibrationFile(
+        devices={"ahrs": _entry(1, roll_deg=0.1)}).model_dump(exclude_none=True)))
     out = _calibrate(log, tmp_path, "lidar-mount")
     f = out["figures"]
     # 1.5 s standing, then driving (GNSS speed): both give the pose, and they agree
@@ -63,6 +66,7 @@ def test_lidar_mount_finds_the_injected_error(log, tmp_path):
     cal = yaml.safe_load((tmp_path / "cal.yaml").read_text())
     entry = cal["devices"]["front_lidar"]
     assert cal["format"] == "agrihil-calibration" and entry["passed"] is True
+    assert set(cal["devices"]) == {"ahrs", "front_lidar"}
     assert entry["mount"]["pitch_deg"] == pytest.approx(f["pitch_deg"], abs=1e-3)
     assert set(entry["thresholds"]) <= set(entry["residuals"])
     assert (tmp_path / "cal-lidar-mount-front_lidar.png").stat().st_size > 1000
@@ -81,12 +85,6 @@ def test_imu_alignment_finds_the_injected_error(log, tmp_path):
         assert f[field] == pytest.approx(_true("ahrs", field), abs=0.2), field
 
 
-def test_a_second_command_keeps_the_first_ones_entry(log, tmp_path):
-    _calibrate(log, tmp_path, "imu-alignment")
-    _calibrate(log, tmp_path, "lidar-mount")
-    assert set(yaml.safe_load((tmp_path / "cal.yaml").read_text())["devices"]) == {"ahrs", "front_lidar"}
-
-
 # --------------------------------------------------------------------------- refusals
 
 
@@ -94,14 +92,13 @@ def _flat_scans(n: int, with_step: bool) -> list:
     """Synthetic scans of a LiDAR 1.2 m up pitched 50° over flat ground (and a 0.4 m step)."""
     rng = np.random.default_rng(1)
     a = np.linspace(-1.2, 1.2, 600)
-    sp, cp = math.sin(math.radians(50)), math.cos(math.radians(50))
+    sp = math.sin(math.radians(50))
     dz = -sp * np.cos(a)
     out = []
     for _ in range(n):
         height = np.where(with_step & (np.abs(np.tan(a)) > 0.3) & (np.abs(np.tan(a)) < 0.6), 0.8, 1.2)
         r = height / -dz + rng.normal(0, 0.005, len(a))
         out.append((r.astype(np.float32), float(a[0]), float(a[1] - a[0])))
-    del cp
     return out
 
 

@@ -78,8 +78,9 @@ def height_pitch_roll(command: str, device: str, configured: Mount, h: np.ndarra
                       rms_limit_mm: float, count_name: str) -> Result:
     """The result of a ground fit made once per scan (frame): height, pitch and roll as
     trimmed means, their change from the config, their spread, and the checks — median fit
-    residual under its limit, the recording's two halves agreeing within half the
-    tolerances."""
+    residual under its limit, the recording's two halves agreeing within the tolerances
+    (each half has √2 the noise of the whole, so halves within the tolerance is the whole
+    repeating within about half of it, the issue's repeatability target)."""
     half = len(h) // 2
     est = {"height_m": robust_mean(h), "pitch_deg": robust_mean(p), "roll_deg": robust_mean(r)}
     halves = [abs(robust_mean(x[:half]) - robust_mean(x[half:])) for x in (h, p, r)]
@@ -95,9 +96,9 @@ def height_pitch_roll(command: str, device: str, configured: Mount, h: np.ndarra
                      "height_sigma_mm": float(np.std(h) * 1000),
                      "pitch_sigma_deg": float(np.std(p)), "roll_sigma_deg": float(np.std(r))}
     res.checks = [Check(f"{rms_name}_median_mm", float(np.median(rms_mm)), rms_limit_mm),
-                  Check("halves_height_mm", halves[0] * 1000, HEIGHT_TOLERANCE_MM / 2),
-                  Check("halves_pitch_deg", halves[1], ANGLE_TOLERANCE_DEG / 2),
-                  Check("halves_roll_deg", halves[2], ANGLE_TOLERANCE_DEG / 2)]
+                  Check("halves_height_mm", halves[0] * 1000, HEIGHT_TOLERANCE_MM),
+                  Check("halves_pitch_deg", halves[1], ANGLE_TOLERANCE_DEG),
+                  Check("halves_roll_deg", halves[2], ANGLE_TOLERANCE_DEG)]
     res.plot = {f"per_{count_name.removesuffix('s_count')}_{rms_name}_mm": rms_mm, "height_m": h,
                 "pitch_deg": p, "roll_deg": r}
     return res
