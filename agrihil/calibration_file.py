@@ -92,12 +92,17 @@ def save(cal: CalibrationFile, path: Path) -> None:
 
 
 def apply(vehicle: Any, cal: CalibrationFile) -> Any:
-    """The vehicle with every calibrated mount field laid over the config's value."""
+    """The vehicle with every calibrated mount field laid over the config's value (and a
+    calibrated ``secondary_antenna`` over the option, which carries the heading offset)."""
     devices = dict(vehicle.devices)
     for name, c in cal.devices.items():
         if name in devices and c.mount.given():
             d = devices[name]
             devices[name] = d.model_copy(update={"mount": d.mount.model_copy(update=c.mount.given())})
+        if name in devices and "secondary_antenna" in c.extra:
+            d = devices[name]
+            options = {**d.options, "secondary_antenna": list(c.extra["secondary_antenna"])}
+            devices[name] = d.model_copy(update={"options": options})
     return vehicle.model_copy(update={"devices": devices})
 
 

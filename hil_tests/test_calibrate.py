@@ -284,3 +284,55 @@ def test_config_check_warns_about_an_old_calibration(tmp_path):
     assert r.exit_code == 0, r.output
     assert "front_lidar (lidar-mount) is 400 days old" in r.output.replace("\n", " ")
     assert "1.234" in r.output  # the calibrated height is the one in force
+
+
+# --------------------------------------------------------------------------- GNSS antennas
+
+
+@pytest.fixture(scope="module")
+def gnss_passes(tmp_path_factory) -> list[Path]:
+    """7 s each over the same marker: 3 s standing, a ~6.5 m pass out, then one back (another
+    day's seed); only the receiver (and the drives the config needs) is simulated."""
+    from agrihil.commands.sim_cmd import run_recorded
+
+    d = tmp_path_factory.mktemp("gnss")
+    keep = {"gnss", "left_drive", "right_drive"}
+    cfg = CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
+    out = []
+    for scenario, seed in (("calibration-gnss", 20), ("calibration-gnss-return", 21)):
+        run_recorded(scenario, None, 7.0, d / scenario, motion="script", seed=seed,
+                     render_scale=0.05, command="sim", rrd=False, view=False, progress=False,
+                     vehicle_cfg=cfg)
+        out.append(d / scenario)
+    return out
+
+
+def test_gnss_antennas_finds_the_lever_arm_and_heading_offset(gnss_passes, tmp_path):
+    err = load_scenario("calibration-gnss").mount_errors["gnss"]
+    out = _calibrate(gnss_passes[0], tmp_path, "gnss-antennas", "--from", str(gnss_passes[1]))
+    f = out["figures"]
+    assert f["pass_b_heading_deg"] - f["pass_a_heading_deg"] == pytest.approx(180, abs=1)
+    # the config has the main antenna at (0, 0); the truth is 3 cm forward, 2 cm right
+    assert f["lever_x_m"] == pytest.approx(_true("gnss", "x_m"), abs=0.02)
+    assert f["lever_y_m"] == pytest.approx(_true("gnss", "y_m"), abs=0.02)
+    assert f["heading_offset_deg"] == pytest.approx(err.yaw_deg, abs=0.3)
+    entry = yaml.safe_load((tmp_path / "cal.yaml").read_text())["devices"]["gnss"]
+    # the file's secondary antenna makes fusion's baseline yaw the measured one
+    cal = CalibrationFile.model_validate(yaml.safe_load((tmp_path / "cal.yaml").read_text()))
+    from agrihil.calibration_file import apply
+
+    d = apply(CFG, cal).devices["gnss"]
+    sx, sy, _ = d.options["secondary_antenna"]
+    base = math.degrees(math.atan2(sy - d.mount.y_m, sx - d.mount.x_m))
+    assert base == pytest.approx(-90 + f["heading_offset_deg"], abs=0.01)
+    assert entry["mount"]["x_m"] == pytest.approx(f["lever_x_m"], abs=1e-3)
+
+
+def test_gnss_antennas_with_one_direction_is_refused(gnss_passes, tmp_path):
+    for extra in ((), ("--from", str(gnss_passes[0]))):
+        r = run_cli("calibrate", "gnss-antennas", "--from", str(gnss_passes[0]), *extra,
+                    "--out", str(tmp_path / "cal.yaml"))
+        # cli.main turns a Refusal (a UserError) into its one line and exit code 2
+        assert isinstance(r.exception, Refusal), r.output
+        assert str(r.exception).startswith("gnss: only one direction of travel")
+        assert "\n" not in str(r.exception) and not (tmp_path / "cal.yaml").exists()

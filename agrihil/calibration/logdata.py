@@ -157,3 +157,29 @@ def headings(log: Path, device: str, progress: bool = False
         yaw.append(float(m.msg.yaw_rad))
         sig.append(float(m.msg.yaw_sigma_rad))
     return np.asarray(t, np.int64), np.asarray(yaw, float), np.asarray(sig, float)
+
+
+def fixes(log: Path, device: str, progress: bool = False) -> dict[str, np.ndarray]:
+    """Stamps, latitude/longitude/altitude, fix quality, speed and track (rad ENU true, NaN
+    unknown) of /<device>/fix with its /<device>/fix_extras, and the dual-antenna heading
+    at the same stamps (NaN where none)."""
+    base = f"/{device}"
+    fix: dict[int, tuple[float, float, float]] = {}
+    extra: dict[int, tuple[int, float, float]] = {}
+    head: dict[int, float] = {}
+    topics = [f"{base}/fix", f"{base}/fix_extras", f"{base}/heading"]
+    for m in _messages(log, topics, f"reading {base}/fix", progress):
+        stamp = rosmsgs.stamp_of(m.msg.header)
+        if m.topic.endswith("/fix"):
+            fix[stamp] = (float(m.msg.latitude), float(m.msg.longitude), float(m.msg.altitude))
+        elif m.topic.endswith("fix_extras"):
+            extra[stamp] = (int(m.msg.quality), float(m.msg.speed_mps), float(m.msg.track_rad))
+        else:
+            head[stamp] = float(m.msg.yaw_rad)
+    t = np.asarray(sorted(s for s in fix if s in extra), np.int64)
+    nan = float("nan")
+    return {"t_ns": t, "llh": np.asarray([fix[s] for s in t], float).reshape(-1, 3),
+            "quality": np.asarray([extra[s][0] for s in t], int),
+            "speed_mps": np.asarray([extra[s][1] for s in t], float),
+            "track_rad": np.asarray([extra[s][2] for s in t], float),
+            "heading_rad": np.asarray([head.get(s, nan) for s in t], float)}

@@ -17,8 +17,8 @@ import typer
 
 from agrihil.errors import UserError
 
-app = typer.Typer(help="Guided calibration: LiDAR mount, camera ground pose, AHRS alignment; "
-                       "calibration files.", no_args_is_help=True)
+app = typer.Typer(help="Guided calibration: LiDAR mount, camera ground pose, AHRS alignment, "
+                       "GNSS antennas; calibration files.", no_args_is_help=True)
 
 INSTRUCTIONS = {
     "lidar-mount": "Stand (or drive slowly, straight) on flat, bare ground with a flat step of "
@@ -31,6 +31,10 @@ INSTRUCTIONS = {
                          "and corner of the image; save the images or record them",
     "time-offsets": "Drive a weaving path (turns both ways) for 20-60 s with the AHRS and the "
                     "dual-antenna GNSS running; record it",
+    "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 3 s, drive 20 m "
+                     "straight; park over the same marker facing the other way, stand, drive the "
+                     "line back; record each: agrihil record --config VEHICLE.yaml --duration 15 "
+                     "--out cal-gnss-out (then cal-gnss-back)",
     "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead; "
                      "record it: agrihil record --config VEHICLE.yaml --duration 10 --out cal-imu",
 }
@@ -190,6 +194,27 @@ def imu_alignment(
     t, acc, gyro = imu(log, dev, progress=not as_json)
     result = ia.calibrate(t, acc, gyro, dev, v.devices[dev].mount)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json, {"log": str(log)})
+
+
+@app.command("gnss-antennas")
+def gnss_antennas(
+    logs: list[Path] = typer.Option(..., "--from", help="The two recordings, one pass each way "
+                                    "(give --from twice)"),
+    config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
+    keep_failed: bool = KEEP, as_json: bool = JSON,
+) -> None:
+    """Main antenna lever arm and dual-antenna heading offset from passes both ways."""
+    from agrihil.calibration import gnss_antennas as ga
+    from agrihil.calibration.logdata import fixes, pick_device
+
+    _start("gnss-antennas", as_json)
+    v = _vehicle(logs[0], config)
+    dev = pick_device(v, "gnss", device)
+    runs = [fixes(log, dev, progress=not as_json) for log in logs]
+    result = ga.calibrate(runs, [str(log) for log in logs], dev, v.devices[dev], v.projection)
+    _finish(result, v, out, report, technician, serial, keep_failed, as_json,
+            {"log": [str(log) for log in logs]})
 
 
 @app.command("diff")

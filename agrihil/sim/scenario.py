@@ -223,6 +223,9 @@ class PathSpec(Strict):
     wait_s: Annotated[float, Field(ge=0, le=600, description=(
         "time the vehicle stands still before it drives off, s (a level standstill for "
         "`agrihil calibrate`)"))] = 0.0
+    reverse: Annotated[bool, Field(description=(
+        "drive towards -x from start_x_m (the return pass of `agrihil calibrate "
+        "gnss-antennas`)"))] = False
     follow_leader: Annotated[bool, Field(description=(
         "drive the leader's path behind it instead (leader scenarios)"))] = False
     min_gap_m: Annotated[float, Field(ge=0.5, le=100, description=(

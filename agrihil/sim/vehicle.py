@@ -125,9 +125,10 @@ class ScriptedVehicle(SimVehicle):
     @staticmethod
     def _row_path(world: World, scenario: Scenario) -> Polyline:
         p = scenario.path
-        end = world.extent[1] - 1.0
-        d = np.arange(0.0, max(1.0, end - p.start_x_m), 0.05)
-        x = p.start_x_m + d
+        sign = -1.0 if p.reverse else 1.0
+        end = world.extent[0] + 1.0 if p.reverse else world.extent[1] - 1.0
+        d = np.arange(0.0, max(1.0, sign * (end - p.start_x_m)), 0.05)
+        x = p.start_x_m + sign * d
         y = (p.lateral_m + math.tan(math.radians(p.heading_offset_deg)) * d
              + p.weave_amplitude_m * np.sin(2 * math.pi * d / p.weave_wavelength_m))
         if world.rows is not None:
