@@ -7,9 +7,11 @@ error), the worst error over the seeds and the spread (max − min) of the estim
 side with the tolerance and half of it (the repeatability target).
 
     python benchmarks/eval_calibration.py [--seeds 5] [--duration 20] [--render-scale 0.1]
-        [--methods lidar-mount,camera-ground,imu-alignment,time-offsets] [--json]
+        [--methods lidar-mount,camera-ground,imu-alignment,time-offsets,gnss-antennas] [--json]
 
-time-offsets runs on ``calibration-weave`` (turns to correlate), the others on ``calibration``.
+time-offsets runs on ``calibration-weave`` (turns to correlate), gnss-antennas on the pair
+``calibration-gnss`` + ``calibration-gnss-return`` (one pass each way, the return pass on
+another seed, 15 s each), the others on ``calibration``.
 """
 
 from __future__ import annotations
@@ -21,7 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agrihil.calibration import camera_ground, imu_alignment, lidar_mount, logdata, time_offsets  # noqa: E402
+from agrihil.calibration import (camera_ground, gnss_antennas, imu_alignment, lidar_mount,  # noqa: E402
+                                 logdata, time_offsets)
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
 from agrihil.config import load_vehicle  # noqa: E402
 from agrihil.figures import Figures  # noqa: E402
@@ -35,9 +38,31 @@ METHODS = {
     "camera-ground": ("camera", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1}),
     "imu-alignment": ("ahrs", {"roll_deg": 0.2, "pitch_deg": 0.2, "yaw_deg": 0.2}),
     "time-offsets": ("gnss", {"time_offset_ms": 5.0}),
+    "gnss-antennas": ("gnss", {"x_m": 0.02, "y_m": 0.02,
+                               "yaw_deg": gnss_antennas.HEADING_TOLERANCE_DEG}),
 }
 SCENARIO = {"time-offsets": "calibration-weave"}  # the others: "calibration"
 EST = {"z_m": "height_m", "time_offset_ms": "lag_ms"}
+GNSS_EST = {"x_m": "lever_x_m", "y_m": "lever_y_m", "yaw_deg": "heading_offset_deg"}
+GNSS_PASSES = ("calibration-gnss", "calibration-gnss-return")
+
+
+def _gnss_antennas(tmp: Path, seed: int) -> dict[str, float]:
+    """Both passes of one seed (the return on another), calibrated together; only the
+    receiver (and the drives the config needs) is simulated, the rest would not change it."""
+    keep = {"gnss", "left_drive", "right_drive"}
+    cfg = CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
+    logs = []
+    for k, name in enumerate(GNSS_PASSES):
+        logs.append(Path(tmp) / f"{name}-{seed}")
+        run_recorded(name, None, None, logs[-1], motion="script", seed=seed + 1000 * k,
+                     render_scale=0.05, command="sim", rrd=False, view=False, progress=False,
+                     vehicle_cfg=cfg)
+    r = gnss_antennas.calibrate([logdata.fixes(log, "gnss") for log in logs],
+                                [str(log) for log in logs], "gnss", CFG.devices["gnss"],
+                                CFG.projection)
+    return {**r.estimates, **{f: r.estimates[e] for f, e in GNSS_EST.items()},
+            "passed": float(r.passed)}
 
 
 def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]:
@@ -65,13 +90,14 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     methods = [m for m in a.methods.split(",") if m]
-    scenarios = sorted({SCENARIO.get(m, "calibration") for m in methods})
+    scenarios = sorted({SCENARIO.get(m, "calibration") for m in methods if m != "gnss-antennas"})
     got: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
     truth: dict[str, dict[str, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in scenarios:
             sc = load_scenario(name)
-            mine = [m for m in methods if SCENARIO.get(m, "calibration") == name]
+            mine = [m for m in methods if SCENARIO.get(m, "calibration") == name
+                    and m != "gnss-antennas"]
             for m in mine:
                 dev, fields = METHODS[m]
                 truth[m] = {f: getattr(CFG.devices[dev].mount, f, 0.0) + getattr(sc.mount_errors[dev], f)
@@ -87,6 +113,16 @@ def main() -> None:
                     print(f"seed {1000 + seed} {m}: " + ", ".join(
                         f"{k} {v:.4f}" for k, v in got[m][-1].items() if not k.endswith("_count")),
                         file=sys.stderr)
+        if "gnss-antennas" in methods:
+            err = load_scenario(GNSS_PASSES[0]).mount_errors["gnss"]
+            g = CFG.devices["gnss"].mount
+            # the heading offset is the baseline's injected yaw (the config's is the reference)
+            truth["gnss-antennas"] = {"x_m": g.x_m + err.x_m, "y_m": g.y_m + err.y_m,
+                                      "yaw_deg": err.yaw_deg}
+            for seed in range(a.seeds):
+                got["gnss-antennas"].append(_gnss_antennas(Path(tmp), 1000 + seed))
+                print(f"seed {1000 + seed} gnss-antennas: " + ", ".join(
+                    f"{k} {v:.4f}" for k, v in got["gnss-antennas"][-1].items()), file=sys.stderr)
     figs = Figures("eval calibration", inputs={"scenarios": scenarios, "seeds": a.seeds,
                                                "duration_s": a.duration,
                                                "render_scale": a.render_scale})

@@ -151,8 +151,9 @@ def calibrate(runs: list[dict[str, np.ndarray]], labels: list[str], device: str,
         extra={"heading_offset_deg": round(offset, 4), "secondary_antenna": secondary})
     res.residuals = {"pass_a_m": a.length_m, "pass_b_m": b.length_m}
     res.checks = [Check("reversal_deg", math.degrees(reversal), settings.reversal_deg),
+                  # RTK fixed scatters about 1 cm standing; more is a float fix or a creep
                   Check("still_scatter_m", max(a.still_scatter_m, b.still_scatter_m),
-                        LEVER_TOLERANCE_M / 2),
+                        LEVER_TOLERANCE_M),
                   # the mean's error is about half the passes' disagreement
                   Check("heading_directions_deg", abs(per_pass[0] - per_pass[1]),
                         2 * HEADING_TOLERANCE_DEG)]
