@@ -120,14 +120,15 @@ class ScriptedVehicle(SimVehicle):
             self.start_s = world.scenario.leader.wait_s  # type: ignore[union-attr]
         else:
             self.path = self._row_path(world, scenario)
-            self.start_s = 0.0
+            self.start_s = p.wait_s
 
     @staticmethod
     def _row_path(world: World, scenario: Scenario) -> Polyline:
         p = scenario.path
-        end = world.extent[1] - 1.0
-        d = np.arange(0.0, max(1.0, end - p.start_x_m), 0.05)
-        x = p.start_x_m + d
+        sign = -1.0 if p.reverse else 1.0
+        end = world.extent[0] + 1.0 if p.reverse else world.extent[1] - 1.0
+        d = np.arange(0.0, max(1.0, sign * (end - p.start_x_m)), 0.05)
+        x = p.start_x_m + sign * d
         y = (p.lateral_m + math.tan(math.radians(p.heading_offset_deg)) * d
              + p.weave_amplitude_m * np.sin(2 * math.pi * d / p.weave_wavelength_m))
         if world.rows is not None:

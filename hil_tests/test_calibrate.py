@@ -1,0 +1,338 @@
+"""`agrihil calibrate`: each command finds the mount errors a simulated recording was made
+with (scenario ``mount_errors``), refuses a recording without the content it needs, and
+writes a versioned calibration file that the vehicle config then applies."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from agrihil.calibration import camera_ground, imu_alignment, lidar_mount
+from agrihil.calibration.verdict import Refusal
+from agrihil.calibration_file import CalibrationFile, DeviceCalibration, MountValues, staleness
+from agrihil.config import Mount, load_vehicle
+from agrihil.messages import CameraIntrinsics
+from agrihil.sim.scenario import load_scenario
+from hil_tests.field_fixtures import run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+ERR = load_scenario("calibration").mount_errors
+CFG = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    """3.6 s of the calibration yard: 1.5 s standing, 2 s driving off, tiny camera images."""
+    from agrihil.commands.sim_cmd import run_recorded
+
+    d = tmp_path_factory.mktemp("cal")
+    sc = d / "short.yaml"
+    sc.write_text("name: short\nextends: calibration\npath: {wait_s: 1.5}\n")
+    run_recorded(str(sc), None, 3.6, d / "rec", motion="script", seed=None, render_scale=0.05,
+                 command="sim", rrd=False, view=False, progress=False)
+    return d / "rec"
+
+
+def _calibrate(log: Path, tmp: Path, command: str, *extra: str) -> dict:
+    r = run_cli("calibrate", command, "--from", str(log), "--out", str(tmp / "cal.yaml"),
+                "--json", *extra)
+    assert r.exit_code == 0, r.output
+    return json.loads(r.output.strip().splitlines()[-1])
+
+
+def _true(device: str, field: str) -> float:
+    return getattr(CFG.devices[device].mount, field) + getattr(ERR[device], field)
+
+
+def test_lidar_mount_finds_the_injected_error(log, tmp_path):
+    # an earlier command's entry in the file is kept
+    (tmp_path / "cal.yaml").write_text(yaml.safe_dump(CalibrationFile(
+        devices={"ahrs": _entry(1, roll_deg=0.1)}).model_dump(exclude_none=True)))
+    out = _calibrate(log, tmp_path, "lidar-mount")
+    f = out["figures"]
+    # 1.5 s standing, then driving (GNSS speed): both give the pose, and they agree
+    assert f["standing_pitch_deg"] == pytest.approx(f["driving_pitch_deg"], abs=0.1)
+    assert out["by_method"]["limit"]["standing_vs_driving_height_mm"] == 5.0
+    # the config is off by 12 mm, 0.8° and -0.5°; the fit lands near the truth
+    assert f["height_m"] == pytest.approx(_true("front_lidar", "z_m"), abs=0.005)
+    assert f["pitch_deg"] == pytest.approx(_true("front_lidar", "pitch_deg"), abs=0.15)
+    assert f["roll_deg"] == pytest.approx(_true("front_lidar", "roll_deg"), abs=0.1)
+    cal = yaml.safe_load((tmp_path / "cal.yaml").read_text())
+    entry = cal["devices"]["front_lidar"]
+    assert cal["format"] == "agrihil-calibration" and entry["passed"] is True
+    assert set(cal["devices"]) == {"ahrs", "front_lidar"}
+    assert entry["mount"]["pitch_deg"] == pytest.approx(f["pitch_deg"], abs=1e-3)
+    assert set(entry["thresholds"]) <= set(entry["residuals"])
+    assert (tmp_path / "cal-lidar-mount-front_lidar.png").stat().st_size > 1000
+
+
+def test_camera_ground_finds_the_injected_error(log, tmp_path):
+    f = _calibrate(log, tmp_path, "camera-ground", "--every", "4")["figures"]
+    assert f["height_m"] == pytest.approx(_true("camera", "z_m"), abs=0.005)
+    assert f["pitch_deg"] == pytest.approx(_true("camera", "pitch_deg"), abs=0.1)
+    assert f["roll_deg"] == pytest.approx(_true("camera", "roll_deg"), abs=0.1)
+
+
+def test_imu_alignment_finds_the_injected_error(log, tmp_path):
+    f = _calibrate(log, tmp_path, "imu-alignment")["figures"]
+    for field in ("roll_deg", "pitch_deg", "yaw_deg"):
+        assert f[field] == pytest.approx(_true("ahrs", field), abs=0.2), field
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+def _flat_scans(n: int, with_step: bool) -> list:
+    """Synthetic scans of a LiDAR 1.2 m up pitched 50° over flat ground (and a 0.4 m step)."""
+    rng = np.random.default_rng(1)
+    a = np.linspace(-1.2, 1.2, 600)
+    sp = math.sin(math.radians(50))
+    dz = -sp * np.cos(a)
+    out = []
+    for _ in range(n):
+        height = np.where(with_step & (np.abs(np.tan(a)) > 0.3) & (np.abs(np.tan(a)) < 0.6), 0.8, 1.2)
+        r = height / -dz + rng.normal(0, 0.005, len(a))
+        out.append((r.astype(np.float32), float(a[0]), float(a[1] - a[0])))
+    return out
+
+
+def test_lidar_mount_without_a_step_is_refused_and_says_so():
+    with pytest.raises(Refusal, match="no raised step"):
+        lidar_mount.calibrate(_flat_scans(10, False), "lidar", Mount(z_m=1.2, pitch_deg=50))
+
+
+def test_lidar_mount_on_a_synthetic_step_recovers_the_pose():
+    r = lidar_mount.calibrate(_flat_scans(10, True), "lidar", Mount(z_m=1.0, pitch_deg=45))
+    assert r.estimates["height_m"] == pytest.approx(1.2, abs=0.005)
+    assert r.estimates["pitch_deg"] == pytest.approx(50.0, abs=0.1)
+
+
+def test_lidar_mount_without_ground_is_refused():
+    rng = np.random.default_rng(2)
+    scans = [(rng.uniform(0.1, 4.0, 600).astype(np.float32), -1.2, 0.004) for _ in range(10)]
+    with pytest.raises(Refusal, match="no flat ground"):
+        lidar_mount.calibrate(scans, "lidar", Mount())
+
+
+def test_camera_ground_without_ground_is_refused():
+    rng = np.random.default_rng(3)
+    k = CameraIntrinsics(64, 40, 50.0, 50.0, 31.5, 19.5)
+    frames = [(rng.uniform(0.5, 3.5, (40, 64)).astype(np.float32), k) for _ in range(5)]
+    with pytest.raises(Refusal, match="no flat ground in view"):
+        camera_ground.calibrate(frames, "cam", Mount())
+
+
+def test_imu_alignment_refuses_standing_still_and_constant_motion():
+    t = np.arange(500) * 10_000_000
+    rng = np.random.default_rng(4)
+    still = np.array([0.0, 0.0, 9.80665]) + rng.normal(0, 0.01, (500, 3))
+    gyro = np.zeros((500, 3))
+    with pytest.raises(Refusal, match="needs a straight drive-off"):
+        imu_alignment.calibrate(t, still, gyro, "imu", Mount())
+    shaking = still + rng.normal(0, 1.0, (500, 3))
+    with pytest.raises(Refusal, match="no level standstill"):
+        imu_alignment.calibrate(t, shaking, gyro, "imu", Mount())
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _entry(days_old: float, serial: str | None = None, **mount: float) -> DeviceCalibration:
+    when = dt.datetime.now(dt.timezone.utc) - dt.timedelta(days=days_old)
+    return DeviceCalibration(date=when.isoformat(), method="lidar-mount", serial=serial,
+                             mount=MountValues(**mount), passed=True)
+
+
+def test_vehicle_config_applies_its_calibration_file(tmp_path):
+    cal = CalibrationFile(devices={"front_lidar": _entry(1, z_m=1.2345, pitch_deg=55.1)})
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "cal" / "c.yaml").write_text(yaml.safe_dump(cal.model_dump(exclude_none=True)))
+    text = (ROOT / "configs" / "rice_weeder.yaml").read_text()
+    (tmp_path / "v.yaml").write_text(text + "calibration: cal/c.yaml\n")
+    m = load_vehicle(tmp_path / "v.yaml").devices["front_lidar"].mount
+    assert (m.z_m, m.pitch_deg, m.roll_deg, m.x_m) == (1.2345, 55.1, 1.744, 0.45)
+
+
+def test_stale_or_foreign_calibration_is_warned_about():
+    v = CFG.model_copy(update={"calibration_max_age_days": 30.0, "devices": {
+        **CFG.devices, "front_lidar": CFG.devices["front_lidar"].model_copy(update={"serial": "H1"})}})
+    cal = CalibrationFile(devices={"front_lidar": _entry(40, serial="H2", z_m=1.2),
+                                   "ahrs": _entry(2, roll_deg=0.1)})
+    w = staleness(v, cal)
+    assert len(w) == 2 and "40 days old" in w[0] and "serial H2" in w[1]
+
+
+def test_diff_names_changes_and_the_lateral_error_they_cause(tmp_path):
+    a = CalibrationFile(devices={"front_lidar": _entry(1, z_m=1.2, roll_deg=1.0)})
+    b = CalibrationFile(devices={"front_lidar": _entry(1, z_m=1.2, roll_deg=2.0)})
+    for name, c in (("a", a), ("b", b)):
+        (tmp_path / f"{name}.yaml").write_text(yaml.safe_dump(c.model_dump(exclude_none=True)))
+    r = run_cli("calibrate", "diff", str(tmp_path / "a.yaml"), str(tmp_path / "b.yaml"), "--json")
+    out = json.loads(r.output)
+    assert out["inputs"]["changes"] == [{"device": "front_lidar", "field": "roll_deg", "old": 1.0, "new": 2.0}]
+    # 1° of roll at 1.2 m height: 1.2·tan 1° = 2.1 cm across, above the 2 cm that matters
+    assert out["by_method"]["front_lidar"]["lateral_error_2m_m"] == pytest.approx(0.0209, abs=1e-4)
+    assert out["inputs"]["matters"] == ["front_lidar"]
+
+
+# --------------------------------------------------------------------------- intrinsics
+
+K_TRUE = np.array([[520.0, 0.0, 318.0], [0.0, 515.0, 243.0], [0.0, 0.0, 1.0]])
+DIST_TRUE = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
+
+
+def _board_images(n: int) -> list[np.ndarray]:
+    """Checkerboards (9x6 inner corners, 25 mm squares) rendered at known intrinsics: every
+    square's corners through cv2.projectPoints (distortion included), filled as polygons."""
+    import cv2
+
+    rng = np.random.default_rng(5)
+    sq = 0.025
+    out = []
+    for _ in range(n):
+        img = np.full((480, 640), 255, np.uint8)
+        rvec = rng.uniform(-0.45, 0.45, 3)
+        tvec = np.array([rng.uniform(-0.12, 0.02), rng.uniform(-0.1, 0.02), rng.uniform(0.35, 0.55)])
+        for i in range(-1, 9):
+            for j in range(-1, 6):
+                if (i + j) % 2:
+                    continue
+                quad = np.array([[i, j, 0], [i + 1, j, 0], [i + 1, j + 1, 0], [i, j + 1, 0]], float) * sq
+                # subdivided edges, so the polygon follows the lens's curved lines
+                t = np.linspace(0, 1, 6)[:-1, None]
+                edge = np.concatenate([quad[k] + t * (quad[(k + 1) % 4] - quad[k]) for k in range(4)])
+                uv, _ = cv2.projectPoints(edge, rvec, tvec, K_TRUE, DIST_TRUE)
+                cv2.fillPoly(img, [np.round(uv.reshape(-1, 2) * 16).astype(np.int32)], 0,
+                             lineType=cv2.LINE_AA, shift=4)
+        out.append(cv2.cvtColor(cv2.GaussianBlur(img, (3, 3), 0.7), cv2.COLOR_GRAY2RGB))
+    return out
+
+
+def test_camera_intrinsics_recovers_known_intrinsics_from_rendered_boards():
+    from agrihil.calibration import camera_intrinsics
+
+    r = camera_intrinsics.calibrate(_board_images(12), "camera")
+    e = r.estimates
+    assert e["views_count"] >= 10
+    assert e["fx_px"] == pytest.approx(520.0, rel=0.01) and e["fy_px"] == pytest.approx(515.0, rel=0.01)
+    assert e["cx_px"] == pytest.approx(318.0, abs=3) and e["cy_px"] == pytest.approx(243.0, abs=3)
+    assert e["k1_ratio"] == pytest.approx(-0.12, abs=0.03)
+    assert r.residuals["reprojection_rms_px"] < 0.5
+
+
+def test_camera_intrinsics_without_a_board_is_refused():
+    from agrihil.calibration import camera_intrinsics
+
+    blank = [np.full((480, 640, 3), 128, np.uint8)] * 4
+    with pytest.raises(Refusal, match="no 9x6 checkerboard"):
+        camera_intrinsics.calibrate(blank, "camera")
+
+
+# --------------------------------------------------------------------------- time offsets
+
+
+def _weave(lag_s: float, n_s: float = 30.0) -> tuple:
+    """An AHRS yaw rate at 100 Hz and a GNSS heading at 10 Hz ``lag_s`` behind it."""
+    from agrihil.calibration import time_offsets  # noqa: F401  (imported by the tests below)
+
+    t = np.arange(0, n_s, 0.01)
+    yaw = 0.3 * np.sin(2 * np.pi * t / 5.0) + 0.1 * np.sin(2 * np.pi * t / 3.1)
+    rate = np.gradient(yaw, t)
+    th = np.arange(0, n_s, 0.1)
+    heading = np.interp(th - lag_s, t, yaw)
+    return (t * 1e9).astype(np.int64), rate, (th * 1e9).astype(np.int64), heading
+
+
+def test_time_offsets_finds_a_late_gnss_heading():
+    from agrihil.calibration import time_offsets
+
+    r = time_offsets.calibrate(*_weave(0.060), "gnss")
+    assert r.time_offset_ms == pytest.approx(60.0, abs=2.0)
+    assert r.passed
+
+
+def test_time_offsets_on_a_straight_drive_is_refused():
+    from agrihil.calibration import time_offsets
+
+    t, rate, th, _ = _weave(0.0)
+    with pytest.raises(Refusal, match="not enough motion"):
+        time_offsets.calibrate(t, rate * 0, th, np.zeros(len(th)), "gnss")
+
+
+def test_recordings_embed_the_calibration_in_force(tmp_path):
+    from agrihil.calibration_file import metadata
+
+    (tmp_path / "c.yaml").write_text("format: agrihil-calibration\n")
+    meta = metadata(tmp_path / "v.yaml", "c.yaml")
+    assert meta == {"agrihil.calibration_in_force": str(tmp_path / "c.yaml"),
+                    "agrihil.calibration.c.yaml": "format: agrihil-calibration\n"}
+    assert metadata(tmp_path / "v.yaml", None) == {}
+
+
+def test_config_check_warns_about_an_old_calibration(tmp_path):
+    cal = CalibrationFile(devices={"front_lidar": _entry(400, z_m=1.2345)})
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cal.model_dump(exclude_none=True)))
+    text = (ROOT / "configs" / "rice_weeder.yaml").read_text()
+    (tmp_path / "v.yaml").write_text(text + "calibration: c.yaml\n")
+    r = run_cli("config", "check", str(tmp_path / "v.yaml"))
+    assert r.exit_code == 0, r.output
+    assert "front_lidar (lidar-mount) is 400 days old" in r.output.replace("\n", " ")
+    assert "1.234" in r.output  # the calibrated height is the one in force
+
+
+# --------------------------------------------------------------------------- GNSS antennas
+
+
+@pytest.fixture(scope="module")
+def gnss_passes(tmp_path_factory) -> list[Path]:
+    """7 s each over the same marker: 3 s standing, a ~6.5 m pass out, then one back (another
+    day's seed); only the receiver (and the drives the config needs) is simulated."""
+    from agrihil.commands.sim_cmd import run_recorded
+
+    d = tmp_path_factory.mktemp("gnss")
+    keep = {"gnss", "left_drive", "right_drive"}
+    cfg = CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
+    out = []
+    for scenario, seed in (("calibration-gnss", 20), ("calibration-gnss-return", 21)):
+        run_recorded(scenario, None, 7.0, d / scenario, motion="script", seed=seed,
+                     render_scale=0.05, command="sim", rrd=False, view=False, progress=False,
+                     vehicle_cfg=cfg)
+        out.append(d / scenario)
+    return out
+
+
+def test_gnss_antennas_finds_the_lever_arm_and_heading_offset(gnss_passes, tmp_path):
+    err = load_scenario("calibration-gnss").mount_errors["gnss"]
+    out = _calibrate(gnss_passes[0], tmp_path, "gnss-antennas", "--from", str(gnss_passes[1]))
+    f = out["figures"]
+    assert f["pass_b_heading_deg"] - f["pass_a_heading_deg"] == pytest.approx(180, abs=1)
+    # the config has the main antenna at (0, 0); the truth is 3 cm forward, 2 cm right
+    assert f["lever_x_m"] == pytest.approx(_true("gnss", "x_m"), abs=0.02)
+    assert f["lever_y_m"] == pytest.approx(_true("gnss", "y_m"), abs=0.02)
+    assert f["heading_offset_deg"] == pytest.approx(err.yaw_deg, abs=0.3)
+    entry = yaml.safe_load((tmp_path / "cal.yaml").read_text())["devices"]["gnss"]
+    # the file's secondary antenna makes fusion's baseline yaw the measured one
+    cal = CalibrationFile.model_validate(yaml.safe_load((tmp_path / "cal.yaml").read_text()))
+    from agrihil.calibration_file import apply
+
+    d = apply(CFG, cal).devices["gnss"]
+    sx, sy, _ = d.options["secondary_antenna"]
+    base = math.degrees(math.atan2(sy - d.mount.y_m, sx - d.mount.x_m))
+    assert base == pytest.approx(-90 + f["heading_offset_deg"], abs=0.01)
+    assert entry["mount"]["x_m"] == pytest.approx(f["lever_x_m"], abs=1e-3)
+
+
+def test_gnss_antennas_with_one_direction_is_refused(gnss_passes, tmp_path):
+    for extra in ((), ("--from", str(gnss_passes[0]))):
+        r = run_cli("calibrate", "gnss-antennas", "--from", str(gnss_passes[0]), *extra,
+                    "--out", str(tmp_path / "cal.yaml"))
+        # cli.main turns a Refusal (a UserError) into its one line and exit code 2
+        assert isinstance(r.exception, Refusal), r.output
+        assert str(r.exception).startswith("gnss: only one direction of travel")
+        assert "\n" not in str(r.exception) and not (tmp_path / "cal.yaml").exists()
