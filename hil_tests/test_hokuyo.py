@@ -52,7 +52,7 @@ def test_real_urg04lx_gd_reply_decodes_and_reencodes_byte_for_byte(realdata):
     ref = json.loads((realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
     dec = scip.ScipDecoder()
     (reply,) = dec.feed(raw)
-    assert dec.counts == {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
+    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "truncated": 0, "skipped_bytes": 0}
     assert len(raw) == 2134 and len(reply.body) == 1 + 32  # timestamp + ceil(2046 / 64) data lines
     scan = scip.decode_scan(reply)
     assert scan.timestamp_ms == ref["timestamp_ms"] and len(scan.ranges_mm) == 682
@@ -73,6 +73,34 @@ def test_corrupted_line_is_counted_and_decoder_resyncs(realdata):
     out = dec.feed(bytes(bad) + raw[:1000]) + dec.feed(raw[1000:])
     assert len(out) == 1 and dec.counts["bad_checksum"] == 1
     assert scip.decode_scan(out[0]).ranges_mm.tolist()[:4] == [6, 6, 6, 4190]
+
+
+@pytest.mark.parametrize("bit", [6, 7])
+@pytest.mark.parametrize("at", [20, 301, 1500])  # timestamp line, data, data
+def test_byte_flipped_in_bit_6_or_7_drops_the_scan(realdata, bit, at):
+    """The 6-bit checksum cannot see these flips; SCIP's character range can."""
+    raw = (realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw").read_bytes()
+    bad = bytearray(raw)
+    bad[at] ^= 1 << bit
+    assert scip.checksum(bytes(bad[at - 2:at + 1])) == scip.checksum(raw[at - 2:at + 1])
+    dec = scip.ScipDecoder()
+    assert dec.feed(bytes(bad)) == [] and dec.counts["bad_char"] == 1
+    assert dec.counts["skipped_bytes"] == len(raw)
+    (good,) = dec.feed(raw)  # and the next reply decodes
+    assert len(scip.decode_scan(good).ranges_mm) == 682
+
+
+def test_cancelling_flips_never_decode_into_wrong_ranges():
+    """Two flips in one line whose sums cancel (0x4F→0x5F, 0x30→0x20: +16 −16) pass the
+    checksum; the byte out of SCIP's range still drops the scan."""
+    req = scip.ScanRequest("MD", 44, 725, 1, 0, 0)
+    raw = bytearray(scip.encode_scan(req, "99", 7, np.full(req.count, 31 * 64)))  # "0O0" each
+    i = raw.index(b"0O0", 60)
+    raw[i + 1] ^= 0x10
+    raw[i + 2] ^= 0x10
+    dec = scip.ScipDecoder()
+    assert dec.feed(bytes(raw)) == [] and dec.counts == {
+        "bad_checksum": 0, "bad_char": 1, "truncated": 0, "skipped_bytes": len(raw)}
 
 
 def test_info_lines_checksum_excludes_semicolon():

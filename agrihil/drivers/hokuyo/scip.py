@@ -9,7 +9,10 @@ Wire facts (SCIP 2.0 specification):
 - n-character encoding: each character carries 6 bits, ``char - 0x30``, most significant first
   (``"CB"`` = 1234, ``"1Dh"`` = 5432, ``"m2@0"`` = 16000000).
 - every reply line after the echo ends in a checksum ``((sum of the line's bytes) & 0x3F) +
-  0x30`` and LF; in VV/PP/II lines ``NAME:value;X`` the checksum covers ``NAME:value`` (not the
+  0x30`` and LF; the 6-bit sum cannot see a flip of bit 6 or 7 (it changes the sum by a
+  multiple of 64), so the decoder also rejects any byte of an encoded line outside
+  0x30–0x6F (``&`` too in multi-echo data): a flip of bit 6 or 7 always leaves that range,
+  except ``f`` ↔ ``&`` in multi-echo data; in VV/PP/II lines ``NAME:value;X`` the checksum covers ``NAME:value`` (not the
   ``;``).
 - a reply is: echo of the command, status line (2 chars + checksum), body lines, one empty line.
   Data blocks are split into lines of at most 64 characters, each with its own checksum, and a
@@ -32,6 +35,8 @@ from agrihil.messages import LaserScan
 LINE_MAX = 64
 TIMESTAMP_MODULUS = 1 << 24
 MAX_BUFFER = 1 << 16  # a reply longer than this is garbage: drop it rather than stall
+ENCODED = bytes(range(0x30, 0x70))  # every byte an n-character value or its checksum can be
+MULTI_ECHO = (b"ME", b"GE", b"HD", b"HE", b"ND", b"NE")  # data where '&' marks an extra echo
 
 
 # --------------------------------------------------------------------------- primitives
@@ -180,15 +185,16 @@ def parse_info(reply: Reply) -> dict[str, str]:
 class ScipDecoder:
     """Incremental: ``feed(bytes)`` returns complete replies; counts what it had to drop.
 
-    A reply ends at an empty line. A line with a bad checksum is counted and the whole reply is
-    dropped; decoding resumes at the next reply boundary. ``counts`` keys: ``bad_checksum``,
-    ``truncated`` (a reply too short or over-long), ``skipped_bytes``.
+    A reply ends at an empty line. A line with a bad checksum, or (outside VV/PP/II text) with a
+    byte no SCIP character can be, is counted and the whole reply is dropped; decoding resumes
+    at the next reply boundary. ``counts`` keys: ``bad_checksum``, ``bad_char``, ``truncated``
+    (a reply too short or over-long), ``skipped_bytes``.
     """
 
     def __init__(self) -> None:
         self._buf = bytearray()
         self._searched = 0  # bytes of _buf already known to hold no reply end
-        self.counts = {"bad_checksum": 0, "truncated": 0, "skipped_bytes": 0}
+        self.counts = {"bad_checksum": 0, "bad_char": 0, "truncated": 0, "skipped_bytes": 0}
         self.bad_replies: list[Reply] = []
 
     def feed(self, data: bytes) -> list[Reply]:
@@ -231,11 +237,14 @@ class ScipDecoder:
         echo, status_line = lines[0], lines[1]
         # SCIP 1.1 firmware answers "SCIP2.0" with a bare "0" (no checksum) before switching
         status = status_line[:2].decode("ascii", "replace")
-        bad = 0
+        bad = bad_char = 0
         if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
             bad += 1
+        elif status_line.translate(None, ENCODED):
+            bad_char += 1
         body = []
         info = echo[:2] in (b"VV", b"PP", b"II")  # NAME:value;X, checksum without the ';'
+        valid = ENCODED + (b"&" if echo[:2] in MULTI_ECHO else b"")
         for ln in lines[2:]:
             if not ln:
                 continue
@@ -245,10 +254,13 @@ class ScipDecoder:
                 payload, ok = ln[:-1], len(ln) >= 2 and ln[-1] == checksum(ln[:-1])
             if not ok:
                 bad += 1
+            elif not info and ln.translate(None, valid):  # bytes left once SCIP's are deleted
+                bad_char += 1
             body.append(payload)
-        reply = Reply(echo, status, body, bad)
-        if bad:
+        reply = Reply(echo, status, body, bad + bad_char)
+        if bad or bad_char:
             self.counts["bad_checksum"] += bad
+            self.counts["bad_char"] += bad_char
             self.counts["skipped_bytes"] += len(block) + 2
             if len(self.bad_replies) < 16:
                 self.bad_replies.append(reply)
