@@ -199,6 +199,18 @@ def test_faults_counted_and_stream_recovers():
     rt.stop()
 
 
+def test_scans_dropped_for_bit_errors_do_not_restart_the_stream():
+    """At 1e-3 errors per byte ~12 % of the 2137-byte scans survive; the dropped ones still
+    show the device streaming, so the silence watchdog leaves it be (it restarted it about
+    once a second, losing about half of the survivors)."""
+    drv, emu, got = _run_lockstep(10.0, faults={"corrupt_rate": 1e-3})
+    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 50
+    assert drv.errors["timeout"] == 0 and len(emu.commands) == 13  # start-up once, never again
+    assert len(got) >= 6  # (1 - 1e-3)^2137 · 100 scans = 12 expected
+    for s in got:
+        _check_live_scan(s)
+
+
 def _check_live_scan(s):
     """A live scan is one of the source scans: ranges − (1 m + step mm) is one 10 mm·k."""
     extra = np.round(s.ranges * 1000 - 1000 - np.arange(44, 726))

@@ -15,7 +15,9 @@ arrives at the earliest ``scan_time`` after the timestamp; the LaserScan's ``rec
 first byte's arrival (the read's time minus the reply's wire time at the link's byte rate).
 Without a TM exchange (a replayed stream joined mid-way) the offset is the smallest
 ``recv − device − scan_time`` seen (``DeviceClock``). A silent device (no scan for
-5 scan periods) is restarted from ``SCIP2.0``.
+5 scan periods) is restarted from ``SCIP2.0``; one whose scans arrive but are dropped for bit
+errors is streaming, and is left streaming (a restart would only lose more scans: at 1e-3
+errors per byte it halved the 12 % of URG-04LX scans that survive the wire).
 """
 
 from __future__ import annotations
@@ -174,6 +176,10 @@ class HokuyoDriver(StreamDriver):
     def on_bytes(self, data: bytes, recv_ns: int) -> None:
         before = dict(self.decoder.counts)
         replies = self.decoder.feed(data)
+        if self.decoder.dropped_echo[:2] == self.options.command.encode() and \
+                self.state == "streaming":
+            self._last_scan_ns = self.now_ns()  # a scan arrived, corrupted: the stream is alive
+        self.decoder.dropped_echo = b""
         for k, v in self.decoder.counts.items():
             if v > before[k] and k != "skipped_bytes":
                 self.errors[k] += v - before[k] - 1

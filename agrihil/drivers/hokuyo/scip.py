@@ -196,6 +196,7 @@ class ScipDecoder:
         self._searched = 0  # bytes of _buf already known to hold no reply end
         self.counts = {"bad_checksum": 0, "bad_char": 0, "truncated": 0, "skipped_bytes": 0}
         self.bad_replies: list[Reply] = []
+        self.dropped_echo = b""  # echo of the last reply dropped (bad checksum or character)
 
     def feed(self, data: bytes) -> list[Reply]:
         """Complete replies of this read, each with ``pending``: how many bytes (CR not counted)
@@ -261,6 +262,7 @@ class ScipDecoder:
         if bad or bad_char:
             self.counts["bad_checksum"] += bad
             self.counts["bad_char"] += bad_char
+            self.dropped_echo = echo
             self.counts["skipped_bytes"] += len(block) + 2
             if len(self.bad_replies) < 16:
                 self.bad_replies.append(reply)
