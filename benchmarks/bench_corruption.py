@@ -1,0 +1,77 @@
+"""Bit errors on the serial links (issue 19's "1 in 1000 bytes corrupted on every serial link"):
+how many Hokuyo scans survive the wire, side by side with the (1 − p)^bytes a whole-reply
+drop predicts, and the rice weeder's closed-loop figures with corruption on each set of
+serial links against the clean run.
+
+    python benchmarks/bench_corruption.py [--rate 1e-3] [--duration 10]
+
+A SCIP MD reply of the URG-04LX is 2137 bytes and any corrupted byte drops it (the 6-bit line
+checksum plus SCIP's 0x30–0x6F character range), so at 1e-3 about 12 % of scans arrive.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:0] = [str(ROOT), str(ROOT / "hil_tests")]
+
+import numpy as np  # noqa: E402
+from closed_loop_fixtures import closed_loop, paddy, paddy_weeder  # noqa: E402
+from test_hokuyo import _run_lockstep  # noqa: E402  (the driver-emulator pair the tests run)
+
+from agrihil.config import Vehicle  # noqa: E402
+from agrihil.drivers.hokuyo import scip  # noqa: E402
+
+URG = scip.MODELS["URG-04LX"]
+SERIAL = ("front_lidar", "ahrs", "gnss")
+
+
+def scan_rate(rate: float, seconds: float = 60.0) -> tuple[float, dict[str, int]]:
+    """Scans per second the driver publishes from its emulator at a byte error rate."""
+    drv, _, got = _run_lockstep(seconds, faults={"corrupt_rate": rate})
+    return len(got) / seconds, dict(drv.errors)
+
+
+def corrupted(v: Vehicle, links: tuple[str, ...], rate: float) -> Vehicle:
+    devices = {n: d.model_copy(update={"options": {**d.options, "faults": {"corrupt_rate": rate}}})
+               if n in links else d for n, d in v.devices.items()}
+    return v.model_copy(update={"devices": devices})
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rate", type=float, default=1e-3, help="probability per byte of a bit error")
+    ap.add_argument("--duration", type=float, default=10.0, help="closed-loop field time, s")
+    a = ap.parse_args()
+    logging.disable(logging.WARNING)
+    reply = len(scip.encode_scan(scip.ScanRequest("MD", URG.amin, URG.amax, 1), "99", 0,
+                                 np.zeros(URG.amax - URG.amin + 1)))
+    print(f"URG-04LX MD reply: {reply} bytes")
+    print(f"{'byte error rate':>16} {'scans/s':>8} {'(1-p)^bytes·10':>15}  driver errors")
+    for rate in (0.0, a.rate / 3, a.rate):
+        hz, errs = scan_rate(rate)
+        print(f"{rate:>16.1e} {hz:>8.2f} {10 * (1 - rate) ** reply:>15.2f}  {errs}")
+    print(f"\nrice weeder, LiDAR rows, {a.duration:g} s, corruption {a.rate:g} per byte")
+    print(f"{'links':>28} {'RMS cm':>7} {'p95 cm':>7} {'max cm':>7} {'driven m':>9}  last safety "
+          "state")
+    for links in ((), ("ahrs", "gnss"), ("front_lidar",), SERIAL):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            f = closed_loop(Path(tmp) / "run", paddy(Path(tmp)),
+                            corrupted(paddy_weeder(), links, a.rate), a.duration)
+            wall = time.perf_counter() - t0
+        last = f["safety_events"][-1]
+        print(f"{'+'.join(links) or 'clean':>28} {100 * f['lateral_offset_rms_m']:>7.2f} "
+              f"{100 * f['lateral_offset_p95_m']:>7.2f} {100 * f['lateral_offset_max_m']:>7.2f} "
+              f"{f['distance_driven_m']:>9.2f}  {last['state']} at {last['t_s']} s "
+              f"({last['reason']}) [{wall:.0f} s wall]")
+
+
+if __name__ == "__main__":
+    main()
