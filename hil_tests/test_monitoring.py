@@ -4,6 +4,7 @@ watershed and sub-classes, and Algorithm 1's counter on scripted sequences."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +16,7 @@ from agrihil.perception.monitoring.geometry import (area_m2, back_project, camer
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections, passes
 from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Instance
 from agrihil.perception.monitoring.tracker import CRITERIA, Detection, Tracker, TrackerConfig
-from hil_tests.monitoring_scene import K, MOUNT, WEED_RGB, Disc, base_pose, render
+from hil_tests.monitoring_scene import CROP_RGB, K, MOUNT, WEED_RGB, Disc, base_pose, render
 
 E = camera_optical_to_base(MOUNT)
 
@@ -94,6 +95,27 @@ def test_watershed_splits_touching_plants_and_colour_gives_the_sub_class() -> No
     assert sorted(i.sub_class for i in insts) == ["crop", "weed"]
 
 
+def test_thin_blades_survive_and_specks_do_not() -> None:
+    # a rice-like plant: twelve 1-px blades from one base (a 3×3 opening erased all of them),
+    # and single green pixels on the soil (noise a plant mask must not keep)
+    import cv2
+    frame = render(base_pose(0.0), [])
+    rgb = frame.rgb.copy()
+    base = (80, 60)
+    for a in np.linspace(0.0, 2 * math.pi, 12, endpoint=False):
+        tip = (int(80 + 12 * math.cos(a)), int(60 + 12 * math.sin(a)))
+        cv2.line(rgb, base, tip, CROP_RGB, thickness=1)
+    blade = (rgb == CROP_RGB).all(axis=2)
+    for u, v in [(10, 10), (150, 12), (12, 110), (148, 108)]:
+        rgb[v, u] = CROP_RGB
+    seg = ClassicalSegmenter()
+    veg, _ = seg.masks(rgb.astype(np.float32))
+    assert (veg & blade).sum() >= 0.9 * blade.sum()
+    assert not (veg & ~blade).any()
+    insts = seg.segment(replace(frame, rgb=rgb))
+    assert len(insts) == 1 and len(insts[0].pixels) >= 0.9 * blade.sum()
+
+
 ROW = [Disc(1.0 + 0.3 * i, 0.1 * (-1) ** i, 0.05 + 0.01 * (i % 3), 0.2) for i in range(6)]
 XS = np.arange(0.0, 2.6, 0.04)  # 4 cm per frame: a plant crosses the footprint in ~24
 
@@ -170,8 +192,6 @@ def test_masks_touching_the_border_are_not_in_view() -> None:
 
 
 def test_monitoring_pipeline_publishes_each_counted_plant_once(drive: list) -> None:
-    from dataclasses import replace
-
     from agrihil.config import load_vehicle
     from agrihil.messages import PoseEstimate, quat_from_rpy
     from agrihil.perception.monitoring.component import PLANTS_TOPIC, MonitoringComponent

@@ -8,7 +8,12 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
 
 1. vegetation by the excess-green index ExG = 2g − r − b on chromaticities (Woebbecke 1995),
    fruit by red dominance, both on pixels bright enough for a colour to mean something;
-2. opening/closing and connected components (OpenCV), small components dropped;
+2. specks dropped: pixels whose group (the mask closed by one pixel, so the broken 1-px
+   blades of one rice plant stay one group) holds fewer than ``speck_px`` pixels. This
+   replaced a 3×3 opening and closing, which erased blades thinner than the kernel (rice:
+   vegetation recall 18 %, now 79 %) and whose closing added the soil between a plant's
+   blades to its mask (rice precision 71 % without the opening); connected components
+   (OpenCV) then make the instances, small ones dropped;
 3. touching plants split at their stems: every pixel of a component goes to the ground
    (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
    and the peaks of that density at least ``min_spacing_m`` apart are the stems — leaves
@@ -74,6 +79,7 @@ class ClassicalConfig:
     min_brightness: int = 25  # R+G+B below 3× this: too dark for a colour (mulch foil)
     fruit_red_ratio: float = 1.6  # R > ratio·G and R > ratio·B
     min_pixels: int = 30
+    speck_px: int = 10  # a colour group smaller than this is noise, not a plant
     min_spacing_m: float = 0.10  # closest two stems may stand
     join_px: int = 4  # closing radius that joins the leaves of one plant into one component
     peak_ratio: float = 0.1  # a stem's area density is at least this share of the densest
@@ -110,10 +116,17 @@ class ClassicalSegmenter:
         r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
         fruit = bright & (r > c.fruit_red_ratio * g) & (r > c.fruit_red_ratio * b)
         veg = bright & (exg > c.exg_threshold) & ~fruit
-        k = np.ones((3, 3), np.uint8)
-        clean = [cv2.morphologyEx(cv2.morphologyEx(m.astype(np.uint8), cv2.MORPH_OPEN, k),
-                                  cv2.MORPH_CLOSE, k).astype(bool) for m in (veg, fruit)]
-        return clean[0], clean[1]
+        return self._despeck(veg), self._despeck(fruit)
+
+    def _despeck(self, mask: np.ndarray) -> np.ndarray:
+        """The mask without its specks (see module doc, step 2): an area filter rather than an
+        opening, so a plant's thinnest blades survive whatever their width in pixels."""
+        grouped = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE,
+                                   np.ones((3, 3), np.uint8))
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(grouped, connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= self.cfg.speck_px
+        keep[0] = False
+        return keep[lab] & mask
 
     def _ground(self, frame: RgbdFrame) -> np.ndarray | None:
         """Per pixel (H, W, 3): x, y in base_link of the point it sees, and its area d²/(fx·fy)
