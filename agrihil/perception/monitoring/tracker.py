@@ -142,14 +142,19 @@ class Tracker:
         return [t for t in ended if self.counts(t)]
 
     # -- Φ ----------------------------------------------------------------------------
-    def _prior(self, t: Tracklet, world_base: np.ndarray) -> np.ndarray:
-        """The tracklet's last mask as linear pixel indices in the current frame."""
+    def _prior(self, t: Tracklet, world_base: np.ndarray,
+               motions: dict[bytes, np.ndarray]) -> np.ndarray:
+        """The tracklet's last mask as linear pixel indices in the current frame; ``motions``
+        caches H per earlier pose (the tracklets updated in one frame share it)."""
         d = t.last
         if not self.reproject or np.array_equal(d.world_base, world_base):
             return d.instance.pixels
-        h = camera_motion(d.world_base, world_base, self.base_cam)
-        u, v, ok = reproject_pixels(d.instance.u.astype(float), d.instance.v.astype(float),
-                                    d.depth, self.k, h)
+        key = d.world_base.tobytes()
+        if key not in motions:
+            motions[key] = camera_motion(d.world_base, world_base, self.base_cam)
+        v, u = np.divmod(d.instance.pixels, d.instance.width)
+        u, v, ok = reproject_pixels(u.astype(float), v.astype(float), d.depth, self.k,
+                                    motions[key])
         return self._raster(np.round(u[ok]).astype(int), np.round(v[ok]).astype(int))
 
     def _raster(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -166,7 +171,7 @@ class Tracker:
         vv, uu = np.nonzero(m)
         uu, vv = uu + u0 - 1, vv + v0 - 1
         ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
-        return np.unique(vv[ok].astype(np.int64) * W + uu[ok])
+        return vv[ok].astype(np.int64) * W + uu[ok]  # row-major nonzero: sorted, unique
 
     def _scores(self, world_base: np.ndarray, dets: list[Detection]) -> np.ndarray:
         """Score matrix (tracklets × masks), higher is better, -inf where Φ rejects the pair."""
@@ -177,8 +182,9 @@ class Tracker:
         new = [d.instance.pixels for d in dets]
         centres = np.array([[np.mean(p % W), np.mean(p // W)] for p in new])
         boxes = np.array([d.instance.bbox() for d in dets])
+        motions: dict[bytes, np.ndarray] = {}
         for ti, t in enumerate(self.live):
-            prior = self._prior(t, world_base)
+            prior = self._prior(t, world_base, motions)
             if len(prior) == 0:
                 continue
             if self.iou:
@@ -187,7 +193,7 @@ class Tracker:
                     (boxes[:, 1] <= pv.max()) & (boxes[:, 3] >= pv.min())
                 for mi in np.flatnonzero(overlap):
                     p = new[mi]
-                    inter = len(np.intersect1d(prior, p, assume_unique=True))
+                    inter = _common(prior, p)
                     iou = inter / (len(prior) + len(p) - inter)
                     if iou > self.cfg.gamma:
                         s[ti, mi] = iou
@@ -210,3 +216,10 @@ class Tracker:
             s[ti, :] = -np.inf
             s[:, mi] = -np.inf
         return pairs
+
+
+def _common(a: np.ndarray, b: np.ndarray) -> int:
+    """How many values two sorted arrays of unique pixel indices share (a binary search of b in
+    a: no sort of both, which ``np.intersect1d`` does on every call)."""
+    i = np.minimum(np.searchsorted(a, b), len(a) - 1)
+    return int(np.count_nonzero(a[i] == b))
