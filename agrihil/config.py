@@ -52,6 +52,10 @@ class DriverType(StrEnum):
     ROBOTEQ = "roboteq"
 
 
+# the drivers that deliver RgbdFrame (pipelines, bag import and calibration pick cameras by it)
+CAMERA_DRIVERS = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
+                  DriverType.SIM_CAMERA)
+
 URL_SCHEMES = {"serial", "tcp", "socket", "pty", "mem", "can", "file", "depthai", "realsense", "sim"}
 
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from agrihil.config import ControlMode, DriverType, Vehicle
+from agrihil.config import CAMERA_DRIVERS, ControlMode, DriverType, Vehicle
 from agrihil.control.drive import Drive
 from agrihil.control.leader_follow import LeaderFollowComponent
 from agrihil.control.rows_follow import RowFollower
@@ -48,13 +48,13 @@ def _rows_gridmap(vehicle: Vehicle) -> list[Component]:
     return [GridMapRowsComponent()]
 
 
-CAMERAS = (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
-           DriverType.SIM_CAMERA)
+def _first_camera(vehicle: Vehicle) -> str | None:
+    return next((n for n, d in vehicle.devices.items() if d.driver in CAMERA_DRIVERS), None)
 
 
 def _rows_camera(vehicle: Vehicle) -> list[Component]:
     """Seed 000 on the first camera's frames as fusion syncs them (the camera fusion uses)."""
-    cam = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    cam = _first_camera(vehicle)
     if cam is None:
         raise UserError(f"pipeline rows_camera: vehicle {vehicle.name!r} has no camera device")
     return [CameraRowsComponent(synced(f"/{cam}/rgbd"))]
@@ -62,8 +62,7 @@ def _rows_camera(vehicle: Vehicle) -> list[Component]:
 
 def _leader(vehicle: Vehicle) -> list[Component]:
     """Seed 004's leader tractor from the configured camera's clock-synced frames."""
-    name = vehicle.leader.camera or next(
-        (n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    name = vehicle.leader.camera or _first_camera(vehicle)
     if name is None or name not in vehicle.devices:
         raise UserError(f"pipeline leader: vehicle {vehicle.name!r} has no camera "
                         f"{'named ' + repr(name) if name else 'device'}")
@@ -76,7 +75,7 @@ def _leader(vehicle: Vehicle) -> list[Component]:
 
 def _monitoring(vehicle: Vehicle) -> list[Component]:
     """Seed 002 crop monitoring on the first RGB-D camera, with fusion's pose."""
-    camera = next((n for n, d in vehicle.devices.items() if d.driver in CAMERAS), None)
+    camera = _first_camera(vehicle)
     if camera is None:
         raise UserError(f"pipeline monitoring: vehicle {vehicle.name!r} has no RGB-D camera")
     return [MonitoringComponent(camera)]

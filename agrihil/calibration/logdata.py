@@ -14,14 +14,13 @@ from typing import Any
 
 import numpy as np
 
-from agrihil.config import DriverType, Vehicle, load_vehicle
+from agrihil.config import CAMERA_DRIVERS, DriverType, Vehicle, load_vehicle
 from agrihil.errors import UserError
 from agrihil.logging import bagio, rosmsgs
 from agrihil.messages import CameraIntrinsics
 
 KIND = {"lidar": (DriverType.HOKUYO,), "ahrs": (DriverType.XSENS,), "gnss": (DriverType.GNSS,),
-        "camera": (DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
-                   DriverType.SIM_CAMERA)}
+        "camera": CAMERA_DRIVERS}
 
 
 def vehicle_of(log: Path, config: Path | None) -> Vehicle:

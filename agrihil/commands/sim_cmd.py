@@ -339,12 +339,11 @@ def kpi_table(figs: Any) -> Any:
 
     leader = "gap_error_rms_m" in figs.figures
     t = Table("KPI", "value", title=f"{'leader' if leader else 'row'} following against the truth")
-    keys = (("gap_error_rms_m", "gap_error_max_m", "lateral_error_rms_m", "lateral_error_max_m")
-            if leader else ("lateral_offset_p95_m", "lateral_offset_max_m",
-                            "lateral_offset_rms_m"))
-    for k in (*keys, "distance_driven_m", "wheel_row_clearance_min_m"):
-        if leader and k == "wheel_row_clearance_min_m":
-            continue
+    keys = (("gap_error_rms_m", "gap_error_max_m", "lateral_error_rms_m", "lateral_error_max_m",
+             "distance_driven_m") if leader else
+            ("lateral_offset_p95_m", "lateral_offset_max_m", "lateral_offset_rms_m",
+             "distance_driven_m", "wheel_row_clearance_min_m"))
+    for k in keys:
         v = figs.figures.get(k)
         t.add_row(k, "—" if v is None or v != v else f"{v:.4g}")
     for e in figs.figures.get("safety_events", []):

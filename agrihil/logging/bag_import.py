@@ -36,14 +36,13 @@ from typing import Any
 
 import numpy as np
 
-from agrihil.config import Device, DriverType, Vehicle
+from agrihil.config import CAMERA_DRIVERS, Device, DriverType, Vehicle
 from agrihil.errors import UserError
 from agrihil.fusion.clock_sync import CALENDAR_MIN_NS
 from agrihil.logging import bagio, rosmsgs
 from agrihil.messages import GnssFix, RawChunk
 
-CAMERAS = {DriverType.DEPTHAI, DriverType.REALSENSE, DriverType.RECORDED_CAMERA,
-           DriverType.SIM_CAMERA}
+CAMERAS = set(CAMERA_DRIVERS)
 TYPE_DRIVERS: dict[str, set[DriverType]] = {
     "sensor_msgs/msg/LaserScan": {DriverType.HOKUYO},
     "sensor_msgs/msg/Imu": {DriverType.XSENS},
