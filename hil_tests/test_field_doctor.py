@@ -68,8 +68,11 @@ def test_doctor_names_what_is_wrong_with_each_device_and_exits_1(bench, tmp_path
     by = {d["device"]: d for d in out["devices"]}
     assert not out["healthy"] and not any(d["healthy"] for d in by.values())
     assert by["quiet"]["verdict"].startswith("silent: no bytes")
-    assert "nothing decoded: wrong baud rate" in by["wrong_baud"]["verdict"]
-    assert by["wrong_baud"]["bytes_count"] > 0 and by["wrong_baud"]["messages_count"] == 0
+    wrong = by["wrong_baud"]
+    assert "wrong baud rate or protocol" in wrong["verdict"]
+    # garbage at the wrong rate may frame a stray message; it must stay rare next to the errors
+    assert wrong["bytes_count"] > 0
+    assert wrong["messages_count"] * 10 <= max(wrong["decode_errors_count"], 1)
     assert by["unplugged"]["verdict"].startswith("cannot open")
     assert "node 6 did not boot" in by["drive"]["verdict"]
 
@@ -101,3 +104,15 @@ def test_on_the_vehicle_order_devices_doctor_record_info(bench, tmp_path):
     gnss_topic = next(f"/{n}/fix" for n in devices if devices[n]["driver"] == "gnss")
     for topic in ("/front_lidar/scan", "/ahrs/imu", gnss_topic, "/drive/state"):
         assert topic in r.stdout
+
+
+def test_a_stray_message_among_garbage_still_reads_as_a_wrong_baud_rate():
+    from types import SimpleNamespace
+
+    from agrihil.commands.doctor import Watch, judge
+
+    link = SimpleNamespace(bytes_in=4000, state=SimpleNamespace(value="open"), where="pty")
+    garbage = SimpleNamespace(link=link, errors={"checksum": 40}, device=None, clock=None)
+    out = judge(Watch(name="gnss", driver="gnss", expected_hz=None, messages=1), garbage, 4.0, 0)
+    assert not out["healthy"]
+    assert out["verdict"] == "4000 bytes but 40 decode errors for 1 messages: wrong baud rate or protocol?"

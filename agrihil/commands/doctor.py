@@ -27,6 +27,7 @@ from agrihil.messages import Diagnostic, DiagnosticLevel, FixQuality, GnssFix, M
 
 RATE_OK_RATIO = 0.8  # a device below 80 % of its configured rate is not healthy
 ERROR_OK_RATIO = 0.01  # decode errors per decoded message
+GARBLED_RATIO = 10  # decode errors per decoded message that mean the framing is wrong
 NMT_NAMES = {0: "boot-up", 4: "stopped", 5: "operational", 127: "pre-operational"}
 MAIN_STREAM = {"hokuyo": "scan", "xsens": "imu", "gnss": "fix", "cia402": "state",
                "roboteq": "state", "depthai": "rgbd", "realsense": "rgbd",
@@ -128,18 +129,23 @@ def judge(w: Watch, drv: Any, seconds: float, since_ns: int) -> dict[str, Any]:
     offset = getattr(getattr(drv, "clock", None), "offset_ns", None)  # DeviceClock: clock sync
     out["clock_offset_ms"] = None if offset is None else round(offset / 1e6, 3)
     why: list[str] = []
-    if w.messages == 0:
+    # At a wrong baud rate random bytes now and then frame a valid message; a handful of
+    # those among many errors is still garbage, not a device that mostly works.
+    garbled = bool(bytes_in) and errors >= GARBLED_RATIO * max(1, w.messages)
+    if w.messages == 0 or garbled:
         if link is not None and link.state.value != "open":
             why.append(f"cannot open {link.where or drv.device.url} (link {link.state.value})")
         elif bytes_in:
-            why.append(f"{bytes_in} bytes but nothing decoded: wrong baud rate or protocol?")
+            got = "nothing decoded" if w.messages == 0 else \
+                f"{errors} decode errors for {w.messages} messages"
+            why.append(f"{bytes_in} bytes but {got}: wrong baud rate or protocol?")
         elif bytes_in == 0:
             why.append(f"silent: no bytes in {seconds:g} s (power, cable, device mode?)")
         else:
             why.append(f"no message in {seconds:g} s")
     elif w.expected_hz and (rate is None or rate < RATE_OK_RATIO * w.expected_hz):
         why.append(f"rate {rate or 0:.1f} Hz, expected {w.expected_hz:g} Hz")
-    if errors > max(1, ERROR_OK_RATIO * w.messages):
+    if errors > max(1, ERROR_OK_RATIO * w.messages) and not garbled:
         why.append(f"{errors} decode errors for {w.messages} messages")
     if w.last_fix is not None:
         f = w.last_fix
