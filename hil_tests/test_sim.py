@@ -182,6 +182,25 @@ def test_terrain_height_is_where_the_rays_hit():
     assert rough.std() == pytest.approx(0.05, rel=0.35)  # 12 random waves: loosely the σ asked
 
 
+def test_the_cameras_coarse_ground_stays_within_its_tolerance_and_has_no_holes():
+    """The rasterising camera draws the ground on fewer triangles: a planar field collapses
+    to two per block, rough ground keeps what it needs to stay within the tolerance."""
+    rng = np.random.default_rng(1)
+    for terrain, tol, most in (({"along_slope_deg": 2.0, "cross_slope_deg": 1.0}, 1e-5, 0.02),
+                               ({"roughness_m": 0.03, "roughness_wavelength_m": 6.0}, 2e-3, 0.6)):
+        w = World(flat(field__terrain={"resolution_m": 0.1, **terrain}))
+        v, fine = w.terrain.mesh()
+        v2, coarse = w.terrain.mesh_coarse(tol)
+        assert len(coarse) < most * len(fine)
+        sc = _Scene(crops.Mesh(v2, coarse, np.zeros(len(coarse), np.uint8),
+                               np.full(len(coarse), -1, np.int32)))
+        x = rng.uniform(w.terrain.xs[0], w.terrain.xs[-1], 4000)
+        y = rng.uniform(w.terrain.ys[0], w.terrain.ys[-1], 4000)
+        h = sc.cast(np.stack([x, y, np.full(4000, 5.0)], 1), np.tile([0, 0, -1.0], (4000, 1)))
+        assert np.isfinite(h.t).all()  # the blocks cover the field: every vertical ray lands
+        assert np.abs(5.0 - h.t - w.terrain.height(x, y)).max() <= tol + 1e-4
+
+
 # --------------------------------------------------------------------------- vehicle
 
 

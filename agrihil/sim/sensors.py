@@ -302,7 +302,7 @@ class CameraSource:
             i = self.render_intr
             r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
                            noise_rng=self.world.rng(f"{self.name}/camera_noise"))
-            mesh = self.world.mesh
+            mesh = self.world.camera_mesh()
             parts = [(mesh.vertices, mesh.triangles, mesh.material, mesh.instance, 2.0)]
             if self.world.leader is not None:
                 lm = self.world.leader_scene.mesh

@@ -84,6 +84,77 @@ class Terrain:
         tris = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
         return verts, tris
 
+    def mesh_coarse(self, tol_m: float, block_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+        """The :meth:`mesh` with fewer triangles for a rasterising camera: the grid cut into
+        square blocks of at most ``block_m`` (a power of two of cells; the strips left at the
+        edges in blocks half as big, and so on), each triangulated on the coarsest sub-grid
+        (same diagonal) that stays within ``tol_m`` of every fine vertex of the block. A flat
+        or planar field becomes two triangles per block; rough ground keeps the fine grid
+        where it bends. The vertices are :meth:`mesh`'s (the triangles index into them);
+        blocks of different strides meet in T-junctions, where the ground may open by at
+        most ``tol_m``."""
+        verts, _ = self.mesh()
+        B = 1 << max(0, int(math.floor(math.log2(max(block_m / self.res, 1.0)))))
+        idx = np.arange(self.nx * self.ny).reshape(self.nx, self.ny)
+        tris: list[np.ndarray] = []
+        self._coarse_rect(idx, 0, self.nx - 1, 0, self.ny - 1, B, tol_m, tris)
+        return verts, np.concatenate(tris)
+
+    def _coarse_rect(self, idx: np.ndarray, i0: int, i1: int, j0: int, j1: int, B: int,
+                     tol_m: float, out: list[np.ndarray]) -> None:
+        """Triangles of the cells [i0, i1) × [j0, j1) in blocks of B cells (see mesh_coarse)."""
+        nbx, nby = (i1 - i0) // B, (j1 - j0) // B
+        if i1 <= i0 or j1 <= j0:
+            return
+        if nbx and nby:
+            k = np.arange(B + 1)
+            ii = i0 + (np.arange(nbx) * B)[:, None, None, None] + k[None, None, :, None]
+            jj = j0 + (np.arange(nby) * B)[None, :, None, None] + k[None, None, None, :]
+            ii, jj = np.broadcast_arrays(ii, jj)
+            zb = self.z[ii, jj].reshape(nbx * nby, -1)
+            vb = idx[ii, jj].reshape(nbx * nby, B + 1, B + 1)
+            stride = np.ones(nbx * nby, np.int64)
+            s = B
+            while s > 1:  # coarsest first: a block keeps the first stride that fits
+                err = np.abs(zb - zb[:, _coarse_points(B, s)] @ _coarse_weights(B, s).T).max(1)
+                stride[(stride == 1) & (err <= tol_m)] = s
+                s //= 2
+            for s in np.unique(stride):
+                g = vb[stride == s][:, ::s, ::s]  # vertex indices of each block's sub-grid
+                a, b, c, d = g[:, :-1, :-1], g[:, 1:, :-1], g[:, 1:, 1:], g[:, :-1, 1:]
+                out += [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+        ie, je = i0 + nbx * B, j0 + nby * B  # the strips the whole blocks leave
+        half = max(B // 2, 1)
+        if B == 1:
+            return
+        self._coarse_rect(idx, ie, i1, j0, j1, half, tol_m, out)
+        self._coarse_rect(idx, i0, ie, je, j1, half, tol_m, out)
+
+
+def _coarse_points(B: int, s: int) -> np.ndarray:
+    """Flat indices into a block's (B+1)² grid of its stride-``s`` sub-grid, row-major."""
+    k = np.arange(0, B + 1, s)
+    return (k[:, None] * (B + 1) + k[None, :]).ravel()
+
+
+def _coarse_weights(B: int, s: int) -> np.ndarray:
+    """((B+1)², (B/s+1)²): heights on a block's fine grid from its stride-``s`` sub-grid,
+    interpolated on the sub-grid's triangles (diagonal (0,0)–(1,1), as :meth:`Terrain.height`)."""
+    m = B // s
+    f = np.arange(B + 1) / s
+    i0 = np.minimum(np.floor(f).astype(int), m - 1)
+    u = f - i0
+    W = np.zeros((B + 1, B + 1, m + 1, m + 1))
+    I0, J0 = np.meshgrid(i0, i0, indexing="ij")
+    U, V = np.meshgrid(u, u, indexing="ij")
+    P, Q = np.meshgrid(np.arange(B + 1), np.arange(B + 1), indexing="ij")
+    low = U >= V  # z00 + u(z10 − z00) + v(z11 − z10), else z00 + v(z01 − z00) + u(z11 − z01)
+    W[P, Q, I0, J0] += np.where(low, 1 - U, 1 - V)
+    W[P, Q, I0 + 1, J0] += np.where(low, U - V, 0.0)
+    W[P, Q, I0, J0 + 1] += np.where(low, 0.0, V - U)
+    W[P, Q, I0 + 1, J0 + 1] += np.where(low, V, U)
+    return W.reshape((B + 1) ** 2, (m + 1) ** 2)
+
 
 def pose_on_ground(height_at, x: np.ndarray, y: np.ndarray, yaw: np.ndarray,
                    wheelbase: float, track: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -32,6 +32,7 @@ from agrihil.sim.scenario import Scenario
 from agrihil.sim.terrain import Terrain, pose_on_ground
 
 INVALID = np.uint32(0xFFFFFFFF)
+GROUND_TOL_M = 5e-4  # the camera's ground mesh within 0.5 mm of the LiDAR's (a pixel at 2 m: 4 mm)
 
 
 class Material(enum.IntEnum):
@@ -198,6 +199,7 @@ class World:
         mesh = Mesh.concat(parts)
         mesh.vertices = self.field_to_world_points(mesh.vertices)
         self.mesh = mesh
+        self._above_ground = parts[1:]  # field frame, for camera_mesh
         self.scene = _Scene(mesh)
         self.plants = Plants(self.field_to_world_points(self.plants_field.position),
                              self.plants_field.cls, self.plants_field.height,
@@ -243,8 +245,16 @@ class World:
         return self.terrain.height(fx, fy)
 
     # ------------------------------------------------------------------ meshes
-    def _ground_mesh(self) -> Mesh:
-        v, t = self.terrain.mesh()
+    def camera_mesh(self, ground_tol_m: float = GROUND_TOL_M) -> Mesh:
+        """:attr:`mesh` with the ground on fewer triangles (:meth:`Terrain.mesh_coarse`, within
+        ``ground_tol_m``), for the rasterising camera, whose cost grows with the triangles
+        in view; the same materials and instances, in the same part order."""
+        mesh = Mesh.concat([self._ground_mesh(ground_tol_m), *self._above_ground])
+        mesh.vertices = self.field_to_world_points(mesh.vertices)
+        return mesh
+
+    def _ground_mesh(self, coarse_tol_m: float | None = None) -> Mesh:
+        v, t = self.terrain.mesh() if coarse_tol_m is None else self.terrain.mesh_coarse(coarse_tol_m)
         parts = [Mesh(v, t, np.full(len(t), Material.SOIL, np.uint8), np.full(len(t), -1, np.int32))]
         if self.water_level is not None:
             x0, x1, y0, y1 = self.extent
