@@ -20,7 +20,9 @@ Passes per frame:
    small leaf triangles cost little);
 3. shading, once per pixel over the geometry buffers (deferred): Lambert sun + sky ambient,
    world-anchored procedural texture per material (soil clods, mulch foil wrinkles with a
-   specular sheen, leaf veins and per-plant hue, from a seeded noise tile), water mirroring
+   specular sheen, leaf veins and per-plant hue: seeded value noise from an integer hash,
+   computed in the shader — on llvmpipe a filtered texture fetch per pixel costs more than
+   the arithmetic), water mirroring
    the sky, the sky itself (elevation gradient and sun halo) where no triangle was, exposure,
    white balance, gamma 2 and sensor noise (shot + read: Gaussian values of a noise tile at
    a per-frame offset the caller draws from its own generator — so the noise is seeded and
@@ -126,11 +128,11 @@ void main() {
 
 # pass 3 (shading): one full-screen pass over the geometry buffers. llvmpipe runs both sides
 # of a branch whose condition differs within a pixel block, so the shading is branch-free:
-# every material is the same arithmetic with its own constants (uniform arrays), one world
-# texture fetch and one noise fetch per pixel, the sky mixed in by a select.
+# every material is the same arithmetic with its own constants (uniform arrays), the world
+# texture computed (hashed value noise), one sensor-noise fetch per pixel, the sky mixed in by a select.
 _FS_SHADE = """
 #version 330
-uniform sampler2D world_tex;      // 512² seeded value noise: r fine, g coarse (both 0..1)
+uniform uint noise_seed;          // the world texture's seed
 uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8
 uniform usampler2D mat_tex;       // per triangle: material, plant hash
 uniform usampler2D prim_tex;      // the geometry pass's buffers
@@ -160,6 +162,23 @@ uniform float shadow_r;           // penumbra radius, texture units
 #endif
 layout(location = 0) out vec4 colour;
 
+// world texture: seeded value noise from an integer hash, 512 texels per texture unit — r
+// fine (one value per texel), g coarse (smooth patches 9 texels across), both 0..1
+float hash01(ivec2 q) {
+    uint h = (uint(q.x) * 0x8da6b343u) ^ (uint(q.y) * 0xd8163841u) ^ noise_seed;
+    h ^= h >> 16; h *= 0x7feb352du; h ^= h >> 15; h *= 0x846ca68bu; h ^= h >> 16;
+    return float(h >> 8) * (1.0 / 16777216.0);
+}
+vec4 world_noise(vec2 uv) {
+    vec2 p = uv * 512.0;
+    vec2 c = p * (1.0 / 9.0);
+    vec2 i = floor(c), f = c - i;
+    f = f * f * (3.0 - 2.0 * f);
+    ivec2 q = ivec2(i);
+    float coarse = mix(mix(hash01(q), hash01(q + ivec2(1, 0)), f.x),
+                       mix(hash01(q + ivec2(0, 1)), hash01(q + ivec2(1, 1)), f.x), f.y);
+    return vec4(hash01(ivec2(floor(p))), clamp(coarse * 1.3 - 0.15, 0.0, 1.0), 0.0, 0.0);
+}
 vec3 sky_colour(vec3 d) {
     float el = clamp(d.z, 0.0, 1.0);
     vec3 s = mix(sky_horizon, sky_zenith, sqrt(el));
@@ -197,7 +216,7 @@ void main() {
     vec3 n = texelFetch(normal_tex, px, 0).xyz;
     n = dot(n, view) > 0.0 ? -n : n;  // the side the camera sees
     vec4 w1 = vec4(wpos, 1.0);
-    vec4 t = texture(world_tex, vec2(dot(w1, tex_u[mat]), dot(w1, tex_v[mat])));
+    vec4 t = world_noise(vec2(dot(w1, tex_u[mat]), dot(w1, tex_v[mat])));
     vec4 k = tex_amp[mat];
     vec3 a = albedo[mat] * ((k.x + k.y * t.r) * (k.z + k.w * t.g));
     // leaves: a hue per plant
@@ -238,23 +257,6 @@ def _material_table(values: dict[int, tuple[float, ...]], default: tuple[float, 
     for k, v in values.items():
         t[k] = v
     return t.tobytes()
-
-
-def _world_noise(rng: np.random.Generator) -> np.ndarray:
-    """The world texture tile (512², RGBA8): r uniform value noise (fine detail), g the same
-    kind of noise blurred over ~9 texels and stretched back to 0..1 (coarse patches at ~1/9
-    the frequency from the same fetch)."""
-    import cv2
-
-    fine = rng.integers(0, 256, (512, 512), dtype=np.uint8)
-    pad = 24  # blurred with wrapped borders, so the tile repeats seamlessly
-    coarse = cv2.GaussianBlur(np.pad(rng.random((512, 512), dtype=np.float32), pad, mode="wrap"),
-                              (0, 0), 4.0)[pad:-pad, pad:-pad]
-    coarse = np.clip((coarse - 0.5) / (4 * coarse.std()) + 0.5, 0, 1)
-    out = np.zeros((512, 512, 4), np.uint8)
-    out[..., 0] = fine
-    out[..., 1] = np.round(coarse * 255).astype(np.uint8)
-    return out
 
 
 def _tile_order(vertices: np.ndarray, triangles: np.ndarray, tile_m: float | None,
@@ -365,8 +367,7 @@ class Rasteriser:
         self.shadow.compare_func = "<="  # a shadow sampler: linear filtering = 2×2 PCF
         self.shadow.filter = (ctx.LINEAR, ctx.LINEAR)
         self.shadow.repeat_x = self.shadow.repeat_y = False
-        self.world_tex = ctx.texture((512, 512), 4, _world_noise(noise_rng).tobytes())
-        self.world_tex.filter = (ctx.LINEAR, ctx.LINEAR)  # smooth value noise between texels
+        self.noise_seed = int(noise_rng.integers(0, 1 << 32))
         gauss = np.zeros((512, 512, 4), np.uint8)
         gauss[..., :3] = np.clip((noise_rng.standard_normal((512, 512, 3)) + 4) / 8 * 255 + 0.5,
                                  0, 255).astype(np.uint8)
@@ -527,13 +528,13 @@ class Rasteriser:
                             ("noise_shift", noise_shift), ("sun_rgb", light.sun_rgb),
                             ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w)),
                             ("Kinv", self.K), ("mat_tex", 0), ("shadow_map", 1),
-                            ("prim_tex", 2), ("z_tex", 3), ("world_tex", 4), ("normal_tex", 5),
-                            ("gauss_tex", 6)):
+                            ("prim_tex", 2), ("z_tex", 3), ("normal_tex", 4),
+                            ("gauss_tex", 5), ("noise_seed", self.noise_seed)):
             _set(sp, name, value)
         _write(sp, "R_wo", _gl(R_wo))
         assert self.mat_tex is not None
         for loc, tex in enumerate((self.mat_tex, self.shadow, self.prim, self.zbuf,
-                                   self.world_tex, self.normal, self.gauss_tex)):
+                                   self.normal, self.gauss_tex)):
             tex.use(location=loc)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.shade_fbo.use()

@@ -140,13 +140,23 @@ def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.2
 
 def local_contrast(grey: np.ndarray, window: int = 5) -> np.ndarray:
     """Std-dev of grey levels (0..1) in a ``window``² box around each pixel (the texture a
-    block matcher sees); ``grey`` float in 0..1 or uint8 (0..255)."""
+    block matcher sees); ``grey`` float in 0..1 or uint8 (0..255). uint8 goes through
+    OpenCV's box and squared-box filters straight from the bytes (no float copy first)."""
     import cv2
 
-    g = grey.astype(np.float32) * np.float32(1 / 255) if grey.dtype == np.uint8 else grey.astype(np.float32)
-    m = cv2.blur(g, (window, window))
-    m2 = cv2.blur(g * g, (window, window))
+    k = (window, window)
+    if grey.dtype == np.uint8:
+        m = cv2.boxFilter(grey, cv2.CV_32F, k)
+        m2 = cv2.sqrBoxFilter(grey, cv2.CV_32F, k)
+        scale = np.float32(1 / 255)
+    else:
+        g = grey.astype(np.float32)
+        m = cv2.blur(g, k)
+        m2 = cv2.blur(g * g, k)
+        scale = np.float32(1)
     m *= m
     m2 -= m
     np.maximum(m2, 0.0, out=m2)
-    return np.sqrt(m2, out=m2)
+    np.sqrt(m2, out=m2)
+    m2 *= scale
+    return m2
