@@ -29,12 +29,21 @@ on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) 
 
     python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
     python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
+    python benchmarks/bench_sim.py --camera --only maize --fine-ground --lp-threads 0 --lp-threads 2
+
+``frame_min_ms`` is the cheapest frame (the least disturbed on a shared machine);
+``--fine-ground`` adds the camera drawing the LiDAR's full ground mesh (before the camera
+got its coarse ground, ``World.camera_mesh``), ``--lp-threads N`` a child process with
+llvmpipe at N raster threads (``LP_NUM_THREADS``; 0 = all in the calling thread).
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import json
+import os
+import subprocess
 import logging
 import sys
 import time
@@ -131,13 +140,17 @@ class _Sections:
             setattr(owner, attr, orig)
 
 
-def bench_camera(name: str, frames: int, render_scale: float | None) -> dict[str, float]:
-    """CPU ms per frame of the scenario's camera source, by section."""
+def bench_camera(name: str, frames: int, render_scale: float | None,
+                 fine_ground: bool = False) -> dict[str, float]:
+    """CPU ms per frame of the scenario's camera source, by section; ``fine_ground``: draw
+    the LiDAR's full ground mesh instead of the camera's coarse one (the step before)."""
     from agrihil.sim import optics, raster, sensors, stereo
 
     sc = load_scenario(name)
     cfg = load_vehicle(ROOT / "configs" / f"{sc.vehicle}.yaml")
     sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
+    if fine_ground:
+        sim.world.camera_mesh = lambda: sim.world.mesh  # type: ignore[method-assign]
     cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
     cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
     sections = {
@@ -150,14 +163,28 @@ def bench_camera(name: str, frames: int, render_scale: float | None) -> dict[str
                      (sensors.CameraSource, "_publish_truth")],
         "frame_ms": [(sensors.CameraSource, "sample")]}
     sec = _Sections(sections)
+    per_frame = []
     try:
         for k in range(frames):
+            t = time.process_time()
             cam.sample(int((1.0 + k / 30) * 1e9))  # 30 fps of field time
+            per_frame.append(time.process_time() - t)
     finally:
         sec.restore()
     out = {k: 1000 * sec.cpu[k] / frames for k in sections}
+    out["frame_min_ms"] = 1000 * min(per_frame)  # the least disturbed frame on a shared machine
     out["camera_pixels_count"] = cam.intr.width * cam.intr.height
     return out
+
+
+def _camera_child(name: str, frames: int, lp_threads: int) -> dict[str, float]:
+    """``--camera`` figures of one scenario at 640x400 from a child process whose llvmpipe
+    runs ``lp_threads`` raster threads (0: everything in the calling thread)."""
+    env = {**os.environ, "LP_NUM_THREADS": str(lp_threads)}
+    out = subprocess.run([sys.executable, __file__, "--camera", "--only", name, "--frames",
+                          str(frames), "--json", "--child"], env=env, check=True,
+                         capture_output=True, text=True).stdout
+    return json.loads(out)["by_method"][f"{name}_640x400"]
 
 
 def main() -> None:
@@ -169,15 +196,29 @@ def main() -> None:
     ap.add_argument("--camera", action="store_true",
                     help="time the camera source alone at 640x400 and 1280x720, by section")
     ap.add_argument("--frames", type=int, default=20, help="--camera: frames per resolution")
+    ap.add_argument("--fine-ground", action="store_true",
+                    help="--camera: also with the LiDAR's full ground mesh (the step before)")
+    ap.add_argument("--lp-threads", type=int, action="append",
+                    help="--camera: also with llvmpipe at this many threads (repeatable)")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     logging.getLogger("canopen").setLevel(logging.WARNING)
     if a.camera:
-        figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time"})
+        figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time",
+                                                   "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS")})
+        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child else (
+            ("640x400", None), ("1280x720", 1.0))
         for name in a.only or ["maize", "leader-straight"]:
-            for label, scale in (("640x400", None), ("1280x720", 1.0)):
+            for label, scale in sizes:
                 for k, v in bench_camera(name, a.frames, scale).items():
                     figs.add(k, round(v, 2), method=f"{name}_{label}")
+                if a.fine_ground:  # the step before the camera's coarse ground
+                    for k, v in bench_camera(name, a.frames, scale, fine_ground=True).items():
+                        figs.add(k, round(v, 2), method=f"{name}_{label}_fine_ground")
+                for n in a.lp_threads or []:  # llvmpipe reads its thread count at start: a child each
+                    for k, v in _camera_child(name, a.frames, n).items():
+                        figs.add(k, v, method=f"{name}_{label}_lp{n}")
         figs.print(a.json)
         return
     figs = Figures("bench_sim", inputs={"seconds": a.seconds, "render_scale": a.render_scale,
