@@ -162,8 +162,9 @@ uniform float shadow_r;           // penumbra radius, texture units
 #endif
 layout(location = 0) out vec4 colour;
 
-// world texture: seeded value noise from an integer hash, 512 texels per texture unit — r
-// fine (one value per texel), g coarse (smooth patches 9 texels across), both 0..1
+// world texture: seeded value noise from an integer hash — r fine (512 values per texture
+// unit: below a pixel, grain), g coarse (smooth patches a quarter of a texture unit across:
+// soil clods of ~3 cm), both 0..1
 float hash01(ivec2 q) {
     uint h = (uint(q.x) * 0x8da6b343u) ^ (uint(q.y) * 0xd8163841u) ^ noise_seed;
     h ^= h >> 16; h *= 0x7feb352du; h ^= h >> 15; h *= 0x846ca68bu; h ^= h >> 16;
@@ -171,7 +172,7 @@ float hash01(ivec2 q) {
 }
 vec4 world_noise(vec2 uv) {
     vec2 p = uv * 512.0;
-    vec2 c = p * (1.0 / 9.0);
+    vec2 c = uv * 4.0;
     vec2 i = floor(c), f = c - i;
     f = f * f * (3.0 - 2.0 * f);
     ivec2 q = ivec2(i);

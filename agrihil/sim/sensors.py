@@ -195,7 +195,9 @@ R_BODY_OPTICAL = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
 ALBEDO = np.zeros((16, 3))
 for _m, _c in {
     Material.SOIL: (0.46, 0.40, 0.33), Material.WATER: (0.30, 0.34, 0.36),
-    Material.CROP: (0.28, 0.46, 0.17), Material.WEED: (0.36, 0.46, 0.18),
+    # leaves and weeds less saturated, frames brighter: CRBD's colour statistics
+    # (benchmarks/camera_realism.py: ExG mean, brightness, saturation)
+    Material.CROP: (0.36, 0.47, 0.26), Material.WEED: (0.40, 0.47, 0.27),
     Material.MOUND: (0.50, 0.43, 0.35), Material.MULCH_FOIL: (0.07, 0.07, 0.08),
     Material.TRACTOR_BODY: (0.70, 0.12, 0.08), Material.CAB_WINDOW: (0.10, 0.13, 0.16),
     Material.TYRE: (0.04, 0.04, 0.04),
@@ -227,7 +229,7 @@ SKIES = {
     Illumination.OVERCAST: Sky((0.0, 0.0, 0.0), (0.45, 0.47, 0.52), (0.65, 0.67, 0.71),
                                (0.75, 0.75, 0.77), False, 0.0, 2.0),
 }
-AE_TARGET = 0.18  # linear mean the auto-exposure aims at (mid grey)
+AE_TARGET = 0.24  # linear mean the auto-exposure aims at (mid grey)
 AE_MAX_GAIN = 2.0  # exposure × ISO limit at 30 fps: overcast frames stay darker
 
 
