@@ -188,7 +188,8 @@ def test_the_cameras_coarse_ground_stays_within_its_tolerance_and_has_no_holes()
     rng = np.random.default_rng(1)
     for terrain, tol, most in (({"along_slope_deg": 2.0, "cross_slope_deg": 1.0}, 1e-5, 0.02),
                                ({"roughness_m": 0.03, "roughness_wavelength_m": 6.0}, 2e-3, 0.6)):
-        w = World(flat(field__terrain={"resolution_m": 0.1, **terrain}))
+        w = World(flat(field__length_m=12, field__width_m=8, field__headland_m=1,
+                       field__terrain={"resolution_m": 0.1, **terrain}))
         v, fine = w.terrain.mesh()
         v2, coarse = w.terrain.mesh_coarse(tol)
         assert len(coarse) < most * len(fine)
