@@ -209,6 +209,18 @@ def test_driven_vehicle_integrates_wheel_speeds():
     assert v.pose(6.0).rpy[0, 2] == pytest.approx(2 * 0.3 / 0.9, rel=1e-3)
 
 
+def test_truth_speed_of_a_driven_vehicle_sampled_ahead_of_its_stepper():
+    """The truth may run at an instant before the stepper has integrated up to it (same
+    stamp, other timer first): its velocity must still be the wheels' speed, not half."""
+    sc = flat()
+    w = World(sc)
+    v = DrivenVehicle(w, robot(), sc, lambda: {"left": 2.0, "right": 2.0}, start=(0.0, 0.0, 0.0))
+    v.advance_to(4.995)  # the history ends one 5 ms step short of the truth's stamp
+    est = TruthPublisher(w, v).pose_estimate(5_000_000_000, 5.0)
+    assert est.linear_velocity[0] == pytest.approx(2.0 * 0.3, rel=1e-3)
+    assert v.planar_rates(5.0)[0] == pytest.approx(2.0 * 0.3, rel=1e-3)
+
+
 def test_scripted_slip_shows_in_wheel_speeds():
     sc = flat(path={"speed_mps": 1.0, "accel_mps2": 5.0}, sensors__wheels={
         "slip_mean_ratio": 0.1, "slip_sigma_ratio": 0.0})

@@ -71,10 +71,9 @@ class TruthPublisher(Component):
 
     def pose_estimate(self, t_ns: int, t: float) -> PoseEstimate:
         P = self.vehicle.pose(t)
-        h = 0.01
-        t0 = max(0.0, t - h)
-        Q = self.vehicle.poses(np.array([t0, t]))
-        dt = max(t - t0, 1e-9)
+        t0, t1 = self.vehicle.rate_window(t)
+        Q = self.vehicle.poses(np.array([t0, t1]))
+        dt = max(t1 - t0, 1e-9)
         v_w = (Q.p[1] - Q.p[0]) / dt
         R = P.R[0]
         dR = (Q.R[1] - Q.R[0]) / dt

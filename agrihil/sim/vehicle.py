@@ -92,10 +92,24 @@ class SimVehicle:
     def pose(self, t_s: float) -> Poses:
         return self.poses(np.array([t_s]))
 
+    def rate_window(self, t_s: float, h: float = 0.01) -> tuple[float, float]:
+        """The times a finite difference of the pose at ``t_s`` uses: centred on a script,
+        backward on a driven vehicle's history, ending where that history ends (a sensor or
+        the truth sampled before the stepper reached ``t_s`` would otherwise difference a
+        clamped pose and read about half the speed)."""
+        if isinstance(self, ScriptedVehicle):
+            return max(0.0, t_s - h), t_s + h
+        t1 = min(t_s, self.known_until_s)
+        return max(0.0, t1 - h), t1
+
+    @property
+    def known_until_s(self) -> float:
+        """The latest time :meth:`poses` knows without extrapolating."""
+        return math.inf
+
     def planar_rates(self, t_s: float, h: float = 0.01) -> tuple[float, float]:
-        """(forward speed m/s, yaw rate rad/s) by central difference of the planar pose."""
-        t0 = max(0.0, t_s - h)
-        t1 = t_s + h if isinstance(self, ScriptedVehicle) else t_s
+        """(forward speed m/s, yaw rate rad/s) by finite difference of the planar pose."""
+        t0, t1 = self.rate_window(t_s, h)
         P = self.poses(np.array([t0, t1]))
         dt = max(t1 - t0, 1e-9)
         dx, dy = P.p[1, :2] - P.p[0, :2]
@@ -187,6 +201,10 @@ class DrivenVehicle(SimVehicle):
     @property
     def t_s(self) -> float:
         return float(self._hist[self._n - 1, 0])
+
+    @property
+    def known_until_s(self) -> float:
+        return self.t_s
 
     def step(self) -> None:
         """Advance one fixed step with the joints as they are now (midpoint heading)."""
