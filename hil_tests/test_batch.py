@@ -145,13 +145,13 @@ def test_sweep_summaries_equal_the_same_runs_one_by_one(sweep, tmp_path):
 
 
 @pytest.mark.slow
-def test_replay_batch_reports_a_corrupt_recording_and_finishes_the_rest(sweep, tmp_path):
+def test_replay_batch_reports_a_corrupt_recording_and_finishes_the_rest(sweep, head, tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()
     (logs / "good").symlink_to(sweep / "maize" / "0")
     (logs / "corrupt.mcap").write_bytes(os.urandom(4096))
     out = tmp_path / "replays"
-    r = _agrihil("batch", "replay", str(logs), "--out", str(out), "--workers", "2")
+    r = _agrihil("batch", "replay", str(logs), "--out", str(out), "--address", head)
     assert r.returncode == 1, r.stdout + r.stderr
     assert "Traceback" not in r.stdout + r.stderr
     failed = [ln for ln in r.stdout.splitlines() if ln.startswith("failed:")]
@@ -170,8 +170,11 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
-def test_address_reaches_a_head_started_on_loopback(sweep, tmp_path):
+@pytest.fixture(scope="module")
+def head():
+    """One Ray head on loopback for the module's replay and eval batches: connecting to a
+    running cluster skips the local start-up each command would pay (the local default is
+    exercised by the sweep)."""
     ray = str(Path(sys.executable).parent / "ray")
     port = _free_port()
     env = {**os.environ, "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0",
@@ -181,16 +184,21 @@ def test_address_reaches_a_head_started_on_loopback(sweep, tmp_path):
                     "--disable-usage-stats"], check=True, capture_output=True, env=env,
                    timeout=180)
     try:
-        out = tmp_path / "on-head"
-        r = _agrihil("batch", "replay", str(sweep / "rice-paddy" / "1"), "--out", str(out),
-                     "--address", f"127.0.0.1:{port}", "--json")
-        assert r.returncode == 0, r.stdout + r.stderr
-        d = json.loads(r.stdout)
-        assert d["inputs"]["address"] == f"127.0.0.1:{port}"
-        assert d["figures"]["workers_count"] == 1  # the head's one CPU
-        assert d["runs"][0]["ok"] and (out / "1" / "replay.mcap").exists()
+        yield f"127.0.0.1:{port}"
     finally:
         subprocess.run([ray, "stop", "--force"], capture_output=True, env=env, timeout=120)
+
+
+@pytest.mark.slow
+def test_address_reaches_a_head_started_on_loopback(sweep, head, tmp_path):
+    out = tmp_path / "on-head"
+    r = _agrihil("batch", "replay", str(sweep / "rice-paddy" / "1"), "--out", str(out),
+                 "--address", head, "--json")
+    assert r.returncode == 0, r.stdout + r.stderr
+    d = json.loads(r.stdout)
+    assert d["inputs"]["address"] == head
+    assert d["figures"]["workers_count"] == 1  # the head's one CPU
+    assert d["runs"][0]["ok"] and (out / "1" / "replay.mcap").exists()
 
 
 def test_a_cluster_that_is_not_there_is_one_line(tmp_path):
@@ -201,14 +209,14 @@ def test_a_cluster_that_is_not_there_is_one_line(tmp_path):
 
 
 @pytest.mark.slow
-def test_batch_eval_rows_scores_each_recording_like_eval_rows(sweep, tmp_path):
+def test_batch_eval_rows_scores_each_recording_like_eval_rows(sweep, head, tmp_path):
     from agrihil.commands.eval_cmd import rows_figures
 
     logs = tmp_path / "logs"
     logs.mkdir()
     (logs / "paddy").symlink_to(sweep / "rice-paddy" / "0")  # has /truth/row_lines
     out = tmp_path / "evals"
-    r = _agrihil("batch", "eval", "rows", str(logs), "--out", str(out), "--workers", "1",
+    r = _agrihil("batch", "eval", "rows", str(logs), "--out", str(out), "--address", head,
                  "--json")
     assert r.returncode == 0, r.stdout + r.stderr
     run = json.loads(r.stdout)["runs"][0]
