@@ -1,7 +1,8 @@
 """Row lines from a centre-line mask (seed 000 §2.4): fragments, IoU-Plus merge, filters.
 
 1. **clean-up and fragments**: the mask is cut into horizontal bands; in each band the
-   connected components (OpenCV) of at least ``min_px`` pixels are fragments. Banding keeps
+   connected components (OpenCV) of at least ``min_px`` pixels are fragments, each reduced
+   to its centre, one point (mean x) per image row. Banding keeps
    two rows that touch far away (perspective) from becoming one component; the merge below
    puts each row back together.
 2. **least squares** (eqs. 1–3) per fragment. Seed 000 writes y = m·x + b, which cannot hold
@@ -68,13 +69,14 @@ class RowFit:
     line: tuple[float, float]  # (a, b) of the straight least-squares fit x = a·y + b
     y_top: float
     y_bottom: float
-    pixels: np.ndarray  # (N, 2) x, y
+    pixels: np.ndarray  # (N, 2) x, y: the mask's centre, a point per image row and fragment
     box: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)  # x, y, w, h (eqs. 6–7)
     centroid: tuple[float, float] = (0.0, 0.0)  # eq. 3
     id: int = -1
 
     @property
     def coverage(self) -> int:
+        """Image rows the line's mask covers (one point per row and fragment)."""
         return len(self.pixels)
 
     def x_at(self, y: np.ndarray | float) -> np.ndarray:
@@ -116,52 +118,82 @@ class RowFit:
 
 def least_squares(px: np.ndarray) -> tuple[float, float]:
     """Seed 000 eqs. 1–3 with x and y exchanged: x = a·y + b through the centroid."""
-    x, y = px[:, 0].astype(float), px[:, 1].astype(float)
-    xm, ym = x.mean(), y.mean()  # eq. 3
+    a, b, _, _ = _line_and_centroid(px[:, 0].astype(float), px[:, 1].astype(float))
+    return a, b
+
+
+def _line_and_centroid(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
+    xm, ym = float(x.mean()), float(y.mean())  # eq. 3
     dy = y - ym
     syy = float(dy @ dy)
     a = float((x - xm) @ dy / syy) if syy > 0 else 0.0  # eq. 2
-    return a, float(xm - a * ym)
+    return a, xm - a * ym, xm, ym
+
+
+def quadratic(y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Least-squares x = c₂y² + c₁y + c₀ (numpy.polyval order), by the 3 × 3 normal equations
+    in centred, scaled y: np.polyfit gives the same coefficients, but its SVD and checks cost
+    more than the fit itself on the few hundred points of a row, tens of times a frame."""
+    ym = float(y.mean())
+    s = float(np.abs(y - ym).max()) or 1.0
+    t = (y - ym) / s
+    v = np.column_stack([t * t, t, np.ones_like(t)])
+    c2, c1, c0 = np.linalg.solve(v.T @ v, v.T @ x)
+    # back from t = (y − ym)/s to y
+    return np.array([c2 / s**2, c1 / s - 2 * c2 * ym / s**2,
+                     c0 - c1 * ym / s + c2 * ym**2 / s**2])
 
 
 def fit(px: np.ndarray, cfg: LineConfig, pad: float, curve: bool = False) -> RowFit:
     """The straight fit of ``px``; with ``curve``, a quadratic where the line fits badly."""
-    a, b = least_squares(px)
+    x, y = px[:, 0].astype(float), px[:, 1].astype(float)
+    a, b, xm, ym = _line_and_centroid(x, y)
     coef = np.array([a, b])
-    y = px[:, 1].astype(float)
-    if curve and cfg.curve_rms_px > 0 and np.ptp(y) > 20:
-        rms = float(np.sqrt(np.mean((px[:, 0] - (a * y + b)) ** 2)))
-        if rms > cfg.curve_rms_px:
-            coef = np.polyfit(y, px[:, 0].astype(float), 2)
-    x0, x1 = float(px[:, 0].min()), float(px[:, 0].max())
     y0, y1 = float(y.min()), float(y.max())
+    if curve and cfg.curve_rms_px > 0 and y1 - y0 > 20:
+        rms = float(np.sqrt(np.mean((x - (a * y + b)) ** 2)))
+        if rms > cfg.curve_rms_px:
+            coef = quadratic(y, x)
+    x0, x1 = float(x.min()), float(x.max())
     return RowFit(coef, (a, b), y0, y1 + 1.0, px,
-                  (x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad),
-                  (float(px[:, 0].mean()), float(y.mean())))
+                  (x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad), (xm, ym))
 
 
 def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
-    """Per horizontal band, its connected components as fitted fragments."""
+    """Per horizontal band, its connected components as fitted fragments. One labelling of
+    the whole mask with an empty row inserted between bands (so nothing connects across a
+    band edge) does what one labelling per band did, at one call's overhead."""
     h, w = mask.shape
     pad = cfg.expand_px_frac * w
     min_px = max(3, int(cfg.min_px_frac * h * w))
-    edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
+    edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)[1:-1]
+    split = np.insert(mask, edges, 0, axis=0)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(split, connectivity=8)
+    yy, xx = np.nonzero(labels)
+    lab = labels[yy, xx]
+    yy = yy - np.searchsorted(edges + np.arange(len(edges)), yy, side="right")  # back to mask y
+    order = np.argsort(lab, kind="stable")
+    starts = np.searchsorted(lab[order], np.arange(1, n + 1))
     out: list[RowFit] = []
-    for y0, y1 in zip(edges[:-1], edges[1:]):
-        band = np.ascontiguousarray(mask[y0:y1])
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(band, connectivity=8)
-        yy, xx = np.nonzero(labels)
-        lab = labels[yy, xx]
-        order = np.argsort(lab, kind="stable")
-        starts = np.searchsorted(lab[order], np.arange(1, n + 1))
-        for k in range(1, n):
-            if stats[k, cv2.CC_STAT_AREA] < min_px:
-                continue
-            if stats[k, cv2.CC_STAT_WIDTH] > cfg.max_fragment_w_frac * w:
-                continue
-            sel = order[starts[k - 1]:starts[k]]
-            out.append(fit(np.column_stack([xx[sel], yy[sel] + y0]), cfg, pad))
+    for k in range(1, n):
+        if stats[k, cv2.CC_STAT_AREA] < min_px:
+            continue
+        if stats[k, cv2.CC_STAT_WIDTH] > cfg.max_fragment_w_frac * w:
+            continue
+        sel = order[starts[k - 1]:starts[k]]
+        out.append(fit(row_centres(xx[sel], yy[sel]), cfg, pad))
     return out
+
+
+def row_centres(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
+    """A component's pixels as one point per image row, (mean x, y): ``ys`` ascending (as
+    ``np.nonzero`` gives them). A mask of any width (a learned one is wider where the
+    network is unsure) then weighs every image row once and fits its centre, and the
+    merge refits a few points per row rather than every pixel."""
+    first = np.concatenate(([0], np.flatnonzero(ys[1:] != ys[:-1]) + 1))
+    counts = np.diff(np.append(first, len(ys)))
+    return np.column_stack([np.add.reduceat(xs.astype(float), first) / counts,
+                            ys[first].astype(float)])
 
 
 def _overlap(a0: float, a1: float, b0: float, b1: float) -> float:
@@ -248,8 +280,11 @@ def _one_curve(px: np.ndarray, cfg: LineConfig, width: int) -> bool:
     if cfg.merge_rms_frac <= 0:
         return True
     y, x = px[:, 1].astype(float), px[:, 0].astype(float)
-    deg = 2 if np.ptp(y) > 20 else 1
-    res = x - np.polyval(np.polyfit(y, x, deg), y)
+    if np.ptp(y) > 20:
+        res = x - np.polyval(quadratic(y, x), y)
+    else:
+        a, b, _, _ = _line_and_centroid(x, y)
+        res = x - (a * y + b)
     return float(np.sqrt(np.mean(res ** 2))) <= cfg.merge_rms_frac * width
 
 
@@ -310,4 +345,5 @@ def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
 
 
 __all__ = ["LineConfig", "RowFit", "fit_rows", "fragments", "merge", "same_row", "iou_2d",
-           "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares"]
+           "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares",
+           "row_centres"]
