@@ -7,7 +7,8 @@ an opening against speckle; then, since the line stage wants *centre lines* like
 network's masks, each horizontal band's column profile of vegetation is smoothed and its
 peaks (scipy ``find_peaks``) are the row centres, joined band to band into a thin mask. A
 component-per-plant mask would make every seedling its own "row"; the profile does not care
-whether the crop is separate seedlings or a closed canopy.
+whether the crop is separate seedlings or a closed canopy. ``deeplab`` is the trained
+DeepLabv3+ (``deeplab.py``), predicting centre lines directly.
 """
 
 from __future__ import annotations
@@ -41,9 +42,8 @@ class ClassicalConfig:
 def exg(rgb: np.ndarray) -> np.ndarray:
     """Excess green 2g − r − b on r, g, b = channel / (R + G + B), in [−1, 2]."""
     f = rgb.astype(np.float32)
-    s = f.sum(axis=2) + 1e-6
-    r, g, b = f[..., 0] / s, f[..., 1] / s, f[..., 2] / s
-    return 2.0 * g - r - b
+    r, g, b = f[..., 0], f[..., 1], f[..., 2]
+    return (2.0 * g - r - b) / (r + g + b + 1e-6)  # one division, not three
 
 
 def plant_mask(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
@@ -112,7 +112,16 @@ def classical(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray
     return centre_lines(plant_mask(rgb, cfg), cfg)
 
 
-SEGMENTERS: dict[str, Callable[[], Segmenter]] = {"classical": lambda: classical}
+def deeplab() -> Segmenter:
+    """The shipped DeepLabv3+ checkpoint (``agrihil/models/rowseg_deeplab.pt``); torch is
+    imported only when it is picked."""
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    return DeepLabSegmenter()
+
+
+SEGMENTERS: dict[str, Callable[[], Segmenter]] = {"classical": lambda: classical,
+                                                  "deeplab": deeplab}
 
 
 def segmenter(name: str) -> Segmenter:
