@@ -155,6 +155,13 @@ class ControlConfig(Strict):
         return self
 
 
+class RowsCameraConfig(Strict):
+    """The ``rows_camera`` pipeline (seed 000): which segmentation finds the row centre lines."""
+
+    method: Literal["classical", "deeplab"] = Field("classical", description=(
+        "classical: ExG + Otsu (no training); deeplab: the shipped DeepLabv3+ checkpoint"))
+
+
 class LeaderConfig(Strict):
     """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
 
@@ -212,6 +219,7 @@ class Vehicle(Strict):
     pipelines: list[str] = Field(default_factory=list)
     control: ControlConfig = ControlConfig()
     leader: LeaderConfig = LeaderConfig()
+    rows_camera: RowsCameraConfig = RowsCameraConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
     calibration: str | None = Field(None, description=(

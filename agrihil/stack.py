@@ -29,6 +29,7 @@ from agrihil.fusion.components import fusion_components, synced
 from agrihil.perception.leader.component import LeaderComponent
 from agrihil.perception.monitoring.component import MonitoringComponent
 from agrihil.perception.rows_camera.component import CameraRowsComponent
+from agrihil.perception.rows_camera.detector import CameraRowsConfig
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
 from agrihil.runtime import Component
@@ -57,7 +58,8 @@ def _rows_camera(vehicle: Vehicle) -> list[Component]:
     cam = _first_camera(vehicle)
     if cam is None:
         raise UserError(f"pipeline rows_camera: vehicle {vehicle.name!r} has no camera device")
-    return [CameraRowsComponent(synced(f"/{cam}/rgbd"))]
+    cfg = CameraRowsConfig(segmentation=vehicle.rows_camera.method)
+    return [CameraRowsComponent(synced(f"/{cam}/rgbd"), cfg)]
 
 
 def _leader(vehicle: Vehicle) -> list[Component]:

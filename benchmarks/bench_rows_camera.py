@@ -5,12 +5,15 @@ rice-paddy frame (640 × 360, the rice weeder's camera at render scale 0.5), eac
 segmentation → lines (fragments, IoU-Plus, filters, dedup, curves) → tracker → ground
 projection, as ``CameraRowDetector.detect`` runs it on the stack. Frames wider than the
 detector's ``work_width`` (320) are scaled down first; the input size and the working size
-are both printed. Goal (issue 16): classical ≥ 30 FPS on this 2-core CPU; seed 000: 18.7 FPS
-on an RTX 3090 (DeepLabv3+, Table 3). The deeplab front end is not in this build.
+are both printed. Goal (issue 16): classical ≥ 30 FPS, deeplab ≥ 10 FPS on this 2-core CPU;
+seed 000: 18.7 FPS on an RTX 3090 (DeepLabv3+, Table 3). ``deeplab`` runs the shipped
+checkpoint through eager torch and through TorchScript (traced, frozen), one thread, so the
+faster runtime can be picked (``DeepLabSegmenter``'s default).
 
-Wall-clock medians over ``--repeats`` (the machine is shared: the best run is printed too).
+Medians over ``--repeats`` of wall clock and of process CPU time (the machine is shared:
+under load the CPU time is the figure that says what one free core would do).
 
-    python benchmarks/bench_rows_camera.py [--repeats 30] [--json]
+    OMP_NUM_THREADS=1 python benchmarks/bench_rows_camera.py [--repeats 30] [--json]
 """
 
 from __future__ import annotations
@@ -28,7 +31,9 @@ sys.path.insert(0, str(ROOT))  # this checkout's agrihil
 
 from agrihil.figures import Figures  # noqa: E402
 from agrihil.messages import CameraIntrinsics, Pose  # noqa: E402
-from agrihil.perception.rows_camera.detector import CameraRowDetector  # noqa: E402
+from agrihil.perception.rows_camera.detector import (  # noqa: E402
+    CameraRowDetector, CameraRowsConfig,
+)
 
 REAL = ROOT.parent / "shared" / "realdata"
 
@@ -48,37 +53,53 @@ def _images() -> dict[str, np.ndarray]:
     return out
 
 
-def measure(rgb: np.ndarray, repeats: int) -> dict[str, float]:
+def measure(rgb: np.ndarray, repeats: int, det: CameraRowDetector) -> dict[str, float]:
     h, w = rgb.shape[:2]
     intr = CameraIntrinsics(w, h, 0.73 * w, 0.73 * w, (w - 1) / 2, (h - 1) / 2)
     mount = Pose(0.6, 0.0, 1.3, 0.0, 0.698, 0.0)
-    det = CameraRowDetector()
     det.detect(0, rgb, intr, mount)  # warm-up (imports, first allocation)
-    total, seg, lines, trk = [], [], [], []
+    total, cpu, seg, lines, trk = [], [], [], [], []
     for k in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         r = det.detect(k, rgb, intr, mount)
         total.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.process_time() - c0) * 1e3)
         seg.append(r.segment_ms)
         lines.append(r.lines_ms)
         trk.append(r.track_ms)
     med = statistics.median(total)
+    cmed = statistics.median(cpu)
     return {"frame_median_ms": med, "frame_best_ms": min(total), "frame_rate_fps": 1e3 / med,
+            "frame_cpu_median_ms": cmed, "frame_rate_cpu_fps": 1e3 / cmed,
             "segment_median_ms": statistics.median(seg),
             "lines_median_ms": statistics.median(lines),
             "track_median_ms": statistics.median(trk),
             "work_width_count": min(w, det.cfg.work_width or w), "rows_count": len(r.rows)}
 
 
+def _detector(method: str) -> CameraRowDetector:
+    """classical, deeplab_torch or deeplab_torchscript."""
+    if method == "classical":
+        return CameraRowDetector()
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    return CameraRowDetector(CameraRowsConfig(segmentation="deeplab"),
+                             DeepLabSegmenter(runtime=method.split("_", 1)[1]))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--json", action="store_true")
+    ap.add_argument("--methods", default="classical,deeplab_torch,deeplab_torchscript")
     a = ap.parse_args()
-    figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "method": "classical"})
-    for name, rgb in _images().items():
-        for k, v in measure(rgb, a.repeats).items():
-            figs.add(k, v, method=f"classical_{name}")
+    methods = a.methods.split(",")
+    figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "methods": methods})
+    images = _images()
+    for m in methods:
+        for name, rgb in images.items():
+            for k, v in measure(rgb, a.repeats, _detector(m)).items():
+                figs.add(k, v, method=f"{m}_{name}")
     figs.add("seed_000_rtx3090_fps", 18.7)
     figs.print(a.json)
 

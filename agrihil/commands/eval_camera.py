@@ -33,11 +33,11 @@ from agrihil.errors import UserError
 
 ROOT = Path(__file__).resolve().parents[2]
 REALDATA = ROOT.parent / "shared" / "realdata"
-CRDLD = ("CRDLDv2_test_subset", "CRDLDv1_rgbd_test_subset")
 SKIES = ("sunny", "cloudy", "overcast")
 MAX_MATCH_FRAC = 0.03  # a tracked line farther than 3 % of the width from a true row: no match
 ZONE = (0.6, 1.0)  # image rows (of H) the line distance is taken over
 PARTS = ("crbd", "crdld", "tracking")
+SPLITS = ("heldout", "train", "all")
 
 
 def _rgb(path: Path) -> np.ndarray | None:
@@ -50,8 +50,13 @@ def _rgb(path: Path) -> np.ndarray | None:
 # --------------------------------------------------------------------------- CRBD
 
 
-def crbd(data: Path, det: Any, worst: list) -> dict[str, float]:
+def _in_split(item: Any, split: str) -> bool:
+    return split == "all" or item.heldout == (split == "heldout")
+
+
+def crbd(data: Path, det: Any, worst: list, split: str = "all") -> dict[str, float]:
     from agrihil.perception.rows_camera.formats import crbd_matrix, read_tmg
+    from agrihil.perception.rows_camera.rowdata import crbd_images
     from agrihil.perception.rows_camera.scoring import crda
 
     root = data / "CRBD"
@@ -62,11 +67,12 @@ def crbd(data: Path, det: Any, worst: list) -> dict[str, float]:
             sets[name.rsplit(".", 1)[0]] = int(s)
     ours: dict[int, list[float]] = {1: [], 2: []}
     tmgem: dict[int, list[float]] = {1: [], 2: []}
-    for p in sorted((root / "images").iterdir()):
-        rgb = _rgb(p)
+    for item in crbd_images(data):
+        p = item.image
+        rgb = _rgb(p) if _in_split(item, split) else None
         if rgb is None or p.stem not in sets:
             continue
-        gt = np.loadtxt(root / "gt" / f"{p.stem}.crp")
+        gt = np.loadtxt(item.label)
         rows = det.rows(rgb)[0]
         score = crda(crbd_matrix(rows, rgb.shape[1], rgb.shape[0]), gt)
         ours[sets[p.stem]].append(score)
@@ -88,21 +94,17 @@ def crbd(data: Path, det: Any, worst: list) -> dict[str, float]:
 # --------------------------------------------------------------------------- CRDLD
 
 
-def crdld_images(data: Path) -> list[tuple[str, Path, Path]]:
-    out = []
-    for ds in CRDLD:
-        for p in sorted((data / ds / "image").glob("*.jpg"), key=lambda q: int(q.stem)):
-            out.append((ds, p, data / ds / "label" / p.name))
-    return out
-
-
-def crdld(data: Path, det: Any, worst: list | None) -> dict[str, float]:
+def crdld(data: Path, det: Any, worst: list | None, split: str = "all") -> dict[str, float]:
     import cv2
 
+    from agrihil.perception.rows_camera.rowdata import crdld_images
     from agrihil.perception.rows_camera.scoring import LineScores, label_rows
 
     scores = LineScores()
-    for ds, p, lp in crdld_images(data):
+    for item in crdld_images(data):
+        if not _in_split(item, split):
+            continue
+        ds, p, lp = item.dataset, item.image, item.label
         rgb = _rgb(p)
         lab = cv2.imread(str(lp), cv2.IMREAD_GRAYSCALE)
         if rgb is None or lab is None:
@@ -127,8 +129,10 @@ class Sequence:
     truth: list[Any]  # RowEstimate in pixels (/truth/camera/rows)
 
 
-def simulate(sky: str, frames: int, render_scale: float, fps: float = 10.0) -> Sequence:
-    """Rice-paddy frames from the rice weeder's camera (sunny | cloudy | overcast)."""
+def simulate(sky: str, frames: int, render_scale: float, fps: float = 10.0,
+             start_s: float = 1.0) -> Sequence:
+    """Rice-paddy frames from the rice weeder's camera (sunny | cloudy | overcast), from
+    ``start_s`` into the run (the tracking evaluation's start at 1 s; training's later)."""
     from agrihil.config import load_vehicle
     from agrihil.sim.scenario import load_scenario
     from agrihil.sim.sensors import build_sources
@@ -147,7 +151,7 @@ def simulate(sky: str, frames: int, render_scale: float, fps: float = 10.0) -> S
     src.truth = lambda topic, m: got.__setitem__(topic, m)
     seq = Sequence(sky, [], [])
     for k in range(frames):
-        seq.frames.append(src.sample(int(round((1.0 + k / fps) * 1e9))))
+        seq.frames.append(src.sample(int(round((start_s + k / fps) * 1e9))))
         seq.truth.append(got["/truth/camera/rows"])
     return seq
 
@@ -235,7 +239,8 @@ def write_overlays(folder: Path, worst: list, n: int) -> list[Path]:
 
 
 def camera_rows(
-    method: str = typer.Option("classical", "--method", help="Segmentation: classical"),
+    method: str = typer.Option("classical", "--method", help="Segmentation: classical or "
+                                "deeplab"),
     data: Path = typer.Option(REALDATA, "--data", help="The real-data folder (CRBD, CRDLD)"),
     only: str | None = typer.Option(None, "--only", help="crbd, crdld or tracking"),
     ablation: bool = typer.Option(False, "--ablation", help="Seed 000 Table 2 (A–D) on CRDLD"),
@@ -246,6 +251,8 @@ def camera_rows(
     overlays: Path | None = typer.Option(None, "--overlays", help="Write PNG overlays of the "
                                          "worst images here"),
     worst_n: int = typer.Option(5, "--worst", help="Overlays per dataset"),
+    split: str = typer.Option("heldout", "--split", help="Real images scored: heldout (never "
+                              "trained on, see rowdata.py), train, or all"),
 ) -> None:
     """Seed 000 Tables 1–3 and CRBD's CRDA for the camera row detector."""
     from dataclasses import replace
@@ -259,6 +266,8 @@ def camera_rows(
         raise UserError(f"--method {method}: expected one of {', '.join(SEGMENTERS)}")
     if only is not None and only not in PARTS:
         raise UserError(f"--only {only}: expected one of {', '.join(PARTS)}")
+    if split not in SPLITS:
+        raise UserError(f"--split {split}: expected one of {', '.join(SPLITS)}")
     if sim_frames < 0 or not 0 < render_scale <= 1:
         raise UserError("--sim-frames must be >= 0 and --render-scale in (0, 1]")
     parts = [only] if only else list(PARTS)
@@ -269,19 +278,20 @@ def camera_rows(
         parts = [p for p in parts if p not in real]
     cfg = CameraRowsConfig(segmentation=method, track=False)
     figs = Figures("eval camera-rows", inputs={"method": method, "data": str(data),
-                                               "parts": parts, "sim_frames": sim_frames,
+                                               "parts": parts, "split": split,
+                                               "sim_frames": sim_frames,
                                                "render_scale": render_scale})
     worst: list = []
     if "crbd" in parts:
-        for k, v in crbd(data, CameraRowDetector(cfg), worst).items():
+        for k, v in crbd(data, CameraRowDetector(cfg), worst, split).items():
             figs.add(k, v)
     if "crdld" in parts:
-        for k, v in crdld(data, CameraRowDetector(cfg), worst).items():
+        for k, v in crdld(data, CameraRowDetector(cfg), worst, split).items():
             figs.add(k, v)
         if ablation:
             for name, lc in ablation_configs(cfg.lines).items():
                 det = CameraRowDetector(replace(cfg, lines=lc))
-                for k, v in crdld(data, det, None).items():
+                for k, v in crdld(data, det, None, split).items():
                     figs.add(k, v, method=f"ablation_{name}")
     if "tracking" in parts and sim_frames > 0:
         for sky in SKIES:

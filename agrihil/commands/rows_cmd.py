@@ -40,7 +40,7 @@ def read_rgb(path: Path):  # -> np.ndarray | None
 def images(
     folder: Path = typer.Argument(..., help="A folder of jpg/png images"),
     method: str = typer.Option("classical", "--method", help="Segmentation: classical "
-                               "(ExG + Otsu)"),
+                               "(ExG + Otsu) or deeplab (the trained network)"),
     out: Path = typer.Option(..., "--out", help="Folder for one output file per image"),
     fmt: str = typer.Option("lines", "--format", help="crbd (.tmg, CRBD's result format) or "
                             "lines (.json polylines)"),

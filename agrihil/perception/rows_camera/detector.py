@@ -20,7 +20,7 @@ import numpy as np
 from agrihil.messages import CameraIntrinsics, Pose, RowEstimate, RowLine
 from agrihil.perception.rows_camera.ground import GroundLine, ground_line, heading
 from agrihil.perception.rows_camera.lines import LineConfig, RowFit, fit_rows
-from agrihil.perception.rows_camera.segment import segmenter
+from agrihil.perception.rows_camera.segment import Segmenter, segmenter
 from agrihil.perception.rows_camera.tracker import RowTracker, TrackerConfig
 
 
@@ -66,9 +66,11 @@ def image_rows(rows: list[RowFit], stamp_ns: int, frame_id: str, height: int) ->
 
 
 class CameraRowDetector:
-    def __init__(self, config: CameraRowsConfig | None = None) -> None:
+    def __init__(self, config: CameraRowsConfig | None = None,
+                 segment: Segmenter | None = None) -> None:
+        """``segment`` overrides ``config.segmentation`` (a benchmark's runtime variant)."""
         self.cfg = config or CameraRowsConfig()
-        self.segment = segmenter(self.cfg.segmentation)
+        self.segment = segment or segmenter(self.cfg.segmentation)
         self.tracker: RowTracker | None = None
 
     def rows(self, rgb: np.ndarray) -> tuple[list[RowFit], float, float]:

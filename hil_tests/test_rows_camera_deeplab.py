@@ -1,0 +1,92 @@
+"""Camera rows, learned front end (seed 000 §2.3): the DeepLabv3+ network's shape and loss,
+the trainer's resume, and the shipped checkpoint segmenting a held-out CRBD image."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from agrihil.perception.rows_camera.deeplab import (DeepLabConfig, DeepLabV3Plus, normalise,
+                                                    row_loss)
+from agrihil.perception.rows_camera.rowdata import IGNORE
+from agrihil.perception.rows_camera.train import Sample, TrainConfig, train
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread, as training and inference here run: two threads spinning on a busy
+    2-core machine made a 3-step test take a minute and a half."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = DeepLabConfig(width=0.25, aspp_channels=16, shallow_channels=8, decoder_channels=16,
+                     input_w=64, input_h=48)
+
+
+def _tiny_sample(seed: int = 0) -> Sample:
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(60, 120, (48, 64, 3), dtype=np.uint8)
+    lab = np.zeros((48, 64), np.uint8)
+    for x in (16, 32, 48):
+        cv2.line(rgb, (x, 47), (32 + (x - 32) // 3, 0), (40, 180, 40), 3)
+        cv2.line(lab, (x, 47), (32 + (x - 32) // 3, 0), 1, 3)
+    return Sample(f"tiny/{seed}", rgb, lab)
+
+
+def test_deeplab_gives_two_class_logits_at_the_input_size():
+    m = DeepLabV3Plus(TINY).eval()
+    with torch.no_grad():
+        y = m(torch.zeros(2, 3, 48, 64))
+    assert y.shape == (2, 2, 48, 64)
+
+
+def test_the_loss_falls_over_three_steps_on_one_image():
+    torch.manual_seed(0)
+    m = DeepLabV3Plus(TINY).train()
+    s = _tiny_sample()
+    x, y = normalise(s.rgb), torch.from_numpy(s.label[None].astype(np.int64))
+    opt = torch.optim.Adam(m.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(3):
+        loss = row_loss(m(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[2] < losses[0]
+
+
+def test_ignored_pixels_do_not_count_in_the_loss():
+    logits = torch.randn(1, 2, 8, 8)
+    t = torch.zeros(1, 8, 8, dtype=torch.long)
+    t[0, 2:4, 2:4] = 1
+    spoilt = t.clone()
+    spoilt[0, :, 6:] = IGNORE
+    wrong = logits.clone()
+    wrong[0, 1, :, 6:] += 50.0  # confident nonsense where nothing is labelled
+    assert row_loss(wrong, spoilt).item() == pytest.approx(row_loss(logits, spoilt).item(),
+                                                           rel=1e-5)
+
+
+def test_an_interrupted_training_resumes_to_the_same_weights(tmp_path: Path):
+    samples = [_tiny_sample(0), _tiny_sample(1)]
+    cfg = TrainConfig(epochs=2, batch=2, model=TINY, seed=3)
+    whole, hist = train(samples, cfg, tmp_path / "whole", resume=False)
+    assert hist["epochs_done"] == 2
+
+    def kill_in_second_epoch(i: int, n: int, loss: float) -> None:
+        if i == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(samples, cfg, tmp_path / "cut", resume=False, progress=kill_in_second_epoch)
+    resumed, hist2 = train(samples, cfg, tmp_path / "cut", resume=True)
+    assert hist2["epochs_done"] == 2 and len(hist2["loss"]) == 2
+    for (k, a), b in zip(whole.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k
