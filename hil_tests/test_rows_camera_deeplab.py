@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from agrihil.perception.rows_camera.deeplab import (DeepLabConfig, DeepLabV3Plus, normalise,
-                                                    row_loss)
-from agrihil.perception.rows_camera.rowdata import IGNORE
+from agrihil.perception.rows_camera.deeplab import (DEFAULT_CHECKPOINT, DeepLabConfig,
+                                                    DeepLabV3Plus, normalise, row_loss)
+from agrihil.perception.rows_camera.rowdata import IGNORE, crbd_images, label_mask
 from agrihil.perception.rows_camera.train import Sample, TrainConfig, train
 
 @pytest.fixture(autouse=True)
@@ -90,3 +90,21 @@ def test_an_interrupted_training_resumes_to_the_same_weights(tmp_path: Path):
     assert hist2["epochs_done"] == 2 and len(hist2["loss"]) == 2
     for (k, a), b in zip(whole.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_the_shipped_checkpoint_finds_the_rows_of_a_held_out_crbd_image(realdata: Path):
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    assert DEFAULT_CHECKPOINT.stat().st_size <= 10 * 2**20
+    item = next(i for i in crbd_images(realdata) if i.heldout)
+    rgb = cv2.cvtColor(cv2.imread(str(item.image)), cv2.COLOR_BGR2RGB)
+    mask = DeepLabSegmenter(runtime="torch")(rgb) > 0
+    lab = label_mask(item, rgb.shape[1], rgb.shape[0])
+    truth = lab == 1
+    valid = lab != IGNORE
+    near = cv2.dilate(truth.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0  # ±4 px
+    pred = mask & valid
+    precision = (pred & near).sum() / max(pred.sum(), 1)
+    found = cv2.dilate(pred.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    recall = (truth & found).sum() / max(truth.sum(), 1)
+    assert precision > 0.6 and recall > 0.6, (precision, recall)
