@@ -86,9 +86,10 @@ def test_eval_camera_rows_on_a_small_real_folder(tmp_path, monkeypatch, capsys):
     for sub in ("image", "label"):
         (data / "CRDLDv2_test_subset" / sub).mkdir(parents=True)
         (data / "CRDLDv2_test_subset" / sub / "0.jpg").symlink_to(src / sub / "0.jpg")
+    # --split all: two images are too few for a held-out one (every 4th)
     monkeypatch.setattr(sys, "argv", ["agrihil", "eval", "camera-rows", "--data", str(data),
-                                      "--sim-frames", "0", "--json", "--overlays",
-                                      str(tmp_path / "ov"), "--worst", "1"])
+                                      "--sim-frames", "0", "--split", "all", "--json",
+                                      "--overlays", str(tmp_path / "ov"), "--worst", "1"])
     with pytest.raises(SystemExit) as exc:
         cli.main()
         sys.exit(0)

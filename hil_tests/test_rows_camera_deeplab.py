@@ -92,6 +92,29 @@ def test_an_interrupted_training_resumes_to_the_same_weights(tmp_path: Path):
         assert torch.equal(a, b), k
 
 
+def test_the_split_holds_out_every_fourth_image_of_each_dataset(realdata: Path):
+    from agrihil.perception.rows_camera.rowdata import all_images
+
+    items = all_images(realdata)
+    held = {(i.dataset, i.image.stem) for i in items if i.heldout}
+    by = {ds: [i for i in items if i.dataset == ds] for ds in {i.dataset for i in items}}
+    assert {ds: sum(i.heldout for i in v) for ds, v in by.items()} == {
+        ds: len(v) // 4 for ds, v in by.items()}
+    assert ("CRBD", "crop_row_005") in held and ("CRDLDv2_test_subset", "20") in held
+
+
+def test_the_crbd_comb_is_drawn_where_the_ground_truth_puts_its_rows(realdata: Path):
+    item = crbd_images(realdata)[0]
+    gt = np.loadtxt(item.label)
+    m = label_mask(item, 320, 240)
+    y = 239
+    c, d = gt[-1]
+    xs = [160 + c + k * d for k in range(-3, 4) if 2 <= 160 + c + k * d < 318]
+    assert xs and all(m[y, int(x)] == 1 for x in xs)
+    mid = [160 + c + (k + 0.5) * d for k in range(-3, 3) if 0 <= 160 + c + (k + 0.5) * d < 320]
+    assert all(m[y, int(x)] == 0 for x in mid)
+
+
 def test_the_shipped_checkpoint_finds_the_rows_of_a_held_out_crbd_image(realdata: Path):
     from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
 
