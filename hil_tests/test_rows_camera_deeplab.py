@@ -1,0 +1,133 @@
+"""Camera rows, learned front end (seed 000 §2.3): the DeepLabv3+ network's shape and loss,
+the trainer's resume, and the shipped checkpoint segmenting a held-out CRBD image."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from agrihil.perception.rows_camera.deeplab import (DEFAULT_CHECKPOINT, DeepLabConfig,
+                                                    DeepLabV3Plus, normalise, row_loss)
+from agrihil.perception.rows_camera.rowdata import IGNORE, crbd_images, label_mask
+from agrihil.perception.rows_camera.train import Sample, TrainConfig, train
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """One torch thread, as training and inference here run: two threads spinning on a busy
+    2-core machine made a 3-step test take a minute and a half."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+TINY = DeepLabConfig(width=0.25, aspp_channels=16, shallow_channels=8, decoder_channels=16,
+                     input_w=64, input_h=48)
+
+
+def _tiny_sample(seed: int = 0) -> Sample:
+    rng = np.random.default_rng(seed)
+    rgb = rng.integers(60, 120, (48, 64, 3), dtype=np.uint8)
+    lab = np.zeros((48, 64), np.uint8)
+    for x in (16, 32, 48):
+        cv2.line(rgb, (x, 47), (32 + (x - 32) // 3, 0), (40, 180, 40), 3)
+        cv2.line(lab, (x, 47), (32 + (x - 32) // 3, 0), 1, 3)
+    return Sample(f"tiny/{seed}", rgb, lab)
+
+
+def test_deeplab_gives_two_class_logits_at_the_input_size():
+    m = DeepLabV3Plus(TINY).eval()
+    with torch.no_grad():
+        y = m(torch.zeros(2, 3, 48, 64))
+    assert y.shape == (2, 2, 48, 64)
+
+
+def test_the_loss_falls_over_three_steps_on_one_image():
+    torch.manual_seed(0)
+    m = DeepLabV3Plus(TINY).train()
+    s = _tiny_sample()
+    x, y = normalise(s.rgb), torch.from_numpy(s.label[None].astype(np.int64))
+    opt = torch.optim.Adam(m.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(3):
+        loss = row_loss(m(x), y)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[2] < losses[0]
+
+
+def test_ignored_pixels_do_not_count_in_the_loss():
+    logits = torch.randn(1, 2, 8, 8)
+    t = torch.zeros(1, 8, 8, dtype=torch.long)
+    t[0, 2:4, 2:4] = 1
+    spoilt = t.clone()
+    spoilt[0, :, 6:] = IGNORE
+    wrong = logits.clone()
+    wrong[0, 1, :, 6:] += 50.0  # confident nonsense where nothing is labelled
+    assert row_loss(wrong, spoilt).item() == pytest.approx(row_loss(logits, spoilt).item(),
+                                                           rel=1e-5)
+
+
+def test_an_interrupted_training_resumes_to_the_same_weights(tmp_path: Path):
+    samples = [_tiny_sample(0), _tiny_sample(1)]
+    cfg = TrainConfig(epochs=2, batch=2, model=TINY, seed=3)
+    whole, hist = train(samples, cfg, tmp_path / "whole", resume=False)
+    assert hist["epochs_done"] == 2
+
+    def kill_in_second_epoch(i: int, n: int, loss: float) -> None:
+        if i == 2:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(samples, cfg, tmp_path / "cut", resume=False, progress=kill_in_second_epoch)
+    resumed, hist2 = train(samples, cfg, tmp_path / "cut", resume=True)
+    assert hist2["epochs_done"] == 2 and len(hist2["loss"]) == 2
+    for (k, a), b in zip(whole.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
+def test_the_split_holds_out_every_fourth_image_of_each_dataset(realdata: Path):
+    from agrihil.perception.rows_camera.rowdata import all_images
+
+    items = all_images(realdata)
+    held = {(i.dataset, i.image.stem) for i in items if i.heldout}
+    by = {ds: [i for i in items if i.dataset == ds] for ds in {i.dataset for i in items}}
+    assert {ds: sum(i.heldout for i in v) for ds, v in by.items()} == {
+        ds: len(v) // 4 for ds, v in by.items()}
+    assert ("CRBD", "crop_row_005") in held and ("CRDLDv2_test_subset", "20") in held
+
+
+def test_the_crbd_comb_is_drawn_where_the_ground_truth_puts_its_rows(realdata: Path):
+    item = crbd_images(realdata)[0]
+    gt = np.loadtxt(item.label)
+    m = label_mask(item, 320, 240)
+    y = 239
+    c, d = gt[-1]
+    xs = [160 + c + k * d for k in range(-3, 4) if 2 <= 160 + c + k * d < 318]
+    assert xs and all(m[y, int(x)] == 1 for x in xs)
+    mid = [160 + c + (k + 0.5) * d for k in range(-3, 3) if 0 <= 160 + c + (k + 0.5) * d < 320]
+    assert all(m[y, int(x)] == 0 for x in mid)
+
+
+def test_the_shipped_checkpoint_finds_the_rows_of_a_held_out_crbd_image(realdata: Path):
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    assert DEFAULT_CHECKPOINT.stat().st_size <= 10 * 2**20
+    item = next(i for i in crbd_images(realdata) if i.heldout)
+    rgb = cv2.cvtColor(cv2.imread(str(item.image)), cv2.COLOR_BGR2RGB)
+    mask = DeepLabSegmenter(runtime="torch")(rgb) > 0
+    lab = label_mask(item, rgb.shape[1], rgb.shape[0])
+    truth = lab == 1
+    valid = lab != IGNORE
+    near = cv2.dilate(truth.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0  # ±4 px
+    pred = mask & valid
+    precision = (pred & near).sum() / max(pred.sum(), 1)
+    found = cv2.dilate(pred.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
+    recall = (truth & found).sum() / max(truth.sum(), 1)
+    assert precision > 0.6 and recall > 0.6, (precision, recall)
