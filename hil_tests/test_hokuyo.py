@@ -52,7 +52,8 @@ def test_real_urg04lx_gd_reply_decodes_and_reencodes_byte_for_byte(realdata):
     ref = json.loads((realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
     dec = scip.ScipDecoder()
     (reply,) = dec.feed(raw)
-    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "truncated": 0, "skipped_bytes": 0}
+    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "truncated": 0,
+                          "skipped_bytes": 0}
     assert len(raw) == 2134 and len(reply.body) == 1 + 32  # timestamp + ceil(2046 / 64) data lines
     scan = scip.decode_scan(reply)
     assert scan.timestamp_ms == ref["timestamp_ms"] and len(scan.ranges_mm) == 682
@@ -71,36 +72,107 @@ def test_corrupted_line_is_counted_and_decoder_resyncs(realdata):
     bad[300] ^= 0x01
     dec = scip.ScipDecoder()
     out = dec.feed(bytes(bad) + raw[:1000]) + dec.feed(raw[1000:])
-    assert len(out) == 1 and dec.counts["bad_checksum"] == 1
-    assert scip.decode_scan(out[0]).ranges_mm.tolist()[:4] == [6, 6, 6, 4190]
+    assert len(out) == 2 and dec.counts["bad_block"] == 1 and out[0].bad_blocks == (4,)
+    assert scip.decode_scan(out[1]).ranges_mm.tolist()[:4] == [6, 6, 6, 4190]
+    assert out[1].bad_blocks == ()
+
+
+GD_DATA = 13 + 4 + 6  # the GD reply's data lines start after echo, status and timestamp lines
+GD_LINE = 64 + 2  # 64 characters, checksum, LF
+
+
+def _gd(realdata):
+    d = realdata / "hokuyo_scip2"
+    raw = (d / "urg04lx_ug01_GD0044072501.raw").read_bytes()
+    ref = json.loads((d / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
+    return raw, np.array(ref["ranges_mm"])
+
+
+def _without_block(ranges_mm, block, chars=3):
+    """The scan with the steps carried by data line ``block`` set to 0 (no return)."""
+    out = ranges_mm.copy()
+    lo, hi = block * 64, min(len(out) * chars, (block + 1) * 64)
+    out[lo // chars:-(-hi // chars)] = 0
+    return out
 
 
 @pytest.mark.parametrize("bit", [6, 7])
-@pytest.mark.parametrize("at", [20, 301, 1500])  # timestamp line, data, data
-def test_byte_flipped_in_bit_6_or_7_drops_the_scan(realdata, bit, at):
-    """The 6-bit checksum cannot see these flips; SCIP's character range can."""
-    raw = (realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.raw").read_bytes()
+@pytest.mark.parametrize("at", [301, 1500])  # data lines 4 and 22
+def test_byte_flipped_in_bit_6_or_7_blanks_its_block(realdata, bit, at):
+    """The 6-bit checksum cannot see these flips; SCIP's character range can. Only the steps
+    of the flipped byte's 64-character block become no return; every other step decodes as sent."""
+    raw, ranges = _gd(realdata)
     bad = bytearray(raw)
     bad[at] ^= 1 << bit
     assert scip.checksum(bytes(bad[at - 2:at + 1])) == scip.checksum(raw[at - 2:at + 1])
     dec = scip.ScipDecoder()
+    (reply,) = dec.feed(bytes(bad))
+    block = (at - GD_DATA) // GD_LINE
+    assert reply.bad_blocks == (block,)
+    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 1, "truncated": 0,
+                          "skipped_bytes": 0}
+    got = scip.decode_scan(reply).ranges_mm
+    assert got.tolist() == _without_block(ranges, block).tolist()
+    assert (got == 0).sum() > (ranges == 0).sum()  # the block really went
+
+
+@pytest.mark.parametrize("bit", [6, 7])
+@pytest.mark.parametrize("at", [14, 20])  # status line, timestamp line
+def test_header_flipped_in_bit_6_or_7_drops_the_scan(realdata, bit, at):
+    raw, _ = _gd(realdata)
+    bad = bytearray(raw)
+    bad[at] ^= 1 << bit
+    dec = scip.ScipDecoder()
     assert dec.feed(bytes(bad)) == [] and dec.counts["bad_char"] == 1
-    assert dec.counts["skipped_bytes"] == len(raw)
+    assert dec.counts["skipped_bytes"] == len(raw) and dec.counts["bad_block"] == 0
     (good,) = dec.feed(raw)  # and the next reply decodes
     assert len(scip.decode_scan(good).ranges_mm) == 682
 
 
+def test_more_bad_blocks_than_the_ratio_drop_the_scan(realdata):
+    """32 data lines: 3 bad ones (9 %) are kept at the 10 % default, 4 (12.5 %) drop the scan."""
+    raw, ranges = _gd(realdata)
+    for n, kept in ((3, True), (4, False)):
+        bad = bytearray(raw)
+        for k in range(n):
+            bad[GD_DATA + GD_LINE * (5 * k) + 10] ^= 0x01  # one low bit: the checksum sees it
+        dec = scip.ScipDecoder()
+        out = dec.feed(bytes(bad))
+        assert (len(out) == 1) == kept
+        assert dec.counts["bad_block"] == (n if kept else 0)
+        assert dec.counts["bad_checksum"] == (0 if kept else n)
+    one = bytearray(raw)
+    one[GD_DATA + 10] ^= 0x01
+    strict = scip.ScipDecoder(max_bad_block_ratio=0.0)  # the old rule: any bad line drops it
+    assert strict.feed(bytes(one)) == [] and strict.counts["bad_checksum"] == 1
+
+
+def test_flipped_line_feed_in_a_bad_block_drops_the_scan(realdata):
+    """A byte turned into LF splits its line: the blocks no longer sit where the request puts
+    them, so no step's position is trusted."""
+    raw, _ = _gd(realdata)
+    at = next(i for i in range(GD_DATA, len(raw)) if raw[i] == 0x4A)  # 'J' ^ bit 6 = LF
+    bad = bytearray(raw)
+    bad[at] ^= 0x40
+    (reply,) = scip.ScipDecoder().feed(bytes(bad))
+    assert reply.bad_blocks and scip.decode_scan(reply) is None
+
+
 def test_cancelling_flips_never_decode_into_wrong_ranges():
     """Two flips in one line whose sums cancel (0x4F→0x5F, 0x30→0x20: +16 −16) pass the
-    checksum; the byte out of SCIP's range still drops the scan."""
+    checksum; the byte out of SCIP's range still blanks the block: no step gets a wrong range."""
     req = scip.ScanRequest("MD", 44, 725, 1, 0, 0)
     raw = bytearray(scip.encode_scan(req, "99", 7, np.full(req.count, 31 * 64)))  # "0O0" each
     i = raw.index(b"0O0", 60)
     raw[i + 1] ^= 0x10
     raw[i + 2] ^= 0x10
     dec = scip.ScipDecoder()
-    assert dec.feed(bytes(raw)) == [] and dec.counts == {
-        "bad_checksum": 0, "bad_char": 1, "truncated": 0, "skipped_bytes": len(raw)}
+    (reply,) = dec.feed(bytes(raw))
+    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 1, "truncated": 0,
+                          "skipped_bytes": 0}
+    got = scip.decode_scan(reply).ranges_mm
+    assert set(got.tolist()) == {0, 31 * 64}
+    assert got.tolist() == _without_block(np.full(req.count, 31 * 64), reply.bad_blocks[0]).tolist()
 
 
 def test_info_lines_checksum_excludes_semicolon():
@@ -191,7 +263,8 @@ def test_faults_counted_and_stream_recovers():
     got = []
     rt.bus.subscribe("/front_lidar/scan", got.append)
     rt.run_for(7.0)
-    assert drv.errors["bad_checksum"] >= 3  # ~0.4 corrupted bytes per 2 kB scan
+    # ~0.4 corrupted bytes per 2 kB scan; most only blank their block
+    assert drv.errors["bad_block"] + drv.errors["bad_checksum"] >= 3
     assert drv.errors["timeout"] >= 1  # the freeze was noticed and start-up rerun
     assert drv.link.reconnects == 1
     late = [s for s in got if s.stamp_ns > 5.5 * NS_PER_S]
@@ -200,20 +273,25 @@ def test_faults_counted_and_stream_recovers():
 
 
 def test_scans_dropped_for_bit_errors_do_not_restart_the_stream():
-    """At 1e-3 errors per byte ~12 % of the 2137-byte scans survive; the dropped ones still
-    show the device streaming, so the silence watchdog leaves it be (it restarted it about
-    once a second, losing about half of the survivors)."""
+    """At 1e-3 errors per byte only ~12 % of the 2137-byte scans arrive whole; most of the rest
+    arrive with a block or two blanked, and the few dropped ones (a bad header or too many bad
+    blocks) still show the device streaming, so the silence watchdog leaves it be."""
     drv, emu, got = _run_lockstep(10.0, faults={"corrupt_rate": 1e-3})
-    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 50
+    assert drv.errors["bad_block"] >= 100  # ~2 per scan
+    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 5  # the dropped ones
     assert drv.errors["timeout"] == 0 and len(emu.commands) == 13  # start-up once, never again
-    assert len(got) >= 6  # (1 - 1e-3)^2137 · 100 scans = 12 expected
+    assert len(got) >= 70  # of 100; whole scans alone would be 12
+    assert sum(np.isnan(s.ranges).any() for s in got) >= 50
     for s in got:
         _check_live_scan(s)
 
 
 def _check_live_scan(s):
-    """A live scan is one of the source scans: ranges − (1 m + step mm) is one 10 mm·k."""
+    """A live scan is one of the source scans: ranges − (1 m + step mm) is one 10 mm·k, on
+    every step that has a range (a blanked block has none)."""
     extra = np.round(s.ranges * 1000 - 1000 - np.arange(44, 726))
+    extra = extra[np.isfinite(extra)]
+    assert len(extra) >= 682 * 0.85
     assert np.all(extra == extra[0]) and extra[0] % 10 == 0
 
 

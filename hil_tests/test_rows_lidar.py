@@ -168,3 +168,16 @@ def test_a_lidar_that_never_sees_ground_gives_invalid_estimates_and_a_reason():
     warn = [d for d in diags if d.name == "rows_lidar"]
     assert warn and warn[0].level == DiagnosticLevel.WARN and "no ground" in warn[0].message
     assert comp.failed == 5
+
+
+def test_a_scan_lost_on_the_wire_is_not_a_pose_jump():
+    """At 1 m/s a lost scan doubles the travel between two scans (10 → 20 cm): the travel is
+    checked against the velocity over the scans' stamps, so only a real jump restarts."""
+    det = LidarRowDetector(SEED_RIG)
+    rows = {0.15: True, -0.15: True}
+    for i in [*range(10), *range(11, 20), *range(22, 30)]:  # scans 10, 20 and 21 lost
+        x = 0.1 * i
+        det.add_scan(i * 100_000_000, _scan(x + SCAN_AHEAD, rows), _pose(x))
+    assert det.resets == 0
+    det.add_scan(30 * 100_000_000, _scan(3.0 + SCAN_AHEAD, rows), _pose(3.0 + 0.08))  # 8 cm jump
+    assert det.resets == 1

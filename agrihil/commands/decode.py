@@ -188,6 +188,9 @@ def scip_objects(data: bytes, stats: dict[str, int] | None = None) -> Iterator[d
             if dec.counts[k] > last[k]:
                 yield {"kind": "error", "reason": f"{dec.counts[k] - last[k]} {k.replace('_', ' ')} "
                                                   f"reply(s) near byte {i}"}
+        if dec.counts["bad_block"] > last["bad_block"]:
+            yield {"kind": "error", "reason": f"{dec.counts['bad_block'] - last['bad_block']} bad "
+                                              f"data line(s) near byte {i}: their steps read 0"}
         last = dict(dec.counts)
     _count(stats, data, dec.counts)
 

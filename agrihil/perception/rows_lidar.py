@@ -80,7 +80,7 @@ class LidarRowsConfig:
     window_m: float = 2.0  # travel over which centre points feed the line fit
     min_line_points: int = 6
     robust_scale_m: float = 0.01
-    max_jump_m: float = 0.05  # change of per-scan travel that is a pose jump, not motion
+    max_jump_m: float = 0.05  # travel off the last scans' velocity that is a pose jump
     ground_band_m: float = 0.30  # |z| in base_link within which a point can be ground
     min_ground_points: int = 20  # fewer in a scan: "no ground"
     max_rows: int = 4  # rows nearest the path that are reported
@@ -231,13 +231,14 @@ class LidarRowDetector:
         self.history: deque[tuple[np.ndarray, np.ndarray]] = deque()
         self.lane_m = 0.0  # lateral offset of the lane the rows are binned around
         self._last_xy: np.ndarray | None = None
-        self._last_step: np.ndarray | None = None
+        self._last_ns = 0
+        self._velocity: np.ndarray | None = None  # m/s between the last two scans
         self.resets = 0
 
     def add_scan(self, stamp_ns: int, points_world: np.ndarray, pose: Pose) -> ScanResult:
         cfg = self.cfg
         o = np.array([pose.x, pose.y, pose.z])
-        self._check_jump(o[:2])
+        self._check_jump(stamp_ns, o[:2])
         # the scan line in the level vehicle frame (yaw only): lateral Y_V of eq. 10 as seen on
         # the ground, heights as in the world (Z_w of eq. 7); a rolled base_link would shift a
         # 20 cm plant's top sideways by 3 cm at 8° of roll
@@ -277,18 +278,24 @@ class LidarRowDetector:
         est = self._estimate(stamp_ns, r_yaw, o)
         return ScanResult(est, zt, z_chai, a_x1, len(plant), cen)
 
-    def _check_jump(self, xy: np.ndarray) -> None:
+    def _check_jump(self, stamp_ns: int, xy: np.ndarray) -> None:
         """A pose that jumps (a GNSS fix re-converging) would smear the centre points seen
-        before it against those after: start over, from the seed's prior lane."""
+        before it against those after: start over, from the seed's prior lane. The travel is
+        predicted from the last velocity and the scans' stamps, not taken as one scan period's
+        worth: a scan lost on the wire doubles the travel between two scans, and at 1 m/s
+        that is 10 cm (a jump by a per-scan rule)."""
         if self._last_xy is not None:
+            dt = (stamp_ns - self._last_ns) / 1e9
             step = xy - self._last_xy
-            if self._last_step is not None and \
-                    np.linalg.norm(step - self._last_step) > self.cfg.max_jump_m:
+            if self._velocity is not None and \
+                    np.linalg.norm(step - self._velocity * dt) > self.cfg.max_jump_m:
                 self.history.clear()
                 self.lane_m = 0.0
                 self.resets += 1
-            self._last_step = step
+            if dt > 0:
+                self._velocity = step / dt
         self._last_xy = xy.copy()
+        self._last_ns = stamp_ns
 
     def _estimate(self, stamp_ns: int, r_wv: np.ndarray, o: np.ndarray) -> RowEstimate:
         cfg = self.cfg

@@ -18,6 +18,11 @@ Without a TM exchange (a replayed stream joined mid-way) the offset is the small
 5 scan periods) is restarted from ``SCIP2.0``; one whose scans arrive but are dropped for bit
 errors is streaming, and is left streaming (a restart would only lose more scans: at 1e-3
 errors per byte it halved the 12 % of URG-04LX scans that survive the wire).
+
+Bit errors blank a block, not the scan: a 64-character data line that fails its checksum (or
+holds a byte SCIP never sends) turns the steps it carries into "no return" (NaN), counted as
+``bad_block``, and the scan is published while at most ``max_bad_block_ratio`` of its data
+lines failed (``scip`` module doc). A corrupted header, or more bad blocks, drops the scan.
 """
 
 from __future__ import annotations
@@ -44,6 +49,10 @@ class HokuyoOptions(Options):
     tm_samples: int = Field(5, ge=1, le=50)
     frame_id: str | None = None
     reply_timeout_s: float = Field(0.5, gt=0)
+    max_bad_block_ratio: float = Field(
+        scip.MAX_BAD_BLOCK_RATIO, ge=0, le=1,
+        description="share of a scan's 64-character data blocks that may fail their checksum "
+                    "(their steps become no-return) before the whole scan is dropped")
     # emulator side
     clock_start_ms: int = Field(0, ge=0)
     drift_ppm: float = 0.0
@@ -79,7 +88,7 @@ class HokuyoDriver(StreamDriver):
         self.options = validate_options(HokuyoOptions, name, device.options)
         self.params = self.options.params()
         self.frame_id = self.options.frame_id or name
-        self.decoder = scip.ScipDecoder()
+        self.decoder = scip.ScipDecoder(self.options.max_bad_block_ratio)
         # 50 scans (5 s at 10 Hz): the window's lag behind a drifting oscillator stays tiny
         self.clock = DeviceClock(NS_PER_MS, scip.TIMESTAMP_MODULUS, window=50)
         self.info: dict[str, dict[str, str]] = {}
@@ -183,7 +192,11 @@ class HokuyoDriver(StreamDriver):
         for k, v in self.decoder.counts.items():
             if v > before[k] and k != "skipped_bytes":
                 self.errors[k] += v - before[k] - 1
-                self.count_error(k, "SCIP reply line", f"{self.decoder.counts['skipped_bytes']} bytes skipped so far")
+                if k == "bad_block":
+                    self.count_error(k, "SCIP scan data line", "its steps published as no return")
+                else:
+                    self.count_error(k, "SCIP reply line",
+                                     f"{self.decoder.counts['skipped_bytes']} bytes skipped so far")
         for r in replies:
             # the reply began arriving its bytes' wire time before this read (2137 bytes of an
             # MD reply: 1.8 ms on USB full speed, 186 ms on a real 115 200 Bd UART): its scan

@@ -17,6 +17,18 @@ Wire facts (SCIP 2.0 specification):
 - a reply is: echo of the command, status line (2 chars + checksum), body lines, one empty line.
   Data blocks are split into lines of at most 64 characters, each with its own checksum, and a
   3-character value may straddle two lines.
+
+A corrupted scan is not always dropped (a departure from "a corrupted reply is dropped", kept
+for every other reply): a URG-04LX MD reply is 2137 bytes, so at one byte error in 1000 only
+0.999^2137 ≈ 12 % of whole scans survive the wire. Each 64-character data line ("block") has its
+own checksum, so a block that fails it, or holds a byte outside 0x30–0x6F, marks only the steps
+whose characters it carries as "no return" (range 0, the device's own error code), counted as
+``bad_block``; the scan is kept while at most ``max_bad_block_ratio`` of its blocks failed and
+its lines have the lengths the request implies. The header (echo, status, timestamp) failing
+still drops the scan, as do too many bad blocks (counted as ``bad_checksum``/``bad_char``) and
+any bad block in multi-echo data (its ``&`` markers make a step's position depend on every byte
+before it). What no check can see: two flips in one line whose sums cancel modulo 64 and that
+both stay inside 0x30–0x6F pass as good data.
 - status ``00`` = command accepted, ``99`` = data of a running MD/ME/MS stream.
 - the timestamp is 4-character, a 24-bit millisecond counter that wraps every 4.66 h.
 - steps increase counter-clockwise seen from above; step ``AFRT`` is straight ahead, so the
@@ -37,6 +49,7 @@ TIMESTAMP_MODULUS = 1 << 24
 MAX_BUFFER = 1 << 16  # a reply longer than this is garbage: drop it rather than stall
 ENCODED = bytes(range(0x30, 0x70))  # every byte an n-character value or its checksum can be
 MULTI_ECHO = (b"ME", b"GE", b"HD", b"HE", b"ND", b"NE")  # data where '&' marks an extra echo
+MAX_BAD_BLOCK_RATIO = 0.1  # share of a scan's data blocks that may fail before it is dropped
 
 
 # --------------------------------------------------------------------------- primitives
@@ -97,6 +110,7 @@ class Reply:
     body: list[bytes] = field(default_factory=list)  # body lines without checksum
     bad_lines: int = 0
     pending: int = 0  # bytes from the reply's first byte to the end of the read that completed it
+    bad_blocks: tuple[int, ...] = ()  # data lines (0 = first after the timestamp) that failed
 
     @property
     def command(self) -> str:
@@ -187,14 +201,18 @@ class ScipDecoder:
 
     A reply ends at an empty line. A line with a bad checksum, or (outside VV/PP/II text) with a
     byte no SCIP character can be, is counted and the whole reply is dropped; decoding resumes
-    at the next reply boundary. ``counts`` keys: ``bad_checksum``, ``bad_char``, ``truncated``
-    (a reply too short or over-long), ``skipped_bytes``.
+    at the next reply boundary. The exception is a scan's data lines (see the module doc): up
+    to ``max_bad_block_ratio`` of them may fail, and the reply is kept with ``bad_blocks``.
+    ``counts`` keys: ``bad_checksum``, ``bad_char``, ``bad_block`` (data lines of kept scans),
+    ``truncated`` (a reply too short or over-long), ``skipped_bytes``.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, max_bad_block_ratio: float = MAX_BAD_BLOCK_RATIO) -> None:
         self._buf = bytearray()
         self._searched = 0  # bytes of _buf already known to hold no reply end
-        self.counts = {"bad_checksum": 0, "bad_char": 0, "truncated": 0, "skipped_bytes": 0}
+        self.max_bad_block_ratio = max_bad_block_ratio
+        self.counts = {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "truncated": 0,
+                       "skipped_bytes": 0}
         self.bad_replies: list[Reply] = []
         self.dropped_echo = b""  # echo of the last reply dropped (bad checksum or character)
 
@@ -238,15 +256,40 @@ class ScipDecoder:
         echo, status_line = lines[0], lines[1]
         # SCIP 1.1 firmware answers "SCIP2.0" with a bare "0" (no checksum) before switching
         status = status_line[:2].decode("ascii", "replace")
-        bad = bad_char = 0
         if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
-            bad += 1
+            header = ["checksum"]
         elif status_line.translate(None, ENCODED):
-            bad_char += 1
-        body = []
+            header = ["char"]
+        else:
+            header = []
+        body, faults = self._body(echo, lines[2:])
+        if _is_scan_data(echo, status, body):
+            header += [f for f in faults[:1] if f]  # the timestamp line belongs to the header
+            faults = faults[1:]
+            blocks = tuple(i for i, f in enumerate(faults) if f)
+            if blocks and not header and echo[:2] not in MULTI_ECHO and \
+                    len(blocks) <= self.max_bad_block_ratio * len(faults):
+                self.counts["bad_block"] += len(blocks)
+                return Reply(echo, status, body, len(blocks), bad_blocks=blocks)
+        faults = header + [f for f in faults if f]
+        if not faults:
+            return Reply(echo, status, body)
+        self.counts["bad_checksum"] += faults.count("checksum")
+        self.counts["bad_char"] += faults.count("char")
+        self.dropped_echo = echo
+        self.counts["skipped_bytes"] += len(block) + 2
+        if len(self.bad_replies) < 16:
+            self.bad_replies.append(Reply(echo, status, body, len(faults)))
+        return None
+
+    @staticmethod
+    def _body(echo: bytes, lines: list[bytes]) -> tuple[list[bytes], list[str]]:
+        """Body payloads (checksum cut off) and per line ``""``, ``"checksum"`` or ``"char"``."""
+        body: list[bytes] = []
+        faults: list[str] = []
         info = echo[:2] in (b"VV", b"PP", b"II")  # NAME:value;X, checksum without the ';'
         valid = ENCODED + (b"&" if echo[:2] in MULTI_ECHO else b"")
-        for ln in lines[2:]:
+        for ln in lines:
             if not ln:
                 continue
             if info and len(ln) >= 3 and ln[-2] == 0x3B:
@@ -254,20 +297,19 @@ class ScipDecoder:
             else:
                 payload, ok = ln[:-1], len(ln) >= 2 and ln[-1] == checksum(ln[:-1])
             if not ok:
-                bad += 1
+                faults.append("checksum")
             elif not info and ln.translate(None, valid):  # bytes left once SCIP's are deleted
-                bad_char += 1
+                faults.append("char")
+            else:
+                faults.append("")
             body.append(payload)
-        reply = Reply(echo, status, body, bad + bad_char)
-        if bad or bad_char:
-            self.counts["bad_checksum"] += bad
-            self.counts["bad_char"] += bad_char
-            self.dropped_echo = echo
-            self.counts["skipped_bytes"] += len(block) + 2
-            if len(self.bad_replies) < 16:
-                self.bad_replies.append(reply)
-            return None
-        return reply
+        return body, faults
+
+
+def _is_scan_data(echo: bytes, status: str, body: list[bytes]) -> bool:
+    """A reply carrying a scan: a scan command's echo, status 00/99, timestamp + data lines."""
+    return echo[:2].decode("ascii", "replace") in SCAN_COMMANDS and status in ("00", "99") \
+        and len(body) >= 2
 
 
 # --------------------------------------------------------------------------- scan data
@@ -327,7 +369,13 @@ def decode_scan(reply: Reply) -> ScanData | None:
         chars = req.chars
         if len(data) != req.count * chars:
             return None
-        return ScanData(req, ts, decode_values(data, chars))
+        ranges = decode_values(data, chars)
+        if reply.bad_blocks:
+            if not _blanked(ranges, reply.body[1:], reply.bad_blocks, chars):
+                return None
+        return ScanData(req, ts, ranges)
+    if reply.bad_blocks:
+        return None  # multi-echo: the decoder never keeps one with bad blocks; a caller might
     group = 6 if cmd in WITH_INTENSITY else 3
     r, it = _split_echoes(data, group)
     if len(r) != req.count:
@@ -338,6 +386,19 @@ def decode_scan(reply: Reply) -> ScanData | None:
         echoes[j, : len(x)] = x
     intens = np.array([x[0] for x in it], dtype=np.int64) if group == 6 else None
     return ScanData(req, ts, echoes[:, 0].copy(), intens, echoes)
+
+
+def _blanked(values: np.ndarray, lines: list[bytes], bad: tuple[int, ...], chars: int) -> bool:
+    """Set the steps whose characters lie in a bad data line to 0 ("no return"), in place.
+    False when the lines are not the 64-character blocks the device sends (a flipped LF joins
+    or splits lines): then no step's position can be trusted."""
+    total = len(values) * chars
+    if [len(ln) for ln in lines] != [min(LINE_MAX, total - i) for i in range(0, total, LINE_MAX)]:
+        return False
+    for b in bad:
+        lo, hi = b * LINE_MAX, min(total, (b + 1) * LINE_MAX)
+        values[lo // chars:(hi + chars - 1) // chars] = 0
+    return True
 
 
 def encode_scan(req: ScanRequest, status: str, timestamp_ms: int, ranges_mm: np.ndarray,
