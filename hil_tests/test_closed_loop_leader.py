@@ -198,3 +198,82 @@ def test_the_whole_stack_follows_the_leader(tmp_path) -> None:
     assert figs["distance_driven_m"] > 12.0
     assert figs["gap_error_rms_m"] <= 0.3  # issue 19
     assert figs["lateral_error_rms_m"] <= 0.1
+
+
+# ---------------------------------------------------------------- leader hidden by an obstacle
+
+# the occluder stands on the leader's path in [12, 16) s, 13 m along it from the follower's
+# start: between the two when it appears (the leader's rear 1 m past it)
+HIDE_S, SHOW_S, RESUME_S, END_S = 12.0, 16.0, 17.5, 29.0
+OCCLUDER_AT_M = 13.0
+
+
+@pytest.fixture(scope="module")
+def hidden(tmp_path_factory):
+    """The whole closed loop (fusion, the leader follower, the safety supervisor armed at
+    start, ``Drive`` through CANopen) with the leader's detections from the truth, whose
+    visibility the scene's occluder decides; the operator sends ``resume`` at RESUME_S."""
+    from agrihil.control.safety import COMMAND_TOPIC
+    from agrihil.messages import SafetyCommand
+    from hil_tests.closed_loop_fixtures import at, scenario_file
+    from hil_tests.leader_truth import LeaderTruthAdapter
+
+    tmp = tmp_path_factory.mktemp("hidden")
+    sc = scenario_file(tmp, "leader-straight", leader={"occluder": {
+        "at_m": OCCLUDER_AT_M, "from_s": HIDE_S, "until_s": SHOW_S}})
+    v = load_vehicle(ROOT / "configs" / "follower_tractor.yaml")
+    v = v.model_copy(update={"devices": {n: d for n, d in v.devices.items() if n != "camera"},
+                             "pipelines": []})
+    run = Run([], [], [], [], v.control.follow_gap_m)
+
+    def setup(sim):
+        sim.rt.add(LeaderTruthAdapter())
+        sim.rt.bus.subscribe("/truth/pose", run.truth_pose.append)
+        sim.rt.bus.subscribe("/truth/leader", run.truth_leader.append)
+        sim.rt.bus.subscribe("/truth/leader_pose", run.leader_pose.append)
+        at(sim, RESUME_S, lambda: sim.rt.bus.publish(
+            COMMAND_TOPIC, SafetyCommand(int(RESUME_S * 1e9), "resume", "operator")))
+
+    figs = closed_loop(tmp / "run", sc, v, END_S, setup=setup)
+    return figs, run
+
+
+def _at(run: Run, t_s: float) -> int:
+    return int(np.searchsorted(run.t_s, t_s))
+
+
+def test_leader_behind_an_obstacle_stops_and_resumes_only_on_operator_action(hidden) -> None:
+    figs, run = hidden
+    ev = figs["safety_events"]
+    v, t = true_speed(run), run.t_s
+    seen = np.array([m.detected for m in run.truth_leader])
+    # the scene hides the leader exactly while the occluder stands
+    assert seen[_at(run, HIDE_S - 2):_at(run, HIDE_S)].all()
+    assert not seen[_at(run, HIDE_S) + 1:_at(run, SHOW_S)].any()
+    assert seen[_at(run, SHOW_S) + 1:].all()
+    stopping = next(e for e in ev if e["state"] == "stopping")
+    stopped = next(e for e in ev if e["state"] == "stopped")
+    print(f"\nleader hidden at {v[_at(run, HIDE_S)]:.2f} m/s: {stopping}, {stopped}")
+    assert stopping["reason"].startswith("/leader: 10 consecutive failed perception frames")
+    assert stopped["reason"] == stopping["reason"]
+    assert HIDE_S < stopping["t_s"] <= HIDE_S + 1.3 and stopped["t_s"] < SHOW_S
+    # within a bounded distance: 10 failed frames at 10 Hz (and 0.2 s of slack) at the speed
+    # it had, then v²/2a at the supervisor's 0.5 m/s² (it was still closing the start gap)
+    k0, k1 = _at(run, HIDE_S), _at(run, stopped["t_s"])
+    moved = float(np.hypot(*(run.follower_xy[k1] - run.follower_xy[k0])))
+    assert v[k0] > 0.8 and moved <= v[k0] * 1.2 + v[k0] ** 2 / (2 * 0.5)
+    # the follower's nose (3.2 m ahead of its rear axle) stayed clear of the box
+    assert run.follower_xy[k1][0] - run.follower_xy[0][0] + 3.2 < OCCLUDER_AT_M - 0.5 - 0.5
+    # the leader is back at SHOW_S, yet the follower stands until the operator resumes
+    after = [e for e in ev if e["t_s"] > stopped["t_s"]]
+    assert after[0]["state"] == "armed" and after[0]["t_s"] == pytest.approx(RESUME_S)
+    assert "resumed (operator)" in after[0]["reason"]
+    assert v[_at(run, stopped["t_s"]) + 1:_at(run, RESUME_S)].max() < 0.02
+    assert after[1]["state"] == "active" and after[1]["t_s"] < RESUME_S + 0.5
+    assert [e["state"] for e in after[2:]] == []  # and follows to the end
+    # it follows again: closes the 3 m the leader gained (the gap law's 2 s time constant,
+    # under the drive's acceleration limit), then holds the gap
+    k = run.kpis(from_s=RESUME_S + 8.5)
+    print(f"after resume: gap {run.gap_m[_at(run, RESUME_S)]:.2f} m -> {run.gap_m[-1]:.2f} m, {k}")
+    assert run.gap_m[_at(run, RESUME_S)] > run.gap_set_m + 2.0  # the leader drove on
+    assert k["gap_error_rms_m"] <= 0.3 and k["lateral_error_rms_m"] <= 0.1

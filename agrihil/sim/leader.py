@@ -5,6 +5,9 @@ frame at each ray's time instead of rebuilding the world's BVH every time the le
 (the world holds ~10⁵ static triangles, the leader a few hundred).
 
 Leader base_link: on the ground under the rear axle, x forward, y left, z up (REP-103).
+
+The occluder of a leader scenario (``leader.occluder``) is here too: a box standing across
+the leader's path for a time window, which hides the leader from the follower.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ import numpy as np
 
 from agrihil.sim.crops import Mesh
 from agrihil.sim.paths import Polyline, distance_travelled
-from agrihil.sim.scenario import LeaderSpec
+from agrihil.sim.scenario import LeaderSpec, OccluderSpec
 
 # A mid-size tractor (metres, leader base_link)
 WHEELBASE_M = 2.3
@@ -87,3 +90,15 @@ class LeaderMotion:
     def s(self, t_s: np.ndarray | float) -> np.ndarray:
         return self.s0 + distance_travelled(t_s, self.spec.wait_s, self.spec.speed_mps,
                                             self.ACCEL_MPS2)
+
+
+def occluder_mesh(spec: OccluderSpec, path: Polyline, material: int) -> Mesh:
+    """The occluder box in the field frame: centred on ``path`` at arc length ``at_m``, its
+    depth along the path's heading there, standing on z = 0 (leader fields are flat enough:
+    a box sunk a few cm into a bump hides the same)."""
+    x, y, yaw = (float(v[0]) for v in path.at(np.array([spec.at_m])))
+    d, w = spec.depth_m / 2, spec.width_m / 2
+    v, f = _box((-d, -w, 0.0), (d, w, spec.height_m))
+    c, s = math.cos(yaw), math.sin(yaw)
+    v = np.column_stack([x + c * v[:, 0] - s * v[:, 1], y + s * v[:, 0] + c * v[:, 1], v[:, 2]])
+    return Mesh(v, f, np.full(len(f), material, np.uint8), np.full(len(f), -1, np.int32))

@@ -186,6 +186,29 @@ class FieldSpec(Strict):
         "ellipsoidal height of the field origin, m"))] = 40.0
 
 
+class OccluderSpec(Strict):
+    """A box that stands on the leader's path between the two tractors for a while (a vehicle
+    waiting at a crossing, a stack of bales being moved): every sensor sees it, and it hides
+    the leader behind it. Absent before ``from_s`` and from ``until_s`` on."""
+
+    at_m: Annotated[float, Field(ge=0, le=1000, description=(
+        "where its centre stands: arc length along the leader's path from the follower's "
+        "start, m"))]
+    from_s: Annotated[float, Field(ge=0, le=3600, description="time it appears, s")]
+    until_s: Annotated[float, Field(gt=0, le=3600, description="time it is gone again, s")]
+    width_m: Annotated[float, Field(gt=0, le=20, description="across the path, m")] = 4.0
+    depth_m: Annotated[float, Field(gt=0, le=20, description="along the path, m")] = 1.0
+    height_m: Annotated[float, Field(gt=0, le=10, description=(
+        "m (taller than a cab roof camera, so nothing looks over it)"))] = 3.5
+
+    @model_validator(mode="after")
+    def _order(self) -> OccluderSpec:
+        if self.until_s <= self.from_s:
+            raise ValueError(f"occluder: until_s ({self.until_s}) must be after from_s "
+                             f"({self.from_s})")
+        return self
+
+
 class LeaderSpec(Strict):
     """A second tractor driving ahead (seed 004): it waits, then drives its path."""
 
@@ -200,6 +223,8 @@ class LeaderSpec(Strict):
         "s_curve: sideways amplitude, m"))] = 2.0
     s_wavelength_m: Annotated[float, Field(gt=1, le=1000, description=(
         "s_curve: wavelength along the path, m"))] = 30.0
+    occluder: Annotated[OccluderSpec | None, Field(description=(
+        "a box that hides the leader for a while; null = none"))] = None
 
 
 class PathSpec(Strict):

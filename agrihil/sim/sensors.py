@@ -198,7 +198,7 @@ for _m, _c in {
     Material.CROP: (0.28, 0.46, 0.17), Material.WEED: (0.36, 0.46, 0.18),
     Material.MOUND: (0.50, 0.43, 0.35), Material.MULCH_FOIL: (0.07, 0.07, 0.08),
     Material.TRACTOR_BODY: (0.70, 0.12, 0.08), Material.CAB_WINDOW: (0.10, 0.13, 0.16),
-    Material.TYRE: (0.04, 0.04, 0.04),
+    Material.TYRE: (0.04, 0.04, 0.04), Material.OBSTACLE: (0.62, 0.52, 0.30),  # straw bales
 }.items():
     ALBEDO[_m] = _c
 ALBEDO_LINEAR = ALBEDO ** 2
@@ -282,6 +282,7 @@ class CameraSource:
         self.truth: TruthSink | None = None
         self._rows_all: tuple[np.ndarray, np.ndarray] | None = None
         self._raster: Rasteriser | None = None
+        self._occluder_part: int | None = None
         self._gain: float | None = None
         self.seq = 0
         self._last: tuple[int, RgbdFrame] | None = None
@@ -308,6 +309,12 @@ class CameraSource:
                 lm = self.world.leader_scene.mesh
                 parts.append((lm.vertices, lm.triangles, lm.material,
                               np.full(len(lm.triangles), -1, np.int32), None))
+            self._occluder_part = None
+            if self.world.occluder is not None:
+                om = self.world.occluder_scene.mesh
+                self._occluder_part = len(parts)
+                parts.append((om.vertices, om.triangles, om.material,
+                              np.full(len(om.triangles), -1, np.int32), None))
             z0 = float(mesh.vertices[:, 2].min()) - 0.02 if len(mesh.vertices) else 0.0
             far = np.array([[-2e3, -2e3, z0], [2e3, -2e3, z0], [2e3, 2e3, z0], [-2e3, 2e3, z0]])
             parts.append((far, np.array([[0, 1, 2], [0, 2, 3]]),
@@ -361,6 +368,8 @@ class CameraSource:
             M = np.eye(4)
             M[:3, :3], M[:3, 3] = P.R[0], P.p[0]
             poses[1] = M
+        if self._occluder_part is not None and self.world.occluder_present(t_s)[0]:
+            poses[self._occluder_part] = np.eye(4)  # world coordinates already; None: absent
         poses[-1] = np.eye(4)
         fwd = R[:, 2].copy()
         fwd[2] = 0.0

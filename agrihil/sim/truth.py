@@ -14,6 +14,9 @@ Topics (all existing message types, so the recorder needs nothing new):
                        (1 crop, 2 weed), intensities = plant height m; at start and every 5 s.
 - ``/truth/leader``    LeaderEstimate in base_link: cab rear-window centre of the leader, its
                        heading relative to base_link, its speed; 10 Hz (leader scenarios).
+                       ``detected`` is False while the leader is behind the follower or the
+                       scenario's occluder blocks the line from ``EYE_M`` (base_link, a cab
+                       roof camera's height) to the window centre.
 - ``/truth/leader_pose`` PoseEstimate of the leader's base_link in world; 10 Hz.
 - ``/truth/<camera>/plants`` and ``/truth/<camera>/rows`` per camera frame, from the camera
                        source: visible plants (intensities = visible area m², seed 002's
@@ -33,6 +36,9 @@ from agrihil.messages import LeaderEstimate, PointCloud, PoseEstimate, RowEstima
 from agrihil.runtime import Component
 from agrihil.sim.vehicle import SimVehicle
 from agrihil.sim.world import World
+
+
+EYE_M = np.array([0.0, 0.0, 2.5])  # where the truth looks at the leader from (base_link)
 
 
 def _wrap(a: float) -> float:
@@ -131,12 +137,24 @@ class TruthPublisher(Component):
         q = (win - P.p[0]) @ P.R[0]
         L = w.leader_poses(t)
         heading = _wrap(float(L.rpy[0, 2] - P.rpy[0, 2]))
-        est = LeaderEstimate(t_ns, bool(q[0] > 0), tuple(float(v) for v in q), heading,
+        seen = bool(q[0] > 0) and not self._occluded(P, win, t)
+        est = LeaderEstimate(t_ns, seen, tuple(float(v) for v in q), heading,
                              w.leader_speed(t), 0.0)
         roll, pitch, yaw = L.rpy[0]
         pose = PoseEstimate(t_ns, "world", "leader/base_link", tuple(float(v) for v in L.p[0]),
                             quat_from_rpy(float(roll), float(pitch), float(yaw)), source="truth")
         return est, pose
+
+    def _occluded(self, P: object, win: np.ndarray, t: float) -> bool:
+        """The occluder stands between the follower's eye and the leader's window."""
+        w = self.world
+        if not w.occluder_present(t)[0]:
+            return False
+        eye = P.p[0] + P.R[0] @ EYE_M  # type: ignore[attr-defined]
+        ray = win - eye
+        dist = float(np.linalg.norm(ray))
+        hit = w.occluder_scene.cast(eye[None, :], (ray / dist)[None, :])
+        return bool(hit.t[0] < dist)
 
     def publish_static(self) -> None:
         t_ns = self.now_ns()

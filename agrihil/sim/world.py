@@ -26,7 +26,14 @@ import numpy as np
 from agrihil.errors import UserError
 from agrihil.sim import crops
 from agrihil.sim.crops import Mesh, Plants, RowGeometry
-from agrihil.sim.leader import WINDOW_CENTRE, WHEELBASE_M, TRACK_M, LeaderMotion, leader_mesh
+from agrihil.sim.leader import (
+    WINDOW_CENTRE,
+    WHEELBASE_M,
+    TRACK_M,
+    LeaderMotion,
+    leader_mesh,
+    occluder_mesh,
+)
 from agrihil.sim.paths import Polyline, sine_path
 from agrihil.sim.scenario import Scenario
 from agrihil.sim.terrain import Terrain, pose_on_ground
@@ -45,6 +52,7 @@ class Material(enum.IntEnum):
     TRACTOR_BODY = 7
     CAB_WINDOW = 8
     TYRE = 9
+    OBSTACLE = 10  # a leader scenario's occluder
 
 
 @dataclass
@@ -142,6 +150,15 @@ def _check_size(extent: tuple[float, float, float, float], res: float, rows: Any
                             f"{MAX_PLANTS:.0e}); shorten the rows or use fewer")
 
 
+def _merge(hits: Hits, other: Hits, closer: np.ndarray, normal_w: np.ndarray) -> None:
+    """Take ``other``'s hit (a moving or transient body: no plant instance) where ``closer``."""
+    if closer.any():
+        hits.t = np.where(closer, other.t, hits.t)
+        hits.material = np.where(closer, other.material, hits.material)
+        hits.instance = np.where(closer, -1, hits.instance)
+        hits.normal = np.where(closer[:, None], normal_w, hits.normal)
+
+
 class World:
     """The field, its meshes and its ground truth; ray casting in world coordinates."""
 
@@ -213,6 +230,13 @@ class World:
             self.leader = LeaderMotion(L, self.leader_path, L.start_gap_m)
             self.leader_scene = _Scene(leader_mesh(Material.TRACTOR_BODY, Material.CAB_WINDOW,
                                                    Material.TYRE))
+        self.occluder: tuple[float, float] | None = None  # (from_s, until_s) it stands there
+        if sc.leader is not None and sc.leader.occluder is not None:
+            occ = sc.leader.occluder
+            m = occluder_mesh(occ, self.leader_path, Material.OBSTACLE)
+            m.vertices = self.field_to_world_points(m.vertices)
+            self.occluder = (occ.from_s, occ.until_s)
+            self.occluder_scene = _Scene(m)
 
     # ------------------------------------------------------------------ seeding
     def rng(self, name: str) -> np.random.Generator:
@@ -274,14 +298,26 @@ class World:
         return float((self.leader.s(t_s + dt / 2) - self.leader.s(max(0.0, t_s - dt / 2)))
                      / (dt / 2 + min(t_s, dt / 2)))
 
+    def occluder_present(self, t_s: np.ndarray | float) -> np.ndarray:
+        """Whether the occluder stands on the path at t_s (False without one)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        if self.occluder is None:
+            return np.zeros(t.shape, bool)
+        return (self.occluder[0] <= t) & (t < self.occluder[1])
+
     # ------------------------------------------------------------------ casting
     def cast(self, origins: np.ndarray, dirs: np.ndarray,
              times_s: np.ndarray | float | None = None) -> Hits:
-        """Cast unit rays (world frame); ``times_s`` places the leader (per ray or one time)."""
+        """Cast unit rays (world frame); ``times_s`` places the leader and the occluder (per
+        ray or one time)."""
         hits = self.scene.cast(origins, dirs)
         if self.leader is None:
             return hits
         t = 0.0 if times_s is None else times_s
+        present = self.occluder_present(t)
+        if present.any():
+            oh = self.occluder_scene.cast(origins, dirs)
+            _merge(hits, oh, present & (oh.t < hits.t), oh.normal)
         if np.ndim(t) == 0:
             P = self.leader_poses(float(t))
             R = P.R[0]
@@ -295,12 +331,7 @@ class World:
             d_l = np.einsum("nji,nj->ni", P.R, dirs)
             lh = self.leader_scene.cast(o_l, d_l)
             n_w = np.einsum("nij,nj->ni", P.R, lh.normal)
-        closer = lh.t < hits.t
-        if closer.any():
-            hits.t = np.where(closer, lh.t, hits.t)
-            hits.material = np.where(closer, lh.material, hits.material)
-            hits.instance = np.where(closer, -1, hits.instance)
-            hits.normal = np.where(closer[:, None], n_w, hits.normal)
+        _merge(hits, lh, lh.t < hits.t, n_w)
         return hits
 
     # ------------------------------------------------------------------ truth
