@@ -9,6 +9,16 @@ optionally recorded (``--record DIR``) and viewed (``--view``).
   sends that ``SafetyCommand`` (source ``cli``) — the CLI e-stop; SIGUSR1 is an e-stop too.
 - ``--emulate sim:SCENARIO``: every device is its emulator fed by the simulator (lockstep);
   the stack steers the emulated motors and is armed at start, as in ``agrihil demo``.
+- ``--emulate replay:LOG``: every device with raw traffic in the recording LOG gets that
+  traffic back over an in-memory wire, byte for byte at its recorded times, into its
+  unmodified driver (``agrihil.logging.replay``; a device without raw traffic is re-encoded
+  from its decoded topic). The stack runs on it, armed at start, so ``/control/request``,
+  ``/control/steering`` and ``/safety/state`` show what it would have commanded. Nothing
+  real is driven: no device URL of the config is opened, recorded CAN traffic is not
+  replayed, and ``Drive`` is left out, so the supervisor's output reaches no motor; the
+  wheel odometry the controllers need is the recording's own ``/odom``, published again at
+  its recorded times.
+  Lockstep, deterministic; the run covers the recording (``--duration`` does not apply).
 
 Ctrl-C, SIGTERM and SIGHUP stop the vehicle *through the supervisor* (a ``stop`` with its
 bounded deceleration) and wait until it stands (at most ``STOP_WAIT_S``) before the graph
@@ -38,7 +48,8 @@ def run(
     record: Path | None = typer.Option(None, "--record", help="Also record everything into DIR"),
     view: bool = typer.Option(False, "--view", help="Stream the run to a rerun viewer."),
     emulate: str | None = typer.Option(None, "--emulate", help="sim:SCENARIO — every device "
-                                       "is its emulator, fed by the simulator"),
+                                       "is its emulator, fed by the simulator; replay:LOG — "
+                                       "fed by a recording's raw traffic"),
     duration: float | None = typer.Option(None, "--duration", help="Seconds to run (default: "
                                           "until Ctrl-C; a scenario's duration with --emulate)"),
     arm: bool = typer.Option(False, "--arm", help="Arm the safety supervisor once every device "
@@ -70,8 +81,12 @@ def run(
 def _emulated(emulate: str, config: Path, vehicle: Any, record: Path | None, view: bool,
               duration: float | None) -> None:
     kind, _, arg = emulate.partition(":")
+    if kind == "replay" and arg:
+        _replayed(Path(arg), vehicle, record)
+        return
     if kind != "sim" or not arg:
-        raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO (agrihil sim --list)")
+        raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO (agrihil sim --list) "
+                        "or replay:LOG (a recording)")
     from agrihil.commands.sim_cmd import kpi_table, run_recorded
     from agrihil.figures import console
 
@@ -83,6 +98,39 @@ def _emulated(emulate: str, config: Path, vehicle: Any, record: Path | None, vie
     console().print(kpi_table(figs))
     if record is not None:
         print(f"recorded into {record} (summary.json beside it)")
+
+
+def _replayed(log: Path, vehicle: Any, record: Path | None) -> None:
+    from agrihil.control.safety import SafetySupervisor
+    from agrihil.figures import Figures
+    from agrihil.logging.replay import RecordedTopics, replay
+    from agrihil.sim.closed_loop import AutoArm
+    from agrihil.stack import build_stack
+
+    if not log.exists():
+        raise UserError(f"--emulate replay:{log}: no such recording")
+    sup: list[Any] = []
+
+    def stack(v: Any) -> list[Any]:
+        comps = build_stack(v, drive=False)  # no Drive: nothing below the supervisor moves
+        sup.extend(c for c in comps if isinstance(c, SafetySupervisor))
+        return [*comps, RecordedTopics(log, ["/odom"]), AutoArm(source="run --emulate replay")]
+
+    with tempfile.TemporaryDirectory(prefix="agrihil-run-") as tmp:
+        out = record or Path(tmp) / "run"
+        s = replay(log, out, vehicle=vehicle, pipeline=stack, progress=sys.stderr.isatty())
+        if sup:
+            s["safety_events"] = sup[0].figures()
+            import json
+
+            (out / "summary.json").write_text(json.dumps(s, indent=2, default=str) + "\n")
+    Figures("run", s["inputs"], s["figures"], s["by_method"]).print()
+    for name, why in s["devices_not_replayed"].items():
+        print(f"not replayed: {name}: {why}")
+    for e in s.get("safety_events", []):
+        print(f"safety {e['t_s']:.2f} s: {e['state']} ({e['reason']})")
+    if record is not None:
+        print(f"recorded into {record / 'replay.mcap'} (summary.json beside it)")
 
 
 class DeviceWatch:

@@ -109,6 +109,37 @@ class RawPlayback(Component):
         self.link.close()
 
 
+class RecordedTopics(Component):
+    """Decoded messages of some topics of a recording, published again at their recorded
+    times: what no wire can replay (``/odom``, which ``Drive`` made from the CAN drives'
+    states; recorded CAN traffic is not replayed)."""
+
+    def __init__(self, log: str | Path, topics: list[str]) -> None:
+        super().__init__("replay/recorded_topics")
+        self.log, self.topics = log, topics
+        self.sent = 0
+        self._it: Iterator[Any] | None = None
+
+    def on_start(self) -> None:
+        from agrihil.logging import bagio, rosmsgs
+
+        self._it = ((m.topic, rosmsgs.decode(m.msgtype, m.msg, m.log_ns), m.log_ns)
+                    for m in bagio.iter_messages(self.log, self.topics))
+        self._schedule_next()
+
+    def _schedule_next(self) -> None:
+        nxt = next(self._it, None) if self._it is not None else None
+        if nxt is not None:
+            topic, msg, t = nxt
+            self.runtime.scheduler.call_at(max(self.now_ns(), t), self._send, topic, msg,
+                                           owner=self.name)
+
+    def _send(self, topic: str, msg: Any) -> None:
+        self.publish(topic, msg)
+        self.sent += 1
+        self._schedule_next()
+
+
 def sampling_lead_ns(feed: bag_import.DeviceFeed) -> int:
     """How long before a message's stamp the device's emulator asks its source for it.
 
