@@ -5,8 +5,24 @@ serial links against the clean run.
 
     python benchmarks/bench_corruption.py [--rate 1e-3] [--duration 10]
 
-A SCIP MD reply of the URG-04LX is 2137 bytes and any corrupted byte drops it (the 6-bit line
-checksum plus SCIP's 0x30–0x6F character range), so at 1e-3 about 12 % of scans arrive.
+A SCIP MD reply of the URG-04LX is 2137 bytes. Dropped whole on any corrupted byte (the 6-bit
+line checksum plus SCIP's 0x30–0x6F character range), only (1 − p)^2137 ≈ 12 % of scans would
+arrive at 1e-3; the driver blanks a bad 64-character data line's steps instead (the
+``scip`` module doc), so the scan rate column is well above the whole-reply column.
+
+Measured here (2 cores at load ~15, 10 s closed loop; lateral offset in cm):
+
+    byte error rate  scans/s  (1-p)^bytes·10
+            0.0e+00    10.00           10.00
+            3.3e-04     9.60            4.90
+            1.0e-03     7.70            1.18   (before block blanking: 1.12 scans/s)
+
+    links                  RMS   p95   max   driven  safety
+    clean                  1.36  1.89  1.91  2.65 m  active throughout
+    ahrs+gnss              1.20  1.77  1.78  2.65 m  active throughout
+    front_lidar            8.75 14.51 15.19  2.62 m  active throughout
+    front_lidar+ahrs+gnss  8.76 15.39 17.02  2.62 m  active throughout
+                                                     (before: 3.71 / 7.47, stopped at 7.7 s)
 """
 
 from __future__ import annotations
