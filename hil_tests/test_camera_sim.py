@@ -141,3 +141,31 @@ def test_every_camera_driver_type_resolves_and_a_lone_sim_camera_sees_ground():
     assert got[0].intrinsics.fx == pytest.approx(80 / math.tan(math.radians(35)))
     pts, _ = depth_to_base(got[0].depth, got[0].intrinsics, got[0].mount)
     assert np.abs(pts[:, 2]).max() < 1e-4
+
+
+def test_a_leader_scenarios_occluder_hides_the_leader_from_the_simulated_camera(tmp_path):
+    """``leader.occluder``: a box on the leader's path, drawn only in its time window."""
+    from closed_loop_fixtures import ROOT, scenario_file
+
+    from agrihil.config import load_vehicle
+    from agrihil.sim.run import build_simulation
+    from agrihil.sim.scenario import load_scenario
+
+    sc = load_scenario(scenario_file(tmp_path, "leader-straight", leader={
+        "wait_s": 600.0, "occluder": {"at_m": 6.0, "from_s": 1.0, "until_s": 2.0}}))
+    sim = build_simulation(sc, load_vehicle(ROOT / "configs" / "follower_tractor.yaml"),
+                           render_scale=0.1, truth=False)
+    cam = sim.sources["camera"]
+    seen: list[int] = []
+    cam.truth = lambda topic, m: seen.append(int(m.intensities.max()) if
+                                             topic.endswith("/leader") and len(m.intensities)
+                                             else 0) if topic.endswith("/leader") else None
+    depth = []
+    for t in (0.5, 1.5, 2.5):
+        f = cam.sample(int(t * 1e9))
+        h, w = f.depth.shape
+        depth.append(float(np.nanmedian(f.depth[h // 3:h // 2, w // 3:2 * w // 3])))
+    assert seen[0] > 0 and seen[2] == seen[0]  # the leader in view before and after
+    assert seen[1] == 0  # hidden while the box stands between
+    # the camera (2.9 m ahead of the rear axle) sees the box's face 2.6 m away, not the leader
+    assert depth[1] < 3.5 < 6.0 < depth[0]
