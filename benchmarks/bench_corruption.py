@@ -23,6 +23,12 @@ Measured here (2 cores at load ~15, 10 s closed loop; lateral offset in cm):
     front_lidar            8.75 14.51 15.19  2.62 m  active throughout
     front_lidar+ahrs+gnss  8.76 15.39 17.02  2.62 m  active throughout
                                                      (before: 3.71 / 7.47, stopped at 7.7 s)
+
+Why the corrupted runs miss "within 10 % of clean": not the data. Open loop (scripted pilot,
+8 s) the LiDAR row estimates with and without 1e-3 corruption agree within 0.5 cm frame by
+frame, and a clean closed-loop run with the URG streaming every other scan (``interval: 1``,
+5 Hz, no corruption) gives 7.50 / 13.96 / 14.97 cm, the same as the corrupted runs: the
+row-following loop on LiDAR rows degrades when the estimates come at 5–8 Hz instead of 10.
 """
 
 from __future__ import annotations

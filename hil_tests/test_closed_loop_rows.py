@@ -12,7 +12,8 @@ from closed_loop_fixtures import closed_loop, event, paddy, paddy_weeder
 # The "1 in 1000 bytes corrupted on every serial link, KPIs within 10 % of clean" is
 # not here: it does not hold today. Since the Hokuyo driver blanks bad blocks instead of
 # dropping scans, 77 % of scans arrive and the weeder is never stopped, but its lateral RMS
-# is 8.8 cm against 1.4 cm clean (benchmarks/bench_corruption.py; see the closing note).
+# is 8.8 cm against 1.4 cm clean. A clean run at 5 Hz LiDAR does as badly (7.5 cm): the loop,
+# not the data (benchmarks/bench_corruption.py's docstring; see the closing note).
 
 
 @pytest.mark.slow
