@@ -162,7 +162,11 @@ class LeaderConfig(Strict):
         "depth: nearest large object in the driving corridor (no training); learned: a YOLO "
         "network in ONNX (model); marker: an ArUco board centred on the rear window"))
     camera: str | None = Field(None, description="camera device name (default: the first camera)")
-    model: str | None = Field(None, description="learned: a YOLOv5/v8 ONNX file of the cab window")
+    model: str | None = Field(None, description=(
+        "learned: none for the shipped window network, a .pt checkpoint of it "
+        "(agrihil train leader-detector), or a user's YOLOv5/v8 .onnx file of the cab window"))
+    runtime: Literal["torch", "opencv"] = Field("torch", description=(
+        "learned, window network: torch, or opencv (cv2.dnn on its ONNX export)"))
     input_size: Annotated[int, Field(ge=32, le=2048)] = 640
     layout: Literal["auto", "v5", "v8"] = "auto"
     window_class: Annotated[int, Field(ge=0)] = 0

@@ -7,11 +7,14 @@ Xavier; our goal for a learned detector is ≥ 30 fps on this 2-core CPU).
 - ``yolo``: a YOLO-shaped network (a strided conv backbone to stride 32 and a v8-style head,
   ~0.4 M parameters, random weights: the cost is the architecture's, not a trained model's)
   at 320×320 and 640×640 input, run side by side by torch (1 thread and 2) and by OpenCV's
-  ``cv2.dnn`` on the same network exported to ONNX, plus our letterbox/decode/NMS.
+  ``cv2.dnn`` on the same network exported to ONNX, plus our letterbox/decode/NMS;
+- ``window``: the shipped window network (``agrihil/models/leader_window.pt``, 256×160
+  input) through the whole ``learned`` detector on a 640×400 frame (resize, network, peak
+  decoding), by torch and by ``cv2.dnn`` on its ONNX export, 1 thread and 2.
 
 Wall-clock medians over ``--repeats`` (the machine is shared: the minimum is printed too).
 
-    python benchmarks/bench_leader.py [--repeats 20] [--json]
+    python benchmarks/bench_leader.py [--repeats 20] [--only depth,marker,yolo,window] [--json]
 """
 
 from __future__ import annotations
@@ -151,15 +154,41 @@ def bench_yolo(figs: Figures, repeats: int) -> None:
                 figs.add("rate_fps", round(1e3 / med, 1), method=m)
 
 
+def bench_window(figs: Figures, repeats: int) -> None:
+    import cv2
+    import torch
+
+    from agrihil.perception.leader.window_detector import WindowDetector
+
+    rng = np.random.default_rng(0)
+    frame = RgbdFrame(0, 0, "camera_optical", rng.integers(0, 255, (400, 640, 3), np.uint8),
+                      np.full((400, 640), np.nan, np.float32), INTR, MOUNT)
+    for runtime in ("torch", "opencv"):
+        det = WindowDetector(runtime=runtime)
+        figs.inputs["window_parameters"] = int(sum(p.numel() for p in det.net.parameters()))
+        for threads in (1, 2):
+            torch.set_num_threads(threads)
+            cv2.setNumThreads(threads)
+            med, best = _timed(lambda: det.detect(frame), repeats)
+            m = f"window_{runtime}_256x160_{threads}thr"
+            figs.add("frame_time_ms", round(med, 2), method=m)
+            figs.add("frame_time_min_ms", round(best, 2), method=m)
+            figs.add("rate_fps", round(1e3 / med, 1), method=m)
+
+
+BENCHES = {"depth": bench_depth, "marker": bench_marker, "yolo": bench_yolo,
+           "window": bench_window}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20)
+    ap.add_argument("--only", default=",".join(BENCHES), help="comma-separated benches")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     figs = Figures("bench leader", inputs={"repeats": a.repeats, "frame": "640x400"})
-    bench_depth(figs, a.repeats)
-    bench_marker(figs, a.repeats)
-    bench_yolo(figs, a.repeats)
+    for name in a.only.split(","):
+        BENCHES[name](figs, a.repeats)
     figs.print(a.json)
 
 

@@ -83,9 +83,7 @@ def test_letterbox_and_layout_detection() -> None:
     np.testing.assert_allclose(scores[:4], [0.9, 0.8, 0.1, 0.7])
 
 
-def test_learned_without_a_model_or_with_a_bad_one_says_so(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="needs leader.model"):
-        make_detector(LeaderConfig(detector="learned"))
+def test_learned_with_a_bad_onnx_model_says_so(tmp_path: Path) -> None:
     bad = tmp_path / "bad.onnx"
     bad.write_bytes(b"not a network")
     with pytest.raises(ValueError, match="cannot load it as ONNX"):

@@ -83,7 +83,8 @@ def leader(
                                   "after the recording's first message"),
     detector: str | None = typer.Option(None, "--detector", help="depth or learned (default: "
                                         "the recorded vehicle's leader.detector)"),
-    model: Path | None = typer.Option(None, "--model", help="learned: a YOLOv5/v8 ONNX file"),
+    model: Path | None = typer.Option(None, "--model", help="learned: a window-net .pt "
+                                     "(default: the shipped one) or a YOLOv5/v8 .onnx file"),
 ) -> None:
     """Seed 004 Table 4 from a recording: max |error|, mean and RMS of the longitudinal and
     lateral position of the leader's cab window, overall and within 10 m of the camera;

@@ -5,7 +5,9 @@ the camera frames (``/<camera>/rgbd/{color,depth,camera_info}``) one at a time a
 leader pipeline's estimator (``agrihil.perception.leader.estimator``) on each, offline, with
 fusion's pose at the frame's time (``/fusion/pose``; the simulator's ``/truth/pose`` when the
 recording has no fusion), each frame timed. Estimates already in the recording (``/leader``,
-e.g. from ``agrihil sim --fusion`` or ``agrihil replay --pipeline leader``) are scored too.
+e.g. from ``agrihil sim --fusion`` or ``agrihil replay --pipeline leader``) are scored too,
+and so is positioning alone on the simulator's own window box (``truth_box_measured``); the
+detector's window box is compared with that box (``window_iou_median_ratio``).
 
 Reference: the simulator's ``/truth/leader`` (cab rear-window centre in base_link) and its
 per-frame window boxes ``/truth/<camera>/leader``; or, as seed 004 §3.2 did, the leader's own
@@ -173,7 +175,9 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
     from agrihil.logging import bagio
     from agrihil.perception.leader import scoring
     from agrihil.perception.leader.component import make_detector
+    from agrihil.perception.leader.detector import Detection, box_iou
     from agrihil.perception.leader.estimator import LeaderEstimator
+    from agrihil.perception.leader.positioning import locate
 
     mount = vehicle.devices[cam].mount.pose()
     fused, truth_pose = first["fused"], first["truth_pose"]
@@ -190,6 +194,7 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
     intr: Any = None
     samples: dict[str, scoring.Samples] = defaultdict(scoring.Samples)
     cost_ms: list[float] = []
+    ious: list[float] = []
     first_ns = first["t0"] + int(start_s * 1e9)
     for m in bagio.iter_messages(recording, [t for t in cam_topics if t in types]):
         for frame in asm.add(roles[m.topic], m.msg, m.log_ns):
@@ -208,6 +213,15 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
             mm = r.measurement
             samples[f"{detector}_measured"].add(mm is not None, *(mm.base[:2] if mm else
                                                                   (math.nan, math.nan)))
+            tb = first["boxes"].get(frame.stamp_ns)
+            if tb is not None:  # positioning alone: the simulator's own window box
+                box = Detection(*tb, 1.0) if np.isfinite(tb).all() else None
+                tp = locate(frame.depth, box, frame.intrinsics, mount, est.shrink) if box else None
+                samples["truth_box_measured"].add(tp is not None, *(tp.base[:2] if tp else
+                                                                    (math.nan, math.nan)))
+                if box is not None and r.detection is not None:
+                    d = r.detection
+                    ious.append(box_iou((d.u0, d.v0, d.u1, d.v1), tuple(tb)))
             rec = first["recorded"].get(frame.stamp_ns)
             if first["recorded"]:
                 samples["recorded"].add(rec is not None and rec.detected,
@@ -235,6 +249,7 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
             vals["implausible_jumps_count"] = est.stats.jumps
             vals["track_rejected_count"] = est.track.stats.rejected
             vals["track_resets_count"] = est.track.stats.resets
+            vals["window_iou_median_ratio"] = float(np.median(ious)) if ious else math.nan
         for k, v in vals.items():
             figs.add(k, _round(v), method=name)
         err = scoring.errors(s, ref)

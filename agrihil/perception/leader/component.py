@@ -37,10 +37,14 @@ PATH_TOPIC = "/leader/path"
 POSE_TOPIC = "/fusion/pose"
 
 def _learned(cfg: LeaderConfig) -> Detector:
-    if cfg.model is None:
-        raise ValueError("leader.detector learned needs leader.model: a YOLOv5/v8 ONNX file")
-    return YoloOnnxDetector(cfg.model, YoloConfig(cfg.input_size, cfg.layout, cfg.window_class,
-                                                  cfg.tractor_class, cfg.score_threshold))
+    """The shipped window network (or a ``.pt`` checkpoint of it); a ``.onnx`` model is a
+    user's YOLOv5/v8 network."""
+    if cfg.model is not None and cfg.model.lower().endswith(".onnx"):
+        return YoloOnnxDetector(cfg.model, YoloConfig(cfg.input_size, cfg.layout, cfg.window_class,
+                                                      cfg.tractor_class, cfg.score_threshold))
+    from agrihil.perception.leader.window_detector import WindowDetector
+
+    return WindowDetector(cfg.model, cfg.score_threshold, cfg.runtime)
 
 
 def _marker(cfg: LeaderConfig) -> Detector:

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from agrihil.perception.leader.detector import box_iou
 from agrihil.perception.leader.window_net import (INPUT_H, INPUT_W, STRIDE, WindowNet, decode,
                                                   save)
 
@@ -160,14 +161,6 @@ def batch_tensors(samples: list[Sample], classes: int) -> tuple[torch.Tensor, ..
     return x, *(torch.from_numpy(np.stack([ti[k] for ti in t])) for k in range(3))
 
 
-def iou(a: np.ndarray, b: np.ndarray) -> float:
-    iw = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
-    return inter / union if union > 0 else 0.0
-
-
 def average_precision(net: WindowNet, samples: list[Sample], cls: int, iou_min: float = 0.5) -> float:
     """VOC-style AP (all-point interpolation) of one class at IoU ``iou_min``."""
     net.eval()
@@ -183,7 +176,7 @@ def average_precision(net: WindowNet, samples: list[Sample], cls: int, iou_min: 
             for d in dets:
                 best, j = 0.0, -1
                 for k, t in enumerate(truth):
-                    v = iou(np.array([d.u0, d.v0, d.u1, d.v1]), t)
+                    v = box_iou((d.u0, d.v0, d.u1, d.v1), tuple(t))
                     if v > best and not used[k]:
                         best, j = v, k
                 hit = best >= iou_min

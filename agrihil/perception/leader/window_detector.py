@@ -1,0 +1,68 @@
+"""The ``learned`` leader detector on the project's own window network (``window_net``): the
+shipped ``agrihil/models/leader_window.pt`` unless the config names another checkpoint.
+
+Runtime: ``torch`` (eager, one thread) or ``opencv`` (the checkpoint exported to ONNX in
+memory and run by ``cv2.dnn``); ``benchmarks/bench_leader.py`` measures both, and the
+default is the faster one there (torch).
+"""
+
+from __future__ import annotations
+
+import io
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from agrihil.messages import RgbdFrame
+from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
+from agrihil.perception.leader.window_net import INPUT_H, INPUT_W, decode, load, to_input
+
+RUNTIMES = ("torch", "opencv")
+LABELS = (CAB_WINDOW, TRACTOR)
+
+
+def shipped_model() -> Path:
+    return Path(str(resources.files("agrihil") / "models" / "leader_window.pt"))
+
+
+class WindowDetector:
+    name = "learned"
+
+    def __init__(self, model: str | Path | None = None, score_threshold: float = 0.3,
+                 runtime: str = "torch") -> None:
+        import torch
+
+        if runtime not in RUNTIMES:
+            raise ValueError(f"leader runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
+        path = Path(model) if model is not None else shipped_model()
+        if not path.is_file():
+            raise ValueError(f"leader model {path}: no such file")
+        self.net, self.meta = load(str(path))
+        self.classes = self.net.classes
+        self.threshold = score_threshold
+        self.runtime = runtime
+        self._cv = None
+        if runtime == "opencv":
+            import cv2
+
+            buf = io.BytesIO()
+            torch.onnx.export(self.net, torch.zeros(1, 3, INPUT_H, INPUT_W), buf, dynamo=False)
+            self._cv = cv2.dnn.readNetFromONNX(np.frombuffer(buf.getvalue(), np.uint8))
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """The raw output map (5·C, h, w) of one input tensor."""
+        if self._cv is not None:
+            self._cv.setInput(x)
+            return np.asarray(self._cv.forward())[0]
+        import torch
+
+        with torch.inference_mode():
+            return self.net(torch.from_numpy(x))[0].numpy()
+
+    def detect(self, frame: RgbdFrame) -> list[Detection]:
+        h, w = frame.rgb.shape[:2]
+        boxes = decode(self.forward(to_input(frame.rgb)), self.classes, self.threshold,
+                       w / INPUT_W, h / INPUT_H)
+        return [Detection(max(b.u0, 0.0), max(b.v0, 0.0), min(b.u1, float(w)), min(b.v1, float(h)),
+                          b.score, LABELS[b.cls]) for b in boxes if b.cls < len(LABELS)]

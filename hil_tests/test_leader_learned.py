@@ -1,0 +1,127 @@
+"""The project's own learned leader detector: output decoding, the shipped model on a
+simulated frame, and the trainer (resume, the CLI on two images)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from agrihil.config import LeaderConfig  # noqa: E402
+from agrihil.perception.leader import train_window as tw  # noqa: E402
+from agrihil.perception.leader.component import make_detector  # noqa: E402
+from agrihil.perception.leader.detector import box_iou  # noqa: E402
+from agrihil.perception.leader.window_net import STRIDE, WindowNet, decode  # noqa: E402
+
+
+def _logit(p: float) -> float:
+    return math.log(p / (1 - p))
+
+
+def test_decode_reads_peaks_sizes_and_offsets_off_a_synthetic_map() -> None:
+    C, h, w = 2, 20, 32
+    out = np.full((5 * C, h, w), 0.0, np.float32)
+    out[:C] = _logit(0.01)
+    out[0, 5, 10] = _logit(0.9)   # a window: 3 × 2 cells, centre offset (+0.25, −0.25)
+    out[0, 5, 11] = _logit(0.6)   # its neighbour: not a local maximum
+    out[C + 0:C + 2, 5, 10] = math.log(3.0), math.log(2.0)
+    out[3 * C + 0:3 * C + 2, 5, 10] = 0.25, -0.25
+    out[1, 12, 20] = _logit(0.7)  # a tractor, 4 × 4 cells, no offset
+    out[C + 2:C + 4, 12, 20] = math.log(4.0)
+    out[0, 18, 2] = _logit(0.2)   # under the threshold
+    boxes = decode(out, C, 0.3, scale_u=2.0, scale_v=1.0)
+    assert [(b.cls, round(b.score, 3)) for b in boxes] == [(0, 0.9), (1, 0.7)]
+    win, trac = boxes
+    cx, cy = (10.75 * STRIDE, 5.25 * STRIDE)
+    np.testing.assert_allclose([win.u0, win.v0, win.u1, win.v1],
+                               [(cx - 12) * 2, cy - 8, (cx + 12) * 2, cy + 8], atol=1e-4)
+    np.testing.assert_allclose([trac.u0, trac.v0, trac.u1, trac.v1],
+                               [(164 - 16) * 2, 100 - 16, (164 + 16) * 2, 100 + 16], atol=1e-4)
+
+
+def test_training_targets_decode_back_to_their_boxes() -> None:
+    boxes = np.array([[0, 101.0, 40.0, 131.0, 62.0], [1, 80.0, 30.0, 150.0, 110.0]], np.float32)
+    heat, reg, _ = tw.targets(boxes, 2)
+    out = np.concatenate([np.log(np.clip(heat, 1e-6, 1 - 1e-6) / np.clip(1 - heat, 1e-6, 1)), reg])
+    got = decode(out, 2, 0.99)
+    assert sorted(b.cls for b in got) == [0, 1]
+    for b in got:
+        np.testing.assert_allclose([b.u0, b.v0, b.u1, b.v1], boxes[b.cls, 1:], atol=1e-3)
+
+
+def test_learned_defaults_to_the_shipped_model() -> None:
+    det = make_detector(LeaderConfig(detector="learned"))  # a .onnx model: test_leader_yolo
+    assert type(det).__name__ == "WindowDetector" and det.name == "learned"
+    assert det.meta["epochs"] >= 1 and det.meta["ap50"]["window"] > 0.8
+
+
+def test_shipped_model_finds_the_cab_window_on_a_rendered_frame() -> None:
+    from agrihil.sim.leader_frames import camera, variants
+
+    v = next(x for x in variants() if x.path == "s_curve" and x.light == "overcast")
+    cam, truth = camera(v)
+    frame = cam.sample(int(7.0e9))  # leader about 9 m away, on the S-curve
+    pts = truth[f"/truth/{cam.name}/leader"]
+    win = pts.points[pts.labels == 8][:, :2].reshape(-1)  # Material.CAB_WINDOW corners
+    det = make_detector(LeaderConfig(detector="learned"))
+    found = [d for d in det.detect(frame) if d.label == "cab_window"]
+    assert found, "no window found"
+    iou = box_iou((found[0].u0, found[0].v0, found[0].u1, found[0].v1), tuple(win))
+    assert iou > 0.6, iou
+
+
+def _two_images(root: Path) -> None:
+    import cv2
+
+    (root / "images").mkdir(parents=True)
+    (root / "labels").mkdir()
+    for k in range(2):
+        img = np.full((200, 320, 3), (90, 120, 140), np.uint8)
+        cv2.rectangle(img, (100 + 20 * k, 50), (180 + 20 * k, 150), (30, 30, 200), -1)
+        cv2.rectangle(img, (115 + 20 * k, 60), (165 + 20 * k, 95), (70, 60, 50), -1)
+        cv2.imwrite(str(root / "images" / f"f{k}.png"), img)
+        (root / "labels" / f"f{k}.txt").write_text(
+            f"0 {(140 + 20 * k) / 320} {77.5 / 200} {50 / 320} {35 / 200}\n"
+            f"1 {(140 + 20 * k) / 320} {0.5} {80 / 320} {0.5}\n")
+
+
+def test_trainer_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    _two_images(tmp_path / "data")
+    data = tw.read_folder(tmp_path / "data")
+    assert len(data) == 2 and data[0].boxes.shape == (2, 5)
+    ck = tmp_path / "checkpoint.pt"
+    torch.manual_seed(1)
+    net = WindowNet((4, 4, 4, 8, 8, 8, 8))
+    h1 = tw.train(net, data, tw.TrainConfig(epochs=2, batch=2), ck, stop_after=1)  # cut short
+    net2 = WindowNet((4, 4, 4, 8, 8, 8, 8))
+    h2 = tw.train(net2, data, tw.TrainConfig(epochs=2, batch=2), ck)
+    assert h1.epoch == 1 and h2.epoch == 2
+    assert h2.losses[0] == h1.losses[0]  # epoch 1 came from the checkpoint, not re-run
+    torch.manual_seed(1)
+    fresh = WindowNet((4, 4, 4, 8, 8, 8, 8))
+    h3 = tw.train(fresh, data, tw.TrainConfig(epochs=2, batch=2), tmp_path / "other.pt")
+    assert h3.losses == pytest.approx(h2.losses)  # resumed = uninterrupted (seeded)
+
+
+def test_train_command_writes_a_model_and_its_card(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+
+    _two_images(tmp_path / "user")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(app, ["train", "leader-detector", "--out", str(out), "--images",
+                                 str(tmp_path / "user"), "--frames-per-variant", "0",
+                                 "--epochs", "1", "--batch", "2"])
+    assert r.exit_code == 0, r.output
+    det = make_detector(LeaderConfig(detector="learned", model=str(out / "leader_window.pt")))
+    assert det.meta["train_frames"] == 1 and det.meta["epochs"] == 1
+    card = (out / "leader_window.md").read_text()
+    assert "agrihil train leader-detector" in card and "user" in card
+    r = CliRunner().invoke(app, ["train", "leader-detector", "--out", str(out), "--images",
+                                 str(tmp_path / "nope"), "--frames-per-variant", "0"])
+    assert "not a folder" in str(r.exception)  # a UserError: one line, exit 2 from agrihil
