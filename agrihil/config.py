@@ -165,8 +165,8 @@ class LeaderConfig(Strict):
     model: str | None = Field(None, description=(
         "learned: none for the shipped window network, a .pt checkpoint of it "
         "(agrihil train leader-detector), or a user's YOLOv5/v8 .onnx file of the cab window"))
-    runtime: Literal["torch", "opencv"] = Field("torch", description=(
-        "learned, window network: torch, or opencv (cv2.dnn on its ONNX export)"))
+    runtime: Literal["torch", "opencv"] = Field("opencv", description=(
+        "learned, window network: opencv (cv2.dnn on its ONNX export, the faster here) or torch"))
     input_size: Annotated[int, Field(ge=32, le=2048)] = 640
     layout: Literal["auto", "v5", "v8"] = "auto"
     window_class: Annotated[int, Field(ge=0)] = 0

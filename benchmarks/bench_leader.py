@@ -169,8 +169,12 @@ def bench_window(figs: Figures, repeats: int) -> None:
         for threads in (1, 2):
             torch.set_num_threads(threads)
             cv2.setNumThreads(threads)
+            c0 = time.process_time()
             med, best = _timed(lambda: det.detect(frame), repeats)
+            cpu = (time.process_time() - c0) * 1e3 / (repeats + 1)
             m = f"window_{runtime}_256x160_{threads}thr"
+            # CPU time per frame: on a loaded machine, what a 1-thread run would take idle
+            figs.add("frame_cpu_ms", round(cpu, 2), method=m)
             figs.add("frame_time_ms", round(med, 2), method=m)
             figs.add("frame_time_min_ms", round(best, 2), method=m)
             figs.add("rate_fps", round(1e3 / med, 1), method=m)

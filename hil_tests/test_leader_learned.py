@@ -57,6 +57,10 @@ def test_learned_defaults_to_the_shipped_model() -> None:
     det = make_detector(LeaderConfig(detector="learned"))  # a .onnx model: test_leader_yolo
     assert type(det).__name__ == "WindowDetector" and det.name == "learned"
     assert det.meta["epochs"] >= 1 and det.meta["ap50"]["window"] > 0.8
+    assert det.runtime == "opencv"  # the faster here (benchmarks/bench_leader.py --only window)
+    x = np.random.default_rng(0).uniform(0, 1, (1, 3, 160, 256)).astype(np.float32)
+    other = make_detector(LeaderConfig(detector="learned", runtime="torch"))
+    np.testing.assert_allclose(det.forward(x), other.forward(x), atol=2e-3)
 
 
 def test_shipped_model_finds_the_cab_window_on_a_rendered_frame() -> None:
