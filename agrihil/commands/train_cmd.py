@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import typer
 
+from agrihil.commands import train_leader, train_rowseg
+
 app = typer.Typer(help="Train the project's networks on this CPU: progress bar, resumable "
                   "checkpoints, a seed; writes a checkpoint and its model card.",
                   no_args_is_help=True)
 # one line per trainer: app.command("NAME")(module.function)
-from agrihil.commands import train_rowseg  # noqa: E402
-
+app.command("leader-detector")(train_leader.leader_detector)
 app.command("row-seg")(train_rowseg.row_seg)
