@@ -65,6 +65,8 @@ from agrihil.runtime import DIAGNOSTICS_TOPIC, Component
 
 SYNC_PREFIX = "/fusion/sync"
 POSE_TOPIC = "/fusion/pose"
+PREDICTED_POSE_TOPIC = "/fusion/pose/predicted"
+REPLAY_STEP_NS = 50_000_000  # the predicted pose's fork replays the queue in steps this long
 LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
 GROUND_CLOUD_TOPIC = "/fusion/ground_cloud"
 ODOM_TOPIC = "/odom"
@@ -238,6 +240,15 @@ class PoseComponent(Component):
     epoch, later than the IMU samples of the same instant), then processed by stamp. The pose
     therefore lags real time by ``delay_s``; clouds are built for past scan times anyway.
 
+    ``predict_hz``: the pose at the newest IMU/odometry input as well, on
+    ``/fusion/pose/predicted`` (at that rate, by stamp; None: none), for what must not wait
+    ``delay_s`` (the LiDAR scan line rows are found in). A fork of the filter runs ahead on
+    the queued IMU and odometry inputs; it is forked anew whenever the filter has fused a fix
+    or a heading, which the fork never sees. The fork dead-reckons (no fix comes within the
+    queue's span), so it takes only the newest input of each kind per ``1/predict_hz`` when
+    it publishes, and per ``REPLAY_STEP_NS`` when it replays the queue after a fork: the cost
+    of a few filter steps per pose, not one per input. Its source ends in ``predicted``.
+
     The local plane's origin is the configured one or, without one, the first fix of the best
     quality seen within ``origin_window_s`` of the first fix (at once on an RTK fixed one), so
     every run over the same data puts the world frame in the same place; it is published in a
@@ -250,8 +261,14 @@ class PoseComponent(Component):
                  odom_topic: str | None = ODOM_TOPIC, estimator: PoseEstimator,
                  projection: LocalProjection, name: str = "pose", delay_s: float = 0.15,
                  publish_hz: float = 50.0, origin_window_s: float = 10.0,
-                 ahrs_yaw_sigma_rad: float | None = None, ahrs_yaw_every_s: float = 0.1) -> None:
+                 ahrs_yaw_sigma_rad: float | None = None, ahrs_yaw_every_s: float = 0.1,
+                 predict_hz: float | None = 50.0) -> None:
         super().__init__(name)
+        self.predict_period_ns = int(NS_PER_S / predict_hz) if predict_hz else None
+        self._head: PoseEstimator | None = None  # the fork that runs ahead (predicted pose)
+        self._last_pred: int | None = None
+        self._ahead: list[tuple[str, Any]] = []  # inputs the fork has not run yet
+        self.predicted = 0
         self.origin_window_ns = int(origin_window_s * NS_PER_S)
         self._origin_candidates: list[GnssFix] = []
         self.origin_fix: GnssFix | None = None
@@ -284,14 +301,42 @@ class PoseComponent(Component):
             self.late += 1  # older than what the filter already passed: counted, dropped
             return
         heapq.heappush(self._q, (msg.stamp_ns, next(self._seq), kind, msg))
+        if self.predict_period_ns is not None and kind in ("imu", "odom"):
+            self._predict(kind, msg)
 
     def drain(self) -> None:
         horizon = self.now_ns() - self.delay_ns
         while self._q and self._q[0][0] <= horizon:
             t, _, kind, msg = heapq.heappop(self._q)
             self._processed_to = t
+            yaw_fused = self._last_ahrs_yaw_ns
             self._process(kind, msg)
+            if kind in ("fix", "heading") or self._last_ahrs_yaw_ns != yaw_fused:
+                self._head = None  # the filter has what the fork lacks: fork again
             self._maybe_publish()
+
+    def _predict(self, kind: str, msg: Any) -> None:
+        period = self.predict_period_ns or 0
+        self._ahead.append((kind, msg))
+        if self._last_pred is not None and msg.stamp_ns - self._last_pred < period:
+            return
+        head = self._head
+        if head is None:
+            if not self.ekf.initialised:
+                return
+            head = self._head = self.ekf.fork()
+            queued = [(k, m) for _, _, k, m in sorted(self._q, key=lambda e: e[:2])
+                      if k in ("imu", "odom")]
+            _run_ahead(head, _thinned(queued, REPLAY_STEP_NS))
+        else:
+            _run_ahead(head, _thinned(self._ahead, max(period, 1)))
+        self._ahead.clear()
+        est = head.estimate()
+        if est is None:
+            return
+        self._last_pred = est.stamp_ns
+        self.predicted += 1
+        self.publish(PREDICTED_POSE_TOPIC, dataclasses.replace(est, source=est.source + " predicted"))
 
     def _process(self, kind: str, msg: Any) -> None:
         ekf = self.ekf
@@ -381,6 +426,20 @@ class PoseComponent(Component):
             gyro_bias_deg_s=math.degrees(float(self.ekf.s[3])), odom_scale=float(self.ekf.s[4]),
             late_count=self.late, initialised=self.ekf.initialised,
             **{f"{k}_count": v for k, v in st.reasons.items()}))
+
+
+def _thinned(inputs: list[tuple[str, Any]], step_ns: int) -> list[tuple[str, Any]]:
+    """Of each kind, the newest input in every ``step_ns`` of stamps, in stamp order."""
+    newest = {(k, m.stamp_ns // step_ns): (k, m) for k, m in inputs}
+    return sorted(newest.values(), key=lambda e: e[1].stamp_ns)
+
+
+def _run_ahead(ekf: PoseEstimator, inputs: list[tuple[str, Any]]) -> None:
+    for kind, msg in inputs:
+        if kind == "imu":
+            ekf.imu_update(msg)
+        else:
+            ekf.odom_update(msg)
 
 
 # --------------------------------------------------------------------------- LiDAR cloud
@@ -648,6 +707,7 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
 
 __all__ = [
     "ClockSyncComponent", "StreamClock", "PoseComponent", "LidarCloudComponent", "GroundPlaneComponent",
-    "TimeOffsetComponent", "fusion_components", "synced", "POSE_TOPIC", "LIDAR_CLOUD_TOPIC",
+    "TimeOffsetComponent", "fusion_components", "synced", "POSE_TOPIC", "PREDICTED_POSE_TOPIC",
+    "LIDAR_CLOUD_TOPIC",
     "GROUND_CLOUD_TOPIC",
 ]

@@ -41,6 +41,7 @@ Messages must be fed in stamp order (the component holds a short reorder queue).
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 
@@ -151,6 +152,13 @@ class PoseEstimator:
         self._bad_run = 0
         self._bad_heading_run = 0
         self.stats = PoseStats()
+
+    def fork(self) -> PoseEstimator:
+        """A copy to run ahead on inputs the reorder queue still holds (a predicted pose);
+        it shares no mutable state with this filter, and its counters are its own."""
+        f = copy.copy(self)
+        f.s, f.P, f.stats, f._track = self.s.copy(), self.P.copy(), PoseStats(), list(self._track)
+        return f
 
     # ---------------------------------------------------------------- prediction
     def predict_to(self, t_ns: int) -> None:
