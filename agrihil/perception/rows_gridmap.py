@@ -47,6 +47,7 @@ ROWS_GRIDMAP_TOPIC = "/rows/gridmap"
 STOP_TOPIC = "/rows/gridmap/stop"
 CLUSTERINGS = ("contour", "window")
 LINES = ("hough", "ransac", "l2", "lsq", "rect")
+HUBER_C = 1.345  # OpenCV's DIST_HUBER constant (param 0), the seed's
 
 
 @dataclass
@@ -248,6 +249,32 @@ def window_clusters(img: np.ndarray, cfg: GridMapConfig) -> list[Cluster]:
 # --------------------------------------------------------------------------- lines
 
 
+def huber_line(p: np.ndarray, c: float = HUBER_C,
+               iters: int = 30) -> tuple[float, float, float, float]:
+    """The Huber M-estimate of a 2D line, as ``cv2.fitLine(DIST_HUBER)`` gives it:
+    (vx, vy, x0, y0), by iteratively reweighted orthogonal least squares from the L2 line
+    (weight 1 within ``c`` of the line, ``c/r`` beyond) until it moves less than 1e-3 px and
+    1e-4 rad. Written out because OpenCV's robust fit restarts many times over a cluster's
+    thousands of pixels: 7–60 ms a row on this machine, most of a grid-map frame."""
+    w = np.ones(len(p))
+    x, y = p[:, 0], p[:, 1]
+    prev = (math.inf, math.inf, math.inf)
+    for _ in range(iters):
+        sw = w.sum()
+        mx, my = float(w @ x) / sw, float(w @ y) / sw
+        dx, dy = x - mx, y - my
+        wdx = w * dx
+        sxx, sxy, syy = float(wdx @ dx), float(wdx @ dy), float((w * dy) @ dy)
+        theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # the principal axis: the line
+        vx, vy = math.cos(theta), math.sin(theta)
+        if abs(theta - prev[0]) < 1e-4 and math.hypot(mx - prev[1], my - prev[2]) < 1e-3:
+            break
+        prev = (theta, mx, my)
+        r = np.abs(dx * vy - dy * vx)
+        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-12))
+    return vx, vy, mx, my
+
+
 def fit_line(c: Cluster, method: str, cfg: GridMapConfig) -> Line2 | None:
     """Seed 003 §3.2.3: one cluster's centre line by ``method``."""
     xy = pixels_to_base(c.vu, cfg)
@@ -257,10 +284,12 @@ def fit_line(c: Cluster, method: str, cfg: GridMapConfig) -> Line2 | None:
         b, a = np.polyfit(xy[:, 0], xy[:, 1], 1)
         return Line2(float(a), float(b))
     if method in ("ransac", "l2"):
-        dist = cv2.DIST_HUBER if method == "ransac" else cv2.DIST_L2
         # in pixel units, so the Huber constant (1.345) is in pixels, as the seed ran it
-        vx, vy, x0, y0 = cv2.fitLine((xy / cfg.resolution_m).astype(np.float32), dist, 0,
-                                     0.01, 0.01).ravel()
+        px = (xy / cfg.resolution_m).astype(np.float32)
+        if method == "ransac":
+            vx, vy, x0, y0 = huber_line(px.astype(np.float64))
+        else:
+            vx, vy, x0, y0 = cv2.fitLine(px, cv2.DIST_L2, 0, 0.01, 0.01).ravel()
         if abs(vx) < 1e-9:
             return None
         slope = float(vy / vx)
