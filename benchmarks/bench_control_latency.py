@@ -1,6 +1,6 @@
 """End-to-end control latency: the last byte of a sensor frame → the CAN frame (RPDO) that
-carries the command computed from it, per row source; and the stack's CPU share at real-time
-rates.
+carries the command computed from it, per row source (LiDAR, grid map, camera rows) and for
+leader following; and the stack's CPU share at real-time rates.
 
 Method (lockstep closed loop, the same graph as ``agrihil demo``): a probe follows each row
 estimate back to the sensor frame it came from (the newest one published with a stamp not
@@ -39,7 +39,15 @@ from closed_loop_fixtures import paddy, paddy_weeder  # noqa: E402
 
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
 from agrihil.config import load_vehicle  # noqa: E402
-from agrihil.messages import CanFrame  # noqa: E402
+from agrihil.messages import CanFrame, Diagnostic  # noqa: E402
+
+
+def camera_weeder() -> Any:
+    """The rice weeder on camera rows alone (seed 000's detector), LiDAR and its pipelines off."""
+    v = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+    devices = {n: d for n, d in v.devices.items() if n != "front_lidar"}
+    return v.model_copy(update={"devices": devices, "pipelines": ["rows_camera"],
+                                "control": v.control.model_copy(update={"row_source": "camera"})})
 
 SIM_OWNERS = ("sim/", "truth", "kpi", "auto_arm", "rerun", "test", "", "camera")
 
@@ -47,8 +55,9 @@ SIM_OWNERS = ("sim/", "truth", "kpi", "auto_arm", "rerun", "test", "", "camera")
 class Probe:
     """Publish times of the chain's messages, and wall time per handler owner."""
 
-    def __init__(self, sensor_topic: str, rows_topic: str, drive: str) -> None:
+    def __init__(self, sensor_topic: str, rows_topic: str, drive: str, source: str = "rows") -> None:
         self.sensor_topic, self.rows_topic, self.drive = sensor_topic, rows_topic, drive
+        self.source = source  # the controller whose /control/steering closes the chain
         self.sensor: list[tuple[int, int]] = []  # (stamp, published)
         self.rows: list[tuple[int, int]] = []
         self.steer: list[int] = []
@@ -64,8 +73,10 @@ class Probe:
         now = rt.clock.now_ns
         self.sim_names = {getattr(e, "name", "") for e in sim.emulators.values()}
         bus.subscribe(self.sensor_topic, lambda m: self.sensor.append((m.stamp_ns, now())))
-        bus.subscribe(self.rows_topic, lambda m: m.valid and self.rows.append((m.stamp_ns, now())))
-        bus.subscribe("/control/steering", lambda m: m.source == "rows" and self.steer.append(now()))
+        bus.subscribe(self.rows_topic, lambda m: getattr(m, "valid", getattr(m, "detected", False))
+                      and self.rows.append((m.stamp_ns, now())))
+        bus.subscribe("/control/steering", lambda m: m.source == self.source and
+                      self.steer.append(now()))
         bus.subscribe(f"/{self.drive}/command", lambda m: self.cmd.append(now()))
         bus.subscribe_pattern("/*/raw", lambda topic, m: self._on_raw(m, now()))
         sched = rt.scheduler
@@ -78,7 +89,8 @@ class Probe:
             inner(h)
             dt = time.thread_time() - t
             self.wall[h.owner] += dt
-            self.calls[h.owner].append(dt)
+            if not any(isinstance(a, Diagnostic) for a in h.args):  # a frame's cost, not a
+                self.calls[h.owner].append(dt)                      # status line's
 
         sched._dispatch = timed
 
@@ -113,8 +125,8 @@ class Probe:
 
 def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str, rows: str,
             drive: str, detector: str, stages: tuple[str, ...],
-            render_scale: float | None = None) -> dict[str, float]:
-    probe = Probe(sensor, rows, drive)
+            render_scale: float | None = None, source: str = "rows") -> dict[str, float]:
+    probe = Probe(sensor, rows, drive, source)
     with tempfile.TemporaryDirectory() as tmp:
         sc = scenario if scenario != "paddy" else paddy(Path(tmp))
         run_recorded(sc, None, seconds, Path(tmp) / "run", motion="motors", seed=None,
@@ -156,6 +168,14 @@ def main() -> None:
                            "rows_gridmap", ("clock_sync", "ground_plane",
                                             "rows_follow", "safety", "drive"),
                            render_scale=0.1),
+        "camera": measure("camera", "paddy", camera_weeder(), a.seconds, "/camera/rgbd",
+                          "/rows/camera", "left_drive", "rows_camera",
+                          ("clock_sync", "rows_follow", "safety", "drive"), render_scale=0.25),
+        "leader": measure("leader", "leader-straight", load_vehicle(ROOT / "configs" /
+                                                                    "follower_tractor.yaml"),
+                          a.seconds, "/camera/rgbd", "/leader", "traction", "leader",
+                          ("clock_sync", "leader_follow", "safety", "drive"), render_scale=0.1,
+                          source="leader"),
     }
     print(f"{'source':8} {'n':>4} {'sched p50':>9} {'sched p99':>9} {'det p50':>8} {'det p99':>8} "
           f"{'other':>6} {'lat p50':>8} {'lat p99':>8} {'stack CPU':>9}")

@@ -144,3 +144,22 @@ def test_consecutive_failures_publish_one_stop_request():
     assert [e.valid for e in rows] == [True, False, False, True] + [False] * 5
     assert len(stops) == 1 and stops[0].state == SafetyLevel.STOPPING and stops[0].stamp_ns == 6
     assert comp.failures == 7
+
+
+def test_huber_line_is_opencvs_huber_fit():
+    """``huber_line`` replaces cv2.fitLine(DIST_HUBER) for speed: the same line on a row
+    cluster with 10 % of its pixels scattered (weeds), within 0.01 px/px and 0.1 px."""
+    import cv2
+
+    from agrihil.perception.rows_gridmap import huber_line
+
+    rng = np.random.default_rng(3)
+    for n in (300, 3000):
+        x = rng.uniform(0, 150, n)
+        y = 40 + 0.05 * x + rng.normal(0, 3, n)
+        y[: n // 10] += rng.uniform(-30, 30, n // 10)
+        p = np.column_stack([x, y]).astype(np.float32)
+        cx, cy, cx0, cy0 = cv2.fitLine(p, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+        vx, vy, x0, y0 = huber_line(p.astype(np.float64))
+        assert vy / vx == pytest.approx(cy / cx, abs=0.01)
+        assert y0 + vy / vx * (75 - x0) == pytest.approx(cy0 + cy / cx * (75 - cx0), abs=0.1)
