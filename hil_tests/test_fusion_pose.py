@@ -226,3 +226,26 @@ def test_projection_origin_is_the_first_best_fix_of_the_first_seconds():
     said = [dict(d.values) for d in diags if d.name == "pose" and "origin_lat_deg" in dict(d.values)]
     assert said and float(said[-1]["origin_lat_deg"]) == pytest.approx(48.0 + 20 * 1e-7, abs=1e-9)
     assert said[-1]["origin_from"] == "fix_rtk_float"
+
+
+def test_no_predicted_pose_and_nothing_held_for_it_before_the_filter_starts():
+    """Odometry alone never starts the filter (no fix): no /fusion/pose/predicted, and the
+    inputs the fork would run ahead on are not kept (they would pile up for the whole run)."""
+    from agrihil.fusion.components import PREDICTED_POSE_TOPIC, PoseComponent
+    from agrihil.messages import Odometry
+    from agrihil.runtime import Component, Runtime
+
+    class Wheels(Component):
+        def on_start(self):
+            self.every(0.02, lambda: self.publish("/odom", Odometry(self.now_ns(), 0, 0, 0, 0.5, 0)))
+
+    rt = Runtime("lockstep", seed=0, strict=True)
+    got = []
+    rt.bus.subscribe(PREDICTED_POSE_TOPIC, got.append)
+    rt.add(Wheels("wheels"))
+    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
+                                heading_topic=None, estimator=PoseEstimator(),
+                                projection=LocalProjection(Projection())))
+    rt.run_for(3.0)
+    rt.stop()
+    assert got == [] and comp._ahead == []

@@ -323,6 +323,7 @@ class PoseComponent(Component):
         head = self._head
         if head is None:
             if not self.ekf.initialised:
+                self._ahead.clear()  # nothing to run ahead of yet
                 return
             head = self._head = self.ekf.fork()
             queued = [(k, m) for _, _, k, m in sorted(self._q, key=lambda e: e[:2])
