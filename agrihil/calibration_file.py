@@ -21,7 +21,9 @@ the thresholds its verdict used — so a later reader can tell what to trust::
 
 A vehicle config names its file (``calibration: cal/2026-12-16.yaml``, relative to the
 config); ``agrihil.config.load_vehicle`` reads it (``load_calibration``) and
-:func:`apply` lays the file's mount values over the config's hand-measured ones.
+:func:`apply` lays the file's values over the config's: mounts, a camera's intrinsics
+(``Device.intrinsics``, which the camera drivers publish instead of the device's own) and
+time offsets (``Device.time_offset_ms``, which clock sync takes off the device's stamps).
 This module sits at the bottom, under ``config``: loading a vehicle applies its file.
 """
 
@@ -59,6 +61,20 @@ class MountValues(Strict):
         return {k: v for k, v in self.model_dump().items() if v is not None}
 
 
+class Intrinsics(Strict):
+    """A camera's pinhole intrinsics and distortion at one image size (the shape of
+    :class:`agrihil.messages.CameraIntrinsics`), as ``calibrate camera-intrinsics`` fits them."""
+
+    width: Annotated[int, Field(gt=0)]
+    height: Annotated[int, Field(gt=0)]
+    fx: Annotated[float, Field(gt=0)]
+    fy: Annotated[float, Field(gt=0)]
+    cx: float
+    cy: float
+    distortion_model: str = "none"
+    distortion: tuple[float, ...] = ()
+
+
 class DeviceCalibration(Strict):
     serial: str | None = None
     date: Annotated[str, Field(description="ISO 8601 UTC time of the calibration")]
@@ -92,13 +108,19 @@ def save(cal: CalibrationFile, path: Path) -> None:
 
 
 def apply(vehicle: Any, cal: CalibrationFile) -> Any:
-    """The vehicle with every calibrated mount field laid over the config's value (and a
-    calibrated ``secondary_antenna`` over the option, which carries the heading offset)."""
+    """The vehicle with every calibrated mount field laid over the config's value, a
+    calibrated camera's intrinsics and a device's time offset over the config's, and a
+    calibrated ``secondary_antenna`` over the option (it carries the heading offset)."""
     devices = dict(vehicle.devices)
     for name, c in cal.devices.items():
         if name in devices and c.mount.given():
             d = devices[name]
             devices[name] = d.model_copy(update={"mount": d.mount.model_copy(update=c.mount.given())})
+        if name in devices and "intrinsics" in c.extra:
+            intr = Intrinsics.model_validate(c.extra["intrinsics"])
+            devices[name] = devices[name].model_copy(update={"intrinsics": intr})
+        if name in devices and c.time_offset_ms is not None:
+            devices[name] = devices[name].model_copy(update={"time_offset_ms": c.time_offset_ms})
         if name in devices and "secondary_antenna" in c.extra:
             d = devices[name]
             options = {**d.options, "secondary_antenna": list(c.extra["secondary_antenna"])}

@@ -25,7 +25,7 @@ from urllib.parse import urlsplit
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from agrihil.calibration_file import CalibrationFile, apply as apply_calibration, resolve
+from agrihil.calibration_file import CalibrationFile, Intrinsics, apply as apply_calibration, resolve
 from agrihil.messages import Pose
 
 
@@ -83,6 +83,12 @@ class Device(Strict):
     mount: Mount = Mount()
     emulate: bool = Field(False, description="swap the device for its emulator")
     serial: str | None = Field(None, description="serial number the calibration file must match")
+    time_offset_ms: float = Field(0.0, description=(
+        "how late the device's data is against its stamps, relative to the AHRS (agrihil "
+        "calibrate time-offsets); clock sync takes it off"))
+    intrinsics: Intrinsics | None = Field(None, description=(
+        "camera intrinsics (agrihil calibrate camera-intrinsics) published instead of the "
+        "device's own"))
     options: dict[str, Any] = Field(default_factory=dict)
 
     @field_validator("url")

@@ -159,6 +159,43 @@ def test_vehicle_config_applies_its_calibration_file(tmp_path):
     assert (m.z_m, m.pitch_deg, m.roll_deg, m.x_m) == (1.2345, 55.1, 1.744, 0.45)
 
 
+def test_calibrated_intrinsics_and_time_offsets_reach_drivers_fusion_and_recordings(tmp_path):
+    from agrihil.config import Vehicle
+    from agrihil.drivers.camera.convert import with_calibrated_intrinsics
+    from agrihil.fusion.components import fusion_components
+    from agrihil.messages import RgbdFrame
+
+    intr = {"width": 640, "height": 400, "fx": 401.5, "fy": 402.5, "cx": 321.0, "cy": 199.0,
+            "distortion_model": "plumb_bob", "distortion": [0.1, -0.2, 0.0, 0.0, 0.01]}
+    cal = CalibrationFile(devices={
+        "camera": DeviceCalibration(date="2026-12-16T10:00:00Z", method="camera-intrinsics",
+                                    extra={"intrinsics": intr}, passed=True),
+        "gnss": DeviceCalibration(date="2026-12-16T10:00:00Z", method="time-offsets",
+                                  time_offset_ms=42.5, passed=True)})
+    (tmp_path / "c.yaml").write_text(yaml.safe_dump(cal.model_dump(exclude_none=True)))
+    text = (ROOT / "configs" / "rice_weeder.yaml").read_text()
+    (tmp_path / "v.yaml").write_text(text + "calibration: c.yaml\n")
+    v = load_vehicle(tmp_path / "v.yaml")
+    assert v.devices["gnss"].time_offset_ms == 42.5 and CFG.devices["gnss"].time_offset_ms == 0
+    assert v.devices["camera"].intrinsics.fx == 401.5
+    # fusion's clock sync takes the offset off the GNSS stamps
+    clocks = next(c for c in fusion_components(v) if type(c).__name__ == "ClockSyncComponent")
+    assert clocks.streams["/gnss/heading"].min_latency_ns == 42_500_000
+    assert clocks.streams["/ahrs/imu"].min_latency_ns == 0
+    # a camera driver publishes the calibrated intrinsics, scaled to its frame's size
+    reported = CameraIntrinsics(320, 200, 150.0, 150.0, 160.0, 100.0)
+    frame = RgbdFrame(0, 0, "camera", np.zeros((200, 320, 3), np.uint8),
+                      np.zeros((200, 320), np.float32), reported)
+    got = with_calibrated_intrinsics(frame, v.devices["camera"].intrinsics).intrinsics
+    assert (got.fx, got.fy, got.cx, got.distortion_model) == (200.75, 201.25, 160.25, "plumb_bob")
+    assert got.distortion == (0.1, -0.2, 0.0, 0.0, 0.01)
+    assert with_calibrated_intrinsics(frame, None).intrinsics is reported
+    # the vehicle a recording embeds (agrihil.vehicle) carries both
+    back = Vehicle.model_validate_json(v.model_dump_json())
+    assert back.devices["gnss"].time_offset_ms == 42.5
+    assert back.devices["camera"].intrinsics == v.devices["camera"].intrinsics
+
+
 def test_stale_or_foreign_calibration_is_warned_about():
     v = CFG.model_copy(update={"calibration_max_age_days": 30.0, "devices": {
         **CFG.devices, "front_lidar": CFG.devices["front_lidar"].model_copy(update={"serial": "H1"})}})

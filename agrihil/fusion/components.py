@@ -601,7 +601,8 @@ def fusion_components(vehicle: Vehicle, *, odom_topic: str = ODOM_TOPIC,
         modulus = opts.get("clock_modulus", modulus)
         tick = float(opts.get("clock_tick_ns", tick))
         lat_ms = (min_latency_ms or {}).get(dev, opts.get("min_latency_ms", 0.0))
-        lat = int(float(lat_ms) * 1e6)
+        # a calibrated time offset is a constant delay like the wire's
+        lat = int((float(lat_ms) + devs[dev].time_offset_ms) * 1e6)
         topic = f"/{dev}/{stream}"
         lead = int(opts.get("first_step") or 0) if devs[dev].driver == DriverType.HOKUYO else 0
         epoch = GPS_TIME_OF_WEEK if devs[dev].driver == DriverType.GNSS else None

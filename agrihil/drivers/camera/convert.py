@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from agrihil.calibration_file import Intrinsics
 from agrihil.messages import CameraIntrinsics, RgbdFrame
 
 # distortion vector lengths OpenCV accepts for the pinhole model, shortest first
@@ -73,6 +74,18 @@ def scale_intrinsics(intr: CameraIntrinsics, width: int, height: int) -> CameraI
     sx, sy = width / intr.width, height / intr.height
     return replace(intr, width=width, height=height, fx=intr.fx * sx, fy=intr.fy * sy,
                    cx=(intr.cx + 0.5) * sx - 0.5, cy=(intr.cy + 0.5) * sy - 0.5)
+
+
+def with_calibrated_intrinsics(frame: RgbdFrame, calibrated: Intrinsics | None) -> RgbdFrame:
+    """The frame carrying the calibration file's intrinsics (``Device.intrinsics``, scaled to
+    the frame's size) instead of the ones the device reported; unchanged without them."""
+    if calibrated is None:
+        return frame
+    c = calibrated
+    intr = CameraIntrinsics(c.width, c.height, c.fx, c.fy, c.cx, c.cy, c.distortion_model,
+                            tuple(c.distortion))
+    h, w = frame.rgb.shape[:2]
+    return replace(frame, intrinsics=scale_intrinsics(intr, w, h))
 
 
 def frame_problem(frame: RgbdFrame) -> str | None:

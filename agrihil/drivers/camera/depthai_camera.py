@@ -40,7 +40,8 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from agrihil.clock import NS_PER_S
 from agrihil.config import Device, validate_options
 from agrihil.drivers.camera.live_base import LiveCamera
-from agrihil.drivers.camera.convert import depth_u16_to_m, frame_problem, normalise_distortion
+from agrihil.drivers.camera.convert import (depth_u16_to_m, frame_problem, normalise_distortion,
+                                            with_calibrated_intrinsics)
 from agrihil.drivers.camera.frames import optical_frame_id
 from agrihil.messages import CameraIntrinsics, DiagnosticLevel, ImuSample, Pose, RgbdFrame
 
@@ -425,6 +426,7 @@ class DepthaiCamera(LiveCamera):
 
     # -- scheduler thread ---------------------------------------------------------------
     def _publish(self, frame: RgbdFrame) -> None:
+        frame = with_calibrated_intrinsics(frame, self.device.intrinsics)
         problem = frame_problem(frame)
         if problem is not None:
             self._bad(problem)

@@ -36,7 +36,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from agrihil.clock import NS_PER_MS, NS_PER_S, WallClock
 from agrihil.config import Device, validate_options
 from agrihil.drivers.camera.live_base import LiveCamera
-from agrihil.drivers.camera.convert import depth_u16_to_m, frame_problem, normalise_distortion
+from agrihil.drivers.camera.convert import (depth_u16_to_m, frame_problem, normalise_distortion,
+                                            with_calibrated_intrinsics)
 from agrihil.drivers.camera.frames import optical_frame_id
 from agrihil.errors import UserError
 from agrihil.messages import CameraIntrinsics, DiagnosticLevel, ImuSample, Pose, RgbdFrame
@@ -318,6 +319,7 @@ class RealsenseCamera(LiveCamera):
         self.runtime.scheduler.call_soon(fn, *args, owner=self.name)
 
     def _publish(self, frame: RgbdFrame, mapped: bool) -> None:
+        frame = with_calibrated_intrinsics(frame, self.device.intrinsics)
         if (why := frame_problem(frame)) is not None:
             self._bad(why)
             return

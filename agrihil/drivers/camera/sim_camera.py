@@ -38,7 +38,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from agrihil.clock import NS_PER_MS, NS_PER_S
 from agrihil.config import Device, DriverType, validate_options
-from agrihil.drivers.camera.convert import frame_problem
+from agrihil.drivers.camera.convert import frame_problem, with_calibrated_intrinsics
 from agrihil.drivers.camera.frames import optical_frame_id, optical_to_base
 from agrihil.drivers.sources import SampleSource
 from agrihil.messages import CameraIntrinsics, DiagnosticLevel, Pose, RgbdFrame
@@ -136,7 +136,7 @@ class SimulatedCamera(Component):
             self._bad(problem)
             return
         lat = self._latency_ns()
-        frame = self._stamp(sample, t, t + lat)
+        frame = with_calibrated_intrinsics(self._stamp(sample, t, t + lat), self.device.intrinsics)
         self._seq += 1
         if lat == 0:
             self._publish(frame)
