@@ -85,6 +85,31 @@ def test_imu_alignment_finds_the_injected_error(log, tmp_path):
         assert f[field] == pytest.approx(_true("ahrs", field), abs=0.2), field
 
 
+def test_live_path_records_the_manoeuvre_then_calibrates_from_it(tmp_path):
+    """--config alone: the vehicle's devices (here their emulators, --emulate sim:SCENARIO)
+    are recorded beside --out for the manoeuvre, and the same estimator runs on it."""
+    sc = tmp_path / "short.yaml"
+    sc.write_text("name: short\nextends: calibration\npath: {wait_s: 1.5}\n"
+                  "sensors: {camera: {render_scale: 0.05}}\n")
+    r = run_cli("calibrate", "imu-alignment", "--config", str(ROOT / "configs" / "rice_weeder.yaml"),
+                "--emulate", f"sim:{sc}", "--duration", "3.6", "--out", str(tmp_path / "cal.yaml"))
+    assert r.exit_code == 0, r.output
+    assert "Stand still on level ground" in r.output and "record it:" not in r.output
+    recs = [p for p in tmp_path.iterdir() if p.name.startswith("cal-imu-alignment-")
+            and p.is_dir()]
+    assert len(recs) == 1 and f"recorded into {recs[0]}" in r.output
+    f = _calibrate(recs[0], tmp_path, "imu-alignment")["figures"]  # the kept recording refits
+    entry = yaml.safe_load((tmp_path / "cal.yaml").read_text())["devices"]["ahrs"]
+    for field in ("roll_deg", "pitch_deg", "yaw_deg"):
+        assert entry["mount"][field] == pytest.approx(_true("ahrs", field), abs=0.2), field
+        assert f[field] == pytest.approx(entry["mount"][field], abs=1e-3)
+
+
+def test_calibrate_needs_a_recording_or_a_vehicle():
+    r = run_cli("calibrate", "camera-ground")
+    assert str(r.exception).startswith("give --from LOG"), r.output  # cli.main: exit 2
+
+
 # --------------------------------------------------------------------------- refusals
 
 

@@ -1,6 +1,9 @@
 """`agrihil calibrate ...`: guided calibration of one device from a recording of the manoeuvre
 it needs, a pass/fail verdict, a calibration file entry and a PNG report.
 
+The recording is ``--from LOG``, or, with ``--config VEHICLE.yaml`` alone, one made now on
+the vehicle's devices (``--emulate sim:SCENARIO``: on their emulators) for ``--duration``
+and kept beside ``--out`` (:mod:`agrihil.commands.calibrate_live`).
 Each subcommand prints what the technician has to do, reads the recording (progress bar),
 fits, and prints its figures (``--json``: one Figures object). A passing result is written
 into ``--out`` (other devices' entries are kept); a failing one is not (exit 1) unless
@@ -22,25 +25,29 @@ app = typer.Typer(help="Guided calibration: LiDAR mount, camera ground pose, AHR
 
 INSTRUCTIONS = {
     "lidar-mount": "Stand (or drive slowly, straight) on flat, bare ground with a flat step of "
-                   "measured height (a bed, a beam, boxes) across the LiDAR's scan line; record "
-                   "20-60 s: agrihil record --config VEHICLE.yaml --duration 30 --out cal-lidar",
-    "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m; "
-                     "record 10 s: agrihil record --config VEHICLE.yaml --duration 10 --out cal-cam",
+                   "measured height (a bed, a beam, boxes) across the LiDAR's scan line",
+    "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m",
     "camera-intrinsics": "Show a flat checkerboard (its inner corners: --board, its squares: "
                          "--square-m) to the camera from 10-20 poses, tilted, near every edge "
-                         "and corner of the image; save the images or record them",
-    "time-offsets": "Drive a weaving path (turns both ways) for 20-60 s with the AHRS and the "
-                    "dual-antenna GNSS running; record it",
+                         "and corner of the image",
+    "time-offsets": "Drive a weaving path (turns both ways) with the AHRS and the dual-antenna "
+                    "GNSS running",
     "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 3 s, drive 20 m "
-                     "straight; park over the same marker facing the other way, stand, drive the "
-                     "line back; record each: agrihil record --config VEHICLE.yaml --duration 15 "
-                     "--out cal-gnss-out (then cal-gnss-back)",
-    "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead; "
-                     "record it: agrihil record --config VEHICLE.yaml --duration 10 --out cal-imu",
+                     "straight; then park over the same marker facing the other way, stand, "
+                     "drive the line back (one recording per pass)",
+    "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead",
 }
+DURATION_S = {"lidar-mount": 30.0, "camera-ground": 10.0, "camera-intrinsics": 40.0,
+              "time-offsets": 40.0, "gnss-antennas": 15.0, "imu-alignment": 10.0}
 
-FROM = typer.Option(..., "--from", help="Recording of the manoeuvre (agrihil record / sim)")
-CONFIG = typer.Option(None, "--config", help="Vehicle YAML (default: the one in the recording)")
+FROM = typer.Option(None, "--from", help="Recording of the manoeuvre (agrihil record / sim); "
+                                         "without it, --config records it live")
+CONFIG = typer.Option(None, "--config", help="Vehicle YAML: alone, calibrate live on its devices; "
+                                             "with --from, instead of the recording's")
+EMULATE = typer.Option(None, "--emulate", help="Live path on emulators: sim:SCENARIO swaps every "
+                                               "device for its emulator fed by the simulator")
+DURATION = typer.Option(None, "--duration", help="Live path: seconds to record (default per "
+                                                 "command; a scenario's own with --emulate)")
 DEVICE = typer.Option(None, "--device", help="Device name (default: the vehicle's only one of "
                                              "this kind)")
 OUT = typer.Option(Path("calibration.yaml"), "--out", help="Calibration file to write into "
@@ -53,9 +60,34 @@ KEEP = typer.Option(False, "--keep-failed", help="Write the entry even when the 
 JSON = typer.Option(False, "--json", help="Print the figures as one JSON object")
 
 
-def _start(command: str, as_json: bool) -> None:
-    if not as_json:
-        print(f"{command}: {INSTRUCTIONS[command]}")
+def _start(command: str, as_json: bool, live: bool = False) -> None:
+    if as_json:
+        return
+    how = ("" if live else f"; record it: agrihil record --config VEHICLE.yaml --duration "
+           f"{DURATION_S[command]:g} --out cal-{command}")
+    print(f"{command}: {INSTRUCTIONS[command]}{how}")
+
+
+def _source(command: str, log: Path | None, config: Path | None, emulate: str | None,
+            duration: float | None, out: Path, as_json: bool, label: str = "") -> Path:
+    """The recording to calibrate from: ``--from``, or one made now on the live (or
+    emulated) vehicle of ``--config`` (the instructions said first)."""
+    if log is not None:
+        if emulate is not None or duration is not None:
+            raise UserError("--emulate and --duration are for the live path (--config without "
+                            "--from)")
+        _start(command, as_json)
+        return log
+    if config is None:
+        raise UserError("give --from LOG (a recording of the manoeuvre) or --config "
+                        "VEHICLE.yaml (calibrate live)")
+    from agrihil.commands.calibrate_live import capture
+
+    if not label:
+        _start(command, as_json, live=True)
+    if duration is None and emulate is None:
+        duration = DURATION_S[command]
+    return capture(command, config, emulate, duration, out, label=label, progress=not as_json)
 
 
 def _finish(result: Any, vehicle: Any, out: Path, report: Path | None, technician: str,
@@ -99,7 +131,8 @@ def _vehicle(log: Path, config: Path | None) -> Any:
 
 @app.command("lidar-mount")
 def lidar_mount(
-    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    log: Path | None = FROM, config: Path | None = CONFIG, emulate: str | None = EMULATE,
+    duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     step_height_m: float = typer.Option(0.40, "--step-height-m", help="Measured height of the "
                                         "step across the scan line, m"),
@@ -109,9 +142,9 @@ def lidar_mount(
     from agrihil.calibration import lidar_mount as lm
     from agrihil.calibration.logdata import moving_at, pick_device, scans
 
-    _start("lidar-mount", as_json)
     if not 0.02 <= step_height_m <= 2.0:
         raise UserError(f"--step-height-m {step_height_m}: expected 0.02 to 2 m")
+    log = _source("lidar-mount", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
     dev = pick_device(v, "lidar", device)
     sweeps, stamps = scans(log, dev, progress=not as_json)
@@ -123,7 +156,8 @@ def lidar_mount(
 
 @app.command("camera-ground")
 def camera_ground(
-    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    log: Path | None = FROM, config: Path | None = CONFIG, emulate: str | None = EMULATE,
+    duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     every: int = typer.Option(1, "--every", min=1, help="Use every N-th depth image"),
     keep_failed: bool = KEEP, as_json: bool = JSON,
@@ -132,7 +166,7 @@ def camera_ground(
     from agrihil.calibration import camera_ground as cg
     from agrihil.calibration.logdata import depth_frames, pick_device
 
-    _start("camera-ground", as_json)
+    log = _source("camera-ground", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
     dev = pick_device(v, "camera", device)
     result = cg.calibrate(depth_frames(log, dev, every, progress=not as_json), dev, v.devices[dev].mount)
@@ -144,7 +178,8 @@ def camera_ground(
 def camera_intrinsics(
     log: Path | None = typer.Option(None, "--from", help="Recording with the camera's colour images"),
     images: Path | None = typer.Option(None, "--images", help="Folder of board images (.png/.jpg)"),
-    config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    config: Path | None = CONFIG, emulate: str | None = EMULATE, duration: float | None = DURATION,
+    device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     board: str = typer.Option("9x6", "--board", help="Inner corners, columns x rows"),
     square_m: float = typer.Option(0.025, "--square-m", help="Side of one board square, m"),
@@ -155,21 +190,21 @@ def camera_intrinsics(
     from agrihil.calibration import camera_intrinsics as ci
     from agrihil.calibration.logdata import colour_images, image_files, pick_device
 
-    _start("camera-intrinsics", as_json)
     cols, _, rows = board.partition("x")
     if not (cols.isdigit() and rows.isdigit() and int(cols) >= 3 and int(rows) >= 3):
         raise UserError(f"--board {board!r}: expected inner corners as COLSxROWS, e.g. 9x6")
-    if (log is None) == (images is None):
-        raise UserError("give exactly one of --from LOG and --images DIR")
+    if log is not None and images is not None:
+        raise UserError("give one of --from LOG and --images DIR")
     settings = ci.Settings(columns=int(cols), rows=int(rows), square_m=square_m)
     if images is not None:
+        _start("camera-intrinsics", as_json)
         if config is None:
             raise UserError("--images needs --config VEHICLE.yaml (whose camera it is)")
         v = _vehicle(Path("."), config)
         dev = pick_device(v, "camera", device)
         pictures = image_files(images)
     else:
-        assert log is not None
+        log = _source("camera-intrinsics", log, config, emulate, duration, out, as_json)
         v = _vehicle(log, config)
         dev = pick_device(v, "camera", device)
         pictures = colour_images(log, dev, every, progress=not as_json)
@@ -180,7 +215,8 @@ def camera_intrinsics(
 
 @app.command("imu-alignment")
 def imu_alignment(
-    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    log: Path | None = FROM, config: Path | None = CONFIG, emulate: str | None = EMULATE,
+    duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
@@ -188,7 +224,7 @@ def imu_alignment(
     from agrihil.calibration import imu_alignment as ia
     from agrihil.calibration.logdata import imu, pick_device
 
-    _start("imu-alignment", as_json)
+    log = _source("imu-alignment", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
     dev = pick_device(v, "ahrs", device)
     t, acc, gyro = imu(log, dev, progress=not as_json)
@@ -198,9 +234,12 @@ def imu_alignment(
 
 @app.command("gnss-antennas")
 def gnss_antennas(
-    logs: list[Path] = typer.Option(..., "--from", help="The two recordings, one pass each way "
-                                    "(give --from twice)"),
-    config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    logs: list[Path] | None = typer.Option(None, "--from", help="The two recordings, one pass "
+                                           "each way (give --from twice)"),
+    config: Path | None = CONFIG,
+    emulate: list[str] | None = typer.Option(None, "--emulate", help="Live path on emulators: "
+                                             "sim:SCENARIO per pass (give it twice: out, back)"),
+    duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
@@ -208,13 +247,40 @@ def gnss_antennas(
     from agrihil.calibration import gnss_antennas as ga
     from agrihil.calibration.logdata import fixes, pick_device
 
-    _start("gnss-antennas", as_json)
+    logs = _passes(logs or [], config, emulate or [], duration, out, as_json)
     v = _vehicle(logs[0], config)
     dev = pick_device(v, "gnss", device)
     runs = [fixes(log, dev, progress=not as_json) for log in logs]
     result = ga.calibrate(runs, [str(log) for log in logs], dev, v.devices[dev], v.projection)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": [str(log) for log in logs]})
+
+
+def _passes(logs: list[Path], config: Path | None, emulate: list[str], duration: float | None,
+            out: Path, as_json: bool) -> list[Path]:
+    """gnss-antennas' recordings: the ``--from`` ones, or two passes recorded now (live: the
+    technician turns the vehicle round between them and presses Enter)."""
+    if logs:
+        if emulate or duration is not None:
+            raise UserError("--emulate and --duration are for the live path (--config without "
+                            "--from)")
+        _start("gnss-antennas", as_json)
+        return logs
+    if config is None:
+        raise UserError("give --from OUT --from BACK (a recording per pass) or --config "
+                        "VEHICLE.yaml (calibrate live)")
+    if emulate and len(emulate) != 2:
+        raise UserError(f"--emulate given {len(emulate)} time(s): give one sim:SCENARIO per pass, "
+                        "out and back")
+    _start("gnss-antennas", as_json, live=True)
+    runs = []
+    for i, label in enumerate(("out", "back")):
+        if not emulate and not as_json:
+            input(f"pass {label}: park over the marker{' facing the other way' if i else ''}, "
+                  "then press Enter to start recording ")
+        runs.append(_source("gnss-antennas", None, config, emulate[i] if emulate else None,
+                            duration, out, as_json, label=label))
+    return runs
 
 
 @app.command("diff")
@@ -257,7 +323,8 @@ def diff(
 
 @app.command("time-offsets")
 def time_offsets(
-    log: Path = FROM, config: Path | None = CONFIG, device: str | None = DEVICE, out: Path = OUT,
+    log: Path | None = FROM, config: Path | None = CONFIG, emulate: str | None = EMULATE,
+    duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
@@ -267,7 +334,7 @@ def time_offsets(
     from agrihil.calibration import time_offsets as to
     from agrihil.calibration.logdata import headings, imu, pick_device
 
-    _start("time-offsets", as_json)
+    log = _source("time-offsets", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
     dev = pick_device(v, "gnss", device)
     ahrs = pick_device(v, "ahrs", None)
