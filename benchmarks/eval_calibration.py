@@ -23,8 +23,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from agrihil.calibration import (camera_ground, gnss_antennas, imu_alignment, lidar_mount,  # noqa: E402
-                                 logdata, time_offsets)
+from agrihil.calibration import (camera_ground, camera_yaw, gnss_antennas,  # noqa: E402
+                                 imu_alignment, lidar_mount, logdata, time_offsets)
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
 from agrihil.config import load_vehicle  # noqa: E402
 from agrihil.figures import Figures  # noqa: E402
@@ -35,7 +35,8 @@ CFG = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
 # method → (device, fields with their tolerance)
 METHODS = {
     "lidar-mount": ("front_lidar", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1}),
-    "camera-ground": ("camera", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1}),
+    "camera-ground": ("camera", {"z_m": 0.005, "pitch_deg": 0.1, "roll_deg": 0.1,
+                                 "yaw_deg": camera_yaw.YAW_TOLERANCE_DEG}),
     "imu-alignment": ("ahrs", {"roll_deg": 0.2, "pitch_deg": 0.2, "yaw_deg": 0.2}),
     "time-offsets": ("gnss", {"time_offset_ms": 5.0}),
     "gnss-antennas": ("gnss", {"x_m": 0.02, "y_m": 0.02,
@@ -75,7 +76,9 @@ def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]
         sweeps, stamps = logdata.scans(log, device)
         r = lidar_mount.calibrate(sweeps, device, mount, moving=logdata.moving_at(log, CFG, stamps))
     elif method == "camera-ground":
-        r = camera_ground.calibrate(logdata.depth_frames(log, device, every=3), device, mount)
+        frames, stamps = logdata.depth_frames(log, device, every=3)
+        r = camera_ground.calibrate(frames, device, mount, yaw=True,
+                                    motion=logdata.motion_at(log, CFG, stamps))
     else:
         r = imu_alignment.calibrate(*logdata.imu(log, device), device, mount)
     return {**r.estimates, "passed": float(r.passed)}

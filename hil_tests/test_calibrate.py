@@ -77,6 +77,47 @@ def test_camera_ground_finds_the_injected_error(log, tmp_path):
     assert f["height_m"] == pytest.approx(_true("camera", "z_m"), abs=0.005)
     assert f["pitch_deg"] == pytest.approx(_true("camera", "pitch_deg"), abs=0.1)
     assert f["roll_deg"] == pytest.approx(_true("camera", "roll_deg"), abs=0.1)
+    # the yaw (-1.5° injected) from the beds seen driving straight along them
+    assert ERR["camera"].yaw_deg == -1.5 and f["yaw_frames_count"] >= 5
+    assert f["yaw_deg"] == pytest.approx(_true("camera", "yaw_deg"), abs=0.2)
+    entry = yaml.safe_load((tmp_path / "cal.yaml").read_text())["devices"]["camera"]
+    assert entry["mount"]["yaw_deg"] == pytest.approx(f["yaw_deg"], abs=1e-3)
+
+
+def test_camera_yaw_is_refused_without_a_row_or_a_straight_drive(log):
+    from agrihil.calibration.logdata import depth_frames, motion_at
+
+    frames, stamps = depth_frames(log, "camera", 4)
+    speed, track = motion_at(log, CFG, stamps)
+    assert (speed > 1).any()  # the recording does drive straight: each case below takes it away
+    with pytest.raises(Refusal, match="no straight drive along a row"):
+        camera_ground.calibrate(frames, "camera", CFG.devices["camera"].mount, yaw=True,
+                                motion=(speed * 0, track))
+    weaving = track + np.radians(3) * np.sin(np.arange(len(track)))
+    with pytest.raises(Refusal, match="no straight drive along a row"):
+        camera_ground.calibrate(frames, "camera", CFG.devices["camera"].mount, yaw=True,
+                                motion=(speed, weaving))
+    with pytest.raises(Refusal, match="no GNSS speed and track"):
+        camera_ground.calibrate(frames, "camera", CFG.devices["camera"].mount, yaw=True)
+    flat = [(np.where(np.isfinite(d), d, np.nan).astype(np.float32), k) for d, k in
+            _flat_ground_depth(len(frames))]
+    with pytest.raises(Refusal, match="no crop row in view"):
+        camera_ground.calibrate(flat, "camera", Mount(z_m=1.0, pitch_deg=30.0), yaw=True,
+                                motion=(speed, track))
+    # without the yaw, the same bare ground calibrates
+    assert "yaw_deg" not in camera_ground.calibrate(flat, "camera", Mount(z_m=1.0)).estimates
+
+
+def _flat_ground_depth(n: int) -> list:
+    """Depth images of bare flat ground from a camera 1 m up, pitched 30° down."""
+    k = CameraIntrinsics(64, 40, 50.0, 50.0, 31.5, 19.5)
+    u, v = np.meshgrid(np.arange(64) - 31.5, np.arange(40) - 19.5)
+    # optical ray (x right, y down, z forward) → body (x fwd, z up), pitched down 30°
+    p = math.radians(30)
+    down = (v / 50.0) * math.cos(p) + math.sin(p)  # downward component per unit depth
+    depth = np.where(down > 0.05, 1.0 / np.maximum(down, 1e-6), np.nan)
+    rng = np.random.default_rng(5)
+    return [((depth + rng.normal(0, 0.002, depth.shape)).astype(np.float32), k) for _ in range(n)]
 
 
 def test_imu_alignment_finds_the_injected_error(log, tmp_path):

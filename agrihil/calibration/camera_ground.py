@@ -8,8 +8,8 @@ frame; fusion's seeded :func:`agrihil.fusion.ground_plane.ransac_plane` finds th
 the two largest planes the lower one, so raised beds or boxes in view are not taken for it) and a total-least-squares fit on its inliers
 refines it. The plane's upward unit normal in the body frame is the bottom row of
 R = Rz·Ry·Rx, (−sin p, cos p·sin r, cos p·cos r), and its distance from the body origin is
-the mount's height: pitch, roll and height follow directly, yaw is not observable from a
-plane (the yaw from a straight drive along a row is not implemented here).
+the mount's height: pitch, roll and height follow directly. Yaw is not observable from a
+plane; the rows seen while driving straight along them give it (:mod:`camera_yaw`).
 
 Fusion's online ground-plane filter (``GroundPlaneEstimator``) tracks small corrections from
 a prior inside a narrow gate; a calibration must also find a mount that is several degrees
@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agrihil.calibration import camera_yaw
 from agrihil.calibration.verdict import Refusal, Result, height_pitch_roll
 from agrihil.config import Mount
 from agrihil.fusion.depth_cloud import backproject
@@ -49,6 +50,7 @@ class FramePlane:
     roll_deg: float
     rms_mm: float
     inlier_ratio: float
+    row_rad: float | None = None  # the rows' direction on the plane (camera_yaw.row_angle)
 
 
 def _lowest_plane(p: np.ndarray, s: Settings, rng: np.random.Generator) -> np.ndarray | None:
@@ -69,8 +71,10 @@ def _lowest_plane(p: np.ndarray, s: Settings, rng: np.random.Generator) -> np.nd
 
 
 def fit_frame(depth: np.ndarray, intr: CameraIntrinsics, s: Settings,
-              rng: np.random.Generator) -> FramePlane | None:
-    """The mount one depth image implies, or None when no plane holds enough of it."""
+              rng: np.random.Generator, rows: camera_yaw.YawSettings | None = None
+              ) -> FramePlane | None:
+    """The mount one depth image implies, or None when no plane holds enough of it; with
+    ``rows``, also the direction of the rows standing out of the plane."""
     pts, _ = backproject(depth, intr, min_depth_m=0.2, max_depth_m=s.max_depth_m)
     if len(pts) < s.min_points:
         return None
@@ -90,15 +94,20 @@ def fit_frame(depth: np.ndarray, intr: CameraIntrinsics, s: Settings,
     rms = float(np.sqrt(np.mean((g @ n + d) ** 2)))
     pitch = math.asin(max(-1.0, min(1.0, -n[0])))
     roll = math.atan2(n[1], n[2])
-    return FramePlane(d, math.degrees(pitch), math.degrees(roll), rms * 1000, len(inl) / len(p))
+    row = None if rows is None else camera_yaw.row_angle(*camera_yaw.plane_coordinates(p, n, d, rows), rows)
+    return FramePlane(d, math.degrees(pitch), math.degrees(roll), rms * 1000, len(inl) / len(p), row)
 
 
 def calibrate(frames: list[tuple[np.ndarray, CameraIntrinsics]], device: str, configured: Mount,
-              settings: Settings = Settings()) -> Result:
+              settings: Settings = Settings(), *, yaw: bool = False,
+              motion: tuple[np.ndarray, np.ndarray] | None = None,
+              yaw_settings: camera_yaw.YawSettings = camera_yaw.YawSettings()) -> Result:
+    """Pitch, roll and height; with ``yaw``, also the yaw from the rows, which needs
+    ``motion``: the GNSS (speed m/s, track rad) at each frame (None: the recording has none)."""
     if not frames:
         raise Refusal(f"{device}: the recording has no depth images of /{device}/rgbd")
     rng = np.random.default_rng(settings.seed)
-    fits = [fit_frame(d, k, settings, rng) for d, k in frames]
+    fits = [fit_frame(d, k, settings, rng, yaw_settings if yaw else None) for d, k in frames]
     good = [f for f in fits if f is not None and f.rms_mm <= 2 * settings.max_plane_rms_mm]
     if len(good) < max(3, len(frames) // 4):
         raise Refusal(f"{device}: no flat ground in view ({len(good)} of {len(frames)} depth images "
@@ -110,4 +119,12 @@ def calibrate(frames: list[tuple[np.ndarray, CameraIntrinsics]], device: str, co
         np.array([f.rms_mm for f in good]), "plane_rms", settings.max_plane_rms_mm,
         "frames_count")
     res.residuals["ground_median_ratio"] = float(np.median([f.inlier_ratio for f in good]))
+    if yaw:
+        speed, track = motion if motion is not None else (None, None)
+        est, checks, resid = camera_yaw.yaw([f.row_rad if f is not None else None for f in fits],
+                                            speed, track, device, yaw_settings)
+        res.estimates.update({"yaw_deg": est, "yaw_change_deg": est - configured.yaw_deg})
+        res.mount = res.mount.model_copy(update={"yaw_deg": round(est, 4)})
+        res.checks += checks
+        res.residuals.update(resid)
     return res

@@ -84,17 +84,30 @@ def moving_at(log: Path, vehicle: Vehicle, stamps: np.ndarray, min_speed_mps: fl
               ) -> np.ndarray | None:
     """Whether the vehicle moved at each stamp, from the GNSS speed over ground; None when
     the recording has no GNSS speeds."""
+    motion = motion_at(log, vehicle, stamps)
+    return None if motion is None else motion[0] > min_speed_mps
+
+
+def motion_at(log: Path, vehicle: Vehicle, stamps: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray] | None:
+    """The GNSS speed over ground (m/s) and track (rad, ENU, NaN where the receiver gave none)
+    interpolated at each stamp; None when the recording has no GNSS speeds."""
     gnss = [n for n, d in vehicle.devices.items() if d.driver == DriverType.GNSS]
     if not gnss:
         return None
-    t, v = [], []
+    t, v, tr = [], [], []
     for m in bagio.iter_messages(log, [f"/{gnss[0]}/fix_extras"]):
         if np.isfinite(m.msg.speed_mps):
             t.append(rosmsgs.stamp_of(m.msg.header))
             v.append(float(m.msg.speed_mps))
+            tr.append(float(m.msg.track_rad))
     if len(t) < 2:
         return None
-    return np.interp(stamps, np.asarray(t, float), np.asarray(v)) > min_speed_mps
+    ta, track = np.asarray(t, float), np.asarray(tr)
+    ok = np.isfinite(track)
+    turned = (np.interp(stamps, ta[ok], np.unwrap(track[ok])) if ok.sum() >= 2
+              else np.full(len(stamps), np.nan))
+    return np.interp(stamps, ta, np.asarray(v)), turned
 
 
 def imu(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -108,8 +121,8 @@ def imu(log: Path, device: str, progress: bool = False) -> tuple[np.ndarray, np.
 
 
 def depth_frames(log: Path, device: str, every: int = 1, progress: bool = False
-                 ) -> list[tuple[np.ndarray, CameraIntrinsics]]:
-    """Every ``every``-th depth image with the intrinsics recorded beside it."""
+                 ) -> tuple[list[tuple[np.ndarray, CameraIntrinsics]], np.ndarray]:
+    """Every ``every``-th depth image with the intrinsics recorded beside it, and their stamps."""
     base = f"/{device}/rgbd"
     info: dict[int, CameraIntrinsics] = {}
     depth: list[tuple[int, Any]] = []
@@ -119,11 +132,12 @@ def depth_frames(log: Path, device: str, every: int = 1, progress: bool = False
             info[stamp] = rosmsgs.intrinsics_of(m.msg)
         else:
             depth.append((stamp, m.msg))
-    out = []
+    out, stamps = [], []
     for stamp, msg in depth[::max(1, every)]:
         if stamp in info:
             out.append((rosmsgs.depth_from_ros(msg), info[stamp]))
-    return out
+            stamps.append(stamp)
+    return out, np.asarray(stamps, np.int64)
 
 
 def colour_images(log: Path, device: str, every: int = 1, progress: bool = False) -> list[np.ndarray]:

@@ -26,7 +26,8 @@ app = typer.Typer(help="Guided calibration: LiDAR mount, camera ground pose, AHR
 INSTRUCTIONS = {
     "lidar-mount": "Stand (or drive slowly, straight) on flat, bare ground with a flat step of "
                    "measured height (a bed, a beam, boxes) across the LiDAR's scan line",
-    "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m",
+    "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m, "
+                     "then drive 10 m straight along a row or bed (the yaw; --no-yaw: stand only)",
     "camera-intrinsics": "Show a flat checkerboard (its inner corners: --board, its squares: "
                          "--square-m) to the camera from 10-20 poses, tilted, near every edge "
                          "and corner of the image",
@@ -160,18 +161,23 @@ def camera_ground(
     duration: float | None = DURATION, device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
     every: int = typer.Option(1, "--every", min=1, help="Use every N-th depth image"),
+    yaw: bool = typer.Option(True, "--yaw/--no-yaw", help="Also the yaw, from the rows seen "
+                             "driving straight along them (needs the GNSS)"),
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
-    """Camera pitch, roll and height above flat ground from a RANSAC plane on its depth."""
+    """Camera pitch, roll and height above flat ground (RANSAC plane on its depth), and its yaw
+    from driving straight along a row."""
     from agrihil.calibration import camera_ground as cg
-    from agrihil.calibration.logdata import depth_frames, pick_device
+    from agrihil.calibration.logdata import depth_frames, motion_at, pick_device
 
     log = _source("camera-ground", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
     dev = pick_device(v, "camera", device)
-    result = cg.calibrate(depth_frames(log, dev, every, progress=not as_json), dev, v.devices[dev].mount)
+    frames, stamps = depth_frames(log, dev, every, progress=not as_json)
+    result = cg.calibrate(frames, dev, v.devices[dev].mount, yaw=yaw,
+                          motion=motion_at(log, v, stamps) if yaw else None)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
-            {"log": str(log), "every": every})
+            {"log": str(log), "every": every, "yaw": yaw})
 
 
 @app.command("camera-intrinsics")

@@ -23,6 +23,6 @@ field:
 path: {speed_mps: 3.0, accel_mps2: 1.5, start_x_m: 1.0, lateral_m: 0.0, wait_s: 3.0}
 mount_errors:
   front_lidar: {z_m: 0.012, pitch_deg: 0.8, roll_deg: -0.5}
-  camera: {z_m: -0.015, pitch_deg: 1.2, roll_deg: 0.7}
+  camera: {z_m: -0.015, pitch_deg: 1.2, roll_deg: 0.7, yaw_deg: -1.5}
   ahrs: {roll_deg: 0.6, pitch_deg: -0.9, yaw_deg: 1.5}
   gnss: {x_m: 0.03, y_m: -0.02, yaw_deg: 1.0}
