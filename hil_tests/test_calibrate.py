@@ -290,31 +290,75 @@ K_TRUE = np.array([[520.0, 0.0, 318.0], [0.0, 515.0, 243.0], [0.0, 0.0, 1.0]])
 DIST_TRUE = np.array([-0.12, 0.05, 0.0, 0.0, 0.0])
 
 
-def _board_images(n: int) -> list[np.ndarray]:
-    """Checkerboards (9x6 inner corners, 25 mm squares) rendered at known intrinsics: every
-    square's corners through cv2.projectPoints (distortion included), filled as polygons."""
+def _poses(n: int, centre_m: np.ndarray, depth_m: tuple[float, float], edge: float = 0.2
+           ) -> list[tuple]:
+    """Board poses whose centres land on a 3 x 3 grid over the image (``edge`` in from its
+    sides; then round again), tilted up to 0.45 rad: views near every edge and corner, as
+    the instructions ask."""
+    rng = np.random.default_rng(5)
+    grid = [(u, v) for v in (edge, 0.5, 1 - edge) for u in (edge, 0.5, 1 - edge)]
+    out = []
+    for k in range(n):
+        u, v = grid[k % len(grid)]
+        rvec = rng.uniform(-0.45, 0.45, 3)
+        import cv2
+
+        R = cv2.Rodrigues(rvec)[0]
+        z = rng.uniform(*depth_m)
+        ray = np.linalg.solve(K_TRUE, [u * 640, v * 480, 1.0])
+        out.append((rvec, ray * z - R @ centre_m))
+    return out
+
+
+def _render(flat: np.ndarray, px_per_m: float, poses: list[tuple]) -> list[np.ndarray]:
+    """A flat board image (``px_per_m``, x right, y down) seen at known intrinsics from each
+    pose: every image pixel's ray (undistorted by cv2.undistortPoints) meets the board's plane,
+    and the board image is sampled there."""
     import cv2
 
-    rng = np.random.default_rng(5)
-    sq = 0.025
+    flat = cv2.GaussianBlur(flat, (0, 0), 1.5)
+    uv = np.stack(np.meshgrid(np.arange(640.0), np.arange(480.0)), -1).reshape(-1, 1, 2)
+    rays = np.concatenate([cv2.undistortPoints(uv, K_TRUE, DIST_TRUE).reshape(-1, 2),
+                           np.ones((len(uv), 1))], 1)
     out = []
-    for _ in range(n):
-        img = np.full((480, 640), 255, np.uint8)
-        rvec = rng.uniform(-0.45, 0.45, 3)
-        tvec = np.array([rng.uniform(-0.12, 0.02), rng.uniform(-0.1, 0.02), rng.uniform(0.35, 0.55)])
-        for i in range(-1, 9):
-            for j in range(-1, 6):
-                if (i + j) % 2:
-                    continue
-                quad = np.array([[i, j, 0], [i + 1, j, 0], [i + 1, j + 1, 0], [i, j + 1, 0]], float) * sq
-                # subdivided edges, so the polygon follows the lens's curved lines
-                t = np.linspace(0, 1, 6)[:-1, None]
-                edge = np.concatenate([quad[k] + t * (quad[(k + 1) % 4] - quad[k]) for k in range(4)])
-                uv, _ = cv2.projectPoints(edge, rvec, tvec, K_TRUE, DIST_TRUE)
-                cv2.fillPoly(img, [np.round(uv.reshape(-1, 2) * 16).astype(np.int32)], 0,
-                             lineType=cv2.LINE_AA, shift=4)
-        out.append(cv2.cvtColor(cv2.GaussianBlur(img, (3, 3), 0.7), cv2.COLOR_GRAY2RGB))
+    for rvec, tvec in poses:
+        R = cv2.Rodrigues(rvec)[0]
+        scale = (R[:, 2] @ tvec) / (rays @ R[:, 2])  # ray · s meets the plane n·(p - t) = 0
+        on_board = ((rays * scale[:, None]) - tvec) @ R  # board frame
+        mx = (on_board[:, 0] * px_per_m).reshape(480, 640).astype(np.float32)
+        my = (on_board[:, 1] * px_per_m).reshape(480, 640).astype(np.float32)
+        img = cv2.remap(flat, mx, my, cv2.INTER_LINEAR, borderValue=255)
+        out.append(cv2.cvtColor(img, cv2.COLOR_GRAY2RGB))
     return out
+
+
+def _board_images(n: int) -> list[np.ndarray]:
+    """Checkerboards (9x6 inner corners, 25 mm squares, a white margin) at known intrinsics."""
+    px_per_m, sq = 4000.0, 0.025
+    i, j = np.meshgrid(np.arange(int(12 * sq * px_per_m)), np.arange(int(9 * sq * px_per_m)))
+    # squares from -1 to 9 (x) and -1 to 6 (y) around the inner corners, in a one-square margin
+    cx, cy = i / (sq * px_per_m) - 2, j / (sq * px_per_m) - 2
+    dark = ((np.floor(cx) + np.floor(cy)) % 2 == 0) & (cx >= -1) & (cx < 9) & (cy >= -1) & (cy < 6)
+    flat = np.where(dark, 0, 255).astype(np.uint8)
+    poses = [(r, t - _rotation(r) @ np.array([2 * sq, 2 * sq, 0.0]))
+             for r, t in _poses(n, np.array([4 * sq, 2.5 * sq, 0.0]), (0.45, 0.55), edge=0.3)]
+    return _render(flat, px_per_m, poses)
+
+
+def _rotation(rvec: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.Rodrigues(rvec)[0]
+
+
+def _charuco_images(n: int, settings) -> list[np.ndarray]:
+    """ChArUco boards (OpenCV's own image of the board) at known intrinsics."""
+    from agrihil.calibration.camera_intrinsics import charuco_board
+
+    px_per_m = 4000.0
+    size_m = np.array([settings.columns, settings.rows]) * settings.square_m
+    flat = charuco_board(settings).generateImage(tuple(int(v) for v in size_m * px_per_m))
+    return _render(flat, px_per_m, _poses(n, np.array([*size_m / 2, 0.0]), (0.3, 0.4)))
 
 
 def test_camera_intrinsics_recovers_known_intrinsics_from_rendered_boards():
@@ -327,6 +371,26 @@ def test_camera_intrinsics_recovers_known_intrinsics_from_rendered_boards():
     assert e["cx_px"] == pytest.approx(318.0, abs=3) and e["cy_px"] == pytest.approx(243.0, abs=3)
     assert e["k1_ratio"] == pytest.approx(-0.12, abs=0.03)
     assert r.residuals["reprojection_rms_px"] < 0.5
+    # boards held all over the image: the coverage check passes, and so the verdict
+    assert r.residuals["coverage_ratio"] >= 0.5 and r.passed, r.checks
+
+
+def test_camera_intrinsics_from_charuco_boards_partly_out_of_view():
+    from agrihil.calibration import camera_intrinsics
+
+    s = camera_intrinsics.Settings(columns=11, rows=8, square_m=0.02, pattern="charuco")
+    images = _charuco_images(12, s)
+    r = camera_intrinsics.calibrate(images, "camera", s)
+    e = r.estimates
+    assert e["views_count"] >= 10
+    # some views show only part of the board: a checkerboard detector would drop them
+    assert e["corners_count"] < e["views_count"] * 10 * 7
+    assert e["fx_px"] == pytest.approx(520.0, rel=0.01) and e["fy_px"] == pytest.approx(515.0, rel=0.01)
+    assert e["cx_px"] == pytest.approx(318.0, abs=3) and e["cy_px"] == pytest.approx(243.0, abs=3)
+    assert e["k1_ratio"] == pytest.approx(-0.12, abs=0.03)
+    assert r.residuals["reprojection_rms_px"] < 0.5 and r.passed, r.checks
+    with pytest.raises(Refusal, match="no 11x8 charuco found"):
+        camera_intrinsics.calibrate([np.full((480, 640, 3), 128, np.uint8)] * 4, "camera", s)
 
 
 def test_camera_intrinsics_without_a_board_is_refused():

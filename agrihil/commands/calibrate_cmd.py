@@ -28,9 +28,10 @@ INSTRUCTIONS = {
                    "measured height (a bed, a beam, boxes) across the LiDAR's scan line",
     "camera-ground": "Stand on flat, bare ground with the camera seeing mostly ground within 4 m, "
                      "then drive 10 m straight along a row or bed (the yaw; --no-yaw: stand only)",
-    "camera-intrinsics": "Show a flat checkerboard (its inner corners: --board, its squares: "
-                         "--square-m) to the camera from 10-20 poses, tilted, near every edge "
-                         "and corner of the image",
+    "camera-intrinsics": "Show a flat checkerboard or ChArUco board (--pattern; its size: "
+                         "--board, its squares: --square-m) to the camera from 10-20 poses, "
+                         "tilted, near every edge and corner of the image (a ChArUco board "
+                         "may stick out of the image)",
     "time-offsets": "Drive a weaving path (turns both ways) with the AHRS and the dual-antenna "
                     "GNSS running",
     "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 3 s, drive 20 m "
@@ -187,21 +188,37 @@ def camera_intrinsics(
     config: Path | None = CONFIG, emulate: str | None = EMULATE, duration: float | None = DURATION,
     device: str | None = DEVICE, out: Path = OUT,
     report: Path | None = REPORT, technician: str = TECH, serial: str | None = SERIAL,
-    board: str = typer.Option("9x6", "--board", help="Inner corners, columns x rows"),
+    pattern: str = typer.Option("checkerboard", "--pattern", help="checkerboard or charuco"),
+    board: str | None = typer.Option(None, "--board", help="checkerboard: inner corners, "
+                                     "COLSxROWS (default 9x6); charuco: squares (default 11x8)"),
     square_m: float = typer.Option(0.025, "--square-m", help="Side of one board square, m"),
+    marker_ratio: float = typer.Option(0.75, "--marker-ratio", help="charuco: marker side / "
+                                       "square side"),
+    dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="charuco: the ArUco "
+                                   "dictionary of its markers"),
     every: int = typer.Option(1, "--every", min=1, help="Use every N-th recorded image"),
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
-    """Pinhole intrinsics and distortion from checkerboard views (OpenCV)."""
+    """Pinhole intrinsics and distortion from checkerboard or ChArUco views (OpenCV)."""
     from agrihil.calibration import camera_intrinsics as ci
     from agrihil.calibration.logdata import colour_images, image_files, pick_device
 
+    if pattern not in ("checkerboard", "charuco"):
+        raise UserError(f"--pattern {pattern!r}: expected checkerboard or charuco")
+    board = board or ("9x6" if pattern == "checkerboard" else "11x8")
     cols, _, rows = board.partition("x")
     if not (cols.isdigit() and rows.isdigit() and int(cols) >= 3 and int(rows) >= 3):
-        raise UserError(f"--board {board!r}: expected inner corners as COLSxROWS, e.g. 9x6")
+        raise UserError(f"--board {board!r}: expected COLSxROWS, e.g. 9x6")
+    import cv2
+
+    if pattern == "charuco" and not hasattr(cv2.aruco, dictionary):
+        raise UserError(f"--dictionary {dictionary!r}: not an OpenCV ArUco dictionary "
+                        "(e.g. DICT_5X5_100, DICT_4X4_50)")
     if log is not None and images is not None:
         raise UserError("give one of --from LOG and --images DIR")
-    settings = ci.Settings(columns=int(cols), rows=int(rows), square_m=square_m)
+    settings = ci.Settings(columns=int(cols), rows=int(rows), square_m=square_m,
+                           pattern=pattern, marker_ratio=marker_ratio,  # type: ignore[arg-type]
+                           dictionary=dictionary)
     if images is not None:
         _start("camera-intrinsics", as_json)
         if config is None:
@@ -216,7 +233,7 @@ def camera_intrinsics(
         pictures = colour_images(log, dev, every, progress=not as_json)
     result = ci.calibrate(pictures, dev, settings)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
-            {"log": str(log or images), "board": board, "square_m": square_m})
+            {"log": str(log or images), "pattern": pattern, "board": board, "square_m": square_m})
 
 
 @app.command("imu-alignment")
