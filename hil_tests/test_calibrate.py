@@ -375,12 +375,21 @@ def test_camera_intrinsics_recovers_known_intrinsics_from_rendered_boards():
     assert r.residuals["coverage_ratio"] >= 0.5 and r.passed, r.checks
 
 
-def test_camera_intrinsics_from_charuco_boards_partly_out_of_view():
+CHARUCO = dict(columns=11, rows=8, square_m=0.02, pattern="charuco")
+
+
+@pytest.fixture(scope="module")
+def charuco_images() -> list[np.ndarray]:
     from agrihil.calibration import camera_intrinsics
 
-    s = camera_intrinsics.Settings(columns=11, rows=8, square_m=0.02, pattern="charuco")
-    images = _charuco_images(12, s)
-    r = camera_intrinsics.calibrate(images, "camera", s)
+    return _charuco_images(12, camera_intrinsics.Settings(**CHARUCO))
+
+
+def test_camera_intrinsics_from_charuco_boards_partly_out_of_view(charuco_images):
+    from agrihil.calibration import camera_intrinsics
+
+    s = camera_intrinsics.Settings(**CHARUCO)
+    r = camera_intrinsics.calibrate(charuco_images, "camera", s)
     e = r.estimates
     assert e["views_count"] >= 10
     # some views show only part of the board: a checkerboard detector would drop them
@@ -399,6 +408,95 @@ def test_camera_intrinsics_without_a_board_is_refused():
     blank = [np.full((480, 640, 3), 128, np.uint8)] * 4
     with pytest.raises(Refusal, match="no 9x6 checkerboard"):
         camera_intrinsics.calibrate(blank, "camera")
+
+
+class FakeOakCalibration:
+    """What oak_factory reads of a ``dai.CalibrationHandler``: K at a size, the model and its
+    coefficients (depthai's Perspective order, 14 of them), calibrated at 1280x960."""
+
+    def __init__(self, k: np.ndarray, dist: np.ndarray) -> None:
+        self.k, self.dist = k * [[2.0], [2.0], [1.0]], dist
+
+    def getCameraIntrinsics(self, socket, width, height):  # noqa: N802 - depthai's names
+        s = width / 1280.0
+        return (self.k * [[s], [s], [1.0]]).tolist()
+
+    def getDistortionModel(self, socket):  # noqa: N802
+        return "CameraModel.Perspective"
+
+    def getDistortionCoefficients(self, socket):  # noqa: N802
+        return [*self.dist, *[0.0] * (14 - len(self.dist))]
+
+
+def _fitted(k: np.ndarray, dist: np.ndarray):
+    from agrihil.calibration.verdict import Result
+
+    intr = {"width": 640, "height": 480, "fx": k[0, 0], "fy": k[1, 1], "cx": k[0, 2],
+            "cy": k[1, 2], "distortion_model": "plumb_bob", "distortion": list(dist)}
+    return Result("camera-intrinsics", "camera", {}, extra={"intrinsics": intr})
+
+
+def test_oak_factory_comparison_agrees_with_the_same_lens_and_not_with_another():
+    from agrihil.calibration import oak_factory
+
+    same = oak_factory.factory_intrinsics(FakeOakCalibration(K_TRUE, DIST_TRUE), 640, 480, False)
+    # 14 Perspective coefficients, zero beyond k3: plumb_bob (the stack's shortest name)
+    assert (same.fx, same.cx, same.distortion_model) == (520.0, 318.0, "plumb_bob")
+    r = oak_factory.compare(_fitted(K_TRUE * [[1.002], [1.0], [1.0]], DIST_TRUE), same)
+    assert r.estimates["fx_vs_factory_ratio"] == pytest.approx(0.002, abs=1e-9)
+    assert r.passed and 0.3 < r.checks[-1].value < oak_factory.MAX_SHIFT_PX  # 0.2 %: ~1 px at the corners
+    # a focal length 2 % off moves the image's edges by ~6 px: the verdict fails
+    other = oak_factory.factory_intrinsics(
+        FakeOakCalibration(K_TRUE * [[1.02], [1.02], [1.0]], DIST_TRUE), 640, 480, False)
+    r = oak_factory.compare(_fitted(K_TRUE, DIST_TRUE), other)
+    assert not r.passed and r.checks[-1].name == "factory_max_shift_px"
+    assert r.checks[-1].value > oak_factory.MAX_SHIFT_PX
+    # an OAK that undistorts its colour output: its images carry the factory K, no distortion
+    flat = oak_factory.factory_intrinsics(FakeOakCalibration(K_TRUE, DIST_TRUE), 640, 480, True)
+    assert flat.distortion_model == "none"
+    assert oak_factory.compare(_fitted(K_TRUE, np.zeros(5)), flat).passed
+
+
+def test_camera_intrinsics_cli_compares_with_the_oak_factory_calibration(charuco_images, tmp_path,
+                                                                          monkeypatch):
+    import cv2
+
+    from agrihil.calibration import oak_factory
+
+    for k, img in enumerate(charuco_images):
+        cv2.imwrite(str(tmp_path / f"{k:02d}.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
+    monkeypatch.setattr(oak_factory, "read_factory",
+                        lambda device_id: FakeOakCalibration(K_TRUE, DIST_TRUE))
+    text = (ROOT / "configs" / "rice_weeder.yaml").read_text()
+    old = "options: {rgb_resolution: [1280, 720], fps: 15}"
+    assert old in text
+    (tmp_path / "raw.yaml").write_text(text.replace(old, old[:-1] + ", undistort_rgb: false}"))
+    (tmp_path / "undistorting.yaml").write_text(text)
+
+    def run(cfg: str):  # noqa: ANN202
+        return run_cli("calibrate", "camera-intrinsics", "--images", str(tmp_path), "--config",
+                       str(tmp_path / cfg), "--pattern", "charuco", "--board", "11x8",
+                       "--square-m", "0.02", "--factory", "--out", str(tmp_path / "cal.yaml"),
+                       "--json")
+
+    r = run("raw.yaml")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.output.strip().splitlines()[-1])
+    f = out["figures"]
+    assert f["factory_fx_px"] == 520.0 and abs(f["fx_vs_factory_ratio"]) < 0.01
+    assert out["by_method"]["value"]["factory_max_shift_px"] < 1.0
+    assert out["by_method"]["limit"]["factory_max_shift_px"] == oak_factory.MAX_SHIFT_PX
+    # an OAK that undistorts on the device publishes K alone, but these images were drawn
+    # through a distorting lens: the comparison finds them apart and the verdict fails
+    r = run("undistorting.yaml")
+    assert r.exit_code == 1, r.output
+    out = json.loads(r.output.strip().splitlines()[-1])
+    assert out["by_method"]["value"]["factory_max_shift_px"] > oak_factory.MAX_SHIFT_PX
+    # a camera that is not an OAK has no factory calibration to read
+    text_rs = text.replace("driver: depthai\n    url: depthai://", "driver: realsense\n    url: realsense://")
+    (tmp_path / "rs.yaml").write_text(text_rs)
+    r = run("rs.yaml")
+    assert str(r.exception).startswith("--factory: camera is a realsense camera"), r.output
 
 
 # --------------------------------------------------------------------------- time offsets

@@ -197,9 +197,12 @@ def camera_intrinsics(
     dictionary: str = typer.Option("DICT_5X5_100", "--dictionary", help="charuco: the ArUco "
                                    "dictionary of its markers"),
     every: int = typer.Option(1, "--every", min=1, help="Use every N-th recorded image"),
+    factory: bool = typer.Option(False, "--factory", help="OAK: compare with the factory "
+                                 "calibration read from the attached device"),
     keep_failed: bool = KEEP, as_json: bool = JSON,
 ) -> None:
-    """Pinhole intrinsics and distortion from checkerboard or ChArUco views (OpenCV)."""
+    """Pinhole intrinsics and distortion from checkerboard or ChArUco views (OpenCV); for an
+    OAK, compared with its factory calibration (--factory)."""
     from agrihil.calibration import camera_intrinsics as ci
     from agrihil.calibration.logdata import colour_images, image_files, pick_device
 
@@ -232,8 +235,31 @@ def camera_intrinsics(
         dev = pick_device(v, "camera", device)
         pictures = colour_images(log, dev, every, progress=not as_json)
     result = ci.calibrate(pictures, dev, settings)
+    if factory:
+        result = _with_factory(result, v, dev)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": str(log or images), "pattern": pattern, "board": board, "square_m": square_m})
+
+
+def _with_factory(result: Any, vehicle: Any, dev: str) -> Any:
+    """The OAK's factory calibration read from the device and compared with the fit."""
+    from agrihil.calibration import oak_factory
+    from agrihil.config import DriverType, validate_options
+    from agrihil.drivers.camera.depthai_camera import DepthaiOptions, parse_device_id
+
+    d = vehicle.devices[dev]
+    if d.driver != DriverType.DEPTHAI:
+        raise UserError(f"--factory: {dev} is a {d.driver.value} camera; only an OAK (depthai) "
+                        "carries a factory calibration to compare with")
+    try:
+        handler = oak_factory.read_factory(parse_device_id(d.url))
+    except (RuntimeError, ImportError) as exc:
+        raise UserError(f"--factory: cannot read {dev}'s factory calibration ({exc}); is the "
+                        "OAK attached?") from None
+    i = result.extra["intrinsics"]
+    undistorted = validate_options(DepthaiOptions, dev, d.options).undistort_rgb
+    return oak_factory.compare(result, oak_factory.factory_intrinsics(
+        handler, i["width"], i["height"], undistorted))
 
 
 @app.command("imu-alignment")
