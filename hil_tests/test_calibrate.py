@@ -168,6 +168,45 @@ def _flat_scans(n: int, with_step: bool) -> list:
     return out
 
 
+@pytest.fixture(scope="module")
+def empty_log(tmp_path_factory) -> Path:
+    """1 s of a vehicle whose sensors all stayed silent (only its drives recorded)."""
+    from agrihil.commands.sim_cmd import run_recorded
+
+    d = tmp_path_factory.mktemp("empty")
+    drives = {k: v for k, v in CFG.devices.items() if k in ("left_drive", "right_drive")}
+    run_recorded("maize", None, 1.0, d / "rec", motion="script", seed=None, render_scale=0.05,
+                 command="sim", rrd=False, view=False, progress=False,
+                 vehicle_cfg=CFG.model_copy(update={"devices": drives}))
+    return d / "rec"
+
+
+@pytest.mark.parametrize("command, says", [
+    ("lidar-mount", "front_lidar: the recording has no scans of /front_lidar/scan"),
+    ("camera-ground", "camera: the recording has no depth images of /camera/rgbd"),
+    ("camera-intrinsics", "camera: the recording has no colour images of /camera/rgbd/color"),
+    ("imu-alignment", "ahrs: the recording has no IMU samples of /ahrs/imu"),
+    ("time-offsets", "ahrs: the recording has 0 IMU samples of /ahrs/imu"),
+    ("gnss-antennas", "gnss: a recording has no fixes of /gnss/fix"),
+])
+def test_a_recording_without_the_device_is_one_refusal_line_and_exit_2(
+        command, says, empty_log, tmp_path, monkeypatch, capsys):
+    import sys
+
+    from agrihil import cli
+
+    twice = ["--from", str(empty_log)] if command == "gnss-antennas" else []
+    monkeypatch.setattr(sys, "argv", [
+        "agrihil", "calibrate", command, "--from", str(empty_log), *twice, "--config",
+        str(ROOT / "configs" / "rice_weeder.yaml"), "--out", str(tmp_path / "cal.yaml"), "--json"])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    err = capsys.readouterr().err
+    lines = err.strip().splitlines()
+    assert exc.value.code == 2 and len(lines) == 1 and lines[0].startswith(f"error: {says}"), err
+    assert not (tmp_path / "cal.yaml").exists()
+
+
 def test_lidar_mount_without_a_step_is_refused_and_says_so():
     with pytest.raises(Refusal, match="no raised step"):
         lidar_mount.calibrate(_flat_scans(10, False), "lidar", Mount(z_m=1.2, pitch_deg=50))

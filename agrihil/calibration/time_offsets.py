@@ -44,11 +44,13 @@ def best_headings(t: np.ndarray, yaw: np.ndarray, sigma: np.ndarray | None
 
 
 def calibrate(t_imu: np.ndarray, yaw_rate: np.ndarray, t_heading: np.ndarray,
-              heading: np.ndarray, device: str, heading_sigma: np.ndarray | None = None) -> Result:
-    """The lag of ``device``'s heading behind the AHRS's yaw rate (``heading_sigma``: the
-    receiver's own σ per heading, to keep its best stretch)."""
+              heading: np.ndarray, device: str, heading_sigma: np.ndarray | None = None,
+              reference: str = "ahrs") -> Result:
+    """The lag of ``device``'s heading behind the AHRS's (``reference``) yaw rate
+    (``heading_sigma``: the receiver's own σ per heading, to keep its best stretch)."""
     if len(t_imu) < 100:
-        raise Refusal(f"{device}: the recording has too few AHRS samples ({len(t_imu)})")
+        raise Refusal(f"{reference}: the recording has {len(t_imu)} IMU samples of "
+                      f"/{reference}/imu (100 needed); record the AHRS too")
     t_heading, heading = best_headings(np.asarray(t_heading), np.asarray(heading), heading_sigma)
     if len(t_heading) < 20:
         raise Refusal(f"{device}: the recording has no dual-antenna headings of /{device}/heading")

@@ -234,6 +234,10 @@ def camera_intrinsics(
         v = _vehicle(log, config)
         dev = pick_device(v, "camera", device)
         pictures = colour_images(log, dev, every, progress=not as_json)
+        if not pictures:
+            from agrihil.calibration.verdict import Refusal
+
+            raise Refusal(f"{dev}: the recording has no colour images of /{dev}/rgbd/color")
     result = ci.calibrate(pictures, dev, settings)
     if factory:
         result = _with_factory(result, v, dev)
@@ -390,6 +394,6 @@ def time_offsets(
     t, _, gyro = imu(log, ahrs, progress=not as_json)
     yaw_rate = gyro @ v.devices[ahrs].mount.pose().rotation()[2]  # base_link's yaw rate
     th, yaw, sigma = headings(log, dev, progress=not as_json)
-    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev, sigma)
+    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev, sigma, reference=ahrs)
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": str(log), "reference": ahrs})
