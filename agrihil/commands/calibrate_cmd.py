@@ -34,13 +34,14 @@ INSTRUCTIONS = {
                          "may stick out of the image)",
     "time-offsets": "Drive a weaving path (turns both ways) with the AHRS and the dual-antenna "
                     "GNSS running",
-    "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 3 s, drive 20 m "
+    "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 12 s (RTK "
+                     "wanders over seconds: the standstill's mean is the marker), drive 20 m "
                      "straight; then park over the same marker facing the other way, stand, "
                      "drive the line back (one recording per pass)",
     "imu-alignment": "Stand still on level ground for 3 s, then drive off briskly straight ahead",
 }
 DURATION_S = {"lidar-mount": 30.0, "camera-ground": 10.0, "camera-intrinsics": 40.0,
-              "time-offsets": 40.0, "gnss-antennas": 15.0, "imu-alignment": 10.0}
+              "time-offsets": 40.0, "gnss-antennas": 25.0, "imu-alignment": 10.0}
 
 FROM = typer.Option(None, "--from", help="Recording of the manoeuvre (agrihil record / sim); "
                                          "without it, --config records it live")
