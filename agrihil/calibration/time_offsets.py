@@ -2,12 +2,6 @@
 with turns, by fusion's own estimator (:func:`agrihil.fusion.time_offset.estimate_lag`,
 normalised cross-correlation of yaw rates with sub-sample refinement).
 
-Before correlating, both yaw rates go through the same zero-phase low-pass (Butterworth,
-``filtfilt``, ``LOWPASS_HZ``): a weave turns at a fraction of a hertz, while differencing
-10 Hz headings makes noise that grows towards 5 Hz; the same filter on both, run forwards
-and backwards, shifts neither. Fusion's online estimator runs on the raw rates (it has
-minutes, a calibration has a 20-60 s drive).
-
 The AHRS gyro's yaw rate (through its mount, so the rate is base_link's) is the reference:
 its own latency is what clock sync cannot see either, so offsets are relative to it. The
 dual-antenna GNSS heading is differentiated into a yaw rate (``heading_rate``), from the
@@ -24,30 +18,11 @@ from agrihil.fusion.time_offset import estimate_lag, heading_rate
 
 TOLERANCE_MS = 5.0
 GRID_S = 0.002  # fusion's online default is 5 ms; a calibration can afford a finer grid
-LOWPASS_HZ = 1.5
-
-
-def lowpass(t_ns: np.ndarray, x: np.ndarray, cutoff_hz: float = LOWPASS_HZ
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """``x`` resampled onto its own mean rate and low-passed without a phase shift; the first
-    and last ``2 / cutoff_hz`` seconds, where the filter's start-up differs between a 100 Hz
-    and a 10 Hz stream, are dropped."""
-    from scipy.signal import butter, filtfilt
-
-    t = np.asarray(t_ns, np.float64)
-    dt = (t[-1] - t[0]) / (len(t) - 1) if len(t) > 1 else 0.0
-    edge = int(round(2.0 / cutoff_hz / (dt / 1e9))) if dt > 0 else 0
-    if len(t) < 4 * edge + 16:
-        return np.asarray(t_ns), np.asarray(x, float)
-    grid = t[0] + dt * np.arange(len(t))
-    b, a = butter(2, cutoff_hz * 2 * dt / 1e9)
-    y = filtfilt(b, a, np.interp(grid, t, np.asarray(x, float)), padlen=edge)
-    return grid[edge:-edge].astype(np.int64), y[edge:-edge]
 
 
 def _lag(ta: np.ndarray, a: np.ndarray, tb: np.ndarray, b: np.ndarray, device: str
          ) -> tuple[float, float]:
-    est = estimate_lag(*lowpass(ta, a), *lowpass(tb, b), grid_s=GRID_S)
+    est = estimate_lag(ta, a, tb, b, grid_s=GRID_S)
     if not est.valid:
         hint = "; drive a weaving or curved path" if est.reason in ("not enough motion",
                                                                     "weak correlation") else ""
