@@ -9,6 +9,13 @@ axis, up to its sign — taken so that the speed it integrates to is positive (t
 drove forwards). Up and forward give the whole rotation R (base ← sensor), roll, pitch and
 yaw of the mount.
 
+What limits the roll and pitch is the accelerometer's own bias: fixed in the sensor's
+frame, it tilts the measured "up" by bias / g (0.01 m/s² ≈ 0.06°) and no manoeuvre on level
+ground separates it from the mount — turning the vehicle round about the vertical leaves
+gravity where it was in the sensor's frame. (A second standstill facing the other way
+cancels a sloped yard, not the bias.) The fit therefore finds the mount the AHRS's biased
+"level" needs, which is what levelling with it wants, until the next power-on's bias.
+
 Everything is numpy over the recorded samples; no library fits a frame from two observed
 directions in fewer lines than the Gram–Schmidt step below.
 """
