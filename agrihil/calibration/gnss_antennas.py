@@ -8,23 +8,20 @@ the difference of the two standstill means is (R(ψ) − R(ψ'))·L — 2·R(ψ)
 reversal — and B, which nobody surveyed, drops out (the reversal method). ψ is each pass's
 direction of travel: the principal axis of its RTK-fixed positions, signed by the motion.
 
-On a straight pass the vehicle's yaw is its course, the direction of the pass's fitted line
-(over 20 m of RTK fixes good to hundredths of a degree; each fix's course over ground
-scatters by tenths), so the receiver's baseline yaw minus that line is the baseline's
-direction in base_link; its difference from the configured baseline (main →
-``secondary_antenna``) is the heading offset. Both passes give one; their disagreement is
-the check (a crab angle or a bent path shows up there).
+On a straight pass the vehicle's yaw is its course over ground, so the receiver's baseline
+yaw minus the course is the baseline's direction in base_link; its difference from the
+configured baseline (main → ``secondary_antenna``) is the heading offset. Both passes give
+one; their disagreement is the check (a crab angle or a bent path shows up there).
 
 Positions go through the stack's :class:`agrihil.geodesy.LocalProjection` (one plane for
-both recordings); the line's direction is a grid yaw, so the receiver's true heading is
-turned by the meridian convergence first. The rest is numpy.
+both recordings); headings and courses are both true, so no grid convergence enters their
+difference. The rest is numpy.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -64,9 +61,8 @@ def _wrap(a: np.ndarray | float) -> np.ndarray:
 
 
 def one_pass(data: dict[str, np.ndarray], xy: np.ndarray, device: str, label: str,
-             s: Settings, convergence_rad: float = 0.0) -> Pass:
-    """The standstill and the pass of one recording (``xy``: its fixes on the plane, whose
-    grid north is ``convergence_rad`` from true north)."""
+             s: Settings) -> Pass:
+    """The standstill and the pass of one recording (``xy``: its fixes on the plane)."""
     fixed = data["quality"] == int(FixQuality.RTK_FIXED)
     t = data["t_ns"] / 1e9
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.1
@@ -85,17 +81,18 @@ def one_pass(data: dict[str, np.ndarray], xy: np.ndarray, device: str, label: st
     centre = p.mean(0)
     _, _, vt = np.linalg.svd(p - centre, full_matrices=False)
     u = vt[0] if vt[0] @ (p[-1] - p[0]) > 0 else -vt[0]
-    # the pass's own line is its course: over 20 m of RTK fixes its direction is good to
-    # hundredths of a degree, where each fix's course over ground scatters by tenths
-    yaw = float(math.atan2(u[1], u[0]))
     head = data["heading_rad"][moving]
-    offsets = _wrap(head[np.isfinite(head)] - convergence_rad - yaw)
-    return Pass(xy[still].mean(0), float(xy[still].std(0).max()), yaw, length, offsets)
+    ok = np.isfinite(head) & np.isfinite(data["track_rad"][moving])
+    offsets = _wrap(head[ok] - data["track_rad"][moving][ok])
+    return Pass(xy[still].mean(0), float(xy[still].std(0).max()),
+                float(math.atan2(u[1], u[0])), length, offsets)
 
 
-def plane_positions(runs: list[dict[str, np.ndarray]], local: Any) -> list[np.ndarray]:
-    """Every run's fixes on one local plane (``LocalProjection``; origin: the first run's
-    first fix)."""
+def plane_positions(runs: list[dict[str, np.ndarray]], projection: Projection) -> list[np.ndarray]:
+    """Every run's fixes on one local plane (origin: the first run's first fix)."""
+    from agrihil.geodesy import LocalProjection
+
+    local = LocalProjection(projection)
     out = []
     for data in runs:
         # the first call sets the origin, every later one (both runs) shares it
@@ -113,13 +110,8 @@ def calibrate(runs: list[dict[str, np.ndarray]], labels: list[str], device: str,
               configured: Device, projection: Projection, settings: Settings = Settings()) -> Result:
     if not runs or any(len(r["t_ns"]) == 0 for r in runs):
         raise Refusal(f"{device}: a recording has no fixes of /{device}/fix")
-    from agrihil.geodesy import LocalProjection
-
-    local = LocalProjection(projection)
-    xy = plane_positions(runs, local)
-    lat, lon, _ = runs[0]["llh"][0]
-    gamma = local.convergence_rad(float(lat), float(lon))
-    passes = [one_pass(r, p, device, lab, settings, gamma) for r, p, lab in zip(runs, xy, labels)]
+    xy = plane_positions(runs, projection)
+    passes = [one_pass(r, p, device, lab, settings) for r, p, lab in zip(runs, xy, labels)]
     heads = [math.degrees(p.yaw_rad) for p in passes]
     if len(passes) != 2:
         raise Refusal(f"{device}: only one direction of travel (a pass heading "
