@@ -33,6 +33,7 @@ from agrihil.commands import replay
 from agrihil.commands import run_cmd
 from agrihil.commands import rows_cmd
 from agrihil.commands import sim_cmd
+from agrihil.commands import train_cmd
 from agrihil.config import ConfigError, redact_secrets
 from agrihil.errors import UserError
 
@@ -55,6 +56,7 @@ app.command("view")(logs.view)
 app.command("export")(logs.export)
 app.command("monitor")(monitor_cmd.monitor)
 app.add_typer(eval_cmd.app, name="eval")
+app.add_typer(train_cmd.app, name="train")
 app.add_typer(rows_cmd.app, name="rows")
 app.add_typer(config_cmd.app, name="config")
 app.add_typer(decode.app, name="decode")

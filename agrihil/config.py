@@ -155,6 +155,14 @@ class ControlConfig(Strict):
         return self
 
 
+class MonitoringConfig(Strict):
+    """The ``monitoring`` pipeline (seed 002): which segmenter finds the plants."""
+
+    segmenter: Literal["classical", "learned"] = Field("classical", description=(
+        "classical: colour thresholds and a split at the stems (no training); learned: the "
+        "shipped U-Net (agrihil train plant-seg)"))
+
+
 class LeaderConfig(Strict):
     """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
 
@@ -212,6 +220,7 @@ class Vehicle(Strict):
     pipelines: list[str] = Field(default_factory=list)
     control: ControlConfig = ControlConfig()
     leader: LeaderConfig = LeaderConfig()
+    monitoring: MonitoringConfig = MonitoringConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
     calibration: str | None = Field(None, description=(

@@ -28,6 +28,7 @@ from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components, synced
 from agrihil.perception.leader.component import LeaderComponent
 from agrihil.perception.monitoring.component import MonitoringComponent
+from agrihil.perception.monitoring.registry import make_segmenter
 from agrihil.perception.rows_camera.component import CameraRowsComponent
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
@@ -78,7 +79,7 @@ def _monitoring(vehicle: Vehicle) -> list[Component]:
     camera = _first_camera(vehicle)
     if camera is None:
         raise UserError(f"pipeline monitoring: vehicle {vehicle.name!r} has no RGB-D camera")
-    return [MonitoringComponent(camera)]
+    return [MonitoringComponent(camera, make_segmenter(vehicle.monitoring.segmenter))]
 
 
 # name → (one-line description, fusion needed, its own components)

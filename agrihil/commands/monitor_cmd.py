@@ -69,19 +69,24 @@ def monitor(
     skip: int = typer.Option(5, "--skip", help="Frame skip of the skip runs (seed 002: 5)"),
     max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many "
                                           "frames"),
+    segmenter: str = typer.Option("classical", "--segmenter", help="classical (colour, split "
+                                  "at the stems) or learned (the shipped U-Net)"),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
     """Count, measure and map the plants of a recording (seed 002): a field report in OUT."""
+    from agrihil.perception.monitoring.registry import SEGMENTERS
     from agrihil.perception.monitoring.tracker import CRITERIA
 
     if criterion not in CRITERIA:
         raise UserError(f"--criterion {criterion}: expected one of {', '.join(CRITERIA)}")
+    if segmenter not in SEGMENTERS:
+        raise UserError(f"--segmenter {segmenter}: expected one of {', '.join(SEGMENTERS)}")
     band = _band(depth_range)
     if gap <= 0 or row_gap <= 0 or skip < 1:
         raise UserError("--gap and --row-gap must be > 0, --skip ≥ 1")
     figs = run_monitor(recording, out, camera, criterion, band, gap, row_gap, skip, max_frames,
-                       progress=not no_progress and not as_json)
+                       progress=not no_progress and not as_json, segmenter=segmenter)
     figs.print(as_json)
     if not as_json:
         print(f"wrote {out}/plants.csv, rows.csv, map.png, summary.json")
@@ -132,14 +137,14 @@ def _mount(recording: Path, types: dict[str, str], device: str) -> Any:
 
 def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
                 band: tuple[float, float], gap: float, row_gap: float, skip: int,
-                max_frames: int | None, progress: bool) -> Any:
+                max_frames: int | None, progress: bool, segmenter: str = "classical") -> Any:
     from agrihil.drivers.camera.recorded_camera import RgbdAssembler
     from agrihil.fusion.buffers import PoseBuffer
     from agrihil.logging import bagio, rosmsgs
     from agrihil.perception.monitoring.component import pose_matrix
     from agrihil.perception.monitoring.measure import FilterConfig
     from agrihil.perception.monitoring.offline import OfflineMonitor, standard_runs
-    from agrihil.perception.monitoring.segmenter import ClassicalSegmenter
+    from agrihil.perception.monitoring.registry import make_segmenter
 
     recording = Path(recording)
     if not recording.exists():
@@ -161,7 +166,7 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
     asm = RgbdAssembler(device, mount)
     poses = PoseBuffer(max_age_s=1e9, max_extrapolate_s=0.2)
     filters = FilterConfig(min_depth_m=band[0], max_depth_m=band[1])
-    mon = OfflineMonitor(ClassicalSegmenter(), standard_runs(skip), filters)
+    mon = OfflineMonitor(make_segmenter(segmenter), standard_runs(skip), filters)
     truth = Truth()
     pending: list[Any] = []
     cost = {"segment_track": 0.0, "frames": 0}
@@ -227,6 +232,7 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
     figs, report = summarise(recording, prefix, pose_topic, criterion, band, skip, counted,
                              truth, dets_by_frame, cost, frames_seen, vehicle, row_gap, gap,
                              MIN_ROW_PLANTS, MIN_TRUTH_VIEWS)
+    figs.inputs["segmenter"] = mon.segmenter.name
     write_report(out, figs, report)
     return figs
 
