@@ -218,3 +218,31 @@ def test_monitoring_pipeline_publishes_each_counted_plant_once(drive: list) -> N
         assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
     areas = np.concatenate([m.intensities for _, m in out])
     assert sorted(areas) == pytest.approx(sorted(math.pi * d.radius ** 2 for d in ROW), rel=0.08)
+
+
+def test_monitoring_pipeline_waits_for_a_pose_that_lags_its_frames(drive: list) -> None:
+    # fusion's pose lags real time by its reorder queue (0.15 s): each pose arrives two frames
+    # (0.2 s) after the frame of its time; frames wait for it instead of being dropped or
+    # measured with the last, stale pose
+    from agrihil.messages import PoseEstimate, quat_from_rpy
+    from agrihil.perception.monitoring.component import PLANTS_TOPIC, MonitoringComponent
+
+    comp = MonitoringComponent("camera", filters=FilterConfig(max_depth_m=2.0))
+    out: list = []
+    comp.publish = lambda topic, msg: out.append((topic, msg))  # type: ignore[method-assign]
+    comp.now_ns = lambda: 0  # type: ignore[method-assign]
+    stamps = [(n + 1) * 100_000_000 for n in range(len(drive))]
+    poses = [PoseEstimate(t, "world", "base_link", tuple(p[:3, 3]), quat_from_rpy(0.0, 0.0, 0.0))
+             for t, (p, _, _) in zip(stamps, drive)]
+    for n, (t, (_, frame, _)) in enumerate(zip(stamps, drive)):
+        comp._on_frame(replace(frame, stamp_ns=t, recv_ns=t))
+        if n >= 2:
+            comp._on_pose(poses[n - 2])
+    for p in poses[-2:]:
+        comp._on_pose(p)
+    comp.on_stop()
+    assert comp.counts["no_pose"] == 0 and comp.frames == len(drive)
+    pts = np.concatenate([m.points for topic, m in out if topic == PLANTS_TOPIC])
+    assert len(pts) == 6
+    for d in ROW:
+        assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02

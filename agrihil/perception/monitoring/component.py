@@ -4,11 +4,18 @@
 Every frame is segmented, measured and tracked (Algorithm 1, dynamic radius with reprojection
 by default, seed 002's choice for its monitoring runs). Each tracklet that counts is published
 once, when it ends: a PointCloud in the world (points = world position of the object,
-intensities = its median visible area m², labels = ``CLASS_CODES`` of its sub-class). Frames
-with no pose for their stamp are skipped and counted.
+intensities = its median visible area m², labels = ``CLASS_CODES`` of its sub-class).
+
+Frames wait (up to ``max_wait_s``) for a pose at or after their stamp: fusion's pose lags real
+time by its reorder queue (0.15 s), and a frame measured with the last pose before it — the
+buffer holds the pose, it does not extrapolate — puts every mask a vehicle's 0.15 s of travel
+off, which reprojection then carries into the match. Frames whose pose never comes are dropped
+and counted.
 """
 
 from __future__ import annotations
+
+from collections import deque
 
 import numpy as np
 
@@ -45,13 +52,15 @@ def tracklet_cloud(stamp_ns: int, tracks: list[Tracklet]) -> PointCloud:
 class MonitoringComponent(Component):
     def __init__(self, camera: str, segmenter: Segmenter | None = None,
                  tracker: TrackerConfig | None = None, filters: FilterConfig | None = None,
-                 name: str = "monitoring") -> None:
+                 name: str = "monitoring", max_wait_s: float = 0.5) -> None:
         super().__init__(name)
         self.camera = camera
         self.segmenter = segmenter or ClassicalSegmenter()
         self.tracker_cfg = tracker or TrackerConfig()
         self.filters = filters or FilterConfig()
-        self.poses = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.1)
+        self.poses = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.0)
+        self.max_wait_ns = int(max_wait_s * 1e9)
+        self._pending: deque[RgbdFrame] = deque()
         self.tracker: Tracker | None = None
         self.frames = 0
         self.counts = {"no_pose": 0, "counted": 0}
@@ -62,12 +71,30 @@ class MonitoringComponent(Component):
 
     def _on_pose(self, msg: PoseEstimate) -> None:
         self.poses.add_estimate(msg)
+        self._flush()
 
     def _on_frame(self, frame: RgbdFrame) -> None:
-        pose = pose_matrix(self.poses, frame.stamp_ns)
-        if pose is None:
-            self.counts["no_pose"] += 1
-            return
+        self._pending.append(frame)
+        self._flush()
+
+    def _flush(self) -> None:
+        """Process the waiting frames the pose now covers, in order; drop the ones it never
+        will (older than the buffer, or waited too long)."""
+        span = self.poses.span()
+        while self._pending:
+            frame = self._pending[0]
+            if span is not None and span[0] <= frame.stamp_ns <= span[1]:
+                self._pending.popleft()
+                self._process(frame, pose_matrix(self.poses, frame.stamp_ns))
+            elif (span is not None and frame.stamp_ns < span[0]) or \
+                    self.now_ns() - frame.recv_ns > self.max_wait_ns:
+                self._pending.popleft()
+                self.counts["no_pose"] += 1
+            else:
+                break
+
+    def _process(self, frame: RgbdFrame, pose: np.ndarray | None) -> None:
+        assert pose is not None  # the span covers the stamp
         base_cam = camera_optical_to_base(frame.mount)
         if self.tracker is None:
             self.tracker = Tracker(self.tracker_cfg, frame.intrinsics, base_cam)
@@ -82,5 +109,7 @@ class MonitoringComponent(Component):
             self.publish(PLANTS_TOPIC, tracklet_cloud(stamp_ns, tracks))
 
     def on_stop(self) -> None:
+        self.counts["no_pose"] += len(self._pending)
+        self._pending.clear()
         if self.tracker is not None:
             self._publish(self.now_ns(), self.tracker.close())
