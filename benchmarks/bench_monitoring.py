@@ -4,12 +4,15 @@ Reads ``--frames`` RGB-D frames (with their poses) from a recording (``agrihil s
 and times, per frame: the classical segmenter (ExG, components, split at the stems) with and
 without the stem split (the split is what costs beyond OpenCV's components), the measurement
 (eq. 5, eq. 9, world position) and one Algorithm 1 update per criterion (IoU, dynamic radius,
-each ± reprojection). Seed 002 gives no speed figure; the camera's frame period (15 fps:
-66.7 ms) is the budget a live pipeline must stay under.
+each ± reprojection). The learned segmenter
+(``agrihil/models/plant_seg.pt``) is timed per runtime — its network alone (``net_*``) and the
+whole ``segment`` call with the decoding — in torch and in OpenCV's DNN module on the exported
+ONNX graph, the runtime it picks. Seed 002 gives no speed figure; the camera's frame period
+(15 fps: 66.7 ms) is the budget a live pipeline must stay under.
 
 Wall-clock medians (the machine is shared: the minimum is printed too).
 
-    python benchmarks/bench_monitoring.py RECORDING [--frames 60] [--json]
+    python benchmarks/bench_monitoring.py RECORDING [--frames 60] [--no-learned] [--json]
 """
 
 from __future__ import annotations
@@ -54,10 +57,34 @@ def read_frames(rec: Path, n: int) -> list:
     return [(f, p) for f, p in posed if p is not None][:n]
 
 
+def learned(figs: Figures, frames: list) -> None:
+    """The learned segmenter per runtime: network alone, and the whole segment call."""
+    from agrihil.perception.monitoring.learned import RUNTIMES, LearnedSegmenter
+    from agrihil.perception.monitoring.plantnet import net_input
+
+    for runtime in RUNTIMES:
+        seg = LearnedSegmenter(runtime=runtime)
+        seg.segment(frames[0])  # the OpenCV runtime exports its graph on the first frame
+        t_net, t_all = [], []
+        for f in frames:
+            x, _ = net_input(f.rgb)
+            t0 = time.perf_counter()
+            seg.forward(x)
+            t_net.append(1e3 * (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            seg.segment(f)
+            t_all.append(1e3 * (time.perf_counter() - t0))
+        figs.add("net_median_ms", float(np.median(t_net)), f"learned_{runtime}")
+        figs.add("net_min_ms", float(np.min(t_net)), f"learned_{runtime}")
+        figs.add("segment_median_ms", float(np.median(t_all)), f"learned_{runtime}")
+        figs.add("segment_min_ms", float(np.min(t_all)), f"learned_{runtime}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("recording", type=Path)
     ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--no-learned", action="store_true", help="skip the learned segmenter")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     frames = read_frames(a.recording, a.frames)
@@ -81,6 +108,8 @@ def main() -> None:
             ClassicalSegmenter._split = orig  # type: ignore[method-assign]
         figs.add("segment_median_ms", float(np.median(t)), name)
         figs.add("segment_min_ms", float(np.min(t)), name)
+    if not a.no_learned:
+        learned(figs, [f for f, _ in frames])
     e = camera_optical_to_base(frames[0][0].mount)
     per_frame, t_meas = [], []
     for f, pose in frames:

@@ -79,7 +79,8 @@ def plant_seg(
     scores = {n: score(net, fs) for n, fs in eval_set.items()}
     meta = {"width": width, "scenarios": names, "train_seeds": seeds,
             "frames": len(train_set), "render_scale": render_scale, "steps": log["steps"],
-            "batch": batch, "crop_px": crop, "seed": seed, "scores": scores,
+            "planned_steps": steps, "stopped_early": log["stopped_early"],
+            "batch": batch, "crop_px": crop, "seed": seed, "scores": scores, "max_minutes": max_minutes,
             "final_loss": round(float(np.mean(log["losses"][-50:])), 4),
             "train_minutes": round((time.monotonic() - t0 - render_s) / 60, 1),
             "command": "agrihil train plant-seg " + " ".join(shlex.quote(a) for a in sys.argv[3:])}
@@ -136,6 +137,9 @@ def _bar(total: int) -> tuple[Any, Any]:
 
 
 def _card(meta: dict[str, Any], model: Path) -> str:
+    stop = (f" (stopped by the {meta['max_minutes']:g}-min budget; the same command resumes "
+            "from the checkpoint, and on a faster CPU trains further)") \
+        if meta.get("stopped_early") else ""
     rows = "\n".join(f"| {n} | {s['plant_iou_ratio']} | {s['crop_iou_ratio']} | "
                      f"{s['weed_iou_ratio']} | {s['instance_recall_ratio']} |"
                      for n, s in meta["scores"].items())
@@ -150,9 +154,10 @@ offsets (Panoptic-DeepLab-style instances). Fruit is not a class: the simulator 
   (640 × 360) along the scripted paths of {', '.join(meta['scenarios'])}, world seeds
   {meta['train_seeds']}, with the simulator's per-pixel labels and instance ids
   (`/truth/<camera>/segmentation`). No real images.
-- **Input:** RGB of any size (padded to a multiple of 8), values in [0, 1].
-- **Training:** {meta['steps']} Adam steps (cosine learning rate), {meta['batch']} random
-  {meta['crop_px']} px crops per step, colour jitter (per-channel gain, saturation,
+- **Input:** RGB of any size, shrunk to half (the network's input, `plantnet.INPUT_SCALE`),
+  edge-padded to a multiple of 8, values in [0, 1]; outputs grown back to the frame.
+- **Training:** {meta['steps']} Adam steps of a {meta['planned_steps']}-step cosine schedule{stop},
+  {meta['batch']} random {meta['crop_px']} px crops per step (at the network's input), colour jitter (per-channel gain, saturation,
   brightness, gamma) and left-right flips; seed {meta['seed']}; {meta['train_minutes']} min on
   one CPU thread; final loss {meta['final_loss']}.
 - **Scores** on frames of the scenarios' own seeds (never trained on):

@@ -144,9 +144,13 @@ def grow(out: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     return up
 
 
-def pad_to(x: torch.Tensor, multiple: int = 8) -> torch.Tensor:
-    h, w = x.shape[-2:]
-    return F.pad(x, (0, (-w) % multiple, 0, (-h) % multiple), mode="replicate")
+def net_input(rgb: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
+    """A uint8 RGB frame → the network's (1, 3, h8, w8) float32 input (shrunk, edge-padded to
+    a multiple of 8) and the (h, w) of the shrunk frame inside it."""
+    small = shrink(rgb)[0]
+    h, w = small.shape[:2]
+    x = np.pad(small, ((0, (-h) % 8), (0, (-w) % 8), (0, 0)), mode="edge")
+    return np.ascontiguousarray(x.transpose(2, 0, 1)[None], np.float32) / 255.0, (h, w)
 
 
 @dataclass

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from agrihil.perception.monitoring.plantnet import (BACKGROUND, DecodeConfig, PlantNet,
-                                                    Targets, decode, grow, loss, pad_to,
+                                                    Targets, decode, grow, loss, net_input,
                                                     shrink, targets)
 
 
@@ -129,10 +129,8 @@ def _save(path: Path, model: PlantNet, opt: torch.optim.Optimizer, sched: object
 @torch.no_grad()
 def predict(model: PlantNet, rgb: np.ndarray) -> np.ndarray:
     """(6, H, W) network output for one uint8 RGB image, at the image's size."""
-    small = shrink(rgb)[0]
-    h, w = small.shape[:2]
-    x = torch.from_numpy(small.astype(np.float32).transpose(2, 0, 1) / 255.0)[None]
-    return grow(model(pad_to(x))[0, :, :h, :w].numpy(), rgb.shape[:2])
+    x, (h, w) = net_input(rgb)
+    return grow(model(torch.from_numpy(x))[0, :, :h, :w].numpy(), rgb.shape[:2])
 
 
 def score(model: PlantNet, frames: list[tuple[np.ndarray, np.ndarray, np.ndarray]]
