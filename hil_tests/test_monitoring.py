@@ -154,6 +154,27 @@ def test_reprojection_keeps_counting_over_five_frame_skips(drive: list, criterio
     assert _count(drive, plain, skip=5, min_matches=3) != 6
 
 
+@pytest.mark.parametrize("criterion", ["iou_reprojection", "dynamic_radius_reprojection"])
+def test_reprojection_moves_masks_with_odometry_not_a_jumping_pose(drive: list,
+                                                                   criterion: str) -> None:
+    # fusion's pose jumps sideways between frames (GNSS corrections: 4 px median, 11 px p90
+    # between maize frames) while wheel odometry is smooth; reprojection moves the masks with
+    # the odometry (seed 002 eq. 7's W), the world positions still come from the pose
+    def count(odometry: bool) -> int:
+        tr = Tracker(TrackerConfig(criterion=criterion, min_matches=3), K, E)
+        for n, (odom, frame, insts) in enumerate(drive[::5]):
+            pose = base_pose(float(odom[0, 3]), 0.08 * (-1) ** n)
+            dets = frame_detections(frame, insts, pose, E, tr, FilterConfig(max_depth_m=2.0))
+            for d in dets:
+                d.motion_base = odom if odometry else None
+            tr.update(n, pose, dets, odom if odometry else None)
+        tr.close()
+        return len(tr.counted())
+
+    assert count(odometry=True) == 6
+    assert count(odometry=False) != 6
+
+
 def _det(u: float, v: float, r: float = 6.0) -> Detection:
     vv, uu = np.mgrid[0:K.height, 0:K.width]
     pix = np.flatnonzero((np.hypot(uu - u, vv - v) <= r).reshape(-1)).astype(np.int64)

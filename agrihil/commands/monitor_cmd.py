@@ -69,6 +69,9 @@ def monitor(
     skip: int = typer.Option(5, "--skip", help="Frame skip of the skip runs (seed 002: 5)"),
     max_frames: int | None = typer.Option(None, "--max-frames", help="Stop after this many "
                                           "frames"),
+    motion: str = typer.Option("odom", "--motion", help="What reprojection moves masks with: "
+                               "odom (wheel odometry /odom, seed 002 eq. 7; the pose when the "
+                               "recording has none) or pose (the report's pose)"),
     segmenter: str = typer.Option("classical", "--segmenter", help="classical (colour, split "
                                   "at the stems) or learned (the shipped U-Net)"),
     no_progress: bool = typer.Option(False, "--no-progress", help="No progress bar."),
@@ -80,13 +83,16 @@ def monitor(
 
     if criterion not in CRITERIA:
         raise UserError(f"--criterion {criterion}: expected one of {', '.join(CRITERIA)}")
+    if motion not in ("odom", "pose"):
+        raise UserError(f"--motion {motion}: expected odom or pose")
     if segmenter not in SEGMENTERS:
         raise UserError(f"--segmenter {segmenter}: expected one of {', '.join(SEGMENTERS)}")
     band = _band(depth_range)
     if gap <= 0 or row_gap <= 0 or skip < 1:
         raise UserError("--gap and --row-gap must be > 0, --skip ≥ 1")
     figs = run_monitor(recording, out, camera, criterion, band, gap, row_gap, skip, max_frames,
-                       progress=not no_progress and not as_json, segmenter=segmenter)
+                       progress=not no_progress and not as_json, segmenter=segmenter,
+                       motion=motion)
     figs.print(as_json)
     if not as_json:
         print(f"wrote {out}/plants.csv, rows.csv, map.png, summary.json")
@@ -137,7 +143,8 @@ def _mount(recording: Path, types: dict[str, str], device: str) -> Any:
 
 def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
                 band: tuple[float, float], gap: float, row_gap: float, skip: int,
-                max_frames: int | None, progress: bool, segmenter: str = "classical") -> Any:
+                max_frames: int | None, progress: bool, segmenter: str = "classical",
+                motion: str = "odom") -> Any:
     from agrihil.drivers.camera.recorded_camera import RgbdAssembler
     from agrihil.fusion.buffers import PoseBuffer
     from agrihil.logging import bagio, rosmsgs
@@ -162,7 +169,11 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
     tcam = f"/truth/{device}"
     truth_topics = ["/truth/plants", "/truth/row_lines", f"{tcam}/plants",
                     f"{tcam}/segmentation/instances"]
-    topics = [*roles, pose_topic, *(t for t in truth_topics if t in types)]
+    motion_topic = "/odom" if motion == "odom" and "/odom" in types and pose_topic != "/odom" \
+        else None
+    odom = PoseBuffer(max_age_s=1e9, max_extrapolate_s=0.2)
+    topics = [*roles, pose_topic, *(t for t in truth_topics if t in types),
+              *([motion_topic] if motion_topic else [])]
     asm = RgbdAssembler(device, mount)
     poses = PoseBuffer(max_age_s=1e9, max_extrapolate_s=0.2)
     filters = FilterConfig(min_depth_m=band[0], max_depth_m=band[1])
@@ -178,8 +189,9 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
 
     def ready(frame: Any) -> bool:
         """A frame waits for a pose after it, and for its truth (up to half a second)."""
-        span = poses.span()
-        if not (span and span[1] >= frame.stamp_ns):
+        span, o_span = poses.span(), odom.span()
+        if not (span and span[1] >= frame.stamp_ns) or (
+                motion_topic and not (o_span and o_span[1] >= frame.stamp_ns)):
             return False
         from agrihil.commands.monitor_report import near_stamp
 
@@ -196,7 +208,8 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
         if inst is not None:
             _truth_views(truth, inst, frame, mon.margin, filters)
         t0 = time.perf_counter()
-        dets_by_frame.append(mon.add(frame, pose, inst))
+        moved = pose_matrix(odom, frame.stamp_ns) if motion_topic else None
+        dets_by_frame.append(mon.add(frame, pose, inst, moved))
         cost["segment_track"] += time.perf_counter() - t0
         cost["frames"] += 1
         if bar is not None:
@@ -215,6 +228,8 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
                     frames_seen += 1
             elif m.topic == pose_topic:
                 _add_pose(poses, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
+            elif m.topic == motion_topic:
+                _add_pose(odom, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
             else:
                 _add_truth(truth, m, tcam, rosmsgs)
             pending = [f for f in pending if not process(f)]
@@ -233,6 +248,7 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
                              truth, dets_by_frame, cost, frames_seen, vehicle, row_gap, gap,
                              MIN_ROW_PLANTS, MIN_TRUTH_VIEWS)
     figs.inputs["segmenter"] = mon.segmenter.name
+    figs.inputs["motion"] = motion_topic or pose_topic
     write_report(out, figs, report)
     return figs
 

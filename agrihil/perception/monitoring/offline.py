@@ -48,8 +48,11 @@ class OfflineMonitor:
         self.detections = 0
 
     def add(self, frame: RgbdFrame, world_base: np.ndarray,
-            truth_instances: np.ndarray | None = None) -> list[Detection]:
-        """Segment, measure and track one frame; returns its in-view detections (all depths)."""
+            truth_instances: np.ndarray | None = None,
+            motion_base: np.ndarray | None = None) -> list[Detection]:
+        """Segment, measure and track one frame; returns its in-view detections (all depths).
+        ``motion_base``: the frame's pose in the odometry frame that reprojection uses (None:
+        ``world_base``)."""
         base_cam = camera_optical_to_base(frame.mount)
         if not self.trackers:
             for r in self.runs:
@@ -60,6 +63,8 @@ class OfflineMonitor:
         dets = [measure(frame, i, world_base, base_cam, self.filters)
                 for i in self.segmenter.segment(frame) if probe.in_fov(i)]
         dets = [d for d in dets if d is not None]
+        for d in dets:
+            d.motion_base = motion_base
         if truth_instances is not None:
             flat = truth_instances.reshape(-1)
             for d in dets:
@@ -67,7 +72,7 @@ class OfflineMonitor:
         for r in self.runs:
             if self.frames % r.skip == 0:
                 keep = [d for d in dets if not r.depth_filter or passes(d, self.filters)]
-                self.trackers[r.name].update(self.frames // r.skip, world_base, keep)
+                self.trackers[r.name].update(self.frames // r.skip, world_base, keep, motion_base)
         self.frames += 1
         self.detections += len(dets)
         return dets

@@ -56,6 +56,13 @@ class Detection:
     world_base: np.ndarray  # 4×4 base_link in the world at this frame
     base_xyz: np.ndarray = field(default_factory=lambda: np.zeros(3))  # position in base_link
     truth_id: int = -1  # the simulator's plant under the mask (evaluation only)
+    # base_link at this frame in the frame reprojection moves masks with (seed 002 eq. 7's W:
+    # wheel odometry, smooth from frame to frame); None: world_base
+    motion_base: np.ndarray | None = None
+
+    @property
+    def moved_base(self) -> np.ndarray:
+        return self.world_base if self.motion_base is None else self.motion_base
 
 
 @dataclass
@@ -104,10 +111,14 @@ class Tracker:
     def in_fov(self, inst: Instance) -> bool:
         return in_view(inst.bbox(), self.k, self.cfg.fov_margin_px)
 
-    def update(self, frame: int, world_base: np.ndarray, dets: list[Detection]) -> list[Tracklet]:
+    def update(self, frame: int, world_base: np.ndarray, dets: list[Detection],
+               motion_base: np.ndarray | None = None) -> list[Tracklet]:
         """One frame's detections (already FOV- and depth-filtered); ``frame`` counts the frames
-        this tracker is given (skipped frames are not given). Returns the tracklets that ended
-        in this frame and count (for a live publisher)."""
+        this tracker is given (skipped frames are not given); ``motion_base``: this frame's
+        pose in the detections' ``motion_base`` frame (None: ``world_base``). Returns the
+        tracklets that ended in this frame and count (for a live publisher)."""
+        if motion_base is not None:
+            world_base = motion_base
         if self.live:
             pairs = self._greedy(self._scores(world_base, dets))
             used = set()
@@ -147,11 +158,11 @@ class Tracker:
         """The tracklet's last mask as linear pixel indices in the current frame; ``motions``
         caches H per earlier pose (the tracklets updated in one frame share it)."""
         d = t.last
-        if not self.reproject or np.array_equal(d.world_base, world_base):
+        if not self.reproject or np.array_equal(d.moved_base, world_base):
             return d.instance.pixels
-        key = d.world_base.tobytes()
+        key = d.moved_base.tobytes()
         if key not in motions:
-            motions[key] = camera_motion(d.world_base, world_base, self.base_cam)
+            motions[key] = camera_motion(d.moved_base, world_base, self.base_cam)
         v, u = np.divmod(d.instance.pixels, d.instance.width)
         u, v, ok = reproject_pixels(u.astype(float), v.astype(float), d.depth, self.k,
                                     motions[key])
