@@ -94,3 +94,33 @@ def test_shipped_model_finds_the_plants_of_an_unseen_rendered_frame(rendered) ->
     iou = (pred & true).sum() / (pred | true).sum()
     assert iou > 0.6
     assert len(insts) >= 10
+
+
+def test_trainer_writes_a_model_and_card_and_resumes_its_checkpoint(tmp_path) -> None:
+    # frames already in the trainer's cache (two disc frames), so nothing is rendered
+    import torch
+
+    from hil_tests.field_fixtures import run_cli
+
+    rgb, labels, inst = _disc_frame([Disc(0.6, 0.0, 0.10, 0.3), Disc(0.6, 0.25, 0.08, 0.2)])
+    cache = tmp_path / "work" / "frames"
+    cache.mkdir(parents=True)
+    for name, n in (("strawberry_seed21_n2_scale0.5", 2), ("strawberry_seed3_n1_scale0.5", 1)):
+        np.savez(cache / f"{name}.npz", rgb=np.stack([rgb] * n), labels=np.stack([labels] * n),
+                 instances=np.stack([inst] * n))
+    model = tmp_path / "m.pt"
+    args = ["train", "plant-seg", "--out", str(tmp_path / "work"), "--model", str(model),
+            "--scenarios", "strawberry", "--train-seeds", "21", "--frames", "2",
+            "--eval-frames", "1", "--batch", "1", "--crop", "48", "--width", "4",
+            "--no-progress"]
+    r = run_cli(*args, "--steps", "1")
+    assert r.exit_code == 0, r.output
+    assert torch.load(tmp_path / "work" / "checkpoint.pt", weights_only=False)["step"] == 1
+    r = run_cli(*args, "--steps", "2")
+    assert r.exit_code == 0, r.output
+    ck = torch.load(tmp_path / "work" / "checkpoint.pt", weights_only=False)
+    assert ck["step"] == 2 and len(ck["losses"]) == 2  # resumed, not restarted
+    meta = torch.load(model, weights_only=False)["meta"]
+    assert meta["steps"] == 2 and set(meta["scores"]) == {"strawberry"}
+    card = model.with_suffix(".md").read_text()
+    assert "agrihil train plant-seg" in card and "| strawberry |" in card
