@@ -155,8 +155,8 @@ def net_input(rgb: np.ndarray) -> tuple[np.ndarray, tuple[int, int]]:
 
 @dataclass
 class DecodeConfig:
-    centre_threshold: float = 0.3
-    nms_px: int = 9  # centres closer than this are one
+    centre_threshold: float = 0.5  # 0.3 split strawberry plants (1.7 masks per plant)
+    nms_px: int = 15  # centres closer than this are one (full-frame px)
     max_vote_px: float = 48.0  # a pixel voting farther from every centre makes its own group
     # (centres and votes in the frame's px; the heat map is grown to it before decoding)
 
