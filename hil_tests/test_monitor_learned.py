@@ -78,6 +78,7 @@ def rendered() -> tuple:
     return f
 
 
+@pytest.mark.slow  # a World build, a render and the ONNX export: ~10–20 s
 def test_shipped_model_finds_the_plants_of_an_unseen_rendered_frame(rendered) -> None:
     from agrihil.messages import CameraIntrinsics, RgbdFrame
     from agrihil.perception.monitoring.learned import LearnedSegmenter
