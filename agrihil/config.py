@@ -168,6 +168,14 @@ class RowsCameraConfig(Strict):
         "classical: ExG + Otsu (no training); deeplab: the shipped DeepLabv3+ checkpoint"))
 
 
+class MonitoringConfig(Strict):
+    """The ``monitoring`` pipeline (seed 002): which segmenter finds the plants."""
+
+    segmenter: Literal["classical", "learned"] = Field("classical", description=(
+        "classical: colour thresholds and a split at the stems (no training); learned: the "
+        "shipped U-Net (agrihil train plant-seg)"))
+
+
 class LeaderConfig(Strict):
     """The ``leader`` pipeline (seed 004): which detector finds the leader, in which camera."""
 
@@ -230,6 +238,7 @@ class Vehicle(Strict):
     control: ControlConfig = ControlConfig()
     leader: LeaderConfig = LeaderConfig()
     rows_camera: RowsCameraConfig = RowsCameraConfig()
+    monitoring: MonitoringConfig = MonitoringConfig()
     recording: RecordingConfig = RecordingConfig()
     projection: Projection = Projection()
     calibration: str | None = Field(None, description=(

@@ -154,6 +154,27 @@ def test_reprojection_keeps_counting_over_five_frame_skips(drive: list, criterio
     assert _count(drive, plain, skip=5, min_matches=3) != 6
 
 
+@pytest.mark.parametrize("criterion", ["iou_reprojection", "dynamic_radius_reprojection"])
+def test_reprojection_moves_masks_with_odometry_not_a_jumping_pose(drive: list,
+                                                                   criterion: str) -> None:
+    # fusion's pose jumps sideways between frames (GNSS corrections: 4 px median, 11 px p90
+    # between maize frames) while wheel odometry is smooth; reprojection moves the masks with
+    # the odometry (seed 002 eq. 7's W), the world positions still come from the pose
+    def count(odometry: bool) -> int:
+        tr = Tracker(TrackerConfig(criterion=criterion, min_matches=3), K, E)
+        for n, (odom, frame, insts) in enumerate(drive[::5]):
+            pose = base_pose(float(odom[0, 3]), 0.08 * (-1) ** n)
+            dets = frame_detections(frame, insts, pose, E, tr, FilterConfig(max_depth_m=2.0))
+            for d in dets:
+                d.motion_base = odom if odometry else None
+            tr.update(n, pose, dets, odom if odometry else None)
+        tr.close()
+        return len(tr.counted())
+
+    assert count(odometry=True) == 6
+    assert count(odometry=False) != 6
+
+
 def _det(u: float, v: float, r: float = 6.0) -> Detection:
     vv, uu = np.mgrid[0:K.height, 0:K.width]
     pix = np.flatnonzero((np.hypot(uu - u, vv - v) <= r).reshape(-1)).astype(np.int64)
@@ -218,3 +239,31 @@ def test_monitoring_pipeline_publishes_each_counted_plant_once(drive: list) -> N
         assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
     areas = np.concatenate([m.intensities for _, m in out])
     assert sorted(areas) == pytest.approx(sorted(math.pi * d.radius ** 2 for d in ROW), rel=0.08)
+
+
+def test_monitoring_pipeline_waits_for_a_pose_that_lags_its_frames(drive: list) -> None:
+    # fusion's pose lags real time by its reorder queue (0.15 s): each pose arrives two frames
+    # (0.2 s) after the frame of its time; frames wait for it instead of being dropped or
+    # measured with the last, stale pose
+    from agrihil.messages import PoseEstimate, quat_from_rpy
+    from agrihil.perception.monitoring.component import PLANTS_TOPIC, MonitoringComponent
+
+    comp = MonitoringComponent("camera", filters=FilterConfig(max_depth_m=2.0))
+    out: list = []
+    comp.publish = lambda topic, msg: out.append((topic, msg))  # type: ignore[method-assign]
+    comp.now_ns = lambda: 0  # type: ignore[method-assign]
+    stamps = [(n + 1) * 100_000_000 for n in range(len(drive))]
+    poses = [PoseEstimate(t, "world", "base_link", tuple(p[:3, 3]), quat_from_rpy(0.0, 0.0, 0.0))
+             for t, (p, _, _) in zip(stamps, drive)]
+    for n, (t, (_, frame, _)) in enumerate(zip(stamps, drive)):
+        comp._on_frame(replace(frame, stamp_ns=t, recv_ns=t))
+        if n >= 2:
+            comp._on_pose(poses[n - 2])
+    for p in poses[-2:]:
+        comp._on_pose(p)
+    comp.on_stop()
+    assert comp.counts["no_pose"] == 0 and comp.frames == len(drive)
+    pts = np.concatenate([m.points for topic, m in out if topic == PLANTS_TOPIC])
+    assert len(pts) == 6
+    for d in ROW:
+        assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
