@@ -115,7 +115,7 @@ def test_eval_leader_reports_the_known_error_against_truth(recording: Path, tmp_
     assert f["detection_rate_within_15m_pct"] == 100.0
     assert f["false_detections_count"] == 0
     assert f["processing_fps"] > 0
-    assert set(d["by_method"]) == {"depth", "depth_measured"}
+    assert set(d["by_method"]) == {"depth", "depth_measured", "truth_box_measured"}
     assert png.stat().st_size > 1000
 
 
@@ -140,3 +140,17 @@ def test_eval_leader_bad_inputs_are_one_line_and_exit_2(recording: Path, tmp_pat
     bad.write_text("$GNGGA,garbage*00\n")
     with pytest.raises(UserError, match="no GGA fixes"):
         leader_figures(recording, bad)
+
+
+def test_eval_leader_reports_the_detector_box_offset_from_the_truth_box(
+        recording: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """A lateral error that is the detector's box offset must show as one: moving every truth
+    window box 10 px to the right moves the detector's offset from it 10 px to the left."""
+    from agrihil.commands import eval_leader
+
+    base = leader_figures(recording)[0].figures["window_offset_u_mean_px"]
+    assert np.isfinite(base)
+    box = eval_leader._window_box
+    monkeypatch.setattr(eval_leader, "_window_box", lambda msg: box(msg) + [10.0, 0.0, 10.0, 0.0])
+    moved = leader_figures(recording)[0].figures["window_offset_u_mean_px"]
+    assert moved == pytest.approx(base - 10.0, abs=0.01)

@@ -7,7 +7,9 @@ fusion's pose at the frame's time (``/fusion/pose``; the simulator's ``/truth/po
 recording has no fusion), each frame timed. Estimates already in the recording (``/leader``,
 e.g. from ``agrihil sim --fusion`` or ``agrihil replay --pipeline leader``) are scored too,
 and so is positioning alone on the simulator's own window box (``truth_box_measured``); the
-detector's window box is compared with that box (``window_iou_median_ratio``).
+detector's window box is compared with that box (``window_iou_median_ratio``, and
+``window_offset_u_mean_px``: detector box centre minus truth box centre, image columns, so a
+lateral error that is the detector's box offset (≈ offset · range / fx) shows as such).
 
 Reference: the simulator's ``/truth/leader`` (cab rear-window centre in base_link) and its
 per-frame window boxes ``/truth/<camera>/leader``; or, as seed 004 §3.2 did, the leader's own
@@ -195,6 +197,7 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
     samples: dict[str, scoring.Samples] = defaultdict(scoring.Samples)
     cost_ms: list[float] = []
     ious: list[float] = []
+    offsets_u: list[float] = []
     first_ns = first["t0"] + int(start_s * 1e9)
     for m in bagio.iter_messages(recording, [t for t in cam_topics if t in types]):
         for frame in asm.add(roles[m.topic], m.msg, m.log_ns):
@@ -222,6 +225,7 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
                 if box is not None and r.detection is not None:
                     d = r.detection
                     ious.append(box_iou((d.u0, d.v0, d.u1, d.v1), tuple(tb)))
+                    offsets_u.append((d.u0 + d.u1 - tb[0] - tb[2]) / 2)
             rec = first["recorded"].get(frame.stamp_ns)
             if first["recorded"]:
                 samples["recorded"].add(rec is not None and rec.detected,
@@ -250,6 +254,7 @@ def _second_pass(recording: Path, types: dict[str, str], vehicle: Any, cam: str,
             vals["track_rejected_count"] = est.track.stats.rejected
             vals["track_resets_count"] = est.track.stats.resets
             vals["window_iou_median_ratio"] = float(np.median(ious)) if ious else math.nan
+            vals["window_offset_u_mean_px"] = float(np.mean(offsets_u)) if offsets_u else math.nan
         for k, v in vals.items():
             figs.add(k, _round(v), method=name)
         err = scoring.errors(s, ref)
