@@ -30,13 +30,28 @@ def paddy_weeder(**control: Any) -> Vehicle:
     return v
 
 
-def paddy(tmp: Path, **gnss: Any) -> str:
+def paddy_camera_weeder(method: str) -> Vehicle:
+    """The shipped rice weeder steering on camera rows alone (``method``: the front end), no
+    LiDAR. It straddles a row, so its shipped track of three spacings (0.9 m) puts both
+    wheels in lanes."""
+    v = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+    devices = {n: d for n, d in v.devices.items() if n != "front_lidar"}
+    return v.model_copy(update={
+        "devices": devices, "pipelines": ["rows_camera"],
+        "rows_camera": v.rows_camera.model_copy(update={"method": method}),
+        "control": v.control.model_copy(update={"row_source": "camera"})})
+
+
+def paddy(tmp: Path, on_row: bool = False, **gnss: Any) -> str:
     """The rice paddy with the GNSS receiver at RTK fixed from the start (a receiver that
     converged on the headland). With the default schedule (single, float, fixed at 5 s) the
     fixed fix re-anchors the pose mid-row, the LiDAR row detector starts its row window
-    again, and ten failed frames later the supervisor stops the weeder, as it should."""
+    again, and ten failed frames later the supervisor stops the weeder, as it should.
+    ``on_row``: the vehicle starts over a row (half a spacing left of the lane centre), as a
+    follower of the nearest row must: from a lane centre two rows are equally near."""
     g = {"schedule": [{"from_s": 0.0, "quality": "rtk_fixed"}], **gnss}
-    return scenario_file(tmp, "rice-paddy", sensors={"gnss": g})
+    path = {"path": {"lateral_m": 0.15}} if on_row else {}
+    return scenario_file(tmp, "rice-paddy", sensors={"gnss": g}, **path)
 
 
 def with_drive(v: Vehicle, **drive: Any) -> Vehicle:

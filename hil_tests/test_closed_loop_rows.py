@@ -7,7 +7,7 @@ once, active when fusion's pose is up)."""
 from __future__ import annotations
 
 import pytest
-from closed_loop_fixtures import closed_loop, event, paddy, paddy_weeder
+from closed_loop_fixtures import closed_loop, event, paddy, paddy_camera_weeder, paddy_weeder
 
 # The issue's "1 in 1000 bytes corrupted on every serial link, KPIs within 10 % of clean" is
 # not here: it does not hold today. Since the Hokuyo driver blanks bad blocks instead of
@@ -39,3 +39,16 @@ def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(tmp_path):
     # plants are up to 12 cm wide (6 cm each side of the row line); a wheel's half width on
     # top of that is what "on a row" means — 10 cm of clearance keeps them apart
     assert f["wheel_row_clearance_min_m"] >= 0.10
+
+
+@pytest.mark.slow
+def test_paddy_camera_rows(tmp_path):
+    # deeplab at render scale 0.15 (8 s, camera 5 Hz): RMS 0.3 cm; classical needs 0.25
+    # (RMS 1.2 cm) and jumps to the next row at 0.15 (RMS 6 cm); deeplab at 0.1 holds a
+    # 4 cm bias (RMS 5.7 cm)
+    f = closed_loop(tmp_path / "run", paddy(tmp_path, on_row=True),
+                    paddy_camera_weeder("deeplab"), 8.0, render_scale=0.15)
+    assert event(f, "active")["t_s"] < 1.0 and event(f, "stopping") is None
+    assert f["distance_driven_m"] > 2.0
+    assert f["kpi_frames_count"] > 70
+    assert f["lateral_offset_rms_m"] <= 0.03
