@@ -43,12 +43,12 @@ def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(tmp_path):
 
 @pytest.mark.slow
 def test_paddy_camera_rows(tmp_path):
-    # deeplab at render scale 0.15 (8 s, camera 5 Hz): RMS 0.3 cm; classical needs 0.25
-    # (RMS 1.2 cm) and jumps to the next row at 0.15 (RMS 6 cm); deeplab at 0.1 holds a
-    # 4 cm bias (RMS 5.7 cm)
+    # classical at render scale 0.15, camera 5 Hz: RMS 1.2 cm; before the guidance row had to
+    # run parallel to the others, a line across the rows turned the weeder onto the next row
+    # (RMS 6.3 cm, max 15 cm)
     f = closed_loop(tmp_path / "run", paddy(tmp_path, on_row=True),
-                    paddy_camera_weeder("deeplab"), 8.0, render_scale=0.15)
+                    paddy_camera_weeder("classical"), 10.0, render_scale=0.15)
     assert event(f, "active")["t_s"] < 1.0 and event(f, "stopping") is None
-    assert f["distance_driven_m"] > 2.0
-    assert f["kpi_frames_count"] > 70
+    assert f["distance_driven_m"] > 2.5
+    assert f["kpi_frames_count"] > 90
     assert f["lateral_offset_rms_m"] <= 0.03

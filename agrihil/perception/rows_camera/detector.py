@@ -3,9 +3,11 @@
 Frames wider than ``work_width`` are scaled down for segmentation and line fitting (the
 rows are metres long; a 320-px image holds them) and the rows scaled back to the frame's own
 pixels. The guidance row is the one nearest base_link's x axis among the rows that start
-near the vehicle (within ``near_band_m`` of the nearest one seen); its lateral offset at x = 0,
-heading error and seed 003's steering value (the offset ``lookahead_m`` ahead over
-``steering_range_m``, clipped to [−1, 1], as ``rows_gridmap``) fill the RowEstimate.
+near the vehicle (within ``near_band_m`` of the nearest one seen) and run parallel to the
+others (within ``parallel_tol_rad`` of the median heading of all the rows found); its lateral
+offset at x = 0, heading error and seed 003's steering value (the offset ``lookahead_m``
+ahead over ``steering_range_m``, clipped to [−1, 1], as ``rows_gridmap``) fill the
+RowEstimate.
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ class CameraRowsConfig:
     steering_range_m: float = 1.0
     max_offset_m: float = 1.0  # a guidance row farther off than this is not the one straddled
     near_band_m: float = 0.5  # guidance rows start within this of the nearest row seen
+    parallel_tol_rad: float = 0.15  # a guidance row's heading this far off the rows' median: none
 
 
 @dataclass
@@ -121,8 +124,12 @@ class CameraRowDetector:
         # guidance comes from rows seen near the vehicle: a line found only far ahead (a
         # fragment where rows converge, a patch of weeds) extrapolates badly to x = 0
         closest = min((g.x_near for g in ground.values()), default=math.inf)
+        # rows are parallel on the ground: a line across them (plants of neighbouring rows
+        # joined, weeds) crosses x = 0 anywhere, and straddled, it turns the vehicle 20–30°
+        along = float(np.median([heading(g) for g in ground.values()])) if ground else 0.0
         near = [g for g in ground.values() if abs(g.y0) <= self.cfg.max_offset_m
-                and g.x_near <= closest + self.cfg.near_band_m]
+                and g.x_near <= closest + self.cfg.near_band_m
+                and abs(heading(g) - along) <= self.cfg.parallel_tol_rad]
         if not near:
             return RowEstimate(stamp_ns, "camera", lines, False)
         g = min(near, key=lambda g: abs(g.y0))
