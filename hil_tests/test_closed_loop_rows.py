@@ -7,7 +7,7 @@ once, active when fusion's pose is up)."""
 from __future__ import annotations
 
 import pytest
-from closed_loop_fixtures import closed_loop, event, paddy, paddy_weeder
+from closed_loop_fixtures import closed_loop, event, paddy, paddy_camera_weeder, paddy_weeder
 
 # The issue's "1 in 1000 bytes corrupted on every serial link, KPIs within 10 % of clean" is
 # not here: it does not hold today. Since the Hokuyo driver blanks bad blocks instead of
@@ -39,3 +39,16 @@ def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(tmp_path):
     # plants are up to 12 cm wide (6 cm each side of the row line); a wheel's half width on
     # top of that is what "on a row" means — 10 cm of clearance keeps them apart
     assert f["wheel_row_clearance_min_m"] >= 0.10
+
+
+@pytest.mark.slow
+def test_paddy_camera_rows(tmp_path):
+    # classical at render scale 0.15, camera 5 Hz: RMS 1.2 cm; before the guidance row had to
+    # run parallel to the others, a line across the rows turned the weeder onto the next row
+    # (RMS 6.3 cm, max 15 cm)
+    f = closed_loop(tmp_path / "run", paddy(tmp_path, on_row=True),
+                    paddy_camera_weeder("classical"), 10.0, render_scale=0.15)
+    assert event(f, "active")["t_s"] < 1.0 and event(f, "stopping") is None
+    assert f["distance_driven_m"] > 2.5
+    assert f["kpi_frames_count"] > 90
+    assert f["lateral_offset_rms_m"] <= 0.03
