@@ -451,6 +451,23 @@ def test_ahrs_sees_the_turn_rate_of_an_s_curve():
     assert imu.sample(int(t * 1e9)).angular_velocity[2] == pytest.approx(yaw_rate, abs=2e-3)
 
 
+def test_device_seed_holds_the_ahrs_bias_while_the_noise_changes():
+    """The same device run again (calibration repeatability): its power-on biases follow
+    device_seed, its noise the run's seed."""
+    cfg = robot()
+
+    def ahrs(**over) -> AhrsSource:
+        sc = flat(sensors__ahrs={"accel_bias_mps2": 0.01, "gyro_bias_rad_s": 0.0005}, **over)
+        w = World(sc)
+        return AhrsSource("imu", cfg.devices["imu"], w, ScriptedVehicle(w, cfg, sc), sc)
+
+    a, b, c = ahrs(seed=1, device_seed=5), ahrs(seed=2, device_seed=5), ahrs(seed=2)
+    assert np.array_equal(a.accel_bias, b.accel_bias)
+    assert np.array_equal(a.gyro_bias, b.gyro_bias)
+    assert a.rng.normal() != b.rng.normal()
+    assert not np.array_equal(b.accel_bias, c.accel_bias)  # unset: the run's seed
+
+
 def test_gnss_lever_arm_fix_noise_and_heading():
     sc = flat(path={"speed_mps": 0.0, "start_x_m": 0.0}, sensors__gnss={
         "schedule": [{"from_s": 0, "quality": "single"}, {"from_s": 10, "quality": "rtk_fixed"}],

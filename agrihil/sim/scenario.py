@@ -415,6 +415,9 @@ class Scenario(Strict):
         "start from this scenario (built-in name or YAML file) and override its fields"))] = None
     seed: Annotated[int, Field(ge=0, le=2**63 - 1, description=(
         "seed of every random choice (field, terrain, noise)"))] = 0
+    device_seed: Annotated[int | None, Field(ge=0, le=2**63 - 1, description=(
+        "seed of the sensors' own constant errors (the AHRS biases drawn at power-on): "
+        "keep it to run the same device again under new noise; null = seed"))] = None
     vehicle: Annotated[str, Field(description=(
         "default vehicle: a config in configs/ by stem (strawberry_robot) or a YAML path"))] = "strawberry_robot"
     duration_s: Annotated[float, Field(gt=0, le=3600, description=(

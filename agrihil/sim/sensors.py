@@ -532,7 +532,7 @@ class AhrsSource:
         self.m = scenario.sensors.ahrs
         self.mount_p, self.mount_R, _ = mount_of(device)
         self.rng = world.rng(f"{name}/ahrs")
-        bias_rng = world.rng(f"{name}/ahrs_bias")
+        bias_rng = world.device_rng(f"{name}/ahrs_bias")
         self.gyro_bias = bias_rng.normal(0, self.m.gyro_bias_rad_s, 3)
         self.accel_bias = bias_rng.normal(0, self.m.accel_bias_mps2, 3)
         self.stamps: list[int] = []

@@ -245,6 +245,13 @@ class World:
         """A generator for one part of the world, derived from the scenario seed alone."""
         return np.random.default_rng([self.scenario.seed, zlib.crc32(name.encode())])
 
+    def device_rng(self, name: str) -> np.random.Generator:
+        """A generator for a sensor's own constant errors, from ``device_seed`` when the
+        scenario sets one (the same device, run again), else exactly :meth:`rng`."""
+        seed = self.scenario.device_seed
+        seed = self.scenario.seed if seed is None else seed
+        return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
     # ------------------------------------------------------------------ frames
     def field_to_world_points(self, p: np.ndarray) -> np.ndarray:
         out = np.array(p, float, copy=True)
