@@ -6,12 +6,18 @@ Per method and estimated field: the mean error against the true mount (config + 
 error), the worst error over the seeds and the spread (max − min) of the estimates, side by
 side with the tolerance and half of it (the repeatability target).
 
-    python benchmarks/eval_calibration.py [--seeds 5] [--duration 20] [--render-scale 0.1]
+    python benchmarks/eval_calibration.py [--seeds 5] [--duration S] [--render-scale 0.1]
         [--methods lidar-mount,camera-ground,imu-alignment,time-offsets,gnss-antennas] [--json]
 
 time-offsets runs on ``calibration-weave`` (turns to correlate), gnss-antennas on the pair
 ``calibration-gnss`` + ``calibration-gnss-return`` (one pass each way, the return pass on
-another seed, 15 s each), the others on ``calibration``.
+another seed, each its scenario's own length), the others on ``calibration``.
+
+Each seed is a new run *and a new device*: the simulator draws the AHRS's power-on biases
+from the seed, so the worst error is accuracy over different devices. imu-alignment's
+repeatability ("when run twice") is the same device again: ``repeat_spread`` holds the
+scenario's ``device_seed`` at the first seed's and varies only the run seed (the AHRS alone
+is simulated for those runs); its ``spread`` is over devices.
 """
 
 from __future__ import annotations
@@ -21,12 +27,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+import yaml
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from agrihil.calibration import (camera_ground, camera_yaw, gnss_antennas,  # noqa: E402
                                  imu_alignment, lidar_mount, logdata, time_offsets)
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
-from agrihil.config import load_vehicle  # noqa: E402
+from agrihil.config import Vehicle, load_vehicle  # noqa: E402
 from agrihil.figures import Figures  # noqa: E402
 from agrihil.sim.scenario import load_scenario  # noqa: E402
 
@@ -43,6 +51,11 @@ METHODS = {
                                "yaw_deg": gnss_antennas.HEADING_TOLERANCE_DEG}),
 }
 SCENARIO = {"time-offsets": "calibration-weave"}  # the others: "calibration"
+# the devices a method reads (and the drives the scripted motion needs); a scenario run only
+# for such methods simulates only those (another sensor would not change their noise: each
+# draws from its own generator), so it costs no rendering
+DRIVES = {"left_drive", "right_drive"}
+NEEDS = {"time-offsets": {"ahrs", "gnss"} | DRIVES, "imu-alignment": {"ahrs"} | DRIVES}
 EST = {"z_m": "height_m", "time_offset_ms": "lag_ms"}
 GNSS_EST = {"x_m": "lever_x_m", "y_m": "lever_y_m", "yaw_deg": "heading_offset_deg"}
 GNSS_PASSES = ("calibration-gnss", "calibration-gnss-return")
@@ -51,8 +64,7 @@ GNSS_PASSES = ("calibration-gnss", "calibration-gnss-return")
 def _gnss_antennas(tmp: Path, seed: int) -> dict[str, float]:
     """Both passes of one seed (the return on another), calibrated together; only the
     receiver (and the drives the config needs) is simulated, the rest would not change it."""
-    keep = {"gnss", "left_drive", "right_drive"}
-    cfg = CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
+    cfg = _only({"gnss"} | DRIVES)
     logs = []
     for k, name in enumerate(GNSS_PASSES):
         logs.append(Path(tmp) / f"{name}-{seed}")
@@ -64,6 +76,40 @@ def _gnss_antennas(tmp: Path, seed: int) -> dict[str, float]:
                                 CFG.projection)
     return {**r.estimates, **{f: r.estimates[e] for f, e in GNSS_EST.items()},
             "passed": float(r.passed)}
+
+
+def _only(keep: set[str]) -> Vehicle:
+    """The vehicle config with only the devices ``keep``."""
+    return CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
+
+
+def _scenario_for(tmp: Path, name: str, keep: set[str], **update: object) -> str:
+    """A copy of scenario ``name`` whose mount errors name only the devices ``keep`` that
+    are simulated (the simulator refuses an error for a device the vehicle lacks), with
+    ``update``'s fields."""
+    sc = load_scenario(name)
+    sc = sc.model_copy(update={"extends": None, **update, "mount_errors": {
+        k: v for k, v in sc.mount_errors.items() if k in keep}})
+    out = Path(tmp) / f"{name}-only-{len(list(Path(tmp).glob('*-only-*')))}.yaml"
+    out.write_text(yaml.safe_dump(sc.model_dump(mode="json", exclude_none=True)))
+    return str(out)
+
+
+def _imu_repeats(tmp: Path, seeds: int, duration: float) -> list[dict[str, float]]:
+    """imu-alignment on one device (the first seed's biases) run ``seeds`` times."""
+    keep = NEEDS["imu-alignment"]
+    cfg, same = _only(keep), _scenario_for(tmp, "calibration", keep, device_seed=1000)
+    out = []
+    for seed in range(seeds):
+        log = Path(tmp) / f"same-device-{seed}"
+        run_recorded(same, None, duration, log, motion="script", seed=1000 + seed,
+                     render_scale=0.05, command="sim", rrd=False, view=False, progress=False,
+                     vehicle_cfg=cfg)
+        out.append(_run(log, "imu-alignment", "ahrs", CFG.devices["ahrs"].mount))
+        print(f"seed {1000 + seed} imu-alignment, device 1000: " + ", ".join(
+            f"{k} {v:.4f}" for k, v in out[-1].items() if not k.endswith("_count")),
+            file=sys.stderr)
+    return out
 
 
 def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]:
@@ -87,7 +133,8 @@ def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=5)
-    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--duration", type=float, default=None,
+                    help="s of each run (default: each scenario's own)")
     ap.add_argument("--render-scale", type=float, default=0.1)
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated")
     ap.add_argument("--json", action="store_true")
@@ -105,11 +152,13 @@ def main() -> None:
                 dev, fields = METHODS[m]
                 truth[m] = {f: getattr(CFG.devices[dev].mount, f, 0.0) + getattr(sc.mount_errors[dev], f)
                             for f in fields}
+            keep = set().union(*(NEEDS[m] for m in mine)) if all(m in NEEDS for m in mine) else None
+            ref = _scenario_for(Path(tmp), name, keep) if keep else name
             for seed in range(a.seeds):
                 log = Path(tmp) / f"{name}-{seed}"
-                run_recorded(name, None, a.duration, log, motion="script", seed=1000 + seed,
+                run_recorded(ref, None, a.duration, log, motion="script", seed=1000 + seed,
                              render_scale=a.render_scale, command="sim", rrd=False, view=False,
-                             progress=False)
+                             progress=False, vehicle_cfg=_only(keep) if keep else None)
                 for m in mine:
                     dev = METHODS[m][0]
                     got[m].append(_run(log, m, dev, CFG.devices[dev].mount))
@@ -126,8 +175,9 @@ def main() -> None:
                 got["gnss-antennas"].append(_gnss_antennas(Path(tmp), 1000 + seed))
                 print(f"seed {1000 + seed} gnss-antennas: " + ", ".join(
                     f"{k} {v:.4f}" for k, v in got["gnss-antennas"][-1].items()), file=sys.stderr)
+        repeats = _imu_repeats(Path(tmp), a.seeds, a.duration) if "imu-alignment" in methods else []
     figs = Figures("eval calibration", inputs={"scenarios": scenarios, "seeds": a.seeds,
-                                               "duration_s": a.duration,
+                                               "duration_s": a.duration or "scenario",
                                                "render_scale": a.render_scale})
     for m in methods:
         dev, fields = METHODS[m]
@@ -143,6 +193,9 @@ def main() -> None:
             figs.add(f"{name}_worst_error_{unit}", round(max(abs(e) for e in errs) * k, 4), method=m)
             figs.add(f"{name}_spread_{unit}", round((max(vals) - min(vals)) * k, 4), method=m)
             figs.add(f"{name}_tolerance_{unit}", tol * k, method=m)
+            if m == "imu-alignment":
+                same = [r[f] for r in repeats]
+                figs.add(f"{name}_repeat_spread_{unit}", round(max(same) - min(same), 4), method=m)
     figs.print(a.json)
 
 
