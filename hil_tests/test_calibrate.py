@@ -604,7 +604,7 @@ def gnss_passes(tmp_path_factory) -> list[Path]:
     cfg = CFG.model_copy(update={"devices": {k: v for k, v in CFG.devices.items() if k in keep}})
     out = []
     for scenario, seed in (("calibration-gnss", 20), ("calibration-gnss-return", 21)):
-        short = d / f"{scenario}.yaml"  # the scenarios stand 12 s; 3 s do for the test
+        short = d / f"{scenario}.yaml"  # the scenarios stand 40 s; 3 s do for the test
         short.write_text(f"name: {scenario}\nextends: {scenario}\npath: {{wait_s: 3.0}}\n")
         run_recorded(str(short), None, 7.0, d / scenario, motion="script", seed=seed,
                      render_scale=0.05, command="sim", rrd=False, view=False, progress=False,

@@ -10,8 +10,12 @@ direction of travel: the principal axis of its RTK-fixed positions, signed by th
 
 On a straight pass the vehicle's yaw is its course over ground, so the receiver's baseline
 yaw minus the course is the baseline's direction in base_link; its difference from the
-configured baseline (main → ``secondary_antenna``) is the heading offset. Both passes give
-one; their disagreement is the check (a crab angle or a bent path shows up there).
+configured baseline (main → ``secondary_antenna``) is the heading offset. Parked over the
+marker the vehicle faces the way it then drives off (what the lever arm above assumes too),
+so the standstill's headings count against the pass's mean course as well: the receiver's
+heading error is correlated over seconds, and the standstill is the cheap place to average
+it. Both passes give one; their disagreement is the check (a crab angle or a bent path
+shows up there).
 
 Positions go through the stack's :class:`agrihil.geodesy.LocalProjection` (one plane for
 both recordings); headings and courses are both true, so no grid convergence enters their
@@ -53,7 +57,7 @@ class Pass:
     still_scatter_m: float  # the positions' standard deviation about it (worse axis)
     yaw_rad: float  # grid yaw of the direction of travel
     length_m: float
-    heading_offsets_rad: np.ndarray  # baseline yaw − course, per moving fix with a heading
+    heading_offsets_rad: np.ndarray  # baseline yaw − course, per fix with a heading
 
 
 def _wrap(a: np.ndarray | float) -> np.ndarray:
@@ -81,9 +85,13 @@ def one_pass(data: dict[str, np.ndarray], xy: np.ndarray, device: str, label: st
     centre = p.mean(0)
     _, _, vt = np.linalg.svd(p - centre, full_matrices=False)
     u = vt[0] if vt[0] @ (p[-1] - p[0]) > 0 else -vt[0]
-    head = data["heading_rad"][moving]
-    ok = np.isfinite(head) & np.isfinite(data["track_rad"][moving])
-    offsets = _wrap(head[ok] - data["track_rad"][moving][ok])
+    head, track = data["heading_rad"], data["track_rad"]
+    ok = moving & np.isfinite(head) & np.isfinite(track)
+    offsets = _wrap(head[ok] - track[ok])
+    if ok.any():  # standing: against the pass's mean (true) course
+        course = math.atan2(np.sin(track[ok]).mean(), np.cos(track[ok]).mean())
+        parked = still & np.isfinite(head)
+        offsets = np.concatenate([_wrap(head[parked] - course), offsets])
     return Pass(xy[still].mean(0), float(xy[still].std(0).max()),
                 float(math.atan2(u[1], u[0])), length, offsets)
 

@@ -34,7 +34,7 @@ INSTRUCTIONS = {
                          "may stick out of the image)",
     "time-offsets": "Drive a weaving path (turns both ways) with the AHRS and the dual-antenna "
                     "GNSS running",
-    "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 12 s (RTK "
+    "gnss-antennas": "Park with base_link over a ground marker, RTK fixed, stand 40 s (RTK "
                      "wanders over seconds: the standstill's mean is the marker), drive 20 m "
                      "straight; then park over the same marker facing the other way, stand, "
                      "drive the line back (one recording per pass)",
