@@ -125,6 +125,7 @@ def test_differential_cia402_pair_and_limits(loop):
     before = [c for c in lp.cmds if c.device == "left_drive"][-1].value
     assert before == pytest.approx((0.6 + 1.0 * 0.9 / 2) / 0.35)
     lp.emus["right_drive"].inject("emcy")
+    lp.rt.run_for(0.01)  # the EMCY reaches the drive before the next request (sent at once)
     lp.steer(0.2, speed_mps=0.5, yaw_rate_rad_s=0.0)
     last = [c for c in lp.cmds if c.device == "left_drive"][-1]
     assert last.value == pytest.approx(before * (0.6 - 0.5 * 0.2) / 0.6, rel=0.03)

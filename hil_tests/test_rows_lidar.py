@@ -9,6 +9,7 @@ import pytest
 
 from agrihil.messages import DiagnosticLevel, PointCloud, Pose, PoseEstimate, quat_from_rpy
 from agrihil.perception.rows_lidar import (
+    POSE_TOPIC,
     LidarRowDetector,
     LidarRowsComponent,
     LidarRowsConfig,
@@ -157,10 +158,10 @@ def test_a_lidar_that_never_sees_ground_gives_invalid_estimates_and_a_reason():
     rt.start()
     for i in range(5):
         t = (i + 1) * 100_000_000
-        rt.bus.publish("/fusion/pose", PoseEstimate(t - 50_000_000, "world", "base_link",
-                                                    (0.0, 0.0, 0.0), quat_from_rpy(0, 0, 0)))
-        rt.bus.publish("/fusion/pose", PoseEstimate(t + 50_000_000, "world", "base_link",
-                                                    (0.0, 0.0, 0.0), quat_from_rpy(0, 0, 0)))
+        rt.bus.publish(POSE_TOPIC, PoseEstimate(t - 50_000_000, "world", "base_link",
+                                                (0.0, 0.0, 0.0), quat_from_rpy(0, 0, 0)))
+        rt.bus.publish(POSE_TOPIC, PoseEstimate(t + 50_000_000, "world", "base_link",
+                                                (0.0, 0.0, 0.0), quat_from_rpy(0, 0, 0)))
         wall = np.column_stack([np.full(50, 3.0), np.linspace(-1, 1, 50), np.full(50, 2.0)])
         rt.bus.publish("/fusion/lidar_cloud", PointCloud(t, "world", wall.astype(np.float32)))
         rt.run_until(t + 10_000_000)
@@ -181,3 +182,33 @@ def test_a_scan_lost_on_the_wire_is_not_a_pose_jump():
     assert det.resets == 0
     det.add_scan(30 * 100_000_000, _scan(3.0 + SCAN_AHEAD, rows), _pose(3.0 + 0.08))  # 8 cm jump
     assert det.resets == 1
+
+
+def test_the_lane_locks_from_the_first_trusted_pose_while_the_vehicle_stands():
+    """Fusion's first poses are untrusted and off (here 0.4 m and 0.3 rad: no heading yet); the
+    scans placed with them are skipped, and from the first trusted pose the standing vehicle
+    gets the lane it stands in (rows at ±15 cm), not a line fitted along its scan lines."""
+    rt = Runtime("lockstep")
+    rt.add(LidarRowsComponent(Pose(0.45, 0, 1.22, 0, math.radians(54.5), 0)))
+    got: list = []
+    rt.bus.subscribe("/rows/lidar", got.append)
+    rt.start()
+    rows = {0.15: True, -0.15: True}
+    for i in range(16):
+        t = (i + 1) * 100_000_000
+        trusted = i >= 6
+        y, yaw = (0.0, 0.0) if trusted else (0.4, 0.3)
+        for tp in (t - 50_000_000, t + 50_000_000):
+            rt.bus.publish(POSE_TOPIC, PoseEstimate(tp, "world", "base_link", (1.0, y, 0.0),
+                                                    quat_from_rpy(0, 0, yaw), degraded=not trusted))
+        pts = _scan(SCAN_AHEAD, rows)
+        world = pts @ Pose(yaw=yaw).rotation().T + np.array([1.0, y, 0.0])
+        rt.bus.publish("/fusion/lidar_cloud", PointCloud(t, "world", world.astype(np.float32)))
+        rt.run_until(t + 10_000_000)
+    assert [e.stamp_ns for e in got][0] == 700_000_000  # the scans before it: nothing published
+    valid = [e for e in got if e.valid]
+    assert valid
+    for e in valid:
+        assert sorted(r.point[1] for r in e.rows) == pytest.approx([-0.15, 0.15], abs=0.01)
+        assert e.lateral_offset_m == pytest.approx(0.0, abs=0.01)
+        assert e.heading_error_rad == pytest.approx(0.0, abs=1e-6)

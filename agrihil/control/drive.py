@@ -16,7 +16,9 @@ speed, acceleration, yaw rate, steering angle and steering rate from ``DriveConf
 ``Dimensions``, and publishes ``MotorCommand`` on ``/<device>/command`` for the devices the
 ``drive`` section names (``device`` or ``device:channel``). It subscribes their
 ``/<device>/state`` and publishes ``Odometry`` on ``/odom``. It knows the motor drivers only
-by those bus messages. A stale steering command (older than ``control.watchdog_s``) ramps
+by those bus messages. A new steering command is sent at once (issue 19's latency budget: the
+50 Hz tick alone would add up to 20 ms); the tick keeps the ramps going, the watchdog and the
+odometry, and each send limits by the time since the last one. A stale steering command (older than ``control.watchdog_s``) ramps
 the speed to zero; a motor in FAULT makes the drive command zero until it recovers.
 """
 
@@ -125,6 +127,7 @@ class Drive(Component):
         self.pose = Pose2D()
         self.states: dict[tuple[str, int], MotorState] = {}
         self._last_pos: dict[str, float] = {}
+        self._sent_ns: int | None = None
         self.faulted = False
 
     def on_start(self) -> None:
@@ -138,6 +141,7 @@ class Drive(Component):
             self.report(DiagnosticLevel.WARN, "SteeringCommand with a non-finite speed or yaw rate ignored")
             return
         self.cmd, self.cmd_ns = cmd, self.now_ns()
+        self._command()
 
     def on_state(self, s: MotorState) -> None:
         self.states[(s.device, s.channel)] = s
@@ -152,12 +156,19 @@ class Drive(Component):
         return v, w, c.steering_angle_rad
 
     def tick(self) -> None:
-        dt = 1.0 / self.rate_hz
+        self._command()
+        self._odometry(self.now_ns())
+
+    def _command(self) -> None:
+        """The limited motor commands now; the limits ramp over the time since the last send."""
+        now = self.now_ns()
+        period = 1.0 / self.rate_hz
+        dt = period if self._sent_ns is None else min(period, (now - self._sent_ns) / 1e9)
+        self._sent_ns = now
         self.faulted = any(s.state in (DriveState.FAULT, DriveState.OFFLINE)
                            for s in self.states.values())
         v, w, steer = self._wanted()
         self.speed = rate_limit(self.speed, v, self.cfg.max_accel_mps2, dt)
-        now = self.now_ns()
         if self.kind == VehicleKind.DIFFERENTIAL:
             # yaw rate scales with the ramped speed so the path curvature is kept while
             # accelerating; a turn on the spot (v = 0) is rate-limited on its own
@@ -177,7 +188,6 @@ class Drive(Component):
                 self.steer = rate_limit(self.steer, steer, math.radians(self.cfg.max_steer_rate_deg_s), dt)
             self._send("traction", MotorMode.VELOCITY, self.speed / self.radius, now)
             self._send("steering", MotorMode.POSITION, self.steer, now)
-        self._odometry(now)
 
     def _send(self, role: str, mode: MotorMode, value: float, now: int) -> None:
         j = self.joints.get(role)

@@ -6,7 +6,7 @@ Wiring (topics as DESIGN.md names them; ``<lidar>`` etc. are device names from t
                                           └▶ /diagnostics  "<dev>/<stream> clock": offset_ms,
                                              drift_ppm, jitter_ms, latency_ms, wraps, resets
     /fusion/sync/{ahrs/imu, gnss/fix, gnss/heading}, /odom ──PoseComponent──▶ /fusion/pose
-    /fusion/sync/<lidar>/scan + /fusion/pose ──LidarCloudComponent──▶ /fusion/lidar_cloud
+    /fusion/sync/<lidar>/scan + /fusion/pose/predicted ──LidarCloudComponent──▶ /fusion/lidar_cloud
     /fusion/sync/<camera>/rgbd + /fusion/pose ──GroundPlaneComponent──▶ /fusion/ground_cloud
                                           └▶ /diagnostics "ground_plane": mount corrections
     yaw rates of AHRS, GNSS heading, odometry, camera IMU ──TimeOffsetComponent──▶ /diagnostics
@@ -447,13 +447,18 @@ def _run_ahead(ekf: PoseEstimator, inputs: list[tuple[str, Any]]) -> None:
 
 
 class LidarCloudComponent(Component):
-    """Scans wait until the pose buffer covers their last step, then become world points."""
+    """Scans wait until the pose buffer covers their last step, then become world points.
+
+    The pose is the predicted one by default: ``/fusion/pose`` covers a scan only 0.15 s (the
+    reorder queue) after it, which the row detector and the steering would inherit (issue 19:
+    p99 ≤ 20 ms from the last byte to the CAN command)."""
 
     def __init__(self, scan_topic: str, mount: Pose, *, name: str = "lidar_cloud",
                  window_s: float = 3.0, max_wait_s: float = 1.0, pauta: bool = True,
-                 out_topic: str = LIDAR_CLOUD_TOPIC) -> None:
+                 out_topic: str = LIDAR_CLOUD_TOPIC, pose_topic: str = PREDICTED_POSE_TOPIC) -> None:
         super().__init__(name)
         self.scan_topic = scan_topic
+        self.pose_topic = pose_topic
         self.builder = LidarCloudBuilder(mount, pauta=pauta)
         self.poses = PoseBuffer(max_age_s=max(10.0, 2 * window_s))
         self.rolling = RollingCloud(window_s)
@@ -464,7 +469,7 @@ class LidarCloudComponent(Component):
         self.published = 0
 
     def on_start(self) -> None:
-        self.subscribe(POSE_TOPIC, self.on_pose)
+        self.subscribe(self.pose_topic, self.on_pose)
         self.subscribe(self.scan_topic, self.on_scan)
 
     def on_pose(self, est: PoseEstimate) -> None:

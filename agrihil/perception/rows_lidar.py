@@ -24,7 +24,8 @@ Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
    are noise and dropped (scaled by ``t_number_ratio``, 0.5 by default: at the seed's 1.0 the
    weaker of two clean rows falls below the mean whenever no weed class lowers it);
 5. **a robust line per row**: ``cv2.fitLine`` with the Welsch M-estimator on the centre points
-   of the last ``window_m`` of travel. The seed fits with "robust regression" that disregards
+   of the last ``window_m`` of travel (while they span less than ``min_row_span_m`` of it — the
+   vehicle standing at the start — the line along the heading through their median). The seed fits with "robust regression" that disregards
    points with strong influence; a *redescending* M-estimator does exactly that (a Huber
    weight never reaches zero), fitLine minimises perpendicular distance (a row may lie at any
    angle in the world) and costs microseconds. Coordinates are scaled by ``robust_scale_m`` so
@@ -38,6 +39,15 @@ side seen it is that row shifted by half a row spacing.
 
 A scan with no ground in it (LiDAR pitched too high, a wrong mount) gives ``valid=False`` with
 the reason in ``/diagnostics``; nothing raises.
+
+**Start-up lane lock.** The row window and the lane it is binned around start only with the
+first *trusted* pose (``PoseEstimate.degraded`` false: heading known, fix good, settled).
+Before it, fusion's pose can be metres off (no heading yet); centre points placed with it stay
+in the window and decide which lane step 3 locks onto, so the lane would depend on the start
+timing. Scans older than that pose are skipped and nothing is published for them (an invalid
+estimate would count as a failed frame for the safety supervisor); from it on the window fills
+from the seed's prior (lane 0: the path between two rows). Later untrusted spells (a GNSS
+outage) do not stop the detector: the jump check restarts the window where the pose jumps.
 """
 
 from __future__ import annotations
@@ -54,7 +64,7 @@ from agrihil.messages import DiagnosticLevel, PointCloud, PoseEstimate, Pose, Ro
 from agrihil.runtime import Component
 
 LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
-POSE_TOPIC = "/fusion/pose"
+POSE_TOPIC = "/fusion/pose/predicted"  # ~9 ms old; /fusion/pose waits 0.15 s for late inputs
 ROWS_LIDAR_TOPIC = "/rows/lidar"
 URG04LX_RESOLUTION_DEG = 360.0 / 1024  # 0.3516°, the seed rounds it to 0.36°
 
@@ -79,6 +89,10 @@ class LidarRowsConfig:
     t_number_ratio: float = 0.5
     window_m: float = 2.0  # travel over which centre points feed the line fit
     min_line_points: int = 6
+    # a row's centre points spanning less travel than this (the vehicle standing at the start)
+    # lie on a few scan lines across the rows: a fitted line would run along the scan line, so
+    # the row is taken parallel to the heading through the points' median instead
+    min_row_span_m: float = 0.3
     robust_scale_m: float = 0.01
     max_jump_m: float = 0.05  # travel off the last scans' velocity that is a pose jump
     ground_band_m: float = 0.30  # |z| in base_link within which a point can be ground
@@ -203,6 +217,14 @@ def robust_line(xy: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]
     return c + np.array([x0, y0], float) * scale_m, d / np.linalg.norm(d)
 
 
+def row_line(fwd: np.ndarray, dis: np.ndarray, cfg: LidarRowsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of one row in the vehicle frame: the robust line once its points
+    span ``min_row_span_m`` of travel, else the line along the heading through their median."""
+    if float(np.ptp(fwd)) < cfg.min_row_span_m:
+        return np.array([0.0, float(np.median(dis))]), np.array([1.0, 0.0])
+    return robust_line(np.column_stack([fwd, dis]), cfg.robust_scale_m)
+
+
 @dataclass
 class ScanResult:
     """What one scan gave: the estimate and the intermediate figures tests pin."""
@@ -316,7 +338,7 @@ class LidarRowDetector:
             sel = codes == 2 * lab
             if np.count_nonzero(sel) < cfg.min_line_points:
                 continue
-            p, d = robust_line(np.column_stack([fwd[sel], dis[sel]]), cfg.robust_scale_m)
+            p, d = row_line(fwd[sel], dis[sel], cfg)
             if d[0] < 0:
                 d = -d
             if abs(d[0]) < 1e-6:
@@ -351,8 +373,26 @@ def _heading(r: RowLine) -> float:
     return math.atan2(r.direction[1], r.direction[0])
 
 
+class TrustGate:
+    """The stamp of fusion's first trusted pose; scans before it are not for the detector."""
+
+    def __init__(self) -> None:
+        self.from_ns: int | None = None
+        self.skipped = 0
+
+    def add(self, est: PoseEstimate) -> None:
+        if self.from_ns is None and not est.degraded:
+            self.from_ns = est.stamp_ns
+
+    def admits(self, stamp_ns: int) -> bool:
+        ok = self.from_ns is not None and stamp_ns >= self.from_ns
+        self.skipped += not ok
+        return ok
+
+
 class LidarRowsComponent(Component):
-    """``/fusion/lidar_cloud`` (+ ``/fusion/pose``) → ``/rows/lidar``, one estimate per scan."""
+    """``/fusion/lidar_cloud`` (+ ``/fusion/pose/predicted``) → ``/rows/lidar``, one estimate per scan
+    from the first trusted pose on."""
 
     def __init__(self, mount: Pose, config: LidarRowsConfig | None = None, *,
                  name: str = "rows_lidar", cloud_topic: str = LIDAR_CLOUD_TOPIC,
@@ -362,6 +402,7 @@ class LidarRowsComponent(Component):
         self.cloud_topic = cloud_topic
         self.out_topic = out_topic
         self.poses = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.2)
+        self.gate = TrustGate()
         self.failed = 0
 
     def on_start(self) -> None:
@@ -370,8 +411,11 @@ class LidarRowsComponent(Component):
 
     def on_pose(self, est: PoseEstimate) -> None:
         self.poses.add_estimate(est)
+        self.gate.add(est)
 
     def on_cloud(self, cloud: PointCloud) -> None:
+        if not self.gate.admits(cloud.stamp_ns):
+            return
         result = process_cloud(self.detector, self.poses, cloud)
         if result.reason:
             self.failed += 1
