@@ -18,17 +18,20 @@ Measured here (2 cores at load ~15, 10 s closed loop; lateral offset in cm):
             1.0e-03     7.70            1.18   (before block blanking: 1.12 scans/s)
 
     links                  RMS   p95   max   driven  safety
-    clean                  1.36  1.89  1.91  2.65 m  active throughout
-    ahrs+gnss              1.20  1.77  1.78  2.65 m  active throughout
-    front_lidar            8.75 14.51 15.19  2.62 m  active throughout
-    front_lidar+ahrs+gnss  8.76 15.39 17.02  2.62 m  active throughout
-                                                     (before: 3.71 / 7.47, stopped at 7.7 s)
+    clean                  1.62  2.19  2.20  2.51 m  active throughout
+    ahrs+gnss              1.47  1.83  1.84  2.51 m  active throughout
+    front_lidar            1.07  1.48  1.50  2.31 m  active throughout
+    front_lidar+ahrs+gnss  0.74  1.21  1.22  2.31 m  active throughout
 
-Why the corrupted runs miss "within 10 % of clean": not the data. Open loop (scripted pilot,
-8 s) the LiDAR row estimates with and without 1e-3 corruption agree within 0.5 cm frame by
-frame, and a clean closed-loop run with the URG streaming every other scan (``interval: 1``,
-5 Hz, no corruption) gives 7.50 / 13.96 / 14.97 cm, the same as the corrupted runs: the
-row-following loop on LiDAR rows degrades when the estimates come at 5–8 Hz instead of 10.
+Before the LiDAR row detector's start-up lane lock (lanelock branch) the corrupted runs gave
+8.75 / 14.51 / 15.19 cm (front_lidar) against 1.36 / 1.89 / 1.91 clean, and a clean run with
+the URG streaming every other scan (``interval: 1``, 5 Hz) 7.50 / 13.96 / 14.97 cm: not the
+data (open loop the estimates with and without 1e-3 corruption agree within 0.5 cm frame by
+frame) but, as far as measured, the detector's start-up lane lock: a line fitted along the
+scan lines of the standing weeder and points placed with untrusted poses, which made the lane
+depend on the timing of the first scans. With that fixed (and the predicted pose, Drive
+sending at once) the 5 Hz run gives 1.28 / 1.99 cm
+(``benchmarks/bench_lane_lock.py --interval 1 --delays 0``).
 """
 
 from __future__ import annotations

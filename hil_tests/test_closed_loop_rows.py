@@ -10,10 +10,10 @@ import pytest
 from closed_loop_fixtures import closed_loop, event, paddy, paddy_weeder
 
 # The "1 in 1000 bytes corrupted on every serial link, KPIs within 10 % of clean" is
-# not here: it does not hold today. Since the Hokuyo driver blanks bad blocks instead of
-# dropping scans, 77 % of scans arrive and the weeder is never stopped, but its lateral RMS
-# is 8.8 cm against 1.4 cm clean. A clean run at 5 Hz LiDAR does as badly (7.5 cm): the loop,
-# not the data (benchmarks/bench_corruption.py's docstring; see the closing note).
+# not here yet. It was missed (8.8 cm RMS against 1.4 cm clean, and 7.5 cm clean at 5 Hz
+# LiDAR) because the LiDAR row detector's start-up lane lock was luck; since that lock is
+# robust the corrupted and the 5 Hz runs stay within the clean run's figures
+# (benchmarks/bench_corruption.py, benchmarks/bench_lane_lock.py).
 
 
 @pytest.mark.slow
