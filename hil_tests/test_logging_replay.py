@@ -428,7 +428,8 @@ def test_real_receiver_bytes_replay_to_gpsd_positions(tmp_path, realdata):
 
 def test_replay_runs_the_fusion_pipeline_on_the_replayed_drivers(tmp_path):
     """--pipeline rows_lidar: the replayed Hokuyo/MTi/GNSS drive clock sync, pose and the
-    cloud (the fusion it pulls in), and the row detector answers every cloud."""
+    cloud (the fusion it pulls in), and the row detector answers every cloud from fusion's
+    first trusted pose on (the scans before it are skipped: the start-up lane lock)."""
     from agrihil.stack import pipeline_factory
 
     rec = record_hil_run(tmp_path / "rec", heading=True)
@@ -444,6 +445,6 @@ def test_replay_runs_the_fusion_pipeline_on_the_replayed_drivers(tmp_path):
     span_s = (poses[-1].stamp_ns - poses[0].stamp_ns) / 1e9
     assert dy / span_s == pytest.approx(1.11, rel=0.1)
     rows = list(bagio.iter_messages(tmp_path / "out/replay.mcap", ["/rows/lidar"]))
-    assert len(rows) == len(clouds)
+    assert len(rows) > 5 and [m.log_ns for m in rows] == [m.log_ns for m in clouds[-len(rows):]]
     with pytest.raises(UserError, match="no such pipeline"):
         pipeline_factory("rows_lidarr")
