@@ -15,6 +15,7 @@ Measured here (2 cores at load ~12, 12 s + D; lateral offset RMS / p95 cm, wheel
     0.5     8.24 14.32   0.0          1.19  1.63  13.3
     1.0     0.36  0.74  14.2          1.15  1.72  13.2
     0, 5 Hz 7.50 13.96   -            1.28  1.99  13.0   (--interval 1; before: bench_corruption)
+    0.5, 5 Hz                         1.39  2.07  12.9
 """
 
 from __future__ import annotations
