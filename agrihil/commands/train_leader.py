@@ -31,7 +31,7 @@ def leader_detector(
     frames: int = typer.Option(30, "--frames-per-variant", min=0, help="Rendered frames per "
                                "simulated variant (27 variants: 3 lights × 3 paths × 3 follower "
                                "poses); 0: user images only"),
-    epochs: int = typer.Option(8, "--epochs", min=1, help="Training epochs"),
+    epochs: int = typer.Option(20, "--epochs", min=1, help="Training epochs"),
     batch: int = typer.Option(16, "--batch", min=1, help="Batch size"),
     lr: float = typer.Option(4e-3, "--lr", help="Peak learning rate (one-cycle)"),
     seed: int = typer.Option(0, "--seed", help="Seed of the shuffling and augmentation"),
