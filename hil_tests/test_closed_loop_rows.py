@@ -9,11 +9,14 @@ from __future__ import annotations
 import pytest
 from closed_loop_fixtures import closed_loop, event, paddy, paddy_camera_weeder, paddy_weeder
 
-# The issue's "1 in 1000 bytes corrupted on every serial link, KPIs within 10 % of clean" is
-# not here yet. It was missed (8.8 cm RMS against 1.4 cm clean, and 7.5 cm clean at 5 Hz
-# LiDAR) because the LiDAR row detector's start-up lane lock was luck; since that lock is
-# robust the corrupted and the 5 Hz runs stay within the clean run's figures
-# (benchmarks/bench_corruption.py, benchmarks/bench_lane_lock.py).
+SERIAL_LINKS = ("front_lidar", "ahrs", "gnss")
+
+
+@pytest.fixture(scope="module")
+def clean_paddy(tmp_path_factory):
+    """The rice weeder on LiDAR rows, 12 s, clean wires: scored by two tests."""
+    tmp = tmp_path_factory.mktemp("paddy")
+    return closed_loop(tmp / "run", paddy(tmp), paddy_weeder(), 12.0)
 
 
 @pytest.mark.slow
@@ -31,8 +34,8 @@ def test_strawberry_gridmap_rows(tmp_path, configs_dir):
 
 
 @pytest.mark.slow
-def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(tmp_path):
-    f = closed_loop(tmp_path / "run", paddy(tmp_path), paddy_weeder(), 12.0)
+def test_paddy_lidar_rows_keep_the_wheels_off_the_rows(clean_paddy):
+    f = clean_paddy
     assert event(f, "active")["t_s"] < 4.0 and event(f, "stopping") is None
     assert f["distance_driven_m"] > 2.0
     assert f["lateral_offset_rms_m"] <= 0.02
@@ -52,3 +55,25 @@ def test_paddy_camera_rows(tmp_path):
     assert f["distance_driven_m"] > 2.5
     assert f["kpi_frames_count"] > 90
     assert f["lateral_offset_rms_m"] <= 0.03
+
+
+
+def _corrupted(v, links, rate):  # noqa: ANN001, ANN202
+    devices = {n: d.model_copy(update={"options": {**d.options, "faults": {"corrupt_rate": rate}}})
+               if n in links else d for n, d in v.devices.items()}
+    return v.model_copy(update={"devices": devices})
+
+
+@pytest.mark.slow
+def test_one_byte_in_a_thousand_corrupted_on_every_serial_link(clean_paddy, tmp_path):
+    # the issue: KPIs within 10 % of the clean run. A bad 64-character SCIP line blanks only
+    # its own steps (7.7 of 10 scans/s survive at 1e-3, not 1.2), and the LiDAR rows' lane
+    # lock no longer depends on which scans arrive first
+    f = closed_loop(tmp_path / "run", paddy(tmp_path),
+                    _corrupted(paddy_weeder(), SERIAL_LINKS, 1e-3), 12.0)
+    assert f["devices"]["front_lidar"]["decode_errors_count"] > 0  # the wire was corrupted
+    assert event(f, "stopping") is None
+    assert f["distance_driven_m"] >= 0.9 * clean_paddy["distance_driven_m"]
+    for k in ("lateral_offset_rms_m", "lateral_offset_p95_m"):
+        assert f[k] <= 1.1 * clean_paddy[k], (k, f[k], clean_paddy[k])
+    assert f["wheel_row_clearance_min_m"] >= 0.10
