@@ -18,12 +18,18 @@ from agrihil.sim.scenario import FixPhase, load_scenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(scenario: str, config: str, seconds: float, motion: str = "script", gnss=None, **kw):
+def _run(scenario: str, config: str, seconds: float, motion: str = "script", gnss=None,
+         camera_fps: float | None = None, **kw):
     sc = load_scenario(scenario)
     if gnss is not None:  # GnssModel fields to override (outages, schedule)
         model = sc.sensors.gnss.model_validate({**sc.sensors.gnss.model_dump(), **gnss})
         sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"gnss": model})})
     cfg = load_vehicle(ROOT / "configs" / config)
+    if camera_fps is not None:  # fewer frames where a test looks only at the last ones
+        cam = cfg.devices["camera"]
+        devs = {**cfg.devices, "camera": cam.model_copy(update={"options": {**cam.options,
+                                                                          "fps": camera_fps}})}
+        cfg = cfg.model_copy(update={"devices": devs})
     sim = build_simulation(sc, cfg, motion=motion, render_scale=0.05, **kw)
     sim.rendered = {}  # every sample a source handed to its emulator, by device
     for name, src in sim.sources.items():
@@ -150,7 +156,8 @@ def test_scripted_run_turns_the_wheels_it_drives_on():
 def test_follower_tractor_follows_the_leader_through_its_ackermann_drives():
     """Leader S-curve, motor-driven: traction and steering CiA 402 drives move the tractor;
     the truth keeps the leader ahead, at about the scripted gap."""
-    sim, got = _run("leader-s-curve", "follower_tractor.yaml", 14.0, motion="motors")
+    sim, got = _run("leader-s-curve", "follower_tractor.yaml", 14.0, motion="motors",
+                    camera_fps=5.0)
     assert sim.rt.scheduler.error_count == 0
     le = got["/truth/leader"][-1]
     # on the curve the window is off to the side, but about the gap away (10 m minus 0.56 m
