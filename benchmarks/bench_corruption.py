@@ -47,10 +47,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "hil_tests")]
 
 import numpy as np  # noqa: E402
-from closed_loop_fixtures import closed_loop, paddy, paddy_weeder  # noqa: E402
+from closed_loop_fixtures import closed_loop, corrupted, paddy, paddy_weeder  # noqa: E402
 from test_hokuyo import _run_lockstep  # noqa: E402  (the driver-emulator pair the tests run)
 
-from agrihil.config import Vehicle  # noqa: E402
 from agrihil.drivers.hokuyo import scip  # noqa: E402
 
 URG = scip.MODELS["URG-04LX"]
@@ -61,12 +60,6 @@ def scan_rate(rate: float, seconds: float = 60.0) -> tuple[float, dict[str, int]
     """Scans per second the driver publishes from its emulator at a byte error rate."""
     drv, _, got = _run_lockstep(seconds, faults={"corrupt_rate": rate})
     return len(got) / seconds, dict(drv.errors)
-
-
-def corrupted(v: Vehicle, links: tuple[str, ...], rate: float) -> Vehicle:
-    devices = {n: d.model_copy(update={"options": {**d.options, "faults": {"corrupt_rate": rate}}})
-               if n in links else d for n, d in v.devices.items()}
-    return v.model_copy(update={"devices": devices})
 
 
 def main() -> None:

@@ -79,6 +79,13 @@ def _merge(into: dict, new: dict) -> None:
             into[k] = v
 
 
+def corrupted(v: Vehicle, links: tuple[str, ...], rate: float) -> Vehicle:
+    """``v`` with a bit error rate per byte on the named devices' links (their ``faults``)."""
+    devices = {n: d.model_copy(update={"options": {**d.options, "faults": {"corrupt_rate": rate}}})
+               if n in links else d for n, d in v.devices.items()}
+    return v.model_copy(update={"devices": devices})
+
+
 def closed_loop(out: Path, scenario: str, vehicle: Vehicle, duration_s: float,
                 setup: Callable[[Any], None] | None = None,
                 render_scale: float | None = None) -> dict[str, Any]:

@@ -7,7 +7,8 @@ once, active when fusion's pose is up)."""
 from __future__ import annotations
 
 import pytest
-from closed_loop_fixtures import closed_loop, event, paddy, paddy_camera_weeder, paddy_weeder
+from closed_loop_fixtures import (closed_loop, corrupted, event, paddy, paddy_camera_weeder,
+                                   paddy_weeder)
 
 SERIAL_LINKS = ("front_lidar", "ahrs", "gnss")
 
@@ -58,19 +59,13 @@ def test_paddy_camera_rows(tmp_path):
 
 
 
-def _corrupted(v, links, rate):  # noqa: ANN001, ANN202
-    devices = {n: d.model_copy(update={"options": {**d.options, "faults": {"corrupt_rate": rate}}})
-               if n in links else d for n, d in v.devices.items()}
-    return v.model_copy(update={"devices": devices})
-
-
 @pytest.mark.slow
 def test_one_byte_in_a_thousand_corrupted_on_every_serial_link(clean_paddy, tmp_path):
     # the issue: KPIs within 10 % of the clean run. A bad 64-character SCIP line blanks only
     # its own steps (7.7 of 10 scans/s survive at 1e-3, not 1.2), and the LiDAR rows' lane
     # lock no longer depends on which scans arrive first
     f = closed_loop(tmp_path / "run", paddy(tmp_path),
-                    _corrupted(paddy_weeder(), SERIAL_LINKS, 1e-3), 12.0)
+                    corrupted(paddy_weeder(), SERIAL_LINKS, 1e-3), 12.0)
     assert f["devices"]["front_lidar"]["decode_errors_count"] > 0  # the wire was corrupted
     assert event(f, "stopping") is None
     assert f["distance_driven_m"] >= 0.9 * clean_paddy["distance_driven_m"]
