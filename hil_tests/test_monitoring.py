@@ -237,7 +237,7 @@ def test_monitoring_pipeline_publishes_each_counted_plant_once(drive: list) -> N
     assert comp.counts["no_pose"] == 1 and len(pts) == 6
     for d in ROW:
         assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
-    areas = np.concatenate([m.intensities for _, m in out])
+    areas = np.concatenate([m.intensities for topic, m in out if topic == PLANTS_TOPIC])
     assert sorted(areas) == pytest.approx(sorted(math.pi * d.radius ** 2 for d in ROW), rel=0.08)
 
 
@@ -267,3 +267,38 @@ def test_monitoring_pipeline_waits_for_a_pose_that_lags_its_frames(drive: list) 
     assert len(pts) == 6
     for d in ROW:
         assert np.min(np.hypot(pts[:, 0] - d.x, pts[:, 1] - d.y)) < 0.02
+
+
+def _live_count(drive: list, odometry: bool) -> tuple[int, dict]:
+    """The live component over every 5th frame of the drive, fusion's pose jumping ±8 cm
+    sideways between frames, with or without a smooth /odom beside it."""
+    from agrihil.messages import Odometry, PoseEstimate, quat_from_rpy
+    from agrihil.perception.monitoring.component import PLANTS_TOPIC, MonitoringComponent
+
+    comp = MonitoringComponent("camera", filters=FilterConfig(max_depth_m=2.0),
+                               tracker=TrackerConfig("dynamic_radius_reprojection", min_matches=3))
+    out: list = []
+    comp.publish = lambda topic, msg: out.append((topic, msg))  # type: ignore[method-assign]
+    comp.now_ns = lambda: 0  # type: ignore[method-assign]
+    comp.report = lambda *a, **k: None  # type: ignore[method-assign]
+    for n, (odom, frame, _) in enumerate(drive[::5]):
+        t = (n + 1) * 100_000_000
+        x = float(odom[0, 3])
+        comp._on_pose(PoseEstimate(t, "world", "base_link", (x, 0.08 * (-1) ** n, 0.0),
+                                   quat_from_rpy(0.0, 0.0, 0.0)))
+        if odometry:
+            comp._on_odom(Odometry(t, x, 0.0, 0.0, 0.4, 0.0))
+        comp._on_frame(replace(frame, stamp_ns=t, recv_ns=t))
+    comp.on_stop()
+    return sum(len(m.points) for topic, m in out if topic == PLANTS_TOPIC), comp.counts
+
+
+def test_monitoring_pipeline_reprojects_with_wheel_odometry_when_the_vehicle_has_it(
+        drive: list) -> None:
+    # the live twin of test_reprojection_moves_masks_with_odometry_not_a_jumping_pose: /odom
+    # moves the masks, so the jumping pose no longer splits tracklets; without /odom the
+    # component falls back to the pose (and counts wrong, as the offline tracker does)
+    with_odom, counts = _live_count(drive, odometry=True)
+    assert with_odom == 6 and counts["no_odom"] == 0 and counts["no_pose"] == 0
+    without, counts = _live_count(drive, odometry=False)
+    assert without != 6 and counts["no_pose"] == 0

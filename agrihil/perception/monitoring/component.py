@@ -1,5 +1,5 @@
-"""The ``monitoring`` pipeline on the bus: ``/<camera>/rgbd`` + ``/fusion/pose`` →
-``/monitoring/plants``.
+"""The ``monitoring`` pipeline on the bus: ``/<camera>/rgbd`` + ``/fusion/pose`` (+ ``/odom``)
+→ ``/monitoring/plants``.
 
 Every frame is segmented, measured and tracked (Algorithm 1, dynamic radius with reprojection
 by default, seed 002's choice for its monitoring runs). Each tracklet that counts is published
@@ -11,6 +11,14 @@ time by its reorder queue (0.15 s), and a frame measured with the last pose befo
 buffer holds the pose, it does not extrapolate — puts every mask a vehicle's 0.15 s of travel
 off, which reprojection then carries into the match. Frames whose pose never comes are dropped
 and counted.
+
+Reprojection (seed 002 eq. 7) moves the previous masks with the vehicle's motion W between
+frames. That motion comes from wheel odometry (``/odom``, as the seed does) when the vehicle
+publishes it: fusion's pose jumps sideways between frames with each GNSS correction (4 px median,
+11 px p90 between maize frames, against 0.4 px from odometry), which breaks the match; the world
+positions of counted plants still come from fusion's pose. With ``motion="odom"`` frames also
+wait for odometry covering their stamp; a vehicle that never publishes ``/odom`` (a recording
+without it) falls back to fusion's pose once, with one log line.
 """
 
 from __future__ import annotations
@@ -20,13 +28,15 @@ from collections import deque
 import numpy as np
 
 from agrihil.fusion.buffers import PoseBuffer
-from agrihil.messages import PointCloud, PoseEstimate, RgbdFrame, camera_optical_to_base
+from agrihil.messages import (DiagnosticLevel, Odometry, PointCloud, Pose, PoseEstimate, RgbdFrame,
+                              camera_optical_to_base)
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections
 from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Segmenter
 from agrihil.perception.monitoring.tracker import Tracker, TrackerConfig, Tracklet
 from agrihil.runtime import Component
 
 POSE_TOPIC = "/fusion/pose"
+ODOM_TOPIC = "/odom"
 PLANTS_TOPIC = "/monitoring/plants"
 CLASS_CODES = {"crop": 1, "weed": 2, "ripe": 3, "turning": 4}
 
@@ -49,28 +59,49 @@ def tracklet_cloud(stamp_ns: int, tracks: list[Tracklet]) -> PointCloud:
     return PointCloud(stamp_ns, "world", pts, intensities=area, labels=labels)
 
 
+def _covers(buf: PoseBuffer, frame: RgbdFrame) -> bool:
+    span = buf.span()
+    return span is not None and span[0] <= frame.stamp_ns <= span[1]
+
+
+def _older(buf: PoseBuffer, frame: RgbdFrame) -> bool:
+    span = buf.span()
+    return span is not None and frame.stamp_ns < span[0]
+
+
 class MonitoringComponent(Component):
     def __init__(self, camera: str, segmenter: Segmenter | None = None,
                  tracker: TrackerConfig | None = None, filters: FilterConfig | None = None,
-                 name: str = "monitoring", max_wait_s: float = 0.5) -> None:
+                 name: str = "monitoring", max_wait_s: float = 0.5,
+                 motion: str = "odom") -> None:
         super().__init__(name)
         self.camera = camera
         self.segmenter = segmenter or ClassicalSegmenter()
         self.tracker_cfg = tracker or TrackerConfig()
         self.filters = filters or FilterConfig()
         self.poses = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.0)
+        if motion not in ("odom", "pose"):
+            raise ValueError(f"monitoring motion {motion!r}: expected odom or pose")
+        self.motion = motion  # what reprojection moves masks with
+        self.odom = PoseBuffer(max_age_s=10.0, max_extrapolate_s=0.0)
         self.max_wait_ns = int(max_wait_s * 1e9)
         self._pending: deque[RgbdFrame] = deque()
         self.tracker: Tracker | None = None
         self.frames = 0
-        self.counts = {"no_pose": 0, "counted": 0}
+        self.counts = {"no_pose": 0, "no_odom": 0, "counted": 0}
 
     def on_start(self) -> None:
         self.subscribe(POSE_TOPIC, self._on_pose)
+        if self.motion == "odom":
+            self.subscribe(ODOM_TOPIC, self._on_odom)
         self.subscribe(f"/{self.camera}/rgbd", self._on_frame)
 
     def _on_pose(self, msg: PoseEstimate) -> None:
         self.poses.add_estimate(msg)
+        self._flush()
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self.odom.add_pose(msg.stamp_ns, Pose(msg.x, msg.y, 0.0, 0.0, 0.0, msg.yaw))
         self._flush()
 
     def _on_frame(self, frame: RgbdFrame) -> None:
@@ -78,29 +109,51 @@ class MonitoringComponent(Component):
         self._flush()
 
     def _flush(self) -> None:
-        """Process the waiting frames the pose now covers, in order; drop the ones it never
-        will (older than the buffer, or waited too long)."""
-        span = self.poses.span()
+        """Process the waiting frames the pose (and odometry) now covers, in order; drop the
+        ones they never will (older than the buffer, or waited too long)."""
         while self._pending:
             frame = self._pending[0]
-            if span is not None and span[0] <= frame.stamp_ns <= span[1]:
+            pose_ok, odom_ok = _covers(self.poses, frame), self._odom_covers(frame)
+            if pose_ok and odom_ok:
                 self._pending.popleft()
-                self._process(frame, pose_matrix(self.poses, frame.stamp_ns))
-            elif (span is not None and frame.stamp_ns < span[0]) or \
-                    self.now_ns() - frame.recv_ns > self.max_wait_ns:
+                self._process(frame, pose_matrix(self.poses, frame.stamp_ns),
+                              pose_matrix(self.odom, frame.stamp_ns) if self.motion == "odom"
+                              else None)
+            elif pose_ok and self._odom_never_came(frame):
+                self._fall_back_to_pose()
+            elif _older(self.poses, frame) or self.now_ns() - frame.recv_ns > self.max_wait_ns:
                 self._pending.popleft()
-                self.counts["no_pose"] += 1
+                self.counts["no_pose" if not pose_ok else "no_odom"] += 1
             else:
                 break
 
-    def _process(self, frame: RgbdFrame, pose: np.ndarray | None) -> None:
+    def _odom_covers(self, frame: RgbdFrame) -> bool:
+        return self.motion == "pose" or _covers(self.odom, frame)
+
+    def _odom_never_came(self, frame: RgbdFrame) -> bool:
+        """No /odom at all while the pose has run ``max_wait`` past the frame (data time, so
+        lockstep and replay decide alike) or the frame waited that long on the clock."""
+        span = self.poses.span()
+        return self.motion == "odom" and self.odom.span() is None and span is not None and (
+            span[1] - frame.stamp_ns > self.max_wait_ns
+            or self.now_ns() - frame.recv_ns > self.max_wait_ns)
+
+    def _fall_back_to_pose(self) -> None:
+        self.motion = "pose"
+        self.report(DiagnosticLevel.WARN, f"{ODOM_TOPIC}: no wheel odometry; reprojection moves "
+                    "masks with /fusion/pose instead (noisier between frames)")
+
+    def _process(self, frame: RgbdFrame, pose: np.ndarray | None,
+                 motion: np.ndarray | None) -> None:
         assert pose is not None  # the span covers the stamp
         base_cam = camera_optical_to_base(frame.mount)
         if self.tracker is None:
             self.tracker = Tracker(self.tracker_cfg, frame.intrinsics, base_cam)
         dets = frame_detections(frame, self.segmenter.segment(frame), pose, base_cam,
                                 self.tracker, self.filters)
-        self._publish(frame.stamp_ns, self.tracker.update(self.frames, pose, dets))
+        for d in dets:
+            d.motion_base = motion
+        self._publish(frame.stamp_ns, self.tracker.update(self.frames, pose, dets, motion))
         self.frames += 1
 
     def _publish(self, stamp_ns: int, tracks: list[Tracklet]) -> None:
@@ -109,6 +162,9 @@ class MonitoringComponent(Component):
             self.publish(PLANTS_TOPIC, tracklet_cloud(stamp_ns, tracks))
 
     def on_stop(self) -> None:
+        if self.motion == "odom" and self.odom.span() is None and self._pending:
+            self._fall_back_to_pose()
+            self._flush()
         self.counts["no_pose"] += len(self._pending)
         self._pending.clear()
         if self.tracker is not None:
