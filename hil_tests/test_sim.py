@@ -623,3 +623,15 @@ def test_user_scenarios_extend_each_other_and_cycles_are_refused(tmp_path):
     (tmp_path / "b.yaml").write_text("name: b\nextends: a.yaml\n")
     with pytest.raises(ConfigError, match="does not extend itself"):
         load_scenario(tmp_path / "a.yaml")
+
+
+def test_every_hit_material_has_a_truth_label_other_than_sky() -> None:
+    # an occluder box was labelled sky (label 0) once: a network trained on it would learn
+    # that a box in front of the leader is open sky
+    from agrihil.sim import segmentation as S
+    from agrihil.sim.world import Material
+
+    for m in Material:
+        label = int(S.labels_of(np.array([m], np.uint8))[0])
+        assert (label == S.SKY) == (m is Material.NONE), m.name
+    assert S.LABEL_NAMES[S.labels_of(np.array([Material.OBSTACLE], np.uint8))[0]] == "obstacle"

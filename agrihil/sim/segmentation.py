@@ -16,6 +16,7 @@ value   name      what
 4       weed      any weed
 5       leader    the leader tractor: body, cab glass and tyres
 6       water     standing water (paddy fields)
+7       obstacle  a scenario's occluder (the box that hides a leader)
 ======  ========  =========================================================
 
 Instance ids (``instances``, int32): 1 + the plant's index in ``World.plants`` on crop and
@@ -28,14 +29,14 @@ import numpy as np
 
 from agrihil.sim.world import Material
 
-SKY, SOIL, MULCH, CROP, WEED, LEADER, WATER = range(7)
-LABEL_NAMES = ("sky", "soil", "mulch", "crop", "weed", "leader", "water")
+SKY, SOIL, MULCH, CROP, WEED, LEADER, WATER, OBSTACLE = range(8)
+LABEL_NAMES = ("sky", "soil", "mulch", "crop", "weed", "leader", "water", "obstacle")
 
 LABEL_OF_MATERIAL = np.zeros(256, np.uint8)
 for _m, _l in {Material.NONE: SKY, Material.SOIL: SOIL, Material.MOUND: SOIL,
                Material.MULCH_FOIL: MULCH, Material.CROP: CROP, Material.WEED: WEED,
                Material.TRACTOR_BODY: LEADER, Material.CAB_WINDOW: LEADER, Material.TYRE: LEADER,
-               Material.WATER: WATER}.items():
+               Material.WATER: WATER, Material.OBSTACLE: OBSTACLE}.items():
     LABEL_OF_MATERIAL[_m] = _l
 
 
