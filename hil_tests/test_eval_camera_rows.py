@@ -67,10 +67,9 @@ def test_line_fitting_accuracy_counts_mpe_and_angle_as_seed_000():
                                                      abs=0.3)
 
 
-@needs_real
-def test_eval_camera_rows_on_a_small_real_folder(tmp_path, monkeypatch, capsys):
+def _small_real_folder(tmp_path: Path, names: list[str]) -> Path:
+    """Two CRBD images and one CRDLDv2 image, linked into a realdata-shaped folder."""
     data = tmp_path / "realdata"
-    names = ["crop_row_001", "crop_row_004"]
     for sub in ("images", "gt", "tmgem_results"):
         (data / "CRBD" / sub).mkdir(parents=True)
     cls = []
@@ -86,6 +85,13 @@ def test_eval_camera_rows_on_a_small_real_folder(tmp_path, monkeypatch, capsys):
     for sub in ("image", "label"):
         (data / "CRDLDv2_test_subset" / sub).mkdir(parents=True)
         (data / "CRDLDv2_test_subset" / sub / "0.jpg").symlink_to(src / sub / "0.jpg")
+    return data
+
+
+@needs_real
+def test_eval_camera_rows_on_a_small_real_folder(tmp_path, monkeypatch, capsys):
+    names = ["crop_row_001", "crop_row_004"]
+    data = _small_real_folder(tmp_path, names)
     # --split all: two images are too few for a held-out one (every 4th)
     monkeypatch.setattr(sys, "argv", ["agrihil", "eval", "camera-rows", "--data", str(data),
                                       "--sim-frames", "0", "--split", "all", "--json",
@@ -103,6 +109,20 @@ def test_eval_camera_rows_on_a_small_real_folder(tmp_path, monkeypatch, capsys):
     assert 0.0 <= f["crbd_crda_mean_ratio"] <= 1.0 and f["crdld_images_count"] == 1
     assert f["crdld_avg_labelled_lines_count"] >= 3
     assert sorted(p.name.split("_")[0] for p in (tmp_path / "ov").iterdir()) == ["crbd", "crdld"]
+
+
+@needs_real
+def test_an_empty_held_out_split_is_one_error_line_not_nan_figures(tmp_path, monkeypatch, capsys):
+    # two images hold out none (every 4th is held out): the default --split heldout has nothing
+    # to score, and said so only as NaN figures beside a numpy warning
+    data = _small_real_folder(tmp_path, ["crop_row_001", "crop_row_004"])
+    monkeypatch.setattr(sys, "argv", ["agrihil", "eval", "camera-rows", "--data", str(data),
+                                      "--only", "crbd", "--json"])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    out, err = capsys.readouterr()
+    assert exc.value.code == 2 and out == ""
+    assert len(err.strip().splitlines()) == 1 and "heldout split" in err and "--split all" in err
 
 
 def test_eval_camera_rows_without_real_data_says_so_in_one_line(tmp_path, monkeypatch, capsys):

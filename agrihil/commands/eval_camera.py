@@ -79,6 +79,10 @@ def crbd(data: Path, det: Any, worst: list, split: str = "all") -> dict[str, flo
         tmgem[sets[p.stem]].append(crda(read_tmg(root / "tmgem_results" / f"{p.stem}.tmg"), gt))
         worst.append((score, "crbd", p, rows, ("crbd", gt)))
     every = ours[1] + ours[2]
+    if not every:
+        raise UserError(f"CRBD: no readable image of the {split} split under {root}; hint: "
+                        "--split all scores every image (a trained model then sees its own "
+                        "training images)")
     return {
         "crbd_crda_mean_ratio": float(np.mean(every)),
         "crbd_crda_straight_mean_ratio": float(np.mean(ours[1])),
@@ -116,6 +120,9 @@ def crdld(data: Path, det: Any, worst: list | None, split: str = "all") -> dict[
         scores.add(f"{ds}/{p.name}", rows, labels, 512.0 / rgb.shape[1])
         if worst is not None:
             worst.append((scores.per_image[-1][1], "crdld", p, rows, ("crdld", labels)))
+    if not scores.images:
+        raise UserError(f"CRDLD: no readable image and label of the {split} split under {data}; "
+                        "hint: --split all scores every image")
     return {f"crdld_{k}": v for k, v in scores.figures().items()}
 
 
