@@ -43,6 +43,28 @@ def test_decode_reads_peaks_sizes_and_offsets_off_a_synthetic_map() -> None:
                                [(164 - 16) * 2, 100 - 16, (164 + 16) * 2, 100 + 16], atol=1e-4)
 
 
+def test_the_mirrored_average_cancels_a_networks_own_left_right_bias() -> None:
+    from agrihil.perception.leader.window_net import mirror_average
+
+    C, h, w, bias = 2, 20, 32, -0.3  # the network puts every box 0.3 cells left of the truth
+    true_cx = 10.6 * STRIDE  # a window at x = 84.8 input px, 2 × 1 cells
+
+    def seen(cx: float) -> np.ndarray:  # the map of a frame whose window is centred at cx
+        out = np.full((5 * C, h, w), _logit(0.01), np.float32)
+        x = int(cx / STRIDE + bias)
+        out[0, 5, x] = _logit(0.9)
+        out[C:C + 2, 5, x] = math.log(2.0), 0.0
+        out[3 * C, 5, x] = cx / STRIDE + bias - x - 0.5
+        return out
+
+    plain = decode(seen(true_cx), C, 0.3)[0]
+    assert (plain.u0 + plain.u1) / 2 == pytest.approx(true_cx + bias * STRIDE, abs=1e-4)
+    avg = mirror_average(seen(true_cx), seen(w * STRIDE - true_cx), C)
+    win = decode(avg, C, 0.3)[0]
+    assert (win.u0 + win.u1) / 2 == pytest.approx(true_cx, abs=1e-4)
+    assert win.u1 - win.u0 == pytest.approx(2 * STRIDE, abs=1e-4) and win.score == pytest.approx(0.9)
+
+
 def test_training_targets_decode_back_to_their_boxes() -> None:
     boxes = np.array([[0, 101.0, 40.0, 131.0, 62.0], [1, 80.0, 30.0, 150.0, 110.0]], np.float32)
     heat, reg, _ = tw.targets(boxes, 2)
@@ -51,6 +73,43 @@ def test_training_targets_decode_back_to_their_boxes() -> None:
     assert sorted(b.cls for b in got) == [0, 1]
     for b in got:
         np.testing.assert_allclose([b.u0, b.v0, b.u1, b.v1], boxes[b.cls, 1:], atol=1e-3)
+
+
+def _receptive_field_centre(net: WindowNet, y: int, x: int) -> tuple[float, float]:
+    """Input (u, v), pixel-edge coordinates, of the centroid of |∂ x-offset(y, x) / ∂ input|."""
+    inp = torch.rand(1, 3, 160, 256, requires_grad=True)
+    net(inp)[0, 3 * net.classes, y, x].backward()
+    g = inp.grad[0].abs().sum(0).double()
+    u = float((g.sum(0) * (torch.arange(256) + 0.5)).sum() / g.sum())
+    v = float((g.sum(1) * (torch.arange(160) + 0.5)).sum() / g.sum())
+    return u, v
+
+
+def test_each_output_cell_looks_where_decoding_puts_it() -> None:
+    # The first network's cells looked 6-8 input px left (and up) of (x + 1/2) * STRIDE: its
+    # 3 x 3 stride-2 convs and nearest upsampling were off-centre, and its trained window
+    # boxes sat 4-5.5 px left of the truth at 640 px, flipped frames or not.
+    torch.manual_seed(0)
+    net = WindowNet().eval()
+    for m in net.modules():  # equal weights: the centroid is the layers' geometry alone
+        if isinstance(m, torch.nn.Conv2d):
+            torch.nn.init.constant_(m.weight, 0.01)
+    for y, x in ((10, 10), (10, 11), (9, 16), (11, 15)):
+        u, v = _receptive_field_centre(net, y, x)
+        assert u == pytest.approx((x + 0.5) * STRIDE, abs=0.05), (x, u)
+        assert v == pytest.approx((y + 0.5) * STRIDE, abs=0.05), (y, v)
+
+
+def test_a_model_of_the_off_centre_geometry_is_refused(tmp_path: Path) -> None:
+    from agrihil.perception.leader.window_net import save
+
+    path = tmp_path / "old.pt"
+    save(WindowNet((4, 4, 4, 8, 8, 8, 8)), str(path), {})
+    ck = torch.load(path, weights_only=True)
+    del ck["geometry"]  # as the first network's checkpoints were written
+    torch.save(ck, path)
+    with pytest.raises(ValueError, match="retrain"):
+        make_detector(LeaderConfig(detector="learned", model=str(path)))
 
 
 def test_learned_defaults_to_the_shipped_model() -> None:
@@ -129,3 +188,4 @@ def test_train_command_writes_a_model_and_its_card(tmp_path: Path) -> None:
     r = CliRunner().invoke(app, ["train", "leader-detector", "--out", str(out), "--images",
                                  str(tmp_path / "nope"), "--frames-per-variant", "0"])
     assert "not a folder" in str(r.exception)  # a UserError: one line, exit 2 from agrihil
+

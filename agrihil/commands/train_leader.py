@@ -88,13 +88,14 @@ def leader_detector(
 
 
 def model_card(meta: dict, cmd: str, frames: int) -> str:
-    from agrihil.perception.leader.window_net import INPUT_H, INPUT_W, WIDTHS
+    from agrihil.perception.leader.window_net import GEOMETRY, INPUT_H, INPUT_W, WIDTHS
 
     return f"""# {MODEL_NAME} — the `learned` leader detector (seed 004)
 
 - Network: `agrihil.perception.leader.window_net.WindowNet`, anchor-free centre/size head
   (CenterNet-style) on strided conv+BN blocks {WIDTHS}, output stride 8, classes cab window
-  (0) and tractor (1). Input {INPUT_W}×{INPUT_H} RGB (640×400 frames × 0.4). fp16 weights.
+  (0) and tractor (1); geometry {GEOMETRY} (each cell centred on the pixels it decodes to).
+  Input {INPUT_W}×{INPUT_H} RGB (640×400 frames × 0.4). fp16 weights.
 - Data: {meta['train_frames']} training / {meta['val_frames']} held-out frames (every 10th);
   simulated: {frames} frames × 27 variants of `leader-straight` (sunny/cloudy/overcast ×
   straight, S-curve 2 m/30 m, S-curve 3 m/20 m on rough ground × follower centred, 1.2 m

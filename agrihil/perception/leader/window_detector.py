@@ -5,6 +5,10 @@ Runtime: ``torch`` (eager, one thread) or ``opencv`` (the checkpoint exported to
 memory and run by ``cv2.dnn``); ``benchmarks/bench_leader.py`` measures both, and the
 default is the faster one there: opencv, 10.6 ms CPU per 640×400 frame on one thread against
 torch's 14.2 ms.
+
+Each frame also runs mirrored and the two output maps are averaged (``mirror_average``): the
+trained network's own left/right bias (its window boxes sat a steady 4–5.5 px left of the
+truth at 640 px, and as far left on mirrored frames) cancels, for a second forward pass.
 """
 
 from __future__ import annotations
@@ -17,7 +21,8 @@ import numpy as np
 
 from agrihil.messages import RgbdFrame
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
-from agrihil.perception.leader.window_net import INPUT_H, INPUT_W, decode, load, to_input
+from agrihil.perception.leader.window_net import (INPUT_H, INPUT_W, decode, load, mirror_average,
+                                                  to_input)
 
 RUNTIMES = ("torch", "opencv")
 LABELS = (CAB_WINDOW, TRACTOR)
@@ -31,7 +36,7 @@ class WindowDetector:
     name = "learned"
 
     def __init__(self, model: str | Path | None = None, score_threshold: float = 0.3,
-                 runtime: str = "opencv") -> None:
+                 runtime: str = "opencv", mirror: bool = True) -> None:
         import torch
 
         if runtime not in RUNTIMES:
@@ -43,6 +48,7 @@ class WindowDetector:
         self.classes = self.net.classes
         self.threshold = score_threshold
         self.runtime = runtime
+        self.mirror = mirror
         self._cv = None
         if runtime == "opencv":
             import cv2
@@ -63,7 +69,10 @@ class WindowDetector:
 
     def detect(self, frame: RgbdFrame) -> list[Detection]:
         h, w = frame.rgb.shape[:2]
-        boxes = decode(self.forward(to_input(frame.rgb)), self.classes, self.threshold,
-                       w / INPUT_W, h / INPUT_H)
+        x = to_input(frame.rgb)
+        out = self.forward(x)
+        if self.mirror:
+            out = mirror_average(out, self.forward(np.ascontiguousarray(x[..., ::-1])), self.classes)
+        boxes = decode(out, self.classes, self.threshold, w / INPUT_W, h / INPUT_H)
         return [Detection(max(b.u0, 0.0), max(b.v0, 0.0), min(b.u1, float(w)), min(b.v1, float(h)),
                           b.score, LABELS[b.cls]) for b in boxes if b.cls < len(LABELS)]

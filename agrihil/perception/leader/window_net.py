@@ -10,6 +10,15 @@ width and height in cells, centre offset within the cell. Decoding keeps local m
 heat map (3 × 3 max-pool, as CenterNet does instead of NMS).
 
 Every conv is followed by BatchNorm, so seed 004 §2.2.3's channel pruning by BN γ applies.
+
+Geometry: decoding puts output cell (x, y) at input pixels ((x + ½)·8, (y + ½)·8) (pixel-edge
+coordinates, as the labels are), so every layer keeps its output centred on its input cell: the
+strided convs have an even 4 × 4 kernel with padding 1 (a 3 × 3 kernel, padding 1, stride 2
+centres output i on input pixel 2i, half a pixel left of the 2 × 2 cell it stands for), and the
+stride-16 branch comes back by bilinear resizing with half-pixel centres (nearest-neighbour
+repeats cell m at 2m and 2m + 1, i.e. a cell to the left for odd columns). The first network
+(``GEOMETRY`` 1) had both: its cells looked 6–8 input pixels left of where they were decoded,
+and its window boxes sat 4–5.5 px left of the truth at 640 px.
 """
 
 from __future__ import annotations
@@ -26,10 +35,12 @@ STRIDE = 8
 CLASSES = ("cab_window", "tractor")
 # channels of the blocks: stem s2, s2, s1, s2, s1, s2 (deep), s1 (deep)
 WIDTHS = (8, 16, 16, 32, 32, 64, 64)
+GEOMETRY = 2  # checkpoints of another geometry are refused by ``load``
 
 
 def conv_bn(cin: int, cout: int, stride: int = 1) -> nn.Sequential:
-    return nn.Sequential(nn.Conv2d(cin, cout, 3, stride, 1, bias=False), nn.BatchNorm2d(cout),
+    k = 4 if stride == 2 else 3  # centred on its input cell either way (module docstring)
+    return nn.Sequential(nn.Conv2d(cin, cout, k, stride, 1, bias=False), nn.BatchNorm2d(cout),
                          nn.ReLU(inplace=True))
 
 
@@ -52,7 +63,8 @@ class WindowNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         a = self.s8(x)
         b = self.s16(a)
-        a = a + F.interpolate(self.lateral(b), size=a.shape[-2:], mode="nearest")
+        a = a + F.interpolate(self.lateral(b), size=a.shape[-2:], mode="bilinear",
+                              align_corners=False)
         return self.head(self.neck(a))
 
 
@@ -91,6 +103,17 @@ def decode(out: np.ndarray, classes: int, threshold: float, scale_u: float = 1.0
     return sorted(boxes, key=lambda b: -b.score)
 
 
+def mirror_average(out: np.ndarray, mirrored: np.ndarray, classes: int) -> np.ndarray:
+    """The mean of an output map and the map of the horizontally mirrored input, the latter
+    flipped back: heat, sizes and vertical offsets mirror, horizontal offsets change sign. A
+    left/right bias the trained network carries in its own frame (it shows with the same sign
+    on mirrored frames) cancels. Exact only because cell x mirrors onto cell w − 1 − x, which
+    holds for this geometry (module docstring)."""
+    back = mirrored[:, :, ::-1].copy()
+    back[3 * classes::2] *= -1.0  # the horizontal offset of every class
+    return (out + back) / 2
+
+
 def to_input(rgb: np.ndarray) -> np.ndarray:
     """(1, 3, INPUT_H, INPUT_W) float32 in 0..1 of an RGB frame of any size."""
     import cv2
@@ -102,11 +125,16 @@ def to_input(rgb: np.ndarray) -> np.ndarray:
 def save(net: WindowNet, path: str, meta: dict) -> None:
     """A shipped checkpoint: fp16 weights, the block widths (pruned nets differ) and meta."""
     state = {k: (v.half() if v.is_floating_point() else v) for k, v in net.state_dict().items()}
-    torch.save({"widths": net.widths, "classes": net.classes, "state": state, "meta": meta}, path)
+    torch.save({"widths": net.widths, "classes": net.classes, "geometry": GEOMETRY,
+                "state": state, "meta": meta}, path)
 
 
 def load(path: str) -> tuple[WindowNet, dict]:
     ck = torch.load(path, map_location="cpu", weights_only=True)
+    if ck.get("geometry", 1) != GEOMETRY:
+        raise ValueError(f"leader model {path}: built for window_net geometry {ck.get('geometry', 1)}"
+                         f" (off-centre cells), this one is {GEOMETRY}: retrain it with "
+                         "agrihil train leader-detector")
     net = WindowNet(tuple(ck["widths"]), int(ck["classes"]))
     net.load_state_dict({k: v.float() if v.is_floating_point() else v for k, v in ck["state"].items()})
     return net.eval(), dict(ck.get("meta", {}))
