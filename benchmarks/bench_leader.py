@@ -9,8 +9,9 @@ Xavier; our goal for a learned detector is ≥ 30 fps on this 2-core CPU).
   at 320×320 and 640×640 input, run side by side by torch (1 thread and 2) and by OpenCV's
   ``cv2.dnn`` on the same network exported to ONNX, plus our letterbox/decode/NMS;
 - ``window``: the shipped window network (``agrihil/models/leader_window.pt``, 256×160
-  input) through the whole ``learned`` detector on a 640×400 frame (resize, network, peak
-  decoding), by torch and by ``cv2.dnn`` on its ONNX export, 1 thread and 2.
+  input) through the whole ``learned`` detector on a 640×400 frame (resize, network and the
+  mirrored frame's pass, peak decoding, window edge refinement), by torch and by ``cv2.dnn``
+  on its ONNX export, 1 thread and 2; ``_single``: cv2.dnn, one pass, no refinement.
 
 Wall-clock medians over ``--repeats`` (the machine is shared: the minimum is printed too).
 
@@ -163,16 +164,16 @@ def bench_window(figs: Figures, repeats: int) -> None:
     rng = np.random.default_rng(0)
     frame = RgbdFrame(0, 0, "camera_optical", rng.integers(0, 255, (400, 640, 3), np.uint8),
                       np.full((400, 640), np.nan, np.float32), INTR, MOUNT)
-    for runtime in ("torch", "opencv"):
-        det = WindowDetector(runtime=runtime)
+    for runtime, single in (("torch", False), ("opencv", False), ("opencv", True)):
+        det = WindowDetector(runtime=runtime, mirror=not single, refine=not single)
         figs.inputs["window_parameters"] = int(sum(p.numel() for p in det.net.parameters()))
-        for threads in (1, 2):
+        for threads in (1,) if single else (1, 2):
             torch.set_num_threads(threads)
             cv2.setNumThreads(threads)
             c0 = time.process_time()
             med, best = _timed(lambda: det.detect(frame), repeats)
             cpu = (time.process_time() - c0) * 1e3 / (repeats + 1)
-            m = f"window_{runtime}_256x160_{threads}thr"
+            m = f"window_{runtime}_256x160_{threads}thr" + ("_single" if single else "")
             # CPU time per frame: on a loaded machine, what a 1-thread run would take idle
             figs.add("frame_cpu_ms", round(cpu, 2), method=m)
             figs.add("frame_time_ms", round(med, 2), method=m)

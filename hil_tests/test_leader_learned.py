@@ -189,3 +189,28 @@ def test_train_command_writes_a_model_and_its_card(tmp_path: Path) -> None:
                                  str(tmp_path / "nope"), "--frames-per-variant", "0"])
     assert "not a folder" in str(r.exception)  # a UserError: one line, exit 2 from agrihil
 
+
+def _window_frame(left: float, right: float) -> np.ndarray:
+    """A 640 × 400 frame: a red cab, in it a grey window whose edges fall inside pixels
+    (each mixed pixel holds the area-weighted colours), sensor noise."""
+    cab, glass = np.array([150.0, 40, 40]), np.array([60.0, 66, 75])
+    cols = np.arange(640, dtype=float)
+    share = np.clip(np.minimum(cols + 1 - left, right - cols), 0, 1)  # glass share per column
+    row = cab + share[:, None] * (glass - cab)
+    img = np.tile(row, (400, 1, 1))
+    img[:, :230] = img[:, 450:] = (120, 140, 160)  # sky beside the cab
+    img[:100], img[180:] = (120, 140, 160), (110, 90, 70)
+    img[100:120] = img[170:180] = cab  # cab above and below the glass
+    img += np.random.default_rng(3).normal(0, 3, img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_window_edges_are_refined_to_a_fraction_of_a_pixel() -> None:
+    from agrihil.perception.leader.window_edges import refine_columns
+
+    rgb = _window_frame(300.3, 380.6)
+    for u0, u1 in ((296.0, 385.0), (304.5, 377.0)):  # the network's box, 3-5 px off
+        got = refine_columns(rgb, u0, 122.0, u1, 168.0)
+        assert got == pytest.approx((300.3, 380.6), abs=0.15), (u0, u1, got)
+    flat = np.full_like(rgb, 128)  # no edge to find: the box is kept
+    assert refine_columns(flat, 296.0, 122.0, 385.0, 168.0) == (296.0, 385.0)
