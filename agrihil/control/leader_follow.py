@@ -34,7 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from agrihil.config import Vehicle
 from agrihil.messages import (
@@ -141,6 +140,10 @@ def smooth_path(points_xy: np.ndarray, step_m: float = 0.25, window_m: float = 2
     n = int(window_m / step_m) | 1
     if len(q) < n:
         return q
+    # imported here: scipy.signal costs ~2 s of import, which every process that imports the
+    # stack (record, replay, a batch worker) would pay without ever following a leader
+    from scipy.signal import savgol_filter
+
     return savgol_filter(q, n, 2, axis=0, mode="interp")
 
 

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.ndimage import gaussian_filter1d
-from scipy.signal import find_peaks
 
 Segmenter = Callable[[np.ndarray], np.ndarray]
 
@@ -64,6 +63,8 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     """Per horizontal band: (band centre y, x of the row centres): peaks of the band's
     smoothed column profile of vegetation — a row is where plants are densest across it,
     whether the crop is sparse seedlings or a closed canopy."""
+    from scipy.signal import find_peaks  # here: scipy.signal's ~2 s import, only when used
+
     h, w = mask.shape
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
     sigma = max(1.0, cfg.sigma_frac * w)
