@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from inproc_cli import agrihil
 from test_logging_recorder import record_lockstep
 
 from agrihil.config import load_vehicle
@@ -17,6 +18,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
+    """In this process: these tests check what the commands do, and a fresh interpreter cost
+    seconds of imports per call (the live pty recording, the live .rrd and the missing viewer
+    below keep a real process)."""
+    return agrihil(*args)
+
+
+def cli_process(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "agrihil", *args], cwd=ROOT, capture_output=True,
                           text=True, timeout=120)
 
@@ -126,9 +134,10 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     assert json.loads((tmp_path / "rp/summary.json").read_text())["figures"] == s["figures"]
     cal = tmp_path / "ahrs_cal.yaml"
     cal.write_text("gyro_bias_rad_s: [0.001, -0.002, 0.0]\n")
-    r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
-            str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd", str(tmp_path / "v.rrd"),
-            "--calibration", str(cal))
+    # a real process: the .rrd is whole (its footer written) once the command's process ends
+    r = cli_process("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
+                    str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd",
+                    str(tmp_path / "v.rrd"), "--calibration", str(cal))
     # the bag has no camera and no drives of the rice weeder: the run says so and exits 1
     assert r.returncode == 1, r.stderr
     assert "integrity: no data from camera, left_drive, right_drive" in r.stdout
@@ -182,7 +191,8 @@ devices:
     options: {{node_id: 2, eds: agrihil_cia402_servo.eds, gear_ratio: 50.0, encoder_cpr: 4096}}
 recording: {{disk_floor_mb: 1}}
 """)
-    r = cli("record", "--config", str(cfg), "--out", str(tmp_path / "live"), "--duration", "2")
+    r = cli_process("record", "--config", str(cfg), "--out", str(tmp_path / "live"),
+                    "--duration", "2")
     assert r.returncode == 0, r.stderr
     assert "DROPPED" not in r.stdout
     rep = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)
