@@ -4,11 +4,13 @@ a vehicle file can take the password from the environment or a file instead."""
 from __future__ import annotations
 
 import base64
+import logging
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from inproc_cli import agrihil
 
 from agrihil.config import redact_secrets
 from agrihil.drivers.gnss.ntrip import NtripOptions, build_request
@@ -59,7 +61,7 @@ def test_config_error_does_not_print_the_password(tmp_path):
     cfg.write_text("name: x\nkind: differential\ndimensions: {length_m: 1, width_m: 1, "
                    "track_m: 1, wheel_radius_m: 0.1}\ndevices:\n  gnss: {driver: gnss, "
                    f"url: 'tcpx://rover:{PASSWORD}@127.0.0.1', options: {{rate_hz: 0}}}}\n")
-    r = _cli("config", "check", str(cfg), cwd=tmp_path)
+    r = agrihil("config", "check", str(cfg))
     assert r.returncode == 2 and "devices.gnss" in r.stderr
     assert PASSWORD not in r.stdout + r.stderr
 
@@ -78,8 +80,10 @@ def _vehicle(tmp_path: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_no_password_in_recording_export_replay_or_log(tmp_path):
+def test_no_password_in_recording_export_replay_or_log(tmp_path, caplog):
     from agrihil.logging import bagio
+
+    caplog.set_level(logging.INFO)  # the in-process commands' log lines, as a shell shows them
 
     cfg = _vehicle(tmp_path)
     out = tmp_path / "out"
@@ -89,24 +93,29 @@ def test_no_password_in_recording_export_replay_or_log(tmp_path):
                     "    url: serial:///dev/ttyUSB1?baudrate=115200\n    emulate: true\n"
                     f"    options: {{ntrip: {{url: '{URL}'}}}}\n"
                     "recording: {compression: none, disk_floor_mb: 0}\n")
+    # the simulated recording in a real process: its log goes to stderr through the handler
+    # `agrihil` sets up; the rest in this process (a fresh interpreter each cost seconds of
+    # imports), their log lines caught by caplog through the same redacting formatter
     runs = [
         _cli("record", "--config", str(cfg), "--out", str(out / "sim"), "--emulate",
              "sim:rice-paddy", "--duration", "1", cwd=tmp_path),
-        _cli("record", "--config", str(live), "--out", str(out / "live"), "--duration", "1.5",
-             cwd=tmp_path),
+        agrihil("record", "--config", str(live), "--out", str(out / "live"), "--duration", "1.5"),
     ]
     runs += [
-        _cli("replay", str(out / "sim"), "--out", str(out / "replay"), "--no-progress", cwd=tmp_path),
-        _cli("export", str(out / "sim"), "--topic", "/agrihil/metadata", "--csv",
-             str(out / "meta.csv"), cwd=tmp_path),
-        _cli("export", str(out / "live"), "--topic", "/agrihil/metadata", "--csv",
-             str(out / "live.csv"), cwd=tmp_path),
+        agrihil("replay", str(out / "sim"), "--out", str(out / "replay"), "--no-progress"),
+        agrihil("export", str(out / "sim"), "--topic", "/agrihil/metadata", "--csv",
+                str(out / "meta.csv")),
+        agrihil("export", str(out / "live"), "--topic", "/agrihil/metadata", "--csv",
+                str(out / "live.csv")),
     ]
     for i, r in enumerate(runs):
         # the live run's emulated GNSS has no data source: its recording is whole but the
         # device delivered nothing, which `record` reports with exit code 1
         assert r.returncode == (1 if i == 1 else 0), r.stderr
         assert PASSWORD not in r.stdout + r.stderr
+    # both log paths carried the lines that name the caster, masked
+    assert "NTRIP ntrip://" in runs[0].stderr and "NTRIP ntrip://" in caplog.text
+    assert PASSWORD not in caplog.text
     # the recordings did store the configs — masked
     for rec in ("sim", "live"):
         meta = bagio.custom_data(out / rec)
