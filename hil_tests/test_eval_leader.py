@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +18,7 @@ from agrihil.geodesy import LocalProjection
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.messages import FixQuality, GnssFix, LeaderEstimate, PointCloud, PoseEstimate, quat_from_rpy
 from agrihil.runtime import Component, Runtime
+from hil_tests.inproc_cli import agrihil
 from hil_tests.leader_fixtures import frame, scene
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,8 +30,8 @@ ORIGIN = (32.06, 118.78)
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agrihil", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=300)
+    """In this process (``inproc_cli``): a fresh interpreter per call cost seconds of imports."""
+    return agrihil(*args)
 
 
 class Convoy(Component):

@@ -5,11 +5,11 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from inproc_cli import agrihil
 
 from agrihil.logging.recorder import Recorder, WriterOptions
 from agrihil.messages import PointCloud, PoseEstimate, RowEstimate, RowLine, quat_from_rpy
@@ -20,8 +20,8 @@ ANGLE = math.radians(0.5)
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agrihil", *args], cwd=ROOT, capture_output=True,
-                          text=True, timeout=120)
+    """In this process (``inproc_cli``): a fresh interpreter per call cost seconds of imports."""
+    return agrihil(*args)
 
 
 class Field(Component):
