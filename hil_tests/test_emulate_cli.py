@@ -3,17 +3,19 @@ error, relative pty paths are relative to the current directory, `emulate motor`
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from inproc_cli import agrihil
 
 
 def _emulate(tmp_path: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "agrihil", "emulate", *args, "--seconds", "0.3"],
-                          capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    """In this process, from ``tmp_path`` (a fresh interpreter per call cost seconds of imports)."""
+    with contextlib.chdir(tmp_path):
+        return agrihil("emulate", *args, "--seconds", "0.3")
 
 
 def _errors(r: subprocess.CompletedProcess) -> list[str]:
