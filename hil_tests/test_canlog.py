@@ -4,14 +4,13 @@ ASC, BLF, TRC) come back identical through the importer, and through the MCAP ba
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import can
 import pytest
 
 from agrihil.drivers.canopen_motor.canlog import ImportStats, read_can_log
 from agrihil.errors import UserError
+from hil_tests.inproc_cli import agrihil
 from hil_tests.test_canopen_motor import Rig
 
 
@@ -79,8 +78,7 @@ def test_cli_import(tmp_path, frames):
         for f in frames[:50]:
             w.on_message_received(can.Message(timestamp=f.stamp_ns / 1e9, arbitration_id=f.arbitration_id,
                                               is_extended_id=False, data=f.data, channel="can0"))
-    out = subprocess.run([sys.executable, "-m", "agrihil", "can", "import", str(path), "--json"],
-                         capture_output=True, text=True, timeout=60)
+    out = agrihil("can", "import", str(path), "--json")  # in-process: seconds of imports saved
     assert out.returncode == 0, out.stderr
     fig = json.loads(out.stdout)
     assert fig["figures"]["frames_count"] == 50 and fig["by_method"]["can0"]["frames_count"] == 50

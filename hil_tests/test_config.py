@@ -3,6 +3,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from inproc_cli import agrihil
 
 from agrihil.config import ConfigError, Vehicle, load_vehicle
 
@@ -75,10 +76,10 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_cli_config_check_ok_and_broken(tmp_path):
-    ok = _cli("config", "check", str(EXAMPLES[0]))
+    ok = agrihil("config", "check", str(EXAMPLES[0]))  # in-process; --help/--version below: not
     assert ok.returncode == 0, ok.stderr
     assert "device" in ok.stdout and "OK" in ok.stdout
-    bad = _cli("config", "check", str(_broken(tmp_path)))
+    bad = agrihil("config", "check", str(_broken(tmp_path)))
     assert bad.returncode == 2
     assert "Traceback" not in bad.stderr
     for path in ("devices.front_lidar.mount.pitch_deg", "devices.ahrs.driver", "dimensions.track_m"):

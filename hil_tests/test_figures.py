@@ -54,8 +54,7 @@ def test_tables_print_whole_when_not_on_a_terminal(capsys):
 
 
 def test_config_check_prints_long_urls_whole(tmp_path):
-    import subprocess
-    import sys
+    from hil_tests.inproc_cli import agrihil
 
     url = ("serial:///dev/serial/by-id/usb-Hokuyo_Data_Flex_for_USB_URG-Series_USB_Driver-if00"
            "?baudrate=115200")
@@ -63,7 +62,6 @@ def test_config_check_prints_long_urls_whole(tmp_path):
     cfg.write_text("name: x\nkind: differential\ndimensions: {length_m: 1, width_m: 1, "
                    f"track_m: 1, wheel_radius_m: 0.1}}\ndevices:\n  front_lidar_scanner: "
                    f"{{driver: hokuyo, url: '{url}'}}\n")
-    r = subprocess.run([sys.executable, "-m", "agrihil", "config", "check", str(cfg)],
-                       capture_output=True, text=True)
+    r = agrihil("config", "check", str(cfg))  # as piped: not a terminal, rich's default width
     assert r.returncode == 0, r.stderr
     assert url in r.stdout and "front_lidar_scanner" in r.stdout
