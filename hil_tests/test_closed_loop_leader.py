@@ -188,10 +188,12 @@ def test_closed_loop_is_deterministic(lost: Run) -> None:
 
 
 def test_the_whole_stack_follows_the_leader(tmp_path) -> None:
-    """Straight: 25 s measured gap RMS 0.21 m, lateral RMS 0.034 m. (The S-curve, 30 s, gave
-    0.17 m / 0.099 m: inside the goal by too little to pin in a test; see the issue note.)"""
+    """Straight: 20 s measured gap RMS 0.22 m, lateral RMS 0.045 m, 13.3 m driven (25 s gave
+    0.20 m / 0.031 m: the leader's start at 5 s weighs more in the shorter run; the camera
+    costs ~1.5 s of CPU per field second). (The S-curve, 30 s, gave 0.17 m / 0.099 m: inside
+    the goal by too little to pin in a test; see the issue note.)"""
     figs = closed_loop(tmp_path, "leader-straight", load_vehicle(ROOT / "configs" /
-                                                                 "follower_tractor.yaml"), 25.0)
+                                                                 "follower_tractor.yaml"), 20.0)
     _print("whole stack, straight", figs)
     states = [e["state"] for e in figs["safety_events"]]
     assert "active" in states and "stopping" not in states, figs["safety_events"]
