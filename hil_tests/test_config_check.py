@@ -123,12 +123,10 @@ def test_latin1_file_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
 
 
 def test_record_refuses_what_config_check_refuses(tmp_path):
-    import subprocess
+    from hil_tests.inproc_cli import agrihil  # in-process: refused before anything opens
 
     p = _variant(tmp_path, "ttyUSB1?baudrate=115200", "ttyUSB1?baudrate=11520O")
-    r = subprocess.run([sys.executable, "-m", "agrihil", "record", "--config", str(p), "--out",
-                        str(tmp_path / "run"), "--duration", "1"], capture_output=True, text=True,
-                       timeout=120)
+    r = agrihil("record", "--config", str(p), "--out", str(tmp_path / "run"), "--duration", "1")
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert "devices.gnss.url" in r.stderr and "is not a number" in r.stderr
     assert not (tmp_path / "run").exists()
