@@ -33,10 +33,16 @@ class Clock(ABC):
 
 
 class WallClock(Clock):
-    """The machine's monotonic clock (time.monotonic_ns); never jumps with NTP."""
+    """The machine's monotonic clock (time.monotonic_ns); never jumps with NTP.
+
+    ``start_ns``: what it reads now (None: the raw monotonic time). A simulator run on the
+    wall clock starts its field time at 0 like a lockstep run."""
+
+    def __init__(self, start_ns: int | None = None) -> None:
+        self._offset = 0 if start_ns is None else start_ns - time.monotonic_ns()
 
     def now_ns(self) -> int:
-        return time.monotonic_ns()
+        return time.monotonic_ns() + self._offset
 
     @staticmethod
     def sleep_ns(ns: int) -> None:

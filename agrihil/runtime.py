@@ -43,6 +43,7 @@ log = logging.getLogger("agrihil")
 Mode = Literal["lockstep", "live"]
 DIAGNOSTICS_TOPIC = "/diagnostics"
 _PRUNE_MIN = 64  # a component's timers / rate-limited lines before done ones are dropped
+BEHIND_NS = 100_000_000  # live: an event run later than this after it was due is counted
 
 
 class Handle:
@@ -190,7 +191,13 @@ class LiveScheduler(Scheduler):
     def __init__(self, clock: WallClock | None = None, strict: bool = False) -> None:
         super().__init__(clock or WallClock(), strict)
         self._cv = threading.Condition()
-        self.late_count = 0
+        self.late_count = 0  # periods a fixed-rate timer skipped
+        # events run more than BEHIND_NS after they were due, by owner: a starved process
+        # (a loaded machine, a simulator heavier than its CPU share) falls behind visibly
+        self.behind: Counter[str] = Counter()
+        self.behind_max_ns = 0
+        self.dispatched_count = 0
+        self._behind_said_ns: int | None = None
 
     def _push(self, h: Handle) -> None:
         with self._cv:
@@ -211,15 +218,31 @@ class LiveScheduler(Scheduler):
         super()._reschedule(h)
 
     def run(self, until_ns: int | None = None) -> None:
+        """Until the wall clock passes ``until_ns``, even with events still due: a backlog
+        never stretches a run (the next ``run`` starts with it)."""
         self._stop = False
         while not self._stop:
+            if until_ns is not None and self.clock.now_ns() > until_ns:
+                return
             with self._cv:
                 h = self._next_due(until_ns)
-            if h is None:
-                if until_ns is not None and self.clock.now_ns() >= until_ns:
-                    return
-                continue
-            self._dispatch(h)
+            if h is not None:
+                self._note_lag(h)
+                self._dispatch(h)
+
+    def _note_lag(self, h: Handle) -> None:
+        self.dispatched_count += 1
+        lag = self.clock.now_ns() - h.when_ns
+        if lag <= BEHIND_NS:
+            return
+        self.behind[h.owner or "runtime"] += 1
+        self.behind_max_ns = max(self.behind_max_ns, lag)
+        now = self.clock.now_ns()
+        if self._behind_said_ns is None or now - self._behind_said_ns >= 5 * NS_PER_S:
+            self._behind_said_ns = now
+            log.warning("runtime: %s ran %.0f ms behind the wall clock (%d events over %.0f ms "
+                        "late so far, worst %.0f ms)", h.owner or "an event", lag / 1e6,
+                        sum(self.behind.values()), BEHIND_NS / 1e6, self.behind_max_ns / 1e6)
 
     def _next_due(self, until_ns: int | None) -> Handle | None:
         """Pop the next due event, or wait (bounded) and return None."""
@@ -363,13 +386,13 @@ class Runtime:
     """One graph: a clock, its scheduler, a bus, and the components wired onto them."""
 
     def __init__(self, mode: Mode = "lockstep", *, seed: int = 0, strict: bool = False,
-                 start_ns: int = 0) -> None:
+                 start_ns: int = 0, live_start_ns: int | None = None) -> None:
         self.mode: Mode = mode
         self.seed = seed
         if mode == "lockstep":
             self.scheduler: Scheduler = LockstepScheduler(SimClock(start_ns), strict)
-        elif mode == "live":
-            self.scheduler = LiveScheduler(WallClock(), strict)
+        elif mode == "live":  # live_start_ns: the wall clock reads this now (a simulator's 0)
+            self.scheduler = LiveScheduler(WallClock(live_start_ns), strict)
         else:
             raise ValueError(f"runtime mode must be 'lockstep' or 'live', got {mode!r}")
         self.clock: Clock = self.scheduler.clock

@@ -1,4 +1,5 @@
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -147,3 +148,35 @@ def test_spawn_is_refused_in_lockstep():
     rt = Runtime("lockstep")
     with pytest.raises(RuntimeError, match="lockstep"):
         rt.spawn(lambda: None, "reader")
+
+
+class Hog(Component):
+    """A 50 Hz timer whose handler takes 150 ms: the process cannot keep up."""
+
+    def __init__(self):
+        super().__init__("hog")
+        self.ticks = 0
+
+    def on_start(self):
+        self.every(0.02, self.tick)
+
+    def tick(self):
+        self.ticks += 1
+        time.sleep(0.15)
+        if self.ticks >= 20:  # 3 s: where a run that ignores its end would stop
+            self.runtime.scheduler.request_stop()
+
+
+def test_a_live_run_behind_the_wall_clock_ends_on_time_and_counts_its_late_events(caplog):
+    rt = Runtime("live", live_start_ns=0)
+    assert rt.clock.now_ns() < NS_PER_S // 10  # field time starts at 0 like a lockstep run
+    hog = rt.add(Hog())
+    t0 = WallClock().now_ns()
+    rt.run_for(0.5)
+    elapsed = (WallClock().now_ns() - t0) / NS_PER_S
+    rt.stop()
+    assert elapsed < 0.8 and hog.ticks <= 5  # not the 3 s the backlog would take
+    sched = rt.scheduler
+    assert sched.behind["hog"] >= 2 and sched.behind_max_ns > 100_000_000
+    assert sched.dispatched_count == hog.ticks
+    assert "behind the wall clock" in caplog.text
