@@ -39,7 +39,15 @@ class WallClock(Clock):
     wall clock starts its field time at 0 like a lockstep run."""
 
     def __init__(self, start_ns: int | None = None) -> None:
-        self._offset = 0 if start_ns is None else start_ns - time.monotonic_ns()
+        self._offset = 0
+        if start_ns is not None:
+            self.set_now(start_ns)
+
+    def set_now(self, t_ns: int) -> int:
+        """Read ``t_ns`` from now on; returns how far the reading moved (ns)."""
+        delta = t_ns - self.now_ns()
+        self._offset += delta
+        return delta
 
     def now_ns(self) -> int:
         return time.monotonic_ns() + self._offset

@@ -208,6 +208,14 @@ class LiveScheduler(Scheduler):
         with self._cv:
             self._cv.notify_all()
 
+    def shift_clock(self, t_ns: int) -> None:
+        """Make the clock read ``t_ns`` now; events already scheduled keep their distance."""
+        assert isinstance(self.clock, WallClock)
+        with self._cv:
+            delta = self.clock.set_now(t_ns)
+            for h in self._heap:  # a uniform shift keeps the heap ordered
+                h.when_ns += delta
+
     def _reschedule(self, h: Handle) -> None:
         assert h.period_ns is not None
         now = self.clock.now_ns()
@@ -391,7 +399,7 @@ class Runtime:
         self.seed = seed
         if mode == "lockstep":
             self.scheduler: Scheduler = LockstepScheduler(SimClock(start_ns), strict)
-        elif mode == "live":  # live_start_ns: the wall clock reads this now (a simulator's 0)
+        elif mode == "live":  # live_start_ns: what the clock reads when the graph starts
             self.scheduler = LiveScheduler(WallClock(live_start_ns), strict)
         else:
             raise ValueError(f"runtime mode must be 'lockstep' or 'live', got {mode!r}")
@@ -400,6 +408,7 @@ class Runtime:
         self.components: list[Component] = []
         self._threads: list[threading.Thread] = []
         self._started = False
+        self._live_start_ns = live_start_ns if mode == "live" else None
 
     def add(self, component: Component) -> Component:
         if any(c.name == component.name for c in self.components):
@@ -425,6 +434,9 @@ class Runtime:
     def start(self) -> None:
         if not self._started:
             self._started = True
+            if self._live_start_ns is not None:  # a simulator's field time 0 at its start,
+                self.scheduler.shift_clock(self._live_start_ns)  # however long the build took
+                self._live_start_ns = None
             for c in list(self.components):
                 c.start(self)
 

@@ -169,8 +169,10 @@ class Hog(Component):
 
 def test_a_live_run_behind_the_wall_clock_ends_on_time_and_counts_its_late_events(caplog):
     rt = Runtime("live", live_start_ns=0)
-    assert rt.clock.now_ns() < NS_PER_S // 10  # field time starts at 0 like a lockstep run
     hog = rt.add(Hog())
+    time.sleep(0.2)  # a build that takes its time
+    rt.start()
+    assert rt.clock.now_ns() < NS_PER_S // 10  # field time starts at 0 like a lockstep run
     t0 = WallClock().now_ns()
     rt.run_for(0.5)
     elapsed = (WallClock().now_ns() - t0) / NS_PER_S
