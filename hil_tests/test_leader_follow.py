@@ -288,3 +288,19 @@ def test_truth_adapter_publishes_the_contracts_path() -> None:
     assert 79.9 + 8.0 - path.points[-1, 1] < 0.2 + 1e-4  # the newest sample, or one 0.2 m short
     assert np.all(path.points[:, 2] == 0.0)
     assert leaders[-1].detected and leaders[-1].position[0] == 8.0
+
+
+def test_component_steers_on_a_frame_at_once_not_at_its_next_tick(configs_dir) -> None:
+    b = Bench(configs_dir)
+    b.step(1.0, 0.88, True)
+    b.rt.run_for(0.013)  # between two 20 Hz ticks
+    now = b.rt.clock.now_ns()
+    n = len(b.cmds)
+    pts = np.zeros((100, 3), np.float32)
+    pts[:, 0] = np.linspace(b.x - 20, b.x + 8.0, 100)
+    # the leader pipeline's order: a frame's /leader, then its path
+    b.rt.bus.publish("/leader", LeaderEstimate(now, True, (8.0, 0.0, 1.9), 0.0, 0.88, 0.0))
+    b.rt.bus.publish("/leader/path", PointCloud(now, "world", pts))
+    b.rt.run_for(0.001)
+    assert [c.stamp_ns for c in b.cmds[n:]] == [now]
+    assert b.cmds[-1].speed_mps == pytest.approx(0.88, abs=0.01)

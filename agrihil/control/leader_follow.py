@@ -3,7 +3,8 @@
 Inputs (contracts of issue 19): ``LeaderEstimate`` on ``/leader`` (base_link), the breadcrumb
 ``PointCloud`` on ``/leader/path`` (world frame = fusion's, oldest point first) and the
 follower's own pose on ``/fusion/pose``. Output: ``SteeringCommand`` with source ``leader``
-on a topic given to the component (``/control/request``, where the safety supervisor takes it).
+on a topic given to the component (``/control/request``, where the safety supervisor takes it),
+at once for every camera frame's path and at ``rate_hz`` between frames.
 
 - **Steering**: pure pursuit on the breadcrumb path (smoothed, :func:`smooth_path`), not on
   the leader itself: aiming at the leader 8 m ahead turns as soon as the leader turns, and
@@ -220,6 +221,7 @@ class LeaderFollowComponent(Component):
         self.speed = 0.0  # last commanded
         self.delta = 0.0
         self.state = "waiting"
+        self._last_ns: int | None = None  # when the last command went out
 
     def on_start(self) -> None:
         self.subscribe("/leader", self.on_leader)
@@ -236,6 +238,10 @@ class LeaderFollowComponent(Component):
                         "expected 'world'; path ignored")
             return
         self.path = smooth_path(m.points)
+        # the leader pipeline publishes a frame's /leader, then its path: steer on that frame
+        # at once rather than at the next tick (up to one period, 50 ms at 20 Hz, of latency)
+        if self.leader is not None and self.leader.stamp_ns == m.stamp_ns:
+            self.tick()
 
     def on_pose(self, m: PoseEstimate) -> None:
         # wait for the first trusted pose; later degraded ones (a GNSS outage) are kept, as
@@ -250,9 +256,8 @@ class LeaderFollowComponent(Component):
         age = (now - le.stamp_ns) / 1e9
         return age if le.detected else le.seconds_since_seen + age
 
-    def _speed(self, now: int) -> tuple[float, str]:
+    def _speed(self, now: int, dt: float) -> tuple[float, str]:
         le, p = self.leader, self.p
-        dt = 1.0 / self.rate_hz
         unseen = self._unseen_s(now)
         if le is None:
             return 0.0, "waiting"
@@ -278,7 +283,12 @@ class LeaderFollowComponent(Component):
 
     def tick(self) -> None:
         now = self.now_ns()
-        v, state = self._speed(now) if self.pose is not None else (0.0, "waiting")
+        # ticks come from the timer and from every frame: ramps run on the time since the
+        # last command, at most one period
+        period = 1.0 / self.rate_hz
+        dt = period if self._last_ns is None else min(period, (now - self._last_ns) / 1e9)
+        self._last_ns = now
+        v, state = self._speed(now, dt) if self.pose is not None else (0.0, "waiting")
         if state != self.state:
             level = DiagnosticLevel.WARN if state in ("lost", "too_far") else DiagnosticLevel.OK
             self.report(level, f"leader following: {self.state} -> {state}", speed_mps=v)
