@@ -196,7 +196,7 @@ class LiveScheduler(Scheduler):
         # (a loaded machine, a simulator heavier than its CPU share) falls behind visibly
         self.behind: Counter[str] = Counter()
         self.behind_max_ns = 0
-        self.dispatched_count = 0
+        self.dispatched: Counter[str] = Counter()  # events run, by owner
         self._behind_said_ns: int | None = None
 
     def _push(self, h: Handle) -> None:
@@ -239,11 +239,12 @@ class LiveScheduler(Scheduler):
                 self._dispatch(h)
 
     def _note_lag(self, h: Handle) -> None:
-        self.dispatched_count += 1
+        owner = h.owner or "runtime"
+        self.dispatched[owner] += 1
         lag = self.clock.now_ns() - h.when_ns
         if lag <= BEHIND_NS:
             return
-        self.behind[h.owner or "runtime"] += 1
+        self.behind[owner] += 1
         self.behind_max_ns = max(self.behind_max_ns, lag)
         now = self.clock.now_ns()
         if self._behind_said_ns is None or now - self._behind_said_ns >= 5 * NS_PER_S:

@@ -180,5 +180,5 @@ def test_a_live_run_behind_the_wall_clock_ends_on_time_and_counts_its_late_event
     assert elapsed < 0.8 and hog.ticks <= 5  # not the 3 s the backlog would take
     sched = rt.scheduler
     assert sched.behind["hog"] >= 2 and sched.behind_max_ns > 100_000_000
-    assert sched.dispatched_count == hog.ticks
+    assert sched.dispatched["hog"] == hog.ticks
     assert "behind the wall clock" in caplog.text
