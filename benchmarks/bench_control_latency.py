@@ -39,7 +39,7 @@ from closed_loop_fixtures import paddy, paddy_weeder  # noqa: E402
 
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
 from agrihil.config import load_vehicle  # noqa: E402
-from agrihil.messages import CanFrame, Diagnostic  # noqa: E402
+from agrihil.messages import CanFrame, Diagnostic, PoseEstimate  # noqa: E402
 
 
 def camera_weeder() -> Any:
@@ -89,8 +89,11 @@ class Probe:
             inner(h)
             dt = time.thread_time() - t
             self.wall[h.owner] += dt
-            if not any(isinstance(a, Diagnostic) for a in h.args):  # a frame's cost, not a
-                self.calls[h.owner].append(dt)                      # status line's
+            # a frame's cost, not a status line's or a pose's: rows_lidar and the leader
+            # pipeline also take /fusion/pose at 50 Hz, ~0.2 ms each, which filled the
+            # percentiles of "detector" with pose updates
+            if not any(isinstance(a, (Diagnostic, PoseEstimate)) for a in h.args):
+                self.calls[h.owner].append(dt)
 
         sched._dispatch = timed
 
