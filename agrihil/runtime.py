@@ -226,17 +226,18 @@ class LiveScheduler(Scheduler):
         super()._reschedule(h)
 
     def run(self, until_ns: int | None = None) -> None:
-        """Until the wall clock passes ``until_ns``, even with events still due: a backlog
-        never stretches a run (the next ``run`` starts with it)."""
+        """Every event due up to ``until_ns`` (inclusive), as in lockstep, and none due later:
+        behind the wall clock, a backlog of later events no longer stretches the run for ever
+        (the next ``run`` starts with it)."""
         self._stop = False
         while not self._stop:
-            if until_ns is not None and self.clock.now_ns() > until_ns:
-                return
             with self._cv:
                 h = self._next_due(until_ns)
             if h is not None:
                 self._note_lag(h)
                 self._dispatch(h)
+            elif until_ns is not None and self.clock.now_ns() >= until_ns:
+                return
 
     def _note_lag(self, h: Handle) -> None:
         owner = h.owner or "runtime"
@@ -259,7 +260,7 @@ class LiveScheduler(Scheduler):
         while self._heap and self._heap[0].cancelled:
             heapq.heappop(self._heap)
         deadline = until_ns if until_ns is not None else now + NS_PER_S
-        if self._heap and self._heap[0].when_ns <= now:
+        if self._heap and self._heap[0].when_ns <= min(now, deadline):
             return heapq.heappop(self._heap)
         if self._heap:
             deadline = min(deadline, self._heap[0].when_ns)

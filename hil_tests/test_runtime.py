@@ -177,7 +177,8 @@ def test_a_live_run_behind_the_wall_clock_ends_on_time_and_counts_its_late_event
     rt.run_for(0.5)
     elapsed = (WallClock().now_ns() - t0) / NS_PER_S
     rt.stop()
-    assert elapsed < 0.8 and hog.ticks <= 5  # not the 3 s the backlog would take
+    # the events due by 0.5 s, the last of them run late; not the 3 s of the whole backlog
+    assert elapsed < 1.0 and hog.ticks <= 6
     sched = rt.scheduler
     assert sched.behind["hog"] >= 2 and sched.behind_max_ns > 100_000_000
     assert sched.dispatched["hog"] == hog.ticks
