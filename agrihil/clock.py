@@ -33,10 +33,24 @@ class Clock(ABC):
 
 
 class WallClock(Clock):
-    """The machine's monotonic clock (time.monotonic_ns); never jumps with NTP."""
+    """The machine's monotonic clock (time.monotonic_ns); never jumps with NTP.
+
+    ``start_ns``: what it reads now (None: the raw monotonic time). A simulator run on the
+    wall clock starts its field time at 0 like a lockstep run."""
+
+    def __init__(self, start_ns: int | None = None) -> None:
+        self._offset = 0
+        if start_ns is not None:
+            self.set_now(start_ns)
+
+    def set_now(self, t_ns: int) -> int:
+        """Read ``t_ns`` from now on; returns how far the reading moved (ns)."""
+        delta = t_ns - self.now_ns()
+        self._offset += delta
+        return delta
 
     def now_ns(self) -> int:
-        return time.monotonic_ns()
+        return time.monotonic_ns() + self._offset
 
     @staticmethod
     def sleep_ns(ns: int) -> None:

@@ -43,6 +43,7 @@ log = logging.getLogger("agrihil")
 Mode = Literal["lockstep", "live"]
 DIAGNOSTICS_TOPIC = "/diagnostics"
 _PRUNE_MIN = 64  # a component's timers / rate-limited lines before done ones are dropped
+BEHIND_NS = 100_000_000  # live: an event run later than this after it was due is counted
 
 
 class Handle:
@@ -190,7 +191,13 @@ class LiveScheduler(Scheduler):
     def __init__(self, clock: WallClock | None = None, strict: bool = False) -> None:
         super().__init__(clock or WallClock(), strict)
         self._cv = threading.Condition()
-        self.late_count = 0
+        self.late_count = 0  # periods a fixed-rate timer skipped
+        # events run more than BEHIND_NS after they were due, by owner: a starved process
+        # (a loaded machine, a simulator heavier than its CPU share) falls behind visibly
+        self.behind: Counter[str] = Counter()
+        self.behind_max_ns = 0
+        self.dispatched: Counter[str] = Counter()  # events run, by owner
+        self._behind_said_ns: int | None = None
 
     def _push(self, h: Handle) -> None:
         with self._cv:
@@ -200,6 +207,14 @@ class LiveScheduler(Scheduler):
     def _wake(self) -> None:
         with self._cv:
             self._cv.notify_all()
+
+    def shift_clock(self, t_ns: int) -> None:
+        """Make the clock read ``t_ns`` now; events already scheduled keep their distance."""
+        assert isinstance(self.clock, WallClock)
+        with self._cv:
+            delta = self.clock.set_now(t_ns)
+            for h in self._heap:  # a uniform shift keeps the heap ordered
+                h.when_ns += delta
 
     def _reschedule(self, h: Handle) -> None:
         assert h.period_ns is not None
@@ -211,15 +226,33 @@ class LiveScheduler(Scheduler):
         super()._reschedule(h)
 
     def run(self, until_ns: int | None = None) -> None:
+        """Every event due up to ``until_ns`` (inclusive), as in lockstep, and none due later:
+        behind the wall clock, a backlog of later events no longer stretches the run for ever
+        (the next ``run`` starts with it)."""
         self._stop = False
         while not self._stop:
             with self._cv:
                 h = self._next_due(until_ns)
-            if h is None:
-                if until_ns is not None and self.clock.now_ns() >= until_ns:
-                    return
-                continue
-            self._dispatch(h)
+            if h is not None:
+                self._note_lag(h)
+                self._dispatch(h)
+            elif until_ns is not None and self.clock.now_ns() >= until_ns:
+                return
+
+    def _note_lag(self, h: Handle) -> None:
+        owner = h.owner or "runtime"
+        self.dispatched[owner] += 1
+        lag = self.clock.now_ns() - h.when_ns
+        if lag <= BEHIND_NS:
+            return
+        self.behind[owner] += 1
+        self.behind_max_ns = max(self.behind_max_ns, lag)
+        now = self.clock.now_ns()
+        if self._behind_said_ns is None or now - self._behind_said_ns >= 5 * NS_PER_S:
+            self._behind_said_ns = now
+            log.warning("runtime: %s ran %.0f ms behind the wall clock (%d events over %.0f ms "
+                        "late so far, worst %.0f ms)", h.owner or "an event", lag / 1e6,
+                        sum(self.behind.values()), BEHIND_NS / 1e6, self.behind_max_ns / 1e6)
 
     def _next_due(self, until_ns: int | None) -> Handle | None:
         """Pop the next due event, or wait (bounded) and return None."""
@@ -227,7 +260,7 @@ class LiveScheduler(Scheduler):
         while self._heap and self._heap[0].cancelled:
             heapq.heappop(self._heap)
         deadline = until_ns if until_ns is not None else now + NS_PER_S
-        if self._heap and self._heap[0].when_ns <= now:
+        if self._heap and self._heap[0].when_ns <= min(now, deadline):
             return heapq.heappop(self._heap)
         if self._heap:
             deadline = min(deadline, self._heap[0].when_ns)
@@ -363,13 +396,13 @@ class Runtime:
     """One graph: a clock, its scheduler, a bus, and the components wired onto them."""
 
     def __init__(self, mode: Mode = "lockstep", *, seed: int = 0, strict: bool = False,
-                 start_ns: int = 0) -> None:
+                 start_ns: int = 0, live_start_ns: int | None = None) -> None:
         self.mode: Mode = mode
         self.seed = seed
         if mode == "lockstep":
             self.scheduler: Scheduler = LockstepScheduler(SimClock(start_ns), strict)
-        elif mode == "live":
-            self.scheduler = LiveScheduler(WallClock(), strict)
+        elif mode == "live":  # live_start_ns: what the clock reads when the graph starts
+            self.scheduler = LiveScheduler(WallClock(live_start_ns), strict)
         else:
             raise ValueError(f"runtime mode must be 'lockstep' or 'live', got {mode!r}")
         self.clock: Clock = self.scheduler.clock
@@ -377,6 +410,7 @@ class Runtime:
         self.components: list[Component] = []
         self._threads: list[threading.Thread] = []
         self._started = False
+        self._live_start_ns = live_start_ns if mode == "live" else None
 
     def add(self, component: Component) -> Component:
         if any(c.name == component.name for c in self.components):
@@ -402,6 +436,9 @@ class Runtime:
     def start(self) -> None:
         if not self._started:
             self._started = True
+            if self._live_start_ns is not None:  # a simulator's field time 0 at its start,
+                self.scheduler.shift_clock(self._live_start_ns)  # however long the build took
+                self._live_start_ns = None
             for c in list(self.components):
                 c.start(self)
 
