@@ -12,7 +12,7 @@ import pytest
 
 from agrihil.perception.rows_camera.lines import (
     LineConfig, RowFit, ablation_configs, deduplicate, fit, fit_rows, h_iou, iou_2d, merge,
-    same_row,
+    same_row, same_row_pairs,
 )
 from agrihil.perception.rows_camera.tracker import RowTracker
 
@@ -65,6 +65,25 @@ def test_ablation_switches_change_the_merge():
     assert same_row(top, cross, cfgs["B3_iou_hiou_dcentroid"], W) is False  # ΔCentroid stops it
     assert same_row(top, cross, cfgs["B1_iou_hiou"], W) is True
     assert same_row(top, cross, cfgs["C_iou_plus"], W) is False
+
+
+def test_the_array_iou_plus_agrees_with_the_pairwise_one_in_every_ablation():
+    # the merge scores all pairs at once; each verdict must be same_row's, pair by pair
+    rng = np.random.default_rng(3)
+    frags = [_frag(*(rng.uniform(0, W), y, rng.uniform(0, W), y + rng.uniform(10, 60)))
+             for y in rng.uniform(0, 170, 40)]
+    frags += [_frag(150, 100, 160, 140), _frag(170, 180, 180, 220)]  # a broken row
+    props = np.array([(*f.box, f.angle_deg, *f.centroid, *f.line, f.y_bottom - f.y_top)
+                      for f in frags])
+    for cfg in ablation_configs(CFG).values():
+        want = np.array([[same_row(a, b, cfg, W) for b in frags] for a in frags])
+        apart = np.array([[b.box[0] >= a.box[0] + a.box[2] or a.box[0] >= b.box[0] + b.box[2]
+                           for b in frags] for a in frags])
+        if cfg.use_iou or cfg.use_h_iou:
+            want &= ~apart  # boxes apart in x are never scored
+        assert (same_row_pairs(props, props, cfg, W) == want).all()
+        if cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid:
+            assert want.any() and not want.all()  # both verdicts occur
 
 
 def test_second_stage_keeps_the_larger_of_two_lines_on_one_row():

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 
 from agrihil.messages import CameraIntrinsics, Pose, RowEstimate, RowLine
-from agrihil.perception.rows_camera.ground import GroundLine, ground_line, heading
+from agrihil.perception.rows_camera.ground import GroundLine, ground_lines, heading
 from agrihil.perception.rows_camera.lines import LineConfig, RowFit, fit_rows
 from agrihil.perception.rows_camera.segment import Segmenter, segmenter
 from agrihil.perception.rows_camera.tracker import RowTracker, TrackerConfig
@@ -109,11 +109,8 @@ class CameraRowDetector:
         track_ms = (time.perf_counter() - t0) * 1e3
         # the rows were fitted on rgb; the intrinsics may belong to another size of it
         sx = intr.width / rgb.shape[1]
-        ground: dict[int, GroundLine] = {}
-        for r in rows:
-            g = ground_line(r.polyline(16) * sx, intr, mount, plane)
-            if g is not None:
-                ground[r.id] = g
+        lines = ground_lines([r.polyline(16) * sx for r in rows], intr, mount, plane)
+        ground = {r.id: g for r, g in zip(rows, lines) if g is not None}
         return CameraFrameResult(rows, ground, self.estimate(stamp_ns, ground), seg_ms,
                                  lines_ms, track_ms)
 

@@ -57,12 +57,28 @@ def ground_line(polyline: np.ndarray, intr: CameraIntrinsics, mount: Pose,
                 plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> GroundLine | None:
     """The least-squares ground line of an image polyline (x, y pixels); None if fewer than
     two of its points land on the ground."""
-    p = pixels_to_ground(polyline, intr, mount, plane)
-    p = p[np.isfinite(p[:, 0])]
-    if len(p) < 2 or np.ptp(p[:, 0]) < 0.05:
-        return None
-    slope, y0 = np.polyfit(p[:, 0], p[:, 1], 1)
-    return GroundLine(float(y0), float(slope), float(p[:, 0].min()), float(p[:, 0].max()))
+    return ground_lines([polyline], intr, mount, plane)[0]
+
+
+def ground_lines(polylines: list[np.ndarray], intr: CameraIntrinsics, mount: Pose,
+                 plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[GroundLine | None]:
+    """:func:`ground_line` of each polyline, all projected in one call (the mount's
+    transform is built once a frame, not once a row)."""
+    if not polylines:
+        return []
+    pts = pixels_to_ground(np.vstack(polylines), intr, mount, plane)
+    out: list[GroundLine | None] = []
+    for p in np.split(pts, np.cumsum([len(q) for q in polylines])[:-1]):
+        p = p[np.isfinite(p[:, 0])]
+        if len(p) < 2 or np.ptp(p[:, 0]) < 0.05:
+            out.append(None)
+            continue
+        x, y = p[:, 0], p[:, 1]
+        dx = x - x.mean()
+        slope = float(dx @ (y - y.mean()) / (dx @ dx))  # least squares, as np.polyfit(x, y, 1)
+        out.append(GroundLine(float(y.mean() - slope * x.mean()), slope, float(x.min()),
+                              float(x.max())))
+    return out
 
 
 def heading(line: GroundLine) -> float:

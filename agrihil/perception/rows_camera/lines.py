@@ -84,9 +84,20 @@ class RowFit:
         (a quadratic extrapolated bends away fast)."""
         y = np.asarray(y, float)
         if len(self.coef) < 3:
-            return np.polyval(self.coef, y)
+            return polyval(self.coef, y)
+        c2, c1, _ = self.coef
         yc = np.clip(y, self.y_top, self.y_bottom)
-        return np.polyval(self.coef, yc) + np.polyval(np.polyder(self.coef), yc) * (y - yc)
+        return polyval(self.coef, yc) + (2 * c2 * yc + c1) * (y - yc)
+
+    def x_at_scalar(self, y: float) -> float:
+        """:meth:`x_at` of one y in plain floats (the same operations, none of numpy's
+        per-call cost: the second stage asks this for every pair of lines)."""
+        if len(self.coef) < 3:
+            a, b = self.coef
+            return float(a * y + b)
+        c2, c1, c0 = (float(c) for c in self.coef)
+        yc = min(max(y, self.y_top), self.y_bottom)
+        return ((c2 * yc + c1) * yc + c0) + (2 * c2 * yc + c1) * (y - yc)
 
     @property
     def slope(self) -> float:
@@ -116,6 +127,15 @@ class RowFit:
         return np.column_stack([self.x_at(ys), ys])
 
 
+def polyval(coef: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """``np.polyval`` by Horner's rule, the same operations in the same order (so the same
+    values) without its array checks, which cost more than the sum on a row's points."""
+    out = coef[0] * y if len(coef) > 1 else np.full_like(y, coef[0])
+    for c in coef[1:-1]:
+        out = (out + c) * y
+    return out + coef[-1] if len(coef) > 1 else out
+
+
 def least_squares(px: np.ndarray) -> tuple[float, float]:
     """Seed 000 eqs. 1–3 with x and y exchanged: x = a·y + b through the centroid."""
     a, b, _, _ = _line_and_centroid(px[:, 0].astype(float), px[:, 1].astype(float))
@@ -135,10 +155,12 @@ def quadratic(y: np.ndarray, x: np.ndarray) -> np.ndarray:
     in centred, scaled y: np.polyfit gives the same coefficients, but its SVD and checks cost
     more than the fit itself on the few hundred points of a row, tens of times a frame."""
     ym = float(y.mean())
-    s = float(np.abs(y - ym).max()) or 1.0
+    s = max(float(y.max()) - ym, ym - float(y.min())) or 1.0
     t = (y - ym) / s
-    v = np.column_stack([t * t, t, np.ones_like(t)])
-    c2, c1, c0 = np.linalg.solve(v.T @ v, v.T @ x)
+    t2 = t * t
+    s1, s2, s3, s4 = t.sum(), t2.sum(), t2 @ t, t2 @ t2  # the normal equations' sums
+    c2, c1, c0 = np.linalg.solve(np.array([[s4, s3, s2], [s3, s2, s1], [s2, s1, len(t)]]),
+                                 np.array([t2 @ x, t @ x, x.sum()]))
     # back from t = (y − ym)/s to y
     return np.array([c2 / s**2, c1 / s - 2 * c2 * ym / s**2,
                      c0 - c1 * ym / s + c2 * ym**2 / s**2])
@@ -159,6 +181,28 @@ def fit(px: np.ndarray, cfg: LineConfig, pad: float, curve: bool = False) -> Row
                   (x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad), (xm, ym))
 
 
+def fit_many(px: np.ndarray, starts: np.ndarray, pad: float) -> list[RowFit]:
+    """:func:`fit` (straight) of each group ``px[starts[k]:starts[k + 1]]`` at once."""
+    x, y = px[:, 0], px[:, 1]
+    n = np.diff(np.append(starts, len(px)))
+    xm = np.add.reduceat(x, starts) / n  # eq. 3
+    ym = np.add.reduceat(y, starts) / n
+    dy = y - np.repeat(ym, n)
+    syy = np.add.reduceat(dy * dy, starts)
+    sxy = np.add.reduceat((x - np.repeat(xm, n)) * dy, starts)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        a = np.where(syy > 0, sxy / syy, 0.0)  # eq. 2
+    b = xm - a * ym
+    x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
+    y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
+    ends = np.append(starts[1:], len(px))
+    return [RowFit(np.array([a[k], b[k]]), (float(a[k]), float(b[k])), float(y0[k]),
+                   float(y1[k]) + 1.0, px[starts[k]:ends[k]],
+                   (float(x0[k]) - pad, float(y0[k]) - pad, float(x1[k] - x0[k]) + 1 + 2 * pad,
+                    float(y1[k] - y0[k]) + 1 + 2 * pad), (float(xm[k]), float(ym[k])))
+            for k in range(len(starts))]
+
+
 def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     """Per horizontal band, its connected components as fitted fragments. One labelling of
     the whole mask with an empty row inserted between bands (so nothing connects across a
@@ -172,28 +216,26 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     yy, xx = np.nonzero(labels)
     lab = labels[yy, xx]
     yy = yy - np.searchsorted(edges + np.arange(len(edges)), yy, side="right")  # back to mask y
-    order = np.argsort(lab, kind="stable")
-    starts = np.searchsorted(lab[order], np.arange(1, n + 1))
-    out: list[RowFit] = []
-    for k in range(1, n):
-        if stats[k, cv2.CC_STAT_AREA] < min_px:
-            continue
-        if stats[k, cv2.CC_STAT_WIDTH] > cfg.max_fragment_w_frac * w:
-            continue
-        sel = order[starts[k - 1]:starts[k]]
-        out.append(fit(row_centres(xx[sel], yy[sel]), cfg, pad))
-    return out
-
-
-def row_centres(xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
-    """A component's pixels as one point per image row, (mean x, y): ``ys`` ascending (as
-    ``np.nonzero`` gives them). A mask of any width (a learned one is wider where the
-    network is unsure) then weighs every image row once and fits its centre, and the
-    merge refits a few points per row rather than every pixel."""
-    first = np.concatenate(([0], np.flatnonzero(ys[1:] != ys[:-1]) + 1))
-    counts = np.diff(np.append(first, len(ys)))
-    return np.column_stack([np.add.reduceat(xs.astype(float), first) / counts,
-                            ys[first].astype(float)])
+    keep = ((stats[:, cv2.CC_STAT_AREA] >= min_px)
+            & (stats[:, cv2.CC_STAT_WIDTH] <= cfg.max_fragment_w_frac * w))
+    keep[0] = False
+    sel = keep[lab]
+    # every kept fragment's pixels grouped by (fragment, image row) in one stable sort, so
+    # the centres and fits of all fragments come from a few array operations, not a
+    # Python loop over the fragments. One point (mean x) per image row and fragment: a
+    # mask of any width (a learned one is wider where the network is unsure) then weighs
+    # every image row once, and the merge refits a few points per row, not every pixel.
+    order = np.argsort(lab[sel], kind="stable")
+    lab, xx, yy = lab[sel][order], xx[sel][order], yy[sel][order]
+    if not len(lab):
+        return []
+    new_row = np.concatenate(([True], (lab[1:] != lab[:-1]) | (yy[1:] != yy[:-1])))
+    first = np.flatnonzero(new_row)
+    counts = np.diff(np.append(first, len(yy)))
+    cx = np.add.reduceat(xx.astype(float), first) / counts
+    cy, clab = yy[first].astype(float), lab[first]
+    starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
+    return fit_many(np.column_stack([cx, cy]), starts, pad)
 
 
 def _overlap(a0: float, a1: float, b0: float, b1: float) -> float:
@@ -206,6 +248,18 @@ def iou_2d(bi: tuple[float, ...], bj: tuple[float, ...]) -> float:
     ih = _overlap(bi[1], bi[1] + bi[3], bj[1], bj[1] + bj[3])
     inter = iw * ih
     return inter / (bi[2] * bi[3] + bj[2] * bj[3] - inter)
+
+
+def iou_2d_many(bi: np.ndarray, bj: np.ndarray) -> np.ndarray:
+    """:func:`iou_2d` of every box in ``bi`` (n, 4) with every box in ``bj`` (m, 4): (n, m),
+    the same arithmetic."""
+    bi, bj = bi[:, None, :], bj[None, :, :]
+    iw = np.maximum(0.0, np.minimum(bi[..., 0] + bi[..., 2], bj[..., 0] + bj[..., 2])
+                    - np.maximum(bi[..., 0], bj[..., 0]))
+    ih = np.maximum(0.0, np.minimum(bi[..., 1] + bi[..., 3], bj[..., 1] + bj[..., 3])
+                    - np.maximum(bi[..., 1], bj[..., 1]))
+    inter = iw * ih
+    return inter / (bi[..., 2] * bi[..., 3] + bj[..., 2] * bj[..., 3] - inter)
 
 
 def h_iou(bi: tuple[float, ...], bj: tuple[float, ...]) -> float:
@@ -242,50 +296,112 @@ def same_row(li: RowFit, lj: RowFit, cfg: LineConfig, width: int) -> bool:
 
 
 def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
-    """IoU-Plus merge until no pair merges (the nearest pair along y first)."""
+    """IoU-Plus merge until no pair merges (the nearest pair along y first).
+
+    The pairwise scan, with :func:`same_row` of every pair computed at once at the start
+    of each pass (:func:`same_row_pairs`, the same tests on arrays) and again for a line
+    against the later ones when it grows (a pass reads only those of its row); only pairs
+    that pass are refitted, in the order the scan tries them, so the result is the scan's."""
     if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
     pad = cfg.expand_px_frac * width
     rows = sorted(lines, key=lambda l: l.centroid[1])
-    # with an overlap criterion on, boxes apart in x can never merge: skip them unscored
-    need_x = cfg.use_iou or cfg.use_h_iou
+    n = len(rows)
+    props = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
+    mom = _moments(rows, width)
+    alive = np.ones(n, bool)
     changed = True
     while changed:
         changed = False
-        i = 0
-        while i < len(rows):
-            j = i + 1
-            bi = rows[i].box
-            while j < len(rows):
-                bj = rows[j].box
-                if need_x and (bj[0] >= bi[0] + bi[2] or bi[0] >= bj[0] + bj[2]):
-                    j += 1
-                    continue
-                px = (np.vstack([rows[i].pixels, rows[j].pixels])
-                      if same_row(rows[i], rows[j], cfg, width) else None)
-                if px is not None and _one_curve(px, cfg, width):
-                    rows[i] = fit(px, cfg, pad)
-                    bi = rows[i].box
-                    del rows[j]  # the grown line goes on along the row; the outer loop
-                    changed = True  # comes back for fragments it reaches only now
+        same = same_row_pairs(props, props, cfg, width)
+        for i in range(n):
+            j = i
+            while alive[i]:
+                later = np.flatnonzero(same[i, j + 1:] & alive[j + 1:]) + j + 1
+                for j in later:
+                    lo = min(rows[i].y_top, rows[j].y_top)
+                    hi = max(rows[i].y_bottom, rows[j].y_bottom) - 1.0  # the pixels' last y
+                    if _one_curve(mom[i] + mom[j], hi - lo, cfg, width):
+                        mom[i] += mom[j]
+                        rows[i] = fit(np.vstack([rows[i].pixels, rows[j].pixels]), cfg, pad)
+                        props[i] = _props(rows[i])
+                        same[i, i + 1:] = same_row_pairs(props[i:i + 1], props[i + 1:], cfg,
+                                                         width)[0]
+                        alive[j] = False  # the grown line goes on along the row; the outer
+                        changed = True  # loop comes back for what it reaches only now
+                        break
                 else:
-                    j += 1
-            i += 1
-    return rows
+                    break
+    return [r for r, a in zip(rows, alive) if a]
 
 
-def _one_curve(px: np.ndarray, cfg: LineConfig, width: int) -> bool:
-    """Whether a quadratic x(y) explains the union of two lines' pixels: where rows converge
-    far away, fragments of two rows pass IoU-Plus, but together they bend like no row."""
+_PROPS = ("bx", "by", "bw", "bh", "angle", "cx", "cy", "a", "b", "extent")
+
+
+def _props(r: RowFit) -> tuple[float, ...]:
+    """What IoU-Plus reads of a line, in ``_PROPS`` order."""
+    return (*r.box, r.angle_deg, *r.centroid, *r.line, r.y_bottom - r.y_top)
+
+
+def same_row_pairs(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) -> np.ndarray:
+    """:func:`same_row` of every line of ``li`` (rows of ``_props``) as the first with every
+    line of ``lj`` as the second, (n, m), the same arithmetic on arrays; with an overlap
+    criterion on, boxes apart in x fail (the scan never scored them)."""
+    p, q = li[:, None, :].T, lj[None, :, :].T  # (k, 1, n) and (k, m, 1): each property
+    ok = np.ones((len(lj), len(li)), bool)  # transposed (m, n) until the end
+    if cfg.use_iou or cfg.use_h_iou:
+        ok &= ~((q[0] >= p[0] + p[2]) | (p[0] >= q[0] + q[2]))
+        overlap = np.zeros_like(ok)
+        if cfg.use_iou:  # eq. 4
+            overlap = iou_2d_many(lj[:, :4], li[:, :4]) > 0  # symmetric
+        if cfg.use_h_iou:  # eq. 5
+            iw = np.maximum(0.0, np.minimum(p[0] + p[2], q[0] + q[2]) - np.maximum(p[0], q[0]))
+            overlap |= iw / (p[2] + q[2] - iw) >= cfg.h_iou_min
+        ok &= overlap
+    if cfg.use_dslope:
+        ok &= np.abs(p[4] - q[4]) < cfg.max_dslope_deg
+    if cfg.use_dcentroid:  # as d_centroid_px: the shorter line's centroid, the longer's fit
+        short_i = p[9] <= q[9]
+        sx, sy = np.where(short_i, p[5], q[5]), np.where(short_i, p[6], q[6])
+        la, lb = np.where(short_i, q[7], p[7]), np.where(short_i, q[8], p[8])
+        ok &= np.abs(sx - (la * sy + lb)) < cfg.max_dcentroid_frac * width
+    return ok.T
+
+
+def _moments(rows: list[RowFit], width: int) -> np.ndarray:
+    """Per line, the sums a least-squares fit of x(t) needs, t = y/W − 0.5 (a fixed,
+    well-scaled origin, so two lines' sums add up to their union's): n, Σt…Σt⁴, Σx, Σtx,
+    Σt²x, Σx²."""
+    if not rows:
+        return np.zeros((0, 9))
+    px = np.vstack([r.pixels for r in rows])
+    x, t = px[:, 0], px[:, 1] / width - 0.5
+    t2 = t * t
+    cols = np.column_stack([np.ones_like(t), t, t2, t2 * t, t2 * t2, x, t * x, t2 * x, x * x])
+    return np.add.reduceat(cols, np.cumsum([0] + [len(r.pixels) for r in rows[:-1]]), axis=0)
+
+
+def _one_curve(m: np.ndarray, y_span: float, cfg: LineConfig, width: int) -> bool:
+    """Whether a quadratic x(y) (a line when the pixels span ≤ 20 image rows) explains the
+    union of two lines' pixels, from their summed :func:`_moments`: where rows converge far
+    away, fragments of two rows pass IoU-Plus, but together they bend like no row. The
+    squared residual is Σx² − cᵀb of the normal equations A c = b."""
     if cfg.merge_rms_frac <= 0:
         return True
-    y, x = px[:, 1].astype(float), px[:, 0].astype(float)
-    if np.ptp(y) > 20:
-        res = x - np.polyval(quadratic(y, x), y)
+    n, s1, s2, s3, s4, sx, stx, st2x, sxx = m
+    if y_span > 20:
+        A = np.array([[s4, s3, s2], [s3, s2, s1], [s2, s1, n]])
+        b = np.array([st2x, stx, sx])
     else:
-        a, b, _, _ = _line_and_centroid(x, y)
-        res = x - (a * y + b)
-    return float(np.sqrt(np.mean(res ** 2))) <= cfg.merge_rms_frac * width
+        A = np.array([[s2, s1], [s1, n]])
+        b = np.array([stx, sx])
+    try:
+        c = np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:  # every pixel on one image row: the line is x = mean
+        c = np.array([0.0, sx / n])
+        b = np.array([stx, sx])
+    sse = max(0.0, float(sxx - c @ b))
+    return math.sqrt(sse / n) <= cfg.merge_rms_frac * width
 
 
 def direction_filter(lines: list[RowFit], cfg: LineConfig) -> list[RowFit]:
@@ -302,7 +418,7 @@ def deduplicate(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit
             if bottom <= top:
                 continue  # one above the other: fragments of a row, not two lines on it
             y = 0.5 * (top + bottom)
-            if (abs(float(l.x_at(y) - k.x_at(y))) < cfg.dedup_px_frac * width
+            if (abs(l.x_at_scalar(y) - k.x_at_scalar(y)) < cfg.dedup_px_frac * width
                     and d_slope_deg(l, k) < cfg.dedup_deg):
                 dup = True
                 break
@@ -345,5 +461,5 @@ def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
 
 
 __all__ = ["LineConfig", "RowFit", "fit_rows", "fragments", "merge", "same_row", "iou_2d",
-           "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares",
-           "row_centres"]
+           "iou_2d_many", "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares",
+           "same_row_pairs"]

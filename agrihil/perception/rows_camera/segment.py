@@ -72,15 +72,22 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     span = np.maximum(np.diff(edges), 1)[:, None]
     prof = gaussian_filter1d((cum[edges[1:]] - cum[edges[:-1]]) / span, sigma, axis=1,
                              mode="nearest")
-    out = []
-    for k in range(cfg.bands):
-        if edges[k + 1] <= edges[k]:
-            continue
-        p = prof[k]
-        peaks, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
-                              height=cfg.min_fill, distance=max(1, int(2 * sigma)))
-        out.append((0.5 * (edges[k] + edges[k + 1]), peaks.astype(np.float64)))
-    return out
+    # one find_peaks call for all bands (its Python overhead is most of its cost on a
+    # 320-px profile): the profiles end to end, each followed by a run of a value above any
+    # profile. The run stops the prominence search like the array's end does, its own
+    # "peaks" fail the height bound, and it is ``distance`` long, so no band's peak can
+    # suppress another band's. Per band the peaks are exactly what one call per band finds.
+    distance = max(1, int(2 * sigma))
+    wall = 4.0  # profiles are plant fractions in [0, 1]
+    padded = np.full((cfg.bands, w + distance), wall)
+    padded[:, :w] = prof
+    floor = cfg.prominence * np.maximum(prof.max(axis=1), 1e-6)  # each band's own bar
+    peaks, _ = find_peaks(padded.ravel(), prominence=(np.repeat(floor, w + distance), None),
+                          height=(cfg.min_fill, wall / 2), distance=distance)
+    band, x = np.divmod(peaks, w + distance)
+    split = np.searchsorted(band, np.arange(cfg.bands + 1))
+    return [(0.5 * (edges[k] + edges[k + 1]), x[split[k]:split[k + 1]].astype(np.float64))
+            for k in range(cfg.bands) if edges[k + 1] > edges[k]]
 
 
 def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
@@ -94,15 +101,17 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
     link = cfg.link_frac * w
     bands = band_peaks(mask, cfg)
     # a peak with no partner in the band below (or above) is a weed or a clod, not a row
+    segments = []
     for (ya, xa), (yb, xb) in zip(bands[:-1], bands[1:]):
         if not len(xa) or not len(xb):
             continue
         d = np.abs(xa[:, None] - xb[None, :])
-        for i in range(len(xa)):
-            j = int(np.argmin(d[i]))
-            if d[i, j] < link:
-                cv2.line(out, (int(round(xa[i])), int(round(ya))),
-                         (int(round(xb[j])), int(round(yb))), 255, thick)
+        j = d.argmin(axis=1)
+        ok = d[np.arange(len(xa)), j] < link
+        for x0, x1 in zip(xa[ok], xb[j[ok]]):
+            segments.append(((round(x0), round(ya)), (round(x1), round(yb))))
+    if segments:  # one polylines call draws each 2-point segment exactly as cv2.line does
+        cv2.polylines(out, np.array(segments, np.int32), False, 255, thick)
     return out
 
 

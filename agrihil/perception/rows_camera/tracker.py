@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from agrihil.perception.rows_camera.lines import RowFit, iou_2d
+from agrihil.perception.rows_camera.lines import RowFit, iou_2d_many
 
 # seed 000 eq. 13
 A = np.eye(6)
@@ -52,23 +52,19 @@ class Track:
     missed: int = 0
     row: RowFit | None = None  # the last detection matched
 
-    def box(self) -> tuple[float, float, float, float]:
-        """The predicted line's box (x, y, w, h): its end points at μy ± h/2."""
-        mx, my, a, h = self.x[:4]
-        xs = (mx - a * h / 2, mx + a * h / 2)
-        return (min(xs), my - h / 2, abs(xs[1] - xs[0]) + 1.0, max(h, 1.0))
-
 
 def measurement(r: RowFit) -> np.ndarray:
     mx, my = r.centroid
     return np.array([mx, my, r.slope, r.y_bottom - r.y_top])
 
 
-def line_box(r: RowFit) -> tuple[float, float, float, float]:
-    """The detection's line box in the same terms as :meth:`Track.box`."""
-    mx, my, a, h = measurement(r)
-    xs = (mx - a * h / 2, mx + a * h / 2)
-    return (min(xs), my - h / 2, abs(xs[1] - xs[0]) + 1.0, max(h, 1.0))
+def line_boxes(m: np.ndarray) -> np.ndarray:
+    """The line boxes (x, y, w, h) of (μx, μy, a, h) rows of ``m`` (a track's prediction or
+    a detection): the line's end points at μy ± h/2; (n, 4)."""
+    mx, my, a, h = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
+    x0, x1 = mx - a * h / 2, mx + a * h / 2
+    return np.column_stack([np.minimum(x0, x1), my - h / 2, np.abs(x1 - x0) + 1.0,
+                            np.maximum(h, 1.0)])
 
 
 @dataclass
@@ -84,13 +80,14 @@ class RowTracker:
                           c.q_vel_px]) ** 2
         self.R = np.diag([c.r_pos_px, c.r_pos_px, c.r_slope, c.r_extent_px]) ** 2
 
-    def cost(self, t: Track, r: RowFit) -> float:
-        """Seed 000 eq. 14."""
+    def costs(self, rows: list[RowFit]) -> np.ndarray:
+        """Seed 000 eq. 14 of every track (rows) against every detection (columns)."""
         b1, b2, b3 = self.cfg.betas
-        z = measurement(r)
-        iou = iou_2d(t.box(), line_box(r))
-        dist = float(np.hypot(t.x[0] - z[0], t.x[1] - z[1])) / self.width
-        return b1 * (1.0 - iou) + b2 * dist + b3 * abs(float(t.x[2] - z[2]))
+        xt = np.array([t.x[:4] for t in self.tracks])
+        z = np.array([measurement(r) for r in rows])
+        iou = iou_2d_many(line_boxes(xt), line_boxes(z))
+        dist = np.hypot(xt[:, None, 0] - z[None, :, 0], xt[:, None, 1] - z[None, :, 1]) / self.width
+        return b1 * (1.0 - iou) + b2 * dist + b3 * np.abs(xt[:, None, 2] - z[None, :, 2])
 
     def _new(self, r: RowFit) -> Track:
         x = np.zeros(6)
@@ -111,7 +108,7 @@ class RowTracker:
         matched_t: set[int] = set()
         matched_r: set[int] = set()
         if self.tracks and rows:
-            C = np.array([[self.cost(t, r) for r in rows] for t in self.tracks])
+            C = self.costs(rows)
             ti, ri = linear_sum_assignment(C)
             for i, j in zip(ti, ri):
                 if C[i, j] > self.cfg.max_cost:
