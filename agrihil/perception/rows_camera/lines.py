@@ -301,7 +301,9 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     The pairwise scan, with :func:`same_row` of every pair computed at once at the start
     of each pass (:func:`same_row_pairs`, the same tests on arrays) and again for a line
     against the later ones when it grows (a pass reads only those of its row); only pairs
-    that pass are refitted, in the order the scan tries them, so the result is the scan's."""
+    that pass are refitted, in the order the scan tries them, so the result is the scan's.
+    A grown line is refitted from its parts' summed moments (:func:`_moments`) and boxes;
+    its pixels are joined once, at the end."""
     if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
     pad = cfg.expand_px_frac * width
@@ -309,6 +311,9 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     n = len(rows)
     props = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
     mom = _moments(rows, width)
+    ext = np.array([(r.pixels[:, 0].min(), r.pixels[:, 0].max(), r.y_top, r.y_bottom)
+                    for r in rows]).reshape(-1, 4)
+    parts = [[r.pixels] for r in rows]
     alive = np.ones(n, bool)
     changed = True
     while changed:
@@ -319,12 +324,14 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
             while alive[i]:
                 later = np.flatnonzero(same[i, j + 1:] & alive[j + 1:]) + j + 1
                 for j in later:
-                    lo = min(rows[i].y_top, rows[j].y_top)
-                    hi = max(rows[i].y_bottom, rows[j].y_bottom) - 1.0  # the pixels' last y
+                    lo = min(ext[i, 2], ext[j, 2])
+                    hi = max(ext[i, 3], ext[j, 3]) - 1.0  # the pixels' last y
                     if _one_curve(mom[i] + mom[j], hi - lo, cfg, width):
                         mom[i] += mom[j]
-                        rows[i] = fit(np.vstack([rows[i].pixels, rows[j].pixels]), cfg, pad)
-                        props[i] = _props(rows[i])
+                        ext[i] = (min(ext[i, 0], ext[j, 0]), max(ext[i, 1], ext[j, 1]),
+                                  lo, hi + 1.0)
+                        parts[i] += parts[j]
+                        props[i] = _grown_props(mom[i], ext[i], pad, width)
                         same[i, i + 1:] = same_row_pairs(props[i:i + 1], props[i + 1:], cfg,
                                                          width)[0]
                         alive[j] = False  # the grown line goes on along the row; the outer
@@ -332,7 +339,30 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
                         break
                 else:
                     break
-    return [r for r, a in zip(rows, alive) if a]
+    return [rows[i] if len(parts[i]) == 1 else _grown_row(props[i], ext[i], parts[i])
+            for i in np.flatnonzero(alive)]
+
+
+def _grown_props(m: np.ndarray, ext: np.ndarray, pad: float, width: int) -> np.ndarray:
+    """:func:`_props` of a merged line from its summed moments (t = y/W − 0.5) and its
+    pixels' extent (x min, x max, y top, y bottom): :func:`fit` without the pixels."""
+    n, s1, s2, _, _, sx, stx, _, _ = m
+    tm, xm = s1 / n, sx / n
+    stt = s2 - s1 * tm
+    alpha = (stx - s1 * xm) / stt if stt > 1e-12 * n else 0.0  # eq. 2, in t
+    a = alpha / width
+    ym = (tm + 0.5) * width
+    b = xm - a * ym
+    x0, x1, y0, y_bottom = ext
+    y1 = y_bottom - 1.0
+    return np.array([x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad,
+                     math.degrees(math.atan(a)), xm, ym, a, b, y_bottom - y0])
+
+
+def _grown_row(props: np.ndarray, ext: np.ndarray, parts: list[np.ndarray]) -> RowFit:
+    bx, by, bw, bh, _, cx, cy, a, b, _ = (float(v) for v in props)
+    return RowFit(np.array([a, b]), (a, b), float(ext[2]), float(ext[3]), np.vstack(parts),
+                  (bx, by, bw, bh), (cx, cy))
 
 
 _PROPS = ("bx", "by", "bw", "bh", "angle", "cx", "cy", "a", "b", "extent")
@@ -388,20 +418,22 @@ def _one_curve(m: np.ndarray, y_span: float, cfg: LineConfig, width: int) -> boo
     squared residual is Σx² − cᵀb of the normal equations A c = b."""
     if cfg.merge_rms_frac <= 0:
         return True
-    n, s1, s2, s3, s4, sx, stx, st2x, sxx = m
-    if y_span > 20:
-        A = np.array([[s4, s3, s2], [s3, s2, s1], [s2, s1, n]])
-        b = np.array([st2x, stx, sx])
+    n, s1, s2, s3, s4, sx, stx, st2x, sxx = (float(v) for v in m)
+    explained = sx * sx / n  # x = mean: every pixel on one image row
+    if y_span > 20:  # Cramer's rule on the symmetric 3 × 3 system (numpy's solve costs more)
+        m00, m01, m02 = s2 * n - s1 * s1, s3 * n - s2 * s1, s3 * s1 - s2 * s2
+        det = s4 * m00 - s3 * m01 + s2 * m02
+        if abs(det) > 1e-12 * n ** 3:
+            c2 = (st2x * m00 - s3 * (stx * n - s1 * sx) + s2 * (stx * s1 - s2 * sx)) / det
+            c1 = (s4 * (stx * n - s1 * sx) - st2x * m01 + s2 * (s3 * sx - s2 * stx)) / det
+            c0 = (s4 * (s2 * sx - s1 * stx) - s3 * (s3 * sx - s2 * stx) + st2x * m02) / det
+            explained = c2 * st2x + c1 * stx + c0 * sx
     else:
-        A = np.array([[s2, s1], [s1, n]])
-        b = np.array([stx, sx])
-    try:
-        c = np.linalg.solve(A, b)
-    except np.linalg.LinAlgError:  # every pixel on one image row: the line is x = mean
-        c = np.array([0.0, sx / n])
-        b = np.array([stx, sx])
-    sse = max(0.0, float(sxx - c @ b))
-    return math.sqrt(sse / n) <= cfg.merge_rms_frac * width
+        det = s2 * n - s1 * s1
+        if det > 1e-12 * n * n:
+            c1, c0 = (stx * n - s1 * sx) / det, (s2 * sx - s1 * stx) / det
+            explained = c1 * stx + c0 * sx
+    return math.sqrt(max(0.0, sxx - explained) / n) <= cfg.merge_rms_frac * width
 
 
 def direction_filter(lines: list[RowFit], cfg: LineConfig) -> list[RowFit]:

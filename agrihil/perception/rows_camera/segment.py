@@ -108,10 +108,11 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
         d = np.abs(xa[:, None] - xb[None, :])
         j = d.argmin(axis=1)
         ok = d[np.arange(len(xa)), j] < link
-        for x0, x1 in zip(xa[ok], xb[j[ok]]):
-            segments.append(((round(x0), round(ya)), (round(x1), round(yb))))
+        x0, x1 = xa[ok], xb[j[ok]]
+        segments.append(np.column_stack([x0, np.full_like(x0, ya), x1, np.full_like(x1, yb)]))
     if segments:  # one polylines call draws each 2-point segment exactly as cv2.line does
-        cv2.polylines(out, np.array(segments, np.int32), False, 255, thick)
+        ends = np.rint(np.vstack(segments)).astype(np.int32)  # half to even, as round()
+        cv2.polylines(out, list(ends.reshape(-1, 2, 2)), False, 255, thick)
     return out
 
 
