@@ -9,11 +9,14 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.ndimage import gaussian_filter1d
+from scipy.signal import find_peaks
 
 from agrihil.perception.rows_camera.lines import (
     LineConfig, RowFit, ablation_configs, deduplicate, fit, fit_rows, h_iou, iou_2d, merge,
     same_row, same_row_pairs,
 )
+from agrihil.perception.rows_camera.segment import ClassicalConfig, band_peaks
 from agrihil.perception.rows_camera.tracker import RowTracker
 
 W = 320
@@ -236,3 +239,29 @@ def test_rows_camera_is_a_pipeline_on_the_camera_fusion_syncs():
     comps = PIPELINES["rows_camera"][2](veh)
     assert [type(c) for c in comps] == [CameraRowsComponent]
     assert comps[0].rgbd_topic == "/fusion/sync/camera/rgbd"
+
+
+def test_band_peaks_are_each_bands_own_find_peaks_even_with_twin_peaks():
+    # all bands go through one find_peaks call; two exactly equal peaks closer than the
+    # distance rule (mirror-image rows, as renders give) must still resolve as a band's own
+    # call resolves them
+    cfg = ClassicalConfig()
+    rng = np.random.default_rng(5)
+    masks = [(rng.random((108, 192)) > 0.93).astype(np.uint8) * 255 for _ in range(3)]
+    twin = np.zeros((108, 192), np.uint8)
+    twin[:, 28:31] = twin[:, 60:64] = 255
+    twin[:, 128] = twin[:, 133] = 255
+    for m in masks + [twin]:
+        h, w = m.shape
+        edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
+        sigma = max(1.0, cfg.sigma_frac * w)
+        cum = np.vstack([np.zeros((1, w)), np.cumsum(m > 0, axis=0, dtype=np.float64)])
+        prof = gaussian_filter1d((cum[edges[1:]] - cum[edges[:-1]]) / np.diff(edges)[:, None],
+                                 sigma, axis=1, mode="nearest")
+        want = [find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
+                           height=cfg.min_fill, distance=max(1, int(2 * sigma)))[0]
+                for p in prof]
+        got = band_peaks(m, cfg)
+        assert len(got) == len(want)
+        for (_, x), ref in zip(got, want):
+            assert x.tolist() == ref.tolist()

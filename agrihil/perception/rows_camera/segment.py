@@ -76,18 +76,38 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     # 320-px profile): the profiles end to end, each followed by a run of a value above any
     # profile. The run stops the prominence search like the array's end does, its own
     # "peaks" fail the height bound, and it is ``distance`` long, so no band's peak can
-    # suppress another band's. Per band the peaks are exactly what one call per band finds.
+    # suppress another band's. The distance rule ranks peaks by height with an unstable
+    # sort, so where two peaks of one band are exactly as high (symmetric renders) the
+    # order of a long array may differ from a band's own: those bands get their own call,
+    # and per band the peaks are exactly what one call per band finds.
     distance = max(1, int(2 * sigma))
     wall = 4.0  # profiles are plant fractions in [0, 1]
-    padded = np.full((cfg.bands, w + distance), wall)
+    stride = w + distance
+    padded = np.full((cfg.bands, stride), wall)
     padded[:, :w] = prof
     floor = cfg.prominence * np.maximum(prof.max(axis=1), 1e-6)  # each band's own bar
-    peaks, _ = find_peaks(padded.ravel(), prominence=(np.repeat(floor, w + distance), None),
-                          height=(cfg.min_fill, wall / 2), distance=distance)
-    band, x = np.divmod(peaks, w + distance)
+    flat = padded.ravel()
+    height = (cfg.min_fill, wall / 2)
+    peaks, _ = find_peaks(flat, prominence=(np.repeat(floor, stride), None), height=height,
+                          distance=distance)
+    cand, c = find_peaks(flat, height=height)  # what the distance rule ranks
+    order = np.lexsort((c["peak_heights"], cand // stride))
+    hb, hh = (cand // stride)[order], c["peak_heights"][order]
+    tied = set(hb[1:][(hb[1:] == hb[:-1]) & (hh[1:] == hh[:-1])].tolist())
+    band, x = np.divmod(peaks, stride)
     split = np.searchsorted(band, np.arange(cfg.bands + 1))
-    return [(0.5 * (edges[k] + edges[k + 1]), x[split[k]:split[k + 1]].astype(np.float64))
-            for k in range(cfg.bands) if edges[k + 1] > edges[k]]
+    out = []
+    for k in range(cfg.bands):
+        if edges[k + 1] <= edges[k]:
+            continue
+        if k in tied:
+            p = prof[k]
+            xs, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
+                               height=cfg.min_fill, distance=distance)
+        else:
+            xs = x[split[k]:split[k + 1]]
+        out.append((0.5 * (edges[k] + edges[k + 1]), xs.astype(np.float64)))
+    return out
 
 
 def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
