@@ -39,10 +39,10 @@ def log(tmp_path_factory) -> Path:
     return d / "rec"
 
 
-def _calibrate(log: Path, tmp: Path, command: str, *extra: str) -> dict:
+def _calibrate(log: Path, tmp: Path, command: str, *extra: str, passed: bool = True) -> dict:
     r = run_cli("calibrate", command, "--from", str(log), "--out", str(tmp / "cal.yaml"),
                 "--json", *extra)
-    assert r.exit_code == 0, r.output
+    assert r.exit_code == (0 if passed else 1), r.output
     return json.loads(r.output.strip().splitlines()[-1])
 
 
@@ -54,18 +54,23 @@ def test_lidar_mount_finds_the_injected_error(log, tmp_path):
     # an earlier command's entry in the file is kept
     (tmp_path / "cal.yaml").write_text(yaml.safe_dump(CalibrationFile(
         devices={"ahrs": _entry(1, roll_deg=0.1)}).model_dump(exclude_none=True)))
-    out = _calibrate(log, tmp_path, "lidar-mount")
-    f = out["figures"]
-    # 1.5 s standing, then driving (GNSS speed): both give the pose, and they agree
+    out = _calibrate(log, tmp_path, "lidar-mount", "--keep-failed", passed=False)
+    f, value, limit = out["figures"], out["by_method"]["value"], out["by_method"]["limit"]
+    # 1.5 s standing, then driving (GNSS speed): both give the pose, and they agree within
+    # the tolerance plus their difference's noise
     assert f["standing_pitch_deg"] == pytest.approx(f["driving_pitch_deg"], abs=0.1)
-    assert out["by_method"]["limit"]["standing_vs_driving_height_mm"] == 5.0
+    assert 5.0 < limit["standing_vs_driving_height_mm"] < 10.0
+    # 35 scans: every figure is within its tolerance, but a 0.3° scatter per scan cannot
+    # repeat the pitch within 0.05° (its halves' 95 % bound is ~0.2°): the verdict says so
+    failed = {k for k in value if value[k] > limit[k]}
+    assert failed == {"halves_95_pitch_deg"}, (value, limit)
     # the config is off by 12 mm, 0.8° and -0.5°; the fit lands near the truth
     assert f["height_m"] == pytest.approx(_true("front_lidar", "z_m"), abs=0.005)
     assert f["pitch_deg"] == pytest.approx(_true("front_lidar", "pitch_deg"), abs=0.15)
     assert f["roll_deg"] == pytest.approx(_true("front_lidar", "roll_deg"), abs=0.1)
     cal = yaml.safe_load((tmp_path / "cal.yaml").read_text())
     entry = cal["devices"]["front_lidar"]
-    assert cal["format"] == "agrihil-calibration" and entry["passed"] is True
+    assert cal["format"] == "agrihil-calibration" and entry["passed"] is False
     assert set(cal["devices"]) == {"ahrs", "front_lidar"}
     assert entry["mount"]["pitch_deg"] == pytest.approx(f["pitch_deg"], abs=1e-3)
     assert set(entry["thresholds"]) <= set(entry["residuals"])
@@ -216,6 +221,49 @@ def test_lidar_mount_on_a_synthetic_step_recovers_the_pose():
     r = lidar_mount.calibrate(_flat_scans(10, True), "lidar", Mount(z_m=1.0, pitch_deg=45))
     assert r.estimates["height_m"] == pytest.approx(1.2, abs=0.005)
     assert r.estimates["pitch_deg"] == pytest.approx(50.0, abs=0.1)
+
+
+def test_repeatability_check_takes_the_halves_95_bound_not_one_draw():
+    """Seed 1002's lidar pitch: per-scan scatter 0.3°, its halves 0.15° apart by chance
+    (3σ of their difference), the whole within 0.06° of the truth — a good calibration
+    that the halves' one difference failed. Twice the scatter does fail."""
+    from agrihil.calibration.verdict import height_pitch_roll
+
+    rng = np.random.default_rng(7)
+    n = 200
+    h, r, rms = np.full(n, 1.23), np.full(n, 1.25), np.full(n, 12.0)
+    p = 55.3 + rng.normal(0, 0.3, n) + np.where(np.arange(n) < n // 2, 0.075, -0.075)
+
+    def check(pitch: np.ndarray) -> tuple[float, bool]:
+        res = height_pitch_roll("lidar-mount", "lidar", Mount(z_m=1.2, pitch_deg=54.5), h, pitch,
+                                r, rms, "line_rms", 25.0, "scan_lines_count")
+        c = next(c for c in res.checks if c.name == "halves_95_pitch_deg")
+        return res.residuals["halves_pitch_deg"], c.ok
+
+    halves, ok = check(p)
+    assert halves > 0.12 and ok
+    assert not check(55.3 + 2 * (p - 55.3))[1]
+
+
+def test_standing_vs_driving_allows_a_short_standstills_noise_not_a_moved_mount():
+    """30 standing scans (3 s) average the pitch to ~0.055°: seeds 1002/1003 stood 0.10° and
+    0.11° off a driving pitch within 0.02° of the truth. A bracket that sags 0.4° when
+    driving still fails."""
+    from agrihil.calibration.verdict import Result
+
+    rng = np.random.default_rng(3)
+    moving = np.arange(200) >= 30
+
+    def check(shift_deg: float) -> bool:
+        arr = {"height_m": 1.23 + rng.normal(0, 0.0036, 200), "roll_deg": 1.25 + rng.normal(0, 0.055, 200),
+               "pitch_deg": 55.3 + rng.normal(0, 0.3, 200) + np.where(moving, shift_deg, 0.0)}
+        arr["pitch_deg"][:30] += 0.11 - (arr["pitch_deg"][:30].mean() - 55.3)  # stood 0.11° off
+        res = Result("lidar-mount", "lidar", {})
+        lidar_mount._standing_vs_driving(res, arr, moving)
+        return next(c for c in res.checks if c.name == "standing_vs_driving_pitch_deg").ok
+
+    assert check(0.0)
+    assert not check(-0.4)
 
 
 def test_lidar_mount_without_ground_is_refused():

@@ -32,6 +32,7 @@ import numpy as np
 
 from agrihil.calibration.verdict import (
     ANGLE_TOLERANCE_DEG, HEIGHT_TOLERANCE_MM, Check, Refusal, Result, height_pitch_roll, robust_mean,
+    standard_error,
 )
 from agrihil.config import Mount
 
@@ -177,16 +178,24 @@ def calibrate(scans: list[tuple[np.ndarray, float, float]], device: str, configu
 
 
 def _standing_vs_driving(res: Result, arr: dict[str, np.ndarray], moving: np.ndarray) -> None:
-    """Estimates from the standing and the driving scans, and a check that they agree."""
+    """Estimates from the standing and the driving scans, and a check that they agree: that
+    the mount does not move when the vehicle drives (a sagging bracket, a squatting frame)
+    by more than the tolerance. The limit is the tolerance plus the difference's own noise
+    at 95 % (1.96 · √(SE_standing² + SE_driving²)): a 3 s standstill is ~30 scans, its
+    mean pitch good to ~0.06° on its own, so a bare tolerance of 0.1° failed two good
+    calibrations in five (seeds 1002 and 1003: 0.100° and 0.108°, driving within 0.02° of
+    the truth). That the estimate itself is precise enough is the halves check's job."""
     if min(moving.sum(), (~moving).sum()) < 3:
         return
     limits = {"height_m": HEIGHT_TOLERANCE_MM / 1000, "pitch_deg": ANGLE_TOLERANCE_DEG,
               "roll_deg": ANGLE_TOLERANCE_DEG}
     for k, lim in limits.items():
-        still, drive = robust_mean(arr[k][~moving]), robust_mean(arr[k][moving])
+        a, b = arr[k][~moving], arr[k][moving]
+        still, drive = robust_mean(a), robust_mean(b)
+        noise = 1.96 * math.hypot(standard_error(a), standard_error(b))
         scale, unit = (1000.0, "mm") if k == "height_m" else (1.0, "deg")
         name = k.removesuffix("_m").removesuffix("_deg")
         res.estimates[f"standing_{name}_{unit}"] = still * scale
         res.estimates[f"driving_{name}_{unit}"] = drive * scale
         res.checks.append(Check(f"standing_vs_driving_{name}_{unit}", abs(still - drive) * scale,
-                                lim * scale))
+                                round((lim + noise) * scale, 6)))
