@@ -116,8 +116,9 @@ def _run(log: Path, method: str, device: str, mount: object) -> dict[str, float]
     if method == "time-offsets":
         t, _, gyro = logdata.imu(log, "ahrs")
         rate = gyro @ CFG.devices["ahrs"].mount.pose().rotation()[2]
-        r = time_offsets.calibrate(t, rate, *logdata.headings(log, device)[:2], device,
-                                   logdata.headings(log, device)[2])
+        th, yaw, sigma = logdata.headings(log, device)
+        r = time_offsets.calibrate(t, rate, th, yaw, device, sigma,
+                                   heading_quality=logdata.quality_at(log, device, th))
     elif method == "lidar-mount":
         sweeps, stamps = logdata.scans(log, device)
         r = lidar_mount.calibrate(sweeps, device, mount, moving=logdata.moving_at(log, CFG, stamps))

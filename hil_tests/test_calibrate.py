@@ -609,6 +609,25 @@ def test_time_offsets_finds_a_late_gnss_heading():
     assert r.passed
 
 
+def test_time_offsets_uses_only_rtk_fixed_headings_of_a_receiver_without_sigma():
+    """NMEA HDT carries no σ: the fix quality picks the RTK-fixed stretch. The float
+    heading before it (ten times noisier) set most of the lag's error (seeds 1001 and 1004
+    failed their halves check on it, 5.6 and 9.3 ms)."""
+    from agrihil.calibration import time_offsets
+    from agrihil.messages import FixQuality
+
+    t, rate, th, heading = _weave(0.060)
+    float_ = th < 5e9
+    rng = np.random.default_rng(4)
+    noisy = heading + np.where(float_, rng.normal(0, 0.06, len(th)), rng.normal(0, 0.001, len(th)))
+    quality = np.where(float_, int(FixQuality.RTK_FLOAT), int(FixQuality.RTK_FIXED))
+    good = time_offsets.calibrate(t, rate, th, noisy, "gnss", np.full(len(th), np.nan),
+                                  heading_quality=quality)
+    every = time_offsets.calibrate(t, rate, th, noisy, "gnss", np.full(len(th), np.nan))
+    assert abs(good.time_offset_ms - 60.0) < 1.0 < abs(every.time_offset_ms - 60.0)
+    assert good.passed
+
+
 def test_time_offsets_on_a_straight_drive_is_refused():
     from agrihil.calibration import time_offsets
 

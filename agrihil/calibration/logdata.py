@@ -172,6 +172,21 @@ def headings(log: Path, device: str, progress: bool = False
     return np.asarray(t, np.int64), np.asarray(yaw, float), np.asarray(sig, float)
 
 
+def quality_at(log: Path, device: str, stamps: np.ndarray) -> np.ndarray:
+    """The fix quality of /<device>/fix_extras in force at each stamp (the last one at or
+    before it; ``FixQuality.NONE`` before the first)."""
+    t, q = [], []
+    for m in bagio.iter_messages(log, [f"/{device}/fix_extras"]):
+        t.append(rosmsgs.stamp_of(m.msg.header))
+        q.append(int(m.msg.quality))
+    if not t:
+        return np.zeros(len(stamps), int)
+    order = np.argsort(t, kind="stable")
+    ts, qs = np.asarray(t, np.int64)[order], np.asarray(q, int)[order]
+    i = np.searchsorted(ts, np.asarray(stamps, np.int64), side="right") - 1
+    return np.where(i >= 0, qs[np.clip(i, 0, None)], 0)
+
+
 def fixes(log: Path, device: str, progress: bool = False) -> dict[str, np.ndarray]:
     """Stamps, latitude/longitude/altitude, fix quality, speed and track (rad ENU true, NaN
     unknown) of /<device>/fix with its /<device>/fix_extras, and the dual-antenna heading

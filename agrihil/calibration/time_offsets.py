@@ -5,7 +5,10 @@ normalised cross-correlation of yaw rates with sub-sample refinement).
 The AHRS gyro's yaw rate (through its mount, so the rate is base_link's) is the reference:
 its own latency is what clock sync cannot see either, so offsets are relative to it. The
 dual-antenna GNSS heading is differentiated into a yaw rate (``heading_rate``), from the
-stretch where the receiver reports its best heading σ (RTK fixed) only. The lag is
+stretch where the receiver reports its best heading σ (RTK fixed) only — or, from a receiver
+that sends no σ (NMEA HDT), where its fix is RTK fixed: an RTK-float heading is ten times
+noisier, so the few seconds of float before the fix would otherwise set the lag's error
+(1.9 ms of it over a 38 s weave, against 0.6 ms from the fixed stretch). The lag is
 estimated on each half of the recording too; their difference is the repeatability check.
 """
 
@@ -15,6 +18,7 @@ import numpy as np
 
 from agrihil.calibration.verdict import Check, Refusal, Result
 from agrihil.fusion.time_offset import estimate_lag, heading_rate
+from agrihil.messages import FixQuality
 
 TOLERANCE_MS = 5.0
 GRID_S = 0.002  # fusion's online default is 5 ms; a calibration can afford a finer grid
@@ -30,13 +34,17 @@ def _lag(ta: np.ndarray, a: np.ndarray, tb: np.ndarray, b: np.ndarray, device: s
     return est.lag_s * 1000.0, est.correlation
 
 
-def best_headings(t: np.ndarray, yaw: np.ndarray, sigma: np.ndarray | None
-                  ) -> tuple[np.ndarray, np.ndarray]:
+def best_headings(t: np.ndarray, yaw: np.ndarray, sigma: np.ndarray | None,
+                  quality: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """The headings of the receiver's best fix (RTK fixed reports a tenth of float's σ),
-    from the first to the last of them: a float stretch's noise would swamp the rate."""
-    if sigma is None or not np.isfinite(sigma).any():
+    from the first to the last of them: a float stretch's noise would swamp the rate.
+    Without a σ, ``quality`` (the fix quality at each heading's stamp) picks RTK fixed."""
+    if sigma is not None and np.isfinite(sigma).any():
+        good = np.isfinite(sigma) & (sigma <= 2.0 * np.nanmin(sigma))
+    elif quality is not None and (np.asarray(quality) == FixQuality.RTK_FIXED).any():
+        good = np.asarray(quality) == FixQuality.RTK_FIXED
+    else:
         return t, yaw
-    good = np.isfinite(sigma) & (sigma <= 2.0 * np.nanmin(sigma))
     idx = np.flatnonzero(good)
     keep = np.zeros(len(t), bool)
     keep[idx[0]:idx[-1] + 1] = good[idx[0]:idx[-1] + 1]
@@ -45,13 +53,15 @@ def best_headings(t: np.ndarray, yaw: np.ndarray, sigma: np.ndarray | None
 
 def calibrate(t_imu: np.ndarray, yaw_rate: np.ndarray, t_heading: np.ndarray,
               heading: np.ndarray, device: str, heading_sigma: np.ndarray | None = None,
-              reference: str = "ahrs") -> Result:
+              reference: str = "ahrs", heading_quality: np.ndarray | None = None) -> Result:
     """The lag of ``device``'s heading behind the AHRS's (``reference``) yaw rate
-    (``heading_sigma``: the receiver's own σ per heading, to keep its best stretch)."""
+    (``heading_sigma``: the receiver's own σ per heading, ``heading_quality``: its fix
+    quality there, to keep its best stretch)."""
     if len(t_imu) < 100:
         raise Refusal(f"{reference}: the recording has {len(t_imu)} IMU samples of "
                       f"/{reference}/imu (100 needed); record the AHRS too")
-    t_heading, heading = best_headings(np.asarray(t_heading), np.asarray(heading), heading_sigma)
+    t_heading, heading = best_headings(np.asarray(t_heading), np.asarray(heading), heading_sigma,
+                                       heading_quality)
     if len(t_heading) < 20:
         raise Refusal(f"{device}: the recording has no dual-antenna headings of /{device}/heading")
     inside = (t_imu >= t_heading[0]) & (t_imu <= t_heading[-1])

@@ -386,7 +386,7 @@ def time_offsets(
     import numpy as np
 
     from agrihil.calibration import time_offsets as to
-    from agrihil.calibration.logdata import headings, imu, pick_device
+    from agrihil.calibration.logdata import headings, imu, pick_device, quality_at
 
     log = _source("time-offsets", log, config, emulate, duration, out, as_json)
     v = _vehicle(log, config)
@@ -395,6 +395,7 @@ def time_offsets(
     t, _, gyro = imu(log, ahrs, progress=not as_json)
     yaw_rate = gyro @ v.devices[ahrs].mount.pose().rotation()[2]  # base_link's yaw rate
     th, yaw, sigma = headings(log, dev, progress=not as_json)
-    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev, sigma, reference=ahrs)
+    result = to.calibrate(t, np.asarray(yaw_rate), th, yaw, dev, sigma, reference=ahrs,
+                          heading_quality=quality_at(log, dev, th))
     _finish(result, v, out, report, technician, serial, keep_failed, as_json,
             {"log": str(log), "reference": ahrs})
