@@ -65,9 +65,6 @@ class Handle:
     def cancel(self) -> None:
         self.cancelled = True
 
-    def __lt__(self, other: Handle) -> bool:
-        return (self.when_ns, self.seq) < (other.when_ns, other.seq)
-
 
 @dataclass(frozen=True, slots=True)
 class HandlerError:
@@ -86,7 +83,10 @@ class Scheduler(ABC):
         self.strict = strict
         self.errors: list[HandlerError] = []
         self.error_count = 0
-        self._heap: list[Handle] = []
+        # (when_ns, seq, handle): tuples compare in C, and seq is unique, so the handle itself
+        # is never compared and equal times keep their scheduling order (a Handle.__lt__ in
+        # Python cost a demo 13 s of its 60)
+        self._heap: list[tuple[int, int, Handle]] = []
         self._seq = itertools.count()
         self._stop = False
 
@@ -124,7 +124,7 @@ class Scheduler(ABC):
 
     # -- internals -------------------------------------------------------------------
     def _push(self, h: Handle) -> None:
-        heapq.heappush(self._heap, h)
+        heapq.heappush(self._heap, (h.when_ns, h.seq, h))
 
     def _wake(self) -> None:
         pass
@@ -166,10 +166,9 @@ class LockstepScheduler(Scheduler):
         self._stop = False
         heap = self._heap
         while heap and not self._stop:
-            h = heap[0]
-            if until_ns is not None and h.when_ns > until_ns:
+            if until_ns is not None and heap[0][0] > until_ns:
                 break
-            heapq.heappop(heap)
+            h = heapq.heappop(heap)[2]
             if h.cancelled:
                 continue
             if h.when_ns > self.sim_clock.now_ns():
@@ -179,7 +178,7 @@ class LockstepScheduler(Scheduler):
             self.sim_clock.advance_to(until_ns)
 
     def pending(self) -> int:
-        return sum(1 for h in self._heap if not h.cancelled)
+        return sum(1 for _, _, h in self._heap if not h.cancelled)
 
 
 class LiveScheduler(Scheduler):
@@ -194,7 +193,7 @@ class LiveScheduler(Scheduler):
 
     def _push(self, h: Handle) -> None:
         with self._cv:
-            heapq.heappush(self._heap, h)
+            heapq.heappush(self._heap, (h.when_ns, h.seq, h))
             self._cv.notify()
 
     def _wake(self) -> None:
@@ -224,13 +223,13 @@ class LiveScheduler(Scheduler):
     def _next_due(self, until_ns: int | None) -> Handle | None:
         """Pop the next due event, or wait (bounded) and return None."""
         now = self.clock.now_ns()
-        while self._heap and self._heap[0].cancelled:
+        while self._heap and self._heap[0][2].cancelled:
             heapq.heappop(self._heap)
         deadline = until_ns if until_ns is not None else now + NS_PER_S
-        if self._heap and self._heap[0].when_ns <= now:
-            return heapq.heappop(self._heap)
+        if self._heap and self._heap[0][0] <= now:
+            return heapq.heappop(self._heap)[2]
         if self._heap:
-            deadline = min(deadline, self._heap[0].when_ns)
+            deadline = min(deadline, self._heap[0][0])
         if deadline > now and not self._stop:
             self._cv.wait(timeout=(deadline - now) / NS_PER_S)
         return None

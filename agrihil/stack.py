@@ -26,16 +26,15 @@ from agrihil.control.rows_follow import RowFollower
 from agrihil.control.safety import SafetySupervisor
 from agrihil.errors import UserError
 from agrihil.fusion.components import fusion_components, synced
-from agrihil.perception.leader.component import LeaderComponent
-from agrihil.perception.monitoring.component import MonitoringComponent
-from agrihil.perception.monitoring.registry import make_segmenter
-from agrihil.perception.rows_camera.component import CameraRowsComponent
-from agrihil.perception.rows_camera.detector import CameraRowsConfig
 from agrihil.perception.rows_gridmap import GridMapRowsComponent
 from agrihil.perception.rows_lidar import LidarRowsComponent
 from agrihil.runtime import Component
 
 Factory = Callable[[Vehicle], list[Component]]
+
+# The camera-rows, leader and monitoring pipelines are imported in their factories: they pull
+# in scipy.signal/stats and their models (seconds of CPU), which a vehicle without them (the
+# demo's strawberry robot) never needs.
 
 
 def _rows_lidar(vehicle: Vehicle) -> list[Component]:
@@ -59,6 +58,9 @@ def _rows_camera(vehicle: Vehicle) -> list[Component]:
     cam = _first_camera(vehicle)
     if cam is None:
         raise UserError(f"pipeline rows_camera: vehicle {vehicle.name!r} has no camera device")
+    from agrihil.perception.rows_camera.component import CameraRowsComponent
+    from agrihil.perception.rows_camera.detector import CameraRowsConfig
+
     cfg = CameraRowsConfig(segmentation=vehicle.rows_camera.method)
     return [CameraRowsComponent(synced(f"/{cam}/rgbd"), cfg)]
 
@@ -69,6 +71,8 @@ def _leader(vehicle: Vehicle) -> list[Component]:
     if name is None or name not in vehicle.devices:
         raise UserError(f"pipeline leader: vehicle {vehicle.name!r} has no camera "
                         f"{'named ' + repr(name) if name else 'device'}")
+    from agrihil.perception.leader.component import LeaderComponent
+
     try:
         return [LeaderComponent(synced(f"/{name}/rgbd"), vehicle.devices[name].mount.pose(),
                                 vehicle.leader)]
@@ -81,6 +85,9 @@ def _monitoring(vehicle: Vehicle) -> list[Component]:
     camera = _first_camera(vehicle)
     if camera is None:
         raise UserError(f"pipeline monitoring: vehicle {vehicle.name!r} has no RGB-D camera")
+    from agrihil.perception.monitoring.component import MonitoringComponent
+    from agrihil.perception.monitoring.registry import make_segmenter
+
     return [MonitoringComponent(camera, make_segmenter(vehicle.monitoring.segmenter))]
 
 

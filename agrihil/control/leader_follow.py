@@ -34,7 +34,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.signal import savgol_filter
 
 from agrihil.config import Vehicle
 from agrihil.messages import (
@@ -141,6 +140,10 @@ def smooth_path(points_xy: np.ndarray, step_m: float = 0.25, window_m: float = 2
     n = int(window_m / step_m) | 1
     if len(q) < n:
         return q
+    # imported here: scipy.signal costs ~3 s of CPU to import (its docstrings are parsed), and
+    # every command that builds a stack (the row-following demo too) imports this module
+    from scipy.signal import savgol_filter
+
     return savgol_filter(q, n, 2, axis=0, mode="interp")
 
 
