@@ -117,7 +117,7 @@ def demo(
 ) -> None:
     """Run the built-in simulated field closed loop and record it (the project's main job).
 
-    A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the vehicle's stack (fusion, its row pipeline, the row follower and the safety supervisor, armed at start) steers the emulated motor controllers over the lockstep CAN bus. Writes DIR/run.mcap, DIR/run.rrd (detected rows, the vehicle path over the truth) and DIR/summary.json (KPIs against the truth, safety events, per-device figures), and prints the KPI table."""
+    A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the vehicle's stack (fusion, its row pipeline, the row follower and the safety supervisor, armed at start) steers the emulated motor controllers over the lockstep CAN bus. Writes DIR/run.mcap (every message), DIR/run.rrd (the detected rows, the vehicle path and the camera over the truth, decimated for a viewer, opening in a layout of its own) and DIR/summary.json (KPIs against the truth, safety events, per-device figures), and prints the KPI table."""
     if out.exists() and (out / "summary.json").exists():
         shutil.rmtree(out)  # an earlier demo: replace it
     figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,
@@ -219,10 +219,18 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
     if rrd or view:
         import rerun as rr
 
+        from agrihil.config import CAMERA_DRIVERS, ControlMode
+        from agrihil.logging.view import run_blueprint
+
         rerun_rec = rr.RecordingStream(f"agrihil-{command}")
         if rrd:
             out.mkdir(parents=True, exist_ok=True)
-            rerun_rec.save(str(out / "run.rrd" if rrd is True else rrd))
+            p0 = sim.vehicle.pose(0.0)
+            layout = run_blueprint([n for n, d in cfg.devices.items() if d.driver in CAMERA_DRIVERS],
+                                   leader=cfg.control.mode == ControlMode.LEADER_FOLLOWING,
+                                   start=(float(p0.p[0, 0]), float(p0.p[0, 1]),
+                                          float(p0.rpy[0, 2])))
+            rerun_rec.save(str(out / "run.rrd" if rrd is True else rrd), default_blueprint=layout)
         if view:
             from agrihil.logging.view import spawn_viewer
 
@@ -236,6 +244,10 @@ def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | N
             _run(rt, end, progress, f"{command} {sc.name}", stop)
         finally:
             rt.stop()
+            if rerun_rec is not None:  # run.rrd complete (with its footer) when we return
+                rerun_rec.flush()
+                if rrd:
+                    rerun_rec.disconnect()
     if stop.received is not None:
         dur = min(dur, rt.clock.now_ns() / 1e9)
         print(f"{stop.received} received: stopped at {dur:.1f} s field time, recording finalised")
@@ -351,14 +363,24 @@ def kpi_table(figs: Any) -> Any:
     return t
 
 
-# topics the rerun view does not draw: skip them before encoding (the recorder keeps them)
-_NOT_DRAWN = ("/raw", "/diagnostics", "/state", "/command", "/heading", "/agrihil/metadata")
+# topics the rerun view does not draw: skip them before encoding (the recorder keeps them).
+# /truth/rows and /truth/leader are the truth in base_link, drawn instead in the world from
+# /truth/row_lines and /truth/leader_pose; /fusion/sync/ holds the camera frames again.
+_NOT_DRAWN = ("/raw", "/diagnostics", "/state", "/command", "/heading", "/agrihil/metadata",
+              "/truth/rows", "/truth/leader")
+_PER_FRAME = ("PoseEstimate", "Odometry", "SteeringCommand", "RowEstimate", "LeaderEstimate")
 
 
-def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float = 5.0) -> Any:
-    """Like ``agrihil.logging.view.bus_bridge``, but for a simulated run: only what the view
-    draws is encoded, camera frames at ``camera_hz`` and poses at ``pose_hz`` (the view redraws
-    the whole path per pose); the recording keeps every message."""
+def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 2.0, pose_hz: float = 5.0,
+                cloud_hz: float = 1.0) -> Any:
+    """Like ``agrihil.logging.view.bus_bridge``, but for a simulated run, decimated to what a
+    viewer needs (each rerun log call costs about a millisecond of CPU, here and in rerun's
+    threads; logging everything was half the demo's time): camera images (colour and depth,
+    already rendered small) at ``camera_hz``, poses, rows, the leader and commands at
+    ``pose_hz`` (the control rate of the demo's 5 fps camera), stereo clouds at ``cloud_hz``
+    and at most 20 000 points each, the truth's field once; the path strips once a second
+    (``RerunSink``). Wire traffic, diagnostics, IMU/motor plots of every sample are not
+    drawn. The recording (run.mcap) keeps every message."""
     from agrihil.logging import rosmsgs
     from agrihil.logging.view import RerunSink
     from agrihil.runtime import Component
@@ -374,13 +396,16 @@ def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 10.0, pose_hz: float 
                           rosmsgs.mounts_tf(vehicle, self.now_ns()), self.now_ns())
             self.runtime.bus.subscribe_pattern("*", self._on, owner=self.name)
 
+        def on_stop(self) -> None:
+            self.sink.finish()
+
         def _on(self, topic: str, msg: Any) -> None:
-            if topic.endswith(_NOT_DRAWN) or (topic.startswith("/truth/") and topic.count("/") > 2):
+            if (topic.endswith(_NOT_DRAWN) or topic.startswith("/fusion/sync/")
+                    or (topic.startswith("/truth/") and topic.count("/") > 2)):
                 return
             kind = type(msg).__name__
-            hz = camera_hz if topic.endswith("/rgbd") else (
-                pose_hz if kind in ("PoseEstimate", "Odometry", "PointCloud", "SteeringCommand",
-                                    "RowEstimate") else None)
+            hz = camera_hz if topic.endswith("/rgbd") else pose_hz if kind in _PER_FRAME else (
+                cloud_hz if kind == "PointCloud" and not topic.startswith("/truth/") else None)
             if hz is not None:
                 last = self.last_frame.get(topic)
                 if last is not None and msg.stamp_ns - last < 1e9 / hz - 1e6:

@@ -2,8 +2,16 @@
 
 Entities (timeline ``stack_time``, seconds of the stack's clock, from each message's stamp):
 
-- ``world/vehicle``            Transform3D of the newest pose (PoseEstimate or Odometry);
-  ``world/path``               LineStrips3D of every pose so far;
+- ``world/vehicle``            Transform3D of the newest pose of the stack (PoseEstimate or
+                               Odometry; the simulator's ``/truth/pose`` only while the stack
+                               has published none);
+  ``world/path``               LineStrips3D of every such pose so far, redrawn at most once a
+                               second of stamp time (the whole strip each time: per pose it
+                               was quadratic in the run's length) and at the end (``finish``);
+  ``world/truth/path``, ``world/truth/leader_path``  the same for the simulator's truth poses
+                               (``/truth/pose``, ``/truth/leader_pose``);
+  ``world/truth/rows``         static LineStrips3D of the true crop rows (``/truth/row_lines``),
+  ``world/truth/plants``       static Points3D of the true plants, both logged once;
 - ``world/vehicle/<device>``   static Transform3D of each mount from /tf_static, so data in a
                                device frame lands in the world;
 - ``world/vehicle/<device>/scan``  Points3D of each LaserScan (sensor frame);
@@ -13,7 +21,8 @@ Entities (timeline ``stack_time``, seconds of the stack's clock, from each messa
   rerun projects them into the camera's 2D view through the pinhole — that is how they are
   drawn on the images without a second projection of our own;
 - ``world/vehicle/rows/<source>`` LineStrips3D per row; ``world/vehicle/leader`` Boxes3D;
-- ``world/clouds/<topic>``      PointCloud2 messages, in their header frame;
+- ``world/clouds/<topic>``      PointCloud2 messages, in their header frame, at most
+                               ``max_cloud_points`` each (every k-th point);
 - ``plots/...``                 Scalars: lateral offset, heading error, gap to leader, speed and
                                steering command, wheel speeds.
 
@@ -35,6 +44,7 @@ from agrihil.logging import rosmsgs
 from agrihil.messages import rpy_from_quat
 
 TIMELINE = "stack_time"
+PATH_EVERY_NS = 1_000_000_000  # the path strips are redrawn at most this often
 
 
 def _rot(q: Any) -> list[float]:
@@ -44,12 +54,17 @@ def _rot(q: Any) -> list[float]:
 class RerunSink:
     """Turns (topic, ROS type, ROS message) into rerun entities."""
 
-    def __init__(self, rec: Any) -> None:
+    def __init__(self, rec: Any, max_cloud_points: int = 20_000) -> None:
         import rerun as rr
 
         self.rr = rr
         self.rec = rec
+        self.max_cloud_points = max_cloud_points
         self.path: list[list[float]] = []
+        # entity → (points, stamp of its last drawing); world/path is self.path
+        self.paths: dict[str, tuple[list[list[float]], int | None]] = {"world/path": (self.path, None)}
+        self.stack_pose = False  # a pose of the stack (not the truth) has arrived
+        self.stamp_ns = 0
         self.mounts: dict[str, Any] = {}
         self.pose: tuple[np.ndarray, np.ndarray] | None = None  # world ← base_link (R, t)
         self.clouds: dict[str, deque[np.ndarray]] = {}
@@ -58,6 +73,7 @@ class RerunSink:
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     def _time(self, stamp_ns: int) -> None:
+        self.stamp_ns = stamp_ns
         self.rec.set_time(TIMELINE, duration=stamp_ns / 1e9)
 
     def _count(self, entity: str) -> None:
@@ -94,15 +110,42 @@ class RerunSink:
     def _set_pose(self, p: Any, q: Any) -> None:
         rr = self.rr
         self.log("world/vehicle", rr.Transform3D(translation=[p.x, p.y, p.z], quaternion=_rot(q)))
-        self.path.append([p.x, p.y, p.z])
-        self.log("world/path", rr.LineStrips3D([self.path]))
+        self._extend_path("world/path", p)
         from agrihil.messages import Pose
 
         roll, pitch, yaw = rpy_from_quat((q.x, q.y, q.z, q.w))
         self.pose = (Pose(0, 0, 0, roll, pitch, yaw).rotation(), np.array([p.x, p.y, p.z]))
 
+    def _extend_path(self, entity: str, p: Any) -> None:
+        pts, last = self.paths.setdefault(entity, ([], None))
+        pts.append([p.x, p.y, p.z])
+        if last is None or self.stamp_ns - last >= PATH_EVERY_NS:
+            self._draw_path(entity)
+
+    def _draw_path(self, entity: str) -> None:
+        pts, _ = self.paths[entity]
+        if pts:
+            colour = [[0, 0, 0]] if entity.startswith("world/truth") else None
+            self.log(entity, self.rr.LineStrips3D([pts], colors=colour,
+                                                  radii=self.rr.Radius.ui_points(2.0)))
+        self.paths[entity] = (pts, self.stamp_ns)
+
+    def finish(self) -> None:
+        """Draw every path up to its last pose (the once-a-second redraw may lag by 1 s)."""
+        for entity, (pts, last) in self.paths.items():
+            if pts and last != self.stamp_ns:
+                self._draw_path(entity)
+
     def _on_PoseEstimate(self, topic: str, msg: Any) -> None:
-        self._set_pose(msg.pose.position, msg.pose.orientation)
+        p, q = msg.pose.position, msg.pose.orientation
+        if topic.startswith("/truth/"):
+            leader = msg.child_frame_id.startswith("leader")
+            self._extend_path("world/truth/leader_path" if leader else "world/truth/path", p)
+            if leader or self.stack_pose:
+                return
+        else:
+            self.stack_pose = True
+        self._set_pose(p, q)
 
     def _on_Odometry(self, topic: str, msg: Any) -> None:
         if self.pose is None or topic.startswith("/fusion") or "odom" in topic:
@@ -131,10 +174,30 @@ class RerunSink:
         self.log(f"world/cloud/{dev}", self.rr.Points3D(np.concatenate(list(acc)), radii=0.015))
 
     def _on_PointCloud2(self, topic: str, msg: Any) -> None:
+        if topic in ("/truth/row_lines", "/truth/plants"):
+            self._truth_field(topic, msg)
+            return
         a = rosmsgs.cloud_array(msg)
         pts = np.stack([a["x"], a["y"], a["z"]], axis=1)
-        self.log(f"world/clouds{topic}", self.rr.Points3D(pts[np.isfinite(pts).all(axis=1)],
-                                                          radii=0.01))
+        pts = pts[np.isfinite(pts).all(axis=1)]
+        step = -(-len(pts) // self.max_cloud_points)
+        self.log(f"world/clouds{topic}", self.rr.Points3D(pts[::max(step, 1)], radii=0.01))
+
+    def _truth_field(self, topic: str, msg: Any) -> None:
+        """The simulator's rows and plants do not move: drawn once, static (the simulator
+        republishes them every few seconds for recordings cut short)."""
+        entity = "world/truth/rows" if topic.endswith("row_lines") else "world/truth/plants"
+        if entity in self.counts:
+            return
+        a = rosmsgs.cloud_array(msg)
+        pts = np.stack([a["x"], a["y"], a["z"]], axis=1)
+        if entity == "world/truth/plants":
+            self.log(entity, self.rr.Points3D(pts, radii=0.03, colors=[[40, 160, 40]]), static=True)
+            return
+        labels = a["label"] if "label" in (a.dtype.names or ()) else np.zeros(len(pts), np.int32)
+        strips = [pts[labels == lab] for lab in np.unique(labels)]
+        self.log(entity, self.rr.LineStrips3D(strips, colors=[[150, 150, 150]],
+                                              radii=self.rr.Radius.ui_points(1.5)), static=True)
 
     def _camera_entity(self, topic: str, frame_id: str) -> str:
         base = topic.strip("/").split("/")[0]
@@ -225,6 +288,34 @@ class RerunSink:
         self.log("log/safety", self.rr.TextLog(f"{msg.state}: {msg.reason}"))
 
 
+def run_blueprint(cameras: list[str], leader: bool = False,
+                  start: tuple[float, float, float] | None = None) -> Any:
+    """The layout a run opens with: the field in 3D (truth rows, plants and path, the stack's
+    path, detected rows and leader; the camera frustum), seen from behind and above the
+    vehicle's ``start`` (x, y, yaw in the world) when given, else the whole field; the first
+    camera's colour image (not its depth) with the detected rows projected into it through
+    its pinhole; the guidance plots (rows or leader) above the commands."""
+    import rerun.blueprint as rrb
+
+    eye = None
+    if start is not None:
+        x, y, yaw = start
+        c, s_ = math.cos(yaw), math.sin(yaw)
+        at = lambda f, l, z: [x + c * f - s_ * l, y + s_ * f + c * l, z]  # noqa: E731
+        eye = rrb.EyeControls3D(position=at(-6.0, -6.0, 7.0), look_target=at(12.0, 0.0, 0.0))
+    side: list[Any] = [rrb.Spatial2DView(name=c, origin=f"world/vehicle/{c}/image",
+                                         contents=["$origin/**", "- $origin/depth",
+                                                   "/world/vehicle/rows/**"])
+                       for c in cameras[:1]]
+    side.append(rrb.TimeSeriesView(name="leader" if leader else "rows",
+                                   origin="plots/leader" if leader else "plots/rows"))
+    side.append(rrb.TimeSeriesView(name="commands", origin="plots/command"))
+    return rrb.Blueprint(
+        rrb.Horizontal(rrb.Spatial3DView(name="field", origin="world", eye_controls=eye),
+                       rrb.Vertical(*side), column_shares=[3, 2]),
+        collapse_panels=True)
+
+
 VIEWER_PORT = 9876
 
 
@@ -303,6 +394,7 @@ def view_log(log: str | Path, save: str | Path | None = None, spawn: bool = Fals
     sink = RerunSink(rec)
     for m in bagio.iter_messages(log, topics):
         sink.add(m.topic, m.msgtype, m.msg, m.log_ns)
+    sink.finish()
     rec.flush()
     if save is not None:
         rec.disconnect()

@@ -1,0 +1,49 @@
+"""What the demo's run.rrd holds: the stack's path and detected rows drawn over the truth
+(rows, plants and path in the world), the camera at its decimated rate, and the layout the
+viewer opens with — and what it no longer holds (the clock-synced copy of every camera frame,
+the truth's rows in base_link, the whole path redrawn at every pose)."""
+
+from __future__ import annotations
+
+import pytest
+
+DURATION_S = 3.0
+
+
+@pytest.fixture(scope="module")
+def demo_rrd(tmp_path_factory):
+    from rerun.chunk import RrdReader
+
+    from agrihil.commands.sim_cmd import run_recorded
+
+    out = tmp_path_factory.mktemp("demo")
+    figs = run_recorded("strawberry", None, DURATION_S, out, motion="auto", seed=None,
+                        render_scale=0.05, command="demo", rrd=True, view=False, progress=False,
+                        fusion=True, control=True, camera_fps=5.0)
+    reader = RrdReader(out / "run.rrd")
+    rows: dict[str, int] = {}
+    for chunk in reader.stream():
+        rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
+    return figs, rows, reader
+
+
+def test_the_demo_rrd_draws_the_stack_over_the_truth(demo_rrd):
+    figs, rows, _ = demo_rrd
+    assert figs.figures["handler_errors_count"] == 0
+    # the truth's field, once and static; the true path and the stack's path apart
+    assert rows["/world/truth/rows"] == 1 and rows["/world/truth/plants"] == 1
+    assert 2 <= rows["/world/truth/path"] <= DURATION_S + 2  # once a second, and at the end
+    assert 2 <= rows["/world/path"] <= DURATION_S + 2
+    assert rows["/world/vehicle"] >= 5 * (DURATION_S - 1)  # the fused pose at 5 Hz
+    assert rows["/world/vehicle/rows/gridmap"] >= 5
+    assert rows["/plots/rows/gridmap/lateral_offset_m"] >= 5
+    assert rows["/world/clouds/fusion/ground_cloud"] <= DURATION_S + 1
+    # camera frames at 2 Hz, once: the clock-synced copy is not drawn again
+    assert 2 * (DURATION_S - 1) <= rows["/world/vehicle/camera/image/rgb"] <= 2 * DURATION_S + 1
+    assert not any(e.startswith("/world/vehicle/fusion") for e in rows)
+    assert "/world/vehicle/rows/truth" not in rows
+
+
+def test_the_demo_rrd_opens_with_its_layout(demo_rrd):
+    _, _, reader = demo_rrd
+    assert len(reader.blueprints()) == 1
