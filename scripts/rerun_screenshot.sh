@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # docs/demo_rerun.png: a real rerun viewer's screenshot of the demo's run.rrd, made headless.
 #
-#   scripts/rerun_screenshot.sh [RUN.rrd] [OUT.png]     (defaults: runs/demo/run.rrd, docs/demo_rerun.png)
+#   scripts/rerun_screenshot.sh [RUN.rrd] [OUT.png] [AT_S]
+#       defaults: runs/demo/run.rrd, docs/demo_rerun.png, 30 (the time cursor, s of stack_time)
 #
 # The viewer runs with --headless (rerun >= 0.46 renders offscreen, no X server) on Mesa's
 # lavapipe Vulkan driver: `apt-get install mesa-vulkan-drivers` once. A doc artifact, not part
@@ -12,11 +13,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 RRD=${1:-runs/demo/run.rrd}
 OUT=${2:-docs/demo_rerun.png}
+AT=${3:-30}
 PY=${PYTHON:-.venv/bin/python}
 [ -f "$RRD" ] || { echo "no $RRD: run \`make demo\` (or agrihil demo --out DIR) first" >&2; exit 2; }
 export WGPU_BACKEND=vulkan
 export XDG_RUNTIME_DIR=${XDG_RUNTIME_DIR:-$(mktemp -d)}
-"$PY" - "$RRD" "$OUT" <<'EOF'
+"$PY" - "$RRD" "$OUT" "$AT" <<'EOF'
 import shutil
 import sys
 import time
@@ -32,6 +34,8 @@ viewer = rr.Viewer.spawn(headless=True, port=9877, hide_welcome_screen=True, exe
 try:
     viewer.open(str(rrd))
     time.sleep(20)  # open() returns before every chunk is in
+    viewer.set_time("stack_time", duration=float(sys.argv[3]), play_state="paused")
+    time.sleep(2)
     for attempt in range(6):  # lavapipe may paint a frame in more than the client's 15 s
         try:
             viewer.save_screenshot(str(out))

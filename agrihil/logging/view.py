@@ -125,7 +125,7 @@ class RerunSink:
     def _draw_path(self, entity: str) -> None:
         pts, _ = self.paths[entity]
         if pts:
-            colour = [[0, 0, 0]] if entity.startswith("world/truth") else None
+            colour = [[235, 235, 235]] if entity.startswith("world/truth") else None
             self.log(entity, self.rr.LineStrips3D([pts], colors=colour,
                                                   radii=self.rr.Radius.ui_points(2.0)))
         self.paths[entity] = (pts, self.stamp_ns)
