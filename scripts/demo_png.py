@@ -1,5 +1,5 @@
 """docs/demo.png from a demo recording (matplotlib): the truth rows, the detected rows placed at
-the true pose, the vehicle path. The rerun viewer was not run headless here.
+the true pose, the vehicle path. The rerun viewer's own picture: scripts/rerun_screenshot.sh.
 
     PYTHONPATH=. python scripts/demo_png.py runs/demo/run.mcap docs/demo.png
 """
