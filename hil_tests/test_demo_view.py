@@ -34,7 +34,8 @@ def test_the_demo_rrd_draws_the_stack_over_the_truth(demo_rrd):
     assert rows["/world/truth/rows"] == 1 and rows["/world/truth/plants"] == 1
     assert 2 <= rows["/world/truth/path"] <= DURATION_S + 2  # once a second, and at the end
     assert 2 <= rows["/world/path"] <= DURATION_S + 2
-    assert rows["/world/vehicle"] >= 5 * (DURATION_S - 1)  # the fused pose at 5 Hz
+    # the fused pose at 5 Hz, alone (not the truth, not the pose predicted 0.15 s ahead)
+    assert 5 * (DURATION_S - 1) <= rows["/world/vehicle"] <= 5 * DURATION_S + 1
     assert rows["/world/vehicle/rows/gridmap"] >= 5
     assert rows["/plots/rows/gridmap/lateral_offset_m"] >= 5
     assert rows["/world/clouds/fusion/ground_cloud"] <= DURATION_S + 1

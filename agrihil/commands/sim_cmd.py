@@ -365,9 +365,10 @@ def kpi_table(figs: Any) -> Any:
 
 # topics the rerun view does not draw: skip them before encoding (the recorder keeps them).
 # /truth/rows and /truth/leader are the truth in base_link, drawn instead in the world from
-# /truth/row_lines and /truth/leader_pose; /fusion/sync/ holds the camera frames again.
+# /truth/row_lines and /truth/leader_pose; /fusion/sync/ holds the camera frames again;
+# /fusion/pose/predicted runs 0.15 s ahead of /fusion/pose (both would move the vehicle).
 _NOT_DRAWN = ("/raw", "/diagnostics", "/state", "/command", "/heading", "/agrihil/metadata",
-              "/truth/rows", "/truth/leader")
+              "/truth/rows", "/truth/leader", "/pose/predicted")
 _PER_FRAME = ("PoseEstimate", "Odometry", "SteeringCommand", "RowEstimate", "LeaderEstimate")
 
 

@@ -2,9 +2,9 @@
 
 Entities (timeline ``stack_time``, seconds of the stack's clock, from each message's stamp):
 
-- ``world/vehicle``            Transform3D of the newest pose of the stack (PoseEstimate or
-                               Odometry; the simulator's ``/truth/pose`` only while the stack
-                               has published none);
+- ``world/vehicle``            Transform3D of the newest pose of one topic of the stack: the
+                               first fused PoseEstimate, else the first Odometry (the
+                               simulator's ``/truth/pose`` only while the stack has none);
   ``world/path``               LineStrips3D of every such pose so far, redrawn at most once a
                                second of stamp time (the whole strip each time: per pose it
                                was quadratic in the run's length) and at the end (``finish``);
@@ -63,7 +63,9 @@ class RerunSink:
         self.path: list[list[float]] = []
         # entity → (points, stamp of its last drawing); world/path is self.path
         self.paths: dict[str, tuple[list[list[float]], int | None]] = {"world/path": (self.path, None)}
-        self.stack_pose = False  # a pose of the stack (not the truth) has arrived
+        # the stack's topic that moves world/vehicle (the truth does only until one arrives)
+        self.pose_topic: str | None = None
+        self.pose_from_odometry = False
         self.stamp_ns = 0
         self.mounts: dict[str, Any] = {}
         self.pose: tuple[np.ndarray, np.ndarray] | None = None  # world ← base_link (R, t)
@@ -141,14 +143,20 @@ class RerunSink:
         if topic.startswith("/truth/"):
             leader = msg.child_frame_id.startswith("leader")
             self._extend_path("world/truth/leader_path" if leader else "world/truth/path", p)
-            if leader or self.stack_pose:
+            if leader or self.pose_topic is not None:
                 return
-        else:
-            self.stack_pose = True
-        self._set_pose(p, q)
+        elif self.pose_topic is None or self.pose_from_odometry:
+            self.pose_topic, self.pose_from_odometry = topic, False
+        if topic.startswith("/truth/") or topic == self.pose_topic:
+            self._set_pose(p, q)
 
     def _on_Odometry(self, topic: str, msg: Any) -> None:
-        if self.pose is None or topic.startswith("/fusion") or "odom" in topic:
+        # one topic moves the vehicle (two would, by turns, each in its own frame): the first
+        # fused PoseEstimate, else the first odometry
+        if (self.pose_topic is None and (self.pose is None or topic.startswith("/fusion")
+                                         or "odom" in topic)):
+            self.pose_topic, self.pose_from_odometry = topic, True
+        if topic == self.pose_topic:
             self._set_pose(msg.pose.pose.position, msg.pose.pose.orientation)
         self.log("plots/speed/odometry_mps", self.rr.Scalars(msg.twist.twist.linear.x))
 
