@@ -20,8 +20,10 @@ $(STAMP): pyproject.toml scripts/system-deps.sh
 demo: $(STAMP)
 	$(BIN)/agrihil demo
 
+# Lockstep tests on two workers, then the wall-clock tests alone (hil_tests/conftest.py says why).
 test: $(STAMP)
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n 2 --dist loadfile -m "not realtime"
+	$(BIN)/python -m pytest -m realtime
 
 bench: $(STAMP)
 	@for b in benchmarks/bench_*.py; do echo "== $$b"; $(BIN)/python $$b || exit 1; done
