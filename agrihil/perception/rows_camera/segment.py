@@ -73,14 +73,41 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     span = np.maximum(np.diff(edges), 1)[:, None]
     prof = gaussian_filter1d((cum[edges[1:]] - cum[edges[:-1]]) / span, sigma, axis=1,
                              mode="nearest")
+    # one find_peaks call for all bands (its Python overhead is most of its cost on a
+    # 320-px profile): the profiles end to end, each followed by a run of a value above any
+    # profile. The run stops the prominence search like the array's end does, its own
+    # "peaks" fail the height bound, and it is ``distance`` long, so no band's peak can
+    # suppress another band's. The distance rule ranks peaks by height with an unstable
+    # sort, so where two peaks of one band are exactly as high (symmetric renders) the
+    # order of a long array may differ from a band's own: those bands get their own call,
+    # and per band the peaks are exactly what one call per band finds.
+    distance = max(1, int(2 * sigma))
+    wall = 4.0  # profiles are plant fractions in [0, 1]
+    stride = w + distance
+    padded = np.full((cfg.bands, stride), wall)
+    padded[:, :w] = prof
+    floor = cfg.prominence * np.maximum(prof.max(axis=1), 1e-6)  # each band's own bar
+    flat = padded.ravel()
+    height = (cfg.min_fill, wall / 2)
+    peaks, _ = find_peaks(flat, prominence=(np.repeat(floor, stride), None), height=height,
+                          distance=distance)
+    cand, c = find_peaks(flat, height=height)  # what the distance rule ranks
+    order = np.lexsort((c["peak_heights"], cand // stride))
+    hb, hh = (cand // stride)[order], c["peak_heights"][order]
+    tied = set(hb[1:][(hb[1:] == hb[:-1]) & (hh[1:] == hh[:-1])].tolist())
+    band, x = np.divmod(peaks, stride)
+    split = np.searchsorted(band, np.arange(cfg.bands + 1))
     out = []
     for k in range(cfg.bands):
         if edges[k + 1] <= edges[k]:
             continue
-        p = prof[k]
-        peaks, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
-                              height=cfg.min_fill, distance=max(1, int(2 * sigma)))
-        out.append((0.5 * (edges[k] + edges[k + 1]), peaks.astype(np.float64)))
+        if k in tied:
+            p = prof[k]
+            xs, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
+                               height=cfg.min_fill, distance=distance)
+        else:
+            xs = x[split[k]:split[k + 1]]
+        out.append((0.5 * (edges[k] + edges[k + 1]), xs.astype(np.float64)))
     return out
 
 
@@ -95,15 +122,18 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
     link = cfg.link_frac * w
     bands = band_peaks(mask, cfg)
     # a peak with no partner in the band below (or above) is a weed or a clod, not a row
+    segments = []
     for (ya, xa), (yb, xb) in zip(bands[:-1], bands[1:]):
         if not len(xa) or not len(xb):
             continue
         d = np.abs(xa[:, None] - xb[None, :])
-        for i in range(len(xa)):
-            j = int(np.argmin(d[i]))
-            if d[i, j] < link:
-                cv2.line(out, (int(round(xa[i])), int(round(ya))),
-                         (int(round(xb[j])), int(round(yb))), 255, thick)
+        j = d.argmin(axis=1)
+        ok = d[np.arange(len(xa)), j] < link
+        x0, x1 = xa[ok], xb[j[ok]]
+        segments.append(np.column_stack([x0, np.full_like(x0, ya), x1, np.full_like(x1, yb)]))
+    if segments:  # one polylines call draws each 2-point segment exactly as cv2.line does
+        ends = np.rint(np.vstack(segments)).astype(np.int32)  # half to even, as round()
+        cv2.polylines(out, list(ends.reshape(-1, 2, 2)), False, 255, thick)
     return out
 
 
