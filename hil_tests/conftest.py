@@ -18,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 REALDATA = ROOT.parent / "shared" / "realdata"
 
 REALTIME_FILES = frozenset({
-    "test_batch.py", "test_calibrate.py", "test_camera_depthai.py", "test_camera_realsense.py",
+    "test_batch.py", "test_camera_depthai.py", "test_camera_realsense.py",
     "test_canopen_bridges.py", "test_canopen_faults.py", "test_canopen_motor.py",
     "test_closed_loop_realtime.py", "test_decode_cli.py", "test_device_health.py",
     "test_emulate_cli.py", "test_field_devices.py", "test_field_doctor.py",

@@ -131,6 +131,7 @@ def test_imu_alignment_finds_the_injected_error(log, tmp_path):
         assert f[field] == pytest.approx(_true("ahrs", field), abs=0.2), field
 
 
+@pytest.mark.realtime  # the emulators run live, over ptys, on the wall clock
 def test_live_path_records_the_manoeuvre_then_calibrates_from_it(tmp_path):
     """--config alone: the vehicle's devices (here their emulators, --emulate sim:SCENARIO)
     are recorded beside --out for the manoeuvre, and the same estimator runs on it."""
