@@ -19,8 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def cli(*args: str) -> subprocess.CompletedProcess:
     """In this process: these tests check what the commands do, and a fresh interpreter cost
-    seconds of imports per call (the live pty recording, the live .rrd and the missing viewer
-    below keep a real process)."""
+    seconds of imports per call (the live pty recording and the missing viewer below keep a
+    real process)."""
     return agrihil(*args)
 
 
@@ -134,8 +134,9 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     assert json.loads((tmp_path / "rp/summary.json").read_text())["figures"] == s["figures"]
     cal = tmp_path / "ahrs_cal.yaml"
     cal.write_text("gyro_bias_rad_s: [0.001, -0.002, 0.0]\n")
-    # a real process: the .rrd is whole (its footer written) once the command's process ends
-    r = cli_process("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
+    # in this process: record closes its .rrd (footer written) before it returns, so a Python
+    # caller can read it at once (it used to be whole only once the process exited)
+    r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
                     str(tmp_path / "rec"), "--emulate", f"replay:{bag}", "--rrd",
                     str(tmp_path / "v.rrd"), "--calibration", str(cal))
     # the bag has no camera and no drives of the rice weeder: the run says so and exits 1
@@ -149,10 +150,16 @@ def test_replay_and_record_emulate_replay_commands(tmp_path, configs_dir):
     meta = bagio.custom_data(tmp_path / "rec")
     assert meta["agrihil.calibration.ahrs_cal.yaml"] == cal.read_text()
     assert meta["agrihil.config_yaml"] == (configs_dir / "rice_weeder.yaml").read_text()
-    from rerun.chunk import RrdReader  # the live view streamed the same scans
+    import warnings
 
+    from rerun.chunk import RrdReader  # the live view streamed the same scans
+    from rerun.error_utils import RerunWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RerunWarning)  # "RRD file has no footer": not closed
+        reader = RrdReader(tmp_path / "v.rrd")
     rows: dict[str, int] = {}
-    for chunk in RrdReader(tmp_path / "v.rrd").stream():
+    for chunk in reader.stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
     assert rows["/world/vehicle/front_lidar/scan"] >= N_SCANS
 
@@ -214,3 +221,23 @@ def test_view_without_a_viewer_is_one_line(run):
     r = subprocess.run([sys.executable, "-m", "agrihil", "view", str(out)], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "--save" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_record_emulate_sim_writes_one_whole_rrd(tmp_path, configs_dir):
+    # the simulated run opens its own rerun stream; record opened a second one on the same
+    # file beside it, never closed
+    import warnings
+
+    from rerun.chunk import RrdReader
+    from rerun.error_utils import RerunWarning
+
+    rrd = tmp_path / "v.rrd"
+    r = cli("record", "--config", str(configs_dir / "rice_weeder.yaml"), "--out",
+            str(tmp_path / "rec"), "--emulate", "sim:rice-paddy", "--duration", "0.6",
+            "--rrd", str(rrd))
+    assert r.returncode in (0, 1), r.stderr
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RerunWarning)
+        reader = RrdReader(rrd)
+    entities = {chunk.entity_path for chunk in reader.stream()}
+    assert any(e.endswith("front_lidar/scan") for e in entities), sorted(entities)

@@ -42,7 +42,7 @@ def record(
     Stops on Ctrl-C or after --duration."""
     from agrihil.commands.config_cmd import check_build
     from agrihil.config import load_vehicle
-    from agrihil.logging.recorder import Recorder, WriterOptions
+    from agrihil.logging.recorder import WriterOptions
 
     vehicle = load_vehicle(config)
     check_build(config, vehicle)  # what config check refuses, record refuses before it starts
@@ -58,12 +58,8 @@ def record(
         if not cal.is_file():
             raise UserError(f"--calibration {cal}: no such file")
         meta[f"agrihil.calibration.{cal.name}"] = cal.read_text()
-    rerun_rec = _rerun(view, rrd)
-    if emulate is None:
-        _live(vehicle, out, opts, meta, rc, duration, rerun_rec)
-        return
-    kind, _, arg = emulate.partition(":")
-    if kind == "sim":
+    kind, _, arg = (emulate or "").partition(":")
+    if emulate is not None and kind == "sim":
         from agrihil.commands.sim_cmd import run_recorded
 
         if not arg:
@@ -77,9 +73,22 @@ def record(
             print(f"recording stopped: {stopped}")
         _end_table(out, bool(stopped))
         return
-    if kind != "replay" or not arg:
+    if emulate is not None and (kind != "replay" or not arg):
         raise UserError(f"--emulate {emulate!r}: expected sim:SCENARIO or replay:LOG")
+    rerun_rec = _rerun(view, rrd)  # the simulated run above opens its own stream
+    try:
+        if emulate is None:
+            _live(vehicle, out, opts, meta, rc, duration, rerun_rec)
+        else:
+            _replay(vehicle, out, opts, meta, rc, duration, rerun_rec, emulate, arg)
+    finally:
+        _close_rerun(rerun_rec, rrd)
+
+
+def _replay(vehicle: Any, out: Path, opts: Any, meta: dict[str, str], rc: Any,
+            duration: float | None, rerun_rec: Any, emulate: str, arg: str) -> None:
     from agrihil.clock import to_ns
+    from agrihil.logging.recorder import Recorder
     from agrihil.logging.replay import build_graph, plan_or_fail
 
     g = build_graph(plan_or_fail(arg, None, vehicle))
@@ -106,6 +115,16 @@ def record(
 def _said_stop(stop: StopOnSignals) -> None:
     if stop.received is not None:
         print(f"{stop.received} received: stopped and finalised the recording")
+
+
+def _close_rerun(rec: Any, rrd: Path | None) -> None:
+    """Flush the view, and close the .rrd so it is whole (with its footer) when record returns,
+    not only once the process exits (a Python caller — tests, batch — reads it right away)."""
+    if rec is None:
+        return
+    rec.flush()
+    if rrd is not None:
+        rec.disconnect()
 
 
 def _rerun(view: bool, rrd: Path | None) -> Any:
