@@ -48,3 +48,34 @@ def test_the_demo_rrd_draws_the_stack_over_the_truth(demo_rrd):
 def test_the_demo_rrd_opens_with_its_layout(demo_rrd):
     _, _, reader = demo_rrd
     assert len(reader.blueprints()) == 1
+
+
+def test_the_live_bus_bridge_draws_the_path_up_to_its_last_pose():
+    # paths are redrawn once a second; a bridge that stopped without drawing them again lost
+    # up to the last second of the vehicle's path (record --view, run --view)
+    from agrihil.logging.view import bus_bridge
+    from agrihil.messages import Odometry
+    from agrihil.runtime import Runtime
+
+    class Rec:
+        def __init__(self) -> None:
+            self.strips: list = []
+
+        def log(self, entity, archetype, static=False):
+            if entity == "world/path":
+                self.strips.append(archetype)
+
+        def set_time(self, *a, **k):
+            pass
+
+    rec = Rec()
+    rt = Runtime()
+    rt.add(bus_bridge(rec))
+    rt.start()
+    for i in range(15):  # 1.4 s of odometry at 10 Hz: drawn at 0 and 1.0 s, then on stop
+        rt.scheduler.call_at(i * 100_000_000, rt.bus.publish, "/odom",
+                             Odometry(i * 100_000_000, 0.1 * i, 0.0, 0.0, 1.0, 0.0))
+    rt.run_until(2_000_000_000)
+    rt.stop()
+    last = rec.strips[-1].strips.as_arrow_array()
+    assert len(rec.strips) == 3 and len(last[0]) == 15

@@ -60,9 +60,8 @@ class RerunSink:
         self.rr = rr
         self.rec = rec
         self.max_cloud_points = max_cloud_points
-        self.path: list[list[float]] = []
-        # entity → (points, stamp of its last drawing); world/path is self.path
-        self.paths: dict[str, tuple[list[list[float]], int | None]] = {"world/path": (self.path, None)}
+        # path entity → (points, stamp of its last drawing)
+        self.paths: dict[str, tuple[list[list[float]], int | None]] = {}
         # the stack's topic that moves world/vehicle (the truth does only until one arrives)
         self.pose_topic: str | None = None
         self.pose_from_odometry = False
@@ -423,6 +422,9 @@ def bus_bridge(rec: Any, vehicle: Any = None) -> Any:
                 self.sink.add("/tf_static", "tf2_msgs/msg/TFMessage",
                               rosmsgs.mounts_tf(vehicle, self.now_ns()), self.now_ns())
             self.runtime.bus.subscribe_pattern("*", self._on, owner=self.name)
+
+        def on_stop(self) -> None:
+            self.sink.finish()  # the paths up to their last pose (redrawn once a second)
 
         def _on(self, topic: str, msg: Any) -> None:
             try:
