@@ -59,11 +59,6 @@ def tracklet_cloud(stamp_ns: int, tracks: list[Tracklet]) -> PointCloud:
     return PointCloud(stamp_ns, "world", pts, intensities=area, labels=labels)
 
 
-def _covers(buf: PoseBuffer, frame: RgbdFrame) -> bool:
-    span = buf.span()
-    return span is not None and span[0] <= frame.stamp_ns <= span[1]
-
-
 def _older(buf: PoseBuffer, frame: RgbdFrame) -> bool:
     span = buf.span()
     return span is not None and frame.stamp_ns < span[0]
@@ -113,7 +108,7 @@ class MonitoringComponent(Component):
         ones they never will (older than the buffer, or waited too long)."""
         while self._pending:
             frame = self._pending[0]
-            pose_ok, odom_ok = _covers(self.poses, frame), self._odom_covers(frame)
+            pose_ok, odom_ok = self.poses.covers(frame.stamp_ns), self._odom_covers(frame)
             if pose_ok and odom_ok:
                 self._pending.popleft()
                 self._process(frame, pose_matrix(self.poses, frame.stamp_ns),
@@ -128,7 +123,7 @@ class MonitoringComponent(Component):
                 break
 
     def _odom_covers(self, frame: RgbdFrame) -> bool:
-        return self.motion == "pose" or _covers(self.odom, frame)
+        return self.motion == "pose" or self.odom.covers(frame.stamp_ns)
 
     def _odom_never_came(self, frame: RgbdFrame) -> bool:
         """No /odom at all while the pose has run ``max_wait`` past the frame (data time, so
