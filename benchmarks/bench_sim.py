@@ -140,8 +140,45 @@ class _Sections:
             setattr(owner, attr, orig)
 
 
+class _Passes:
+    """CPU and wall ms of each rasteriser pass, with ``glFinish`` before and after it: llvmpipe
+    queues draws and drops a full-screen one that a later opaque draw overwrites, so a pass
+    timed without finishing reads 2–3× too cheap (the timing trap of issue 14's note)."""
+
+    PASSES = {"shadow_pass": "_depth_pass", "geometry_pass": "_geometry_pass",
+              "shading_pass": "_shade", "readback": "_read_back"}
+
+    def __init__(self) -> None:
+        from agrihil.sim import raster
+
+        self.cpu: collections.Counter[str] = collections.Counter()
+        self.wall: collections.Counter[str] = collections.Counter()
+        self._orig = {attr: getattr(raster.Rasteriser, attr) for attr in self.PASSES.values()}
+        for name, attr in self.PASSES.items():
+            setattr(raster.Rasteriser, attr, self._timed(name, self._orig[attr]))
+
+    def _timed(self, name: str, orig):  # noqa: ANN001, ANN202
+        cpu, wall = self.cpu, self.wall
+
+        def timed(r, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+            r.ctx.finish()
+            t, w = time.process_time(), time.perf_counter()
+            out = orig(r, *a, **k)
+            r.ctx.finish()
+            cpu[name] += time.process_time() - t
+            wall[name] += time.perf_counter() - w
+            return out
+        return timed
+
+    def restore(self) -> None:
+        from agrihil.sim import raster
+
+        for attr, orig in self._orig.items():
+            setattr(raster.Rasteriser, attr, orig)
+
+
 def bench_camera(name: str, frames: int, render_scale: float | None,
-                 fine_ground: bool = False) -> dict[str, float]:
+                 fine_ground: bool = False, passes: bool = False) -> dict[str, float]:
     """CPU ms per frame of the scenario's camera source, by section; ``fine_ground``: draw
     the LiDAR's full ground mesh instead of the camera's coarse one (the step before)."""
     from agrihil.sim import optics, raster, sensors, stereo
@@ -163,16 +200,26 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
                      (sensors.CameraSource, "_publish_truth")],
         "frame_ms": [(sensors.CameraSource, "sample")]}
     sec = _Sections(sections)
-    per_frame = []
+    gl = _Passes() if passes else None
+    per_frame, per_wall = [], []
     try:
         for k in range(frames):
-            t = time.process_time()
+            t, w = time.process_time(), time.perf_counter()
             cam.sample(int((1.0 + k / 30) * 1e9))  # 30 fps of field time
             per_frame.append(time.process_time() - t)
+            per_wall.append(time.perf_counter() - w)
     finally:
         sec.restore()
+        if gl is not None:
+            gl.restore()
     out = {k: 1000 * sec.cpu[k] / frames for k in sections}
     out["frame_min_ms"] = 1000 * min(per_frame)  # the least disturbed frame on a shared machine
+    out["frame_wall_ms"] = 1000 * sum(per_wall) / frames  # llvmpipe's threads overlap: wall < CPU
+    out["frame_wall_min_ms"] = 1000 * min(per_wall)
+    if gl is not None:
+        for k in gl.PASSES:
+            out[f"{k}_ms"] = 1000 * gl.cpu[k] / frames
+            out[f"{k}_wall_ms"] = 1000 * gl.wall[k] / frames
     out["camera_pixels_count"] = cam.intr.width * cam.intr.height
     return out
 
@@ -200,6 +247,8 @@ def main() -> None:
                     help="--camera: also with the LiDAR's full ground mesh (the step before)")
     ap.add_argument("--lp-threads", type=int, action="append",
                     help="--camera: also with llvmpipe at this many threads (repeatable)")
+    ap.add_argument("--passes", action="store_true",
+                    help="--camera: time each GL pass (glFinish around it; slows the frame)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -211,7 +260,7 @@ def main() -> None:
             ("640x400", None), ("1280x720", 1.0))
         for name in a.only or ["maize", "leader-straight"]:
             for label, scale in sizes:
-                for k, v in bench_camera(name, a.frames, scale).items():
+                for k, v in bench_camera(name, a.frames, scale, passes=a.passes).items():
                     figs.add(k, round(v, 2), method=f"{name}_{label}")
                 if a.fine_ground:  # the step before the camera's coarse ground
                     for k, v in bench_camera(name, a.frames, scale, fine_ground=True).items():

@@ -480,7 +480,6 @@ class Rasteriser:
                   for i in range(len(self.parts))]
         drawn = [i for i, (_, _, _, n) in enumerate(self.parts)
                  if n and (i == 0 or (i < len(poses) and poses[i] is not None))]
-        mp = self.mesh_prog
         use_shadow = light.shadows and shadow_box is not None
         if use_shadow:
             assert shadow_box is not None
@@ -489,8 +488,18 @@ class Rasteriser:
             sp = self.shade[True][0]
             _write(sp, "light_vp", _gl(light_vp))
             _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
+        self._geometry_pass(c_w, R_ow, drawn, models)
+        self._shade(c_w, R_wo, light, gain_rgb, read_sigma, shot_k, noise_shift, use_shadow)
+        return self._read_back()
+
+    def _geometry_pass(self, c_w: np.ndarray, R_ow: np.ndarray, drawn: list[int],
+                       models: list[np.ndarray]) -> None:
+        """Pass 2: primitive id, optical depth and normal of every visible triangle."""
+        import moderngl
+
+        mp = self.mesh_prog
         self.fbo.use()
-        ctx.viewport = (0, 0, self.W, self.H)
+        self.ctx.viewport = (0, 0, self.W, self.H)
         self.fbo.clear(depth=1.0)  # prim 0 (sky) where no triangle lands
         fx, fy, cx, cy = self.K
         _write(mp, "R_ow", _gl(R_ow))
@@ -505,7 +514,8 @@ class Rasteriser:
             for first, count in self._visible_runs(i, main_vp, models[i], self.cull_m, c_w):
                 _set(mp, "prim_offset", off + first)
                 vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-        self._shade(c_w, R_wo, light, gain_rgb, read_sigma, shot_k, noise_shift, use_shadow)
+
+    def _read_back(self) -> Buffers:
         W, H = self.W, self.H
         rgb = np.empty((H, W, 3), np.uint8)  # fresh, writable arrays: frames outlive the call
         prim = np.empty((H, W), np.uint32)

@@ -119,23 +119,34 @@ def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.2
 
     Seen from the right imager, pixel u lands at x = u − d/2 (d = fx·b/z in this image's
     pixels); a surface further right that lands left of it has crossed over it, and being
-    closer (larger d) hides it. So u is hidden from the right iff the running minimum of x
-    over the pixels to its right is below x(u) — one ``minimum.accumulate`` per image, and
-    the mirror image (running maximum from the left) for the left imager."""
+    closer (larger d) hides it. So u is hidden from the right iff the minimum of x over the
+    pixels to its right is below x(u), and from the left (mirror image) iff the maximum of
+    u + d/2 over the pixels to its left is above it.
+
+    Only pixels within (max d − min d)/2 of u can cross over it (x(u') < x(u) needs
+    u' − u < (d(u') − d(u))/2), so the minimum and maximum run over a window of that width
+    of this frame: OpenCV's erode/dilate with a 1×k kernel, the same result as a running
+    minimum over the whole row (numpy's ``minimum.accumulate`` is a scalar loop: twice the
+    time of the whole check)."""
+    import cv2
+
+    f32 = np.float32
     with np.errstate(divide="ignore", invalid="ignore"):
-        d = np.where(np.isfinite(z) & (z > 0), np.float32(fx_px * baseline_m) / z, 0.0).astype(np.float32)
-    u = np.arange(z.shape[1], dtype=np.float32)
-    x_r = u - d / 2
-    right_min = np.minimum.accumulate(x_r[:, ::-1], axis=1)[:, ::-1]
-    hidden_r = np.empty_like(d, bool)
-    hidden_r[:, :-1] = right_min[:, 1:] < x_r[:, :-1] - tol_px
-    hidden_r[:, -1] = False
-    x_l = u + d / 2
-    left_max = np.maximum.accumulate(x_l, axis=1)
-    hidden_l = np.empty_like(d, bool)
-    hidden_l[:, 1:] = left_max[:, :-1] > x_l[:, 1:] + tol_px
-    hidden_l[:, 0] = False
-    return hidden_r | hidden_l
+        half = f32(fx_px * baseline_m / 2) / z.astype(f32, copy=False)
+    half[~((z > 0) & (z < np.inf))] = 0  # nothing there: no disparity
+    k = min(int(math.ceil(float(half.max() - half.min()))) + 1, z.shape[1])
+    kernel = np.ones((1, k), np.uint8)
+    u = np.arange(z.shape[1], dtype=f32)
+    hidden = np.zeros(z.shape, bool)
+    x_r = u - half
+    right_min = cv2.erode(x_r[:, 1:], kernel, anchor=(0, 0))  # min over (u, u + k]
+    x_r -= f32(tol_px)
+    np.less(right_min, x_r[:, :-1], out=hidden[:, :-1])
+    x_l = u + half
+    left_max = cv2.dilate(x_l[:, :-1], kernel, anchor=(k - 1, 0))  # max over [u − k, u)
+    x_l += f32(tol_px)
+    hidden[:, 1:] |= left_max > x_l[:, 1:]
+    return hidden
 
 
 def local_contrast(grey: np.ndarray, window: int = 5) -> np.ndarray:
