@@ -199,7 +199,39 @@ def test_the_cameras_coarse_ground_stays_within_its_tolerance_and_has_no_holes()
         y = rng.uniform(w.terrain.ys[0], w.terrain.ys[-1], 4000)
         h = sc.cast(np.stack([x, y, np.full(4000, 5.0)], 1), np.tile([0, 0, -1.0], (4000, 1)))
         assert np.isfinite(h.t).all()  # the blocks cover the field: every vertical ray lands
-        assert np.abs(5.0 - h.t - w.terrain.height(x, y)).max() <= tol + 1e-4
+        # blocks within tol of the fine grid, plus the stitching's move of at most tol
+        assert np.abs(5.0 - h.t - w.terrain.height(x, y)).max() <= 2 * tol + 1e-4
+
+
+def _t_junction_gap(verts: np.ndarray, tris: np.ndarray, ny: int) -> float:
+    """Largest height gap where an edge only one triangle has (a block's side facing a
+    block of another stride) passes over grid vertices the other side's triangles use."""
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), 1)
+    u, c = np.unique(e, axis=0, return_counts=True)
+    used = np.zeros(len(verts), bool)
+    used[tris.ravel()] = True
+    worst = 0.0
+    for a, b in u[c == 1]:
+        (i0, j0), (i1, j1) = divmod(int(a), ny), divmod(int(b), ny)
+        n = max(abs(i1 - i0), abs(j1 - j0))
+        t = np.arange(1, n) / max(n, 1)
+        v = np.rint(i0 + t * (i1 - i0)).astype(int) * ny + np.rint(j0 + t * (j1 - j0)).astype(int)
+        line = (1 - t) * verts[a, 2] + t * verts[b, 2]
+        if used[v].any():
+            worst = max(worst, float(np.abs(verts[v, 2] - line)[used[v]].max()))
+    return worst
+
+
+def test_the_cameras_coarse_ground_has_no_cracks_between_blocks_of_different_strides():
+    """Where a coarse block meets a finer one, the finer block's extra vertices on the
+    shared edge lie on the coarse edge: no slit of sky between them (before the stitching
+    they sat up to the tolerance off it)."""
+    w = World(flat(field__length_m=12, field__width_m=8, field__headland_m=1,
+                   field__terrain={"resolution_m": 0.1, "roughness_m": 0.03,
+                                   "roughness_wavelength_m": 6.0}))
+    v, coarse = w.terrain.mesh_coarse(2e-3)
+    assert len(coarse) < 0.6 * len(w.terrain.mesh()[1])  # strides do differ across the field
+    assert _t_junction_gap(v, coarse, w.terrain.ny) < 1e-6
 
 
 # --------------------------------------------------------------------------- vehicle

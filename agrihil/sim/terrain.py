@@ -88,21 +88,32 @@ class Terrain:
         """The :meth:`mesh` with fewer triangles for a rasterising camera: the grid cut into
         square blocks of at most ``block_m`` (a power of two of cells; the strips left at the
         edges in blocks half as big, and so on), each triangulated on the coarsest sub-grid
-        (same diagonal) that stays within ``tol_m`` of every fine vertex of the block. A flat
-        or planar field becomes two triangles per block; rough ground keeps the fine grid
-        where it bends. The vertices are :meth:`mesh`'s (the triangles index into them);
-        blocks of different strides meet in T-junctions, where the ground may open by at
-        most ``tol_m``."""
+        (same diagonal) that stays within ``tol_m`` of every fine vertex of the block. A
+        flat or planar field becomes two triangles per block; rough ground keeps the fine
+        grid where it bends.
+
+        Crack-free: where a block meets a coarser one, its vertices on the shared edge that
+        the coarser block skips (T-junctions) are moved onto the coarser block's edge, so
+        both sides draw the same line and no sky shows through. A move stays within the
+        coarser block's ``tol_m``, so the surface stays within 2·``tol_m`` of the fine one
+        (done coarsest stride first, so an edge's end points have settled before the
+        vertices between them follow). The vertices are :meth:`mesh`'s with those heights
+        moved (the triangles index into them)."""
         verts, _ = self.mesh()
         B = 1 << max(0, int(math.floor(math.log2(max(block_m / self.res, 1.0)))))
         idx = np.arange(self.nx * self.ny).reshape(self.nx, self.ny)
         tris: list[np.ndarray] = []
-        self._coarse_rect(idx, 0, self.nx - 1, 0, self.ny - 1, B, tol_m, tris)
+        blocks: list[np.ndarray] = []  # rows (i0, j0, size, stride)
+        self._coarse_rect(idx, 0, self.nx - 1, 0, self.ny - 1, B, tol_m, tris, blocks)
+        z = self.z.copy()
+        _stitch(z, np.concatenate(blocks))
+        verts[:, 2] = z.ravel()
         return verts, np.concatenate(tris)
 
     def _coarse_rect(self, idx: np.ndarray, i0: int, i1: int, j0: int, j1: int, B: int,
-                     tol_m: float, out: list[np.ndarray]) -> None:
-        """Triangles of the cells [i0, i1) × [j0, j1) in blocks of B cells (see mesh_coarse)."""
+                     tol_m: float, out: list[np.ndarray], blocks: list[np.ndarray]) -> None:
+        """Triangles of the cells [i0, i1) × [j0, j1) in blocks of B cells (see mesh_coarse),
+        and each block's (i0, j0, B, stride) into ``blocks``."""
         nbx, nby = (i1 - i0) // B, (j1 - j0) // B
         if i1 <= i0 or j1 <= j0:
             return
@@ -123,12 +134,35 @@ class Terrain:
                 g = vb[stride == s][:, ::s, ::s]  # vertex indices of each block's sub-grid
                 a, b, c, d = g[:, :-1, :-1], g[:, 1:, :-1], g[:, 1:, 1:], g[:, :-1, 1:]
                 out += [np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)]
+            bi, bj = np.meshgrid(i0 + B * np.arange(nbx), j0 + B * np.arange(nby), indexing="ij")
+            blocks.append(np.column_stack([bi.ravel(), bj.ravel(), np.full(nbx * nby, B), stride]))
         ie, je = i0 + nbx * B, j0 + nby * B  # the strips the whole blocks leave
         half = max(B // 2, 1)
         if B == 1:
             return
-        self._coarse_rect(idx, ie, i1, j0, j1, half, tol_m, out)
-        self._coarse_rect(idx, i0, ie, je, j1, half, tol_m, out)
+        self._coarse_rect(idx, ie, i1, j0, j1, half, tol_m, out, blocks)
+        self._coarse_rect(idx, i0, ie, je, j1, half, tol_m, out, blocks)
+
+
+def _stitch(z: np.ndarray, blocks: np.ndarray) -> None:
+    """Move, in place, the grid heights ``z`` on each block's edges that its stride skips
+    onto the straight edge between the stride's vertices (blocks: rows (i0, j0, size,
+    stride)); coarsest stride first (see :meth:`Terrain.mesh_coarse`)."""
+    for s in sorted({int(v) for v in blocks[:, 3] if v > 1}, reverse=True):
+        for size in sorted({int(v) for v in blocks[blocks[:, 3] == s, 2]}):
+            sel = blocks[(blocks[:, 3] == s) & (blocks[:, 2] == size)]
+            k = np.flatnonzero(np.arange(size + 1) % s)  # along an edge: the skipped vertices
+            a = k // s * s
+            w = (k - a) / s
+            i0, j0 = sel[:, :1], sel[:, 1:2]
+            for fixed_i in (False, True):  # edges along j (i fixed), then along i (j fixed)
+                for side in (0, size):
+                    if fixed_i:
+                        ii, jj, ja, jb = i0 + side, j0 + k, j0 + a, j0 + a + s
+                        z[ii, jj] = (1 - w) * z[i0 + side, ja] + w * z[i0 + side, jb]
+                    else:
+                        ii, ia, ib, jj = i0 + k, i0 + a, i0 + a + s, j0 + side
+                        z[ii, jj] = (1 - w) * z[ia, j0 + side] + w * z[ib, j0 + side]
 
 
 def _coarse_points(B: int, s: int) -> np.ndarray:

@@ -39,7 +39,7 @@ from agrihil.sim.scenario import Scenario
 from agrihil.sim.terrain import Terrain, pose_on_ground
 
 INVALID = np.uint32(0xFFFFFFFF)
-GROUND_TOL_M = 5e-4  # the camera's ground mesh within 0.5 mm of the LiDAR's (a pixel at 2 m: 4 mm)
+GROUND_TOL_M = 2e-3  # the camera's ground blocks within 2 mm of the LiDAR's (a pixel at 1 m: 2.2 mm)
 
 
 class Material(enum.IntEnum):
@@ -277,9 +277,10 @@ class World:
 
     # ------------------------------------------------------------------ meshes
     def camera_mesh(self, ground_tol_m: float = GROUND_TOL_M) -> Mesh:
-        """:attr:`mesh` with the ground on fewer triangles (:meth:`Terrain.mesh_coarse`, within
-        ``ground_tol_m``), for the rasterising camera, whose cost grows with the triangles
-        in view; the same materials and instances, in the same part order."""
+        """:attr:`mesh` with the ground on fewer triangles (:meth:`Terrain.mesh_coarse`: blocks
+        within ``ground_tol_m``, stitched without cracks, so within twice that), for the
+        rasterising camera, whose cost grows with the triangles in view; the same materials
+        and instances, in the same part order."""
         mesh = Mesh.concat([self._ground_mesh(ground_tol_m), *self._above_ground])
         mesh.vertices = self.field_to_world_points(mesh.vertices)
         return mesh
