@@ -50,8 +50,15 @@ class StereoModel:
         return z * z * self.sigma_px / self.fb
 
     def cost(self, contrast: np.ndarray) -> np.ndarray:
-        """Matching cost 0..255 from the local contrast (std-dev of grey, 0..1)."""
-        return 255.0 * np.exp(-np.asarray(contrast, np.float32) / np.float32(self.contrast_ref))
+        """Matching cost 0..255 from the local contrast (std-dev of grey, 0..1). The
+        exponential through OpenCV: numpy's float32 ``exp`` is the stereo model's costliest
+        step (0.9 vs 0.2 ms at 640×400)."""
+        import cv2
+
+        c = np.asarray(contrast, np.float32) * np.float32(-1 / self.contrast_ref)
+        cv2.exp(c, c)
+        c *= np.float32(255.0)
+        return c
 
     def measure(self, z: np.ndarray, seen_by_both: np.ndarray, contrast: np.ndarray,
                 normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
