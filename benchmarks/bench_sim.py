@@ -30,11 +30,17 @@ on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) 
     python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
     python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
     python benchmarks/bench_sim.py --camera --only maize --fine-ground --lp-threads 0 --lp-threads 2
+    python benchmarks/bench_sim.py --camera --only leader-straight --ground-tol 5e-4 --passes
 
 ``frame_min_ms`` is the cheapest frame (the least disturbed on a shared machine);
+``frame_wall_ms`` the wall time per frame next to the CPU time (llvmpipe's threads can make
+it shorter on an idle machine; on a loaded one waiting makes it longer);
 ``--fine-ground`` adds the camera drawing the LiDAR's full ground mesh (before the camera
-got its coarse ground, ``World.camera_mesh``), ``--lp-threads N`` a child process with
-llvmpipe at N raster threads (``LP_NUM_THREADS``; 0 = all in the calling thread).
+got its coarse ground, ``World.camera_mesh``), ``--ground-tol M`` the coarse ground at another
+tolerance, ``--lp-threads N`` a child process with llvmpipe at N raster threads
+(``LP_NUM_THREADS``; 0 = all in the calling thread). ``--passes`` adds each GL pass's CPU
+and wall ms (``shadow_pass``, ``geometry_pass``, ``shading_pass``, ``readback``), timed
+between two ``glFinish`` (which costs the frame the overlap of the passes).
 """
 
 from __future__ import annotations
@@ -178,7 +184,8 @@ class _Passes:
 
 
 def bench_camera(name: str, frames: int, render_scale: float | None,
-                 fine_ground: bool = False, passes: bool = False) -> dict[str, float]:
+                 fine_ground: bool = False, passes: bool = False,
+                 ground_tol_m: float | None = None) -> dict[str, float]:
     """CPU ms per frame of the scenario's camera source, by section; ``fine_ground``: draw
     the LiDAR's full ground mesh instead of the camera's coarse one (the step before)."""
     from agrihil.sim import optics, raster, sensors, stereo
@@ -188,6 +195,9 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
     sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
     if fine_ground:
         sim.world.camera_mesh = lambda: sim.world.mesh  # type: ignore[method-assign]
+    elif ground_tol_m is not None:
+        coarse = sim.world.camera_mesh
+        sim.world.camera_mesh = lambda: coarse(ground_tol_m)  # type: ignore[method-assign]
     cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
     cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
     sections = {
@@ -247,6 +257,9 @@ def main() -> None:
                     help="--camera: also with the LiDAR's full ground mesh (the step before)")
     ap.add_argument("--lp-threads", type=int, action="append",
                     help="--camera: also with llvmpipe at this many threads (repeatable)")
+    ap.add_argument("--ground-tol", type=float, action="append",
+                    help="--camera: also with the camera's ground blocks within this many metres "
+                         "(repeatable; default World.GROUND_TOL_M)")
     ap.add_argument("--passes", action="store_true",
                     help="--camera: time each GL pass (glFinish around it; slows the frame)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -256,12 +269,16 @@ def main() -> None:
     if a.camera:
         figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time",
                                                    "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS")})
-        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child else (
+        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child or a.ground_tol else (
             ("640x400", None), ("1280x720", 1.0))
         for name in a.only or ["maize", "leader-straight"]:
             for label, scale in sizes:
                 for k, v in bench_camera(name, a.frames, scale, passes=a.passes).items():
                     figs.add(k, round(v, 2), method=f"{name}_{label}")
+                for tol in a.ground_tol or []:  # other ground tolerances, side by side
+                    for k, v in bench_camera(name, a.frames, scale, passes=a.passes,
+                                             ground_tol_m=tol).items():
+                        figs.add(k, round(v, 2), method=f"{name}_{label}_ground_tol_{tol:g}")
                 if a.fine_ground:  # the step before the camera's coarse ground
                     for k, v in bench_camera(name, a.frames, scale, fine_ground=True).items():
                         figs.add(k, round(v, 2), method=f"{name}_{label}_fine_ground")
