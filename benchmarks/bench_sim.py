@@ -30,11 +30,17 @@ on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) 
     python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
     python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
     python benchmarks/bench_sim.py --camera --only maize --fine-ground --lp-threads 0 --lp-threads 2
+    python benchmarks/bench_sim.py --camera --only leader-straight --ground-tol 5e-4 --passes
 
 ``frame_min_ms`` is the cheapest frame (the least disturbed on a shared machine);
+``frame_wall_ms`` the wall time per frame next to the CPU time (llvmpipe's threads can make
+it shorter on an idle machine; on a loaded one waiting makes it longer);
 ``--fine-ground`` adds the camera drawing the LiDAR's full ground mesh (before the camera
-got its coarse ground, ``World.camera_mesh``), ``--lp-threads N`` a child process with
-llvmpipe at N raster threads (``LP_NUM_THREADS``; 0 = all in the calling thread).
+got its coarse ground, ``World.camera_mesh``), ``--ground-tol M`` the coarse ground at another
+tolerance, ``--lp-threads N`` a child process with llvmpipe at N raster threads
+(``LP_NUM_THREADS``; 0 = all in the calling thread). ``--passes`` adds each GL pass's CPU
+and wall ms (``shadow_pass``, ``geometry_pass``, ``shading_pass``, ``readback``), timed
+between two ``glFinish`` (which costs the frame the overlap of the passes).
 """
 
 from __future__ import annotations
@@ -140,8 +146,46 @@ class _Sections:
             setattr(owner, attr, orig)
 
 
+class _Passes:
+    """CPU and wall ms of each rasteriser pass, with ``glFinish`` before and after it: llvmpipe
+    queues draws and drops a full-screen one that a later opaque draw overwrites, so a pass
+    timed without finishing reads 2–3× too cheap (the timing trap of issue 14's note)."""
+
+    PASSES = {"shadow_pass": "_depth_pass", "geometry_pass": "_geometry_pass",
+              "shading_pass": "_shade", "readback": "_read_back"}
+
+    def __init__(self) -> None:
+        from agrihil.sim import raster
+
+        self.cpu: collections.Counter[str] = collections.Counter()
+        self.wall: collections.Counter[str] = collections.Counter()
+        self._orig = {attr: getattr(raster.Rasteriser, attr) for attr in self.PASSES.values()}
+        for name, attr in self.PASSES.items():
+            setattr(raster.Rasteriser, attr, self._timed(name, self._orig[attr]))
+
+    def _timed(self, name: str, orig):  # noqa: ANN001, ANN202
+        cpu, wall = self.cpu, self.wall
+
+        def timed(r, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+            r.ctx.finish()
+            t, w = time.process_time(), time.perf_counter()
+            out = orig(r, *a, **k)
+            r.ctx.finish()
+            cpu[name] += time.process_time() - t
+            wall[name] += time.perf_counter() - w
+            return out
+        return timed
+
+    def restore(self) -> None:
+        from agrihil.sim import raster
+
+        for attr, orig in self._orig.items():
+            setattr(raster.Rasteriser, attr, orig)
+
+
 def bench_camera(name: str, frames: int, render_scale: float | None,
-                 fine_ground: bool = False) -> dict[str, float]:
+                 fine_ground: bool = False, passes: bool = False,
+                 ground_tol_m: float | None = None) -> dict[str, float]:
     """CPU ms per frame of the scenario's camera source, by section; ``fine_ground``: draw
     the LiDAR's full ground mesh instead of the camera's coarse one (the step before)."""
     from agrihil.sim import optics, raster, sensors, stereo
@@ -151,6 +195,9 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
     sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
     if fine_ground:
         sim.world.camera_mesh = lambda: sim.world.mesh  # type: ignore[method-assign]
+    elif ground_tol_m is not None:
+        coarse = sim.world.camera_mesh
+        sim.world.camera_mesh = lambda: coarse(ground_tol_m)  # type: ignore[method-assign]
     cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
     cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
     sections = {
@@ -163,16 +210,26 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
                      (sensors.CameraSource, "_publish_truth")],
         "frame_ms": [(sensors.CameraSource, "sample")]}
     sec = _Sections(sections)
-    per_frame = []
+    gl = _Passes() if passes else None
+    per_frame, per_wall = [], []
     try:
         for k in range(frames):
-            t = time.process_time()
+            t, w = time.process_time(), time.perf_counter()
             cam.sample(int((1.0 + k / 30) * 1e9))  # 30 fps of field time
             per_frame.append(time.process_time() - t)
+            per_wall.append(time.perf_counter() - w)
     finally:
         sec.restore()
+        if gl is not None:
+            gl.restore()
     out = {k: 1000 * sec.cpu[k] / frames for k in sections}
     out["frame_min_ms"] = 1000 * min(per_frame)  # the least disturbed frame on a shared machine
+    out["frame_wall_ms"] = 1000 * sum(per_wall) / frames  # llvmpipe's threads overlap: wall < CPU
+    out["frame_wall_min_ms"] = 1000 * min(per_wall)
+    if gl is not None:
+        for k in gl.PASSES:
+            out[f"{k}_ms"] = 1000 * gl.cpu[k] / frames
+            out[f"{k}_wall_ms"] = 1000 * gl.wall[k] / frames
     out["camera_pixels_count"] = cam.intr.width * cam.intr.height
     return out
 
@@ -200,6 +257,11 @@ def main() -> None:
                     help="--camera: also with the LiDAR's full ground mesh (the step before)")
     ap.add_argument("--lp-threads", type=int, action="append",
                     help="--camera: also with llvmpipe at this many threads (repeatable)")
+    ap.add_argument("--ground-tol", type=float, action="append",
+                    help="--camera: also with the camera's ground blocks within this many metres "
+                         "(repeatable; default World.GROUND_TOL_M)")
+    ap.add_argument("--passes", action="store_true",
+                    help="--camera: time each GL pass (glFinish around it; slows the frame)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
@@ -207,12 +269,16 @@ def main() -> None:
     if a.camera:
         figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time",
                                                    "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS")})
-        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child else (
+        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child or a.ground_tol else (
             ("640x400", None), ("1280x720", 1.0))
         for name in a.only or ["maize", "leader-straight"]:
             for label, scale in sizes:
-                for k, v in bench_camera(name, a.frames, scale).items():
+                for k, v in bench_camera(name, a.frames, scale, passes=a.passes).items():
                     figs.add(k, round(v, 2), method=f"{name}_{label}")
+                for tol in a.ground_tol or []:  # other ground tolerances, side by side
+                    for k, v in bench_camera(name, a.frames, scale, passes=a.passes,
+                                             ground_tol_m=tol).items():
+                        figs.add(k, round(v, 2), method=f"{name}_{label}_ground_tol_{tol:g}")
                 if a.fine_ground:  # the step before the camera's coarse ground
                     for k, v in bench_camera(name, a.frames, scale, fine_ground=True).items():
                         figs.add(k, round(v, 2), method=f"{name}_{label}_fine_ground")
