@@ -504,9 +504,12 @@ class LidarCloudComponent(Component):
 # --------------------------------------------------------------------------- ground plane
 
 
+_GROUND_CLOUD = depth_cloud.CloudSettings(colors=False)  # the plane needs no voxel colours
+
+
 def rgbd_to_base_points(frame: RgbdFrame) -> np.ndarray:
     """An RGB-D frame as base_link points (depth_cloud: distortion, ROI, voxel centroids)."""
-    return np.asarray(depth_cloud.rgbd_to_cloud(frame).points, np.float64)
+    return np.asarray(depth_cloud.rgbd_to_cloud(frame, _GROUND_CLOUD).points, np.float64)
 
 
 class GroundPlaneComponent(Component):

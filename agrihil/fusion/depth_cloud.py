@@ -215,9 +215,11 @@ def depth_to_base(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, **kw: 
 # --------------------------------------------------------------------------- voxel grid
 
 # a dense grid (bincount over every cell) beats sorting the voxel keys while the grid has at
-# most this many cells per point (plus a floor); beyond it, np.unique keeps memory bounded
+# most this many cells per point (plus a small floor); beyond it, np.unique is faster and keeps
+# memory bounded. The floor was 2M cells once: a 2,600-point ground cloud at 2 cm then filled a
+# 500k-cell grid, 12 ms where np.unique takes 0.6 ms (same voxels, same order)
 _DENSE_CELLS_PER_POINT = 8
-_DENSE_CELLS_FLOOR = 2_000_000
+_DENSE_CELLS_FLOOR = 16_384
 
 
 def _group(idx: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
