@@ -217,32 +217,47 @@ def contour_clusters(img: np.ndarray, cfg: GridMapConfig) -> list[Cluster]:
 
 def window_clusters(img: np.ndarray, cfg: GridMapConfig) -> list[Cluster]:
     """Seed 003 §3.2.2 "window clustering": per row (centre, left, right) one window per
-    horizontal strip, starting at the row's expected place and following it up the map."""
+    horizontal strip, starting at the row's expected place and following it up the map.
+
+    The map's pixels are listed once (row-major); a window's pixel count and mean column come
+    from per-strip cumulative column histograms (two look-ups each), and a row's pixels are
+    picked from the list by their strip's window — the order, and so every sum over them, of
+    stacking the windows' pixels strip by strip."""
     h, w = img.shape
     strip = max(1, h // cfg.strips)
     half_w = max(1, int(round(cfg.window_width_m / 2 / cfg.resolution_m)))
-    u_of = lambda y: (cfg.map_y_m[1] - y) / cfg.resolution_m - 0.5  # noqa: E731
+    idx = np.flatnonzero(img > 0)
+    v_px = idx // w
+    u_px = idx - v_px * w
+    strip_of = np.minimum(v_px // strip, cfg.strips - 1)
+    cols = np.bincount(strip_of * w + u_px, minlength=cfg.strips * w).reshape(cfg.strips, w)
+    count = np.zeros((cfg.strips, w + 1), np.int64)
+    np.cumsum(cols, axis=1, out=count[:, 1:])
+    usum = np.zeros((cfg.strips, w + 1), np.int64)
+    np.cumsum(cols * np.arange(w), axis=1, out=usum[:, 1:])
+    count_l, usum_l = count.tolist(), usum.tolist()  # Python ints: cheap scalar look-ups
     out: list[Cluster] = []
     for k in (0, 1, -1):
-        u = u_of(k * cfg.row_spacing_m)
-        parts = []
+        u = (cfg.map_y_m[1] - k * cfg.row_spacing_m) / cfg.resolution_m - 0.5
+        lo_of, hi_of = [0] * cfg.strips, [0] * cfg.strips  # an empty window where none
         for s in range(cfg.strips):
-            v0, v1 = s * strip, h if s == cfg.strips - 1 else (s + 1) * strip
+            if s * strip >= h:
+                break  # fewer map rows than strips: no pixels from here on
             lo, hi = int(max(0, round(u) - half_w)), int(min(w, round(u) + half_w + 1))
             if hi <= lo:
                 break
-            sub = np.argwhere(img[v0:v1, lo:hi] > 0)
-            if len(sub) < cfg.min_window_px:
+            n = count_l[s][hi] - count_l[s][lo]
+            if n < cfg.min_window_px:
                 continue  # a gap: the next window searches from the same place
-            sub[:, 0] += v0
-            sub[:, 1] += lo
-            parts.append(sub)
-            u = float(sub[:, 1].mean())
-        if parts:
-            vu = np.vstack(parts)
-            if len(vu) >= cfg.min_cluster_px:
-                xy = pixels_to_base(vu, cfg)
-                out.append(Cluster(vu, float(xy[:, 1].mean()), 0.0, 0.0))
+            lo_of[s], hi_of[s] = lo, hi
+            u = (usum_l[s][hi] - usum_l[s][lo]) / n  # the window's mean column, exactly
+        if not any(hi_of):
+            continue
+        pick = (u_px >= np.take(lo_of, strip_of)) & (u_px < np.take(hi_of, strip_of))
+        if int(np.count_nonzero(pick)) >= cfg.min_cluster_px:
+            vu = np.column_stack([v_px[pick], u_px[pick]])
+            xy = pixels_to_base(vu, cfg)
+            out.append(Cluster(vu, float(xy[:, 1].mean()), 0.0, 0.0))
     return out
 
 
@@ -255,23 +270,37 @@ def huber_line(p: np.ndarray, c: float = HUBER_C,
     (vx, vy, x0, y0), by iteratively reweighted orthogonal least squares from the L2 line
     (weight 1 within ``c`` of the line, ``c/r`` beyond) until it moves less than 1e-3 px and
     1e-4 rad. Written out because OpenCV's robust fit restarts many times over a cluster's
-    thousands of pixels: 7–60 ms a row on this machine, most of a grid-map frame."""
-    w = np.ones(len(p))
+    thousands of pixels: 7–60 ms a row on this machine, most of a grid-map frame.
+
+    A row's few hundred pixels make each numpy call cost its overhead, not its arithmetic, so
+    every step writes into four buffers allocated once, and the weight is ``min(1, c/r)``
+    (r = 0 gives inf, clipped to 1: the same weights as ``where(r <= c, 1, c/r)``, two calls
+    fewer). The same operations in the same order as before: bit-identical lines."""
+    n = len(p)
+    w = np.ones(n)
     x, y = p[:, 0], p[:, 1]
+    dx, dy, t1, t2 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     prev = (math.inf, math.inf, math.inf)
-    for _ in range(iters):
-        sw = w.sum()
-        mx, my = float(w @ x) / sw, float(w @ y) / sw
-        dx, dy = x - mx, y - my
-        wdx = w * dx
-        sxx, sxy, syy = float(wdx @ dx), float(wdx @ dy), float((w * dy) @ dy)
-        theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # the principal axis: the line
-        vx, vy = math.cos(theta), math.sin(theta)
-        if abs(theta - prev[0]) < 1e-4 and math.hypot(mx - prev[1], my - prev[2]) < 1e-3:
-            break
-        prev = (theta, mx, my)
-        r = np.abs(dx * vy - dy * vx)
-        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-12))
+    with np.errstate(divide="ignore"):
+        for _ in range(iters):
+            sw = w.sum()
+            mx, my = float(w @ x) / sw, float(w @ y) / sw
+            np.subtract(x, mx, out=dx)
+            np.subtract(y, my, out=dy)
+            np.multiply(w, dx, out=t1)
+            np.multiply(w, dy, out=t2)
+            sxx, sxy, syy = float(t1 @ dx), float(t1 @ dy), float(t2 @ dy)
+            theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # the principal axis: the line
+            vx, vy = math.cos(theta), math.sin(theta)
+            if abs(theta - prev[0]) < 1e-4 and math.hypot(mx - prev[1], my - prev[2]) < 1e-3:
+                break
+            prev = (theta, mx, my)
+            np.multiply(dx, vy, out=t1)  # r = |dx·vy − dy·vx|, the distance to the line
+            np.multiply(dy, vx, out=t2)
+            np.subtract(t1, t2, out=t1)
+            np.abs(t1, out=t1)
+            np.divide(c, t1, out=w)
+            np.minimum(w, 1.0, out=w)
     return vx, vy, mx, my
 
 
