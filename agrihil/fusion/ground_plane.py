@@ -51,8 +51,13 @@ def ransac_plane(pts: np.ndarray, threshold_m: float, iterations: int,
         return np.zeros(4), np.zeros(0, np.int64)
     n = n[ok] / norm[ok, None]
     d = -np.einsum("ij,ij->i", n, p0[ok])
-    near = np.abs(pts @ n.T + d) < threshold_m  # (points, samples)
-    best = int(np.argmax(near.sum(axis=0)))
+    # (points, samples) distances, in place: a frame's 1,600 × 100 matrix made three times
+    # over cost more than the arithmetic (same values, same inliers)
+    dist = pts @ n.T
+    dist += d
+    np.abs(dist, out=dist)
+    near = dist < threshold_m
+    best = int(np.argmax(np.count_nonzero(near, axis=0)))
     return np.append(n[best], d[best]), np.flatnonzero(near[:, best])
 
 
@@ -169,7 +174,8 @@ class GroundPlaneEstimator:
         self._predict(t_ns)
         cfg = self.cfg
         pts = np.asarray(points, dtype=np.float64)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if not np.isfinite(pts).all():  # the common case without the row-wise mask and copy
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
         a, b, c = self.plane()
         sigma_pred = math.sqrt(self.P[2, 2] + (self.P[0, 0] + self.P[1, 1]) * 4.0)
         # the band widens with the prediction's uncertainty, but never enough to let a mound
