@@ -259,13 +259,16 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
     if len(points) == 0:
         return (np.zeros((0, 3), np.float32), None if colors is None else
                 np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
-    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    o = None if origin is None else np.asarray(origin, dtype=np.float64)
     # per coordinate on contiguous columns: reductions over an (N, 3) array's axis 0 are
     # strided and several times slower
     cols = [np.ascontiguousarray(points[:, a]) for a in range(3)]
     idx = []
     for a in range(3):
-        i = np.floor((cols[a].astype(np.float64) - o[a]) * (1.0 / leaf_m)).astype(np.int64)
+        # no copy of float64 columns and no subtraction of a zero origin: the same floors
+        f = np.asarray(cols[a], np.float64) if o is None else cols[a].astype(np.float64) - o[a]
+        f = f * (1.0 / leaf_m)
+        i = np.floor(f, out=f).astype(np.int64)
         i -= i.min()
         idx.append(i)
     inverse, counts = _group(idx, len(points))

@@ -193,7 +193,8 @@ class GroundPlaneEstimator:
         if len(inl) < cfg.min_inliers or abs(model[2]) < 1e-3:
             self._reject("too_few_inliers")
             return False
-        meas, cov, sig = fit_plane_lsq(gated[inl])
+        inliers = gated[inl]
+        meas, cov, sig = fit_plane_lsq(inliers)
         tilt = math.degrees(math.acos(min(1.0, 1.0 / math.sqrt(
             1 + (meas[0] - a) ** 2 + (meas[1] - b) ** 2))))
         if tilt > cfg.max_tilt_from_prior_deg:
@@ -206,7 +207,7 @@ class GroundPlaneEstimator:
         self.x = self.x + K @ (z - self.x)
         self.P = (np.eye(3) - K) @ self.P
         self.stats.accepted += 1
-        self.last_inliers = gated[inl]
+        self.last_inliers = inliers
         self.last_sigma_m = sig
         return True
 
