@@ -215,9 +215,11 @@ def depth_to_base(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, **kw: 
 # --------------------------------------------------------------------------- voxel grid
 
 # a dense grid (bincount over every cell) beats sorting the voxel keys while the grid has at
-# most this many cells per point (plus a floor); beyond it, np.unique keeps memory bounded
+# most this many cells per point (plus a small floor); beyond it, np.unique is faster and keeps
+# memory bounded. The floor was 2M cells once: a 2,600-point ground cloud at 2 cm then filled a
+# 500k-cell grid, 12 ms where np.unique takes 0.6 ms (same voxels, same order)
 _DENSE_CELLS_PER_POINT = 8
-_DENSE_CELLS_FLOOR = 2_000_000
+_DENSE_CELLS_FLOOR = 16_384
 
 
 def _group(idx: list[np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
@@ -257,13 +259,16 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
     if len(points) == 0:
         return (np.zeros((0, 3), np.float32), None if colors is None else
                 np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
-    o = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
+    o = None if origin is None else np.asarray(origin, dtype=np.float64)
     # per coordinate on contiguous columns: reductions over an (N, 3) array's axis 0 are
     # strided and several times slower
     cols = [np.ascontiguousarray(points[:, a]) for a in range(3)]
     idx = []
     for a in range(3):
-        i = np.floor((cols[a].astype(np.float64) - o[a]) * (1.0 / leaf_m)).astype(np.int64)
+        # no copy of float64 columns and no subtraction of a zero origin: the same floors
+        f = np.asarray(cols[a], np.float64) if o is None else cols[a].astype(np.float64) - o[a]
+        f = f * (1.0 / leaf_m)
+        i = np.floor(f, out=f).astype(np.int64)
         i -= i.min()
         idx.append(i)
     inverse, counts = _group(idx, len(points))

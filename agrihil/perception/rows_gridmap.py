@@ -166,6 +166,10 @@ class Cluster:
     offset_m: float
     angle_deg: float = 0.0
     width_m: float = 0.0
+    xy: np.ndarray | None = None  # pixels_to_base(vu), when clustering already made it
+
+    def base_xy(self, cfg: GridMapConfig) -> np.ndarray:
+        return pixels_to_base(self.vu, cfg) if self.xy is None else self.xy
 
 
 def _rect(xy: np.ndarray) -> tuple[Line2, float, float]:
@@ -217,32 +221,47 @@ def contour_clusters(img: np.ndarray, cfg: GridMapConfig) -> list[Cluster]:
 
 def window_clusters(img: np.ndarray, cfg: GridMapConfig) -> list[Cluster]:
     """Seed 003 §3.2.2 "window clustering": per row (centre, left, right) one window per
-    horizontal strip, starting at the row's expected place and following it up the map."""
+    horizontal strip, starting at the row's expected place and following it up the map.
+
+    The map's pixels are listed once (row-major); a window's pixel count and mean column come
+    from per-strip cumulative column histograms (two look-ups each), and a row's pixels are
+    picked from the list by their strip's window — the order, and so every sum over them, of
+    stacking the windows' pixels strip by strip."""
     h, w = img.shape
     strip = max(1, h // cfg.strips)
     half_w = max(1, int(round(cfg.window_width_m / 2 / cfg.resolution_m)))
-    u_of = lambda y: (cfg.map_y_m[1] - y) / cfg.resolution_m - 0.5  # noqa: E731
+    idx = np.flatnonzero(img > 0)
+    v_px = idx // w
+    u_px = idx - v_px * w
+    strip_of = np.minimum(v_px // strip, cfg.strips - 1)
+    cols = np.bincount(strip_of * w + u_px, minlength=cfg.strips * w).reshape(cfg.strips, w)
+    count = np.zeros((cfg.strips, w + 1), np.int64)
+    np.cumsum(cols, axis=1, out=count[:, 1:])
+    usum = np.zeros((cfg.strips, w + 1), np.int64)
+    np.cumsum(cols * np.arange(w), axis=1, out=usum[:, 1:])
+    count_l, usum_l = count.tolist(), usum.tolist()  # Python ints: cheap scalar look-ups
     out: list[Cluster] = []
     for k in (0, 1, -1):
-        u = u_of(k * cfg.row_spacing_m)
-        parts = []
+        u = (cfg.map_y_m[1] - k * cfg.row_spacing_m) / cfg.resolution_m - 0.5
+        lo_of, hi_of = [0] * cfg.strips, [0] * cfg.strips  # an empty window where none
         for s in range(cfg.strips):
-            v0, v1 = s * strip, h if s == cfg.strips - 1 else (s + 1) * strip
+            if s * strip >= h:
+                break  # fewer map rows than strips: no pixels from here on
             lo, hi = int(max(0, round(u) - half_w)), int(min(w, round(u) + half_w + 1))
             if hi <= lo:
                 break
-            sub = np.argwhere(img[v0:v1, lo:hi] > 0)
-            if len(sub) < cfg.min_window_px:
+            n = count_l[s][hi] - count_l[s][lo]
+            if n < cfg.min_window_px:
                 continue  # a gap: the next window searches from the same place
-            sub[:, 0] += v0
-            sub[:, 1] += lo
-            parts.append(sub)
-            u = float(sub[:, 1].mean())
-        if parts:
-            vu = np.vstack(parts)
-            if len(vu) >= cfg.min_cluster_px:
-                xy = pixels_to_base(vu, cfg)
-                out.append(Cluster(vu, float(xy[:, 1].mean()), 0.0, 0.0))
+            lo_of[s], hi_of[s] = lo, hi
+            u = (usum_l[s][hi] - usum_l[s][lo]) / n  # the window's mean column, exactly
+        if not any(hi_of):
+            continue
+        pick = (u_px >= np.take(lo_of, strip_of)) & (u_px < np.take(hi_of, strip_of))
+        if int(np.count_nonzero(pick)) >= cfg.min_cluster_px:
+            vu = np.column_stack([v_px[pick], u_px[pick]])
+            xy = pixels_to_base(vu, cfg)
+            out.append(Cluster(vu, float(xy[:, 1].mean()), 0.0, 0.0, xy))
     return out
 
 
@@ -255,30 +274,49 @@ def huber_line(p: np.ndarray, c: float = HUBER_C,
     (vx, vy, x0, y0), by iteratively reweighted orthogonal least squares from the L2 line
     (weight 1 within ``c`` of the line, ``c/r`` beyond) until it moves less than 1e-3 px and
     1e-4 rad. Written out because OpenCV's robust fit restarts many times over a cluster's
-    thousands of pixels: 7–60 ms a row on this machine, most of a grid-map frame."""
-    w = np.ones(len(p))
-    x, y = p[:, 0], p[:, 1]
+    thousands of pixels: 7–60 ms a row on this machine, most of a grid-map frame.
+
+    A row's few hundred pixels make each numpy call cost its overhead, not its arithmetic, so
+    an iteration is six calls on buffers made once: the distances, the weights
+    ``c / max(r, c)`` (= min(1, c/r)) and all six weighted moments (1, x, y, x², xy, y² about
+    the pixels' centroid, so the centred second moments lose nothing to cancellation) in one
+    matrix-vector product. The lines agree with the seventeen-call loop this replaced to
+    1e-13 px, the same iterations to convergence."""
+    n = len(p)
+    x0, y0 = float(p[:, 0].mean()), float(p[:, 1].mean())
+    x, y = p[:, 0] - x0, p[:, 1] - y0
+    q = np.empty((6, n))
+    q[0], q[1], q[2] = 1.0, x, y
+    np.multiply(x, x, out=q[3])
+    np.multiply(x, y, out=q[4])
+    np.multiply(y, y, out=q[5])
+    m = q.sum(axis=1)  # w = 1: the L2 line
+    w, r = np.empty(n), np.empty(n)
     prev = (math.inf, math.inf, math.inf)
     for _ in range(iters):
-        sw = w.sum()
-        mx, my = float(w @ x) / sw, float(w @ y) / sw
-        dx, dy = x - mx, y - my
-        wdx = w * dx
-        sxx, sxy, syy = float(wdx @ dx), float(wdx @ dy), float((w * dy) @ dy)
-        theta = 0.5 * math.atan2(2 * sxy, sxx - syy)  # the principal axis: the line
+        sw, sx, sy, sxx, sxy, syy = m.tolist()
+        mx, my = sx / sw, sy / sw
+        # the principal axis of the weighted scatter about (mx, my): the line
+        theta = 0.5 * math.atan2(2 * (sxy - sx * my), (sxx - sx * mx) - (syy - sy * my))
         vx, vy = math.cos(theta), math.sin(theta)
         if abs(theta - prev[0]) < 1e-4 and math.hypot(mx - prev[1], my - prev[2]) < 1e-3:
             break
         prev = (theta, mx, my)
-        r = np.abs(dx * vy - dy * vx)
-        w = np.where(r <= c, 1.0, c / np.maximum(r, 1e-12))
-    return vx, vy, mx, my
+        np.multiply(x, vy, out=r)  # r = |(x − mx)·vy − (y − my)·vx|, the distance to the line
+        np.multiply(y, vx, out=w)
+        r -= w
+        r -= mx * vy - my * vx
+        np.abs(r, out=r)
+        np.maximum(r, c, out=r)
+        np.divide(c, r, out=w)
+        m = q @ w
+    return vx, vy, mx + x0, my + y0
 
 
 def fit_line(c: Cluster, method: str, cfg: GridMapConfig) -> Line2 | None:
     """Seed 003 §3.2.3: one cluster's centre line by ``method``."""
-    xy = pixels_to_base(c.vu, cfg)
-    if len(xy) < 2 or np.ptp(xy[:, 0]) < 2 * cfg.resolution_m:
+    xy = c.base_xy(cfg)
+    if len(xy) < 2 or xy[:, 0].max() - xy[:, 0].min() < 2 * cfg.resolution_m:
         return None
     if method == "lsq":
         b, a = np.polyfit(xy[:, 0], xy[:, 1], 1)
