@@ -21,7 +21,7 @@ REALTIME_FILES = frozenset({
     "test_batch.py", "test_camera_depthai.py", "test_camera_realsense.py",
     "test_canopen_bridges.py", "test_canopen_faults.py", "test_canopen_motor.py",
     "test_closed_loop_realtime.py", "test_decode_cli.py", "test_device_health.py",
-    "test_emulate_cli.py", "test_field_devices.py", "test_field_doctor.py",
+    "test_emulate_cli.py", "test_emulator_clocks.py", "test_field_devices.py", "test_field_doctor.py",
     "test_field_install.py", "test_field_ntrip.py", "test_gnss.py", "test_hokuyo.py",
     "test_logging_commands.py", "test_logging_faults.py", "test_logging_recorder.py",
     "test_logging_replay.py", "test_run_cmd.py", "test_runtime.py", "test_secrets.py",

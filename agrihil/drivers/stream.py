@@ -441,6 +441,9 @@ class FaultInjector:
         return to_ns(c.delay_s + jitter)
 
 
+CATCH_UP_S = 1.0  # a starved emulator measures at most this much of its backlog at once
+
+
 class StreamEmulator(Component):
     """Device side of one byte-stream device, fed by a SampleSource.
 
@@ -492,6 +495,22 @@ class StreamEmulator(Component):
 
     def sample(self, t_ns: int) -> Any | None:
         return self.source.sample(t_ns) if self.source is not None else None
+
+    def due_periods(self, start_ns: int, period_s: float, last: int) -> range:
+        """The periods of the device's own oscillator to measure now: those after ``last`` up
+        to the one the clock is in, ``(now − start) // period`` (at least ``last`` + 1).
+
+        Counting the sample timer's firings instead let a device's clock fall behind for good:
+        a live scheduler skips the periods of a timer that fell more than one behind (a starved
+        loop), and every skipped period left the emulated IMU's, GNSS's and LiDAR's stamps one
+        period further in the past (an AHRS seconds behind after a busy spell, whose samples
+        fusion then dropped as late, and fixes 250 ms late for good). A real device keeps
+        measuring while its host is busy and the host reads the backlog at once: the missed
+        periods are measured now, each at its own instant, at most ``CATCH_UP_S`` of them
+        (older ones are lost). In lockstep a timer fires on its grid: one period a firing."""
+        period_ns = to_ns(period_s)
+        now_k = max(last + 1, (self.now_ns() - start_ns) // period_ns)
+        return range(max(last + 1, now_k - max(1, int(CATCH_UP_S / period_s)) + 1), now_k + 1)
 
     # -- faults ----------------------------------------------------------------------
     @property

@@ -105,8 +105,13 @@ class GnssEmulator(StreamEmulator):
 
     # -- epochs out ------------------------------------------------------------------
     def _epoch(self) -> None:
-        self._epochs += 1  # the receiver's own clock: epoch k is measured and sent at boot + k/rate
-        t = self._boot_ns + to_ns(self._epochs / self.options.rate_hz)
+        for k in self.due_periods(self._boot_ns, 1.0 / self.options.rate_hz, self._epochs):
+            self._epochs = k
+            self._send_epoch(k)
+
+    def _send_epoch(self, k: int) -> None:
+        # the receiver's own clock: epoch k is measured and sent at boot + k/rate
+        t = self._boot_ns + to_ns(k / self.options.rate_hz)
         s = self.sample(t)
         if isinstance(s, GnssSample):
             s = (s.fix, s.heading)

@@ -161,10 +161,13 @@ class HokuyoEmulator(StreamEmulator):
 
     # -- measuring -------------------------------------------------------------------
     def _sweep(self) -> None:
-        # the motor turns at a steady rate: sweep k starts at boot + k·scan_time, whenever a
-        # live timer happens to fire
-        start_ns = self._boot_ns + to_ns(self._sweeps * self.params.scan_time_s)
-        self._sweeps += 1
+        # the motor turns at a steady rate: sweep k starts at boot + k·scan_time and is sent
+        # when it ends (period k + 1), whenever a live timer happens to fire
+        for k in self.due_periods(self._boot_ns, self.params.scan_time_s, self._sweeps):
+            self._sweeps = k
+            self._send_sweep(self._boot_ns + to_ns((k - 1) * self.params.scan_time_s))
+
+    def _send_sweep(self, start_ns: int) -> None:
         sample: Any = self.sample(start_ns)
         if isinstance(sample, LaserScan):
             self._last = sample

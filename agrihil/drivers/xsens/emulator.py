@@ -115,14 +115,19 @@ class XsensEmulator(StreamEmulator):
 
     # -- measuring -------------------------------------------------------------------
     def _emit(self) -> None:
+        ticks = self.due_periods(self._t0, 1.0 / self.base_rate(), self._tick)
+        self.counter = (self.counter + ticks.start - self._tick - 1) & 0xFFFF  # lost: a gap
+        for k in ticks:
+            self._tick = k
+            self._emit_tick(k - 1)
+
+    def _emit_tick(self, tick: int) -> None:
         # the device's own oscillator: the ideal sample instant, not when a live timer fired
-        t = self._t0 + round((self._tick + 1) * 1e9 / self.base_rate())
+        base = self.base_rate()
+        t = self._t0 + round((tick + 1) * 1e9 / base)
         s = self.sample(t)
         if isinstance(s, ImuSample):
             self._last = s
-        base = self.base_rate()
-        tick = self._tick
-        self._tick += 1
         due = []
         for xdi, rate in self.config:
             if rate in (0, 0xFFFF) or rate >= base or tick % max(1, round(base / rate)) == 0:
