@@ -266,6 +266,42 @@ def test_bus_off_faults_and_refused_enable_stays_ready(rig):
     assert [s for s in r2.states][-1].state == DriveState.READY
 
 
+def test_a_changed_velocity_set_point_goes_out_at_once_not_at_the_next_cycle(rig):
+    def rpdos(r: Rig, cob: int) -> list[CanFrame]:
+        return [f for f in r.raw if f.arbitration_id == cob]
+
+    r = rig("cia402")  # 100 Hz cycle
+    r.rt.run_for(0.1045)  # enabled, half-way between two cycles
+    n, t = len(rpdos(r, 0x202)), r.rt.clock.now_ns()
+    r.command(1.5)
+    r.rt.run_for(0.001)
+    sent = rpdos(r, 0x202)[n:]
+    assert len(sent) == 1 and sent[0].stamp_ns == t  # 4.5 ms before the cycle would send it
+    assert struct.unpack("<Hi", sent[0].data) == (0x000F, round(1.5 * 4096 * 50 / (2 * math.pi)))
+    r.command(1.5)  # the same set-point again: the cycle carries it, no extra frame
+    r.rt.run_for(0.001)
+    assert len(rpdos(r, 0x202)) == n + 1
+    r.rt.run_for(0.1)  # the cycle keeps its period: one RPDO and one SYNC each 10 ms
+    assert len(rpdos(r, 0x202)) == n + 11
+
+    q = rig("roboteq")  # two channels, two commands: one frame
+    q.rt.run_for(0.2045)
+    n, t = len(rpdos(q, 0x201)), q.rt.clock.now_ns()
+    q.command(1.0, 1)
+    q.command(-1.0, 2)
+    q.rt.run_for(0.001)
+    sent = rpdos(q, 0x201)[n:]
+    assert len(sent) == 1 and sent[0].stamp_ns == t
+    assert struct.unpack("<ii", sent[0].data) == (95, -95)
+
+    p = rig("cia402", mode="profile_position", node_id=11)
+    p.rt.run_for(0.1045)  # a position set-point waits for the cycle (new-set-point handshake)
+    n = len(rpdos(p, 0x20B))
+    p.command(0.3, mode=MotorMode.POSITION)
+    p.rt.run_for(0.001)
+    assert len(rpdos(p, 0x20B)) == n
+
+
 def test_profile_position_steering_actuator(rig):
     r = rig("cia402", mode="profile_position", gear_ratio=100.0, node_id=11,
             profile_velocity_rad_s=1.0)

@@ -13,6 +13,16 @@ communication and mapping parameters via ``canopen``'s ``PdoMap.save``) → NMT 
 every cycle (``control_rate_hz``): RPDO with the set-point, then one SYNC for the wire; the
 device answers with TPDOs, which are decoded into ``MotorState`` on ``/<device>/state``.
 
+A command that changes a set-point is also sent at once (``rpdo_on_command``, default on):
+the RPDOs are event-driven (transmission type 255, applied on receipt), so waiting for the
+next cycle only adds up to one control period to the sensor → CAN latency (issue 19: 8.2 ms
+of the LiDAR chain's 20). The send is coalesced to one after the current handler (a Roboteq's
+two channels arrive as two commands), made only while every channel is enabled and no fault
+is latched (so the state machine still steps once a cycle), and never in a cyclic-synchronous
+or position mode (those set-points belong to the SYNC, or to the new-set-point handshake).
+The cycle and its SYNC keep their period, so the drive's command timeout and the TPDOs see
+the same timing; the bus carries one extra RPDO per changed command.
+
 Messages: ``MotorCommand`` in on ``/<device>/command``, ``MotorControl`` (enable, disable,
 quick stop, fault reset) in on ``/<device>/control``, ``MotorState`` out on
 ``/<device>/state``, every CAN frame on ``/<channel>/raw`` (``bus.py``), Diagnostics through
@@ -118,6 +128,7 @@ class MotorController(Component):
         self._started_ns = 0  # when NMT start was sent
         self._last_tpdo_ns = 0
         self._restore_ns: int | None = None  # last restore attempt
+        self._event_send: Any = None  # the pending send of a changed set-point
 
     # -- lifecycle -------------------------------------------------------------------
     def on_start(self) -> None:
@@ -465,8 +476,22 @@ class MotorController(Component):
             self.report(DiagnosticLevel.WARN, f"bad MotorCommand: mode {cmd.mode.value} on a "
                         f"{self.opts.mode} drive")
             return
+        changed = self.targets.get(ch) != float(cmd.value)
         self.targets[ch] = float(cmd.value)
         self.target_ns[ch] = self.now_ns()
+        if changed and self._event_send is None and self.opts.rpdo_on_command \
+                and self.sends_on_command():
+            self._event_send = self.after(0.0, self._send_now)
+
+    def sends_on_command(self) -> bool:
+        """Profile: whether a set-point may go out between cycles (event-driven RPDO)."""
+        return True
+
+    def _send_now(self) -> None:
+        self._event_send = None
+        if self.booted and not self.faults and all(
+                self.state(ch) == DriveState.ENABLED for ch in range(1, self.channels + 1)):
+            self._cycle()
 
     def accepts(self, mode: MotorMode) -> bool:
         return mode == MotorMode.VELOCITY
@@ -579,6 +604,9 @@ class Cia402Driver(MotorController):
     def accepts(self, mode: MotorMode) -> bool:
         pos = self.mode in cia402.POSITION_MODES
         return mode == (MotorMode.POSITION if pos else MotorMode.VELOCITY)
+
+    def sends_on_command(self) -> bool:
+        return self.mode in (cia402.Mode.PROFILE_VELOCITY, cia402.Mode.VELOCITY)
 
     @property
     def cia_state(self) -> cia402.State | None:

@@ -42,6 +42,8 @@ class MotorOptions(Strict):
     channels: Annotated[int, Field(ge=1, le=3)] | None = None  # roboteq: 2 by default
     max_rpm: Annotated[float, Field(gt=0)] = 3000.0  # roboteq MXRPM: command ±1000 ↔ ±max_rpm
     control_rate_hz: Annotated[float, Field(gt=0, le=1000)] = 100.0  # SYNC and RPDO rate
+    # a changed velocity set-point also goes out at once, not at the next cycle (driver.py)
+    rpdo_on_command: bool = True
     tpdo_trigger: Literal["sync", "timer"] | None = None  # cia402: sync, roboteq: timer
     # "driver": the layout in cia402.py/roboteq.py docs; "eds": the EDS/DCF's own mapping
     pdo_mapping: Literal["driver", "eds"] = "driver"
