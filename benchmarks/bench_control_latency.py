@@ -39,6 +39,7 @@ from closed_loop_fixtures import paddy, paddy_weeder  # noqa: E402
 
 from agrihil.commands.sim_cmd import run_recorded  # noqa: E402
 from agrihil.config import load_vehicle  # noqa: E402
+from agrihil.drivers.canopen_motor.bus import CanPort  # noqa: E402
 from agrihil.messages import CanFrame, Diagnostic, PoseEstimate  # noqa: E402
 
 
@@ -66,6 +67,15 @@ class Probe:
         self.wall: dict[str, float] = defaultdict(float)
         self.calls: dict[str, list[float]] = defaultdict(list)
         self.sim_names: set[str] = set()
+        # every dispatch in order: due time, owner, CPU; and the dispatch each chain step
+        # was published in (sensor frame, estimate, steering, drive command, RPDO)
+        self.when: list[int] = []
+        self.owner: list[str] = []
+        self.cpu: list[float] = []
+        self.at: dict[str, list[int]] = defaultdict(list)
+        self.off: list[float] = []  # the part of each dispatch's CPU off the scheduler thread
+        self._credit = [0.0, 0.0]  # this dispatch's CPU: [on the stack's thread, off it]
+        self._nested: list[float] = []
 
     def __call__(self, sim: Any) -> None:
         rt = sim.rt
@@ -81,13 +91,33 @@ class Probe:
         bus.subscribe_pattern("/*/raw", lambda topic, m: self._on_raw(m, now()))
         sched = rt.scheduler
         inner = sched._dispatch
+        publish = bus.publish
+
+        def tapped(topic: str, msg: Any) -> None:
+            step = self._step(topic, msg)
+            if step:
+                self.at[step].append(len(self.when) - 1)
+            publish(topic, msg)
+
+        bus.publish = tapped
+
+        # in lockstep a CAN frame is handed to the emulated nodes inside the sender's send,
+        # so their work (and the motor model they advance) runs inside the host's dispatch:
+        # credited off the stack's thread; a frame they answer with is host work again
+        receive = CanPort._on_rx
+        CanPort._on_rx = lambda port, msg: self._section(port.device_side, receive, port, msg)
 
         def timed(h: Any) -> None:
             # this thread's CPU time, not the wall: on a shared machine the wall clock also
             # counts the time other processes had the core
+            self.when.append(h.when_ns)
+            self.owner.append(h.owner)
+            self._credit = [0.0, 0.0]
             t = time.thread_time()
-            inner(h)
+            self._section(self.off_core(h.owner), inner, h)
             dt = time.thread_time() - t
+            self.cpu.append(self._credit[0])
+            self.off.append(self._credit[1])
             self.wall[h.owner] += dt
             # a frame's cost, not a status line's or a pose's: rows_lidar and the leader
             # pipeline also take /fusion/pose at 50 Hz, ~0.2 ms each, which filled the
@@ -96,6 +126,81 @@ class Probe:
                 self.calls[h.owner].append(dt)
 
         sched._dispatch = timed
+
+    def _section(self, off: bool, fn: Any, *args: Any) -> Any:
+        """Run ``fn``, crediting its own CPU (not that of sections nested in it) on or off."""
+        t = time.thread_time()
+        self._nested.append(0.0)
+        try:
+            return fn(*args)
+        finally:
+            elapsed = time.thread_time() - t
+            self._credit[off] += elapsed - self._nested.pop()
+            if self._nested:
+                self._nested[-1] += elapsed
+
+    def off_core(self, owner: str) -> bool:
+        """Not on the scheduler thread live: the simulated world, and the recorder (its live
+        handler only queues the message; a writer thread serialises and writes it)."""
+        return owner == "recorder" or self.is_sim(owner)
+
+    def _step(self, topic: str, m: Any) -> str | None:
+        """Which step of the chain a publish is (None: not one)."""
+        if topic == self.sensor_topic:
+            return "sensor"
+        if topic == self.rows_topic:
+            return "rows" if getattr(m, "valid", getattr(m, "detected", False)) else None
+        if topic == "/control/steering":
+            return "steer" if m.source == self.source else None
+        if topic == f"/{self.drive}/command":
+            return "cmd"
+        if isinstance(m, CanFrame) and not m.is_rx and topic.endswith("/raw") and \
+                (m.arbitration_id & 0x780) in (0x200, 0x300, 0x400, 0x500):
+            return "can"
+        return None
+
+    def chain_dispatches(self) -> list[tuple[int, int]]:
+        """(first, last) dispatch of every estimate's chain: the sensor frame's decode to the
+        send of the RPDO that carries its command."""
+        sensor = self.at["sensor"]
+        stamps = [s for s, _ in self.sensor]
+        out = []
+        for (stamp, _), k_est in zip(self.rows, self.at["rows"]):
+            i = bisect.bisect_right(stamps, stamp) - 1
+            if i < 0 or i >= len(sensor):
+                continue
+            k = k_est
+            for step in ("steer", "cmd", "can"):
+                seq = self.at[step]
+                j = bisect.bisect_left(seq, k)
+                if j == len(seq):
+                    break
+                k = seq[j]
+            else:
+                out.append((sensor[i], k))
+        return out
+
+    def one_core(self) -> tuple[np.ndarray, dict[str, float]]:
+        """Latency of every chain, ms, with the lockstep run's dispatches replayed on one idle
+        core in their order: each starts when due or when the one before it ends and costs
+        its measured CPU (the simulator's and emulators' cost nothing: on a vehicle they are
+        the world; nor does the recorder, see :meth:`off_core`). Also the mean CPU per chain, ms, by owner, of the stack's dispatches
+        between the frame's decode and the RPDO: what actually delays the command."""
+        finish, end = [], 0
+        for when, cpu in zip(self.when, self.cpu):
+            end = max(when, end) + int(cpu * 1e9)
+            finish.append(end)
+        chains = self.chain_dispatches()
+        by_owner: dict[str, float] = defaultdict(float)
+        for a, b in chains:
+            for k in range(a, b + 1):
+                o = self.owner[k]
+                if o == "recorder":  # listed, though off the thread live
+                    by_owner["recorder (off-thread live)"] += self.off[k] * 1e3 / len(chains)
+                elif not self.is_sim(o):
+                    by_owner[o] += self.cpu[k] * 1e3 / len(chains)
+        lat = np.asarray([(finish[b] - self.when[a]) / 1e6 for a, b in chains])
+        return lat, dict(by_owner)
 
     def _on_raw(self, m: Any, t_ns: int) -> None:
         # an RPDO (COB-ID 0x200/0x300/0x400/0x500 + node; TPDOs are 0x180/0x280/...)
@@ -143,7 +248,12 @@ def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str
     n = min(len(sched), len(det))
     total = sched[-n:] + det[-n:] + other
     stack_s = sum(w for o, w in probe.wall.items() if not probe.is_sim(o))
+    one_core, on_chain = probe.one_core()
     return {
+        "one_core_p50_ms": float(np.percentile(one_core, 50)),
+        "one_core_p99_ms": float(np.percentile(one_core, 99)),
+        "on_chain_ms": {o: round(v, 2) for o, v in sorted(on_chain.items(), key=lambda kv: -kv[1])
+                        if v >= 0.05},
         "estimates_count": len(sched),
         "scheduling_p50_ms": float(np.percentile(sched, 50)),
         "scheduling_p99_ms": float(np.percentile(sched, 99)),
@@ -181,14 +291,18 @@ def main() -> None:
                           source="leader"),
     }
     print(f"{'source':8} {'n':>4} {'sched p50':>9} {'sched p99':>9} {'det p50':>8} {'det p99':>8} "
-          f"{'other':>6} {'lat p50':>8} {'lat p99':>8} {'stack CPU':>9}")
+          f"{'other':>6} {'lat p50':>8} {'lat p99':>8} {'1-core p50':>10} {'1-core p99':>10} "
+          f"{'stack CPU':>9}")
     for src, r in res.items():
         print(f"{src:8} {r['estimates_count']:4d} {r['scheduling_p50_ms']:9.1f} "
               f"{r['scheduling_p99_ms']:9.1f} {r['detector_p50_ms']:8.1f} {r['detector_p99_ms']:8.1f} "
               f"{r['other_stages_per_frame_ms']:6.1f} {r['latency_p50_ms']:8.1f} "
-              f"{r['latency_p99_ms']:8.1f} {r['stack_cpu_share_pct']:8.1f}%")
+              f"{r['latency_p99_ms']:8.1f} {r['one_core_p50_ms']:10.1f} {r['one_core_p99_ms']:10.1f} "
+              f"{r['stack_cpu_share_pct']:8.1f}%")
     for src, r in res.items():
         print(f"{src}: heaviest handlers (s): {r['owners']}")
+    for src, r in res.items():
+        print(f"{src}: CPU between the frame's decode and its RPDO (ms per chain): {r['on_chain_ms']}")
     print("goal (issue 19): latency p99 <= 20 ms; one LiDAR period is 100 ms")
 
 
