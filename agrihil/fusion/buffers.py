@@ -122,28 +122,54 @@ class PoseBuffer:
     def __init__(self, max_age_s: float = 30.0, max_extrapolate_s: float = 0.05) -> None:
         self.max_age_ns = int(max_age_s * NS_PER_S)
         self.max_extra_ns = int(max_extrapolate_s * NS_PER_S)
-        self._t = np.zeros(0, dtype=np.int64)
-        self._p = np.zeros((0, 3))
-        self._q = np.zeros((0, 4))
+        # rows [_lo, _hi) of storage that grows by doubling and is compacted when full: an
+        # add costs O(1), not a copy of the whole buffer (500 poses at 50 Hz for 10 s)
+        self._tb = np.zeros(64, dtype=np.int64)
+        self._pb = np.zeros((64, 3))
+        self._qb = np.zeros((64, 4))
+        self._lo = self._hi = 0
+        self._views()
         self.clamped = 0
         self.out_of_order = 0
 
+    def _views(self) -> None:
+        lo, hi = self._lo, self._hi
+        self._t, self._p, self._q = self._tb[lo:hi], self._pb[lo:hi], self._qb[lo:hi]
+
     def __len__(self) -> int:
-        return len(self._t)
+        return self._hi - self._lo
 
     def add(self, t_ns: int, position: Sequence[float], quat_xyzw: Sequence[float]) -> None:
-        if len(self._t) and t_ns <= self._t[-1]:
+        lo, hi = self._lo, self._hi
+        if hi > lo and t_ns <= self._tb[hi - 1]:
             self.out_of_order += 1  # a pose buffer is fed by one estimator: drop, count
             return
-        q = np.asarray(quat_xyzw, float)
-        if len(self._q) and np.dot(q, self._q[-1]) < 0:
-            q = -q  # keep neighbours in one hemisphere
-        self._t = np.append(self._t, np.int64(t_ns))
-        self._p = np.vstack([self._p, np.asarray(position, float)])
-        self._q = np.vstack([self._q, q])
-        if self._t[-1] - self._t[0] > self.max_age_ns:
-            keep = self._t >= self._t[-1] - self.max_age_ns
-            self._t, self._p, self._q = self._t[keep], self._p[keep], self._q[keep]
+        qx, qy, qz, qw = (float(v) for v in quat_xyzw)
+        if hi > lo:
+            last = self._qb[hi - 1]
+            if qx * last[0] + qy * last[1] + qz * last[2] + qw * last[3] < 0:
+                qx, qy, qz, qw = -qx, -qy, -qz, -qw  # keep neighbours in one hemisphere
+        if hi == len(self._tb):
+            self._make_room()
+            lo, hi = self._lo, self._hi
+        self._tb[hi] = t_ns
+        self._pb[hi] = position
+        self._qb[hi] = (qx, qy, qz, qw)
+        hi = self._hi = hi + 1
+        if t_ns - self._tb[lo] > self.max_age_ns:
+            self._lo = lo + int(np.searchsorted(self._tb[lo:hi], t_ns - self.max_age_ns))
+        self._views()
+
+    def _make_room(self) -> None:
+        lo, hi = self._lo, self._hi
+        n = hi - lo
+        cap = len(self._tb) * 2 if n > len(self._tb) // 2 else len(self._tb)
+        for name in ("_tb", "_pb", "_qb"):
+            old = getattr(self, name)
+            new = np.zeros((cap,) + old.shape[1:], old.dtype) if cap != len(old) else old
+            new[:n] = old[lo:hi]
+            setattr(self, name, new)
+        self._lo, self._hi = 0, n
 
     def add_estimate(self, est: PoseEstimate) -> None:
         self.add(est.stamp_ns, est.position, est.orientation)
