@@ -193,8 +193,14 @@ def depth_to_base_xyz(depth: np.ndarray, intr: CameraIntrinsics, mount: Pose, *,
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Back-project straight into base_link: contiguous x, y, z (float32) and pixel indices."""
     _check_shape(depth, intr)
+    return pixels_to_base_xyz(depth, _valid_index(depth, stride, min_depth_m, max_depth_m),
+                              intr, mount)
+
+
+def pixels_to_base_xyz(depth: np.ndarray, index: np.ndarray, intr: CameraIntrinsics, mount: Pose
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The pixels at flat ``index`` (valid depths) into base_link: x, y, z (float32), index."""
     rays, o = base_rays(intr, mount)
-    index = _valid_index(depth, stride, min_depth_m, max_depth_m)
     z = depth.ravel()[index].astype(np.float32, copy=False)
     xyz = []
     for a in range(3):

@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from agrihil.fusion.depth_cloud import depth_to_base_xyz
+from agrihil.fusion.depth_cloud import depth_to_base_xyz, pixels_to_base_xyz
 from agrihil.messages import RgbdFrame
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
 
@@ -90,9 +90,7 @@ class DepthDetector:
         coarse pass's stride would quantise the box's centre by ``stride`` pixels)."""
         c = self.cfg
         u0, v0, u1, v1 = (int(body.u0), int(body.v0), int(np.ceil(body.u1)), int(np.ceil(body.v1)))
-        crop = np.full_like(frame.depth, np.nan)
-        crop[v0:v1, u0:u1] = frame.depth[v0:v1, u0:u1]
-        x, y, z, idx = depth_to_base_xyz(crop, frame.intrinsics, frame.mount)
+        x, y, z, idx = _box_to_base_xyz(frame, u0, v0, u1, v1)
         band = ((x <= near_x + c.face_depth_m) & (x >= near_x - c.face_depth_m)
                 & (z <= top_z - c.window_top_m) & (z >= top_z - c.window_bottom_m))
         if band.sum() < 4:
@@ -130,8 +128,12 @@ class DepthDetector:
         if (counts < 5).sum() > nb // 4:
             return np.ones(len(u), bool)
         xm, ym = np.full(nb, np.nan), np.full(nb, np.nan)
+        # the strips' points in one stable sort, not a mask over the band per strip: the
+        # same points in the same order, so the same means
+        order = np.argsort(k, kind="stable")
+        xs, ys, ends = x[order], y[order], np.cumsum(counts)
         for i in np.flatnonzero(counts):
-            xi, yi = x[k == i], y[k == i]
+            xi, yi = xs[ends[i] - counts[i]:ends[i]], ys[ends[i] - counts[i]:ends[i]]
             # a mean near the median: depth comes in disparity steps (0.15 m at 6.5 m on an
             # OAK) that a median snaps to, which would fold a flat face into false corners
             near = np.abs(xi - np.median(xi)) < 0.4
@@ -174,14 +176,17 @@ class DepthDetector:
                        labels: np.ndarray) -> int | None:
         c = self.cfg
         best, best_x = None, np.inf
-        for lab in np.unique(labels[labels > 0]):
-            sel = labels == lab
-            if sel.sum() < 8:
+        # every component's points by one stable sort of the labels (as in _rear)
+        order = np.argsort(labels, kind="stable")
+        ids, starts, sizes = np.unique(labels[order], return_index=True, return_counts=True)
+        xo, yo, zo = x[order], y[order], z[order]
+        for lab, a, n in zip(ids, starts, sizes):
+            if lab <= 0 or n < 8:
                 continue
-            ys, zs = y[sel], z[sel]
-            wide = np.percentile(ys, 98) - np.percentile(ys, 2) >= c.min_width_m
-            tall = np.percentile(zs, 98) - np.percentile(zs, 2) >= c.min_height_m
-            near = float(np.percentile(x[sel], 5))
+            ys, zs = yo[a:a + n], zo[a:a + n]
+            wide = np.percentile(ys, [2, 98]) @ (-1, 1) >= c.min_width_m
+            tall = np.percentile(zs, [2, 98]) @ (-1, 1) >= c.min_height_m
+            near = float(np.percentile(xo[a:a + n], 5))
             if (wide or tall) and near < best_x:
                 best, best_x = int(lab), near
         return best
@@ -195,3 +200,14 @@ class DepthDetector:
         u0, u1 = np.percentile(u, (pct, 100 - pct))
         v0, v1 = np.percentile(v, (pct, 100 - pct))
         return Detection(float(u0), float(v0), float(u1 + 1), float(v1 + 1), score, label)
+
+
+def _box_to_base_xyz(frame: RgbdFrame, u0: int, v0: int, u1: int, v1: int
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``depth_to_base_xyz`` of the pixels in columns u0:u1, rows v0:v1 only (the same
+    points, in the same order, with full-image indices), without back-projecting a whole
+    NaN-filled copy of the frame to find them."""
+    with np.errstate(invalid="ignore"):
+        rows, cols = np.nonzero(frame.depth[v0:v1, u0:u1] > 0.0)  # NaN is False
+    index = (rows + v0) * frame.intrinsics.width + (cols + u0)
+    return pixels_to_base_xyz(frame.depth, index, frame.intrinsics, frame.mount)
