@@ -10,7 +10,16 @@ lockstep handlers take no virtual time, so that chain is the *scheduling* latenc
 phases: Drive's 50 Hz tick, the motor driver's control cycle). The CPU the chain costs on
 this machine is measured per handler (the thread's CPU time around every dispatch) and added: the
 detector's own time frame by frame, the other stages' mean per frame. Latency =
-scheduling + compute, as a live run would see it on an idle core.
+scheduling + compute ("lat" columns): pessimistic, since compute done while the chain waits
+for a timer is counted on top of the wait, and the stages' mean counts their off-chain work.
+
+"1-core" columns: the run's dispatches replayed in their order on one idle core, each
+starting when due or when the one before it ends and costing its measured CPU (the
+simulator's, the emulated nodes' — in lockstep they run inside the host's CAN send — and the
+recorder's, whose live handler only queues, cost nothing). The chain's latency is from the
+due time of the dispatch that decoded the frame to the end of the one that sent the RPDO:
+waits, queueing behind other handlers and every handler in between included. The last
+lines list, per chain, the CPU of the stack's dispatches in that span by owner.
 
 CPU share: CPU time in the stack's handlers (drivers, fusion, perception, control,
 recorder — not the simulator, its renderer or the emulators) per second of field time, in %
