@@ -11,6 +11,11 @@ from closed_loop_fixtures import (closed_loop, corrupted, event, paddy, paddy_ca
                                    paddy_weeder)
 
 SERIAL_LINKS = ("front_lidar", "ahrs", "gnss")
+# How far the clean run's own figures move when only the command timing changes by a few ms
+# (motor cycle 100 or 125 Hz, RPDO at once or at the next cycle): p95 1.64-2.18 cm, RMS
+# 1.14-1.48 cm. 10 % of a 1.7 cm figure is below that, so a comparison to the clean run
+# allows that spread too: the corrupted run must not be worse than timing alone makes it.
+TIMING_SPREAD_M = 0.005
 
 
 @pytest.fixture(scope="module")
@@ -70,5 +75,6 @@ def test_one_byte_in_a_thousand_corrupted_on_every_serial_link(clean_paddy, tmp_
     assert event(f, "stopping") is None
     assert f["distance_driven_m"] >= 0.9 * clean_paddy["distance_driven_m"]
     for k in ("lateral_offset_rms_m", "lateral_offset_p95_m"):
-        assert f[k] <= 1.1 * clean_paddy[k], (k, f[k], clean_paddy[k])
+        assert f[k] <= max(1.1 * clean_paddy[k], clean_paddy[k] + TIMING_SPREAD_M), \
+            (k, f[k], clean_paddy[k])
     assert f["wheel_row_clearance_min_m"] >= 0.10
