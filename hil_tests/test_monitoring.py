@@ -95,6 +95,22 @@ def test_watershed_splits_touching_plants_and_colour_gives_the_sub_class() -> No
     assert sorted(i.sub_class for i in insts) == ["crop", "weed"]
 
 
+def test_sub_class_follows_the_crop_colour_of_the_frame_not_a_fixed_ratio() -> None:
+    # the simulator's maize after its camera realism change: crop R/G 0.77, weeds 0.85 (both
+    # above the old fixed 0.70, so every plant was a weed); the weed is yellower than the crop
+    # in the same light, so it is told apart against the frame's own crop colour
+    crop, weed = (92, 120, 66), (102, 120, 69)
+    discs = [Disc(0.3 + 0.2 * (i % 3), -0.2 + 0.4 * (i // 3), 0.05, 0.2, weed if i == 4 else crop)
+             for i in range(6)]
+    seg = ClassicalSegmenter()
+    insts = seg.segment(render(base_pose(0.0), discs))
+    assert len(insts) == 6
+    assert sorted(i.sub_class for i in insts) == ["crop"] * 5 + ["weed"]
+    # a frame with too few plants to say what the crop looks like keeps the last frame's crop
+    (alone,) = seg.segment(render(base_pose(0.0), [Disc(0.5, 0.0, 0.05, 0.2, weed)]))
+    assert alone.sub_class == "weed"
+
+
 def test_thin_blades_survive_and_specks_do_not() -> None:
     # a rice-like plant: twelve 1-px blades from one base (a 3×3 opening erased all of them),
     # and single green pixels on the soil (noise a plant mask must not keep)

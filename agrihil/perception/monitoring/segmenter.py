@@ -22,8 +22,13 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
    where the plants' leaves cross). This replaced a height/distance-transform watershed in
    the image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
    without depth a component stays whole;
-4. sub-class by colour: plants by their median red/green ratio (weeds are yellower than the
-   crop), fruit by hue (red = ripe, orange = turning).
+4. sub-class by colour: plants by their median red/green ratio against the crop's in the same
+   light (weeds are yellower than the crop), fruit by hue (red = ripe, orange = turning). The
+   crop's ratio is the median over the frame's plants (the crop outnumbers the weeds in a
+   row), carried from the last frame with at least ``ref_min_plants`` of them. This replaced
+   a fixed ratio (0.70), which the light and white balance move: after the simulator's camera
+   realism change the maize crop sits at 0.76 (weeds 0.83, strawberry crop 0.76, weeds 0.90)
+   and every plant was a weed (held-out maize seed 12: 4 of 89 plants counted).
 """
 
 from __future__ import annotations
@@ -83,7 +88,10 @@ class ClassicalConfig:
     min_spacing_m: float = 0.10  # closest two stems may stand
     join_px: int = 4  # closing radius that joins the leaves of one plant into one component
     peak_ratio: float = 0.1  # a stem's area density is at least this share of the densest
-    weed_rg_ratio: float = 0.70  # median R/G above this: weed (crop ≈ 0.61, weeds ≈ 0.78)
+    # weed: median R/G above this × the crop's (the frame's median plant); crop and weed
+    # albedos differ by ×1.11, rendered by ×1.09 (maize) to ×1.19 (strawberry)
+    weed_rg_rel: float = 1.07
+    ref_min_plants: int = 5  # plants a frame needs to set the crop's R/G
     turning_rg_ratio: float = 2.2  # fruit R/G below this: turning, above: ripe
 
 
@@ -94,16 +102,30 @@ class ClassicalSegmenter:
 
     def __init__(self, config: ClassicalConfig | None = None) -> None:
         self.cfg = config or ClassicalConfig()
+        self.crop_rg: float | None = None  # the crop's R/G in the last well-filled frame
 
     def segment(self, frame: RgbdFrame) -> list[Instance]:
         rgb = frame.rgb.astype(np.float32)
         veg, fruit = self.masks(rgb)
         ground = self._ground(frame)
-        out = []
-        for mask, sup in ((veg, PLANT), (fruit, FRUIT)):
-            for pix in self._instances(mask, frame, ground):
-                out.append(Instance(pix, frame.rgb.shape[1], sup, self._sub_class(rgb, pix, sup)))
+        w = frame.rgb.shape[1]
+        plants = [(pix, _rg(rgb, pix)) for pix in self._instances(veg, frame, ground)]
+        ref = self._crop_rg_of([rg for _, rg in plants])
+        out = [Instance(pix, w, PLANT, "weed" if rg > self.cfg.weed_rg_rel * ref else "crop")
+               for pix, rg in plants]
+        for pix in self._instances(fruit, frame, ground):
+            out.append(Instance(pix, w, FRUIT, "ripe" if _rg(rgb, pix) > self.cfg.turning_rg_ratio
+                                else "turning"))
         return out
+
+    def _crop_rg_of(self, ratios: list[float]) -> float:
+        """The crop's R/G in this frame's light (module doc, step 4)."""
+        if len(ratios) >= self.cfg.ref_min_plants or (self.crop_rg is None and ratios):
+            ref = float(np.median(ratios))
+            if len(ratios) >= self.cfg.ref_min_plants:
+                self.crop_rg = ref
+            return ref
+        return self.crop_rg if self.crop_rg is not None else 1.0
 
     def masks(self, rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(vegetation, fruit) boolean masks of an RGB image (float)."""
@@ -206,9 +228,8 @@ class ClassicalSegmenter:
             lab = lab[idx[0], idx[1]]
         return [sub & (lab == j) for j in range(1, len(stems) + 1)]
 
-    def _sub_class(self, rgb: np.ndarray, pix: np.ndarray, sup: str) -> str:
-        flat = rgb.reshape(-1, 3)[pix]
-        rg = float(np.median(flat[:, 0] / np.maximum(flat[:, 1], 1.0)))
-        if sup == FRUIT:
-            return "ripe" if rg > self.cfg.turning_rg_ratio else "turning"
-        return "weed" if rg > self.cfg.weed_rg_ratio else "crop"
+
+def _rg(rgb: np.ndarray, pix: np.ndarray) -> float:
+    """Median red/green ratio of a mask's pixels."""
+    flat = rgb.reshape(-1, 3)[pix]
+    return float(np.median(flat[:, 0] / np.maximum(flat[:, 1], 1.0)))
