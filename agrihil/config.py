@@ -166,6 +166,12 @@ class RowsCameraConfig(Strict):
 
     method: Literal["classical", "deeplab"] = Field("classical", description=(
         "classical: ExG + Otsu (no training); deeplab: the shipped DeepLabv3+ checkpoint"))
+    roi_far_m: Annotated[float, Field(gt=0)] | None = Field(3.5, description=(
+        "search only the image rows whose ground lies within this far ahead of base_link "
+        "(the look-ahead and the row beyond it); null: the whole image"))
+    roi_half_width_m: Annotated[float, Field(gt=0)] | None = Field(1.2, description=(
+        "and only the ground within this far either side of the vehicle's axis; null: the "
+        "image's whole width"))
 
 
 class MonitoringConfig(Strict):

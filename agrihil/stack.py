@@ -61,7 +61,8 @@ def _rows_camera(vehicle: Vehicle) -> list[Component]:
     from agrihil.perception.rows_camera.component import CameraRowsComponent
     from agrihil.perception.rows_camera.detector import CameraRowsConfig
 
-    cfg = CameraRowsConfig(segmentation=vehicle.rows_camera.method)
+    rc = vehicle.rows_camera
+    cfg = CameraRowsConfig.for_control(rc.method, rc.roi_far_m, rc.roi_half_width_m)
     return [CameraRowsComponent(synced(f"/{cam}/rgbd"), cfg)]
 
 

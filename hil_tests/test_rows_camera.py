@@ -265,3 +265,85 @@ def test_band_peaks_are_each_bands_own_find_peaks_even_with_twin_peaks():
         assert len(got) == len(want)
         for (_, x), ref in zip(got, want):
             assert x.tolist() == ref.tolist()
+
+
+def test_the_component_pays_the_one_off_costs_when_built_and_starts_afresh(paddy_frame,
+                                                                          monkeypatch):
+    # the first frame used to import scipy.signal (0.6 s of a 10 s closed loop's p99): the
+    # pipeline runs once on a made-up field when it is built, and forgets it
+    from agrihil.perception.rows_camera import segment
+    from agrihil.perception.rows_camera.component import CameraRowsComponent
+    from agrihil.perception.rows_camera.detector import CameraRowDetector
+
+    calls = []
+    monkeypatch.setitem(segment.SEGMENTERS, "classical",
+                        lambda: lambda rgb: calls.append(rgb.shape) or segment.classical(rgb))
+    comp = CameraRowsComponent("/camera/rgbd")
+    assert len(calls) >= 1 and comp.detector.tracker is None
+    frame = paddy_frame[0]
+    args = (frame.stamp_ns, frame.rgb, frame.intrinsics, frame.mount)
+    warm, fresh = comp.detector.detect(*args), CameraRowDetector().detect(*args)
+    assert [r.id for r in warm.rows] == [r.id for r in fresh.rows]
+    assert warm.estimate == fresh.estimate
+
+
+def test_a_shifted_row_is_the_same_row_lower_in_the_image():
+    rng = np.random.default_rng(3)
+    y = np.arange(20.0, 120.0)
+    for x in (3.0 + 0.2 * y, 40.0 + 0.3 * y - 0.002 * y ** 2):
+        r = fit(np.column_stack([x + rng.normal(0, 0.3, len(y)), y]), CFG, PAD, curve=True)
+        s = r.shifted(37.0)
+        ys = np.linspace(0.0, 150.0, 7)
+        assert np.allclose(s.x_at(ys + 37.0), r.x_at(ys))
+        assert s.line_x(60.0 + 37.0) == pytest.approx(r.line_x(60.0))
+        assert (s.y_top, s.y_bottom, s.centroid[1], s.box[1]) == pytest.approx(
+            (r.y_top + 37, r.y_bottom + 37, r.centroid[1] + 37, r.box[1] + 37))
+
+
+def test_ground_to_pixels_inverts_pixels_to_ground_and_the_roi_top_is_where_the_ground_ends(
+        paddy_frame):
+    from agrihil.perception.rows_camera.ground import (
+        ground_to_pixels, near_top_row, pixels_to_ground,
+    )
+
+    frame = paddy_frame[0]
+    intr, mount, plane = frame.intrinsics, frame.mount, (0.01, -0.02, 0.03)
+    uv = np.array([[10.0, 170.0], [160.0, 60.0], [300.0, 100.0]])
+    g = pixels_to_ground(uv, intr, mount, plane)
+    assert np.allclose(g[:, 2], 0.01 * g[:, 0] - 0.02 * g[:, 1] + 0.03)
+    assert np.allclose(ground_to_pixels(g, intr, mount), uv)
+    top = near_top_row(intr, mount, plane, 3.0)
+    rows = np.arange(intr.height, dtype=float)
+    for u in (0.0, intr.cx, intr.width - 1.0):
+        x = pixels_to_ground(np.column_stack([np.full_like(rows, u), rows]), intr, mount,
+                             plane)[:, 0]
+        assert not (x[:top] <= 3.0).any()
+    assert (x[top:] <= 3.05).all()  # the centre column; the top row is the corners' (roll 0)
+    assert near_top_row(intr, mount, plane, 0.1) == 0  # no ground that near: the whole image
+
+
+def test_the_vehicle_pipeline_searches_the_ground_near_the_vehicle_and_keeps_its_guidance(
+        paddy_frame):
+    """``for_control`` (the stack's rows_camera): rows only on the ground within 3.5 m ahead
+    and 1.2 m either side (the whole image finds rows beyond both), and the same guidance
+    row, within 4 cm and 3° of the truth."""
+    from agrihil.perception.rows_camera.detector import CameraRowDetector, CameraRowsConfig
+    from agrihil.perception.rows_camera.ground import pixels_to_ground
+
+    frame, _, truth = paddy_frame
+    args = (frame.stamp_ns, frame.rgb, frame.intrinsics, frame.mount)
+    whole = CameraRowDetector().detect(*args)
+    near = CameraRowDetector(CameraRowsConfig.for_control("classical", 3.5, 1.2)).detect(*args)
+
+    def ground(res):
+        return pixels_to_ground(np.vstack([r.pixels for r in res.rows]), frame.intrinsics,
+                                frame.mount)
+
+    gw, gn = ground(whole), ground(near)
+    assert gw[:, 0].max() > 4.0 and np.abs(gw[:, 1]).max() > 1.8
+    assert gn[:, 0].max() < 3.5 + 0.05 and np.abs(gn[:, 1]).max() < 1.2 + 0.05
+    est = near.estimate
+    true = min(truth.rows, key=lambda r: abs(r.point[1] - est.lateral_offset_m))
+    assert abs(est.lateral_offset_m - true.point[1]) < 0.04
+    assert abs(est.heading_error_rad - math.atan2(true.direction[1], true.direction[0])) < math.radians(3)
+    assert abs(est.lateral_offset_m - whole.estimate.lateral_offset_m) < 0.02

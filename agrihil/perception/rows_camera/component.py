@@ -24,6 +24,7 @@ class CameraRowsComponent(Component):
         super().__init__(name)
         self.rgbd_topic, self.out_topic, self.image_topic = rgbd_topic, out_topic, image_topic
         self.detector = CameraRowDetector(config)
+        self.detector.warm_up()  # a vehicle pays the one-off costs at start, not on frame 1
         self.plane: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.frames = 0
         self.failures = 0

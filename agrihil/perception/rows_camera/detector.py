@@ -20,10 +20,15 @@ import cv2
 import numpy as np
 
 from agrihil.messages import CameraIntrinsics, Pose, RowEstimate, RowLine
-from agrihil.perception.rows_camera.ground import GroundLine, ground_lines, heading
+from agrihil.perception.rows_camera.ground import (
+    GroundLine, ground_lines, ground_to_pixels, heading, near_top_row, pixels_to_ground,
+)
 from agrihil.perception.rows_camera.lines import LineConfig, RowFit, fit_rows
 from agrihil.perception.rows_camera.segment import Segmenter, segmenter
 from agrihil.perception.rows_camera.tracker import RowTracker, TrackerConfig
+
+
+MIN_ROI_ROWS = 16  # a region of interest keeps at least this many image rows
 
 
 @dataclass
@@ -38,6 +43,25 @@ class CameraRowsConfig:
     max_offset_m: float = 1.0  # a guidance row farther off than this is not the one straddled
     near_band_m: float = 0.5  # guidance rows start within this of the nearest row seen
     parallel_tol_rad: float = 0.15  # a guidance row's heading this far off the rows' median: none
+    # only the image rows whose ground lies within this many metres ahead of base_link are
+    # searched (the mount and ground plane say which); None: the whole image
+    roi_far_m: float | None = None
+    # and only the ground within this many metres either side of base_link's x axis: the
+    # mask is cleared outside it (None: the image's whole width)
+    roi_half_width_m: float | None = None
+
+    @classmethod
+    def for_control(cls, segmentation: str, roi_far_m: float | None,
+                    roi_half_width_m: float | None) -> CameraRowsConfig:
+        """The vehicle's pipeline: the rows near the vehicle, found cheaply. Near the vehicle
+        rows stand apart in the image, so two line bands keep them apart where the whole
+        image needs eight (rows converge far ahead); a mask cut to the region of interest
+        then breaks into 40 % of the fragments (the paddy at 320 × 180: 35 of 84), and the
+        merge rescans the others after every merge. The still-image path (``rows images``, ``eval camera-rows``) keeps the
+        defaults: the whole image, eight bands."""
+        return cls(segmentation=segmentation, roi_far_m=roi_far_m,
+                   roi_half_width_m=roi_half_width_m,
+                   lines=LineConfig(bands=2) if roi_far_m is not None else LineConfig())
 
 
 @dataclass
@@ -76,8 +100,24 @@ class CameraRowDetector:
         self.segment = segment or segmenter(self.cfg.segmentation)
         self.tracker: RowTracker | None = None
 
-    def rows(self, rgb: np.ndarray) -> tuple[list[RowFit], float, float]:
-        """The rows of one image in its own pixels, (rows, segment ms, lines ms)."""
+    def warm_up(self) -> None:
+        """Run the whole pipeline twice on a made-up field and forget it: the one-off costs
+        (scipy.signal's import on the first peak search, OpenCV's and TorchScript's first
+        calls) are paid here, when the pipeline is built, not on the first frame a
+        controller waits for. The tracker starts afresh."""
+        h, w = 180, 320
+        rgb = np.full((h, w, 3), (110, 90, 70), np.uint8)  # soil
+        for x in range(40, w, 60):  # rows of plants, a gap in each
+            rgb[: h // 3, x:x + 8] = rgb[h // 2:, x:x + 8] = (60, 140, 50)
+        intr = CameraIntrinsics(w, h, 0.73 * w, 0.73 * w, (w - 1) / 2, (h - 1) / 2)
+        for k in range(2):
+            self.detect(k, rgb, intr, Pose(0.6, 0.0, 1.3, 0.0, 0.7, 0.0))
+        self.tracker = None
+
+    def rows(self, rgb: np.ndarray, corridor: np.ndarray | None = None
+             ) -> tuple[list[RowFit], float, float]:
+        """The rows of one image in its own pixels, (rows, segment ms, lines ms); with
+        ``corridor`` (a convex polygon in those pixels), only the mask inside it."""
         h, w = rgb.shape[:2]
         s = 1.0
         if self.cfg.work_width and w > self.cfg.work_width:
@@ -86,6 +126,10 @@ class CameraRowDetector:
                              interpolation=cv2.INTER_AREA)
         t0 = time.perf_counter()  # cost figures only
         mask = self.segment(rgb)
+        if corridor is not None:
+            keep = np.zeros_like(mask)
+            cv2.fillConvexPoly(keep, np.rint(corridor / s).astype(np.int32), 255)
+            mask = cv2.bitwise_and(mask, keep)
         t1 = time.perf_counter()
         rows = fit_rows(mask, self.cfg.lines)
         if s != 1.0:
@@ -97,9 +141,47 @@ class CameraRowDetector:
             self.tracker = RowTracker(width, self.cfg.tracker)
         self.tracker.update(rows)
 
+    def roi_top(self, height: int, intr: CameraIntrinsics, mount: Pose,
+                plane: tuple[float, float, float]) -> int:
+        """The first image row (of an image ``height`` tall) the search starts at."""
+        if self.cfg.roi_far_m is None:
+            return 0
+        top = near_top_row(intr, mount, plane, self.cfg.roi_far_m) * height // intr.height
+        return min(top, max(0, height - MIN_ROI_ROWS))
+
+    def corridor(self, top: int, intr: CameraIntrinsics, mount: Pose,
+                 plane: tuple[float, float, float]) -> np.ndarray | None:
+        """The image polygon (intrinsics' pixels, y from ``top``) of the ground within
+        ``roi_half_width_m`` of base_link's x axis, between image row ``top`` and the
+        bottom. An image row sees a straight line on the ground plane; the points of the
+        top and bottom rows' lines at lateral ±half width, back in the image, are the
+        polygon's corners. None where that cannot be had (a row sees no ground, or runs
+        along the axis)."""
+        half = self.cfg.roi_half_width_m
+        if half is None:
+            return None
+        v = np.array([top, top, intr.height - 1.0, intr.height - 1.0])
+        g = pixels_to_ground(np.column_stack([[0.0, intr.width - 1.0] * 2, v]), intr, mount,
+                             plane, max_range_m=np.inf)
+        g0, dg = g[0::2], g[1::2] - g[0::2]
+        if not np.isfinite(g).all() or (np.abs(dg[:, 1]) < 1e-9).any():
+            return None
+        lam = (np.array([[-half, half]]) - g0[:, 1:2]) / dg[:, 1:2]  # (2 rows, 2 sides)
+        corners = g0[:, None, :] + lam[..., None] * dg[:, None, :]
+        uv = ground_to_pixels(corners.reshape(-1, 3), intr, mount)
+        if not np.isfinite(uv).all():
+            return None
+        return (uv - [0.0, top])[[0, 1, 3, 2]]  # top left, top right, bottom right, bottom left
+
     def detect(self, stamp_ns: int, rgb: np.ndarray, intr: CameraIntrinsics, mount: Pose,
                plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> CameraFrameResult:
-        rows, seg_ms, lines_ms = self.rows(rgb)
+        # the intrinsics may belong to another size of rgb
+        sx = intr.width / rgb.shape[1]
+        top = self.roi_top(rgb.shape[0], intr, mount, plane)
+        band = self.corridor(int(round(top * sx)), intr, mount, plane)
+        rows, seg_ms, lines_ms = self.rows(rgb[top:], None if band is None else band / sx)
+        if top:
+            rows = [r.shifted(top) for r in rows]
         t0 = time.perf_counter()
         if self.cfg.track:
             self.track(rows, rgb.shape[1])
@@ -107,8 +189,6 @@ class CameraRowDetector:
             for i, r in enumerate(rows):
                 r.id = i
         track_ms = (time.perf_counter() - t0) * 1e3
-        # the rows were fitted on rgb; the intrinsics may belong to another size of it
-        sx = intr.width / rgb.shape[1]
         lines = ground_lines([r.polyline(16) * sx for r in rows], intr, mount, plane)
         ground = {r.id: g for r, g in zip(rows, lines) if g is not None}
         return CameraFrameResult(rows, ground, self.estimate(stamp_ns, ground), seg_ms,

@@ -53,6 +53,17 @@ def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
     return p
 
 
+def ground_to_pixels(p: np.ndarray, intr: CameraIntrinsics, mount: Pose) -> np.ndarray:
+    """(N, 3) base_link points → (N, 2) pixels (u, v); NaN for points behind the camera."""
+    T = camera_optical_to_base(mount)
+    q = (np.asarray(p, float).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]  # into the optical frame
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = np.column_stack([intr.fx * q[:, 0] / q[:, 2] + intr.cx,
+                              intr.fy * q[:, 1] / q[:, 2] + intr.cy])
+    uv[q[:, 2] <= 0] = np.nan
+    return uv
+
+
 def ground_line(polyline: np.ndarray, intr: CameraIntrinsics, mount: Pose,
                 plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> GroundLine | None:
     """The least-squares ground line of an image polyline (x, y pixels); None if fewer than
@@ -79,6 +90,18 @@ def ground_lines(polylines: list[np.ndarray], intr: CameraIntrinsics, mount: Pos
         out.append(GroundLine(float(y.mean() - slope * x.mean()), slope, float(x.min()),
                               float(x.max())))
     return out
+
+
+def near_top_row(intr: CameraIntrinsics, mount: Pose, plane: tuple[float, float, float],
+                 far_m: float) -> int:
+    """The topmost image row (of the intrinsics' pixels) whose ground, at the image's left
+    edge, centre or right edge, lies within ``far_m`` ahead of base_link (x); rows above it
+    see only farther ground or sky. 0 (the whole image) when no row's ground is that near."""
+    v = np.arange(intr.height, dtype=float)
+    uv = np.column_stack([np.repeat([0.0, intr.cx, intr.width - 1.0], len(v)), np.tile(v, 3)])
+    x = pixels_to_ground(uv, intr, mount, plane, max_range_m=math.inf)[:, 0]
+    near = np.flatnonzero(x <= far_m)  # NaN (no ground) compares false
+    return int((near % intr.height).min()) if len(near) else 0
 
 
 def heading(line: GroundLine) -> float:

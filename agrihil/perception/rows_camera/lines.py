@@ -121,6 +121,20 @@ class RowFit:
                       self.pixels * s, (bx * s, by * s, bw * s, bh * s),
                       (self.centroid[0] * s, self.centroid[1] * s), self.id)
 
+    def shifted(self, dy: float) -> RowFit:
+        """The same row ``dy`` pixels lower (a crop's rows in the whole image's pixels):
+        x = p(y − dy), expanded."""
+        if len(self.coef) < 3:
+            a, b = self.coef
+            coef = np.array([a, b - a * dy])
+        else:
+            c2, c1, c0 = self.coef
+            coef = np.array([c2, c1 - 2 * c2 * dy, c2 * dy * dy - c1 * dy + c0])
+        bx, by, bw, bh = self.box
+        return RowFit(coef, (self.line[0], self.line[1] - self.line[0] * dy),
+                      self.y_top + dy, self.y_bottom + dy, self.pixels + np.array([0.0, dy]),
+                      (bx, by + dy, bw, bh), (self.centroid[0], self.centroid[1] + dy), self.id)
+
     def polyline(self, n: int = 12) -> np.ndarray:
         """(n, 2) points x, y top to bottom."""
         ys = np.linspace(self.y_top, self.y_bottom, n)
