@@ -14,7 +14,7 @@ from scipy.signal import find_peaks
 
 from agrihil.perception.rows_camera.lines import (
     LineConfig, RowFit, ablation_configs, deduplicate, fit, fit_rows, h_iou, iou_2d, merge,
-    same_row, same_row_pairs,
+    same_row, same_row_one, same_row_pairs,
 )
 from agrihil.perception.rows_camera.segment import ClassicalConfig, band_peaks
 from agrihil.perception.rows_camera.tracker import RowTracker
@@ -85,6 +85,7 @@ def test_the_array_iou_plus_agrees_with_the_pairwise_one_in_every_ablation():
         if cfg.use_iou or cfg.use_h_iou:
             want &= ~apart  # boxes apart in x are never scored
         assert (same_row_pairs(props, props, cfg, W) == want).all()
+        assert all((same_row_one(p, props, cfg, W) == w).all() for p, w in zip(props, want))
         if cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid:
             assert want.any() and not want.all()  # both verdicts occur
 

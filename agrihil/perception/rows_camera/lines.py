@@ -314,9 +314,9 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
 
     The pairwise scan, with :func:`same_row` of every pair computed at once at the start
     of each pass (:func:`same_row_pairs`, the same tests on arrays) and again for a line
-    against the later ones when it grows (a pass reads only those of its row); only pairs
-    that pass are refitted, in the order the scan tries them, so the result is the scan's.
-    A grown line is refitted from its parts' summed moments (:func:`_moments`) and boxes;
+    against the later ones when it grows (:func:`same_row_one`; a pass reads only those of
+    its row); only pairs that pass are refitted, in the order the scan tries them, so the
+    result is the scan's. A grown line is refitted from its parts' summed moments (:func:`_moments`) and boxes;
     its pixels are joined once, at the end."""
     if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
@@ -346,8 +346,7 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
                                   lo, hi + 1.0)
                         parts[i] += parts[j]
                         props[i] = _grown_props(mom[i], ext[i], pad, width)
-                        same[i, i + 1:] = same_row_pairs(props[i:i + 1], props[i + 1:], cfg,
-                                                         width)[0]
+                        same[i, i + 1:] = same_row_one(props[i], props[i + 1:], cfg, width)
                         alive[j] = False  # the grown line goes on along the row; the outer
                         changed = True  # loop comes back for what it reaches only now
                         break
@@ -410,6 +409,41 @@ def same_row_pairs(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) 
         la, lb = np.where(short_i, q[7], p[7]), np.where(short_i, q[8], p[8])
         ok &= np.abs(sx - (la * sy + lb)) < cfg.max_dcentroid_frac * width
     return ok.T
+
+
+def same_row_one(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) -> np.ndarray:
+    """:func:`same_row_pairs` of one line ``li`` (a row of ``_props``) with every line of
+    ``lj``, (m,): the same arithmetic in plain floats. The merge asks this once per merge
+    for a few dozen lines, where numpy's per-call cost is most of the array version's."""
+    p0, p1, p2, p3, p4, p5, p6, p7, p8, p9 = li.tolist()
+    overlap_test = cfg.use_iou or cfg.use_h_iou
+    dc_max = cfg.max_dcentroid_frac * width
+    out = []
+    for q0, q1, q2, q3, q4, q5, q6, q7, q8, q9 in lj.tolist():
+        if overlap_test:
+            if q0 >= p0 + p2 or p0 >= q0 + q2:
+                out.append(False)
+                continue
+            iw = max(0.0, min(q0 + q2, p0 + p2) - max(q0, p0))
+            overlap = False
+            if cfg.use_iou:  # eq. 4, as iou_2d_many
+                inter = iw * max(0.0, min(q1 + q3, p1 + p3) - max(q1, p1))
+                overlap = inter / (q2 * q3 + p2 * p3 - inter) > 0
+            if not overlap and cfg.use_h_iou:  # eq. 5
+                overlap = iw / (p2 + q2 - iw) >= cfg.h_iou_min
+            if not overlap:
+                out.append(False)
+                continue
+        if cfg.use_dslope and not abs(p4 - q4) < cfg.max_dslope_deg:
+            out.append(False)
+            continue
+        if cfg.use_dcentroid:
+            sx, sy, la, lb = (p5, p6, q7, q8) if p9 <= q9 else (q5, q6, p7, p8)
+            if not abs(sx - (la * sy + lb)) < dc_max:
+                out.append(False)
+                continue
+        out.append(True)
+    return np.array(out, bool)
 
 
 def _moments(rows: list[RowFit], width: int) -> np.ndarray:
@@ -508,4 +542,4 @@ def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
 
 __all__ = ["LineConfig", "RowFit", "fit_rows", "fragments", "merge", "same_row", "iou_2d",
            "iou_2d_many", "h_iou", "deduplicate", "direction_filter", "ablation_configs", "least_squares",
-           "same_row_pairs"]
+           "same_row_pairs", "same_row_one"]
