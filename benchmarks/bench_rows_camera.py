@@ -8,7 +8,10 @@ detector's ``work_width`` (320) are scaled down first; the input size and the wo
 are both printed. Goal (issue 16): classical ≥ 30 FPS, deeplab ≥ 10 FPS on this 2-core CPU;
 seed 000: 18.7 FPS on an RTX 3090 (DeepLabv3+, Table 3). ``deeplab`` runs the shipped
 checkpoint through eager torch and through TorchScript (traced, frozen), one thread, so the
-faster runtime can be picked (``DeepLabSegmenter``'s default).
+faster runtime can be picked (``DeepLabSegmenter``'s default). ``classical_control`` and
+``deeplab_control`` are the vehicle's pipeline (``CameraRowsConfig.for_control`` with the
+vehicle config's region of interest: the ground within ``roi_far_m`` ahead and
+``roi_half_width_m`` either side), on the rendered frame only: it needs the camera mount.
 
 Medians over ``--repeats`` of wall clock and of process CPU time (the machine is shared:
 under load the CPU time is the figure that says what one free core would do).
@@ -78,9 +81,15 @@ def measure(rgb: np.ndarray, repeats: int, det: CameraRowDetector) -> dict[str, 
 
 
 def _detector(method: str) -> CameraRowDetector:
-    """classical, deeplab_torch or deeplab_torchscript."""
+    """classical, deeplab_torch, deeplab_torchscript, classical_control or deeplab_control."""
     if method == "classical":
         return CameraRowDetector()
+    if method.endswith("_control"):
+        from agrihil.config import RowsCameraConfig
+
+        rc = RowsCameraConfig()
+        return CameraRowDetector(CameraRowsConfig.for_control(
+            method.removesuffix("_control"), rc.roi_far_m, rc.roi_half_width_m))
     from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
 
     return CameraRowDetector(CameraRowsConfig(segmentation="deeplab"),
@@ -91,13 +100,16 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--methods", default="classical,deeplab_torch,deeplab_torchscript")
+    ap.add_argument("--methods", default="classical,deeplab_torch,deeplab_torchscript,"
+                                         "classical_control,deeplab_control")
     a = ap.parse_args()
     methods = a.methods.split(",")
     figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "methods": methods})
     images = _images()
     for m in methods:
         for name, rgb in images.items():
+            if m.endswith("_control") and not name.startswith("sim"):
+                continue  # the region of interest needs the camera's mount
             for k, v in measure(rgb, a.repeats, _detector(m)).items():
                 figs.add(k, v, method=f"{m}_{name}")
     figs.add("seed_000_rtx3090_fps", 18.7)
