@@ -128,7 +128,8 @@ class CameraRowDetector:
         mask = self.segment(rgb)
         if corridor is not None:
             keep = np.zeros_like(mask)
-            cv2.fillConvexPoly(keep, np.rint(corridor / s).astype(np.int32), 255)
+            corners = np.clip(np.rint(corridor / s), -1e6, 1e6)  # int32 for OpenCV
+            cv2.fillConvexPoly(keep, corners.astype(np.int32), 255)
             mask = cv2.bitwise_and(mask, keep)
         t1 = time.perf_counter()
         rows = fit_rows(mask, self.cfg.lines)
