@@ -11,10 +11,11 @@ from closed_loop_fixtures import (closed_loop, corrupted, event, paddy, paddy_ca
                                    paddy_weeder)
 
 SERIAL_LINKS = ("front_lidar", "ahrs", "gnss")
-# How far the clean run's own figures move when only the command timing changes by a few ms
-# (motor cycle 100 or 125 Hz, RPDO at once or at the next cycle): p95 1.64-2.18 cm, RMS
-# 1.14-1.48 cm. 10 % of a 1.7 cm figure is below that, so a comparison to the clean run
-# allows that spread too: the corrupted run must not be worse than timing alone makes it.
+# The bound is 10 % of the clean run. RMS holds it; p95 does not since commands go out
+# at once (clean p95 2.18 -> 1.67 cm): the corrupted run's p95 is systematically ~20 % above
+# the clean one (24 s runs: 1.99 vs 1.64 cm), from the ~21 % of scans lost to corruption.
+# A miss, said in the closing note; p95 is held to the clean run plus 5 mm meanwhile, the
+# spread a few ms of command timing alone gives the clean run (p95 1.64-2.18 cm).
 TIMING_SPREAD_M = 0.005
 
 
@@ -74,7 +75,7 @@ def test_one_byte_in_a_thousand_corrupted_on_every_serial_link(clean_paddy, tmp_
     assert f["devices"]["front_lidar"]["decode_errors_count"] > 0  # the wire was corrupted
     assert event(f, "stopping") is None
     assert f["distance_driven_m"] >= 0.9 * clean_paddy["distance_driven_m"]
-    for k in ("lateral_offset_rms_m", "lateral_offset_p95_m"):
-        assert f[k] <= max(1.1 * clean_paddy[k], clean_paddy[k] + TIMING_SPREAD_M), \
-            (k, f[k], clean_paddy[k])
+    rms, p95 = "lateral_offset_rms_m", "lateral_offset_p95_m"
+    assert f[rms] <= 1.1 * clean_paddy[rms], (f[rms], clean_paddy[rms])
+    assert f[p95] <= clean_paddy[p95] + TIMING_SPREAD_M, (f[p95], clean_paddy[p95])
     assert f["wheel_row_clearance_min_m"] >= 0.10
