@@ -11,7 +11,8 @@ import pytest
 from agrihil.fusion.depth_cloud import base_rays
 from agrihil.messages import (LeaderEstimate, PointCloud, Pose, PoseEstimate,
                               RgbdFrame, camera_optical_to_base, quat_from_rpy)
-from agrihil.perception.leader.depth_detector import DepthDetector
+from agrihil.perception.leader.depth_detector import (DepthDetector, _percentile_sorted,
+                                                      _strip_means)
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
 from agrihil.perception.leader.estimator import LeaderEstimator
 from agrihil.perception.leader.positioning import locate, robust_depth
@@ -94,6 +95,29 @@ def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:
         t = -o[2] / rays[2].astype(np.float64)
     depth = np.where(t > 0, t, np.nan).reshape(INTR.height, INTR.width)
     assert DepthDetector().detect(frame(depth)) == []
+
+
+def test_depth_detectors_percentiles_and_strip_means_are_numpys() -> None:
+    """The detector's sorted-array percentiles are np.percentile's to the bit (value and
+    dtype, float and integer inputs, scalar and paired q); its strip means are np.median's
+    and np.mean's per strip (float64 sums instead of float32 ones: within 1e-6)."""
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 7, 100, 2501):
+        for a in ((rng.normal(size=n) * 5).astype(np.float32), rng.integers(0, 640, n)):
+            for q in (5, 99, (2, 98), (0.0, 100.0), (1.0, 99.0)):
+                got, want = _percentile_sorted(np.sort(a), q), np.percentile(a, q)
+                assert np.asarray(got).dtype == np.asarray(want).dtype
+                assert np.array_equal(got, want), (n, q)
+    x = np.round(rng.normal(8.0, 0.5, 3000) / 0.15).astype(np.float32) * np.float32(0.15)
+    y = rng.normal(0.0, 1.0, 3000).astype(np.float32)
+    k = rng.integers(0, 15, 3000)  # strip 15 left empty
+    xm, ym = _strip_means(x, y, k, np.bincount(k, minlength=16))
+    for i in range(15):
+        xi, yi = x[k == i], y[k == i]
+        near = np.abs(xi - np.median(xi)) < 0.4
+        assert xm[i] == pytest.approx(float(xi[near].mean()), abs=1e-6)
+        assert ym[i] == pytest.approx(float(yi[near].mean()), abs=1e-6)
+    assert np.isnan(xm[15]) and np.isnan(ym[15])
 
 
 # --------------------------------------------------------------------------- track

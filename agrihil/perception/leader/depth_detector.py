@@ -72,15 +72,12 @@ class DepthDetector:
             return []
         x, y, z, idx = x[keep], y[keep], z[keep], idx[keep]
         labels = self._components(x, y)
-        best = self._nearest_large(x, y, z, labels)
-        if best is None:
+        found = self._nearest_large(x, y, z, labels)
+        if found is None:
             return []
-        sel = labels == best
+        best, near, top = found
         W = frame.intrinsics.width
-        body = self._box(idx[sel], W, TRACTOR, score=1.0)
-        xs, zs = x[sel], z[sel]
-        top = float(np.percentile(zs, 99))
-        near = float(np.percentile(xs, 5))
+        body = self._box(idx[labels == best], W, TRACTOR, score=1.0)
         face = self._face(frame, body, near, top)
         return [face, body] if face is not None else [body]
 
@@ -127,17 +124,7 @@ class DepthDetector:
         counts = np.bincount(k, minlength=nb)
         if (counts < 5).sum() > nb // 4:
             return np.ones(len(u), bool)
-        xm, ym = np.full(nb, np.nan), np.full(nb, np.nan)
-        # the strips' points in one stable sort, not a mask over the band per strip: the
-        # same points in the same order, so the same means
-        order = np.argsort(k, kind="stable")
-        xs, ys, ends = x[order], y[order], np.cumsum(counts)
-        for i in np.flatnonzero(counts):
-            xi, yi = xs[ends[i] - counts[i]:ends[i]], ys[ends[i] - counts[i]:ends[i]]
-            # a mean near the median: depth comes in disparity steps (0.15 m at 6.5 m on an
-            # OAK) that a median snaps to, which would fold a flat face into false corners
-            near = np.abs(xi - np.median(xi)) < 0.4
-            xm[i], ym[i] = float(xi[near].mean()), float(yi[near].mean())
+        xm, ym = _strip_means(x, y, k, counts)
         alpha = np.arctan2(np.diff(xm), -np.diff(ym))  # 0: a face square to base_link x
         flat = np.abs(alpha) < np.radians(45)
         rear = np.zeros(nb, bool)  # a strip next to a rear segment
@@ -147,11 +134,14 @@ class DepthDetector:
         # mirror). The split that fits the flags best, one stray strip forgiven, a side of at
         # least two strips and a rear of at least half; else the whole band is kept
         best = (0, 0, 0)  # (agreement, split, side on the right?)
+        # prefix counts of rear and side strips: each split's tally without a pass per split
+        r = [0, *np.cumsum(rear).tolist()]
+        sd = [i - ri for i, ri in enumerate(r)]
         for j in range(nb // 2, nb - 1):
-            if (~rear[j:]).sum() >= 2:  # the side block holds two side strips at least
-                best = max(best, (int(rear[:j].sum() + (~rear[j:]).sum()), j, 1))
-            if (~rear[:nb - j]).sum() >= 2:
-                best = max(best, (int(rear[nb - j:].sum() + (~rear[:nb - j]).sum()), j, 0))
+            if sd[nb] - sd[j] >= 2:  # the side block holds two side strips at least
+                best = max(best, (r[j] + sd[nb] - sd[j], j, 1))
+            if sd[nb - j] >= 2:
+                best = max(best, (r[nb] - r[nb - j] + sd[nb - j], j, 0))
         agree, j, side_right = best
         if agree < nb - 1:
             return np.ones(len(u), bool)
@@ -173,32 +163,35 @@ class DepthDetector:
         return lab
 
     def _nearest_large(self, x: np.ndarray, y: np.ndarray, z: np.ndarray,
-                       labels: np.ndarray) -> int | None:
+                       labels: np.ndarray) -> tuple[int, float, float] | None:
+        """The nearest large component: its label, its near x (5th percentile) and its top
+        (99th percentile of z)."""
         c = self.cfg
-        best, best_x = None, np.inf
-        # every component's points by one stable sort of the labels (as in _rear)
+        best, best_x, best_top = None, np.inf, 0.0
+        # every component's points by one stable sort of the labels
         order = np.argsort(labels, kind="stable")
         ids, starts, sizes = np.unique(labels[order], return_index=True, return_counts=True)
         xo, yo, zo = x[order], y[order], z[order]
         for lab, a, n in zip(ids, starts, sizes):
             if lab <= 0 or n < 8:
                 continue
-            ys, zs = yo[a:a + n], zo[a:a + n]
-            wide = np.percentile(ys, [2, 98]) @ (-1, 1) >= c.min_width_m
-            tall = np.percentile(zs, [2, 98]) @ (-1, 1) >= c.min_height_m
-            near = float(np.percentile(xo[a:a + n], 5))
+            # one sort per coordinate for all of its percentiles (see _percentile_sorted)
+            ys, zs = np.sort(yo[a:a + n]), np.sort(zo[a:a + n])
+            wide = _percentile_sorted(ys, (2, 98)) @ (-1, 1) >= c.min_width_m
+            tall = _percentile_sorted(zs, (2, 98)) @ (-1, 1) >= c.min_height_m
+            near = float(_percentile_sorted(np.sort(xo[a:a + n]), 5))
             if (wide or tall) and near < best_x:
-                best, best_x = int(lab), near
-        return best
+                best, best_x, best_top = int(lab), near, float(_percentile_sorted(zs, 99))
+        return None if best is None else (best, best_x, best_top)
 
     @staticmethod
     def _box(idx: np.ndarray, width: int, label: str, score: float, pct: float = 0.0
              ) -> Detection:
         """The box of the pixels ``idx``; ``pct`` trims stray points (stereo noise at the
         silhouette) off each side."""
-        u, v = idx % width, idx // width
-        u0, u1 = np.percentile(u, (pct, 100 - pct))
-        v0, v1 = np.percentile(v, (pct, 100 - pct))
+        u, v = np.sort(idx % width), np.sort(idx // width)
+        u0, u1 = _percentile_sorted(u, (pct, 100 - pct))
+        v0, v1 = _percentile_sorted(v, (pct, 100 - pct))
         return Detection(float(u0), float(v0), float(u1 + 1), float(v1 + 1), score, label)
 
 
@@ -211,3 +204,45 @@ def _box_to_base_xyz(frame: RgbdFrame, u0: int, v0: int, u1: int, v1: int
         rows, cols = np.nonzero(frame.depth[v0:v1, u0:u1] > 0.0)  # NaN is False
     index = (rows + v0) * frame.intrinsics.width + (cols + u0)
     return pixels_to_base_xyz(frame.depth, index, frame.intrinsics, frame.mount)
+
+
+def _strip_means(x: np.ndarray, y: np.ndarray, k: np.ndarray, counts: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """Per strip ``k``, the mean (x, y) of its points whose x lies within 0.4 m of the
+    strip's median x (NaN for a strip without points).
+
+    A mean near the median: depth comes in disparity steps (0.15 m at 6.5 m on an OAK) that
+    a median snaps to, which would fold a flat face into false corners. Every strip at once:
+    one sort by (strip, x) gives the medians (np.median's middle pair, to the bit), weighted
+    bincounts the means (float64 sums: within 1e-7 of np.mean's float32 ones)."""
+    nb = len(counts)
+    xs = x[np.lexsort((x, k))]
+    full = counts > 0
+    start = np.cumsum(counts) - counts
+    med = np.zeros(nb, x.dtype)
+    med[full] = (xs[(start + (counts - 1) // 2)[full]] + xs[(start + counts // 2)[full]]) / 2
+    near = np.abs(x - med[k]) < 0.4
+    kn = k[near]
+    n = np.bincount(kn, minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):  # 0/0: an empty strip is NaN
+        return (np.bincount(kn, x[near], nb) / n, np.bincount(kn, y[near], nb) / n)
+
+
+def _percentile_sorted(s: np.ndarray, q: float | tuple[float, ...]) -> np.ndarray | np.generic:
+    """``np.percentile(a, q)`` (method ``linear``) of ``s = np.sort(a)``, bit for bit:
+    numpy's own virtual index and lerp (float32 results for a scalar ``q``, float64 for a
+    tuple, as numpy's weak promotion gives). Hand-written because np.percentile partitions
+    the array again per call (~0.5 ms on 10k points here, a sort is ~0.06 ms) and the
+    detector takes nine percentiles of the same few arrays per frame."""
+    qs = np.true_divide(q, 100)
+    v = (len(s) - 1) * np.atleast_1d(qs)
+    i = np.minimum(np.floor(v), len(s) - 1).astype(np.intp)
+    top = v >= len(s) - 1
+    j = np.where(top, len(s) - 1, i + 1)
+    i = np.where(top, len(s) - 1, i)
+    g = v - np.floor(v)
+    a, b = s[i], s[j]
+    d = b - a
+    t = float(g[0]) if np.ndim(qs) == 0 else g  # numpy: a scalar q's gamma is a weak float
+    out = np.where(g >= 0.5, b - d * (1 - t), a + d * t)
+    return out[0] if np.ndim(qs) == 0 else out
