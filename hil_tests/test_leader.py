@@ -12,7 +12,7 @@ from agrihil.fusion.depth_cloud import base_rays
 from agrihil.messages import (LeaderEstimate, PointCloud, Pose, PoseEstimate,
                               RgbdFrame, camera_optical_to_base, quat_from_rpy)
 from agrihil.perception.leader.depth_detector import (DepthDetector, _percentile_sorted,
-                                                      _strip_means)
+                                                      _sorted_by_group, _strip_means)
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
 from agrihil.perception.leader.estimator import LeaderEstimator
 from agrihil.perception.leader.positioning import locate, robust_depth
@@ -100,7 +100,8 @@ def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:
 def test_depth_detectors_percentiles_and_strip_means_are_numpys() -> None:
     """The detector's sorted-array percentiles are np.percentile's to the bit (value and
     dtype, float and integer inputs, scalar and paired q); its strip means are np.median's
-    and np.mean's per strip (float64 sums instead of float32 ones: within 1e-6)."""
+    and np.mean's per strip (float64 sums instead of float32 ones: within 1e-6); its group
+    sort is np.lexsort's."""
     rng = np.random.default_rng(3)
     for n in (1, 2, 7, 100, 2501):
         for a in ((rng.normal(size=n) * 5).astype(np.float32), rng.integers(0, 640, n)):
@@ -118,6 +119,9 @@ def test_depth_detectors_percentiles_and_strip_means_are_numpys() -> None:
         assert xm[i] == pytest.approx(float(xi[near].mean()), abs=1e-6)
         assert ym[i] == pytest.approx(float(yi[near].mean()), abs=1e-6)
     assert np.isnan(xm[15]) and np.isnan(ym[15])
+    signed = np.concatenate([x - 8.0, y * 1e-20]).astype(np.float32)  # both signs, tiny ones
+    groups = rng.integers(0, 16, len(signed))
+    assert np.array_equal(_sorted_by_group(signed, groups), signed[np.lexsort((signed, groups))])
 
 
 # --------------------------------------------------------------------------- track

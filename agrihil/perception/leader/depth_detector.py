@@ -216,7 +216,7 @@ def _strip_means(x: np.ndarray, y: np.ndarray, k: np.ndarray, counts: np.ndarray
     one sort by (strip, x) gives the medians (np.median's middle pair, to the bit), weighted
     bincounts the means (float64 sums: within 1e-7 of np.mean's float32 ones)."""
     nb = len(counts)
-    xs = x[np.lexsort((x, k))]
+    xs = _sorted_by_group(x, k)
     full = counts > 0
     start = np.cumsum(counts) - counts
     med = np.zeros(nb, x.dtype)
@@ -226,6 +226,19 @@ def _strip_means(x: np.ndarray, y: np.ndarray, k: np.ndarray, counts: np.ndarray
     n = np.bincount(kn, minlength=nb)
     with np.errstate(invalid="ignore", divide="ignore"):  # 0/0: an empty strip is NaN
         return (np.bincount(kn, x[near], nb) / n, np.bincount(kn, y[near], nb) / n)
+
+
+def _sorted_by_group(x: np.ndarray, k: np.ndarray) -> np.ndarray:
+    """float32 ``x`` sorted by group ``k`` (small non-negative ints), then by value: one sort
+    of 64-bit integer keys, the group above x's order-preserving bit pattern (a float32's
+    bits, sign-flipped, sort as unsigned ints). np.lexsort((x, k)) gives the same values,
+    ~8x slower on the ~10k points of a leader's face."""
+    bits = x.astype(np.float32, copy=False).view(np.uint32)
+    flip = np.where(bits >> np.uint32(31), np.uint32(0xFFFFFFFF), np.uint32(0x80000000))
+    keys = np.sort((k.astype(np.uint64) << np.uint64(32)) | (bits ^ flip).astype(np.uint64))
+    low = (keys & np.uint64(0xFFFFFFFF)).astype(np.uint32)
+    unflip = np.where(low >> np.uint32(31), np.uint32(0x80000000), np.uint32(0xFFFFFFFF))
+    return (low ^ unflip).view(np.float32)
 
 
 def _percentile_sorted(s: np.ndarray, q: float | tuple[float, ...]) -> np.ndarray | np.generic:
