@@ -14,7 +14,7 @@ import pytest
 from agrihil.config import load_vehicle
 from agrihil.errors import UserError
 from agrihil.logging.write_messages import write_messages
-from agrihil.messages import LabelImage, PointCloud, PoseEstimate, quat_from_rpy
+from agrihil.messages import LabelImage, Odometry, PointCloud, PoseEstimate, quat_from_rpy
 from hil_tests.field_fixtures import run_cli
 from hil_tests.monitoring_scene import K, Disc, base_pose, scene
 
@@ -24,6 +24,21 @@ ROWS_Y = (0.15, -0.15)
 DISCS = [Disc(0.9 + 0.25 * i, y, 0.05 + 0.01 * (i % 2), 0.15) for y in ROWS_Y for i in range(6)]
 DISCS.pop(8)
 STEP_M, FRAMES, DT_NS = 0.04, 56, 100_000_000
+
+
+# fusion's pose starts on an RTK float fix: 8 cm and 6° off, stated σ 10 cm; then σ 1 cm
+FLOAT_FRAMES = 30
+ODOM_YAW = math.radians(-30.0)
+ODOM_R = np.array([[math.cos(ODOM_YAW), -math.sin(ODOM_YAW)],
+                   [math.sin(ODOM_YAW), math.cos(ODOM_YAW)]])
+ODOM_T = np.array([1.0, 2.0])
+
+
+def _fusion_pose(t_ns: int, x: float, float_fix: bool) -> PoseEstimate:
+    sd, dy, yaw = (0.10, 0.08, math.radians(6.0)) if float_fix else (0.01, 0.0, 0.0)
+    cov = tuple(float(v) for v in np.diag([sd ** 2, sd ** 2, sd ** 2, 1e-4, 1e-4, 1e-4]).ravel())
+    return PoseEstimate(t_ns, "world", "base_link", (x, dy, 0.0), quat_from_rpy(0.0, 0.0, yaw),
+                        covariance=cov)
 
 
 def _vehicle_json() -> str:
@@ -50,8 +65,9 @@ def _messages(with_pose: bool = True, frames: int = FRAMES):  # noqa: ANN202 - (
             for j in range(4):  # 40 Hz pose, a quarter-frame ahead
                 tp = t + j * DT_NS // 4
                 x = STEP_M * (tp / DT_NS - 1)
-                yield "/fusion/pose", PoseEstimate(tp, "world", "base_link", (x, 0.0, 0.0),
-                                                   quat_from_rpy(0.0, 0.0, 0.0))
+                yield "/fusion/pose", _fusion_pose(tp, x, float_fix=n < FLOAT_FRAMES)
+                ox, oy = ODOM_R @ (x, 0.0) + ODOM_T  # odometry in its own frame
+                yield "/odom", Odometry(tp, float(ox), float(oy), ODOM_YAW, 0.4, 0.0)
         frame, inst = scene(base_pose(STEP_M * n), DISCS, t)
         ids = np.unique(inst[inst > 0]) - 1
         area = [float(np.sum(frame.depth[inst == i + 1].astype(float) ** 2) / (K.fx * K.fy))
@@ -96,6 +112,8 @@ def test_monitor_counts_every_plant_per_row_with_every_criterion(report: Path) -
 
 @pytest.mark.slow
 def test_monitor_writes_plants_rows_gaps_and_a_map(report: Path) -> None:
+    # the positions hold although fusion's pose starts on a float fix 8 cm and 6° off (the
+    # report places odometry by the precise fixes: perception/monitoring/anchor.py)
     plants = list(csv.DictReader(open(report / "plants.csv")))
     assert len(plants) == 11
     for p in plants:

@@ -182,6 +182,7 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
     pending: list[Any] = []
     cost = {"segment_track": 0.0, "frames": 0}
     dets_by_frame: list[list[Any]] = []
+    fixes: list[tuple[int, float, float, float]] = []  # fusion's (stamp, x, y, variance m²)
     bar = _bar(recording, f"{prefix}/color") if progress else None
 
     has_instances = f"{tcam}/segmentation/instances" in topics
@@ -227,7 +228,7 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
                     pending.append(f)
                     frames_seen += 1
             elif m.topic == pose_topic:
-                _add_pose(poses, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
+                _add_pose(poses, rosmsgs.decode(m.msgtype, m.msg, m.log_ns), fixes)
             elif m.topic == motion_topic:
                 _add_pose(odom, rosmsgs.decode(m.msgtype, m.msg, m.log_ns))
             else:
@@ -241,6 +242,8 @@ def run_monitor(recording: Path, out: Path, camera: str | None, criterion: str,
     if cost["frames"] == 0:
         raise UserError(f"{recording}: no camera frame with a pose for its time "
                         f"({frames_seen} frames, pose from {pose_topic})")
+    if motion_topic and fixes:
+        _anchor_to_odometry(dets_by_frame, fixes, odom)
     counted = mon.counted()
     from agrihil.commands.monitor_report import summarise, write_report
 
@@ -278,13 +281,31 @@ def _bar(recording: Path, color_topic: str) -> Any:
     return bar, task
 
 
-def _add_pose(poses: Any, msg: Any) -> None:
+def _add_pose(poses: Any, msg: Any,
+              fixes: list[tuple[int, float, float, float]] | None = None) -> None:
     from agrihil.messages import Odometry, Pose
 
     if isinstance(msg, Odometry):
         poses.add_pose(msg.stamp_ns, Pose(msg.x, msg.y, 0.0, 0.0, 0.0, msg.yaw))
-    else:
-        poses.add_estimate(msg)
+        return
+    poses.add_estimate(msg)
+    if fixes is not None and msg.covariance:
+        var = 0.5 * (msg.covariance[0] + msg.covariance[7])  # mean of σx², σy²
+        fixes.append((msg.stamp_ns, msg.position[0], msg.position[1], var))
+
+
+def _anchor_to_odometry(dets_by_frame: list[list[Any]],
+                        fixes: list[tuple[int, float, float, float]], odom: Any) -> None:
+    """The counted plants' world positions from odometry placed by fusion's fixes, weighted by
+    their stated precision (perception/monitoring/anchor.py: fusion's early float fixes and
+    heading put plants rows off)."""
+    from agrihil.perception.monitoring.anchor import OdomAnchor, replace_in_world
+
+    f = np.array(fixes, float)
+    stamps = f[:, 0].astype(np.int64)
+    p, _, ok = odom.interpolate(stamps)
+    anchor = OdomAnchor(stamps[ok], f[ok, 1:3], f[ok, 3], p[ok, :2])
+    replace_in_world(dets_by_frame, anchor)
 
 
 def _add_truth(truth: Truth, m: Any, tcam: str, rosmsgs: Any) -> None:
