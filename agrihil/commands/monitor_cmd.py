@@ -6,7 +6,10 @@ Reads the recording once: the RGB-D stream (``<camera>/color``, ``/depth``, ``/c
 the pose (``/fusion/pose``, else wheel odometry ``/odom``) and the camera mount (the recorded
 vehicle, else ``/tf_static``). Every frame is segmented once and tracked by the four criteria
 of seed 002 (IoU, dynamic radius, each with and without reprojection) with depth filtering on
-and off and with five-frame skips (Tables 5–7); the report uses ``--criterion``.
+and off and with five-frame skips (Tables 5–7); the report uses ``--criterion``. Once the
+recording is read, the plants' world positions come from wheel odometry placed by fusion's
+fixes, weighted by their stated precision (perception/monitoring/anchor.py), and a plant the
+segmenter cut in pieces counts once (perception/monitoring/splits.py).
 
 Truth (``agrihil sim`` recordings): a crop plant is in a row's true count when its true mask
 (``/truth/<camera>/segmentation``) is fully in view, with more than half of it inside the depth

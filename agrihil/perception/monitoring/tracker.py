@@ -22,6 +22,7 @@ tracker).
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 
 import cv2
@@ -76,8 +77,10 @@ class Tracklet:
         return self.detections[-1]
 
     def majority(self, attr: str) -> str:
-        vals = [getattr(d.instance, attr) for d in self.detections]
-        return max(set(vals), key=vals.count)
+        """The most frequent value; a tie goes to the value seen first (``max`` over a set
+        broke it by string hash, which Python salts per process: two runs of one recording
+        could count a plant as crop and as weed)."""
+        return Counter(getattr(d.instance, attr) for d in self.detections).most_common(1)[0][0]
 
 
 @dataclass
