@@ -3,10 +3,10 @@
 The stem split (segmenter step 3) takes the peaks of a component's visible area seen from
 above as stems. A large plant whose crown hides under its leaves (strawberry: 30–40 cm across)
 has several such peaks, and its pieces — either side of the row line, over the same frames —
-became tracklets that each counted (strawberry seed 13: 10 of 47 centre-row counts). Raising
-the peak spacing or asking for a density valley between peaks also merges touching plants of
-a row (the touching-discs test); the tracks tell them apart instead. Counted tracklets are
-pieces of one plant when, over their lives,
+became tracklets that each counted (strawberry seed 13: 10 of 47 centre-row counts). Asking
+for a density valley between two peaks also merged the touching discs of the segmenter's
+test, at every saddle ratio tried; over a tracklet's life the pieces tell themselves apart
+instead. Counted tracklets are pieces of one plant when, over their lives,
 
 - they are seen in the same frames (at least ``min_shared`` of the shorter one's),
 - their masks touch (within ``touch_px``) in at least ``min_touching`` of those frames —
@@ -15,7 +15,9 @@ pieces of one plant when, over their lives,
   ``along_m``: two plants of a row stand further apart along it (the simulated rows: 8.4 cm
   at the closest, 12–14 cm at the 10th percentile).
 
-Each group of pieces counts as its longest tracklet.
+Each group of pieces counts as its longest tracklet. The pairs are tested one by one over the
+counted tracklets that overlap in time (paddy seed 11 without the depth filter: 286 tracklets,
+32k pairs, 1.2k reaching the mask test).
 """
 
 from __future__ import annotations
@@ -36,40 +38,58 @@ class SplitConfig:
     along_m: float = 0.08
 
 
-def touching(a: Detection, b: Detection, gap_px: int) -> bool:
-    """Whether two masks of one frame come within ``gap_px`` pixels of each other."""
-    w = a.instance.width
-    (au0, av0, au1, av1), (bu0, bv0, bu1, bv1) = a.instance.bbox(), b.instance.bbox()
+def touching(a: Detection, b: Detection, gap_px: int,
+             boxes: tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None = None
+             ) -> bool:
+    """Whether two masks of one frame come within ``gap_px`` pixels of each other (``boxes``:
+    their bounding boxes, when known)."""
+    (au0, av0, au1, av1), (bu0, bv0, bu1, bv1) = boxes or (a.instance.bbox(), b.instance.bbox())
     if au0 > bu1 + gap_px or bu0 > au1 + gap_px or av0 > bv1 + gap_px or bv0 > av1 + gap_px:
         return False
     u0, v0 = min(au0, bu0), min(av0, bv0)
-    shape = (max(av1, bv1) - v0 + 1, max(au1, bu1) - u0 + 1)
-    m = np.zeros(shape, np.uint8)
+    m = np.zeros((max(av1, bv1) - v0 + 1, max(au1, bu1) - u0 + 1), np.uint8)
     m[a.instance.v - v0, a.instance.u - u0] = 1
-    k = np.ones((2 * gap_px + 1, 2 * gap_px + 1), np.uint8)
-    near = cv2.dilate(m, k)
+    near = cv2.dilate(m, np.ones((2 * gap_px + 1, 2 * gap_px + 1), np.uint8))
     return bool(near[b.instance.v - v0, b.instance.u - u0].any())
 
 
-def pieces_of_one_plant(s: Tracklet, t: Tracklet, cfg: SplitConfig) -> bool:
-    if s.majority("sub_class") != t.majority("sub_class"):
+@dataclass
+class _Life:
+    """A tracklet's detections by stamp (sorted) and their base_link x, for the pair tests."""
+
+    stamps: np.ndarray
+    along: np.ndarray
+    dets: list[Detection]
+    boxes: list[tuple[int, int, int, int]]
+    sub_class: str
+
+    @classmethod
+    def of(cls, t: Tracklet) -> _Life:
+        dets = sorted(t.detections, key=lambda d: d.stamp_ns)
+        return cls(np.array([d.stamp_ns for d in dets], np.int64),
+                   np.array([d.base_xyz[0] for d in dets]), dets,
+                   [d.instance.bbox() for d in dets], t.majority("sub_class"))
+
+
+def pieces_of_one_plant(s: _Life, t: _Life, cfg: SplitConfig) -> bool:
+    """Whether two tracklets are pieces of one plant (module doc)."""
+    if s.sub_class != t.sub_class:
         return False
-    ds = {d.stamp_ns: d for d in s.detections}
-    dt = {d.stamp_ns: d for d in t.detections}
-    shared = sorted(ds.keys() & dt.keys())
-    if len(shared) < max(1, cfg.min_shared * min(len(ds), len(dt))):
+    _, i, j = np.intersect1d(s.stamps, t.stamps, assume_unique=True, return_indices=True)
+    if len(i) == 0 or len(i) < cfg.min_shared * min(len(s.stamps), len(t.stamps)):
         return False
-    along = np.median([abs(ds[k].base_xyz[0] - dt[k].base_xyz[0]) for k in shared])
-    if along >= cfg.along_m:
+    if np.median(np.abs(s.along[i] - t.along[j])) >= cfg.along_m:
         return False
-    touch = sum(touching(ds[k], dt[k], cfg.touch_px) for k in shared)
-    return touch >= cfg.min_touching * len(shared)
+    touch = sum(touching(s.dets[a], t.dets[b], cfg.touch_px, (s.boxes[a], t.boxes[b]))
+                for a, b in zip(i, j))
+    return touch >= cfg.min_touching * len(i)
 
 
 def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[Tracklet]:
     """The counted tracklets with each plant's pieces (module doc) counted once, as its
     longest tracklet; order kept."""
     cfg = cfg or SplitConfig()
+    lives = [_Life.of(t) for t in tracks]
     parent = list(range(len(tracks)))
 
     def root(i: int) -> int:
@@ -77,11 +97,10 @@ def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -
             i = parent[i]
         return i
 
-    for i, s in enumerate(tracks):
-        for j in range(i + 1, len(tracks)):
-            t = tracks[j]
-            if s.detections[0].stamp_ns > t.detections[-1].stamp_ns or \
-                    t.detections[0].stamp_ns > s.detections[-1].stamp_ns:
+    for i, s in enumerate(lives):
+        for j in range(i + 1, len(lives)):
+            t = lives[j]
+            if s.stamps[0] > t.stamps[-1] or t.stamps[0] > s.stamps[-1]:
                 continue
             if root(i) != root(j) and pieces_of_one_plant(s, t, cfg):
                 parent[root(j)] = root(i)
