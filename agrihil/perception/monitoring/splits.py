@@ -16,8 +16,7 @@ instead. Counted tracklets are pieces of one plant when, over their lives,
   at the closest, 12–14 cm at the 10th percentile).
 
 Each group of pieces counts as its longest tracklet. The pairs are tested one by one over the
-counted tracklets that overlap in time (paddy seed 11 without the depth filter: 286 tracklets,
-32k pairs, 1.2k reaching the mask test).
+counted tracklets that overlap in time and stand within ``near_m``.
 """
 
 from __future__ import annotations
@@ -36,6 +35,7 @@ class SplitConfig:
     min_touching: float = 0.6
     touch_px: int = 2
     along_m: float = 0.08
+    near_m: float = 1.0  # pieces of one plant stand closer than this in the world (a prefilter)
 
 
 def touching(a: Detection, b: Detection, gap_px: int,
@@ -89,6 +89,8 @@ def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -
     """The counted tracklets with each plant's pieces (module doc) counted once, as its
     longest tracklet; order kept."""
     cfg = cfg or SplitConfig()
+    if len(tracks) < 2:
+        return list(tracks)
     lives = [_Life.of(t) for t in tracks]
     parent = list(range(len(tracks)))
 
@@ -97,13 +99,14 @@ def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -
             i = parent[i]
         return i
 
-    for i, s in enumerate(lives):
-        for j in range(i + 1, len(lives)):
-            t = lives[j]
-            if s.stamps[0] > t.stamps[-1] or t.stamps[0] > s.stamps[-1]:
-                continue
-            if root(i) != root(j) and pieces_of_one_plant(s, t, cfg):
-                parent[root(j)] = root(i)
+    xy = np.array([np.median([d.world_xyz[:2] for d in t.detections], axis=0) for t in tracks])
+    first = np.array([lf.stamps[0] for lf in lives])
+    last = np.array([lf.stamps[-1] for lf in lives])
+    near = (np.linalg.norm(xy[:, None] - xy[None], axis=2) < cfg.near_m) & \
+        (first[:, None] <= last[None]) & (first[None] <= last[:, None])
+    for i, j in zip(*np.nonzero(np.triu(near, 1))):
+        if root(i) != root(j) and pieces_of_one_plant(lives[i], lives[j], cfg):
+            parent[root(j)] = root(i)
     best: dict[int, int] = {}
     for i, t in enumerate(tracks):
         r = root(i)
