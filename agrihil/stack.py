@@ -207,7 +207,11 @@ def add_devices(rt: Any, vehicle: Vehicle) -> None:
             rt.add(build_driver(name, vdev))
         elif dev.emulate:
             wire = "tcp" if dev.url.startswith("tcp") else "pty"
-            drv, emu = build_pair(name, dev, None, wire, rt=rt if wire == "tcp" else None)
+            # a pty link where the config puts it (pty:///path/ahrs), else in a temp dir
+            link = dev.url if wire == "pty" and urlsplit(dev.url).scheme == "pty" \
+                and urlsplit(dev.url).path.strip("/") else None
+            drv, emu = build_pair(name, dev, None, wire, url=link,
+                                  rt=rt if wire == "tcp" else None)
             if wire != "tcp":
                 rt.add(emu)
             rt.add(drv)

@@ -119,3 +119,50 @@ def test_pyserial_socket_url_reaches_a_tcp_device():
     rt.run_for(0.5)
     rt.stop()
     assert b"".join(d for _, d in dev.got) == b"hi" and b"".join(d for _, d in host.got) == b"there"
+
+
+def test_a_pty_pair_makes_its_directory_only_while_its_emulator_runs(tmp_path, monkeypatch):
+    """A pair built but never started (a failed start, a build timed for a benchmark) left an
+    empty ``agrihil-pty-*`` directory in the temp dir for good; a started one removes it."""
+    import tempfile
+
+    from agrihil.config import load_vehicle
+    from agrihil.drivers.pairs import build_pair
+    from conftest import ROOT
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    dev = load_vehicle(ROOT / "configs" / "rice_weeder.yaml").devices["ahrs"]
+    build_pair("ahrs", dev, None, "pty")  # never started
+    assert list(tmp_path.iterdir()) == []
+    rt = Runtime("live")
+    drv, emu = build_pair("ahrs", dev, None, "pty")
+    rt.add(emu)
+    rt.start()
+    link = emu.link.url.path
+    assert os.path.dirname(link).startswith(str(tmp_path)) and os.path.islink(link)
+    rt.stop()
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_emulated_device_links_its_pty_where_the_config_says(tmp_path, monkeypatch):
+    """``emulate: true`` with ``url: pty:///path/ahrs``: the link is at that path (a tool can
+    open it), not in a temp directory of its own that a killed process leaves behind."""
+    import tempfile
+
+    from agrihil.config import load_vehicle
+    from agrihil.stack import add_devices
+    from conftest import ROOT
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    v = load_vehicle(ROOT / "configs" / "rice_weeder.yaml")
+    ahrs = v.devices["ahrs"].model_copy(update={"url": f"pty://{tmp_path}/ahrs", "emulate": True})
+    rt = Runtime("live")
+    add_devices(rt, v.model_copy(update={"devices": {"ahrs": ahrs}}))
+    rt.start()
+    try:
+        assert os.path.realpath(tmp_path / "ahrs").startswith("/dev/pts/")
+        assert list(temp.iterdir()) == []
+    finally:
+        rt.stop()

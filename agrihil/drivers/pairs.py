@@ -19,6 +19,7 @@ from typing import Any, Literal
 from agrihil.config import Device
 from agrihil.drivers.registry import build_driver, build_emulator
 from agrihil.drivers.sources import SampleSource
+from agrihil.drivers.transport import PTY_DIR_PREFIX
 
 Wire = Literal["mem", "pty", "tcp"]
 
@@ -30,7 +31,11 @@ def mem_url(name: str, latency_ms: float = 0.0, baudrate: float = 0.0) -> str:
 
 
 def pty_url(name: str, directory: str | None = None) -> str:
-    d = directory or tempfile.mkdtemp(prefix="agrihil-pty-")
+    """``pty://<directory>/<name>``; without a directory, one of its own in the temp dir,
+    named now but made only when the emulator opens the pty (``PtyEndpoint.connect``) and
+    removed when it closes: a pair built but never started (a failed start, a build timed
+    for a benchmark) left an empty ``agrihil-pty-*`` directory behind for good."""
+    d = directory or os.path.join(tempfile.gettempdir(), PTY_DIR_PREFIX + os.urandom(6).hex())
     return "pty://" + os.path.join(os.path.abspath(d), name)
 
 

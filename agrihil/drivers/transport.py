@@ -374,6 +374,9 @@ class TcpServerEndpoint(_ThreadedEndpoint):
             self.server = None
 
 
+PTY_DIR_PREFIX = "agrihil-pty-"  # a pty link's directory of its own (pairs.pty_url)
+
+
 class PtyEndpoint(_ThreadedEndpoint):
     """``pty://`` or ``pty:///path/link``, device end: a pseudo-terminal the driver opens."""
 
@@ -393,6 +396,12 @@ class PtyEndpoint(_ThreadedEndpoint):
         self.master, self.slave = master, slave  # keeping our slave fd open avoids EIO reads
         self.where = os.ttyname(slave)
         if self.link_path:
+            parent = os.path.dirname(self.link_path)
+            if os.path.basename(parent).startswith(PTY_DIR_PREFIX):  # pairs.pty_url's own
+                try:
+                    os.mkdir(parent, 0o700)
+                except FileExistsError:  # a replug: made at the first connect
+                    pass
             tmp = f"{self.link_path}.tmp{os.getpid()}"
             try:
                 os.unlink(tmp)
@@ -445,7 +454,7 @@ class PtyEndpoint(_ThreadedEndpoint):
     def close(self) -> None:
         self.disconnect()
         parent = os.path.dirname(self.link_path or "")
-        if os.path.basename(parent).startswith("agrihil-pty-"):  # made by pairs.pty_url
+        if os.path.basename(parent).startswith(PTY_DIR_PREFIX):  # made by connect
             try:
                 os.rmdir(parent)
             except OSError:
