@@ -13,6 +13,7 @@ from inproc_cli import agrihil
 from test_logging_recorder import record_lockstep
 
 from agrihil.config import load_vehicle
+from agrihil.logging.bagio import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -203,9 +204,18 @@ recording: {{disk_floor_mb: 1}}
     assert r.returncode == 0, r.stderr
     assert "DROPPED" not in r.stdout
     rep = json.loads(cli("info", str(tmp_path / "live"), "--json").stdout)
+    # info's rate is over the recorder's log times, (n − 1) / (last − first): a sample that
+    # reached the recorder L late at one end of this 2 s log moves it by L / span (75 ms, 4 %,
+    # seen at idle), so it is checked loosely; the IMU's own clock and packet counter say
+    # whether a sample was lost on the pty path
     rates = {t["topic"]: t["rate_hz"] for t in rep["topics"]}
-    assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.05)
-    assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.05)
+    assert rates["/front_lidar/scan"] == pytest.approx(10.0, rel=0.1)
+    assert rates["/ahrs/imu"] == pytest.approx(100.0, rel=0.1)
+    extras = [m.msg for m in iter_messages(tmp_path / "live", ["/ahrs/imu_extras"])]
+    counters = [e.packet_counter for e in extras]
+    assert counters == list(range(counters[0], counters[0] + len(counters)))  # none lost
+    span_s = (extras[-1].device_time - extras[0].device_time) / 10_000  # SampleTimeFine
+    assert (len(extras) - 1) / span_s == pytest.approx(100.0, rel=0.01)
     counts = {t["topic"]: t["count"] for t in rep["topics"]}
     assert counts["/left_drive/state"] >= 100 and counts["/can0/raw"] >= 100  # CANopen twin
     assert rep["verdict"] == "ok"
