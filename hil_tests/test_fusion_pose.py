@@ -249,3 +249,51 @@ def test_no_predicted_pose_and_nothing_held_for_it_before_the_filter_starts():
     rt.run_for(3.0)
     rt.stop()
     assert got == [] and comp._ahead == []
+
+
+def _late_fix_run(late_from_s: float | None):
+    """Fixes at 10 Hz along a northward track at 0.5 m/s with odometry at 50 Hz; from
+    ``late_from_s`` for 0.5 s each fix reaches fusion 0.4 s after its stamp (beyond the
+    0.15 s reorder window), as on a host whose loop was busy."""
+    from agrihil.fusion.components import POSE_TOPIC, PoseComponent
+    from agrihil.geodesy import LocalProjection
+    from agrihil.messages import GnssFix
+    from agrihil.runtime import Component, Runtime
+
+    class Rover(Component):
+        def on_start(self):
+            self.every(0.02, lambda: self.publish("/odom", Odometry(self.now_ns(), 0, 0, 0, 0.5, 0)))
+            self.every(0.1, self.fix)
+
+        def fix(self):
+            t = self.now_ns()
+            fix = GnssFix(t, t, "gnss", 48.0 + 0.5 * t / 1e9 / 111_200, 9.0, 300.0, FixQuality.RTK_FIXED)
+            if late_from_s is not None and late_from_s <= t / 1e9 < late_from_s + 0.5:
+                self.after(0.4, self.publish, "/fusion/sync/gnss/fix", fix)
+            else:
+                self.publish("/fusion/sync/gnss/fix", fix)
+
+    rt = Runtime("lockstep", seed=0, strict=True)
+    poses = []
+    rt.bus.subscribe(POSE_TOPIC, poses.append)
+    rt.add(Rover("rover"))
+    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
+                                heading_topic=None, estimator=PoseEstimator(),
+                                projection=LocalProjection(Projection())))
+    rt.run_for(6.0)
+    rt.stop()
+    return comp, {p.stamp_ns: p for p in poses}
+
+
+def test_a_fix_later_than_the_reorder_window_is_refiltered_not_lost():
+    """On the wall clock a busy spell of the host holds inputs back while the reorder
+    window moves on: such a fix was dropped and the filter dead-reckoned past it. The filter
+    goes back to a kept state and runs the inputs since again, with the fix: every fix is
+    fused, and the poses after the spell are those of the run where the fixes came on time."""
+    on_time, poses = _late_fix_run(None)
+    late, late_poses = _late_fix_run(3.0)
+    assert late.ekf.stats.gnss_accepted == on_time.ekf.stats.gnss_accepted and late.late == 0
+    assert late.refiltered == 5 and on_time.late == on_time.refiltered == 0
+    after = [t for t in late_poses if t >= 4.5e9]
+    assert after and all(np.allclose(late_poses[t].position, poses[t].position, atol=1e-6)
+                         for t in after)

@@ -18,6 +18,7 @@ seeded per frame).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import heapq
 import itertools
@@ -67,6 +68,8 @@ SYNC_PREFIX = "/fusion/sync"
 POSE_TOPIC = "/fusion/pose"
 PREDICTED_POSE_TOPIC = "/fusion/pose/predicted"
 REPLAY_STEP_NS = 50_000_000  # the predicted pose's fork replays the queue in steps this long
+REFILTER_NS = 1_000_000_000  # an input this much older than what the filter passed is refiltered
+SNAPSHOT_STEP_NS = 100_000_000  # the filter's state is kept every this much of input stamps
 LIDAR_CLOUD_TOPIC = "/fusion/lidar_cloud"
 GROUND_CLOUD_TOPIC = "/fusion/ground_cloud"
 ODOM_TOPIC = "/odom"
@@ -240,6 +243,15 @@ class PoseComponent(Component):
     epoch, later than the IMU samples of the same instant), then processed by stamp. The pose
     therefore lags real time by ``delay_s``; clouds are built for past scan times anyway.
 
+    An input that comes later still (older than what the filter already passed) is not lost
+    while it is less than ``REFILTER_NS`` older: the filter goes back to its state kept before
+    the input's stamp (one every ``SNAPSHOT_STEP_NS``) and runs the inputs since then again,
+    with it, at the next drain (counted in ``refiltered``). On the wall clock a busy spell of
+    the host's loop (a drive's SDO boot, a LiDAR sweep, 100–350 ms) holds inputs back while
+    the drain's horizon moves on with the clock: the fixed window dropped 2–100 inputs a
+    10 s closed loop, IMU samples and fixes, and the filter dead-reckoned over the gaps.
+    Older inputs are dropped and counted (``late``). In lockstep nothing comes that late.
+
     ``predict_hz``: the pose at the newest IMU/odometry input as well, on
     ``/fusion/pose/predicted`` (at that rate, by stamp; None: none), for what must not wait
     ``delay_s`` (the LiDAR scan line rows are found in). A fork of the filter runs ahead on
@@ -285,8 +297,15 @@ class PoseComponent(Component):
         self._seq = itertools.count()
         self._last_pub: int | None = None
         self.late = 0
+        self.refiltered = 0
         self.published = 0
         self._processed_to = -(1 << 62)
+        # for refiltering: inputs the filter passed, and its state every SNAPSHOT_STEP_NS
+        self._passed = 0  # inputs the filter passed, in order
+        self._done: deque[tuple[int, tuple[int, int, str, Any]]] = deque()  # (number, entry)
+        # (stamp, number of the last input it holds, filter, its _last_ahrs_yaw_ns)
+        self._snapshots: deque[tuple[int, int, PoseEstimator, int | None]] = deque()
+        self._rewind_to: int | None = None
         self._convergence: float | None = None
 
     def on_start(self) -> None:
@@ -298,22 +317,71 @@ class PoseComponent(Component):
 
     def _enqueue(self, kind: str, msg: Any) -> None:
         if msg.stamp_ns < self._processed_to:
-            self.late += 1  # older than what the filter already passed: counted, dropped
+            if not self._snapshots or msg.stamp_ns < self._snapshots[0][0]:
+                self.late += 1  # older than the filter's kept states: counted, dropped
+                return
+            self.refiltered += 1  # the next drain goes back before it
+            self._rewind_to = min(msg.stamp_ns, self._rewind_to or msg.stamp_ns)
+            heapq.heappush(self._q, (msg.stamp_ns, next(self._seq), kind, msg))
             return
         heapq.heappush(self._q, (msg.stamp_ns, next(self._seq), kind, msg))
         if self.predict_period_ns is not None and kind in ("imu", "odom"):
             self._predict(kind, msg)
 
     def drain(self) -> None:
+        if self._rewind_to is not None:
+            self._rewind(self._rewind_to)
         horizon = self.now_ns() - self.delay_ns
         while self._q and self._q[0][0] <= horizon:
-            t, _, kind, msg = heapq.heappop(self._q)
+            entry = heapq.heappop(self._q)
+            t, _, kind, msg = entry
+            if t < self._processed_to:  # older than the state a rewind could go back to
+                self.late += 1
+                continue
             self._processed_to = t
             yaw_fused = self._last_ahrs_yaw_ns
             self._process(kind, msg)
             if kind in ("fix", "heading") or self._last_ahrs_yaw_ns != yaw_fused:
                 self._head = None  # the filter has what the fork lacks: fork again
+            self._keep(entry)
             self._maybe_publish()
+
+    def _keep(self, entry: tuple[int, int, str, Any]) -> None:
+        """Remember a passed input, and the filter's state every ``SNAPSHOT_STEP_NS``, for
+        ``REFILTER_NS`` of stamps (only once the filter and the local plane stand: a rewind
+        never crosses the origin's choice)."""
+        t = entry[0]
+        if not (self.ekf.initialised and self.proj.ready):
+            return
+        self._passed += 1
+        snaps, done = self._snapshots, self._done
+        done.append((self._passed, entry))
+        if not snaps or t - snaps[-1][0] >= SNAPSHOT_STEP_NS:
+            snap = self.ekf.fork()
+            snap.stats = copy.deepcopy(self.ekf.stats)
+            snaps.append((t, self._passed, snap, self._last_ahrs_yaw_ns))
+            while len(snaps) > 1 and t - snaps[1][0] >= REFILTER_NS:
+                snaps.popleft()
+            while done and done[0][0] <= snaps[0][1]:
+                done.popleft()
+
+    def _rewind(self, stamp_ns: int) -> None:
+        """Back to the newest kept state at or before ``stamp_ns``; what the filter passed
+        since goes back into the queue, to be run again with the late input."""
+        self._rewind_to = None
+        snaps = self._snapshots
+        while len(snaps) > 1 and snaps[-1][0] > stamp_ns:
+            snaps.pop()
+        t, number, snap, yaw_ns = snaps[-1]
+        kept = snap.fork()  # the snapshot stays for a later rewind; the filter keeps its identity
+        kept.stats = copy.deepcopy(snap.stats)
+        vars(self.ekf).update(vars(kept))
+        self._last_ahrs_yaw_ns = yaw_ns
+        self._processed_to = t
+        self._head = None
+        while self._done and self._done[-1][0] > number:
+            heapq.heappush(self._q, self._done.pop()[1])
+        self._passed = number
 
     def _predict(self, kind: str, msg: Any) -> None:
         period = self.predict_period_ns or 0
@@ -425,7 +493,8 @@ class PoseComponent(Component):
             position_sigma_m=self.ekf.position_sigma_m(), gnss_accepted=st.gnss_accepted,
             gnss_rejected=st.gnss_rejected, heading_rejected=st.heading_rejected,
             gyro_bias_deg_s=math.degrees(float(self.ekf.s[3])), odom_scale=float(self.ekf.s[4]),
-            late_count=self.late, initialised=self.ekf.initialised,
+            late_count=self.late, refiltered_count=self.refiltered,
+            initialised=self.ekf.initialised,
             **{f"{k}_count": v for k, v in st.reasons.items()}))
 
 
