@@ -246,7 +246,8 @@ class PoseComponent(Component):
     An input that comes later still (older than what the filter already passed) is not lost
     while it is less than ``REFILTER_NS`` older: the filter goes back to its state kept before
     the input's stamp (one every ``SNAPSHOT_STEP_NS``) and runs the inputs since then again,
-    with it, at the next drain (counted in ``refiltered``). On the wall clock a busy spell of
+    with it, at the next drain (counted in ``refiltered``; at most one rewind per
+    ``SNAPSHOT_STEP_NS``, so a stream that is always late costs ≤ 10 reruns a second). On the wall clock a busy spell of
     the host's loop (a drive's SDO boot, a LiDAR sweep, 100–350 ms) holds inputs back while
     the drain's horizon moves on with the clock: the fixed window dropped 2–100 inputs a
     10 s closed loop, IMU samples and fixes, and the filter dead-reckoned over the gaps.
@@ -306,6 +307,7 @@ class PoseComponent(Component):
         # (stamp, number of the last input it holds, filter, its _last_ahrs_yaw_ns)
         self._snapshots: deque[tuple[int, int, PoseEstimator, int | None]] = deque()
         self._rewind_to: int | None = None
+        self._rewound_ns = -(1 << 62)
         self._convergence: float | None = None
 
     def on_start(self) -> None:
@@ -329,9 +331,13 @@ class PoseComponent(Component):
             self._predict(kind, msg)
 
     def drain(self) -> None:
+        now = self.now_ns()
         if self._rewind_to is not None:
+            if now - self._rewound_ns < SNAPSHOT_STEP_NS:
+                return  # late inputs keep coming: one rewind per step bounds the cost
+            self._rewound_ns = now
             self._rewind(self._rewind_to)
-        horizon = self.now_ns() - self.delay_ns
+        horizon = now - self.delay_ns
         while self._q and self._q[0][0] <= horizon:
             entry = heapq.heappop(self._q)
             t, _, kind, msg = entry
