@@ -348,3 +348,60 @@ def test_the_vehicle_pipeline_searches_the_ground_near_the_vehicle_and_keeps_its
     assert abs(est.lateral_offset_m - true.point[1]) < 0.04
     assert abs(est.heading_error_rad - math.atan2(true.direction[1], true.direction[0])) < math.radians(3)
     assert abs(est.lateral_offset_m - whole.estimate.lateral_offset_m) < 0.02
+
+
+def test_all_rows_polylines_and_ground_lines_at_once_are_each_rows_own(paddy_frame):
+    # the detector projects every row in a few array operations: the same points as each
+    # row's polyline, the same least-squares lines (to rounding) as one row at a time,
+    # including a row reaching so far ahead that its far points miss the ground (beyond
+    # 15 m), and one above the horizon
+    from agrihil.perception.rows_camera.ground import (
+        ground_lines, pixels_to_ground, row_polylines,
+    )
+
+    frame = paddy_frame[0]
+    intr, mount, plane = frame.intrinsics, frame.mount, (0.01, -0.02, 0.03)
+    y = np.arange(20.0, 170.0)
+    rows = [fit(np.column_stack([x, y]), CFG, PAD, curve=True)
+            for x in (3.0 + 0.9 * y, 200.0 - 0.4 * y + 0.003 * y ** 2, 160.0 + 0.0 * y)]
+    assert len(rows[1].coef) == 3 and len(rows[0].coef) == 2
+    rows.append(RowFit(np.array([0.1, 150.0]), (0.1, 150.0), -90.0, 40.0, np.zeros((0, 2))))
+    rows.append(RowFit(np.array([0.0, 90.0]), (0.0, 90.0), -200.0, -150.0, np.zeros((0, 2))))
+    for n in (2, 16):
+        assert np.array_equal(row_polylines(rows, n), np.stack([r.polyline(n) for r in rows]))
+    poly = row_polylines(rows, 16)
+    missed = np.isnan(pixels_to_ground(poly.reshape(-1, 2), intr, mount, plane)[:, 0])
+    assert missed.reshape(5, 16)[3].any() and not missed.reshape(5, 16)[3].all()
+    each, together = ground_lines(list(poly), intr, mount, plane), ground_lines(poly, intr,
+                                                                               mount, plane)
+    assert [g is None for g in each] == [g is None for g in together] == [False] * 4 + [True]
+    for a, b in zip(each[:4], together[:4]):
+        assert (b.y0, b.slope, b.x_near, b.x_far) == pytest.approx(
+            (a.y0, a.slope, a.x_near, a.x_far), rel=1e-12, abs=1e-12)
+    assert row_polylines([], 16).shape == (0, 16, 2) and ground_lines(poly[:0], intr, mount,
+                                                                      plane) == []
+
+
+def test_centre_lines_join_each_peak_to_its_nearest_in_the_band_below():
+    # all bands' peaks are joined in one pass: the same segments as a band pair at a time
+    # (the nearest peak below, the left one of two as near, none beyond link_frac)
+    import cv2
+
+    from agrihil.perception.rows_camera.segment import centre_lines
+
+    cfg = ClassicalConfig()
+    rng = np.random.default_rng(11)
+    masks = [(rng.random((108, 192)) > 0.9).astype(np.uint8) * 255 for _ in range(3)]
+    tie = np.zeros((108, 192), np.uint8)  # a row between two: the lower band's peaks tie
+    tie[:54, 100:103] = tie[54:, 90:93] = tie[54:, 110:113] = 255
+    for m in masks + [tie]:
+        h, w = m.shape
+        want = np.zeros_like(m)
+        bands = band_peaks(m, cfg)
+        for (ya, xa), (yb, xb) in zip(bands[:-1], bands[1:]):
+            for x in xa:
+                if len(xb) and np.abs(xb - x).min() < cfg.link_frac * w:
+                    x1 = xb[np.abs(xb - x).argmin()]
+                    cv2.line(want, (round(x), round(ya)), (round(x1), round(yb)), 255,
+                             max(1, round(cfg.line_frac * w)))
+        assert np.array_equal(centre_lines(m, cfg), want)

@@ -67,7 +67,11 @@ class GroundPlaneConfig:
     gate_growth_max_m: float = 0.04  # most the band widens when the prediction is uncertain
     distance_threshold_m: float = 0.02  # RANSAC inlier distance
     iterations: int = 100
-    max_points: int = 8000  # gated points handed to RANSAC (random subset, seeded)
+    # gated points handed to RANSAC and the least-squares refit (random subset, seeded).
+    # 2,000 determine a plane well (its frame-to-frame scatter on the rough paddy is
+    # centimetres either way), and cost a third of the 5,000 the rice weeder's camera
+    # gives; the strawberry robot's 1,400-1,750 are all kept, as before
+    max_points: int = 2000
     min_inliers: int = 300
     max_tilt_from_prior_deg: float = 8.0
     # Kalman process noise per second: plane itself (no AHRS) vs mount error (with AHRS)

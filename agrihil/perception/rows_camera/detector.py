@@ -22,6 +22,7 @@ import numpy as np
 from agrihil.messages import CameraIntrinsics, Pose, RowEstimate, RowLine
 from agrihil.perception.rows_camera.ground import (
     GroundLine, ground_lines, ground_to_pixels, heading, near_top_row, pixels_to_ground,
+    row_polylines,
 )
 from agrihil.perception.rows_camera.lines import LineConfig, RowFit, fit_rows
 from agrihil.perception.rows_camera.segment import Segmenter, segmenter
@@ -81,15 +82,15 @@ def image_rows(rows: list[RowFit], stamp_ns: int, frame_id: str, height: int) ->
     """Rows as image lines, like the simulator's ``/truth/<camera>/rows``: point = the row's
     bottom (nearest) pixel, direction = unit vector towards its top (farthest), confidence =
     the fraction of the image height the row spans."""
-    out = []
-    for r in rows:
-        (x0, y0), (x1, y1) = r.polyline(2)[::-1]
-        d = np.array([x1 - x0, y1 - y0])
-        n = float(np.hypot(*d)) or 1.0
-        out.append(RowLine(int(r.id), (float(x0), float(y0), 0.0),
-                           (float(d[0] / n), float(d[1] / n), 0.0),
-                           min(1.0, (r.y_bottom - r.y_top) / max(height, 1))))
-    return RowEstimate(stamp_ns, "camera", tuple(out), bool(out), frame_id=frame_id)
+    ends = row_polylines(rows, 2)  # all rows' two ends at once: (x, y) top, bottom
+    bottom, d = ends[:, 1], ends[:, 0] - ends[:, 1]
+    n = np.hypot(d[:, 0], d[:, 1])
+    n[n == 0] = 1.0
+    u = d / n[:, None]
+    out = tuple(RowLine(int(r.id), (float(x0), float(y0), 0.0), (float(ux), float(uy), 0.0),
+                        min(1.0, (r.y_bottom - r.y_top) / max(height, 1)))
+                for r, (x0, y0), (ux, uy) in zip(rows, bottom.tolist(), u.tolist()))
+    return RowEstimate(stamp_ns, "camera", out, bool(out), frame_id=frame_id)
 
 
 class CameraRowDetector:
@@ -190,7 +191,7 @@ class CameraRowDetector:
             for i, r in enumerate(rows):
                 r.id = i
         track_ms = (time.perf_counter() - t0) * 1e3
-        lines = ground_lines([r.polyline(16) * sx for r in rows], intr, mount, plane)
+        lines = ground_lines(row_polylines(rows, 16) * sx, intr, mount, plane)
         ground = {r.id: g for r, g in zip(rows, lines) if g is not None}
         return CameraFrameResult(rows, ground, self.estimate(stamp_ns, ground), seg_ms,
                                  lines_ms, track_ms)

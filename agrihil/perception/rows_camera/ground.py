@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from agrihil.messages import CameraIntrinsics, Pose, camera_optical_to_base
+from agrihil.perception.rows_camera.lines import RowFit
 
 
 @dataclass(frozen=True)
@@ -71,12 +72,15 @@ def ground_line(polyline: np.ndarray, intr: CameraIntrinsics, mount: Pose,
     return ground_lines([polyline], intr, mount, plane)[0]
 
 
-def ground_lines(polylines: list[np.ndarray], intr: CameraIntrinsics, mount: Pose,
+def ground_lines(polylines: list[np.ndarray] | np.ndarray, intr: CameraIntrinsics, mount: Pose,
                  plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[GroundLine | None]:
     """:func:`ground_line` of each polyline, all projected in one call (the mount's
-    transform is built once a frame, not once a row)."""
-    if not polylines:
+    transform is built once a frame, not once a row); polylines of one length (an (R, n, 2)
+    array, :func:`row_polylines`) are also fitted all at once, the same sums row by row."""
+    if not len(polylines):
         return []
+    if isinstance(polylines, np.ndarray) and polylines.ndim == 3:
+        return _ground_lines_even(polylines, intr, mount, plane)
     pts = pixels_to_ground(np.vstack(polylines), intr, mount, plane)
     out: list[GroundLine | None] = []
     for p in np.split(pts, np.cumsum([len(q) for q in polylines])[:-1]):
@@ -90,6 +94,45 @@ def ground_lines(polylines: list[np.ndarray], intr: CameraIntrinsics, mount: Pos
         out.append(GroundLine(float(y.mean() - slope * x.mean()), slope, float(x.min()),
                               float(x.max())))
     return out
+
+
+def _ground_lines_even(polylines: np.ndarray, intr: CameraIntrinsics, mount: Pose,
+                       plane: tuple[float, float, float]) -> list[GroundLine | None]:
+    """:func:`ground_lines` of (R, n, 2) polylines: a dozen rows a frame cost a dozen numpy
+    calls each one by one, more than their arithmetic. A row's points that miss the ground
+    (NaN) count as zeros in its sums, weighted out."""
+    r, n = polylines.shape[:2]
+    p = pixels_to_ground(polylines.reshape(-1, 2), intr, mount, plane).reshape(r, n, 3)
+    ok = np.isfinite(p[..., 0])
+    cnt = ok.sum(axis=1)
+    x, y = np.where(ok, p[..., 0], 0.0), np.where(ok, p[..., 1], 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        xm, ym = x.sum(axis=1) / cnt, y.sum(axis=1) / cnt
+        dx = np.where(ok, x - xm[:, None], 0.0)
+        slope = (dx * (y - ym[:, None])).sum(axis=1) / (dx * dx).sum(axis=1)
+    x_near = np.where(ok, x, np.inf).min(axis=1)
+    x_far = np.where(ok, x, -np.inf).max(axis=1)
+    good = (cnt >= 2) & (x_far - x_near >= 0.05)
+    return [GroundLine(float(ym[k] - slope[k] * xm[k]), float(slope[k]), float(x_near[k]),
+                       float(x_far[k])) if good[k] else None for k in range(r)]
+
+
+def row_polylines(rows: list[RowFit], n: int) -> np.ndarray:
+    """(R, n, 2): ``np.stack([r.polyline(n) for r in rows])``, the same values, in a few
+    array operations for all the rows: a row's x at y is ``RowFit.x_at`` (a quadratic goes
+    on as its tangent beyond its ends; polyline points lie between them)."""
+    if not rows:
+        return np.zeros((0, n, 2))
+    top = np.array([r.y_top for r in rows])
+    bottom = np.array([r.y_bottom for r in rows])
+    ys = np.linspace(top, bottom, n, axis=1)
+    coef = np.array([r.coef if len(r.coef) == 3 else (0.0, *r.coef) for r in rows], float)
+    c2, c1, c0 = (coef[:, k:k + 1] for k in range(3))
+    curved = np.array([len(r.coef) == 3 for r in rows])[:, None]
+    yc = np.clip(ys, top[:, None], bottom[:, None])
+    xs = np.where(curved, ((c2 * yc + c1) * yc + c0) + (2 * c2 * yc + c1) * (ys - yc),
+                  c1 * ys + c0)
+    return np.stack([xs, ys], axis=2)
 
 
 def near_top_row(intr: CameraIntrinsics, mount: Pose, plane: tuple[float, float, float],

@@ -121,18 +121,29 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
     thick = max(1, int(round(cfg.line_frac * w)))
     link = cfg.link_frac * w
     bands = band_peaks(mask, cfg)
-    # a peak with no partner in the band below (or above) is a weed or a clod, not a row
-    segments = []
-    for (ya, xa), (yb, xb) in zip(bands[:-1], bands[1:]):
-        if not len(xa) or not len(xb):
-            continue
-        d = np.abs(xa[:, None] - xb[None, :])
-        j = d.argmin(axis=1)
-        ok = d[np.arange(len(xa)), j] < link
-        x0, x1 = xa[ok], xb[j[ok]]
-        segments.append(np.column_stack([x0, np.full_like(x0, ya), x1, np.full_like(x1, yb)]))
-    if segments:  # one polylines call draws each 2-point segment exactly as cv2.line does
-        ends = np.rint(np.vstack(segments)).astype(np.int32)  # half to even, as round()
+    if len(bands) < 2:
+        return out
+    # a peak with no partner in the band below (or above) is a weed or a clod, not a row.
+    # Every band's peaks at once (a loop over ~30 band pairs made ~8 numpy calls each): a
+    # band's peaks ascend in x, so a peak's nearest in the band below is one of the two
+    # that bracket it there; of two as near, the left one (argmin's first)
+    ys = np.array([y for y, _ in bands])
+    xs = np.concatenate([x for _, x in bands])
+    k = np.repeat(np.arange(len(bands)), [len(x) for _, x in bands])  # each peak's band
+    start = np.searchsorted(k, np.arange(len(bands) + 1))  # band b: xs[start[b]:start[b + 1]]
+    key = k * (w + 1.0) + xs  # ascending: bands in order, x in [0, w) within each
+    a = np.flatnonzero(k < len(bands) - 1)  # peaks with a band below
+    lo, hi = start[k[a] + 1], start[k[a] + 2]  # the band below's peaks
+    right = np.searchsorted(key, (k[a] + 1) * (w + 1.0) + xs[a])
+    left = right - 1
+    d_left = np.where(left >= lo, np.abs(xs[a] - xs[np.clip(left, 0, None)]), np.inf)
+    d_right = np.where(right < hi, np.abs(xs[a] - xs[np.minimum(right, len(xs) - 1)]), np.inf)
+    j = np.where(d_left <= d_right, left, right)
+    ok = np.minimum(d_left, d_right) < link
+    a, j = a[ok], j[ok]
+    if len(a):  # one polylines call draws each 2-point segment exactly as cv2.line does
+        ends = np.column_stack([xs[a], ys[k[a]], xs[j], ys[k[j]]])
+        ends = np.rint(ends).astype(np.int32)  # half to even, as round()
         cv2.polylines(out, list(ends.reshape(-1, 2, 2)), False, 255, thick)
     return out
 
