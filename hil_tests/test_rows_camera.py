@@ -393,7 +393,7 @@ def test_centre_lines_join_each_peak_to_its_nearest_in_the_band_below():
     rng = np.random.default_rng(11)
     masks = [(rng.random((108, 192)) > 0.9).astype(np.uint8) * 255 for _ in range(3)]
     tie = np.zeros((108, 192), np.uint8)  # a row between two: the lower band's peaks tie
-    tie[:54, 100:103] = tie[54:, 90:93] = tie[54:, 110:113] = 255
+    tie[:54, 100:103] = tie[54:, 96:99] = tie[54:, 104:107] = 255
     for m in masks + [tie]:
         h, w = m.shape
         want = np.zeros_like(m)

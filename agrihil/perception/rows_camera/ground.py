@@ -76,7 +76,8 @@ def ground_lines(polylines: list[np.ndarray] | np.ndarray, intr: CameraIntrinsic
                  plane: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> list[GroundLine | None]:
     """:func:`ground_line` of each polyline, all projected in one call (the mount's
     transform is built once a frame, not once a row); polylines of one length (an (R, n, 2)
-    array, :func:`row_polylines`) are also fitted all at once, the same sums row by row."""
+    array, :func:`row_polylines`) are also fitted all at once: the same least squares, to
+    the last bit or two (sums in another order)."""
     if not len(polylines):
         return []
     if isinstance(polylines, np.ndarray) and polylines.ndim == 3:
