@@ -20,6 +20,8 @@ from agrihil.messages import LaserScan
 from agrihil.runtime import Runtime
 
 URG = scip.MODELS["URG-04LX"]
+CLEAN = {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "reframed": 0, "repaired_echo": 0,
+         "repaired_status": 0, "truncated": 0, "skipped_bytes": 0}  # decoder counts, no fault
 
 
 def _scans(n, period_s=0.1, model=URG, start_ns=0):
@@ -52,8 +54,7 @@ def test_real_urg04lx_gd_reply_decodes_and_reencodes_byte_for_byte(realdata):
     ref = json.loads((realdata / "hokuyo_scip2" / "urg04lx_ug01_GD0044072501.decoded.json").read_text())
     dec = scip.ScipDecoder()
     (reply,) = dec.feed(raw)
-    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "truncated": 0,
-                          "skipped_bytes": 0}
+    assert dec.counts == CLEAN
     assert len(raw) == 2134 and len(reply.body) == 1 + 32  # timestamp + ceil(2046 / 64) data lines
     scan = scip.decode_scan(reply)
     assert scan.timestamp_ms == ref["timestamp_ms"] and len(scan.ranges_mm) == 682
@@ -109,8 +110,7 @@ def test_byte_flipped_in_bit_6_or_7_blanks_its_block(realdata, bit, at):
     (reply,) = dec.feed(bytes(bad))
     block = (at - GD_DATA) // GD_LINE
     assert reply.bad_blocks == (block,)
-    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 1, "truncated": 0,
-                          "skipped_bytes": 0}
+    assert dec.counts == {**CLEAN, "bad_block": 1}
     got = scip.decode_scan(reply).ranges_mm
     assert got.tolist() == _without_block(ranges, block).tolist()
     assert (got == 0).sum() > (ranges == 0).sum()  # the block really went
@@ -129,33 +129,96 @@ def test_header_flipped_in_bit_6_or_7_drops_the_scan(realdata, bit, at):
     assert len(scip.decode_scan(good).ranges_mm) == 682
 
 
-def test_more_bad_blocks_than_the_ratio_drop_the_scan(realdata):
-    """32 data lines: 3 bad ones (9 %) are kept at the 10 % default, 4 (12.5 %) drop the scan."""
+@pytest.mark.parametrize("at,bit", [(13, 0), (14, 6), (15, 1)])
+def test_corrupted_status_of_the_request_sent_is_repaired(realdata, at, bit):
+    """The echo of the request sent, a sound timestamp, the request's length of data: the
+    status can only have been the data status. A bad timestamp still drops the scan: its
+    time places every point, and is not guessed."""
     raw, ranges = _gd(realdata)
-    for n, kept in ((3, True), (4, False)):
+    bad = bytearray(raw)
+    bad[at] ^= 1 << bit
+    dec = scip.ScipDecoder(expected_echo=b"GD0044072501")
+    (reply,) = dec.feed(bytes(bad))
+    assert reply.status == "00" and reply.repairs == ("repaired_status",)
+    assert dec.counts == {**CLEAN, "repaired_status": 1}
+    assert scip.decode_scan(reply).ranges_mm.tolist() == ranges.tolist()
+    bad[at] ^= 1 << bit
+    bad[20] ^= 0x01  # the timestamp instead
+    assert dec.feed(bytes(bad)) == [] and dec.counts["bad_checksum"] == 1
+
+
+def test_more_bad_blocks_than_the_ratio_drop_the_scan(realdata):
+    """32 data lines: 16 bad ones (50 %) are kept at the default, 17 drop the scan; the 4 the
+    former 10 % limit dropped (14 % of scans at 1e-3 have 4 or more) are kept."""
+    raw, ranges = _gd(realdata)
+    for n, kept in ((4, True), (16, True), (17, False)):
         bad = bytearray(raw)
         for k in range(n):
-            bad[GD_DATA + GD_LINE * (5 * k) + 10] ^= 0x01  # one low bit: the checksum sees it
+            bad[GD_DATA + GD_LINE * (2 * k % 32 + 2 * k // 32) + 10] ^= 0x01  # the checksum sees it
         dec = scip.ScipDecoder()
         out = dec.feed(bytes(bad))
         assert (len(out) == 1) == kept
         assert dec.counts["bad_block"] == (n if kept else 0)
         assert dec.counts["bad_checksum"] == (0 if kept else n)
+        if kept:
+            got = scip.decode_scan(out[0]).ranges_mm
+            good = np.ones(len(ranges), bool)
+            for b in out[0].bad_blocks:
+                good &= _without_block(np.ones(len(ranges), int), b) == 1
+            assert got[good].tolist() == ranges[good].tolist() and not got[~good].any()
     one = bytearray(raw)
     one[GD_DATA + 10] ^= 0x01
     strict = scip.ScipDecoder(max_bad_block_ratio=0.0)  # the old rule: any bad line drops it
     assert strict.feed(bytes(one)) == [] and strict.counts["bad_checksum"] == 1
 
 
-def test_flipped_line_feed_in_a_bad_block_drops_the_scan(realdata):
-    """A byte turned into LF splits its line: the blocks no longer sit where the request puts
-    them, so no step's position is trusted."""
-    raw, _ = _gd(realdata)
-    at = next(i for i in range(GD_DATA, len(raw)) if raw[i] == 0x4A)  # 'J' ^ bit 6 = LF
+def test_byte_flipped_into_line_feed_blanks_only_its_block(realdata):
+    """A byte turned into LF splits its line; the reply still has the request's length, so
+    its lines are cut where the request puts them and only that block is lost."""
+    raw, ranges = _gd(realdata)
+    at = next(i for i in range(GD_DATA, len(raw)) if raw[i] == 0x4A  # 'J' ^ bit 6 = LF
+              and raw[i - 1] != 0x0A != raw[i + 1])  # beside an LF it would end the reply
     bad = bytearray(raw)
     bad[at] ^= 0x40
-    (reply,) = scip.ScipDecoder().feed(bytes(bad))
-    assert reply.bad_blocks and scip.decode_scan(reply) is None
+    dec = scip.ScipDecoder()
+    (reply,) = dec.feed(bytes(bad))
+    block = (at - GD_DATA) // GD_LINE
+    assert reply.bad_blocks == (block,) and reply.repairs == ("reframed",)
+    assert dec.counts == {**CLEAN, "bad_block": 1, "reframed": 1}
+    assert scip.decode_scan(reply).ranges_mm.tolist() == _without_block(ranges, block).tolist()
+
+
+@pytest.mark.parametrize("line_no", [0, 5, 31])  # after the echo, a data line, the last data line
+def test_flipped_line_feed_loses_no_step(realdata, line_no):
+    """An LF flipped into another byte joins two lines; cut by position, both still pass their
+    checksums: the scan decodes whole, and the repair is counted."""
+    raw, ranges = _gd(realdata)
+    at = 12 if line_no == 0 else GD_DATA + GD_LINE * line_no - 1
+    assert raw[at] == 0x0A
+    bad = bytearray(raw)
+    bad[at] ^= 0x01
+    dec = scip.ScipDecoder(expected_echo=b"GD0044072501")
+    (reply,) = dec.feed(bytes(bad))
+    assert reply.bad_blocks == () and reply.repairs == ("reframed",)
+    assert dec.counts == {**CLEAN, "reframed": 1}
+    assert scip.decode_scan(reply).ranges_mm.tolist() == ranges.tolist()
+
+
+@pytest.mark.parametrize("at,bit", [(3, 0), (9, 6), (11, 7)])  # echo bytes: none has a checksum
+def test_corrupted_echo_is_repaired_only_to_the_request_sent(realdata, at, bit):
+    raw, ranges = _gd(realdata)
+    bad = bytearray(raw)
+    bad[at] ^= 1 << bit
+    blind = scip.ScipDecoder()  # a decoder that does not know the request cannot repair it
+    assert [scip.decode_scan(r) for r in blind.feed(bytes(bad))] in ([], [None])
+    dec = scip.ScipDecoder(expected_echo=b"GD0044072501")
+    (reply,) = dec.feed(bytes(bad))
+    assert reply.echo == b"GD0044072501" and reply.repairs == ("repaired_echo",)
+    assert dec.counts == {**CLEAN, "repaired_echo": 1}
+    assert scip.decode_scan(reply).ranges_mm.tolist() == ranges.tolist()
+    other = scip.ScipDecoder(expected_echo=b"GD0000076801")  # another request: not its reply
+    assert [scip.decode_scan(r) for r in other.feed(bytes(bad))] in ([], [None])
+    assert other.counts["repaired_echo"] == 0
 
 
 def test_cancelling_flips_never_decode_into_wrong_ranges():
@@ -168,8 +231,7 @@ def test_cancelling_flips_never_decode_into_wrong_ranges():
     raw[i + 2] ^= 0x10
     dec = scip.ScipDecoder()
     (reply,) = dec.feed(bytes(raw))
-    assert dec.counts == {"bad_checksum": 0, "bad_char": 0, "bad_block": 1, "truncated": 0,
-                          "skipped_bytes": 0}
+    assert dec.counts == {**CLEAN, "bad_block": 1}
     got = scip.decode_scan(reply).ranges_mm
     assert set(got.tolist()) == {0, 31 * 64}
     assert got.tolist() == _without_block(np.full(req.count, 31 * 64), reply.bad_blocks[0]).tolist()
@@ -273,14 +335,18 @@ def test_faults_counted_and_stream_recovers():
 
 
 def test_scans_dropped_for_bit_errors_do_not_restart_the_stream():
-    """At 1e-3 errors per byte only ~12 % of the 2137-byte scans arrive whole; most of the rest
-    arrive with a block or two blanked, and the few dropped ones (a bad header or too many bad
-    blocks) still show the device streaming, so the silence watchdog leaves it be."""
+    """At 1e-3 errors per byte only ~12 % of the 2137-byte scans arrive whole; nearly all the
+    rest arrive with a few blocks blanked or a repaired echo, status or LF, and the few dropped
+    ones (a bad timestamp, a reply merged with the next) still show the device streaming, so
+    the silence watchdog leaves it be."""
     drv, emu, got = _run_lockstep(10.0, faults={"corrupt_rate": 1e-3})
     assert drv.errors["bad_block"] >= 100  # ~2 per scan
-    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 5  # the dropped ones
+    assert drv.errors["reframed"] + drv.errors["repaired_echo"] >= 3  # counted, never silent
+    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 1  # the dropped ones
     assert drv.errors["timeout"] == 0 and len(emu.commands) == 13  # start-up once, never again
-    assert len(got) >= 70  # of 100; whole scans alone would be 12
+    # of 100: whole scans alone would be 12; 77 with a scan dropped for 4 bad blocks of its 32
+    # or for a flipped LF, echo or status line
+    assert len(got) >= 93
     assert sum(np.isnan(s.ranges).any() for s in got) >= 50
     for s in got:
         _check_live_scan(s)
@@ -291,7 +357,7 @@ def _check_live_scan(s):
     every step that has a range (a blanked block has none)."""
     extra = np.round(s.ranges * 1000 - 1000 - np.arange(44, 726))
     extra = extra[np.isfinite(extra)]
-    assert len(extra) >= 682 * 0.85
+    assert len(extra) >= 682 * (1 - scip.MAX_BAD_BLOCK_RATIO)
     assert np.all(extra == extra[0]) and extra[0] % 10 == 0
 
 

@@ -22,7 +22,10 @@ errors per byte it halved the 12 % of URG-04LX scans that survive the wire).
 Bit errors blank a block, not the scan: a 64-character data line that fails its checksum (or
 holds a byte SCIP never sends) turns the steps it carries into "no return" (NaN), counted as
 ``bad_block``, and the scan is published while at most ``max_bad_block_ratio`` of its data
-lines failed (``scip`` module doc). A corrupted header, or more bad blocks, drops the scan.
+lines failed (``scip`` module doc). The decoder knows the scan command this driver sent, so a
+flipped LF, a corrupted echo or a corrupted status line of a stream reply is repaired rather
+than the scan dropped, each repair counted (``reframed``, ``repaired_echo``,
+``repaired_status``); a corrupted timestamp, or more bad blocks, drops the scan.
 """
 
 from __future__ import annotations
@@ -36,6 +39,11 @@ from agrihil.config import Device, validate_options
 from agrihil.drivers.hokuyo import scip
 from agrihil.drivers.stream import DeviceClock, FaultConfig, Options, StreamDriver
 from agrihil.messages import DiagnosticLevel
+
+
+REPAIRS = {"reframed": "a flipped LF: lines cut where the request puts them; scan kept",
+           "repaired_echo": "echo taken as the command sent; scan kept",
+           "repaired_status": "status taken as the data status; scan kept"}
 
 
 class HokuyoOptions(Options):
@@ -146,6 +154,7 @@ class HokuyoDriver(StreamDriver):
             self.report(DiagnosticLevel.OK, "streaming", model=self.info.get("PP", {}).get("MODL", ""))
             return
         self._pending = self._queue[0]
+        self._expect(self._pending)
         self._sent_ns = self.now_ns()
         self.write(self._pending + b"\n")
         self._timeout = self.after(self.options.reply_timeout_s, self._on_timeout)
@@ -179,7 +188,13 @@ class HokuyoDriver(StreamDriver):
 
     def _poll(self) -> None:
         if self.state == "streaming":
-            self.write(self.options.request(self.params).echo() + b"\n")
+            self._expect(self.options.request(self.params).echo())
+            self.write(self.decoder.expected_echo + b"\n")
+
+    def _expect(self, command: bytes) -> None:
+        """The scan replies to come echo ``command``: the decoder may repair theirs to it."""
+        if command[:2].decode("ascii", "replace") in scip.SCAN_COMMANDS:
+            self.decoder.expected_echo = command
 
     # -- replies ---------------------------------------------------------------------
     def on_bytes(self, data: bytes, recv_ns: int) -> None:
@@ -194,6 +209,8 @@ class HokuyoDriver(StreamDriver):
                 self.errors[k] += v - before[k] - 1
                 if k == "bad_block":
                     self.count_error(k, "SCIP scan data line", "its steps published as no return")
+                elif k in REPAIRS:
+                    self.count_error(k, "SCIP scan reply", REPAIRS[k])
                 else:
                     self.count_error(k, "SCIP reply line",
                                      f"{self.decoder.counts['skipped_bytes']} bytes skipped so far")

@@ -23,12 +23,21 @@ for every other reply): a URG-04LX MD reply is 2137 bytes, so at one byte error 
 0.999^2137 ≈ 12 % of whole scans survive the wire. Each 64-character data line ("block") has its
 own checksum, so a block that fails it, or holds a byte outside 0x30–0x6F, marks only the steps
 whose characters it carries as "no return" (range 0, the device's own error code), counted as
-``bad_block``; the scan is kept while at most ``max_bad_block_ratio`` of its blocks failed and
-its lines have the lengths the request implies. The header (echo, status, timestamp) failing
-still drops the scan, as do too many bad blocks (counted as ``bad_checksum``/``bad_char``) and
-any bad block in multi-echo data (its ``&`` markers make a step's position depend on every byte
-before it). What no check can see: two flips in one line whose sums cancel modulo 64 and that
-both stay inside 0x30–0x6F pass as good data.
+``bad_block``; the scan is kept while at most ``max_bad_block_ratio`` of its blocks failed (at
+1e-3 a scan has 2 bad blocks on average and 14 % of scans 4 or more, which the former 10 % limit
+dropped: 4 of 5 lost scans). The loss stays local because a fixed-width scan's layout follows
+from its request: a reply whose length is the one the request implies is cut into lines *by
+position*, not at its LFs, so a flipped LF (two lines joined) or a byte flipped into LF (a line
+split) costs one block, not the scan (``reframed``). When the decoder knows the request it sent
+(``expected_echo``, set by the driver), a stream reply of the right length whose echo differs
+from it in at most ``ECHO_REPAIR_MAX`` bytes is taken as its reply (``repaired_echo``: the echo
+has no checksum), and a failed status line with a sound echo and timestamp is taken as the
+status the data implies (``repaired_status``); every repair is counted, and the wire's bytes
+stay as they were in the recording. Still dropped: a failed timestamp (the scan's time places
+every point; it is not guessed), too many bad blocks (counted as ``bad_checksum``/``bad_char``),
+a reply of another length, and any bad block in multi-echo data (its ``&`` markers make a
+step's position depend on every byte before it). What no check can see: two flips in one line
+whose sums cancel modulo 64 and that both stay inside 0x30–0x6F pass as good data.
 - status ``00`` = command accepted, ``99`` = data of a running MD/ME/MS stream.
 - the timestamp is 4-character, a 24-bit millisecond counter that wraps every 4.66 h.
 - steps increase counter-clockwise seen from above; step ``AFRT`` is straight ahead, so the
@@ -49,7 +58,11 @@ TIMESTAMP_MODULUS = 1 << 24
 MAX_BUFFER = 1 << 16  # a reply longer than this is garbage: drop it rather than stall
 ENCODED = bytes(range(0x30, 0x70))  # every byte an n-character value or its checksum can be
 MULTI_ECHO = (b"ME", b"GE", b"HD", b"HE", b"ND", b"NE")  # data where '&' marks an extra echo
-MAX_BAD_BLOCK_RATIO = 0.1  # share of a scan's data blocks that may fail before it is dropped
+# share of a scan's data blocks that may fail before it is dropped: more than half failed says
+# the link is broken (wrong baud rate, a loose contact), not that a few bits flipped
+MAX_BAD_BLOCK_RATIO = 0.5
+ECHO_REPAIR_MAX = 2  # echo bytes that may differ from the expected one (1e-3: 1.5 % of echoes)
+FIXED_WIDTH = ("MD", "MS", "GD", "GS")  # every step the same number of characters
 
 
 # --------------------------------------------------------------------------- primitives
@@ -93,6 +106,11 @@ def encode_values(values: np.ndarray, chars: int) -> bytes:
     return np.stack(cols, axis=1).astype(np.uint8).tobytes()
 
 
+def data_line_sizes(total: int) -> list[int]:
+    """Payload lengths of the lines a ``total``-character data block is sent in."""
+    return [min(LINE_MAX, total - i) for i in range(0, total, LINE_MAX)]
+
+
 def data_lines(data: bytes) -> bytes:
     """A data block as lines of at most 64 characters, each with its checksum."""
     return b"".join(line(data[i:i + LINE_MAX]) for i in range(0, len(data), LINE_MAX))
@@ -111,6 +129,7 @@ class Reply:
     bad_lines: int = 0
     pending: int = 0  # bytes from the reply's first byte to the end of the read that completed it
     bad_blocks: tuple[int, ...] = ()  # data lines (0 = first after the timestamp) that failed
+    repairs: tuple[str, ...] = ()  # "reframed", "repaired_echo", "repaired_status" (module doc)
 
     @property
     def command(self) -> str:
@@ -201,17 +220,23 @@ class ScipDecoder:
 
     A reply ends at an empty line. A line with a bad checksum, or (outside VV/PP/II text) with a
     byte no SCIP character can be, is counted and the whole reply is dropped; decoding resumes
-    at the next reply boundary. The exception is a scan's data lines (see the module doc): up
-    to ``max_bad_block_ratio`` of them may fail, and the reply is kept with ``bad_blocks``.
-    ``counts`` keys: ``bad_checksum``, ``bad_char``, ``bad_block`` (data lines of kept scans),
-    ``truncated`` (a reply too short or over-long), ``skipped_bytes``.
+    at the next reply boundary. The exception is a scan (see the module doc): up to
+    ``max_bad_block_ratio`` of its data lines may fail, and the reply is kept with
+    ``bad_blocks``; its lines are cut by position, and with ``expected_echo`` set a corrupted
+    echo or status line is repaired. ``counts`` keys: ``bad_checksum``, ``bad_char``,
+    ``bad_block`` (data lines of kept scans), ``reframed``, ``repaired_echo``,
+    ``repaired_status`` (replies kept by a repair), ``truncated`` (a reply too short or
+    over-long), ``skipped_bytes``.
     """
 
-    def __init__(self, max_bad_block_ratio: float = MAX_BAD_BLOCK_RATIO) -> None:
+    def __init__(self, max_bad_block_ratio: float = MAX_BAD_BLOCK_RATIO,
+                 expected_echo: bytes = b"") -> None:
         self._buf = bytearray()
         self._searched = 0  # bytes of _buf already known to hold no reply end
         self.max_bad_block_ratio = max_bad_block_ratio
-        self.counts = {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "truncated": 0,
+        self.expected_echo = expected_echo  # the scan command the host sent, b"": none known
+        self.counts = {"bad_checksum": 0, "bad_char": 0, "bad_block": 0, "reframed": 0,
+                       "repaired_echo": 0, "repaired_status": 0, "truncated": 0,
                        "skipped_bytes": 0}
         self.bad_replies: list[Reply] = []
         self.dropped_echo = b""  # echo of the last reply dropped (bad checksum or character)
@@ -248,32 +273,36 @@ class ScipDecoder:
         return out
 
     def _parse_block(self, block: bytes) -> Reply | None:
-        lines = block.split(b"\n")
+        lines, framed, repairs = self._frame_scan(block)
         if len(lines) < 2 or not lines[1]:
             self.counts["truncated"] += 1
             self.counts["skipped_bytes"] += len(block) + 2
             return None
         echo, status_line = lines[0], lines[1]
         # SCIP 1.1 firmware answers "SCIP2.0" with a bare "0" (no checksum) before switching
-        status = status_line[:2].decode("ascii", "replace")
-        if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
-            header = ["checksum"]
-        elif status_line.translate(None, ENCODED):
-            header = ["char"]
-        else:
-            header = []
+        header = [_status_fault(status_line)]
         body, faults = self._body(echo, lines[2:])
+        if header[0] and framed and faults[:1] == [""] and echo == self.expected_echo and \
+                "repaired_echo" not in repairs:
+            # the echo the host sent, the timestamp sound, a body of the request's length:
+            # the device sent its data status (a reply with any other status has no data)
+            status_line, header = (b"99" if echo[:2] in CONTINUOUS_B else b"00"), [""]
+            repairs += ("repaired_status",)
+        header = [f for f in header if f]
+        status = status_line[:2].decode("ascii", "replace")
         if _is_scan_data(echo, status, body):
             header += [f for f in faults[:1] if f]  # the timestamp line belongs to the header
             faults = faults[1:]
             blocks = tuple(i for i, f in enumerate(faults) if f)
             if blocks and not header and echo[:2] not in MULTI_ECHO and \
                     len(blocks) <= self.max_bad_block_ratio * len(faults):
+                self._count_repairs(repairs)
                 self.counts["bad_block"] += len(blocks)
-                return Reply(echo, status, body, len(blocks), bad_blocks=blocks)
+                return Reply(echo, status, body, len(blocks), bad_blocks=blocks, repairs=repairs)
         faults = header + [f for f in faults if f]
         if not faults:
-            return Reply(echo, status, body)
+            self._count_repairs(repairs)
+            return Reply(echo, status, body, repairs=repairs)
         self.counts["bad_checksum"] += faults.count("checksum")
         self.counts["bad_char"] += faults.count("char")
         self.dropped_echo = echo
@@ -281,6 +310,36 @@ class ScipDecoder:
         if len(self.bad_replies) < 16:
             self.bad_replies.append(Reply(echo, status, body, len(faults)))
         return None
+
+    def _frame_scan(self, block: bytes) -> tuple[list[bytes], bool, tuple[str, ...]]:
+        """The block's lines, whether they were cut by position, and the repairs (module doc)
+        that took: cut where a fixed-width scan request puts them when the block has that
+        request's length, else at its LFs."""
+        lines = block.split(b"\n")
+        echo, repairs = lines[0], ()
+        expected = self.expected_echo
+        if expected and echo != expected and len(block) > len(expected):
+            wrong = _differing(block[:len(expected)], expected)
+            if wrong <= ECHO_REPAIR_MAX:  # 0: only the LF after it flipped
+                echo, repairs = expected, ("repaired_echo",) if wrong else ()
+        req = parse_scan_request(echo)
+        if req is None or req.command not in FIXED_WIDTH:
+            return lines, False, ()
+        sizes = [len(echo), 3, 5] + [n + 1 for n in data_line_sizes(req.count * req.chars)]
+        if len(block) != sum(sizes) + len(sizes) - 1:
+            return lines, False, ()
+        cut, pos = [], 0
+        for n in sizes:
+            cut.append(block[pos:pos + n])
+            pos += n + 1
+        cut[0] = echo
+        if not repairs and cut != lines:
+            repairs = ("reframed",)
+        return cut, True, repairs
+
+    def _count_repairs(self, repairs: tuple[str, ...]) -> None:
+        for r in repairs:
+            self.counts[r] += 1
 
     @staticmethod
     def _body(echo: bytes, lines: list[bytes]) -> tuple[list[bytes], list[str]]:
@@ -304,6 +363,23 @@ class ScipDecoder:
                 faults.append("")
             body.append(payload)
         return body, faults
+
+
+CONTINUOUS_B = tuple(c.encode() for c in CONTINUOUS)
+
+
+def _status_fault(status_line: bytes) -> str:
+    """``""``, ``"checksum"`` or ``"char"`` for a status line (SCIP 1.1's bare ``0`` is sound)."""
+    if len(status_line) == 3 and status_line[2] != checksum(status_line[:2]):
+        return "checksum"
+    if status_line.translate(None, ENCODED):
+        return "char"
+    return ""
+
+
+def _differing(a: bytes, b: bytes) -> int:
+    """Bytes that differ between two equally long strings."""
+    return sum(x != y for x, y in zip(a, b))
 
 
 def _is_scan_data(echo: bytes, status: str, body: list[bytes]) -> bool:
@@ -393,7 +469,7 @@ def _blanked(values: np.ndarray, lines: list[bytes], bad: tuple[int, ...], chars
     False when the lines are not the 64-character blocks the device sends (a flipped LF joins
     or splits lines): then no step's position can be trusted."""
     total = len(values) * chars
-    if [len(ln) for ln in lines] != [min(LINE_MAX, total - i) for i in range(0, total, LINE_MAX)]:
+    if [len(ln) for ln in lines] != data_line_sizes(total):
         return False
     for b in bad:
         lo, hi = b * LINE_MAX, min(total, (b + 1) * LINE_MAX)
