@@ -148,13 +148,13 @@ def test_corrupted_status_of_the_request_sent_is_repaired(realdata, at, bit):
 
 
 def test_more_bad_blocks_than_the_ratio_drop_the_scan(realdata):
-    """32 data lines: 16 bad ones (50 %) are kept at the default, 17 drop the scan; the 4 the
-    former 10 % limit dropped (14 % of scans at 1e-3 have 4 or more) are kept."""
+    """32 data lines: 3 bad ones (9 %) are kept at the 10 % default, each costing only its own
+    steps; 4 (12.5 %) drop the scan."""
     raw, ranges = _gd(realdata)
-    for n, kept in ((4, True), (16, True), (17, False)):
+    for n, kept in ((3, True), (4, False)):
         bad = bytearray(raw)
         for k in range(n):
-            bad[GD_DATA + GD_LINE * (2 * k % 32 + 2 * k // 32) + 10] ^= 0x01  # the checksum sees it
+            bad[GD_DATA + GD_LINE * (5 * k) + 10] ^= 0x01  # one low bit: the checksum sees it
         dec = scip.ScipDecoder()
         out = dec.feed(bytes(bad))
         assert (len(out) == 1) == kept
@@ -335,18 +335,18 @@ def test_faults_counted_and_stream_recovers():
 
 
 def test_scans_dropped_for_bit_errors_do_not_restart_the_stream():
-    """At 1e-3 errors per byte only ~12 % of the 2137-byte scans arrive whole; nearly all the
-    rest arrive with a few blocks blanked or a repaired echo, status or LF, and the few dropped
-    ones (a bad timestamp, a reply merged with the next) still show the device streaming, so
-    the silence watchdog leaves it be."""
+    """At 1e-3 errors per byte only ~12 % of the 2137-byte scans arrive whole; most of the rest
+    arrive with a block or two blanked or a repaired echo, status or LF, and the dropped ones
+    (too many bad blocks, a bad timestamp) still show the device streaming, so the silence
+    watchdog leaves it be."""
     drv, emu, got = _run_lockstep(10.0, faults={"corrupt_rate": 1e-3})
     assert drv.errors["bad_block"] >= 100  # ~2 per scan
     assert drv.errors["reframed"] + drv.errors["repaired_echo"] >= 3  # counted, never silent
-    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 1  # the dropped ones
+    assert drv.errors["bad_checksum"] + drv.errors["bad_char"] >= 5  # the dropped ones
     assert drv.errors["timeout"] == 0 and len(emu.commands) == 13  # start-up once, never again
-    # of 100: whole scans alone would be 12; 77 with a scan dropped for 4 bad blocks of its 32
-    # or for a flipped LF, echo or status line
-    assert len(got) >= 93
+    # of 100: whole scans alone would be 12; 76 here, 70 when a flipped LF, echo or status
+    # line dropped the scan too
+    assert len(got) >= 74
     assert sum(np.isnan(s.ranges).any() for s in got) >= 50
     for s in got:
         _check_live_scan(s)
@@ -357,7 +357,7 @@ def _check_live_scan(s):
     every step that has a range (a blanked block has none)."""
     extra = np.round(s.ranges * 1000 - 1000 - np.arange(44, 726))
     extra = extra[np.isfinite(extra)]
-    assert len(extra) >= 682 * (1 - scip.MAX_BAD_BLOCK_RATIO)
+    assert len(extra) >= 682 * 0.85
     assert np.all(extra == extra[0]) and extra[0] % 10 == 0
 
 

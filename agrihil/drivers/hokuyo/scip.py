@@ -24,8 +24,9 @@ for every other reply): a URG-04LX MD reply is 2137 bytes, so at one byte error 
 own checksum, so a block that fails it, or holds a byte outside 0x30–0x6F, marks only the steps
 whose characters it carries as "no return" (range 0, the device's own error code), counted as
 ``bad_block``; the scan is kept while at most ``max_bad_block_ratio`` of its blocks failed (at
-1e-3 a scan has 2 bad blocks on average and 14 % of scans 4 or more, which the former 10 % limit
-dropped: 4 of 5 lost scans). The loss stays local because a fixed-width scan's layout follows
+1e-3 a scan has 2 bad blocks on average and 14 % of scans 4 or more: those are dropped, as
+they cost the row estimate more than they give, see ``MAX_BAD_BLOCK_RATIO``). The loss stays
+local because a fixed-width scan's layout follows
 from its request: a reply whose length is the one the request implies is cut into lines *by
 position*, not at its LFs, so a flipped LF (two lines joined) or a byte flipped into LF (a line
 split) costs one block, not the scan (``reframed``). When the decoder knows the request it sent
@@ -58,9 +59,11 @@ TIMESTAMP_MODULUS = 1 << 24
 MAX_BUFFER = 1 << 16  # a reply longer than this is garbage: drop it rather than stall
 ENCODED = bytes(range(0x30, 0x70))  # every byte an n-character value or its checksum can be
 MULTI_ECHO = (b"ME", b"GE", b"HD", b"HE", b"ND", b"NE")  # data where '&' marks an extra echo
-# share of a scan's data blocks that may fail before it is dropped: more than half failed says
-# the link is broken (wrong baud rate, a loose contact), not that a few bits flipped
-MAX_BAD_BLOCK_RATIO = 0.5
+# share of a scan's data blocks that may fail before it is dropped (3 of a URG-04LX's 32): a
+# blanked block is 21 steps, 7.4°, often a plant cut in half, and keeping scans with 4-16 bad
+# blocks made the LiDAR rows' estimate worse than losing them (rice weeder, LiDAR link alone
+# corrupted at 1e-3, 12 s: p95 2.05 cm at a 25 % or 50 % limit, 1.62 at 10 %; clean 1.67)
+MAX_BAD_BLOCK_RATIO = 0.1
 ECHO_REPAIR_MAX = 2  # echo bytes that may differ from the expected one (1e-3: 1.5 % of echoes)
 FIXED_WIDTH = ("MD", "MS", "GD", "GS")  # every step the same number of characters
 
