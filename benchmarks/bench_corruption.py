@@ -7,15 +7,23 @@ serial links against the clean run.
 
 A SCIP MD reply of the URG-04LX is 2137 bytes. Dropped whole on any corrupted byte (the 6-bit
 line checksum plus SCIP's 0x30–0x6F character range), only (1 − p)^2137 ≈ 12 % of scans would
-arrive at 1e-3; the driver blanks a bad 64-character data line's steps instead (the
-``scip`` module doc), so the scan rate column is well above the whole-reply column.
+arrive at 1e-3; the driver blanks a bad 64-character data line's steps instead, cuts a reply of
+the request's length into lines by position (a flipped LF) and repairs the echo or status of
+the request it sent (the ``scip`` module doc), so the scan rate column is well above the
+whole-reply column.
 
 Measured here (2 cores at load ~15, 10 s closed loop; lateral offset in cm):
 
     byte error rate  scans/s  (1-p)^bytes·10
             0.0e+00    10.00           10.00
-            3.3e-04     9.60            4.90
-            1.0e-03     7.70            1.18   (before block blanking: 1.12 scans/s)
+            3.3e-04     9.92            4.90   (before the LF/echo/status repairs: 9.60)
+            1.0e-03     8.23            1.18   (before them: 7.70; before block blanking: 1.12)
+
+At 1e-3 (offline, 3000 replies) 80.0 % of scans were published, 84.0 % with the repairs; with
+any number of bad blocks kept it would be 99.0 %, but the LiDAR rows pay for those scans (see
+``scip.MAX_BAD_BLOCK_RATIO``). The closed-loop table below predates the repairs; the 12 s run
+with all three links corrupted now gives RMS 1.11 / p95 1.71 cm against clean 1.15 / 1.67
+(``hil_tests/test_closed_loop_rows.py``).
 
     links                  RMS   p95   max   driven  safety
     clean                  1.62  2.19  2.20  2.51 m  active throughout

@@ -11,12 +11,6 @@ from closed_loop_fixtures import (closed_loop, corrupted, event, paddy, paddy_ca
                                    paddy_weeder)
 
 SERIAL_LINKS = ("front_lidar", "ahrs", "gnss")
-# The issue's bound is 10 % of the clean run. RMS holds it; p95 does not since commands go out
-# at once (clean p95 2.18 -> 1.67 cm): the corrupted run's p95 is systematically ~20 % above
-# the clean one (24 s runs: 1.99 vs 1.64 cm), from the ~21 % of scans lost to corruption.
-# A miss, said in the closing note; p95 is held to the clean run plus 5 mm meanwhile, the
-# spread a few ms of command timing alone gives the clean run (p95 1.64-2.18 cm).
-TIMING_SPREAD_M = 0.005
 
 
 @pytest.fixture(scope="module")
@@ -67,15 +61,21 @@ def test_paddy_camera_rows(tmp_path):
 
 @pytest.mark.slow
 def test_one_byte_in_a_thousand_corrupted_on_every_serial_link(clean_paddy, tmp_path):
-    # the issue: KPIs within 10 % of the clean run. A bad 64-character SCIP line blanks only
-    # its own steps (7.7 of 10 scans/s survive at 1e-3, not 1.2), and the LiDAR rows' lane
-    # lock no longer depends on which scans arrive first
+    # the issue: KPIs within 10 % of the clean run. Corrupted vs clean, RMS / p95 in cm:
+    # 12 s 1.11 / 1.71 vs 1.15 / 1.67, 18 s 0.93 / 1.69 vs 0.96 / 1.66, 24 s 0.81 / 1.66 vs
+    # 0.84 / 1.64. Before the SCIP decoder cut a scan's lines by position and repaired the echo
+    # or status of the request sent, a flipped LF, echo or status byte dropped the scan and
+    # p95 was 21-23 % above the clean run (12 s 2.05, 24 s 1.99 cm), from the 4-8 s hump where
+    # the weeder rides the LiDAR rows' start-up bias
     f = closed_loop(tmp_path / "run", paddy(tmp_path),
                     corrupted(paddy_weeder(), SERIAL_LINKS, 1e-3), 12.0)
-    assert f["devices"]["front_lidar"]["decode_errors_count"] > 0  # the wire was corrupted
+    lidar = f["devices"]["front_lidar"]
+    assert lidar["decode_errors_count"] > 0  # the wire was corrupted
+    # 93 of 119 scans (85 before the repairs; the rest have 4+ of their 32 blocks bad)
+    assert lidar["frames_count"] >= 0.75 * clean_paddy["devices"]["front_lidar"]["frames_count"]
     assert event(f, "stopping") is None
     assert f["distance_driven_m"] >= 0.9 * clean_paddy["distance_driven_m"]
     rms, p95 = "lateral_offset_rms_m", "lateral_offset_p95_m"
     assert f[rms] <= 1.1 * clean_paddy[rms], (f[rms], clean_paddy[rms])
-    assert f[p95] <= clean_paddy[p95] + TIMING_SPREAD_M, (f[p95], clean_paddy[p95])
+    assert f[p95] <= 1.1 * clean_paddy[p95], (f[p95], clean_paddy[p95])
     assert f["wheel_row_clearance_min_m"] >= 0.10

@@ -26,10 +26,10 @@ whose characters it carries as "no return" (range 0, the device's own error code
 ``bad_block``; the scan is kept while at most ``max_bad_block_ratio`` of its blocks failed (at
 1e-3 a scan has 2 bad blocks on average and 14 % of scans 4 or more: those are dropped, as
 they cost the row estimate more than they give, see ``MAX_BAD_BLOCK_RATIO``). The loss stays
-local because a fixed-width scan's layout follows
-from its request: a reply whose length is the one the request implies is cut into lines *by
-position*, not at its LFs, so a flipped LF (two lines joined) or a byte flipped into LF (a line
-split) costs one block, not the scan (``reframed``). When the decoder knows the request it sent
+local because a fixed-width scan's layout follows from its request: a reply whose length is
+the one the request implies is cut into lines *by position*, not at its LFs, so a flipped LF
+(two lines joined) or a byte flipped into LF (a line split) costs one block at most, not the
+scan (``reframed``). When the decoder knows the request it sent
 (``expected_echo``, set by the driver), a stream reply of the right length whose echo differs
 from it in at most ``ECHO_REPAIR_MAX`` bytes is taken as its reply (``repaired_echo``: the echo
 has no checksum), and a failed status line with a sound echo and timestamp is taken as the
@@ -64,7 +64,8 @@ MULTI_ECHO = (b"ME", b"GE", b"HD", b"HE", b"ND", b"NE")  # data where '&' marks 
 # blocks made the LiDAR rows' estimate worse than losing them (rice weeder, LiDAR link alone
 # corrupted at 1e-3, 12 s: p95 2.05 cm at a 25 % or 50 % limit, 1.62 at 10 %; clean 1.67)
 MAX_BAD_BLOCK_RATIO = 0.1
-ECHO_REPAIR_MAX = 2  # echo bytes that may differ from the expected one (1e-3: 1.5 % of echoes)
+# echo bytes that may differ from the command sent (at 1e-3, 1.5 % of 15-byte echoes have one)
+ECHO_REPAIR_MAX = 2
 FIXED_WIDTH = ("MD", "MS", "GD", "GS")  # every step the same number of characters
 
 
