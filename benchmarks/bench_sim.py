@@ -152,7 +152,7 @@ class _Passes:
     timed without finishing reads 2–3× too cheap (the timing trap of issue 14's note)."""
 
     PASSES = {"shadow_pass": "_depth_pass", "geometry_pass": "_geometry_pass",
-              "shading_pass": "_shade", "readback": "_read_back"}
+              "shading_pass": "_shade", "finish_pass": "_finish", "readback": "_read_back"}
 
     def __init__(self) -> None:
         from agrihil.sim import raster

@@ -18,17 +18,23 @@ Passes per frame:
 2. geometry: every visible triangle writes only its primitive id, optical depth and face
    normal (a trivial fragment shader, so overdraw and the partly covered pixel blocks of
    small leaf triangles cost little);
-3. shading, once per pixel over the geometry buffers (deferred): Lambert sun + sky ambient,
+3. shading, over the geometry buffers (deferred), at every ``shade_step``-th pixel of each
+   axis (default 2: a quarter of the pixels): Lambert sun + sky ambient,
    world-anchored procedural texture per material (soil clods, mulch foil wrinkles with a
    specular sheen, leaf veins and per-plant hue: seeded value noise from an integer hash,
    computed in the shader — on llvmpipe a filtered texture fetch per pixel costs more than
    the arithmetic), water mirroring
    the sky, the sky itself (elevation gradient and sun halo) where no triangle was, exposure,
-   white balance, gamma 2 and sensor noise (shot + read: Gaussian values of a noise tile at
-   a per-frame offset the caller draws from its own generator — so the noise is seeded and
-   the run deterministic). The shader is branch-free (per-material constants in uniform
+   white balance, gamma 2, and each sample's surface key (material, plant). The shader is
+   branch-free (per-material constants in uniform
    arrays): llvmpipe executes both sides of a branch that differs within a pixel block, so
-   material branches cost every pixel all of them.
+   material branches cost every pixel all of them;
+4. finish, every pixel: the shaded samples upsampled along the full-resolution surface ids
+   (a pixel mixes only the samples of its own surface: edges stay as sharp as the ids), the
+   texture's sub-pixel grain (a fresh draw per pixel, as an aliasing camera sees it) and
+   sensor noise (shot + read: Gaussian values of a noise tile at a per-frame offset the
+   caller draws from its own generator — so the noise is seeded and the run deterministic).
+   Depth, ids and so every truth image stay full resolution and exact.
 
 Where a frame's time goes (640×400 maize, CPU time): ``benchmarks/bench_sim.py`` and the
 note of issue 14.
@@ -126,6 +132,15 @@ void main() {
 }
 """
 
+# the surface a pixel shows, as the upsampling compares it (8 bits: material, 4 bits of the
+# plant's hue; 0 = sky): neighbouring pixels of one leaf share it, a leaf and the soil behind
+# it do not
+_GLSL_KEY = """
+float surface_key(uint p1, uvec4 m) {
+    return p1 == 0u ? 0.0 : float((m.r << 4) | (m.g >> 4));
+}
+"""
+
 # pass 3 (shading): one full-screen pass over the geometry buffers. llvmpipe runs both sides
 # of a branch whose condition differs within a pixel block, so the shading is branch-free:
 # every material is the same arithmetic with its own constants (uniform arrays), the world
@@ -133,7 +148,6 @@ void main() {
 _FS_SHADE = """
 #version 330
 uniform uint noise_seed;          // the world texture's seed
-uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8
 uniform usampler2D mat_tex;       // per triangle: material, plant hash
 uniform usampler2D prim_tex;      // the geometry pass's buffers
 uniform sampler2D z_tex;
@@ -149,12 +163,10 @@ uniform vec3 sun_dir;
 uniform vec3 sun_rgb;
 uniform vec3 sky_rgb;
 uniform vec3 gain_rgb;            // exposure × white balance
-uniform float read_sigma;
-uniform float shot_k;
-uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
 uniform vec3 c_w;
 uniform mat3 R_wo;                // optical -> world
 uniform vec4 Kinv;                // fx, fy, cx, cy
+KEY_GLSL
 #ifdef SHADOWS
 uniform sampler2DShadow shadow_map;  // light depth, compared with linear filtering (2×2 PCF)
 uniform mat4 light_vp;
@@ -162,23 +174,22 @@ uniform float shadow_r;           // penumbra radius, texture units
 #endif
 layout(location = 0) out vec4 colour;
 
-// world texture: seeded value noise from an integer hash — r fine (512 values per texture
-// unit: below a pixel, grain), g coarse (smooth patches a quarter of a texture unit across:
-// soil clods of ~3 cm), both 0..1
+// world texture: seeded value noise from an integer hash — g coarse (smooth patches a quarter
+// of a texture unit across: soil clods of ~3 cm), 0..1; r the fine grain (512 values per
+// texture unit, far below a pixel) at its mean: pass 4 draws it per pixel
 float hash01(ivec2 q) {
     uint h = (uint(q.x) * 0x8da6b343u) ^ (uint(q.y) * 0xd8163841u) ^ noise_seed;
     h ^= h >> 16; h *= 0x7feb352du; h ^= h >> 15; h *= 0x846ca68bu; h ^= h >> 16;
     return float(h >> 8) * (1.0 / 16777216.0);
 }
 vec4 world_noise(vec2 uv) {
-    vec2 p = uv * 512.0;
     vec2 c = uv * 4.0;
     vec2 i = floor(c), f = c - i;
     f = f * f * (3.0 - 2.0 * f);
     ivec2 q = ivec2(i);
     float coarse = mix(mix(hash01(q), hash01(q + ivec2(1, 0)), f.x),
                        mix(hash01(q + ivec2(0, 1)), hash01(q + ivec2(1, 1)), f.x), f.y);
-    return vec4(hash01(ivec2(floor(p))), clamp(coarse * 1.3 - 0.15, 0.0, 1.0), 0.0, 0.0);
+    return vec4(0.5, clamp(coarse * 1.3 - 0.15, 0.0, 1.0), 0.0, 0.0);
 }
 vec3 sky_colour(vec3 d) {
     float el = clamp(d.z, 0.0, 1.0);
@@ -204,8 +215,8 @@ float sunlit(vec3 wpos, vec3 n) {
 #endif
 }
 void main() {
-    ivec2 px = ivec2(gl_FragCoord.xy);
-    vec2 uv = gl_FragCoord.xy - 0.5;
+    ivec2 px = ivec2(gl_FragCoord.xy) * STEP;  // the full-resolution pixel shaded here
+    vec2 uv = vec2(px);
     vec3 d = R_wo * vec3((uv.x - Kinv.z) / Kinv.x, (uv.y - Kinv.w) / Kinv.y, 1.0);
     vec3 view = normalize(d);
     uint p1 = texelFetch(prim_tex, px, 0).r;
@@ -234,9 +245,56 @@ void main() {
     vec3 lin = a * (f.x * (sun_rgb * (ndl * vis) + sky_rgb * (0.6 + 0.4 * n.z)) + f.y)
                + f.z * s + (f.w * vis * h) * sun_rgb;
     lin = sky ? s : lin;
-    // sensor: shot + read noise on the exposed value, then gamma 2 (the display encoding)
-    vec3 e = lin * gain_rgb;
-    vec3 nz = texelFetch(gauss_tex, (px + noise_shift) & 511, 0).rgb * 8.0 - 4.0;
+    // gamma 2 (the display encoding: 8 bits lose nothing the image keeps) and the surface
+    // key the upsampling matches on
+    colour = vec4(sqrt(min(lin * gain_rgb, 1.0)), surface_key(p1, m) * (1.0 / 255.0));
+}
+"""
+
+# pass 4 (finish, full resolution): the shaded colour upsampled — a pixel takes the mean of
+# the samples of its bilinear neighbourhood (1, 2 or 4 at step 2, all of one weight) that
+# show its own surface (the key), so plant edges stay as sharp as the full-resolution ids;
+# only a pixel none of them shares (a surface thinner than the step, e.g. a far stalk one
+# pixel wide) takes the mean of all — then the sensor: shot + read noise per pixel on the
+# exposed value, gamma 2. Shading in 8 bits of gamma-2 colour: llvmpipe fetches RGBA8 at
+# half the cost of RGBA32F (the pass: 16 vs 27 ms at 640x400, measured), and gamma 2 is the
+# image's own encoding.
+_FS_FINISH = """
+#version 330
+uniform sampler2D shaded;         // pass 3: gamma-2 rgb, surface key / 255
+uniform usampler2D prim_tex;
+uniform usampler2D mat_tex;
+uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8; a U(0, 1)
+uniform float grain[16];          // per material: the fine texture's contrast (tex_amp y / mean)
+uniform float read_sigma;
+uniform float shot_k;
+uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
+layout(location = 0) out vec4 colour;
+KEY_GLSL
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    uint p1 = texelFetch(prim_tex, px, 0).r;
+    uint pid = max(p1, 1u) - 1u;
+    uvec4 m = texelFetch(mat_tex, ivec2(int(pid % 4096u), int(pid / 4096u)), 0);
+    float key = surface_key(p1, m);
+    ivec2 i0 = px / STEP;
+    ivec2 top = textureSize(shaded, 0) - 1;
+    vec2 f = vec2(px - i0 * STEP) * (1.0 / float(STEP));
+    vec4 c00 = texelFetch(shaded, i0, 0);
+    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
+    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
+    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
+    vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
+    vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
+    vec4 ws = w * vec4(equal(ks, vec4(key)));
+    ws = dot(ws, vec4(1.0)) > 0.0 ? ws : w;
+    ws /= dot(ws, vec4(1.0));
+    vec3 g = ws.x * c00.rgb + ws.y * c10.rgb + ws.z * c01.rgb + ws.w * c11.rgb;
+    vec4 u = texelFetch(gauss_tex, (px + noise_shift) & 511, 0);
+    // the texture's sub-pixel grain: a fresh draw per pixel and frame, as a camera sampling it
+    // sees it (aliased); then the sensor's noise
+    vec3 e = g * g * (1.0 + grain[p1 == 0u ? 0u : m.r] * (u.a - 0.5));
+    vec3 nz = u.rgb * 8.0 - 4.0;
     e = max(e + nz * sqrt(read_sigma * read_sigma + shot_k * e), 0.0);
     colour = vec4(sqrt(min(e, 1.0)), 1.0);
 }
@@ -325,7 +383,7 @@ class Rasteriser:
                  albedo: np.ndarray, near: float = 0.05, far: float = 400.0,
                  shadow_size: int = 1024,
                  cull_m: float | None = 30.0,
-                 noise_rng: np.random.Generator | None = None) -> None:
+                 noise_rng: np.random.Generator | None = None, shade_step: int = 2) -> None:
         import moderngl
 
         noise_rng = noise_rng if noise_rng is not None else np.random.default_rng(0)
@@ -333,6 +391,7 @@ class Rasteriser:
         self.K = (fx, fy, cx, cy)
         self.near, self.far = near, far
         self.cull_m = cull_m  # tiles farther than this are not drawn (a far ground hides the gap)
+        self.shade_step = int(shade_step)  # colour shaded every shade_step-th pixel, upsampled
         try:
             self.ctx = moderngl.create_standalone_context(backend="egl")
         except Exception as exc:  # no libEGL / no Mesa driver: say what to install
@@ -344,7 +403,7 @@ class Rasteriser:
         quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], np.float32).tobytes())
         self.shade: dict[bool, tuple[object, object]] = {}  # shadows? -> (program, quad)
         for shadows in (False, True):
-            fs = _FS_SHADE.replace("#version 330", "#version 330\n#define SHADOWS") if shadows else _FS_SHADE
+            fs = self._source(_FS_SHADE, shadows)
             prog = ctx.program(vertex_shader=_VS_QUAD, fragment_shader=fs)
             for name, data in (("albedo", np.asarray(albedo, np.float32)[:16].tobytes()),
                                ("tex_u", _material_table(_TEX_U, (0, 0, 0, 0))),
@@ -353,7 +412,17 @@ class Rasteriser:
                                ("surface", _material_table(_SURFACE, (1, 0, 0, 0)))):
                 _write(prog, name, data)
             self.shade[shadows] = (prog, ctx.vertex_array(prog, [(quad, "2f", "xy")]))
+        st = self.shade_step
+        self.shaded = ctx.texture((-(-width // st), -(-height // st)), 4)  # RGBA8
+        self.shaded.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.shaded_fbo = ctx.framebuffer([self.shaded])
+        self.finish_prog = ctx.program(vertex_shader=_VS_QUAD,
+                                       fragment_shader=self._source(_FS_FINISH, False))
+        self.finish_quad = ctx.vertex_array(self.finish_prog, [(quad, "2f", "xy")])
+        amp = {k: (v[1] / (v[0] + 0.5 * v[1]),) for k, v in _TEX_AMP.items()}
+        _write(self.finish_prog, "grain", _material_table(amp, (0.0,)))
         self.colour = ctx.texture((width, height), 3)  # RGB8: reads back as the image
+        self.finish_fbo = ctx.framebuffer([self.colour])
         self.normal = ctx.texture((width, height), 4, dtype="f2")
         self.prim = ctx.texture((width, height), 1, dtype="u4")
         self.zbuf = ctx.texture((width, height), 1, dtype="f4")
@@ -361,7 +430,6 @@ class Rasteriser:
             t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.depth = ctx.depth_renderbuffer((width, height))
         self.fbo = ctx.framebuffer([self.normal, self.prim, self.zbuf], self.depth)
-        self.shade_fbo = ctx.framebuffer([self.colour])
         self.shadow_size = shadow_size
         self.shadow = ctx.depth_texture((shadow_size, shadow_size))
         self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow)
@@ -372,6 +440,7 @@ class Rasteriser:
         gauss = np.zeros((512, 512, 4), np.uint8)
         gauss[..., :3] = np.clip((noise_rng.standard_normal((512, 512, 3)) + 4) / 8 * 255 + 0.5,
                                  0, 255).astype(np.uint8)
+        gauss[..., 3] = noise_rng.integers(0, 256, (512, 512), dtype=np.uint8)  # the grain's U(0, 1)
         self.gauss_tex = ctx.texture((512, 512), 4, gauss.tobytes())
         self.gauss_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.parts: list[tuple[object, object, int, int]] = []  # (vao mesh, vao depth, offset, n)
@@ -461,6 +530,7 @@ class Rasteriser:
         if self.mat_tex is not None:
             self.mat_tex.release()
         self.mat_tex = self.ctx.texture((MAT_TEX_W, rows), 4, full.tobytes(), dtype="u1")
+
         self.mat_tex.filter = (self.ctx.NEAREST, self.ctx.NEAREST)  # type: ignore[attr-defined]
 
     # ------------------------------------------------------------------ per frame
@@ -470,7 +540,7 @@ class Rasteriser:
                shadow_box: tuple[np.ndarray, float] | None = None) -> Buffers:
         """One frame from the optical centre ``c_w`` with rotation ``R_wo`` (world ← optical);
         ``poses[i]`` is the 4×4 world ← body pose of part i (None: skip it; part 0 is
-        always drawn); ``noise_shift`` moves this frame's sensor noise over the noise tile."""
+        always drawn); ``noise_shift`` moves this frame's sensor noise over the noise pool."""
         import moderngl
 
         ctx = self.ctx
@@ -489,7 +559,8 @@ class Rasteriser:
             _write(sp, "light_vp", _gl(light_vp))
             _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
         self._geometry_pass(c_w, R_ow, drawn, models)
-        self._shade(c_w, R_wo, light, gain_rgb, read_sigma, shot_k, noise_shift, use_shadow)
+        self._shade(c_w, R_wo, light, gain_rgb, use_shadow)
+        self._finish(read_sigma, shot_k, noise_shift)
         return self._read_back()
 
     def _geometry_pass(self, c_w: np.ndarray, R_ow: np.ndarray, drawn: list[int],
@@ -525,31 +596,55 @@ class Rasteriser:
         return Buffers(rgb, z, prim)
 
     def _shade(self, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
-               gain_rgb: tuple[float, float, float], read_sigma: float, shot_k: float,
-               noise_shift: tuple[int, int], use_shadow: bool) -> None:
-        """The colour of every pixel from the geometry buffers, once per pixel: the heavy
-        shader does not run for hidden fragments nor for the idle lanes of the small
-        triangles' partial pixel blocks (llvmpipe shades in blocks)."""
+               gain_rgb: tuple[float, float, float], use_shadow: bool) -> None:
+        """The colour (gamma 2, before noise) of every ``shade_step``-th pixel from the geometry buffers,
+        once per pixel: the heavy shader does not run for hidden fragments nor for the idle
+        lanes of the small triangles' partial pixel blocks (llvmpipe shades in blocks), and at
+        step 2 on a quarter of the pixels (the colour of a surface varies slowly; its edges
+        come back sharp in :meth:`_finish`)."""
         import moderngl
 
         sp, quad = self.shade[use_shadow]
         for name, value in (("sky_zenith", light.zenith_rgb), ("sky_horizon", light.horizon_rgb),
                             ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
-                            ("read_sigma", read_sigma), ("shot_k", shot_k),
-                            ("noise_shift", noise_shift), ("sun_rgb", light.sun_rgb),
+                            ("sun_rgb", light.sun_rgb),
                             ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w)),
                             ("Kinv", self.K), ("mat_tex", 0), ("shadow_map", 1),
                             ("prim_tex", 2), ("z_tex", 3), ("normal_tex", 4),
-                            ("gauss_tex", 5), ("noise_seed", self.noise_seed)):
+                            ("noise_seed", self.noise_seed)):
             _set(sp, name, value)
         _write(sp, "R_wo", _gl(R_wo))
         assert self.mat_tex is not None
         for loc, tex in enumerate((self.mat_tex, self.shadow, self.prim, self.zbuf,
-                                   self.normal, self.gauss_tex)):
+                                   self.normal)):
             tex.use(location=loc)
         self.ctx.disable(moderngl.DEPTH_TEST)
-        self.shade_fbo.use()
+        self.shaded_fbo.use()
+        self.ctx.viewport = (0, 0, *self.shaded.size)
         quad.render(moderngl.TRIANGLE_STRIP)
+
+    def _finish(self, read_sigma: float, shot_k: float, noise_shift: tuple[int, int]) -> None:
+        """Every pixel's colour from the shaded samples around it of its own surface (pass
+        4), with the sensor's noise."""
+        import moderngl
+
+        fp = self.finish_prog
+        for name, value in (("shaded", 0), ("prim_tex", 1), ("mat_tex", 2), ("gauss_tex", 3),
+                            ("read_sigma", read_sigma), ("shot_k", shot_k),
+                            ("noise_shift", noise_shift)):
+            _set(fp, name, value)
+        assert self.mat_tex is not None
+        for loc, tex in enumerate((self.shaded, self.prim, self.mat_tex, self.gauss_tex)):
+            tex.use(location=loc)
+        self.finish_fbo.use()
+        self.ctx.viewport = (0, 0, self.W, self.H)
+        self.finish_quad.render(moderngl.TRIANGLE_STRIP)
+
+    def _source(self, fs: str, shadows: bool) -> str:
+        """A fragment shader with this rasteriser's shading step (a constant: llvmpipe has no
+        vector integer division) and the shared GLSL."""
+        head = f"#version 330\n#define STEP {self.shade_step}\n" + ("#define SHADOWS\n" if shadows else "")
+        return fs.replace("#version 330\n", head, 1).replace("KEY_GLSL", _GLSL_KEY)
 
     def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
         import moderngl

@@ -280,6 +280,10 @@ class CameraModel(Strict):
         "fraction of the configured colour resolution that is rendered (intrinsics scale "
         "with it); unset renders the perception resolution, the stereo pair's "
         "(mono_resolution, OAK 400p: 640x400)"))] = None
+    shade_step: Annotated[int, Field(ge=1, le=4, description=(
+        "colour is shaded at every shade_step-th pixel of each axis and upsampled along the "
+        "full-resolution surface ids (plant edges stay sharp; depth, labels and instances "
+        "are full resolution and exact either way); 1: every pixel"))] = 2
     hfov_deg: Annotated[float | None, Field(gt=10, lt=170, description=(
         "horizontal field of view, degrees; default from the device options or 69 (OAK-D, D435)"))] = None
     baseline_m: Annotated[float, Field(gt=0, le=1, description=(

@@ -304,7 +304,8 @@ class CameraSource:
         if self._raster is None:
             i = self.render_intr
             r = Rasteriser(i.width, i.height, i.fx, i.fy, i.cx, i.cy, ALBEDO_LINEAR,
-                           noise_rng=self.world.rng(f"{self.name}/camera_noise"))
+                           noise_rng=self.world.rng(f"{self.name}/camera_noise"),
+                           shade_step=self.model.shade_step)
             mesh = self.world.camera_mesh()
             parts = [(mesh.vertices, mesh.triangles, mesh.material, mesh.instance, 2.0)]
             if self.world.leader is not None:
