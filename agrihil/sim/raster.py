@@ -350,14 +350,18 @@ def _mat4(R: np.ndarray, p: np.ndarray) -> np.ndarray:
 
 
 def _set(prog, name: str, value) -> None:  # noqa: ANN001 - a moderngl Program
-    """Set a uniform the shader kept (the GLSL compiler drops the ones a variant never reads)."""
-    if name in prog:
-        prog[name].value = value
+    """Set a uniform the shader kept (the GLSL compiler drops the ones a variant never reads).
+    ``get``, not ``in``: a Program has no ``__contains__``, and iterating its members for
+    each of a frame's ~35 uniforms cost 2.8 ms."""
+    u = prog.get(name, None)
+    if u is not None:
+        u.value = value
 
 
 def _write(prog, name: str, data: bytes) -> None:  # noqa: ANN001
-    if name in prog:
-        prog[name].write(data)
+    u = prog.get(name, None)
+    if u is not None:
+        u.write(data)
 
 
 def _gl(M: np.ndarray) -> bytes:
