@@ -31,6 +31,7 @@ on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) 
     python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
     python benchmarks/bench_sim.py --camera --only maize --fine-ground --lp-threads 0 --lp-threads 2
     python benchmarks/bench_sim.py --camera --only leader-straight --ground-tol 5e-4 --passes
+    python benchmarks/bench_sim.py --camera --only maize --shade-step 1 --passes
 
 ``frame_min_ms`` is the cheapest frame (the least disturbed on a shared machine);
 ``frame_wall_ms`` the wall time per frame next to the CPU time (llvmpipe's threads can make
@@ -38,8 +39,10 @@ it shorter on an idle machine; on a loaded one waiting makes it longer);
 ``--fine-ground`` adds the camera drawing the LiDAR's full ground mesh (before the camera
 got its coarse ground, ``World.camera_mesh``), ``--ground-tol M`` the coarse ground at another
 tolerance, ``--lp-threads N`` a child process with llvmpipe at N raster threads
-(``LP_NUM_THREADS``; 0 = all in the calling thread). ``--passes`` adds each GL pass's CPU
-and wall ms (``shadow_pass``, ``geometry_pass``, ``shading_pass``, ``readback``), timed
+(``LP_NUM_THREADS``; 0 = all in the calling thread). ``--shade-step 1`` adds the camera shading every pixel (the default shades every second
+pixel of each axis and upsamples along the surface ids). ``--passes`` adds each GL pass's CPU
+and wall ms (``shadow_pass``, ``geometry_pass``, ``shading_pass``, ``finish_pass``,
+``readback``), timed
 between two ``glFinish`` (which costs the frame the overlap of the passes).
 """
 
@@ -185,12 +188,17 @@ class _Passes:
 
 def bench_camera(name: str, frames: int, render_scale: float | None,
                  fine_ground: bool = False, passes: bool = False,
-                 ground_tol_m: float | None = None) -> dict[str, float]:
+                 ground_tol_m: float | None = None, shade_step: int | None = None
+                 ) -> dict[str, float]:
     """CPU ms per frame of the scenario's camera source, by section; ``fine_ground``: draw
-    the LiDAR's full ground mesh instead of the camera's coarse one (the step before)."""
+    the LiDAR's full ground mesh instead of the camera's coarse one (the step before);
+    ``shade_step``: the camera's shading step instead of the scenario's."""
     from agrihil.sim import optics, raster, sensors, stereo
 
     sc = load_scenario(name)
+    if shade_step is not None:
+        cam_model = sc.sensors.camera.model_copy(update={"shade_step": shade_step})
+        sc = sc.model_copy(update={"sensors": sc.sensors.model_copy(update={"camera": cam_model})})
     cfg = load_vehicle(ROOT / "configs" / f"{sc.vehicle}.yaml")
     sim = build_simulation(sc, cfg, motion="script", render_scale=render_scale)
     if fine_ground:
@@ -260,6 +268,9 @@ def main() -> None:
     ap.add_argument("--ground-tol", type=float, action="append",
                     help="--camera: also with the camera's ground blocks within this many metres "
                          "(repeatable; default World.GROUND_TOL_M)")
+    ap.add_argument("--shade-step", type=int, action="append",
+                    help="--camera: also with colour shaded at every N-th pixel (1: every pixel; "
+                         "repeatable; default the scenario's, 2)")
     ap.add_argument("--passes", action="store_true",
                     help="--camera: time each GL pass (glFinish around it; slows the frame)")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
@@ -269,7 +280,8 @@ def main() -> None:
     if a.camera:
         figs = Figures("bench_sim_camera", inputs={"frames": a.frames, "cpu": "time.process_time",
                                                    "LP_NUM_THREADS": os.environ.get("LP_NUM_THREADS")})
-        sizes = (("640x400", None),) if a.fine_ground or a.lp_threads or a.child or a.ground_tol else (
+        one_size = a.fine_ground or a.lp_threads or a.child or a.ground_tol or a.shade_step
+        sizes = (("640x400", None),) if one_size else (
             ("640x400", None), ("1280x720", 1.0))
         for name in a.only or ["maize", "leader-straight"]:
             for label, scale in sizes:
@@ -279,6 +291,10 @@ def main() -> None:
                     for k, v in bench_camera(name, a.frames, scale, passes=a.passes,
                                              ground_tol_m=tol).items():
                         figs.add(k, round(v, 2), method=f"{name}_{label}_ground_tol_{tol:g}")
+                for st in a.shade_step or []:  # shading steps side by side
+                    for k, v in bench_camera(name, a.frames, scale, passes=a.passes,
+                                             shade_step=st).items():
+                        figs.add(k, round(v, 2), method=f"{name}_{label}_shade_step_{st}")
                 if a.fine_ground:  # the step before the camera's coarse ground
                     for k, v in bench_camera(name, a.frames, scale, fine_ground=True).items():
                         figs.add(k, round(v, 2), method=f"{name}_{label}_fine_ground")
