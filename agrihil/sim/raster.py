@@ -139,6 +139,11 @@ _GLSL_KEY = """
 float surface_key(uint p1, uvec4 m) {
     return p1 == 0u ? 0.0 : float((m.r << 4) | (m.g >> 4));
 }
+vec3 plant_hue(uint mat, uint h) {  // crop and weed leaves: a hue per plant
+    float ph = float(h) * (1.0 / 255.0);
+    vec3 hue = vec3(0.85 + 0.3 * ph, 0.88 + 0.24 * fract(ph * 7.0), 0.8 + 0.4 * fract(ph * 13.0));
+    return (mat == 3u || mat == 4u) ? hue : vec3(1.0);
+}
 """
 
 # pass 3 (shading): one full-screen pass over the geometry buffers. llvmpipe runs both sides
@@ -232,9 +237,7 @@ void main() {
     vec4 k = tex_amp[mat];
     vec3 a = albedo[mat] * ((k.x + k.y * t.r) * (k.z + k.w * t.g));
     // leaves: a hue per plant
-    float ph = float(m.g) * (1.0 / 255.0);
-    vec3 hue = vec3(0.85 + 0.3 * ph, 0.88 + 0.24 * fract(ph * 7.0), 0.8 + 0.4 * fract(ph * 13.0));
-    a *= (mat == 3u || mat == 4u) ? hue : vec3(1.0);
+    a *= plant_hue(mat, m.g);
     float ndl = max(dot(n, sun_dir), 0.0);
     float vis = sunlit(wpos, n);
     vec4 f = surface[mat];
@@ -266,6 +269,8 @@ uniform usampler2D prim_tex;
 uniform usampler2D mat_tex;
 uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8; a U(0, 1)
 uniform float grain[16];          // per material: the fine texture's contrast (tex_amp y / mean)
+uniform vec3 albedo[16];          // linear albedo per material
+uniform vec3 open_light;          // exposed irradiance of an unshadowed surface facing half up
 uniform float read_sigma;
 uniform float shot_k;
 uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
@@ -287,13 +292,24 @@ void main() {
     vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
     vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
     vec4 ws = w * vec4(equal(ks, vec4(key)));
-    ws = dot(ws, vec4(1.0)) > 0.0 ? ws : w;
+    bool none = dot(ws, vec4(1.0)) == 0.0;
+    ws = none ? w : ws;
     ws /= dot(ws, vec4(1.0));
     vec3 g = ws.x * c00.rgb + ws.y * c10.rgb + ws.z * c01.rgb + ws.w * c11.rgb;
+    vec3 lin = g * g;
+    // a surface none of the samples shows (thinner than the step: a far leaf, a stalk): its
+    // own albedo under the light the samples around it get (their colour / their albedo; no
+    // more than open light: water's samples are bright with the sky they mirror)
+    uvec4 km = uvec4(ks) >> 4u;
+    vec3 a_taps = w.x * albedo[km.x] + w.y * albedo[km.y] + w.z * albedo[km.z] + w.w * albedo[km.w];
+    float a_lum = dot(a_taps, vec3(1.0 / 3.0));
+    vec3 light = min(vec3(dot(lin, vec3(1.0 / 3.0)) / max(a_lum, 0.01)), open_light);
+    vec3 own = albedo[m.r] * plant_hue(m.r, m.g) * light;
+    lin = (none && p1 != 0u && a_lum > 0.01) ? min(own, 1.0) : lin;
     vec4 u = texelFetch(gauss_tex, (px + noise_shift) & 511, 0);
     // the texture's sub-pixel grain: a fresh draw per pixel and frame, as a camera sampling it
     // sees it (aliased); then the sensor's noise
-    vec3 e = g * g * (1.0 + grain[p1 == 0u ? 0u : m.r] * (u.a - 0.5));
+    vec3 e = lin * (1.0 + grain[p1 == 0u ? 0u : m.r] * (u.a - 0.5));
     vec3 nz = u.rgb * 8.0 - 4.0;
     e = max(e + nz * sqrt(read_sigma * read_sigma + shot_k * e), 0.0);
     colour = vec4(sqrt(min(e, 1.0)), 1.0);
@@ -425,6 +441,7 @@ class Rasteriser:
         self.finish_quad = ctx.vertex_array(self.finish_prog, [(quad, "2f", "xy")])
         amp = {k: (v[1] / (v[0] + 0.5 * v[1]),) for k, v in _TEX_AMP.items()}
         _write(self.finish_prog, "grain", _material_table(amp, (0.0,)))
+        _write(self.finish_prog, "albedo", np.asarray(albedo, np.float32)[:16].tobytes())
         self.colour = ctx.texture((width, height), 3)  # RGB8: reads back as the image
         self.finish_fbo = ctx.framebuffer([self.colour])
         self.normal = ctx.texture((width, height), 4, dtype="f2")
@@ -564,7 +581,7 @@ class Rasteriser:
             _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
         self._geometry_pass(c_w, R_ow, drawn, models)
         self._shade(c_w, R_wo, light, gain_rgb, use_shadow)
-        self._finish(read_sigma, shot_k, noise_shift)
+        self._finish(light, gain_rgb, read_sigma, shot_k, noise_shift)
         return self._read_back()
 
     def _geometry_pass(self, c_w: np.ndarray, R_ow: np.ndarray, drawn: list[int],
@@ -627,13 +644,19 @@ class Rasteriser:
         self.ctx.viewport = (0, 0, *self.shaded.size)
         quad.render(moderngl.TRIANGLE_STRIP)
 
-    def _finish(self, read_sigma: float, shot_k: float, noise_shift: tuple[int, int]) -> None:
+    def _finish(self, light: Light, gain_rgb: tuple[float, float, float], read_sigma: float,
+                shot_k: float, noise_shift: tuple[int, int]) -> None:
         """Every pixel's colour from the shaded samples around it of its own surface (pass
         4), with the sensor's noise."""
         import moderngl
 
         fp = self.finish_prog
+        # sun at half its elevation's cosine factor and the sky dome at 0.8 (pass 3's n.z ≈ 0.5)
+        sun_z = max(light.sun_dir[2], 0.0)
+        open_light = tuple(g * (0.5 * sun_z * s + 0.8 * k)
+                           for g, s, k in zip(gain_rgb, light.sun_rgb, light.sky_rgb))
         for name, value in (("shaded", 0), ("prim_tex", 1), ("mat_tex", 2), ("gauss_tex", 3),
+                            ("open_light", open_light),
                             ("read_sigma", read_sigma), ("shot_k", shot_k),
                             ("noise_shift", noise_shift)):
             _set(fp, name, value)
