@@ -270,6 +270,7 @@ uniform usampler2D mat_tex;
 uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8; a U(0, 1)
 uniform float grain[16];          // per material: the fine texture's contrast (tex_amp y / mean)
 uniform vec3 albedo[16];          // linear albedo per material
+uniform float albedo_mean[16];    // its mean over r g b (one lookup where a vec3 costs three)
 uniform vec3 open_light;          // exposed irradiance of an unshadowed surface facing half up
 uniform float read_sigma;
 uniform float shot_k;
@@ -301,8 +302,8 @@ void main() {
     // own albedo under the light the samples around it get (their colour / their albedo; no
     // more than open light: water's samples are bright with the sky they mirror)
     uvec4 km = uvec4(ks) >> 4u;
-    vec3 a_taps = w.x * albedo[km.x] + w.y * albedo[km.y] + w.z * albedo[km.z] + w.w * albedo[km.w];
-    float a_lum = dot(a_taps, vec3(1.0 / 3.0));
+    float a_lum = dot(w, vec4(albedo_mean[km.x], albedo_mean[km.y], albedo_mean[km.z],
+                              albedo_mean[km.w]));
     vec3 light = min(vec3(dot(lin, vec3(1.0 / 3.0)) / max(a_lum, 0.01)), open_light);
     vec3 own = albedo[m.r] * plant_hue(m.r, m.g) * light;
     lin = (none && p1 != 0u && a_lum > 0.01) ? min(own, 1.0) : lin;
@@ -441,7 +442,9 @@ class Rasteriser:
         self.finish_quad = ctx.vertex_array(self.finish_prog, [(quad, "2f", "xy")])
         amp = {k: (v[1] / (v[0] + 0.5 * v[1]),) for k, v in _TEX_AMP.items()}
         _write(self.finish_prog, "grain", _material_table(amp, (0.0,)))
-        _write(self.finish_prog, "albedo", np.asarray(albedo, np.float32)[:16].tobytes())
+        a16 = np.asarray(albedo, np.float32)[:16]
+        _write(self.finish_prog, "albedo", a16.tobytes())
+        _write(self.finish_prog, "albedo_mean", a16.mean(1).astype(np.float32).tobytes())
         self.colour = ctx.texture((width, height), 3)  # RGB8: reads back as the image
         self.finish_fbo = ctx.framebuffer([self.colour])
         self.normal = ctx.texture((width, height), 4, dtype="f2")
