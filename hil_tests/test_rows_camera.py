@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import cv2
 import numpy as np
 import pytest
 from scipy.ndimage import gaussian_filter1d
@@ -64,10 +65,29 @@ def test_ablation_switches_change_the_merge():
     cfgs = ablation_configs(CFG)
     assert len(merge([top, bottom], cfgs["A_baseline"], W)) == 2  # nothing merges
     assert len(merge([top, bottom], cfgs["D_iou_plus_dedup"], W)) == 1
-    # without ΔSlope the crossing fragment is taken for the same row
-    assert same_row(top, cross, cfgs["B3_iou_hiou_dcentroid"], W) is False  # ΔCentroid stops it
+    # without ΔSlope the crossing fragment is taken for the same row: it meets the top one
+    # at the gap (a V), so ΔCentroid at the junction lets it pass; the centroid-to-line
+    # measure stops it, and ΔSlope does in the full IoU-Plus
+    assert same_row(top, cross, cfgs["B3_iou_hiou_dcentroid"], W) is True
+    assert same_row(top, cross, replace(cfgs["B3_iou_hiou_dcentroid"],
+                                        dcentroid_junction=False), W) is False
     assert same_row(top, cross, cfgs["B1_iou_hiou"], W) is True
     assert same_row(top, cross, cfgs["C_iou_plus"], W) is False
+
+
+def test_a_curved_row_cut_into_bands_is_put_back_together():
+    # two parallel curved rows (x = x0 + 0.0015·y², 70 px apart): the bands cut each into
+    # fragments whose straight fits differ by ~15° and, extrapolated, leave the curve
+    mask = np.zeros((240, W), np.uint8)
+    ys = np.arange(240)
+    for x0 in (60, 130):
+        pts = np.column_stack([x0 + 0.0015 * ys ** 2, ys]).round().astype(np.int32)
+        cv2.polylines(mask, [pts], False, 255, 3)
+    rows = fit_rows(mask, CFG)
+    assert len(rows) == 2
+    assert all(r.y_top <= 1 and r.y_bottom >= 239 for r in rows)  # each row whole
+    for r, x0 in zip(rows, (60, 130)):  # and followed by the curved model
+        assert np.abs(r.x_at(ys.astype(float)) - (x0 + 0.0015 * ys ** 2)).max() < 2.0
 
 
 def test_the_array_iou_plus_agrees_with_the_pairwise_one_in_every_ablation():

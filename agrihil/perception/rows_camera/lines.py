@@ -11,10 +11,14 @@
    exchanged.
 3. **IoU-Plus merge** (eqs. 4–7): two lines belong to one row when their expanded boxes
    overlap (2D IoU > 0, eq. 4) or, when they do not, overlap horizontally (H IoU ≥
-   ``h_iou_min``, eq. 5), their angles differ by < ``max_dslope_deg`` (ΔSlope) and each
-   centroid lies within ``max_dcentroid_frac`` of the image width of the other's line
-   (ΔCentroid, measured across the row: two fragments of one broken row lie far apart along
-   it). Merged lines are refitted on the union of their pixels, until nothing merges. A
+   ``h_iou_min``, eq. 5), their angles differ by < ``max_dslope_deg`` (ΔSlope) and they
+   lie within ``max_dcentroid_frac`` of the image width of each other across the row
+   (ΔCentroid). Seed 000 compares centroids; two fragments of one broken row lie far apart
+   along it, so here the distance is taken where the two lines meet: both straight fits
+   at the middle of the image rows between them. (The shorter one's centroid against the
+   longer one's fit, ``dcentroid_junction=False``, misses on curved rows: the long fit,
+   extrapolated, leaves the curve; on CRBD's label masks through this chain the junction
+   raised CRDA 0.796 → 0.819, with ΔSlope 20° for curved rows' fragments.) Merged lines are refitted on the union of their pixels, until nothing merges. A
    merge must also leave a row one quadratic explains (RMS ≤ ``merge_rms_frac``·W): far
    off, where rows converge, fragments of two rows pass IoU-Plus but bend like no row.
 4. **direction filter**: lines more than ``max_angle_deg`` from the image vertical are
@@ -50,8 +54,11 @@ class LineConfig:
     use_dslope: bool = True
     use_dcentroid: bool = True
     h_iou_min: float = 0.1
-    max_dslope_deg: float = 12.0
+    max_dslope_deg: float = 20.0  # fragments of a curved CRBD row differ by up to ~20°
     max_dcentroid_frac: float = 0.04
+    # ΔCentroid measured where the two lines meet (``d_junction_px``); False: the shorter
+    # line's centroid to the longer's fit (``d_centroid_px``), which misses on curved rows
+    dcentroid_junction: bool = True
     max_angle_deg: float = 60.0  # from the image vertical
     second_stage: bool = True
     dedup_px_frac: float = 0.03
@@ -294,6 +301,13 @@ def d_centroid_px(li: RowFit, lj: RowFit) -> float:
     return abs(x - long_.line_x(y))
 
 
+def d_junction_px(li: RowFit, lj: RowFit) -> float:
+    """Across-row distance where two lines meet: both straight fits at the middle of the
+    image rows between them (of the gap, or of their overlap)."""
+    y = 0.5 * (max(li.y_top, lj.y_top) + min(li.y_bottom, lj.y_bottom))
+    return abs(li.line_x(y) - lj.line_x(y))
+
+
 def same_row(li: RowFit, lj: RowFit, cfg: LineConfig, width: int) -> bool:
     """IoU-Plus: the four criteria of seed 000 §2.4, each switchable."""
     if cfg.use_iou or cfg.use_h_iou:
@@ -304,7 +318,8 @@ def same_row(li: RowFit, lj: RowFit, cfg: LineConfig, width: int) -> bool:
             return False
     if cfg.use_dslope and d_slope_deg(li, lj) >= cfg.max_dslope_deg:
         return False
-    if cfg.use_dcentroid and d_centroid_px(li, lj) >= cfg.max_dcentroid_frac * width:
+    if cfg.use_dcentroid and (d_junction_px(li, lj) if cfg.dcentroid_junction else
+                              d_centroid_px(li, lj)) >= cfg.max_dcentroid_frac * width:
         return False
     return True
 
@@ -403,7 +418,10 @@ def same_row_pairs(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) 
         ok &= overlap
     if cfg.use_dslope:
         ok &= np.abs(p[4] - q[4]) < cfg.max_dslope_deg
-    if cfg.use_dcentroid:  # as d_centroid_px: the shorter line's centroid, the longer's fit
+    if cfg.use_dcentroid and cfg.dcentroid_junction:  # as d_junction_px
+        y = 0.5 * (np.maximum(p[1], q[1]) + np.minimum(p[1] + p[3], q[1] + q[3]))
+        ok &= np.abs((p[7] - q[7]) * y + p[8] - q[8]) < cfg.max_dcentroid_frac * width
+    elif cfg.use_dcentroid:  # as d_centroid_px: the shorter line's centroid, the longer's fit
         short_i = p[9] <= q[9]
         sx, sy = np.where(short_i, p[5], q[5]), np.where(short_i, p[6], q[6])
         la, lb = np.where(short_i, q[7], p[7]), np.where(short_i, q[8], p[8])
@@ -437,7 +455,12 @@ def same_row_one(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) ->
         if cfg.use_dslope and not abs(p4 - q4) < cfg.max_dslope_deg:
             out.append(False)
             continue
-        if cfg.use_dcentroid:
+        if cfg.use_dcentroid and cfg.dcentroid_junction:
+            y = 0.5 * (max(p1, q1) + min(p1 + p3, q1 + q3))
+            if not abs((p7 - q7) * y + p8 - q8) < dc_max:
+                out.append(False)
+                continue
+        elif cfg.use_dcentroid:
             sx, sy, la, lb = (p5, p6, q7, q8) if p9 <= q9 else (q5, q6, p7, p8)
             if not abs(sx - (la * sy + lb)) < dc_max:
                 out.append(False)
