@@ -131,3 +131,18 @@ def test_the_shipped_checkpoint_finds_the_rows_of_a_held_out_crbd_image(realdata
     found = cv2.dilate(pred.astype(np.uint8), np.ones((9, 9), np.uint8)) > 0
     recall = (truth & found).sum() / max(truth.sum(), 1)
     assert precision > 0.6 and recall > 0.6, (precision, recall)
+
+
+def test_a_warm_start_begins_from_the_given_checkpoints_weights(tmp_path: Path):
+    from agrihil.perception.rows_camera.deeplab import load_model, save_checkpoint
+
+    torch.manual_seed(7)
+    start = tmp_path / "start.pt"
+    save_checkpoint(start, DeepLabV3Plus(TINY), {"command": "made up"})
+    # no time to train: the returned model is the one the run began with
+    cfg = TrainConfig(epochs=1, batch=2, model=TINY, max_minutes=0.0, init=start)
+    model, hist = train([_tiny_sample(0)], cfg, tmp_path / "work", resume=False)
+    assert hist["epochs_done"] == 0
+    want = load_model(start).state_dict()
+    assert all(torch.equal(v, want[k]) for k, v in model.state_dict().items())
+

@@ -62,17 +62,22 @@ def _simulated(frames: int, size: tuple[int, int]) -> list:
 
 
 def _card(cmd: str, n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
-          runtime_note: str) -> str:
+          runtime_note: str, init_cmd: str | None = None) -> str:
+    rebuild = [f"    {cmd}"]
+    if init_cmd is not None:  # a warm start: the run that built --init comes first
+        rebuild = [f"    {init_cmd}", "", "then, with its --out as --init:", "", *rebuild]
     lines = [
         "# rowseg_deeplab — crop-row centre-line segmenter (seed 000 §2.3)",
         "",
         "DeepLabv3+ with a MobileNetV2 backbone (plain torch, `agrihil/perception/rows_camera/"
         "deeplab.py`), two classes (background, row centre line), trained from scratch on "
-        "this CPU. Used by `method: deeplab` / `--method deeplab`.",
+        "this CPU" + (" (warm-started from the first command's checkpoint)"
+                      if init_cmd is not None else "") +
+        ". Used by `method: deeplab` / `--method deeplab`.",
         "",
         "## Rebuild",
         "",
-        f"    {cmd}",
+        *rebuild,
         "",
         "## Data",
         "",
@@ -138,6 +143,8 @@ def row_seg(
     limit: int | None = typer.Option(None, "--limit", help="At most this many real images "
                                      "per split (smoke runs)"),
     resume: bool = typer.Option(True, "--resume/--fresh", help="Continue from WORK/last.pt"),
+    init: Path | None = typer.Option(None, "--init", help="Start from this checkpoint's "
+                                     "weights (same width and ASPP; any input size)"),
 ) -> None:
     """Train the deeplab row segmenter; progress bar, resumable, seeded; writes OUT + card."""
     from collections import Counter
@@ -157,8 +164,10 @@ def row_seg(
         raise UserError(f"real data: not found at {data} (CRBD, CRDLD); pass --data DIR")
     if epochs < 1 or batch < 1:
         raise UserError("--epochs and --batch must be >= 1")
+    if init is not None and not init.is_file():
+        raise UserError(f"--init {init}: no such checkpoint")
     cfg = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, max_minutes=max_minutes,
-                      model=DeepLabConfig(width=width, input_w=w, input_h=h))
+                      model=DeepLabConfig(width=width, input_w=w, input_h=h), init=init)
     samples = _real(data, (w, h), False, limit) + (_simulated(sim_frames, (w, h))
                                                     if sim_frames > 0 else [])
     held = _real(data, (w, h), True, limit)
@@ -177,8 +186,16 @@ def row_seg(
                                                                    for a in sys.argv[3:])
     note = ("Runtime: TorchScript (traced, frozen) on the CPU; eager torch and TorchScript are "
             "both timed by `benchmarks/bench_rows_camera.py`.")
-    meta = {"epochs_done": hist["epochs_done"], "heldout": by, "command": cmd}
-    ship(model, out, _card(cmd, dict(n_train), dict(n_held), cfg, hist, by, note), meta)
+    init_cmd = None
+    if init is not None:
+        import torch
+
+        init_cmd = str(torch.load(init, map_location="cpu", weights_only=True)["meta"]
+                       .get("command", f"(unknown: {init})"))
+    meta = {"epochs_done": hist["epochs_done"], "heldout": by, "command": cmd,
+            "init_command": init_cmd}
+    ship(model, out, _card(cmd, dict(n_train), dict(n_held), cfg, hist, by, note, init_cmd),
+         meta)
     for k, s in by.items():
         print(f"held-out {k}: IoU {s['iou_ratio']:.3f}  dice {s['dice_ratio']:.3f}  "
               f"F1@2px {s['f1_2px_ratio']:.3f}")

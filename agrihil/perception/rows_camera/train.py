@@ -21,8 +21,8 @@ import cv2
 import numpy as np
 import torch
 
-from agrihil.perception.rows_camera.deeplab import (DeepLabConfig, DeepLabV3Plus, normalise,
-                                                    row_loss, save_checkpoint)
+from agrihil.perception.rows_camera.deeplab import (DeepLabConfig, DeepLabV3Plus, load_model,
+                                                    normalise, row_loss, save_checkpoint)
 from agrihil.perception.rows_camera.rowdata import IGNORE
 
 
@@ -35,6 +35,9 @@ class TrainConfig:
     seed: int = 0
     max_minutes: float = 25.0  # the loop stops (and checkpoints) when this is spent
     model: DeepLabConfig = field(default_factory=DeepLabConfig)
+    # a checkpoint whose weights start the run (a warm start: its architecture, any input
+    # size, since the network is fully convolutional); None: from scratch
+    init: Path | None = None
 
 
 @dataclass
@@ -121,6 +124,8 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
     _seed_all(cfg.seed)
     work.mkdir(parents=True, exist_ok=True)
     model = DeepLabV3Plus(cfg.model)
+    if cfg.init is not None:
+        model.load_state_dict(load_model(cfg.init).state_dict())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     steps = max(1, (len(samples) + cfg.batch - 1) // cfg.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps,
@@ -161,7 +166,7 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
         torch.save({"model": model.state_dict(), "opt": opt.state_dict(),
                     "sched": sched.state_dict(), "rng": rng.bit_generator.state,
                     "torch_rng": torch.get_rng_state(), "hist": hist,
-                    "config": asdict(cfg)}, last)
+                    "config": {**asdict(cfg), "init": str(cfg.init)}}, last)
     return model.eval(), hist
 
 
