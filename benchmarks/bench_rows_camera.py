@@ -7,16 +7,18 @@ projection, as ``CameraRowDetector.detect`` runs it on the stack. Frames wider t
 detector's ``work_width`` (320) are scaled down first; the input size and the working size
 are both printed. Goal (issue 16): classical ≥ 30 FPS, deeplab ≥ 10 FPS on this 2-core CPU;
 seed 000: 18.7 FPS on an RTX 3090 (DeepLabv3+, Table 3). ``deeplab`` runs the shipped
-checkpoint through eager torch and through TorchScript (traced, frozen), one thread, so the
-faster runtime can be picked (``DeepLabSegmenter``'s default). ``classical_control`` and
-``deeplab_control`` are the vehicle's pipeline (``CameraRowsConfig.for_control`` with the
-vehicle config's region of interest: the ground within ``roi_far_m`` ahead and
-``roi_half_width_m`` either side), on the rendered frame only: it needs the camera mount.
+checkpoint through eager torch, TorchScript (traced, frozen), ONNX Runtime and OpenCV's DNN
+module side by side, at each of ``--threads`` (torch's, ONNX Runtime's and OpenCV's thread
+count alike), so the faster runtime can be picked (``DeepLabSegmenter``'s default).
+``classical_control`` and ``deeplab_control`` are the vehicle's pipeline
+(``CameraRowsConfig.for_control`` with the vehicle config's region of interest: the ground
+within ``roi_far_m`` ahead and ``roi_half_width_m`` either side), on the rendered frame only: it needs the camera mount.
 
 Medians over ``--repeats`` of wall clock and of process CPU time (the machine is shared:
 under load the CPU time is the figure that says what one free core would do).
 
-    OMP_NUM_THREADS=1 python benchmarks/bench_rows_camera.py [--repeats 30] [--json]
+    OMP_NUM_THREADS=1 python benchmarks/bench_rows_camera.py [--repeats 30] [--threads 1,2]
+        [--json]
 """
 
 from __future__ import annotations
@@ -80,8 +82,9 @@ def measure(rgb: np.ndarray, repeats: int, det: CameraRowDetector) -> dict[str, 
             "work_width_count": min(w, det.cfg.work_width or w), "rows_count": len(r.rows)}
 
 
-def _detector(method: str) -> CameraRowDetector:
-    """classical, deeplab_torch, deeplab_torchscript, classical_control or deeplab_control."""
+def _detector(method: str, threads: int) -> CameraRowDetector:
+    """classical, deeplab_<runtime> (torch, torchscript, onnxruntime, opencv),
+    classical_control or deeplab_control."""
     if method == "classical":
         return CameraRowDetector()
     if method.endswith("_control"):
@@ -93,7 +96,7 @@ def _detector(method: str) -> CameraRowDetector:
     from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
 
     return CameraRowDetector(CameraRowsConfig(segmentation="deeplab"),
-                             DeepLabSegmenter(runtime=method.split("_", 1)[1]))
+                             DeepLabSegmenter(runtime=method.split("_", 1)[1], threads=threads))
 
 
 def main() -> None:
@@ -101,17 +104,27 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--methods", default="classical,deeplab_torch,deeplab_torchscript,"
+                                         "deeplab_onnxruntime,deeplab_opencv,"
                                          "classical_control,deeplab_control")
+    ap.add_argument("--threads", default="1,2", help="thread counts, comma-separated")
     a = ap.parse_args()
     methods = a.methods.split(",")
-    figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "methods": methods})
+    counts = [int(t) for t in a.threads.split(",")]
+    figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "methods": methods,
+                                                "threads": counts})
     images = _images()
-    for m in methods:
-        for name, rgb in images.items():
-            if m.endswith("_control") and not name.startswith("sim"):
-                continue  # the region of interest needs the camera's mount
-            for k, v in measure(rgb, a.repeats, _detector(m)).items():
-                figs.add(k, v, method=f"{m}_{name}")
+    import cv2
+    import torch
+
+    for t in counts:
+        torch.set_num_threads(t)
+        cv2.setNumThreads(t)
+        for m in methods:
+            for name, rgb in images.items():
+                if m.endswith("_control") and not name.startswith("sim"):
+                    continue  # the region of interest needs the camera's mount
+                for k, v in measure(rgb, a.repeats, _detector(m, t)).items():
+                    figs.add(k, v, method=f"{m}_t{t}_{name}")
     figs.add("seed_000_rtx3090_fps", 18.7)
     figs.print(a.json)
 

@@ -146,3 +146,14 @@ def test_a_warm_start_begins_from_the_given_checkpoints_weights(tmp_path: Path):
     want = load_model(start).state_dict()
     assert all(torch.equal(v, want[k]) for k, v in model.state_dict().items())
 
+
+def test_onnx_runtime_segments_as_torch_does(realdata: Path):
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    item = next(i for i in crbd_images(realdata) if i.heldout)
+    rgb = cv2.cvtColor(cv2.imread(str(item.image)), cv2.COLOR_BGR2RGB)
+    ort = DeepLabSegmenter(threads=1)  # the default: ONNX Runtime, installed with agrihil
+    assert ort.runtime == "onnxruntime"
+    p_ort, p_torch = ort.probability(rgb), DeepLabSegmenter(runtime="torch").probability(rgb)
+    assert np.abs(p_ort - p_torch).max() < 1e-4
+    assert (ort(rgb) > 0).sum() > 1000

@@ -14,6 +14,7 @@ centre line.
 
 from __future__ import annotations
 
+import io
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -185,28 +186,47 @@ def load_model(path: Path) -> DeepLabV3Plus:
     return m.eval()
 
 
+RUNTIMES = ("auto", "torch", "torchscript", "onnxruntime", "opencv")
+
+
+def default_runtime() -> str:
+    """ONNX Runtime where it is installed (half TorchScript's CPU time per frame here,
+    ``benchmarks/bench_rows_camera.py``), TorchScript otherwise."""
+    try:
+        import onnxruntime  # noqa: F401
+    except ImportError:
+        return "torchscript"
+    return "onnxruntime"
+
+
 class DeepLabSegmenter:
     """The ``deeplab`` segmenter: RGB (any size) → 0/255 centre-line mask of the same size.
     The image is resized to the network's input, the centre-line probability resized back
-    and thresholded. Runs through TorchScript (traced and frozen): measured faster than eager
-    torch on this CPU (benchmarks/bench_rows_camera.py prints both)."""
+    and thresholded. ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
+    ``torchscript`` (traced and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
+    on the network exported to ONNX in memory when the segmenter is built; the same masks);
+    ``benchmarks/bench_rows_camera.py`` times them all at one and two threads."""
 
-    def __init__(self, path: Path = DEFAULT_CHECKPOINT, runtime: str = "torchscript",
+    def __init__(self, path: Path = DEFAULT_CHECKPOINT, runtime: str = "auto",
                  threshold: float = 0.5, threads: int | None = None):
+        if runtime not in RUNTIMES:
+            raise ValueError(f"deeplab runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
         if threads:
             torch.set_num_threads(threads)
+        if runtime == "auto":
+            runtime = default_runtime()
         self.model = load_model(path)
         self.size = (self.model.cfg.input_w, self.model.cfg.input_h)
         self.threshold = threshold
         self.runtime = runtime
         self.run: Callable[[torch.Tensor], torch.Tensor] = self.model
+        ex = torch.zeros(1, 3, self.size[1], self.size[0])
         if runtime == "torchscript":
             with torch.no_grad():
-                ex = torch.zeros(1, 3, self.size[1], self.size[0])
                 self.run = torch.jit.optimize_for_inference(
                     torch.jit.freeze(torch.jit.trace(self.model, ex)))
-        elif runtime != "torch":
-            raise ValueError(f"deeplab runtime {runtime!r}: expected torch or torchscript")
+        elif runtime in ("onnxruntime", "opencv"):
+            self.run = _onnx_runner(self.model, ex, runtime, threads or torch.get_num_threads())
 
     def probability(self, rgb: np.ndarray) -> np.ndarray:
         """Centre-line probability (H, W) float32 at the image's own size."""
@@ -218,3 +238,31 @@ class DeepLabSegmenter:
 
     def __call__(self, rgb: np.ndarray) -> np.ndarray:
         return (self.probability(rgb) > self.threshold).astype(np.uint8) * 255
+
+
+def _onnx_runner(model: DeepLabV3Plus, example: torch.Tensor, runtime: str,
+                 threads: int) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The network exported to ONNX (in memory) and run by ONNX Runtime or OpenCV's DNN."""
+    buf = io.BytesIO()
+    with torch.no_grad():
+        torch.onnx.export(model, (example,), buf, dynamo=False, opset_version=17)
+    if runtime == "opencv":
+        net = cv2.dnn.readNetFromONNX(np.frombuffer(buf.getvalue(), np.uint8))
+
+        def run_cv(x: torch.Tensor) -> torch.Tensor:
+            net.setInput(x.numpy())
+            return torch.from_numpy(np.asarray(net.forward()))
+
+        return run_cv
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    sess = ort.InferenceSession(buf.getvalue(), opts, providers=["CPUExecutionProvider"])
+    name = sess.get_inputs()[0].name
+
+    def run_ort(x: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(sess.run(None, {name: x.numpy()})[0])
+
+    return run_ort
