@@ -135,3 +135,21 @@ def test_eval_camera_rows_without_real_data_says_so_in_one_line(tmp_path, monkey
     assert not exc.value.code and json.loads(out)["inputs"]["parts"] == []
     assert err.strip().splitlines() == [
         f"real data: not found at {tmp_path / 'none'} (CRBD, CRDLD); crbd skipped — pass --data DIR"]
+
+
+@needs_real
+def test_the_oracle_scores_the_labels_through_the_line_stage(tmp_path, monkeypatch, capsys):
+    # a perfect mask: what is left of 100 % / CRDA 1 is the line stage's and the measures' loss
+    data = _small_real_folder(tmp_path, ["crop_row_001", "crop_row_004"])
+    monkeypatch.setattr(sys, "argv", ["agrihil", "eval", "camera-rows", "--data", str(data),
+                                      "--method", "deeplab", "--oracle", "--split", "all",
+                                      "--json"])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+        sys.exit(0)
+    assert not exc.value.code
+    doc = json.loads(capsys.readouterr().out)
+    f = doc["figures"]
+    assert doc["inputs"]["oracle"] and doc["inputs"]["parts"] == ["crbd", "crdld"]
+    assert f["crdld_line_fitting_accuracy_pct"] == 100.0 and f["crdld_fp_count"] == 0
+    assert f["crbd_crda_mean_ratio"] > 0.9, f["crbd_crda_mean_ratio"]

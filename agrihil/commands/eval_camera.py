@@ -13,6 +13,10 @@ simulated truth.
   of the image, matches beyond ``MAX_MATCH_FRAC`` of the width not allowed; MOTP is reported
   in px and as 100·(1 − d/d_max)).
 
+``--oracle`` feeds each image's *label* mask (CRBD's comb as ``rowdata.crbd_mask`` draws
+it, CRDLD's label) through the same line stage and scoring in place of the segmenter: what
+the post-processing and the measures lose with a perfect mask, apart from the network.
+
 Real data is looked for at ``<repo>/../shared/realdata`` (``--data`` elsewhere); without it
 the real-data parts are skipped with one line.
 """
@@ -54,9 +58,25 @@ def _in_split(item: Any, split: str) -> bool:
     return split == "all" or item.heldout == (split == "heldout")
 
 
-def crbd(data: Path, det: Any, worst: list, split: str = "all") -> dict[str, float]:
+def _oracle(det: Any, label: np.ndarray) -> Any:
+    """``det``'s configuration with a segmenter that returns ``label`` (0/1, any size) at
+    the size it is asked for: the line stage on a perfect mask."""
+    import cv2
+
+    from agrihil.perception.rows_camera.detector import CameraRowDetector
+
+    def segment(rgb: np.ndarray) -> np.ndarray:
+        f = cv2.resize(label.astype(np.float32), (rgb.shape[1], rgb.shape[0]),
+                       interpolation=cv2.INTER_AREA)
+        return (f >= 0.5).astype(np.uint8) * 255
+
+    return CameraRowDetector(det.cfg, segment)
+
+
+def crbd(data: Path, det: Any, worst: list, split: str = "all",
+         oracle: bool = False) -> dict[str, float]:
     from agrihil.perception.rows_camera.formats import crbd_matrix, read_tmg
-    from agrihil.perception.rows_camera.rowdata import crbd_images
+    from agrihil.perception.rows_camera.rowdata import crbd_images, crbd_mask
     from agrihil.perception.rows_camera.scoring import crda
 
     root = data / "CRBD"
@@ -73,7 +93,7 @@ def crbd(data: Path, det: Any, worst: list, split: str = "all") -> dict[str, flo
         if rgb is None or p.stem not in sets:
             continue
         gt = np.loadtxt(item.label)
-        rows = det.rows(rgb)[0]
+        rows = (_oracle(det, crbd_mask(gt) == 1) if oracle else det).rows(rgb)[0]
         score = crda(crbd_matrix(rows, rgb.shape[1], rgb.shape[0]), gt)
         ours[sets[p.stem]].append(score)
         tmgem[sets[p.stem]].append(crda(read_tmg(root / "tmgem_results" / f"{p.stem}.tmg"), gt))
@@ -98,7 +118,8 @@ def crbd(data: Path, det: Any, worst: list, split: str = "all") -> dict[str, flo
 # --------------------------------------------------------------------------- CRDLD
 
 
-def crdld(data: Path, det: Any, worst: list | None, split: str = "all") -> dict[str, float]:
+def crdld(data: Path, det: Any, worst: list | None, split: str = "all",
+          oracle: bool = False) -> dict[str, float]:
     import cv2
 
     from agrihil.perception.rows_camera.rowdata import crdld_images
@@ -115,7 +136,7 @@ def crdld(data: Path, det: Any, worst: list | None, split: str = "all") -> dict[
             continue
         if lab.shape != rgb.shape[:2]:  # v1 labels are 256 × 256
             lab = cv2.resize(lab, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_NEAREST)
-        rows = det.rows(rgb)[0]
+        rows = (_oracle(det, lab > 127) if oracle else det).rows(rgb)[0]
         labels = label_rows(lab)
         scores.add(f"{ds}/{p.name}", rows, labels, 512.0 / rgb.shape[1])
         if worst is not None:
@@ -260,6 +281,8 @@ def camera_rows(
     worst_n: int = typer.Option(5, "--worst", help="Overlays per dataset"),
     split: str = typer.Option("heldout", "--split", help="Real images scored: heldout (never "
                               "trained on, see rowdata.py), train, or all"),
+    oracle: bool = typer.Option(False, "--oracle", help="Score the label masks through the "
+                                "line stage instead of the segmenter (real data only)"),
 ) -> None:
     """Seed 000 Tables 1–3 and CRBD's CRDA for the camera row detector."""
     from dataclasses import replace
@@ -278,6 +301,8 @@ def camera_rows(
     if sim_frames < 0 or not 0 < render_scale <= 1:
         raise UserError("--sim-frames must be >= 0 and --render-scale in (0, 1]")
     parts = [only] if only else list(PARTS)
+    if oracle:
+        parts = [p for p in parts if p != "tracking"]  # labels exist for the real images
     real = [p for p in parts if p in ("crbd", "crdld")]
     if real and not (data / "CRBD").is_dir():
         print(f"real data: not found at {data} (CRBD, CRDLD); {', '.join(real)} skipped — "
@@ -287,18 +312,24 @@ def camera_rows(
     figs = Figures("eval camera-rows", inputs={"method": method, "data": str(data),
                                                "parts": parts, "split": split,
                                                "sim_frames": sim_frames,
-                                               "render_scale": render_scale})
+                                               "render_scale": render_scale,
+                                               "oracle": oracle})
     worst: list = []
+
+    def detector(c: CameraRowsConfig) -> CameraRowDetector:
+        """The method's detector; with --oracle no network is built (labels stand in)."""
+        return CameraRowDetector(c, (lambda rgb: rgb[..., 0] * 0) if oracle else None)
+
     if "crbd" in parts:
-        for k, v in crbd(data, CameraRowDetector(cfg), worst, split).items():
+        for k, v in crbd(data, detector(cfg), worst, split, oracle).items():
             figs.add(k, v)
     if "crdld" in parts:
-        for k, v in crdld(data, CameraRowDetector(cfg), worst, split).items():
+        for k, v in crdld(data, detector(cfg), worst, split, oracle).items():
             figs.add(k, v)
         if ablation:
             for name, lc in ablation_configs(cfg.lines).items():
-                det = CameraRowDetector(replace(cfg, lines=lc))
-                for k, v in crdld(data, det, None, split).items():
+                det = detector(replace(cfg, lines=lc))
+                for k, v in crdld(data, det, None, split, oracle).items():
                     figs.add(k, v, method=f"ablation_{name}")
     if "tracking" in parts and sim_frames > 0:
         for sky in SKIES:
