@@ -184,8 +184,9 @@ def row_seg(
     n_held = Counter(s.name.split("/")[0] for s in held)
     cmd = "nice -n 10 python -m agrihil train row-seg " + " ".join(shlex.quote(a)
                                                                    for a in sys.argv[3:])
-    note = ("Runtime: TorchScript (traced, frozen) on the CPU; eager torch and TorchScript are "
-            "both timed by `benchmarks/bench_rows_camera.py`.")
+    note = ("Runtime: ONNX Runtime on the CPU (the network exported to ONNX when the segmenter "
+            "is built), TorchScript where onnxruntime is missing; eager torch, TorchScript, "
+            "ONNX Runtime and OpenCV DNN are timed by `benchmarks/bench_rows_camera.py`.")
     init_cmd = None
     if init is not None:
         import torch
