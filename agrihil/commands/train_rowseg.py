@@ -70,9 +70,9 @@ def _card(cmd: str, n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
         "# rowseg_deeplab — crop-row centre-line segmenter (seed 000 §2.3)",
         "",
         "DeepLabv3+ with a MobileNetV2 backbone (plain torch, `agrihil/perception/rows_camera/"
-        "deeplab.py`), two classes (background, row centre line), trained from scratch on "
-        "this CPU" + (" (warm-started from the first command's checkpoint)"
-                      if init_cmd is not None else "") +
+        "deeplab.py`), two classes (background, row centre line), trained on this CPU, "
+        + ("from scratch, then warm-started from that checkpoint (Rebuild)"
+           if init_cmd is not None else "from scratch") +
         ". Used by `method: deeplab` / `--method deeplab`.",
         "",
         "## Rebuild",
