@@ -212,3 +212,37 @@ def test_the_lane_locks_from_the_first_trusted_pose_while_the_vehicle_stands():
         assert sorted(r.point[1] for r in e.rows) == pytest.approx([-0.15, 0.15], abs=0.01)
         assert e.lateral_offset_m == pytest.approx(0.0, abs=0.01)
         assert e.heading_error_rad == pytest.approx(0.0, abs=1e-6)
+
+
+def _stand(det: LidarRowDetector, n: int, rows: dict[float, bool], weeds: tuple[float, ...],
+           x: float = 0.0) -> list:
+    """``n`` scans of a standing vehicle at ``x``: the same scan line, its weeds in every one."""
+    return [det.add_scan(i * 100_000_000, _scan(x + SCAN_AHEAD, rows, weeds=weeds), _pose(x))
+            for i in range(n)]
+
+
+def test_a_weed_on_a_standing_vehicles_scan_line_is_not_a_row():
+    """A paddy start: the weeder stands with a weed 4 cm left of its lane centre on the scan
+    line, seen as often as each row. The rows' phase is the one both rows share (the mean of
+    all points' phases put the left row's bin over the weed and the row between them)."""
+    det = LidarRowDetector(SEED_RIG)
+    standing = _stand(det, 12, {0.15: True, -0.15: True}, (0.04,))
+    valid = [r.estimate for r in standing if r.estimate.valid]
+    assert valid
+    for e in valid:
+        assert sorted(r.point[1] for r in e.rows) == pytest.approx([-0.15, 0.15], abs=0.01)
+        assert e.lateral_offset_m == pytest.approx(0.0, abs=0.01)
+
+
+def test_nothing_is_valid_before_both_rows_of_the_lane_are_seen_a_spacing_apart():
+    """Standing where the left row has a gap, the right row and a weed 19 cm apart are no lane;
+    driving on, the first valid estimate is the true pair."""
+    det = LidarRowDetector(SEED_RIG)
+    standing = _stand(det, 12, {0.15: False, -0.15: True}, (0.04,))
+    assert not any(r.estimate.valid for r in standing)
+    moving = [det.add_scan((12 + i) * 100_000_000, _scan(0.03 * i + SCAN_AHEAD,
+                                                         {0.15: True, -0.15: True}),
+                           _pose(0.03 * i)) for i in range(20)]
+    first = next(r.estimate for r in moving if r.estimate.valid)
+    assert sorted(r.point[1] for r in first.rows) == pytest.approx([-0.15, 0.15], abs=0.01)
+    assert first.lateral_offset_m == pytest.approx(0.0, abs=0.01)

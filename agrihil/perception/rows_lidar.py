@@ -16,7 +16,8 @@ Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
 3. **travel-path classification** (eqs. 10–11): dis = Y_V of each centre point in the current
    vehicle frame; label = the row bin of width line_space. The seed's eq. 11 assumes the path
    lies between two rows (bins centred on ±line_space/2 from the path). Here the bins are
-   centred on the rows' measured phase (circular mean of dis modulo line_space), taking the
+   centred on the rows' measured phase (the phase of dis modulo line_space most centre points
+   share within ``phase_tol_m``: the rows of a lane agree on it, a weed does not), taking the
    lane nearest the one seen before (0 at the start: the seed's bins), so a vehicle that
    drifts across the rows keeps its labels; centre points
    farther than w_l·line_space/2 from their bin's centre are inter-row noise and dropped;
@@ -24,8 +25,11 @@ Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
    are noise and dropped (scaled by ``t_number_ratio``, 0.5 by default: at the seed's 1.0 the
    weaker of two clean rows falls below the mean whenever no weed class lowers it);
 5. **a robust line per row**: ``cv2.fitLine`` with the Welsch M-estimator on the centre points
-   of the last ``window_m`` of travel (while they span less than ``min_row_span_m`` of it — the
-   vehicle standing at the start — the line along the heading through their median). The seed fits with "robust regression" that disregards
+   of the last ``window_m`` of travel, each scan line once (a standing vehicle's repeats of one
+   scan line would outweigh every other); while they span less than ``min_row_span_m`` of it
+   (1 m: a line over less, extrapolated the scan line's ~1.3 m back to base_link, crosses it
+   several cm off) the line along the heading through the median of the points on the row's
+   place from the phase. The seed fits with "robust regression" that disregards
    points with strong influence; a *redescending* M-estimator does exactly that (a Huber
    weight never reaches zero), fitLine minimises perpendicular distance (a row may lie at any
    angle in the world) and costs microseconds. Coordinates are scaled by ``robust_scale_m`` so
@@ -46,8 +50,12 @@ Before it, fusion's pose can be metres off (no heading yet); centre points place
 in the window and decide which lane step 3 locks onto, so the lane would depend on the start
 timing. Scans older than that pose are skipped and nothing is published for them (an invalid
 estimate would count as a failed frame for the safety supervisor); from it on the window fills
-from the seed's prior (lane 0: the path between two rows). Later untrusted spells (a GNSS
-outage) do not stop the detector: the jump check restarts the window where the pose jumps.
+from the seed's prior (lane 0: the path between two rows). Nothing is valid before the lane
+is locked: both its rows in the window at once, a row spacing apart (within
+(1 − w_l)·line_space); from then on one row alone guides too (a gap in the other). The weeder stands for its first
+seconds with a weed on its scan line: a single row then could be that weed. Later untrusted
+spells (a GNSS outage) do not stop the detector: the jump check restarts the window where the
+pose jumps, and the lane keeps its lock (the vehicle is moving: no scan line repeats).
 """
 
 from __future__ import annotations
@@ -90,10 +98,18 @@ class LidarRowsConfig:
     window_m: float = 2.0  # travel over which centre points feed the line fit
     min_line_points: int = 6
     # a row's centre points spanning less travel than this (the vehicle standing at the start)
-    # lie on a few scan lines across the rows: a fitted line would run along the scan line, so
-    # the row is taken parallel to the heading through the points' median instead
-    min_row_span_m: float = 0.3
+    # lie on a few scan lines across the rows: a fitted line would run along the scan line, or
+    # at 0.3 m of travel cross base_link, ~1.3 m behind the scan line, 5-10 cm off; so the row
+    # is taken parallel to the heading through the points' median instead
+    min_row_span_m: float = 1.0
     robust_scale_m: float = 0.01
+    # a centre point within this of a row's place, modulo the row spacing, is on the rows: the
+    # rows' phase is the one most centre points share (rows reinforce each other through the
+    # spacing, a weed between them does not), and a standing vehicle's row is its points there
+    phase_tol_m: float = 0.03
+    # a scan from within this of the last new scan line's origin sees the same ground again: its
+    # centre points count as support but not again in the line fit
+    repeat_step_m: float = 0.01
     max_jump_m: float = 0.05  # travel off the last scans' velocity that is a pose jump
     ground_band_m: float = 0.30  # |z| in base_link within which a point can be ground
     min_ground_points: int = 20  # fewer in a scan: "no ground"
@@ -189,12 +205,23 @@ def row_labels(dis: np.ndarray, line_space: float, lane_m: float = 0.0,
     return code
 
 
-def lane_of(dis: np.ndarray, line_space: float, previous_m: float) -> float:
+def densest(values: np.ndarray, tol_m: float, period: float | None = None) -> float:
+    """The value that most of ``values`` lie within ``tol_m`` of (circularly with ``period``),
+    refined by the mean of those; the first such value on a tie (deterministic)."""
+    v = np.sort(values if period is None else np.mod(values, period))
+    ext = v if period is None else np.concatenate([v - period, v, v + period])
+    support = np.searchsorted(ext, v + tol_m, "right") - np.searchsorted(ext, v - tol_m, "left")
+    best = float(v[int(np.argmax(support))])
+    off = v - best if period is None else np.mod(v - best + period / 2, period) - period / 2
+    return best + float(np.mean(off[np.abs(off) <= tol_m]))
+
+
+def lane_of(dis: np.ndarray, line_space: float, previous_m: float, tol_m: float) -> float:
     """The lane (mid-line between two rows) nearest ``previous_m``, from the rows' phase: the
-    circular mean of the centre points' dis modulo line_space (rows outnumber noise)."""
-    ang = 2 * math.pi * dis / line_space
-    phase = math.atan2(float(np.sin(ang).sum()), float(np.cos(ang).sum())) / (2 * math.pi) * line_space
-    lane0 = phase - line_space / 2
+    phase (dis modulo line_space) most centre points share within ``tol_m``. A mean over all
+    points (the circular mean) is pulled off the rows by a weed a standing vehicle sees in every
+    scan, and the lane with it (rows at +3.5/−16 cm instead of ±15 cm at a paddy start)."""
+    lane0 = densest(dis, tol_m, line_space) - line_space / 2
     return lane0 + round((previous_m - lane0) / line_space) * line_space
 
 
@@ -217,12 +244,20 @@ def robust_line(xy: np.ndarray, scale_m: float) -> tuple[np.ndarray, np.ndarray]
     return c + np.array([x0, y0], float) * scale_m, d / np.linalg.norm(d)
 
 
-def row_line(fwd: np.ndarray, dis: np.ndarray, cfg: LidarRowsConfig) -> tuple[np.ndarray, np.ndarray]:
-    """(point, unit direction) of one row in the vehicle frame: the robust line once its points
-    span ``min_row_span_m`` of travel, else the line along the heading through their median."""
+def row_line(fwd: np.ndarray, dis: np.ndarray, new: np.ndarray, place_m: float,
+             cfg: LidarRowsConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(point, unit direction) of one row in the vehicle frame: the robust line through the
+    points of new scan lines (``new``) once the points span ``min_row_span_m`` of travel, else
+    the line along the heading through the median of the points within ``phase_tol_m`` of the
+    row's place from the lane (``place_m``; all of them if none): the seed's bin is wide
+    enough to hold a weed beside the row, which a standing vehicle sees as often as the row."""
     if float(np.ptp(fwd)) < cfg.min_row_span_m:
-        return np.array([0.0, float(np.median(dis))]), np.array([1.0, 0.0])
-    return robust_line(np.column_stack([fwd, dis]), cfg.robust_scale_m)
+        on_row = np.abs(dis - place_m) <= cfg.phase_tol_m
+        return np.array([0.0, float(np.median(dis[on_row] if on_row.any() else dis))]), \
+            np.array([1.0, 0.0])
+    if np.count_nonzero(new) < 2:
+        new = np.ones(len(fwd), bool)
+    return robust_line(np.column_stack([fwd[new], dis[new]]), cfg.robust_scale_m)
 
 
 @dataclass
@@ -249,13 +284,16 @@ class LidarRowDetector:
         self.half_width_m = mount.l_y(th) if mount.sees_ground else math.nan  # L_Y: the part of the scan line used
         self.class_width_m = self.cfg.line_space_m * self.cfg.w_l  # T_lidar steps on the ground
         self.rolls: deque[float] = deque(maxlen=self.cfg.smoothing_terms)
-        # centre points in the world with the vehicle position they were seen from
-        self.history: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        # centre points in the world with the vehicle position they were seen from and whether
+        # that scan line is new ground (not a standing vehicle's repeat)
+        self.history: deque[tuple[np.ndarray, np.ndarray, bool]] = deque()
+        self._new_from: np.ndarray | None = None  # origin of the last new scan line
         self.lane_m = 0.0  # lateral offset of the lane the rows are binned around
         self._last_xy: np.ndarray | None = None
         self._last_ns = 0
         self._velocity: np.ndarray | None = None  # m/s between the last two scans
         self.resets = 0
+        self.locked = False  # both rows of a lane seen once, a row spacing apart
 
     def add_scan(self, stamp_ns: int, points_world: np.ndarray, pose: Pose) -> ScanResult:
         cfg = self.cfg
@@ -281,7 +319,7 @@ class LidarRowDetector:
                                      "(LiDAR pitched too high or wrong mount?)")
         line = near[np.abs(near[:, 1]) <= self.half_width_m]
         if len(line) == 0:  # ground, but none across the rows (a gap in the returns)
-            self.history.append((np.zeros((0, 2)), o[:2].copy()))
+            self.history.append((np.zeros((0, 2)), o[:2].copy(), False))
             return ScanResult(self._estimate(stamp_ns, r_yaw, o))
         a_x1 = smoothed_roll(list(self.rolls), cfg.k_a, cfg.smoothing_terms)  # eq. 6
         z_chai = self.half_width_m * abs(math.tan(a_x1))  # eq. 5
@@ -294,11 +332,19 @@ class LidarRowDetector:
         cen = centre_points(plant[:, 1], plant[:, 0], self.class_width_m, cfg.class_gap_m)
         if len(cen):
             cw = np.column_stack([cen[:, 0], cen[:, 1], np.zeros(len(cen))]) @ r_yaw.T + o
-            self.history.append((cw[:, :2], o[:2].copy()))
+            self.history.append((cw[:, :2], o[:2].copy(), self._is_new(o[:2])))
         while self.history and np.linalg.norm(self.history[0][1] - o[:2]) > cfg.window_m:
             self.history.popleft()
         est = self._estimate(stamp_ns, r_yaw, o)
         return ScanResult(est, zt, z_chai, a_x1, len(plant), cen)
+
+    def _is_new(self, xy: np.ndarray) -> bool:
+        """Whether a scan from ``xy`` sees new ground: ``repeat_step_m`` from the last new one."""
+        if self._new_from is not None and \
+                np.linalg.norm(xy - self._new_from) < self.cfg.repeat_step_m:
+            return False
+        self._new_from = xy.copy()
+        return True
 
     def _check_jump(self, stamp_ns: int, xy: np.ndarray) -> None:
         """A pose that jumps (a GNSS fix re-converging) would smear the centre points seen
@@ -312,6 +358,7 @@ class LidarRowDetector:
             if self._velocity is not None and \
                     np.linalg.norm(step - self._velocity * dt) > self.cfg.max_jump_m:
                 self.history.clear()
+                self._new_from = None
                 self.lane_m = 0.0
                 self.resets += 1
             if dt > 0:
@@ -324,6 +371,7 @@ class LidarRowDetector:
         if not self.history:
             return RowEstimate(stamp_ns, "lidar", (), False)
         world = np.concatenate([h[0] for h in self.history])
+        new = np.concatenate([np.full(len(h[0]), h[2]) for h in self.history])
         # eq. 10: dis = Y_V, in the current vehicle frame (planar part of the rotation)
         yaw = math.atan2(r_wv[1, 0], r_wv[0, 0])
         c, s = math.cos(yaw), math.sin(yaw)
@@ -331,14 +379,17 @@ class LidarRowDetector:
         fwd = rel[:, 0] * c + rel[:, 1] * s
         dis = -rel[:, 0] * s + rel[:, 1] * c
         half = cfg.line_space_m / 2
-        self.lane_m = lane_of(dis, cfg.line_space_m, self.lane_m)
+        if len(dis) == 0:
+            return RowEstimate(stamp_ns, "lidar", (), False)
+        self.lane_m = lane_of(dis, cfg.line_space_m, self.lane_m, cfg.phase_tol_m)
         codes = row_labels(dis, cfg.line_space_m, self.lane_m, self.class_width_m / 2)  # eq. 11
         rows: list[RowLine] = []
         for lab in sorted(keep_rows(codes, cfg.t_number_ratio), key=lambda k: abs(half + k * cfg.line_space_m)):
             sel = codes == 2 * lab
             if np.count_nonzero(sel) < cfg.min_line_points:
                 continue
-            p, d = row_line(fwd[sel], dis[sel], cfg)
+            place = self.lane_m + half + lab * cfg.line_space_m  # eq. 11's bin centre
+            p, d = row_line(fwd[sel], dis[sel], new[sel], place, cfg)
             if d[0] < 0:
                 d = -d
             if abs(d[0]) < 1e-6:
@@ -354,7 +405,7 @@ class LidarRowDetector:
         half = self.cfg.line_space_m / 2
         left = min((r for r in rows if r.point[1] >= 0), key=lambda r: r.point[1], default=None)
         right = max((r for r in rows if r.point[1] < 0), key=lambda r: r.point[1], default=None)
-        if left is None and right is None:
+        if left is None and right is None or not self._lock(left, right):
             return RowEstimate(stamp_ns, "lidar", tuple(rows), False)
         if left is not None and right is not None:
             off = 0.5 * (left.point[1] + right.point[1])
@@ -367,6 +418,17 @@ class LidarRowDetector:
         return RowEstimate(stamp_ns, "lidar", tuple(rows), True, lateral_offset_m=off,
                            heading_error_rad=head,
                            steering_command=float(np.clip(off + 2.0 * math.tan(head), -1, 1)))
+
+    def _lock(self, left: RowLine | None, right: RowLine | None) -> bool:
+        """Whether the lane is locked: from the first scan with both its rows in the window a
+        row spacing apart (within the seed's variation, (1 − w_l)·line_space) on. Before it, one
+        row alone may be a weed the standing vehicle sees in every scan, and the lateral offset
+        taken from it half a spacing off that weed steers the vehicle onto a row."""
+        if not self.locked and left is not None and right is not None:
+            space = self.cfg.line_space_m
+            gap = left.point[1] - right.point[1]
+            self.locked = abs(gap - space) <= (1 - self.cfg.w_l) * space
+        return self.locked
 
 
 def _heading(r: RowLine) -> float:
