@@ -5,7 +5,7 @@ on its scan line 4 cm left of the lane centre, between the rows at ±15 cm. Seen
 gathered as much support as a row: the rows' phase (then a mean over all centre points) locked
 onto it and the weed, reported as the left row at +3.5 cm, gave a −6 cm lateral offset until
 3.2 s (6.7 s in one real-time run, the weeder 14.7 cm across a row by then). Once moving, a line
-fitted to 0.3 m of travel and extrapolated 1 m back to base_link crossed it 10 cm off."""
+fitted to 0.3 m of travel and extrapolated ~1.3 m back to base_link crossed it 5 cm off."""
 
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from agrihil.sim.sensors import UNIX_AT_START_NS
 from agrihil.sim.truth import TruthPublisher
 from agrihil.stack import build_pipelines, control_components
 
-# the weeder stands until ~2 s and has a line fit (0.3 m of travel) from 2.7 s: 3.5 s shows both
+# the weeder stands until ~2 s, then sets off: 3.5 s holds the weed lock (to 3.2 s) and a line
+# fitted to 0.3 m of travel (from 2.7 s)
 DURATION_S = 3.5
 
 

@@ -27,9 +27,10 @@ Per scan line (one URG-04LX frame of fusion's ``/fusion/lidar_cloud``):
 5. **a robust line per row**: ``cv2.fitLine`` with the Welsch M-estimator on the centre points
    of the last ``window_m`` of travel, each scan line once (a standing vehicle's repeats of one
    scan line would outweigh every other); while they span less than ``min_row_span_m`` of it
-   (1 m: a line over less, extrapolated the scan line's ~1.3 m back to base_link, crosses it
-   several cm off) the line along the heading through the median of the points on the row's
-   place from the phase. The seed fits with "robust regression" that disregards
+   (0.6 m: a line over 0.3 m, extrapolated the scan line's ~1.3 m back to base_link, crossed
+   it 5 cm off at a paddy start; 1 m hides the heading error longer, RMS +1 cm at 1 m/s) the
+   line along the heading through the median of the points on the row's place from the
+   phase. The seed fits with "robust regression" that disregards
    points with strong influence; a *redescending* M-estimator does exactly that (a Huber
    weight never reaches zero), fitLine minimises perpendicular distance (a row may lie at any
    angle in the world) and costs microseconds. Coordinates are scaled by ``robust_scale_m`` so
@@ -99,9 +100,9 @@ class LidarRowsConfig:
     min_line_points: int = 6
     # a row's centre points spanning less travel than this (the vehicle standing at the start)
     # lie on a few scan lines across the rows: a fitted line would run along the scan line, or
-    # at 0.3 m of travel cross base_link, ~1.3 m behind the scan line, 5-10 cm off; so the row
-    # is taken parallel to the heading through the points' median instead
-    min_row_span_m: float = 1.0
+    # at 0.3 m of travel cross base_link, ~1.3 m behind the scan line, 5 cm off; so the row is
+    # taken parallel to the heading through the points' median instead
+    min_row_span_m: float = 0.6
     robust_scale_m: float = 0.01
     # a centre point within this of a row's place, modulo the row spacing, is on the rows: the
     # rows' phase is the one most centre points share (rows reinforce each other through the
