@@ -3,7 +3,8 @@
 
 Every frame is segmented, measured and tracked (Algorithm 1, dynamic radius with reprojection
 by default, seed 002's choice for its monitoring runs). Each tracklet that counts is published
-once, when it ends: a PointCloud in the world (points = world position of the object,
+once, when it ends, its sub-class decided over the track from its colour and size against the
+crop tracks counted so far (subclass.py): a PointCloud in the world (points = world position of the object,
 intensities = its median visible area m², labels = ``CLASS_CODES`` of its sub-class).
 
 Frames wait (up to ``max_wait_s``) for a pose at or after their stamp: fusion's pose lags real
@@ -32,6 +33,7 @@ from agrihil.messages import (DiagnosticLevel, Odometry, PointCloud, Pose, PoseE
                               camera_optical_to_base)
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections
 from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Segmenter
+from agrihil.perception.monitoring.subclass import SubClassifier
 from agrihil.perception.monitoring.tracker import Tracker, TrackerConfig, Tracklet
 from agrihil.runtime import Component
 
@@ -84,6 +86,7 @@ class MonitoringComponent(Component):
         self.tracker: Tracker | None = None
         self.frames = 0
         self.counts = {"no_pose": 0, "no_odom": 0, "counted": 0}
+        self.sub_classes = SubClassifier()  # the crop reference grows with the counted tracks
 
     def on_start(self) -> None:
         self.subscribe(POSE_TOPIC, self._on_pose)
@@ -153,6 +156,8 @@ class MonitoringComponent(Component):
 
     def _publish(self, stamp_ns: int, tracks: list[Tracklet]) -> None:
         if tracks:
+            self.sub_classes.observe(tracks)
+            self.sub_classes.decide(tracks)
             self.counts["counted"] += len(tracks)
             self.publish(PLANTS_TOPIC, tracklet_cloud(stamp_ns, tracks))
 

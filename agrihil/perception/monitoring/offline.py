@@ -12,6 +12,7 @@ from agrihil.messages import RgbdFrame, camera_optical_to_base
 from agrihil.perception.monitoring.measure import FilterConfig, measure, passes
 from agrihil.perception.monitoring.segmenter import Segmenter
 from agrihil.perception.monitoring.splits import merge_split_plants
+from agrihil.perception.monitoring.subclass import decide_run
 from agrihil.perception.monitoring.tracker import (CRITERIA, Detection, Tracker, TrackerConfig,
                                                    Tracklet)
 
@@ -80,10 +81,12 @@ class OfflineMonitor:
 
     def counted(self) -> dict[str, list[Tracklet]]:
         """Every run's counted tracklets, once the stream has ended, each plant the segmenter
-        cut in pieces counted once (splits.py)."""
+        cut in pieces counted once (splits.py), each plant's sub-class decided over its track
+        (subclass.py)."""
         for t in self.trackers.values():
             t.close()
-        return {name: merge_split_plants(t.counted()) for name, t in self.trackers.items()}
+        return {name: decide_run(merge_split_plants(t.counted()))
+                for name, t in self.trackers.items()}
 
 
 def majority_id(ids: np.ndarray, min_share: float = 0.5) -> int:

@@ -28,7 +28,9 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
    row), carried from the last frame with at least ``ref_min_plants`` of them. This replaced
    a fixed ratio (0.70), which the light and white balance move: after the simulator's camera
    realism change the maize crop sits at 0.76 (weeds 0.83, strawberry crop 0.76, weeds 0.90)
-   and every plant was a weed (held-out maize seed 12: 4 of 89 plants counted).
+   and every plant was a weed (held-out maize seed 12: 4 of 89 plants counted). Each mask
+   keeps its ratio (``Instance.colour_rel``): a counted track's class is then decided from its
+   colour and its size together (subclass.py).
 """
 
 from __future__ import annotations
@@ -47,14 +49,16 @@ PLANT, FRUIT = "plant", "fruit"
 
 @dataclass
 class Instance:
-    """One segmented object: its pixels (sorted linear indices into the image, row-major) and
-    classes."""
+    """One segmented object: its pixels (sorted linear indices into the image, row-major),
+    classes and, for a plant the classical segmenter found, its median R/G over the crop's
+    (step 4; NaN: no colour measured)."""
 
     pixels: np.ndarray
     width: int
     super_class: str
     sub_class: str
     score: float = 1.0
+    colour_rel: float = float("nan")
 
     @property
     def u(self) -> np.ndarray:
@@ -111,8 +115,8 @@ class ClassicalSegmenter:
         w = frame.rgb.shape[1]
         plants = [(pix, _rg(rgb, pix)) for pix in self._instances(veg, frame, ground)]
         ref = self._crop_rg_of([rg for _, rg in plants])
-        out = [Instance(pix, w, PLANT, "weed" if rg > self.cfg.weed_rg_rel * ref else "crop")
-               for pix, rg in plants]
+        out = [Instance(pix, w, PLANT, "weed" if rg > self.cfg.weed_rg_rel * ref else "crop",
+                        colour_rel=rg / ref) for pix, rg in plants]
         for pix in self._instances(fruit, frame, ground):
             out.append(Instance(pix, w, FRUIT, "ripe" if _rg(rgb, pix) > self.cfg.turning_rg_ratio
                                 else "turning"))

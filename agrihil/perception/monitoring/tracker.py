@@ -71,12 +71,18 @@ class Tracklet:
     id: int
     last_frame: int  # the tracker's frame count when it was last updated
     detections: list[Detection] = field(default_factory=list)
+    # classes decided over the whole track (subclass.py), which override the masks' vote
+    decided: dict[str, str] = field(default_factory=dict)
 
     @property
     def last(self) -> Detection:
         return self.detections[-1]
 
     def majority(self, attr: str) -> str:
+        """The track's class: its decided one, else the masks' vote."""
+        return self.decided.get(attr) or self.vote(attr)
+
+    def vote(self, attr: str) -> str:
         """The most frequent value; a tie goes to the value seen first (``max`` over a set
         broke it by string hash, which Python salts per process: two runs of one recording
         could count a plant as crop and as weed)."""

@@ -1,0 +1,105 @@
+"""A counted plant's sub-class (crop or weed) decided once over its whole track, from its colour
+and its size.
+
+The segmenter labels each mask by colour alone (segmenter step 4: R/G above 1.07 × the frame's
+crop), and a track took the majority of its masks' labels. Colour alone does not separate the
+simulated crop from its weeds: over the counted tracks of the four recordings measured (maize
+seeds 12 and 2, rice-paddy 11, strawberry 13) the crop's median R/G reaches 1.065–1.076 × the
+crop reference at its 95th percentile, while the weeds start at 0.99–1.08 at their 5th; the
+vote got 8, 14, 16 and 2 of those tracks wrong. Size does separate them: a weed's median visible
+area is 0.16–0.25 × the crop's (its 95th percentile 0.15–0.5, rice 1.5), a crop's 5th
+percentile 0.4–0.6 ×. So each counted plant track scores
+
+    s = (c − 1) − ``area_weight`` · ln(A / A_crop)
+
+with c its median R/G over the crop reference (``Instance.colour_rel``), A its median visible
+area (eq. 5) and A_crop the median area of the tracks whose masks' vote says crop (the crop
+outnumbers the weeds, so a few weeds among them move the median little); the track is a weed
+when s > ``threshold``. A crop-sized plant is a weed from c > 1.13, one a fifth of the crop's
+size from c > 1.03. ``area_weight`` 0.06 and ``threshold`` 0.13 sit in the middle of the
+values with no wrong track on maize seed 12 (full frames and five-frame skips); held out,
+maize seed 2 drops from 14 wrong tracks to 5, rice-paddy 11 from 16 to 3, strawberry 13 from
+2 to 1. No truth enters: the reference is the run's own tracks.
+
+Live (the ``monitoring`` pipeline publishes a track when it ends) A_crop is the median over
+the tracks counted so far; until ``min_reference`` tracks have voted crop, the vote stands.
+Fruit tracks, masks without a colour (a learned segmenter) and tracks whose masks mostly fail
+the depth filter (eq. 9: their areas come from too few depth pixels) keep the vote.
+
+Hand-written: two features and one linear boundary, fitted by a grid search on one seed; a
+learned classifier (scikit-learn) would need more labelled recordings than the four there are.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agrihil.perception.monitoring.segmenter import PLANT
+from agrihil.perception.monitoring.tracker import Tracklet
+
+
+@dataclass
+class SubClassConfig:
+    area_weight: float = 0.06
+    threshold: float = 0.13
+    min_reference: int = 5  # crop-voted tracks before their median area is the reference
+
+
+def track_features(t: Tracklet, min_share_pct: float = 50.0) -> tuple[float, float]:
+    """(median colour over the crop reference, median visible area m²) over a track's masks
+    whose depth share passes eq. 9 (an area from holes in the depth is no size); NaN colour
+    when under half of its masks pass or none has a colour."""
+    dets = [d for d in t.detections if d.depth_share_pct > min_share_pct]
+    colour = [d.instance.colour_rel for d in dets]
+    if 2 * len(dets) < len(t.detections) or not np.isfinite(colour).any():
+        return float("nan"), float(np.median([d.area_m2 for d in t.detections]))
+    return float(np.nanmedian(colour)), float(np.median([d.area_m2 for d in dets]))
+
+
+def weed_score(colour_rel: float, area_m2: float, crop_area_m2: float,
+               cfg: SubClassConfig) -> float:
+    """s of the module doc; above ``cfg.threshold``: a weed."""
+    return (colour_rel - 1.0) - cfg.area_weight * float(np.log(max(area_m2, 1e-9) / crop_area_m2))
+
+
+@dataclass
+class SubClassifier:
+    """Decides the sub-class of counted plant tracks (module doc); ``decide`` sets each track's
+    ``sub_class`` decision, which its ``majority("sub_class")`` then returns."""
+
+    cfg: SubClassConfig = field(default_factory=SubClassConfig)
+    crop_areas: list[float] = field(default_factory=list)
+
+    def observe(self, tracks: list[Tracklet]) -> None:
+        """Adds the areas of the tracks whose masks' vote says crop to the reference."""
+        for t in tracks:
+            if _plant(t) and t.vote("sub_class") == "crop":
+                self.crop_areas.append(track_features(t)[1])
+
+    def decide(self, tracks: list[Tracklet]) -> list[Tracklet]:
+        """Sets the sub-class of each plant track (when a reference and a colour exist);
+        returns ``tracks``."""
+        if len(self.crop_areas) < self.cfg.min_reference:
+            return tracks
+        ref = float(np.median(self.crop_areas))
+        for t in tracks:
+            if not _plant(t):
+                continue
+            colour, area = track_features(t)
+            if np.isfinite(colour):
+                weed = weed_score(colour, area, ref, self.cfg) > self.cfg.threshold
+                t.decided["sub_class"] = "weed" if weed else "crop"
+        return tracks
+
+
+def decide_run(tracks: list[Tracklet], cfg: SubClassConfig | None = None) -> list[Tracklet]:
+    """A whole run's counted tracks, the reference taken over all of them (offline)."""
+    c = SubClassifier(cfg or SubClassConfig())
+    c.observe(tracks)
+    return c.decide(tracks)
+
+
+def _plant(t: Tracklet) -> bool:
+    return t.majority("super_class") == PLANT

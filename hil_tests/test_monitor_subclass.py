@@ -1,0 +1,82 @@
+"""A counted plant's crop/weed class is decided over its track from colour and size
+(perception/monitoring/subclass.py): a small weed whose masks look crop-coloured counts as a
+weed, a large crop whose masks look weed-tinted counts as crop, in the offline report and on
+the live pipeline's path."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from agrihil.messages import CameraIntrinsics
+from agrihil.perception.monitoring.measure import FilterConfig
+from agrihil.perception.monitoring.offline import OfflineMonitor, Run
+from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Instance
+from agrihil.perception.monitoring.subclass import SubClassifier
+from agrihil.perception.monitoring.tracker import Detection, Tracker, TrackerConfig, Tracklet
+
+W, H = 160, 120
+K = CameraIntrinsics(W, H, 100.0, 100.0, 80.0, 60.0)
+
+
+def _track(tid: int, colour_rel: float, area_cm2: float, start: int) -> Tracklet:
+    """Twelve masks of one plant; the segmenter's per-mask label comes from colour alone
+    (weed above 1.07 × the crop's R/G), as ``ClassicalSegmenter`` labels them."""
+    sub = "weed" if colour_rel > 1.07 else "crop"
+    dets = []
+    for n in range(12):
+        pix = np.arange(10 * W + 10, 10 * W + 30, dtype=np.int64)
+        inst = Instance(pix, W, "plant", sub, colour_rel=colour_rel)
+        dets.append(Detection(inst, (start + n) * 100_000_000, np.ones(len(pix)),
+                              area_cm2 * 1e-4, 100.0, np.array([tid * 0.3, 0.0, 0.0]),
+                              np.eye(4)))
+    return Tracklet(tid, start + 12, dets)
+
+
+def _field() -> list[Tracklet]:
+    """Six crops of ~180 cm², a 30 cm² weed whose masks read 1.05 (crop-coloured) and a
+    200 cm² crop whose masks read 1.09 (weed-tinted); each track in its own time span, so
+    none are pieces of one plant."""
+    crops = [_track(i, 0.97 + 0.01 * i, 170 + 5 * i, 20 * i) for i in range(6)]
+    return crops + [_track(10, 1.05, 30, 200), _track(11, 1.09, 200, 220)]
+
+
+def _classes(tracks: list[Tracklet]) -> dict[int, str]:
+    return {t.id: t.majority("sub_class") for t in tracks}
+
+
+def test_offline_report_calls_the_small_crop_coloured_track_a_weed_and_the_large_tinted_one_crop(
+) -> None:
+    mon = OfflineMonitor(ClassicalSegmenter(), [Run("dynamic_radius_reprojection")],
+                         FilterConfig())
+    tracker = Tracker(TrackerConfig(), K, np.eye(4))
+    tracker.finished = _field()
+    mon.trackers = {"dynamic_radius_reprojection": tracker}
+    classes = _classes(mon.counted()["dynamic_radius_reprojection"])
+    assert classes[10] == "weed" and classes[11] == "crop"
+    assert [classes[i] for i in range(6)] == ["crop"] * 6
+
+
+def test_live_decisions_wait_for_a_crop_reference_and_keep_fruit_colourless_and_holed_tracks(
+) -> None:
+    field = _field()
+    live = SubClassifier()
+    first = field[:2] + [field[6]]  # two crops and the weed: too few crops for a reference
+    live.observe(first)
+    live.decide(first)
+    assert _classes(first)[10] == "crop"  # the masks' vote stands
+    rest = field[2:6] + [field[7]]
+    live.observe(rest)
+    live.decide(rest)
+    assert _classes(rest)[11] == "crop"
+    weed = _track(12, 1.05, 30, 300)
+    fruit = _track(13, 1.05, 30, 320)
+    for d in fruit.detections:
+        d.instance.super_class, d.instance.sub_class = "fruit", "ripe"
+    blind = _track(14, float("nan"), 30, 340)  # a learned segmenter's masks: no colour
+    holes = _track(15, 1.05, 30, 360)  # most masks fail eq. 9: their area is no size
+    for d in holes.detections[:8]:
+        d.depth_share_pct = 20.0
+    late = [weed, fruit, blind, holes]
+    live.observe(late)
+    live.decide(late)
+    assert _classes(late) == {12: "weed", 13: "ripe", 14: "crop", 15: "crop"}
