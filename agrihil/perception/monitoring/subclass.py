@@ -21,6 +21,16 @@ values with no wrong track on maize seed 12 (full frames and five-frame skips); 
 maize seed 2 drops from 14 wrong tracks to 5, rice-paddy 11 from 16 to 3, strawberry 13 from
 2 to 1. No truth enters: the reference is the run's own tracks.
 
+Counts per row (μNAE, dynamic radius with reprojection, depth filter on; seed 12 fitted, the
+others held out): rice-paddy 11 0.071 → 0.009, strawberry 13 0.077 → 0.052, with five-frame
+skips maize 2 0.068 → 0.042, rice 0.089 → 0.034, strawberry 0.103 → 0.077; the mean of the
+four 0.070 → 0.057 (skips 0.079 → 0.056). Maize gets worse (seed 12 0.052 → 0.076, skips
+0.055 → 0.069; seed 2 0.079 → 0.090): its weeds counted as crop had
+cancelled plants missed as too short and doubles in the same rows (seed 12: no plant is now of
+the wrong class, 79 → 83 right, and the misses and doubles are what is left). Without the depth
+filter rice counts more than before (0.145 → 0.182): those runs already overcount, and the crops
+the vote called weeds had hidden part of it (strawberry 0.253 → 0.279).
+
 Live (the ``monitoring`` pipeline publishes a track when it ends) A_crop is the median over
 the tracks counted so far; until ``min_reference`` tracks have voted crop, the vote stands.
 Fruit tracks, masks without a colour (a learned segmenter) and tracks whose masks mostly fail
