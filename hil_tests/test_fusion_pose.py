@@ -19,6 +19,13 @@ LEVER = (0.0, 0.0, 1.5)  # rice_weeder.yaml gnss mount
 OUTAGE_DRIFT_BOUND_M = 0.15
 
 
+def _fix_only_pose(**kw):
+    """Fusion's pose from fixes (and odometry) alone: no IMU, no receiver heading."""
+    from agrihil.fusion.components import PoseComponent
+    return PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix", heading_topic=None,
+                         estimator=PoseEstimator(), projection=LocalProjection(Projection()), **kw)
+
+
 def run_filter(outage: tuple[float, float] | None, seconds: float = 60.0, seed: int = 2,
                odom_scale: float = 1.03, gyro_bias_deg_s: float = 0.3, forget: bool = False):
     rng = np.random.default_rng(seed)
@@ -196,7 +203,6 @@ def test_single_fixes_do_not_start_the_filter_and_a_better_fix_re_anchors_it():
 def test_projection_origin_is_the_first_best_fix_of_the_first_seconds():
     """Replays of the same data put the world frame in the same place: not on the first
     (single) fix, but on the first fix of the best quality seen within the window."""
-    from agrihil.fusion.components import PoseComponent
     from agrihil.messages import GnssFix
     from agrihil.runtime import DIAGNOSTICS_TOPIC, Component, Runtime
 
@@ -216,9 +222,7 @@ def test_projection_origin_is_the_first_best_fix_of_the_first_seconds():
     diags = []
     rt.bus.subscribe(DIAGNOSTICS_TOPIC, diags.append)
     rt.add(Receiver("gnss"))
-    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
-                                heading_topic=None, estimator=PoseEstimator(),
-                                projection=LocalProjection(Projection()), origin_window_s=4.0))
+    comp = rt.add(_fix_only_pose(origin_window_s=4.0))
     rt.run_for(6.0)
     rt.stop()
     assert comp.origin_fix is not None and comp.origin_fix.quality == FixQuality.RTK_FLOAT
@@ -231,7 +235,7 @@ def test_projection_origin_is_the_first_best_fix_of_the_first_seconds():
 def test_no_predicted_pose_and_nothing_held_for_it_before_the_filter_starts():
     """Odometry alone never starts the filter (no fix): no /fusion/pose/predicted, and the
     inputs the fork would run ahead on are not kept (they would pile up for the whole run)."""
-    from agrihil.fusion.components import PREDICTED_POSE_TOPIC, PoseComponent
+    from agrihil.fusion.components import PREDICTED_POSE_TOPIC
     from agrihil.messages import Odometry
     from agrihil.runtime import Component, Runtime
 
@@ -243,9 +247,7 @@ def test_no_predicted_pose_and_nothing_held_for_it_before_the_filter_starts():
     got = []
     rt.bus.subscribe(PREDICTED_POSE_TOPIC, got.append)
     rt.add(Wheels("wheels"))
-    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
-                                heading_topic=None, estimator=PoseEstimator(),
-                                projection=LocalProjection(Projection())))
+    comp = rt.add(_fix_only_pose())
     rt.run_for(3.0)
     rt.stop()
     assert got == [] and comp._ahead == []
@@ -255,7 +257,7 @@ def _late_fix_run(late_from_s: float | None):
     """Fixes at 10 Hz along a northward track at 0.5 m/s with odometry at 50 Hz; from
     ``late_from_s`` for 0.5 s each fix reaches fusion 0.4 s after its stamp (beyond the
     0.15 s reorder window), as on a host whose loop was busy."""
-    from agrihil.fusion.components import POSE_TOPIC, PoseComponent
+    from agrihil.fusion.components import POSE_TOPIC
     from agrihil.geodesy import LocalProjection
     from agrihil.messages import GnssFix
     from agrihil.runtime import Component, Runtime
@@ -277,9 +279,7 @@ def _late_fix_run(late_from_s: float | None):
     poses = []
     rt.bus.subscribe(POSE_TOPIC, poses.append)
     rt.add(Rover("rover"))
-    comp = rt.add(PoseComponent(imu_topic="", fix_topic="/fusion/sync/gnss/fix",
-                                heading_topic=None, estimator=PoseEstimator(),
-                                projection=LocalProjection(Projection())))
+    comp = rt.add(_fix_only_pose())
     rt.run_for(6.0)
     rt.stop()
     return comp, {p.stamp_ns: p for p in poses}
