@@ -186,3 +186,40 @@ def test_tpdo_that_stops_times_out_after_the_configured_periods(rig):
     assert status and status[-1].value("reason").startswith("node 2: no TPDO for")
     r.emu.clear()
     _reset_and_enable(r)
+
+
+def test_a_power_on_boot_up_handled_after_the_boot_is_not_a_reboot(rig):
+    """The live start-up race, in lockstep: the drive powers on after the driver started, so
+    its boot-up frame arrives before the driver's boot runs but is handled after it (queued
+    behind the boot). Stamped when handled, it looked like a reboot after the boot (old code:
+    "node 2 rebooted (boot-up message)" at once); stamped when received, it is the one the
+    boot answered."""
+    r = rig("cia402", driver_first=True)
+    r.rt.run_for(0.2)
+    r.hold(0.3, ch1=1.0)
+    assert not _said(r, "rebooted") and not _said(r, "configuring it again")
+    assert r.drv.counts["boot_up_before_boot"] == 1
+    assert r.last().state == DriveState.ENABLED and not r.last().faults
+    assert r.last().velocity_rad_s == pytest.approx(1.0, abs=0.01)
+    r.emu.inject("reboot")  # a boot-up received after the boot is still a reboot
+    r.hold(0.1, ch1=1.0)
+    assert _fault_states(r, "node 2 rebooted (boot-up message)")
+
+
+def test_a_live_frame_is_stamped_with_its_receive_time_not_its_handling_time():
+    """python-can's receive timestamp (Unix time) on the runtime's clock: a frame received
+    0.2 s ago is 0.2 s old however late it is handled; a stamp from an adapter's own clock
+    (not Unix time) falls back to now."""
+    from agrihil.drivers.canopen_motor.bus import CanPort
+
+    rt = Runtime("live")
+    port = CanPort(rt, "can://virtual/agrihil_test_rx_stamp", publish_raw=False)
+    try:
+        before = rt.clock.now_ns()
+        stamped = port.rx_ns(time.time() - 0.2)
+        after = rt.clock.now_ns()
+        assert before - 0.25e9 <= stamped <= after - 0.2e9
+        t = rt.clock.now_ns()
+        assert t <= port.rx_ns(12.5) <= rt.clock.now_ns()  # hardware clock: 12.5 s after boot
+    finally:
+        port.close()

@@ -39,7 +39,8 @@ class Rig:
     """One lockstep runtime with a driver and its emulator on can0, and what they publish."""
 
     def __init__(self, kind: str = "cia402", url: str = "can://socketcan/can0?bitrate=500000",
-                 rt_mode: str = "lockstep", source=None, **opts) -> None:
+                 rt_mode: str = "lockstep", source=None, driver_first: bool = False,
+                 **opts) -> None:
         base = dict(SERVO if kind == "cia402" else RQ)
         base.update(opts)
         self.dev = Device(driver=kind, url=url, options=base)
@@ -50,8 +51,11 @@ class Rig:
         self.rt.bus.subscribe("/m/state", self.states.append)
         self.rt.bus.subscribe("/diagnostics", self.diags.append)
         self.rt.bus.subscribe("/can0/raw", self.raw.append)
+        if driver_first:  # the device powers on after the driver started (its boot queued)
+            self.drv = self.rt.add(build_driver("m", self.dev))
         self.emu = self.rt.add(build_emulator("m_emu", self.dev, source))
-        self.drv = self.rt.add(build_driver("m", self.dev))
+        if not driver_first:
+            self.drv = self.rt.add(build_driver("m", self.dev))
 
     def command(self, value: float, channel: int = 1, mode=MotorMode.VELOCITY) -> None:
         self.rt.bus.publish("/m/command", MotorCommand(self.rt.clock.now_ns(), "m", channel,

@@ -33,6 +33,7 @@ a reader wakes is the OS scheduler's, not the simulation's.
 from __future__ import annotations
 
 import threading
+import time
 import weakref
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,6 +50,9 @@ CAN_ERR_BUSOFF = 0x40  # SocketCAN error-frame class bits (linux/can/error.h)
 CAN_ERR_CRTL = 0x04  # controller problems, detail in data[1]
 CAN_ERR_CRTL_PASSIVE = 0x30  # data[1]: RX (0x10) or TX (0x20) error-passive
 SDO_TIMEOUT_LOCKSTEP_S = 0.002  # an answer is there at once or never; do not wait on the wall
+# a receive stamp older than this (or from the future) is not on the host's Unix clock: an
+# adapter's own hardware clock, so the frame is stamped when it is handed to us instead
+RX_STAMP_MAX_AGE_S = 10.0
 
 
 @dataclass(frozen=True)
@@ -349,6 +353,22 @@ class CanPort:
                 self.sync_count += 1
             except can.CanError:
                 pass  # counted in tx_errors by the send wrapper
+
+    def rx_ns(self, timestamp: float) -> int:
+        """When a frame arrived, on the runtime's clock. Call it where the frame is handed in
+        (canopen's thread live, the sender's call in lockstep), not in a handler the scheduler
+        runs later: a loop busy for 100 ms (a drive's SDO boot) would stamp it that late.
+
+        Live, python-can's receive ``timestamp`` is Unix time (the kernel's for SocketCAN, the
+        send for the virtual bus), so the frame's age now is ``time.time() − timestamp``.
+        Lockstep delivers inside the sender's call: now."""
+        now = self.rt.clock.now_ns()
+        if self.lockstep:
+            return now
+        age = time.time() - timestamp
+        if not -0.05 <= age <= RX_STAMP_MAX_AGE_S:
+            return now
+        return now - int(max(0.0, age) * 1e9)
 
     def sdo_timeout(self) -> float | None:
         return SDO_TIMEOUT_LOCKSTEP_S if self.lockstep else None

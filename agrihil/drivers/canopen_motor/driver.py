@@ -36,7 +36,10 @@ next MotorState (published at once, not at the next cycle) and an ERROR Diagnost
 explicit ``fault_reset`` clears a fault, and ``enable`` re-enables — except that with
 ``recovery: re_enable`` a communication fault clears itself once the node is back. With
 ``recovery: restart`` (default) and ``re_enable`` the driver brings the node back and says so
-("restoring node 2: NMT start" / "configuring it again"). A bus that cannot be opened, or a
+("restoring node 2: NMT start" / "configuring it again"). Heartbeats and boot-ups are stamped
+when they arrive (python-can's receive timestamp, ``CanPort.rx_ns``), not when the scheduler
+gets to them: a boot-up received before our boot began is the power-on one the boot answered,
+even when a boot that blocked the loop makes it handled after. A bus that cannot be opened, or a
 node that refuses its configuration (an SDO abort, naming the PDO), leaves the drive OFFLINE
 with the reason in ``MotorState.faults``, retried.
 
@@ -126,6 +129,7 @@ class MotorController(Component):
         self._comm: set[str] = set()  # latched faults of the link, not of the device
         self._reconfigure = False  # the node lost its configuration (reboot, TPDOs gone)
         self._started_ns = 0  # when NMT start was sent
+        self._boot_begun_ns: int | None = None  # when the last boot sent NMT pre-operational
         self._last_tpdo_ns = 0
         self._restore_ns: int | None = None  # last restore attempt
         self._event_send: Any = None  # the pending send of a changed set-point
@@ -195,6 +199,7 @@ class MotorController(Component):
         """NMT pre-operational → configure by SDO → NMT start. Retries until it works."""
         self._retry = None
         self.booted = False
+        self._boot_begun_ns = self.now_ns()
         try:
             self._nmt(NMT_PRE_OP)
             self.node.sdo[cia402.HEARTBEAT_PRODUCER].raw = self.opts.heartbeat_ms
@@ -319,21 +324,29 @@ class MotorController(Component):
 
     # -- supervision -----------------------------------------------------------------
     def _rx_heartbeat(self, can_id: int, data: bytes, timestamp: float) -> None:
-        # canopen's thread live, the sender's call in lockstep: hand over to our scheduler
-        self.runtime.scheduler.call_soon(self._on_heartbeat, bytes(data), owner=self.name)
+        # canopen's thread live, the sender's call in lockstep: stamp it here, when it arrived,
+        # then hand over to our scheduler (which may run it after a boot that blocked it)
+        rx_ns = self.port.rx_ns(timestamp) if self.port is not None else self.now_ns()
+        self.runtime.scheduler.call_soon(self._on_heartbeat, bytes(data), rx_ns,
+                                         owner=self.name)
 
-    def _on_heartbeat(self, data: bytes) -> None:
+    def _on_heartbeat(self, data: bytes, rx_ns: int) -> None:
         if not data:
             return
-        now = self.now_ns()
-        self.last_heartbeat_ns = now
+        self.last_heartbeat_ns = max(rx_ns, self.last_heartbeat_ns or rx_ns)
         state = data[0] & 0x7F
         self.nmt_state = state
         if not self.booted:
             return
-        if state == 0:  # boot-up message: the device restarted behind our back
+        if state == 0:
+            if self._boot_begun_ns is not None and rx_ns <= self._boot_begun_ns:
+                # the power-on boot-up, received before our boot began and handled after it:
+                # the boot configured the node it announced
+                self.counts["boot_up_before_boot"] = self.counts.get("boot_up_before_boot", 0) + 1
+                return
+            # received after our boot began: the device restarted behind our back
             self._comm_fault(f"node {self.node_id} rebooted (boot-up message)", reconfigure=True)
-        elif (state != OPERATIONAL and now - self._started_ns > self._hb_period_ns
+        elif (state != OPERATIONAL and rx_ns - self._started_ns > self._hb_period_ns
               and not self._reconfigure):
             # one heartbeat period after our NMT start: not a heartbeat sent before it
             name = NMT_STATE_NAMES.get(state, f"state 0x{state:02X}")
