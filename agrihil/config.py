@@ -152,6 +152,13 @@ class ControlConfig(Strict):
     # row following (agrihil.control.rows_follow)
     steering: Literal["pure_pursuit", "seed003"] = "pure_pursuit"
     headland_frames: Annotated[int, Field(ge=1)] = 5
+    # acquisition creep: armed, standing, max_invalid_frames estimates and none valid yet (a
+    # scan line between the plants of both rows) → roll straight ahead at acquire_speed_mps
+    # until the rows are seen; none after acquire_distance_m or acquire_time_s: stop.
+    # acquire_distance_m 0: no creep, standing failures stop as after the rows were seen
+    acquire_distance_m: Annotated[float, Field(ge=0)] = 0.5
+    acquire_speed_mps: Annotated[float, Field(gt=0)] = 0.1
+    acquire_time_s: Annotated[float, Field(gt=0)] = 10.0
 
     @model_validator(mode="after")
     def _gaps_in_order(self) -> ControlConfig:

@@ -32,6 +32,17 @@ when two or more are fresh their lateral offsets at the look-ahead distance must
 as a likely false detection), and the guidance is their mean (offset and heading). One source
 alone guides when the others are stale, so losing one sensor does not stop the vehicle.
 
+**Acquisition creep**: a vehicle armed standing sees the rows on one scan line; where that
+line falls between the plants of both rows (transplanted hills in phase), no estimate is ever
+valid. After ``control.max_invalid_frames`` failed estimates while armed and before any valid
+one (where, standing, the supervisor used to stop), the follower requests a slow roll
+straight ahead (``acquire_speed_mps``, ramped at ``max_accel_mps2``, yaw rate and steering
+angle 0) until the first valid estimate, then follows the rows. No valid estimate within
+``acquire_distance_m`` of odometry: a stop request ("no rows acquired after 0.5 m") and no
+more requests until the operator resumes (which allows one more creep). The supervisor bounds
+the same roll in speed, steering and ``acquire_time_s`` (``safety.py``). A vehicle that
+acquires standing within those frames never creeps.
+
 **Headland**: ``control.headland_frames`` consecutive estimates with no crop row in them at
 all, over at least ``HEADLAND_M`` of travel (a detector that lost its pose for a few frames
 at standstill is not a headland), after rows were followed, mean the rows have ended: a stop
@@ -49,7 +60,7 @@ from dataclasses import dataclass
 
 from agrihil.config import Vehicle, VehicleKind
 from agrihil.control.drive import rate_limit
-from agrihil.control.safety import REQUEST_TOPIC, fused_sources
+from agrihil.control.safety import REQUEST_TOPIC, STATE_TOPIC, fused_sources
 from agrihil.messages import Odometry, RowEstimate, SafetyLevel, SafetyState, SteeringCommand
 from agrihil.runtime import Component
 
@@ -138,13 +149,21 @@ class RowFollower(Component):
         self.followed = False
         self.empty = 0
         self.headland = False
-        self.counts = {"estimates": 0, "used": 0, "disagreed": 0}
+        self.counts = {"estimates": 0, "used": 0, "disagreed": 0, "creep": 0}
         self._last_ns = 0
+        self.acquire_m = c.acquire_distance_m
+        self.acquire_speed = min(c.acquire_speed_mps, self.max_speed)
+        self.standing_frames = c.max_invalid_frames
+        self.safety = SafetyLevel.IDLE
+        self.unacquired = 0  # failed estimates while armed, before any valid one
+        self.creep_from: float | None = None  # odometry travel when the creep began
+        self.gave_up = False
 
     def on_start(self) -> None:
         for s in self.sources:
             self.subscribe(f"/rows/{s}", lambda m, s=s: self.on_rows(s, m))
         self.subscribe("/odom", self.on_odom)
+        self.subscribe(STATE_TOPIC, self.on_safety)
         self.every(1.0 / self.rate_hz, self.tick)
 
     # -- inputs ----------------------------------------------------------------------
@@ -152,6 +171,11 @@ class RowFollower(Component):
         if self.odom:
             self.travel += math.hypot(o.x - self.odom[-1].x, o.y - self.odom[-1].y)
         self.odom.append(o)
+
+    def on_safety(self, s: SafetyState) -> None:
+        if s.state == SafetyLevel.ARMED and not self.followed:  # armed, or resumed: creep again
+            self.unacquired, self.creep_from, self.gave_up = 0, None, False
+        self.safety = s.state
 
     def _pose_at(self, stamp_ns: int) -> tuple[float, float, float]:
         """Odometry pose at ``stamp_ns`` (the newest one not after it; zero before any)."""
@@ -167,6 +191,8 @@ class RowFollower(Component):
         self._headland(est)
         if not est.valid or not (math.isfinite(est.lateral_offset_m)
                                  and math.isfinite(est.heading_error_rad)):
+            if not self.followed and self.safety in (SafetyLevel.ARMED, SafetyLevel.ACTIVE):
+                self.unacquired += 1
             return
         px, py, yaw = self._pose_at(est.stamp_ns)
         c, s = math.cos(yaw), math.sin(yaw)
@@ -225,14 +251,40 @@ class RowFollower(Component):
         return SteeringCommand(self.now_ns(), "rows", self.speed, w, steering_angle_rad=steer,
                                normalized=n)
 
+    def creep(self, dt: float) -> SteeringCommand | None:
+        """The acquisition creep's request now, or None (not due, acquired, or over)."""
+        if (self.followed or self.gave_up or self.acquire_m <= 0 or not self.odom
+                or self.unacquired < self.standing_frames
+                or self.safety not in (SafetyLevel.ARMED, SafetyLevel.ACTIVE)):
+            return None
+        if self.creep_from is None:
+            self.creep_from = self.travel
+        crept = self.travel - self.creep_from
+        if crept >= self.acquire_m:
+            self.gave_up = True
+            topics = ", ".join(f"/rows/{s}" for s in self.sources)
+            why = (f"no rows acquired after {self.acquire_m:g} m of acquisition creep "
+                   f"({topics}: {self.unacquired} estimates, none valid)")
+            self.publish(STOP_TOPIC, SafetyState(self.now_ns(), SafetyLevel.STOPPING, why))
+            return None
+        self.counts["creep"] += 1
+        self.speed = rate_limit(self.speed, self.acquire_speed, self.max_accel, dt)
+        return SteeringCommand(self.now_ns(), "rows", self.speed, 0.0,
+                               steering_angle_rad=0.0 if self.ackermann else None,
+                               normalized=0.0)
+
     def tick(self) -> None:
         if self.headland:
             return
         line = self.guidance()
-        if line is None:
-            return
-        self.counts["used"] += 1
         now = self.now_ns()
         dt = min(1.0 / self.rate_hz, (now - self._last_ns) / 1e9)
+        if line is None:
+            cmd = self.creep(dt)
+            if cmd is None:
+                return
+        else:
+            self.counts["used"] += 1
+            cmd = self.command(line, dt)
         self._last_ns = now
-        self.publish(self.out_topic, self.command(line, dt))
+        self.publish(self.out_topic, cmd)

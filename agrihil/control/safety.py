@@ -13,6 +13,16 @@ States (``SafetyLevel``) and what moves between them::
   ``leader``, ``teleop``). Passed on to ``/control/steering`` (what ``Drive`` consumes) only
   in ``active``; a request beyond a limit (``drive.max_speed_mps``, ``max_yaw_rate_rad_s``,
   reverse, non-finite) is not passed on and stops the vehicle.
+- **acquisition** (row following with ``control.acquire_distance_m`` > 0): until the first
+  valid row estimate (the supervisor's first: a resume does not start it again), failed frames are counted (``failed_before_rows``) but do
+  not count towards ``max_invalid_frames`` — a vehicle standing with its scan line between
+  the plants has not lost its rows, it has not found them. What may move it then is only the
+  row follower's acquisition creep: a request faster than ``acquire_speed_mps`` or with a yaw
+  rate or steering angle stops the vehicle, and so does no valid estimate within
+  ``acquire_time_s`` of the creep's start ("no rows acquired in 10 s of acquisition creep";
+  the follower stops it after ``acquire_distance_m``). The first valid estimate is a
+  transition (``active``, "rows acquired on /rows/lidar"); from then on every failed frame
+  counts, on every row topic.
 - **stop conditions** in ``armed``/``active``: a required input older than its age limit
   (``control.input_max_age_s`` plus the mode's own: the request topic at ``watchdog_s``, the
   row or leader topic at three times that); ``control.max_invalid_frames`` consecutive
@@ -42,6 +52,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from agrihil.clock import to_ns
 from agrihil.config import ControlMode, Vehicle
 from agrihil.messages import (
     DiagnosticLevel,
@@ -143,7 +154,12 @@ class SafetySupervisor(Component):
         self.speed = 0.0  # what was last sent
         self.curvature = 0.0
         self.decel = self.stop_decel
-        self.counts = {"requests": 0, "passed": 0, "refused": 0}
+        self.counts = {"requests": 0, "passed": 0, "refused": 0, "failed_before_rows": 0}
+        creeps = c.mode == ControlMode.ROW_FOLLOWING and c.acquire_distance_m > 0
+        self.creep_speed = c.acquire_speed_mps if creeps else None  # None: no creep allowed
+        self.creep_time_ns = to_ns(c.acquire_time_s)
+        self.acquired = False  # a valid perception frame seen (in any state, kept on resume)
+        self.creep_since: int | None = None
 
     # -- wiring ----------------------------------------------------------------------
     def on_start(self) -> None:
@@ -170,6 +186,14 @@ class SafetySupervisor(Component):
             ok = msg.detected
         if ok is None or topic not in self.invalid:
             return
+        if not self.acquired and self.creep_speed is not None:
+            if not ok:
+                self.counts["failed_before_rows"] += 1
+                return
+            self.acquired = True
+            if self.state == SafetyLevel.ACTIVE:
+                self._transition(SafetyLevel.ACTIVE, f"rows acquired on {topic}; following "
+                                 f"{self.request.source if self.request else 'rows'}")
         self.invalid[topic] = 0 if ok else self.invalid[topic] + 1
         if all(n >= self.max_invalid for n in self.invalid.values()):
             self._stop(f"{topic}: {self.invalid[topic]} consecutive failed perception frames "
@@ -219,9 +243,22 @@ class SafetySupervisor(Component):
         if bad:
             self.counts["refused"] += 1
             return
+        creeping = self.creep_speed is not None and not self.acquired
+        moves = self.state == SafetyLevel.ACTIVE or (self.state == SafetyLevel.ARMED
+                                                     and self._ready() is None)
+        if creeping and moves:
+            bad = self._over_creep(cmd)
+            if bad:
+                self._stop(f"request from {cmd.source or '?'} before rows were acquired: {bad}")
+                return
         self.request = cmd
-        if self.state == SafetyLevel.ARMED and self._ready() is None:
-            self._transition(SafetyLevel.ACTIVE, f"inputs fresh; following {cmd.source}")
+        if self.state == SafetyLevel.ARMED and moves:
+            if creeping:
+                self.creep_since = self.now_ns()
+                self._transition(SafetyLevel.ACTIVE, f"inputs fresh; {cmd.source} creeping to "
+                                 f"acquire rows (≤ {self.creep_speed:g} m/s straight ahead)")
+            else:
+                self._transition(SafetyLevel.ACTIVE, f"inputs fresh; following {cmd.source}")
         if self.state == SafetyLevel.ACTIVE:
             self._pass(cmd)
 
@@ -235,6 +272,14 @@ class SafetySupervisor(Component):
             return f"speed {c.speed_mps:.2f} m/s > {self.max_speed:.2f} m/s"
         if abs(c.yaw_rate_rad_s) > self.max_yaw_rate * 1.001:
             return f"yaw rate {c.yaw_rate_rad_s:.2f} rad/s > {self.max_yaw_rate:.2f} rad/s"
+        return None
+
+    def _over_creep(self, c: SteeringCommand) -> str | None:
+        """The acquisition creep's limits: slow, straight ahead."""
+        if c.speed_mps > self.creep_speed * 1.001:
+            return f"speed {c.speed_mps:.2f} m/s > acquisition creep {self.creep_speed:.2f} m/s"
+        if abs(c.yaw_rate_rad_s) > 1e-6 or abs(c.steering_angle_rad or 0.0) > 1e-6:
+            return "steering (the acquisition creep goes straight ahead)"
         return None
 
     def _stale(self) -> str | None:
@@ -269,6 +314,7 @@ class SafetySupervisor(Component):
             return
         self.decel = self.stop_decel
         self.invalid = {t: 0 for t in self.invalid}
+        self.creep_since = None
         self._transition(SafetyLevel.ARMED, reason)
 
     def _refuse(self, reason: str) -> None:
@@ -311,6 +357,11 @@ class SafetySupervisor(Component):
             why = self._stale()
             if why is not None and self.state == SafetyLevel.ACTIVE:
                 self._stop(why)
+            if (self.state == SafetyLevel.ACTIVE and not self.acquired
+                    and self.creep_since is not None
+                    and self.now_ns() - self.creep_since > self.creep_time_ns):
+                self._stop(f"no rows acquired in {self.creep_time_ns / 1e9:g} s of "
+                           "acquisition creep")
         if self.state == SafetyLevel.ACTIVE:
             return  # requests pass as they come
         if self.state in (SafetyLevel.STOPPING, SafetyLevel.FAULT):
