@@ -14,15 +14,15 @@ States (``SafetyLevel``) and what moves between them::
   in ``active``; a request beyond a limit (``drive.max_speed_mps``, ``max_yaw_rate_rad_s``,
   reverse, non-finite) is not passed on and stops the vehicle.
 - **acquisition** (row following with ``control.acquire_distance_m`` > 0): until the first
-  valid row estimate (the supervisor's first: a resume does not start it again), failed frames are counted (``failed_before_rows``) but do
-  not count towards ``max_invalid_frames`` — a vehicle standing with its scan line between
-  the plants has not lost its rows, it has not found them. What may move it then is only the
-  row follower's acquisition creep: a request faster than ``acquire_speed_mps`` or with a yaw
-  rate or steering angle stops the vehicle, and so does no valid estimate within
-  ``acquire_time_s`` of the creep's start ("no rows acquired in 10 s of acquisition creep";
-  the follower stops it after ``acquire_distance_m``). The first valid estimate is a
-  transition (``active``, "rows acquired on /rows/lidar"); from then on every failed frame
-  counts, on every row topic.
+  valid row estimate the supervisor sees (a resume does not start it again), failed frames
+  are counted (``failed_before_rows``) but not towards ``max_invalid_frames`` — a vehicle
+  standing with its scan line between the plants has not lost its rows, it has not found
+  them. What may move it then is only the row follower's acquisition creep: a request faster
+  than ``acquire_speed_mps`` or with a yaw rate or steering angle stops the vehicle, and so
+  does no valid estimate within ``acquire_time_s`` of the creep's start ("no rows acquired in
+  10 s of acquisition creep"; the follower stops it after ``acquire_distance_m``). The first
+  valid estimate is a transition (``active``, "rows acquired on /rows/lidar"); from then on
+  every failed frame counts, on every row topic.
 - **stop conditions** in ``armed``/``active``: a required input older than its age limit
   (``control.input_max_age_s`` plus the mode's own: the request topic at ``watchdog_s``, the
   row or leader topic at three times that); ``control.max_invalid_frames`` consecutive
