@@ -80,3 +80,27 @@ def test_live_decisions_wait_for_a_crop_reference_and_keep_fruit_colourless_and_
     live.observe(late)
     live.decide(late)
     assert _classes(late) == {12: "weed", 13: "ripe", 14: "crop", 15: "crop"}
+
+
+def test_the_report_scores_the_sub_class_per_counted_track_not_per_mask() -> None:
+    from types import SimpleNamespace
+
+    from agrihil.commands.monitor_report import _subclass
+    from agrihil.figures import Figures
+
+    mon = OfflineMonitor(ClassicalSegmenter(), [Run("dynamic_radius_reprojection")],
+                         FilterConfig())
+    tracker = Tracker(TrackerConfig(), K, np.eye(4))
+    tracker.finished = _field()
+    mon.trackers = {"dynamic_radius_reprojection": tracker}
+    tracks = mon.counted()["dynamic_radius_reprojection"]
+    cls = np.ones(12, int)
+    cls[10] = 2  # the small crop-coloured track is a true weed; 11 is a true crop
+    for t in tracks:
+        for d in t.detections:
+            d.truth_id = t.id
+    figs = Figures("monitor", {})
+    _subclass(figs, tracks, [d for t in tracks for d in t.detections], SimpleNamespace(cls=cls))
+    f = figs.to_dict()["figures"]
+    assert f["subclass_accuracy_ratio"] == 1.0  # every track's decided class is right
+    assert f["subclass_mask_accuracy_ratio"] == 72 / 96  # the colour vote of 2 tracks is wrong

@@ -6,6 +6,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -84,7 +85,7 @@ def summarise(recording: Path, prefix: str, pose_topic: str, criterion: str,
     lines = truth.lines
     if truth.present:
         _score(figs, counted, truth, heading, row_gap, skip, min_row_plants, min_views)
-        _subclass(figs, all_dets, truth)
+        _subclass(figs, main, all_dets, truth)
     rep = _report(main, lines, heading, row_gap, gap_m, vehicle, dets_by_frame)
     figs.add("rows_count", len(rep.rows))
     figs.add("gaps_count", sum(r["gaps_count"] for r in rep.rows))
@@ -128,11 +129,25 @@ def _score(figs: Any, counted: dict[str, list[Tracklet]], truth: Any, heading: f
                      base)
 
 
-def _subclass(figs: Any, dets: list[Any], truth: Any) -> None:
-    """Share of masks over a true plant whose colour sub-class names its true class."""
+def _subclass(figs: Any, tracks: list[Tracklet], dets: list[Any], truth: Any) -> None:
+    """Crop/weed calls against truth: per counted track of the main criterion (its decided
+    class, what the report counts) and per mask (the segmenter's colour vote)."""
+    figs.add("subclass_accuracy_ratio", subclass_accuracy(tracks, truth.cls))
     ok = [(d.instance.sub_class == "crop") == (truth.cls[d.truth_id] == 1)
           for d in dets if 0 <= d.truth_id < len(truth.cls)]
-    figs.add("subclass_accuracy_ratio", float(np.mean(ok)) if ok else math.nan)
+    figs.add("subclass_mask_accuracy_ratio", float(np.mean(ok)) if ok else math.nan)
+
+
+def subclass_accuracy(tracks: list[Tracklet], truth_cls: np.ndarray) -> float:
+    """Share of counted tracks over a true object (the one under most of their masks) whose
+    sub-class says crop exactly when the object is a crop (class 1); NaN without any."""
+    ok = []
+    for t in tracks:
+        ids = Counter(d.truth_id for d in t.detections if 0 <= d.truth_id < len(truth_cls))
+        if ids:
+            crop = truth_cls[ids.most_common(1)[0][0]] == 1
+            ok.append((t.majority("sub_class") == "crop") == crop)
+    return float(np.mean(ok)) if ok else math.nan
 
 
 def _report(tracks: list[Tracklet], lines: dict[int, np.ndarray], heading: float,
