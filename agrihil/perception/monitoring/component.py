@@ -3,8 +3,11 @@
 
 Every frame is segmented, measured and tracked (Algorithm 1, dynamic radius with reprojection
 by default, seed 002's choice for its monitoring runs). Each tracklet that counts is published
-once, when it ends, its sub-class decided over the track from its colour and size against the
-crop tracks counted so far (subclass.py): a PointCloud in the world (points = world position of the object,
+once, a lag after it ends (lagwindow.py: the pieces of a plant the segmenter cut count once,
+as splits.py merges them offline), its world position re-placed from wheel odometry by the
+fusion fixes seen so far (anchor.py: fusion's early float fixes put plants rows off), its
+sub-class decided over the track from its colour and size against the crop tracks counted so
+far (subclass.py): a PointCloud in the world (points = world position of the object,
 intensities = its median visible area m², labels = ``CLASS_CODES`` of its sub-class).
 
 Frames wait (up to ``max_wait_s``) for a pose at or after their stamp: fusion's pose lags real
@@ -31,6 +34,8 @@ import numpy as np
 from agrihil.fusion.buffers import PoseBuffer
 from agrihil.messages import (DiagnosticLevel, Odometry, PointCloud, Pose, PoseEstimate, RgbdFrame,
                               camera_optical_to_base)
+from agrihil.perception.monitoring.anchor import OdomAnchor, replace_in_world
+from agrihil.perception.monitoring.lagwindow import LagConfig, LagWindow
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections
 from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Segmenter
 from agrihil.perception.monitoring.subclass import SubClassifier
@@ -70,7 +75,7 @@ class MonitoringComponent(Component):
     def __init__(self, camera: str, segmenter: Segmenter | None = None,
                  tracker: TrackerConfig | None = None, filters: FilterConfig | None = None,
                  name: str = "monitoring", max_wait_s: float = 0.5,
-                 motion: str = "odom") -> None:
+                 motion: str = "odom", lag: LagConfig | None = None) -> None:
         super().__init__(name)
         self.camera = camera
         self.segmenter = segmenter or ClassicalSegmenter()
@@ -85,8 +90,12 @@ class MonitoringComponent(Component):
         self._pending: deque[RgbdFrame] = deque()
         self.tracker: Tracker | None = None
         self.frames = 0
-        self.counts = {"no_pose": 0, "no_odom": 0, "counted": 0}
+        self.counts = {"no_pose": 0, "no_odom": 0, "counted": 0, "merged": 0}
         self.sub_classes = SubClassifier()  # the crop reference grows with the counted tracks
+        self.window = LagWindow(lag)
+        # fusion's position fixes (stamp, x, y, variance) for the anchor, as long as odometry
+        # is kept (older fixes have no odometry to pair with)
+        self._fixes: deque[tuple[int, float, float, float]] = deque()
 
     def on_start(self) -> None:
         self.subscribe(POSE_TOPIC, self._on_pose)
@@ -96,6 +105,11 @@ class MonitoringComponent(Component):
 
     def _on_pose(self, msg: PoseEstimate) -> None:
         self.poses.add_estimate(msg)
+        if msg.covariance:
+            self._fixes.append((msg.stamp_ns, msg.position[0], msg.position[1],
+                                0.5 * (msg.covariance[0] + msg.covariance[7])))
+            while msg.stamp_ns - self._fixes[0][0] > self.odom.max_age_ns:
+                self._fixes.popleft()
         self._flush()
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -151,15 +165,34 @@ class MonitoringComponent(Component):
                                 self.tracker, self.filters)
         for d in dets:
             d.motion_base = motion
-        self._publish(frame.stamp_ns, self.tracker.update(self.frames, pose, dets, motion))
+        self.window.add(self.tracker.update(self.frames, pose, dets, motion))
         self.frames += 1
+        self._publish(frame.stamp_ns, self.window.ready(frame.stamp_ns, self.tracker.live))
 
-    def _publish(self, stamp_ns: int, tracks: list[Tracklet]) -> None:
+    def _publish(self, stamp_ns: int, ready: list[Tracklet]) -> None:
+        if not ready:
+            return
+        self._anchor(ready)
+        tracks = self.window.release(ready, stamp_ns)
+        self.counts["merged"] = self.window.merged
         if tracks:
             self.sub_classes.observe(tracks)
             self.sub_classes.decide(tracks)
             self.counts["counted"] += len(tracks)
             self.publish(PLANTS_TOPIC, tracklet_cloud(stamp_ns, tracks))
+
+    def _anchor(self, tracks: list[Tracklet]) -> None:
+        """The tracks' world positions from odometry placed by the fixes seen so far."""
+        if self.motion != "odom" or len(self._fixes) < 3:
+            return
+        f = np.array(self._fixes, float)
+        stamps = f[:, 0].astype(np.int64)
+        p, _, ok = self.odom.interpolate(stamps)
+        if ok.sum() < 3:
+            return
+        anchor = OdomAnchor(stamps[ok], f[ok, 1:3], f[ok, 3], p[ok, :2])
+        for t in tracks:
+            replace_in_world([[d] for d in t.detections], anchor)
 
     def on_stop(self) -> None:
         if self.motion == "odom" and self.odom.span() is None and self._pending:
@@ -168,4 +201,7 @@ class MonitoringComponent(Component):
         self.counts["no_pose"] += len(self._pending)
         self._pending.clear()
         if self.tracker is not None:
-            self._publish(self.now_ns(), self.tracker.close())
+            self.window.add(self.tracker.close())
+            held, self.window.held = self.window.held, []
+            self._publish(max((d.stamp_ns for t in held for d in t.detections), default=0),
+                          held)

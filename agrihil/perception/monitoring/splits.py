@@ -88,9 +88,15 @@ def pieces_of_one_plant(s: _Life, t: _Life, cfg: SplitConfig) -> bool:
 def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[Tracklet]:
     """The counted tracklets with each plant's pieces (module doc) counted once, as its
     longest tracklet; order kept."""
+    keep = {max(g, key=lambda i: len(tracks[i].detections)) for g in plant_groups(tracks, cfg)}
+    return [t for i, t in enumerate(tracks) if i in keep]
+
+
+def plant_groups(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[list[int]]:
+    """The tracklets' indices grouped into plants (module doc), each group in order."""
     cfg = cfg or SplitConfig()
     if len(tracks) < 2:
-        return list(tracks)
+        return [[i] for i in range(len(tracks))]
     lives = [_Life.of(t) for t in tracks]
     parent = list(range(len(tracks)))
 
@@ -107,10 +113,7 @@ def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -
     for i, j in zip(*np.nonzero(np.triu(near, 1))):
         if root(i) != root(j) and pieces_of_one_plant(lives[i], lives[j], cfg):
             parent[root(j)] = root(i)
-    best: dict[int, int] = {}
-    for i, t in enumerate(tracks):
-        r = root(i)
-        if r not in best or len(t.detections) > len(tracks[best[r]].detections):
-            best[r] = i
-    keep = set(best.values())
-    return [t for i, t in enumerate(tracks) if i in keep]
+    groups: dict[int, list[int]] = {}
+    for i in range(len(tracks)):
+        groups.setdefault(root(i), []).append(i)
+    return list(groups.values())
