@@ -20,16 +20,16 @@ def _box(u0: int, v0: int, u1: int, v1: int) -> np.ndarray:
 
 
 def _track(tid: int, box: tuple[int, int, int, int], base_xy: tuple[float, float],
-           sub_class: str = "crop") -> Tracklet:
+           sub_class: str = "crop", frames: range = FRAMES) -> Tracklet:
     dets = []
-    for n in FRAMES:  # the plant moves 4 px a frame, the vehicle 2 cm
+    for n in frames:  # the plant moves 4 px a frame, the vehicle 2 cm
         u0, v0, u1, v1 = box
         pix = _box(u0, v0 + 4 * n, u1, v1 + 4 * n)
         base = np.array([base_xy[0] - 0.02 * n, base_xy[1], 0.0])
         dets.append(Detection(Instance(pix, W, "plant", sub_class), n * 100_000_000,
                               np.ones(len(pix)), 0.01, 100.0, np.zeros(3), np.eye(4),
                               base_xyz=base))
-    return Tracklet(tid, len(FRAMES), dets)
+    return Tracklet(tid, frames[-1] + 1, dets)
 
 
 def test_the_pieces_of_one_plant_either_side_of_the_row_line_count_once() -> None:
@@ -50,6 +50,19 @@ def test_touching_plants_of_a_row_and_plants_of_neighbouring_rows_count_apart() 
     e, f = _track(5, (100, 0, 120, 20), (1.0, -0.3)), _track(6, (121, 0, 140, 20), (1.0, -0.5),
                                                              "weed")
     assert len(merge_split_plants([a, b, c, d, e, f])) == 6
+
+
+def test_a_piece_that_hands_over_to_its_whole_plant_counts_once() -> None:
+    # a maize leaf tracked alone (frames 0–11) while the plant far ahead is cut at it; from
+    # frame 8 the whole plant is one mask, which starts its own tracklet (its centre jumps
+    # beyond the leaf's radius): four frames shared, touching, 5 cm apart along the row
+    leaf = _track(1, (40, 10, 55, 30), (1.25, 0.05), frames=range(12))
+    whole = _track(2, (56, 8, 90, 34), (1.20, 0.0), frames=range(8, 24))
+    assert [t.id for t in merge_split_plants([leaf, whole])] == [2]
+    # two plants of a row 12 cm apart, the one behind entering the view as the other leaves
+    a = _track(3, (60, 0, 80, 19), (1.30, 0.0), frames=range(12))
+    b = _track(4, (60, 20, 80, 40), (1.18, 0.0), frames=range(8, 24))
+    assert len(merge_split_plants([a, b])) == 2
 
 
 class _Salted(str):

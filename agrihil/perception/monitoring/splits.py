@@ -8,7 +8,12 @@ for a density valley between two peaks also merged the touching discs of the seg
 test, at every saddle ratio tried; over a tracklet's life the pieces tell themselves apart
 instead. Counted tracklets are pieces of one plant when, over their lives,
 
-- they are seen in the same frames (at least ``min_shared`` of the shorter one's),
+- they are seen in the same frames (at least ``min_shared`` of the shorter one's), or one hands
+  over to the other: the frames they share are the tail of one life and the head of the
+  other. A maize plant far ahead is often cut at a leaf; when it comes closer it is one mask,
+  whose centre lies beyond the leaf's dynamic radius, so it starts a tracklet of its own while
+  the leaf's tracklet lives on for a few frames (maize seed 12: 3 such doubles, 2–4 frames
+  shared, touching in all of them),
 - their masks touch (within ``touch_px``) in at least ``min_touching`` of those frames —
   pieces of one component, not two plants of neighbouring rows, whose leaves seldom meet —,
 - they stand closer along the driving direction (base_link x, the same frame) than
@@ -76,13 +81,21 @@ def pieces_of_one_plant(s: _Life, t: _Life, cfg: SplitConfig) -> bool:
     if s.sub_class != t.sub_class:
         return False
     _, i, j = np.intersect1d(s.stamps, t.stamps, assume_unique=True, return_indices=True)
-    if len(i) == 0 or len(i) < cfg.min_shared * min(len(s.stamps), len(t.stamps)):
+    if len(i) == 0 or (len(i) < cfg.min_shared * min(len(s.stamps), len(t.stamps))
+                       and not handover(s.stamps, t.stamps)):
         return False
     if np.median(np.abs(s.along[i] - t.along[j])) >= cfg.along_m:
         return False
     touch = sum(touching(s.dets[a], t.dets[b], cfg.touch_px, (s.boxes[a], t.boxes[b]))
                 for a, b in zip(i, j))
     return touch >= cfg.min_touching * len(i)
+
+
+def handover(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether one life ends inside the other's and the other starts inside the first's: the
+    frames they share are the tail of one and the head of the other."""
+    first, second = (a, b) if a[0] <= b[0] else (b, a)
+    return first[0] < second[0] <= first[-1] < second[-1]
 
 
 def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[Tracklet]:
