@@ -85,3 +85,16 @@ def test_a_plant_seen_on_a_float_fix_is_placed_by_the_precise_fixes_after_it(
                {n: 0.01 for n in float_frames})
     assert len(pts) == len(ROW_DISCS)
     assert max(_errors(pts)) < 0.02
+
+
+def test_a_plant_found_again_after_its_first_track_was_published_is_not_published_again(
+) -> None:
+    from test_monitor_splits import _track
+
+    from agrihil.perception.monitoring.lagwindow import LagWindow
+
+    window = LagWindow()
+    first = _track(1, (40, 10, 60, 30), (1.25, 0.1), frames=range(12))
+    assert window.release([first], 2_200_000_000) == [first]
+    again = _track(2, (40, 10, 60, 30), (1.27, 0.1), frames=range(20, 32))  # 0.8 s later
+    assert window.release([again], 4_200_000_000) == [] and window.merged == 1

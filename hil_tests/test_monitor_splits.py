@@ -27,8 +27,8 @@ def _track(tid: int, box: tuple[int, int, int, int], base_xy: tuple[float, float
         pix = _box(u0, v0 + 4 * n, u1, v1 + 4 * n)
         base = np.array([base_xy[0] - 0.02 * n, base_xy[1], 0.0])
         dets.append(Detection(Instance(pix, W, "plant", sub_class), n * 100_000_000,
-                              np.ones(len(pix)), 0.01, 100.0, np.zeros(3), np.eye(4),
-                              base_xyz=base))
+                              np.ones(len(pix)), 0.01, 100.0, np.array([*base_xy, 0.0]),
+                              np.eye(4), base_xyz=base))
     return Tracklet(tid, frames[-1] + 1, dets)
 
 
@@ -62,6 +62,17 @@ def test_a_piece_that_hands_over_to_its_whole_plant_counts_once() -> None:
     # two plants of a row 12 cm apart, the one behind entering the view as the other leaves
     a = _track(3, (60, 0, 80, 19), (1.30, 0.0), frames=range(12))
     b = _track(4, (60, 20, 80, 40), (1.18, 0.0), frames=range(8, 24))
+    assert len(merge_split_plants([a, b])) == 2
+
+
+def test_a_plant_lost_for_longer_than_alpha_and_found_again_counts_once() -> None:
+    # a strawberry hidden for 0.8 s (8 frames, more than α = 5): a second tracklet, at the
+    # same spot in the world; and two plants of a row 12 cm apart, one seen after the other
+    before = _track(1, (40, 10, 60, 30), (1.25, 0.1), frames=range(12))
+    after = _track(2, (40, 10, 60, 30), (1.27, 0.1), frames=range(20, 32))
+    assert [t.id for t in merge_split_plants([before, after])] == [1]
+    a = _track(3, (60, 0, 80, 19), (1.30, 0.0), frames=range(12))
+    b = _track(4, (60, 0, 80, 19), (1.18, 0.0), frames=range(20, 32))
     assert len(merge_split_plants([a, b])) == 2
 
 

@@ -69,7 +69,10 @@ class LagWindow:
                           if now_ns - _last(t) <= int(self.cfg.keep_s * 1e9)]
         if not ready:
             return []
-        lo, hi = min(_first(t) for t in ready), max(_last(t) for t in ready)
+        # the published tracklets a ready one may belong with: overlapping it in time, or
+        # ending at most ``reentry_s`` before it began (a plant lost and found again)
+        lo = min(_first(t) for t in ready) - int((self.splits or SplitConfig()).reentry_s * 1e9)
+        hi = max(_last(t) for t in ready)
         recent = [t for t in self.published if _first(t) <= hi and _last(t) >= lo]
         pool = recent + ready
         out = []

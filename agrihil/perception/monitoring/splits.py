@@ -20,8 +20,16 @@ instead. Counted tracklets are pieces of one plant when, over their lives,
   ``along_m``: two plants of a row stand further apart along it (the simulated rows: 8.4 cm
   at the closest, 12–14 cm at the 10th percentile).
 
-Each group of pieces counts as its longest tracklet. The pairs are tested one by one over the
-counted tracklets that overlap in time and stand within ``near_m``.
+A plant also counts once when it is lost for more than the tracker's α frames and found
+again: two counted tracklets that do not overlap in time, the second starting within
+``reentry_s`` of the first's end, whose median world positions stand closer than ``along_m``
+(two plants cannot). Its masks are missing meanwhile (a strawberry hidden by a neighbour's
+leaves or out of the depth band; strawberry seed 7: 2 of 40 counts, 8–9 frames lost, 2–5 cm
+apart).
+
+Each group counts as its longest tracklet. The pairs are tested one by one over the counted
+tracklets that overlap in time (re-entries: follow within ``reentry_s``) and stand within
+``near_m``.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ class SplitConfig:
     touch_px: int = 2
     along_m: float = 0.08
     near_m: float = 1.0  # pieces of one plant stand closer than this in the world (a prefilter)
+    reentry_s: float = 1.0  # a plant lost for longer than α frames, seen again within this
 
 
 def touching(a: Detection, b: Detection, gap_px: int,
@@ -125,6 +134,12 @@ def plant_groups(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list
         (first[:, None] <= last[None]) & (first[None] <= last[:, None])
     for i, j in zip(*np.nonzero(np.triu(near, 1))):
         if root(i) != root(j) and pieces_of_one_plant(lives[i], lives[j], cfg):
+            parent[root(j)] = root(i)
+    gap = np.maximum(first[:, None] - last[None], first[None] - last[:, None])
+    again = (np.linalg.norm(xy[:, None] - xy[None], axis=2) < cfg.along_m) & (gap > 0) & \
+        (gap <= cfg.reentry_s * 1e9)
+    for i, j in zip(*np.nonzero(np.triu(again, 1))):
+        if root(i) != root(j) and lives[i].sub_class == lives[j].sub_class:
             parent[root(j)] = root(i)
     groups: dict[int, list[int]] = {}
     for i in range(len(tracks)):
