@@ -8,15 +8,28 @@ for a density valley between two peaks also merged the touching discs of the seg
 test, at every saddle ratio tried; over a tracklet's life the pieces tell themselves apart
 instead. Counted tracklets are pieces of one plant when, over their lives,
 
-- they are seen in the same frames (at least ``min_shared`` of the shorter one's),
+- they are seen in the same frames (at least ``min_shared`` of the shorter one's), or one hands
+  over to the other: the frames they share are the tail of one life and the head of the
+  other. A maize plant far ahead is often cut at a leaf; when it comes closer it is one mask,
+  whose centre lies beyond the leaf's dynamic radius, so it starts a tracklet of its own while
+  the leaf's tracklet lives on for a few frames (maize seed 12: 3 such doubles, 2–4 frames
+  shared, touching in all of them),
 - their masks touch (within ``touch_px``) in at least ``min_touching`` of those frames —
   pieces of one component, not two plants of neighbouring rows, whose leaves seldom meet —,
 - they stand closer along the driving direction (base_link x, the same frame) than
   ``along_m``: two plants of a row stand further apart along it (the simulated rows: 8.4 cm
   at the closest, 12–14 cm at the 10th percentile).
 
-Each group of pieces counts as its longest tracklet. The pairs are tested one by one over the
-counted tracklets that overlap in time and stand within ``near_m``.
+A plant also counts once when it is lost for more than the tracker's α frames and found
+again: two counted tracklets that do not overlap in time, the second starting within
+``reentry_s`` of the first's end, whose median world positions stand closer than ``along_m``
+(two plants cannot). Its masks are missing meanwhile (a strawberry hidden by a neighbour's
+leaves or out of the depth band; strawberry seed 7: 2 of 40 counts, 8–9 frames lost, 2–5 cm
+apart).
+
+Each group counts as its longest tracklet. The pairs are tested one by one over the counted
+tracklets that overlap in time (re-entries: follow within ``reentry_s``) and stand within
+``near_m``.
 """
 
 from __future__ import annotations
@@ -36,6 +49,7 @@ class SplitConfig:
     touch_px: int = 2
     along_m: float = 0.08
     near_m: float = 1.0  # pieces of one plant stand closer than this in the world (a prefilter)
+    reentry_s: float = 1.0  # a plant lost for longer than α frames, seen again within this
 
 
 def touching(a: Detection, b: Detection, gap_px: int,
@@ -76,7 +90,8 @@ def pieces_of_one_plant(s: _Life, t: _Life, cfg: SplitConfig) -> bool:
     if s.sub_class != t.sub_class:
         return False
     _, i, j = np.intersect1d(s.stamps, t.stamps, assume_unique=True, return_indices=True)
-    if len(i) == 0 or len(i) < cfg.min_shared * min(len(s.stamps), len(t.stamps)):
+    if len(i) == 0 or (len(i) < cfg.min_shared * min(len(s.stamps), len(t.stamps))
+                       and not handover(s.stamps, t.stamps)):
         return False
     if np.median(np.abs(s.along[i] - t.along[j])) >= cfg.along_m:
         return False
@@ -85,12 +100,25 @@ def pieces_of_one_plant(s: _Life, t: _Life, cfg: SplitConfig) -> bool:
     return touch >= cfg.min_touching * len(i)
 
 
+def handover(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether one life ends inside the other's and the other starts inside the first's: the
+    frames they share are the tail of one and the head of the other."""
+    first, second = (a, b) if a[0] <= b[0] else (b, a)
+    return first[0] < second[0] <= first[-1] < second[-1]
+
+
 def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[Tracklet]:
     """The counted tracklets with each plant's pieces (module doc) counted once, as its
     longest tracklet; order kept."""
+    keep = {max(g, key=lambda i: len(tracks[i].detections)) for g in plant_groups(tracks, cfg)}
+    return [t for i, t in enumerate(tracks) if i in keep]
+
+
+def plant_groups(tracks: list[Tracklet], cfg: SplitConfig | None = None) -> list[list[int]]:
+    """The tracklets' indices grouped into plants (module doc), each group in order."""
     cfg = cfg or SplitConfig()
     if len(tracks) < 2:
-        return list(tracks)
+        return [[i] for i in range(len(tracks))]
     lives = [_Life.of(t) for t in tracks]
     parent = list(range(len(tracks)))
 
@@ -107,10 +135,13 @@ def merge_split_plants(tracks: list[Tracklet], cfg: SplitConfig | None = None) -
     for i, j in zip(*np.nonzero(np.triu(near, 1))):
         if root(i) != root(j) and pieces_of_one_plant(lives[i], lives[j], cfg):
             parent[root(j)] = root(i)
-    best: dict[int, int] = {}
-    for i, t in enumerate(tracks):
-        r = root(i)
-        if r not in best or len(t.detections) > len(tracks[best[r]].detections):
-            best[r] = i
-    keep = set(best.values())
-    return [t for i, t in enumerate(tracks) if i in keep]
+    gap = np.maximum(first[:, None] - last[None], first[None] - last[:, None])
+    again = (np.linalg.norm(xy[:, None] - xy[None], axis=2) < cfg.along_m) & (gap > 0) & \
+        (gap <= cfg.reentry_s * 1e9)
+    for i, j in zip(*np.nonzero(np.triu(again, 1))):
+        if root(i) != root(j) and lives[i].sub_class == lives[j].sub_class:
+            parent[root(j)] = root(i)
+    groups: dict[int, list[int]] = {}
+    for i in range(len(tracks)):
+        groups.setdefault(root(i), []).append(i)
+    return list(groups.values())
