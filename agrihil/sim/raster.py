@@ -5,9 +5,10 @@ GPU).
 Why a rasteriser and not the ray caster the LiDAR uses: colour, depth and ids come out of one
 pass, per-pixel shading runs compiled (llvmpipe JITs the shaders)
 instead of as a chain of numpy temporaries, and the same code uses a GPU where there is one.
-The static field is uploaded once (a vertex and an index buffer sorted into 2 m tiles, the
-per-triangle material table as a texture) and each pass draws only the tiles in its view;
-only the leader's pose and the camera's change per frame. What it costs per frame, next to
+The static field is uploaded once (three vertices of its own per triangle, sorted into 2 m
+tiles, each carrying its triangle's material and plant hue; the per-triangle face normals as a
+texture) and each pass draws only the tiles in its view; only the leader's pose (and so its
+few hundred normals) and the camera's change per frame. What it costs per frame, next to
 the ray caster it replaced, is measured by ``benchmarks/bench_sim.py``.
 
 Passes per frame:
@@ -15,9 +16,9 @@ Passes per frame:
 1. sun shadow map (sunny skies): depth from an orthographic view along the sun over the
    ground in front of the camera; shading filters it with four hardware-filtered taps
    spread over the penumbra (soft plant shadows);
-2. geometry: every visible triangle writes only its primitive id, optical depth and face
-   normal (a trivial fragment shader, so overdraw and the partly covered pixel blocks of
-   small leaf triangles cost little);
+2. geometry: every visible triangle writes only its primitive id (with its surface in the
+   top bits) and optical depth (a trivial fragment shader, so overdraw and the partly covered
+   pixel blocks of small leaf triangles cost little);
 3. shading, over the geometry buffers (deferred), at every ``shade_step``-th pixel of each
    axis (default 2: a quarter of the pixels): Lambert sun + sky ambient,
    world-anchored procedural texture per material (soil clods, mulch foil wrinkles with a
@@ -29,7 +30,8 @@ Passes per frame:
    branch-free (per-material constants in uniform
    arrays): llvmpipe executes both sides of a branch that differs within a pixel block, so
    material branches cost every pixel all of them;
-4. finish, every pixel: the shaded samples upsampled along the full-resolution surface ids
+4. finish, every pixel (at step 2 one fragment per 2×2 pixels, which share their four
+   samples): the shaded samples upsampled along the full-resolution surface ids
    (a pixel mixes only the samples of its own surface: edges stay as sharp as the ids), the
    texture's sub-pixel grain (a fresh draw per pixel, as an aliasing camera sees it) and
    sensor noise (shot + read: Gaussian values of a noise tile at a per-frame offset the
@@ -54,6 +56,7 @@ import numpy as np
 from agrihil.errors import UserError
 
 MAT_TEX_W = 4096  # per-triangle table width (rows as needed)
+ID_BITS = 20  # prim's bits for the triangle (the rest: its surface, see _GLSL_KEY)
 
 
 @dataclass(frozen=True)
@@ -84,11 +87,12 @@ uniform vec3 c_w;        // optical centre in the world
 uniform vec4 K;          // 2fx/W, 2fy/H, 2(cx+.5)/W - 1, 2(cy+.5)/H - 1
 uniform vec2 nf;         // near, far
 in vec3 pos;
-out vec3 wpos;
+in uint surf;            // the triangle's material and plant hue, as prim's top 12 bits
+flat out uint vsurf;
 out float zopt;
 void main() {
     vec4 w = model * vec4(pos, 1.0);
-    wpos = w.xyz;
+    vsurf = surf;
     vec3 q = R_ow * (w.xyz - c_w);
     zopt = q.z;
     float A = (nf.y + nf.x) / (nf.y - nf.x), B = -2.0 * nf.y * nf.x / (nf.y - nf.x);
@@ -116,29 +120,32 @@ in vec2 xy;
 void main() { gl_Position = vec4(xy, 0.0, 1.0); }
 """
 
-# pass 2 (geometry): only what shading needs, so the heavy shader runs once per pixel later
+# pass 2 (geometry): only what shading needs, so the heavy shader runs once per pixel later;
+# two outputs (the face normal comes from a per-triangle table in pass 3, at its quarter of the
+# pixels: a third full-resolution target cost more)
 _FS_GEOM = """
 #version 330
 uniform uint prim_offset;
-in vec3 wpos;
+flat in uint vsurf;
 in float zopt;
-layout(location = 0) out vec4 normal;
-layout(location = 1) out uint prim;
-layout(location = 2) out float zout;
+layout(location = 0) out uint prim;
+layout(location = 1) out float zout;
 void main() {
-    normal = vec4(normalize(cross(dFdx(wpos), dFdy(wpos))), 0.0);
-    prim = uint(gl_PrimitiveID) + prim_offset + 1u;
+    prim = (uint(gl_PrimitiveID) + prim_offset + 1u) | vsurf;
     zout = zopt;
 }
 """
 
-# the surface a pixel shows, as the upsampling compares it (8 bits: material, 4 bits of the
-# plant's hue; 0 = sky): neighbouring pixels of one leaf share it, a leaf and the soil behind
-# it do not
+# the geometry pass's prim: bits 0..19 one plus the triangle, 20..27 the plant's hue, 28..31
+# the material (0 everywhere = sky), so the later passes read a pixel's surface with the id, not
+# through a second, dependent fetch of a per-triangle table. The surface a pixel shows, as the
+# upsampling compares it, is the top 8 bits (material, 4 bits of the hue; 0 = sky):
+# neighbouring pixels of one leaf share it, a leaf and the soil behind it do not
 _GLSL_KEY = """
-float surface_key(uint p1, uvec4 m) {
-    return p1 == 0u ? 0.0 : float((m.r << 4) | (m.g >> 4));
-}
+uint material_of(uint p1) { return p1 >> 28; }
+uint hue_of(uint p1) { return (p1 >> 20) & 255u; }
+uint triangle_of(uint p1) { return max(p1 & 0xFFFFFu, 1u) - 1u; }  // sky: 0
+float surface_key(uint p1) { return float(p1 >> 24); }
 vec3 plant_hue(uint mat, uint h) {  // crop and weed leaves: a hue per plant
     float ph = float(h) * (1.0 / 255.0);
     vec3 hue = vec3(0.85 + 0.3 * ph, 0.88 + 0.24 * fract(ph * 7.0), 0.8 + 0.4 * fract(ph * 13.0));
@@ -153,10 +160,9 @@ vec3 plant_hue(uint mat, uint h) {  // crop and weed leaves: a hue per plant
 _FS_SHADE = """
 #version 330
 uniform uint noise_seed;          // the world texture's seed
-uniform usampler2D mat_tex;       // per triangle: material, plant hash
+uniform sampler2D normal_tab;     // per triangle: its face normal in the world, this frame
 uniform usampler2D prim_tex;      // the geometry pass's buffers
 uniform sampler2D z_tex;
-uniform sampler2D normal_tex;
 uniform vec3 albedo[16];          // linear albedo per material
 uniform vec4 tex_u[16];           // world texture coordinates per material: dot((wpos, 1), .)
 uniform vec4 tex_v[16];
@@ -226,18 +232,17 @@ void main() {
     vec3 view = normalize(d);
     uint p1 = texelFetch(prim_tex, px, 0).r;
     bool sky = p1 == 0u;
-    uint pid = max(p1, 1u) - 1u;
+    uint pid = triangle_of(p1);
     vec3 wpos = c_w + d * texelFetch(z_tex, px, 0).r;  // z along the optical axis
-    uvec4 m = texelFetch(mat_tex, ivec2(int(pid % 4096u), int(pid / 4096u)), 0);
-    uint mat = sky ? 0u : m.r;
-    vec3 n = texelFetch(normal_tex, px, 0).xyz;
+    uint mat = material_of(p1);
+    vec3 n = sky ? vec3(0.0) : texelFetch(normal_tab, ivec2(int(pid % 4096u), int(pid / 4096u)), 0).xyz;
     n = dot(n, view) > 0.0 ? -n : n;  // the side the camera sees
     vec4 w1 = vec4(wpos, 1.0);
     vec4 t = world_noise(vec2(dot(w1, tex_u[mat]), dot(w1, tex_v[mat])));
     vec4 k = tex_amp[mat];
     vec3 a = albedo[mat] * ((k.x + k.y * t.r) * (k.z + k.w * t.g));
     // leaves: a hue per plant
-    a *= plant_hue(mat, m.g);
+    a *= plant_hue(mat, hue_of(p1));
     float ndl = max(dot(n, sun_dir), 0.0);
     float vis = sunlit(wpos, n);
     vec4 f = surface[mat];
@@ -250,7 +255,7 @@ void main() {
     lin = sky ? s : lin;
     // gamma 2 (the display encoding: 8 bits lose nothing the image keeps) and the surface
     // key the upsampling matches on
-    colour = vec4(sqrt(min(lin * gain_rgb, 1.0)), surface_key(p1, m) * (1.0 / 255.0));
+    colour = vec4(sqrt(min(lin * gain_rgb, 1.0)), surface_key(p1) * (1.0 / 255.0));
 }
 """
 
@@ -262,11 +267,15 @@ void main() {
 # exposed value, gamma 2. Shading in 8 bits of gamma-2 colour: llvmpipe fetches RGBA8 at
 # half the cost of RGBA32F (the pass: 16 vs 27 ms at 640x400, measured), and gamma 2 is the
 # image's own encoding.
+#
+# At step 2 one fragment finishes the 2×2 pixels around its shaded sample (its two outputs:
+# the pixels' bytes in two rows of the image): the four samples they share are fetched once,
+# not once per pixel (on llvmpipe each fetch of a full-screen pass costs ~3 ms at 640x400:
+# 7 per pixel before, 3 now).
 _FS_FINISH = """
 #version 330
 uniform sampler2D shaded;         // pass 3: gamma-2 rgb, surface key / 255
 uniform usampler2D prim_tex;
-uniform usampler2D mat_tex;
 uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8; a U(0, 1)
 uniform float grain[16];          // per material: the fine texture's contrast (tex_amp y / mean)
 uniform vec3 albedo[16];          // linear albedo per material
@@ -275,24 +284,11 @@ uniform vec3 open_light;          // exposed irradiance of an unshadowed surface
 uniform float read_sigma;
 uniform float shot_k;
 uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
-layout(location = 0) out vec4 colour;
 KEY_GLSL
-void main() {
-    ivec2 px = ivec2(gl_FragCoord.xy);
-    uint p1 = texelFetch(prim_tex, px, 0).r;
-    uint pid = max(p1, 1u) - 1u;
-    uvec4 m = texelFetch(mat_tex, ivec2(int(pid % 4096u), int(pid / 4096u)), 0);
-    float key = surface_key(p1, m);
-    ivec2 i0 = px / STEP;
-    ivec2 top = textureSize(shaded, 0) - 1;
-    vec2 f = vec2(px - i0 * STEP) * (1.0 / float(STEP));
-    vec4 c00 = texelFetch(shaded, i0, 0);
-    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
-    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
-    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
-    vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
-    vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
-    vec4 ws = w * vec4(equal(ks, vec4(key)));
+// pixel px (surface p1) from the samples c around it at bilinear weights w (keys ks)
+vec3 finish(ivec2 px, uint p1, vec4 w, vec4 c00, vec4 c10, vec4 c01, vec4 c11, vec4 ks) {
+    uint mat = material_of(p1);
+    vec4 ws = w * vec4(equal(ks, vec4(surface_key(p1))));
     bool none = dot(ws, vec4(1.0)) == 0.0;
     ws = none ? w : ws;
     ws /= dot(ws, vec4(1.0));
@@ -305,16 +301,65 @@ void main() {
     float a_lum = dot(w, vec4(albedo_mean[km.x], albedo_mean[km.y], albedo_mean[km.z],
                               albedo_mean[km.w]));
     vec3 light = min(vec3(dot(lin, vec3(1.0 / 3.0)) / max(a_lum, 0.01)), open_light);
-    vec3 own = albedo[m.r] * plant_hue(m.r, m.g) * light;
+    vec3 own = albedo[mat] * plant_hue(mat, hue_of(p1)) * light;
     lin = (none && p1 != 0u && a_lum > 0.01) ? min(own, 1.0) : lin;
     vec4 u = texelFetch(gauss_tex, (px + noise_shift) & 511, 0);
     // the texture's sub-pixel grain: a fresh draw per pixel and frame, as a camera sampling it
     // sees it (aliased); then the sensor's noise
-    vec3 e = lin * (1.0 + grain[p1 == 0u ? 0u : m.r] * (u.a - 0.5));
+    vec3 e = lin * (1.0 + grain[mat] * (u.a - 0.5));
     vec3 nz = u.rgb * 8.0 - 4.0;
     e = max(e + nz * sqrt(read_sigma * read_sigma + shot_k * e), 0.0);
-    colour = vec4(sqrt(min(e, 1.0)), 1.0);
+    return sqrt(min(e, 1.0));
 }
+#if STEP == 2
+// pixels (2i, 2j) and (2i + 1, 2j) of sample (i, j) as the six bytes they take in an RGB8
+// image (16-bit little-endian words), and the same of row 2j + 1: each output reads back as
+// its rows of the image, ready to interleave
+layout(location = 0) out uvec4 even_row;
+layout(location = 1) out uvec4 odd_row;
+uvec4 pair(vec3 a, vec3 b) {
+    uvec3 p = uvec3(a * 255.0 + 0.5), q = uvec3(b * 255.0 + 0.5);
+    return uvec4(p.r | (p.g << 8), p.b | (q.r << 8), q.g | (q.b << 8), 0u);
+}
+void main() {
+    ivec2 i0 = ivec2(gl_FragCoord.xy);
+    ivec2 top = textureSize(shaded, 0) - 1;
+    ivec2 last = textureSize(prim_tex, 0) - 1;  // an odd size: the outputs' last pixels are cropped
+    vec4 c00 = texelFetch(shaded, i0, 0);
+    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
+    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
+    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
+    vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
+    ivec2 px = 2 * i0;
+    vec3 o00 = finish(px, texelFetch(prim_tex, px, 0).r, vec4(1.0, 0.0, 0.0, 0.0),
+                      c00, c10, c01, c11, ks);
+    ivec2 p = min(px + ivec2(1, 0), last);
+    vec3 o10 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.5, 0.5, 0.0, 0.0),
+                      c00, c10, c01, c11, ks);
+    p = min(px + ivec2(0, 1), last);
+    vec3 o01 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.5, 0.0, 0.5, 0.0),
+                      c00, c10, c01, c11, ks);
+    p = min(px + ivec2(1, 1), last);
+    vec3 o11 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.25), c00, c10, c01, c11, ks);
+    even_row = pair(o00, o10);
+    odd_row = pair(o01, o11);
+}
+#else
+layout(location = 0) out vec4 colour;
+void main() {
+    ivec2 px = ivec2(gl_FragCoord.xy);
+    ivec2 i0 = px / STEP;
+    ivec2 top = textureSize(shaded, 0) - 1;
+    vec2 f = vec2(px - i0 * STEP) * (1.0 / float(STEP));
+    vec4 c00 = texelFetch(shaded, i0, 0);
+    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
+    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
+    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
+    vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
+    vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
+    colour = vec4(finish(px, texelFetch(prim_tex, px, 0).r, w, c00, c10, c01, c11, ks), 1.0);
+}
+#endif
 """
 
 # per material (agrihil.sim.world.Material): world texture coordinates and contrast, surface
@@ -445,15 +490,23 @@ class Rasteriser:
         a16 = np.asarray(albedo, np.float32)[:16]
         _write(self.finish_prog, "albedo", a16.tobytes())
         _write(self.finish_prog, "albedo_mean", a16.mean(1).astype(np.float32).tobytes())
-        self.colour = ctx.texture((width, height), 3)  # RGB8: reads back as the image
-        self.finish_fbo = ctx.framebuffer([self.colour])
-        self.normal = ctx.texture((width, height), 4, dtype="f2")
+        # RGB8, read back as the image; at step 2 (pass 4 finishes a sample's 2×2 pixels at
+        # once) the even and the odd rows, two pixels' bytes per 16-bit RGB texel (RGBA where
+        # a driver cannot render to RGB16UI: two bytes of 8 unused)
+        self.colour = [ctx.texture((width, height), 3)]
+        if st == 2:
+            self.colour = [ctx.texture(self.shaded.size, 3, dtype="u2") for _ in range(2)]
+            try:
+                self.finish_fbo = ctx.framebuffer(self.colour)
+            except moderngl.Error:
+                self.colour = [ctx.texture(self.shaded.size, 4, dtype="u2") for _ in range(2)]
+        self.finish_fbo = ctx.framebuffer(self.colour)
         self.prim = ctx.texture((width, height), 1, dtype="u4")
         self.zbuf = ctx.texture((width, height), 1, dtype="f4")
-        for t in (self.normal, self.prim, self.zbuf):
+        for t in (self.prim, self.zbuf):
             t.filter = (ctx.NEAREST, ctx.NEAREST)
         self.depth = ctx.depth_renderbuffer((width, height))
-        self.fbo = ctx.framebuffer([self.normal, self.prim, self.zbuf], self.depth)
+        self.fbo = ctx.framebuffer([self.prim, self.zbuf], self.depth)
         self.shadow_size = shadow_size
         self.shadow = ctx.depth_texture((shadow_size, shadow_size))
         self.shadow_fbo = ctx.framebuffer(depth_attachment=self.shadow)
@@ -468,10 +521,12 @@ class Rasteriser:
         self.gauss_tex = ctx.texture((512, 512), 4, gauss.tobytes())
         self.gauss_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.parts: list[tuple[object, object, int, int]] = []  # (vao mesh, vao depth, offset, n)
-        self.tables: list[np.ndarray] = []
+        self.tables: list[np.ndarray] = []  # per part: its triangles' face normals (body frame)
+        self.normals = np.zeros((0, 4), np.float16)  # the table as uploaded (world frame)
+        self.posed: list[np.ndarray] = []  # per part: the rotation its normals hold
         self.tiles: list[np.ndarray] = []  # per part: (first, count, xyz min, xyz max, casts)
         self.prim_index: list[np.ndarray] = []
-        self.mat_tex = None
+        self.normal_tab = None
 
     # ------------------------------------------------------------------ geometry
     def add_mesh(self, vertices: np.ndarray, triangles: np.ndarray, material: np.ndarray,
@@ -486,6 +541,10 @@ class Rasteriser:
         ``prim_index`` maps the rasteriser's primitive ids back to the caller's triangle
         order."""
         offset = sum(len(t) for t in self.tables)
+        if offset + len(triangles) >= 1 << ID_BITS:
+            raise UserError(f"simulated camera: {offset + len(triangles)} triangles in view "
+                            f"geometry, the rasteriser's ids hold {(1 << ID_BITS) - 1}; "
+                            "use a smaller field or fewer plants")
         if len(triangles) == 0:
             self.parts.append((None, None, offset, 0))
             self.tiles.append(np.zeros((0, 9)))
@@ -496,17 +555,21 @@ class Rasteriser:
         triangles, material, plant = triangles[order], np.asarray(material)[order], np.asarray(plant)[order]
         self.prim_index.append(order + sum(len(p) for p in self.prim_index))
         self.tiles.append(tiles)
-        vbo = self.ctx.buffer(np.ascontiguousarray(vertices, np.float32).tobytes())
-        ibo = self.ctx.buffer(np.ascontiguousarray(triangles, np.uint32).tobytes())
-        vao = self.ctx.vertex_array(self.mesh_prog, [(vbo, "3f", "pos")], index_buffer=ibo,
-                                    index_element_size=4)
-        dvao = self.ctx.vertex_array(self.depth_prog, [(vbo, "3f", "pos")], index_buffer=ibo,
-                                     index_element_size=4)
+        # three vertices of its own per triangle (no index buffer), so a flat attribute can
+        # carry the triangle's surface into prim's top bits
+        corners = np.asarray(vertices, np.float64)[triangles]  # (T, 3, 3)
         h = (np.asarray(plant, np.int64) * 2654435761) >> 8 & 0xFF
-        table = np.zeros((len(triangles), 4), np.uint8)
-        table[:, 0] = material
-        table[:, 1] = np.where(np.asarray(plant) >= 0, h, 128)
-        self.tables.append(table)
+        hue = np.where(np.asarray(plant) >= 0, h, 128).astype(np.uint32)
+        surf = (np.asarray(material, np.uint32) << 28) | (hue << ID_BITS)
+        vbo = self.ctx.buffer(np.ascontiguousarray(corners, np.float32).tobytes())
+        sbo = self.ctx.buffer(np.repeat(surf, 3).astype(np.uint32).tobytes())
+        vao = self.ctx.vertex_array(self.mesh_prog, [(vbo, "3f", "pos"), (sbo, "1u", "surf")])
+        dvao = self.ctx.vertex_array(self.depth_prog, [(vbo, "3f", "pos")])
+        n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.where(norm > 0, n / np.maximum(norm, 1e-300), [0.0, 0.0, 1.0])  # degenerate: up
+        self.tables.append(np.column_stack([n, np.zeros(len(n))]).astype(np.float32))
+        self.posed.append(np.eye(3))
         self.parts.append((vao, dvao, offset, len(triangles)))
         self._upload_tables()
         return len(self.parts) - 1
@@ -549,13 +612,29 @@ class Rasteriser:
     def _upload_tables(self) -> None:
         t = np.concatenate(self.tables)
         rows = max(1, math.ceil(len(t) / MAT_TEX_W))
-        full = np.zeros((rows * MAT_TEX_W, 4), np.uint8)
-        full[:len(t)] = t
-        if self.mat_tex is not None:
-            self.mat_tex.release()
-        self.mat_tex = self.ctx.texture((MAT_TEX_W, rows), 4, full.tobytes(), dtype="u1")
+        self.normals = np.zeros((rows * MAT_TEX_W, 4), np.float16)  # half: as the old buffer
+        self.normals[:len(t)] = t
+        self.posed = [np.eye(3) for _ in self.tables]
+        if self.normal_tab is not None:
+            self.normal_tab.release()
+        self.normal_tab = self.ctx.texture((MAT_TEX_W, rows), 4, self.normals.tobytes(), dtype="f2")
+        self.normal_tab.filter = (self.ctx.NEAREST, self.ctx.NEAREST)  # type: ignore[attr-defined]
 
-        self.mat_tex.filter = (self.ctx.NEAREST, self.ctx.NEAREST)  # type: ignore[attr-defined]
+    def _pose_normals(self, drawn: list[int], models: list[np.ndarray]) -> None:
+        """Turn the normals of the parts drawn at a new rotation (the leader: a few hundred
+        triangles) into the world frame, rewriting only their rows of the table: the shading
+        pass then reads every normal as it is, with no per-pixel rotation."""
+        assert self.normal_tab is not None
+        for i in drawn:
+            R = models[i][:3, :3]
+            if np.array_equal(R, self.posed[i]):
+                continue
+            _, _, off, n = self.parts[i]
+            self.normals[off:off + n, :3] = self.tables[i][:, :3] @ R.T
+            self.posed[i] = R.copy()
+            r0, r1 = off // MAT_TEX_W, (off + n - 1) // MAT_TEX_W + 1
+            self.normal_tab.write(self.normals[r0 * MAT_TEX_W:r1 * MAT_TEX_W].tobytes(),
+                                  viewport=(0, r0, MAT_TEX_W, r1 - r0))
 
     # ------------------------------------------------------------------ per frame
     def render(self, c_w: np.ndarray, R_wo: np.ndarray, poses: list[np.ndarray | None],
@@ -583,7 +662,7 @@ class Rasteriser:
             _write(sp, "light_vp", _gl(light_vp))
             _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
         self._geometry_pass(c_w, R_ow, drawn, models)
-        self._shade(c_w, R_wo, light, gain_rgb, use_shadow)
+        self._shade(c_w, R_wo, light, gain_rgb, use_shadow, drawn, models)
         self._finish(light, gain_rgb, read_sigma, shot_k, noise_shift)
         return self._read_back()
 
@@ -612,15 +691,27 @@ class Rasteriser:
 
     def _read_back(self) -> Buffers:
         W, H = self.W, self.H
-        rgb = np.empty((H, W, 3), np.uint8)  # fresh, writable arrays: frames outlive the call
-        prim = np.empty((H, W), np.uint32)
+        prim = np.empty((H, W), np.uint32)  # fresh, writable arrays: frames outlive the call
         z = np.empty((H, W), np.float32)
-        for tex, out in ((self.colour, rgb), (self.prim, prim), (self.zbuf, z)):
+        for tex, out in ((self.prim, prim), (self.zbuf, z)):
             tex.read_into(out)
-        return Buffers(rgb, z, prim)
+        prim &= np.uint32((1 << ID_BITS) - 1)  # the id alone (the surface bits are GL's)
+        if len(self.colour) == 1:
+            rgb = np.empty((H, W, 3), np.uint8)
+            self.colour[0].read_into(rgb)
+            return Buffers(rgb, z, prim)
+        w2, h2 = self.colour[0].size  # step 2: even and odd rows, interleaved
+        rows = np.empty((h2, 2, 2 * w2, 3), np.uint8)
+        part = np.empty((h2, w2, 2 * self.colour[0].components), np.uint8)
+        for k, tex in enumerate(self.colour):
+            tex.read_into(part)
+            rows[:, k] = part[..., :6].reshape(h2, 2 * w2, 3)
+        image = rows.reshape(2 * h2, 2 * w2, 3)
+        return Buffers(image if image.shape[:2] == (H, W) else image[:H, :W].copy(), z, prim)
 
     def _shade(self, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
-               gain_rgb: tuple[float, float, float], use_shadow: bool) -> None:
+               gain_rgb: tuple[float, float, float], use_shadow: bool, drawn: list[int],
+               models: list[np.ndarray]) -> None:
         """The colour (gamma 2, before noise) of every ``shade_step``-th pixel from the geometry buffers,
         once per pixel: the heavy shader does not run for hidden fragments nor for the idle
         lanes of the small triangles' partial pixel blocks (llvmpipe shades in blocks), and at
@@ -633,14 +724,14 @@ class Rasteriser:
                             ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
                             ("sun_rgb", light.sun_rgb),
                             ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w)),
-                            ("Kinv", self.K), ("mat_tex", 0), ("shadow_map", 1),
-                            ("prim_tex", 2), ("z_tex", 3), ("normal_tex", 4),
+                            ("Kinv", self.K), ("normal_tab", 0), ("shadow_map", 1),
+                            ("prim_tex", 2), ("z_tex", 3),
                             ("noise_seed", self.noise_seed)):
             _set(sp, name, value)
         _write(sp, "R_wo", _gl(R_wo))
-        assert self.mat_tex is not None
-        for loc, tex in enumerate((self.mat_tex, self.shadow, self.prim, self.zbuf,
-                                   self.normal)):
+        self._pose_normals(drawn, models)
+        assert self.normal_tab is not None
+        for loc, tex in enumerate((self.normal_tab, self.shadow, self.prim, self.zbuf)):
             tex.use(location=loc)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.shaded_fbo.use()
@@ -658,16 +749,15 @@ class Rasteriser:
         sun_z = max(light.sun_dir[2], 0.0)
         open_light = tuple(g * (0.5 * sun_z * s + 0.8 * k)
                            for g, s, k in zip(gain_rgb, light.sun_rgb, light.sky_rgb))
-        for name, value in (("shaded", 0), ("prim_tex", 1), ("mat_tex", 2), ("gauss_tex", 3),
+        for name, value in (("shaded", 0), ("prim_tex", 1), ("gauss_tex", 2),
                             ("open_light", open_light),
                             ("read_sigma", read_sigma), ("shot_k", shot_k),
                             ("noise_shift", noise_shift)):
             _set(fp, name, value)
-        assert self.mat_tex is not None
-        for loc, tex in enumerate((self.shaded, self.prim, self.mat_tex, self.gauss_tex)):
+        for loc, tex in enumerate((self.shaded, self.prim, self.gauss_tex)):
             tex.use(location=loc)
         self.finish_fbo.use()
-        self.ctx.viewport = (0, 0, self.W, self.H)
+        self.ctx.viewport = (0, 0, *self.colour[0].size)
         self.finish_quad.render(moderngl.TRIANGLE_STRIP)
 
     def _source(self, fs: str, shadows: bool) -> str:
