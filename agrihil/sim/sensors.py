@@ -387,7 +387,7 @@ class CameraSource:
         z_true = buf.z.copy()
         prim = buf.prim
         z_true[prim == 0] = np.inf
-        material = np.take(self._mat_of, prim)
+        material = buf.material
         contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
@@ -446,9 +446,8 @@ class CameraSource:
         assert self.truth is not None
         # seed 002: visible area A = Σ d²/(fx·fy) over a plant's pixels
         inst = hits.instance
-        sel = inst >= 0
-        if sel.any():
-            area = np.bincount(inst[sel], weights=z[sel] ** 2 / (self.intr.fx * self.intr.fy))
+        if inst.max(initial=-1) >= 0:  # bin 0: no plant (no masked copies of every pixel)
+            area = np.bincount(inst + 1, weights=z * z / (self.intr.fx * self.intr.fy))[1:]
             ids = np.flatnonzero(area > 0)
             plants = self.world.plants
             self.truth(f"/truth/{self.name}/plants", PointCloud(
