@@ -185,7 +185,7 @@ uniform sampler2DShadow shadow_map;  // light depth, compared with linear filter
 uniform mat4 light_vp;
 uniform float shadow_r;           // penumbra radius, texture units
 #endif
-layout(location = 0) out vec4 colour;
+layout(location = 0) out uint colour;  // rgb and key as 4 bytes: pass 4 gathers 4 at once
 
 // world texture: seeded value noise from an integer hash — g coarse (smooth patches a quarter
 // of a texture unit across: soil clods of ~3 cm), 0..1; r the fine grain (512 values per
@@ -257,7 +257,8 @@ void main() {
     lin = sky ? s : lin;
     // gamma 2 (the display encoding: 8 bits lose nothing the image keeps) and the surface
     // key the upsampling matches on
-    colour = vec4(sqrt(min(lin * gain_rgb, 1.0)), surface_key(p1) * (1.0 / 255.0));
+    uvec3 c = uvec3(sqrt(min(lin * gain_rgb, 1.0)) * 255.0 + 0.5);
+    colour = c.r | (c.g << 8) | (c.b << 16) | (uint(surface_key(p1)) << 24);
 }
 """
 
@@ -276,9 +277,10 @@ void main() {
 # 7 per pixel before, 3 now).
 _FS_FINISH = """
 #version 330
-uniform sampler2D shaded;         // pass 3: gamma-2 rgb, surface key / 255
+uniform usampler2D shaded;        // pass 3: gamma-2 rgb, surface key, a byte each
 uniform usampler2D prim_tex;
-uniform sampler2D gauss_tex;      // 512² seeded N(0, 1) noise, r g b, stored as (n + 4) / 8; a U(0, 1)
+uniform usampler2D gauss_tex;     // 512² pixels of seeded N(0, 1) noise, r g b, a byte each as
+                                  // (n + 4) / 8, and a U(0, 1): 32 bits a pixel (step 2: 2×2 a texel)
 uniform float grain[16];          // per material: the fine texture's contrast (tex_amp y / mean)
 uniform vec3 albedo[16];          // linear albedo per material
 uniform float albedo_mean[16];    // its mean over r g b (one lookup where a vec3 costs three)
@@ -287,8 +289,9 @@ uniform float read_sigma;
 uniform float shot_k;
 uniform ivec2 noise_shift;        // per-frame offset into the noise (drawn from the caller's RNG)
 KEY_GLSL
-// pixel px (surface p1) from the samples c around it at bilinear weights w (keys ks)
-vec3 finish(ivec2 px, uint p1, vec4 w, vec4 c00, vec4 c10, vec4 c01, vec4 c11, vec4 ks) {
+vec4 bytes(uint v) { return vec4(uvec4(v, v >> 8, v >> 16, v >> 24) & 255u) * (1.0 / 255.0); }
+// pixel of surface p1 and noise u from the samples c around it at bilinear weights w (keys ks)
+vec3 finish(vec4 u, uint p1, vec4 w, vec4 c00, vec4 c10, vec4 c01, vec4 c11, vec4 ks) {
     uint mat = material_of(p1);
     vec4 ws = w * vec4(equal(ks, vec4(surface_key(p1))));
     bool none = dot(ws, vec4(1.0)) == 0.0;
@@ -305,7 +308,6 @@ vec3 finish(ivec2 px, uint p1, vec4 w, vec4 c00, vec4 c10, vec4 c01, vec4 c11, v
     vec3 light = min(vec3(dot(lin, vec3(1.0 / 3.0)) / max(a_lum, 0.01)), open_light);
     vec3 own = albedo[mat] * plant_hue(mat, hue_of(p1)) * light;
     lin = (none && p1 != 0u && a_lum > 0.01) ? min(own, 1.0) : lin;
-    vec4 u = texelFetch(gauss_tex, (px + noise_shift) & 511, 0);
     // the texture's sub-pixel grain: a fresh draw per pixel and frame, as a camera sampling it
     // sees it (aliased); then the sensor's noise
     vec3 e = lin * (1.0 + grain[mat] * (u.a - 0.5));
@@ -325,24 +327,20 @@ uvec4 pair(vec3 a, vec3 b) {
 }
 void main() {
     ivec2 i0 = ivec2(gl_FragCoord.xy);
-    ivec2 top = textureSize(shaded, 0) - 1;
-    ivec2 last = textureSize(prim_tex, 0) - 1;  // an odd size: the outputs' last pixels are cropped
-    vec4 c00 = texelFetch(shaded, i0, 0);
-    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
-    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
-    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
-    vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
-    ivec2 px = 2 * i0;
-    vec3 o00 = finish(px, texelFetch(prim_tex, px, 0).r, vec4(1.0, 0.0, 0.0, 0.0),
-                      c00, c10, c01, c11, ks);
-    ivec2 p = min(px + ivec2(1, 0), last);
-    vec3 o10 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.5, 0.5, 0.0, 0.0),
-                      c00, c10, c01, c11, ks);
-    p = min(px + ivec2(0, 1), last);
-    vec3 o01 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.5, 0.0, 0.5, 0.0),
-                      c00, c10, c01, c11, ks);
-    p = min(px + ivec2(1, 1), last);
-    vec3 o11 = finish(p, texelFetch(prim_tex, p, 0).r, vec4(0.25), c00, c10, c01, c11, ks);
+    // the 2×2 samples around (i, j) and the 2×2 pixels of this fragment, a gather each (x:
+    // (i, j + 1), y: (i + 1, j + 1), z: (i + 1, j), w: (i, j); clamped to the edge), so
+    // 2 texture reads where 8 fetches were
+    uvec4 s = textureGather(shaded, (vec2(i0) + 1.0) / vec2(textureSize(shaded, 0)));
+    uvec4 p = textureGather(prim_tex, (vec2(2 * i0) + 1.0) / vec2(textureSize(prim_tex, 0)));
+    // the 4 pixels' noise: the 512² pool of step 1 in 2×2 blocks (the same draws per pixel at
+    // an even shift)
+    uvec4 g = texelFetch(gauss_tex, (i0 + (noise_shift >> 1)) & 255, 0);
+    vec4 c00 = bytes(s.w), c10 = bytes(s.z), c01 = bytes(s.x), c11 = bytes(s.y);
+    vec4 ks = vec4(s.wzxy >> 24);
+    vec3 o00 = finish(bytes(g.x), p.w, vec4(1.0, 0.0, 0.0, 0.0), c00, c10, c01, c11, ks);
+    vec3 o10 = finish(bytes(g.y), p.z, vec4(0.5, 0.5, 0.0, 0.0), c00, c10, c01, c11, ks);
+    vec3 o01 = finish(bytes(g.z), p.x, vec4(0.5, 0.0, 0.5, 0.0), c00, c10, c01, c11, ks);
+    vec3 o11 = finish(bytes(g.w), p.y, vec4(0.25), c00, c10, c01, c11, ks);
     even_row = pair(o00, o10);
     odd_row = pair(o01, o11);
 }
@@ -353,13 +351,14 @@ void main() {
     ivec2 i0 = px / STEP;
     ivec2 top = textureSize(shaded, 0) - 1;
     vec2 f = vec2(px - i0 * STEP) * (1.0 / float(STEP));
-    vec4 c00 = texelFetch(shaded, i0, 0);
-    vec4 c10 = texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0);
-    vec4 c01 = texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0);
-    vec4 c11 = texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0);
+    vec4 c00 = bytes(texelFetch(shaded, i0, 0).r);
+    vec4 c10 = bytes(texelFetch(shaded, min(i0 + ivec2(1, 0), top), 0).r);
+    vec4 c01 = bytes(texelFetch(shaded, min(i0 + ivec2(0, 1), top), 0).r);
+    vec4 c11 = bytes(texelFetch(shaded, min(i0 + ivec2(1, 1), top), 0).r);
     vec4 w = vec4((1.0 - f.x) * (1.0 - f.y), f.x * (1.0 - f.y), (1.0 - f.x) * f.y, f.x * f.y);
     vec4 ks = floor(vec4(c00.a, c10.a, c01.a, c11.a) * 255.0 + 0.5);
-    colour = vec4(finish(px, texelFetch(prim_tex, px, 0).r, w, c00, c10, c01, c11, ks), 1.0);
+    vec4 u = bytes(texelFetch(gauss_tex, (px + noise_shift) & 511, 0).r);
+    colour = vec4(finish(u, texelFetch(prim_tex, px, 0).r, w, c00, c10, c01, c11, ks), 1.0);
 }
 #endif
 """
@@ -481,8 +480,9 @@ class Rasteriser:
                 _write(prog, name, data)
             self.shade[shadows] = (prog, ctx.vertex_array(prog, [(quad, "2f", "xy")]))
         st = self.shade_step
-        self.shaded = ctx.texture((-(-width // st), -(-height // st)), 4)  # RGBA8
+        self.shaded = ctx.texture((-(-width // st), -(-height // st)), 1, dtype="u4")  # RGBA8 as R32UI
         self.shaded.filter = (ctx.NEAREST, ctx.NEAREST)
+        self.shaded.repeat_x = self.shaded.repeat_y = False  # pass 4's gathers: clamp to the edge
         self.shaded_fbo = ctx.framebuffer([self.shaded])
         self.finish_prog = ctx.program(vertex_shader=_VS_QUAD,
                                        fragment_shader=self._source(_FS_FINISH, False))
@@ -507,6 +507,7 @@ class Rasteriser:
         self.zbuf = ctx.texture((width, height), 1, dtype="f4")
         for t in (self.prim, self.zbuf):
             t.filter = (ctx.NEAREST, ctx.NEAREST)
+            t.repeat_x = t.repeat_y = False
         self.depth = ctx.depth_renderbuffer((width, height))
         self.fbo = ctx.framebuffer([self.prim, self.zbuf], self.depth)
         self.shadow_size = shadow_size
@@ -520,7 +521,12 @@ class Rasteriser:
         gauss[..., :3] = np.clip((noise_rng.standard_normal((512, 512, 3)) + 4) / 8 * 255 + 0.5,
                                  0, 255).astype(np.uint8)
         gauss[..., 3] = noise_rng.integers(0, 256, (512, 512), dtype=np.uint8)  # the grain's U(0, 1)
-        self.gauss_tex = ctx.texture((512, 512), 4, gauss.tobytes())
+        if st == 2:  # a texel per 2×2 pixels: (x, y) = (0, 0), (1, 0), (0, 1), (1, 1)
+            blocks = gauss.reshape(256, 2, 256, 2, 4).transpose(0, 2, 1, 3, 4)
+            self.gauss_tex = ctx.texture((256, 256), 4, np.ascontiguousarray(blocks).tobytes(),
+                                         dtype="u4")
+        else:
+            self.gauss_tex = ctx.texture((512, 512), 1, gauss.tobytes(), dtype="u4")
         self.gauss_tex.filter = (ctx.NEAREST, ctx.NEAREST)
         self.parts: list[tuple[object, object, int, int]] = []  # (vao mesh, vao depth, offset, n)
         self.tables: list[np.ndarray] = []  # per part: its triangles' face normals (body frame)
@@ -767,7 +773,8 @@ class Rasteriser:
     def _source(self, fs: str, shadows: bool) -> str:
         """A fragment shader with this rasteriser's shading step (a constant: llvmpipe has no
         vector integer division) and the shared GLSL."""
-        head = f"#version 330\n#define STEP {self.shade_step}\n" + ("#define SHADOWS\n" if shadows else "")
+        head = (f"#version 330\n#extension GL_ARB_texture_gather : require\n"
+                f"#define STEP {self.shade_step}\n" + ("#define SHADOWS\n" if shadows else ""))
         return fs.replace("#version 330\n", head, 1).replace("KEY_GLSL", _GLSL_KEY)
 
     def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
