@@ -446,8 +446,9 @@ class CameraSource:
         assert self.truth is not None
         # seed 002: visible area A = Σ d²/(fx·fy) over a plant's pixels
         inst = hits.instance
-        if inst.max(initial=-1) >= 0:  # bin 0: no plant (no masked copies of every pixel)
-            area = np.bincount(inst + 1, weights=z * z / (self.intr.fx * self.intr.fy))[1:]
+        sel = inst >= 0
+        if sel.any():
+            area = np.bincount(inst[sel], weights=z[sel] ** 2 / (self.intr.fx * self.intr.fy))
             ids = np.flatnonzero(area > 0)
             plants = self.world.plants
             self.truth(f"/truth/{self.name}/plants", PointCloud(
