@@ -676,7 +676,8 @@ class Rasteriser:
 
     def _geometry_pass(self, c_w: np.ndarray, R_ow: np.ndarray, drawn: list[int],
                        models: list[np.ndarray]) -> None:
-        """Pass 2: primitive id, optical depth and normal of every visible triangle."""
+        """Pass 2: primitive id (surface in the top bits) and optical depth of every visible
+        triangle."""
         import moderngl
 
         mp = self.mesh_prog
