@@ -387,7 +387,7 @@ class CameraSource:
         z_true = buf.z.copy()
         prim = buf.prim
         z_true[prim == 0] = np.inf
-        material = np.take(self._mat_of, prim)
+        material = buf.material
         contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
         contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
