@@ -11,7 +11,15 @@ Two schedulers share one interface:
 
 The bus delivers through the scheduler (``call_soon``): publishing never re-enters a
 handler, delivery order is deterministic, and a slow subscriber cannot stall a publisher's
-thread. A handler that raises is counted and reported as one line naming the component;
+thread.
+
+Two lanes: an event in the *background* lane (``background=True``; a subscription can ask
+for it) runs only once no ordinary event is due, so work no command waits for (the ground
+plane a camera frame also feeds, which the row detector reads one frame late anyway) runs
+after the frame's chain to the drives, not before it. The order stays a pure function of
+the events: ordinary before background at one instant, time first otherwise. Nothing
+preempts a running handler, so a long background handler still delays what arrives while
+it runs. A handler that raises is counted and reported as one line naming the component;
 it does not stop the run (``strict=True`` re-raises, for tests that want to see it).
 
 Written here rather than on asyncio because lockstep needs a virtual clock with a stable
@@ -88,20 +96,24 @@ class Scheduler(ABC):
         # is never compared and equal times keep their scheduling order (a Handle.__lt__ in
         # Python cost a demo 13 s of its 60)
         self._heap: list[tuple[int, int, Handle]] = []
+        self._later: list[tuple[int, int, Handle]] = []  # the background lane, same order
         self._seq = itertools.count()
         self._stop = False
 
     # -- scheduling ------------------------------------------------------------------
-    def call_at(self, t_ns: int, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
+    def call_at(self, t_ns: int, fn: Callable[..., Any], *args: Any, owner: str = "",
+                background: bool = False) -> Handle:
+        """``fn(*args)`` at ``t_ns``; ``background``: only once no ordinary event is due."""
         h = Handle(int(t_ns), next(self._seq), fn, args, owner=owner)
-        self._push(h)
+        self._push(h, self._later if background else self._heap)
         return h
 
     def call_later(self, delay_ns: int, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
         return self.call_at(self.clock.now_ns() + max(0, int(delay_ns)), fn, *args, owner=owner)
 
-    def call_soon(self, fn: Callable[..., Any], *args: Any, owner: str = "") -> Handle:
-        return self.call_at(self.clock.now_ns(), fn, *args, owner=owner)
+    def call_soon(self, fn: Callable[..., Any], *args: Any, owner: str = "",
+                  background: bool = False) -> Handle:
+        return self.call_at(self.clock.now_ns(), fn, *args, owner=owner, background=background)
 
     def call_every(
         self, period_ns: int, fn: Callable[..., Any], *args: Any,
@@ -124,8 +136,16 @@ class Scheduler(ABC):
         """Run events until ``until_ns`` (inclusive) or ``request_stop()``."""
 
     # -- internals -------------------------------------------------------------------
-    def _push(self, h: Handle) -> None:
-        heapq.heappush(self._heap, (h.when_ns, h.seq, h))
+    def _push(self, h: Handle, lane: list[tuple[int, int, Handle]] | None = None) -> None:
+        heapq.heappush(self._heap if lane is None else lane, (h.when_ns, h.seq, h))
+
+    def _lane(self, now_ns: int) -> list[tuple[int, int, Handle]]:
+        """The lane whose head runs next: the background head only when it is due before
+        the ordinary head is (both counted from ``now_ns``: anything overdue is due now)."""
+        heap, later = self._heap, self._later
+        if later and (not heap or max(later[0][0], now_ns) < max(heap[0][0], now_ns)):
+            return later
+        return heap
 
     def _wake(self) -> None:
         pass
@@ -165,11 +185,12 @@ class LockstepScheduler(Scheduler):
 
     def run(self, until_ns: int | None = None) -> None:
         self._stop = False
-        heap = self._heap
-        while heap and not self._stop:
-            if until_ns is not None and heap[0][0] > until_ns:
+        heap, later = self._heap, self._later
+        while (heap or later) and not self._stop:
+            lane = self._lane(self.sim_clock.now_ns()) if later else heap
+            if until_ns is not None and lane[0][0] > until_ns:
                 break
-            h = heapq.heappop(heap)[2]
+            h = heapq.heappop(lane)[2]
             if h.cancelled:
                 continue
             if h.when_ns > self.sim_clock.now_ns():
@@ -179,7 +200,7 @@ class LockstepScheduler(Scheduler):
             self.sim_clock.advance_to(until_ns)
 
     def pending(self) -> int:
-        return sum(1 for _, _, h in self._heap if not h.cancelled)
+        return sum(1 for _, _, h in self._heap + self._later if not h.cancelled)
 
 
 class LiveScheduler(Scheduler):
@@ -198,9 +219,9 @@ class LiveScheduler(Scheduler):
         self.dispatched: Counter[str] = Counter()  # events run, by owner
         self._behind_said_ns: int | None = None
 
-    def _push(self, h: Handle) -> None:
+    def _push(self, h: Handle, lane: list[tuple[int, int, Handle]] | None = None) -> None:
         with self._cv:
-            heapq.heappush(self._heap, (h.when_ns, h.seq, h))
+            heapq.heappush(self._heap if lane is None else lane, (h.when_ns, h.seq, h))
             self._cv.notify()
 
     def _wake(self) -> None:
@@ -212,10 +233,11 @@ class LiveScheduler(Scheduler):
         assert isinstance(self.clock, WallClock)
         with self._cv:
             delta = self.clock.set_now(t_ns)
-            for _, _, h in self._heap:
+            for _, _, h in self._heap + self._later:
                 h.when_ns += delta
-            # a uniform shift keeps the heap ordered
-            self._heap = [(h.when_ns, seq, h) for _, seq, h in self._heap]
+            # a uniform shift keeps the heaps ordered (in place: run() holds no copy)
+            self._heap[:] = [(h.when_ns, seq, h) for _, seq, h in self._heap]
+            self._later[:] = [(h.when_ns, seq, h) for _, seq, h in self._later]
 
     def _reschedule(self, h: Handle) -> None:
         assert h.period_ns is not None
@@ -258,13 +280,16 @@ class LiveScheduler(Scheduler):
     def _next_due(self, until_ns: int | None) -> Handle | None:
         """Pop the next due event, or wait (bounded) and return None."""
         now = self.clock.now_ns()
-        while self._heap and self._heap[0][2].cancelled:
-            heapq.heappop(self._heap)
+        for heap in (self._heap, self._later):
+            while heap and heap[0][2].cancelled:
+                heapq.heappop(heap)
         deadline = until_ns if until_ns is not None else now + NS_PER_S
-        if self._heap and self._heap[0][0] <= min(now, deadline):
-            return heapq.heappop(self._heap)[2]
-        if self._heap:
-            deadline = min(deadline, self._heap[0][0])
+        lane = self._lane(now)
+        if lane and lane[0][0] <= min(now, deadline):
+            return heapq.heappop(lane)[2]
+        for heap in (self._heap, self._later):
+            if heap:
+                deadline = min(deadline, heap[0][0])
         if deadline > now and not self._stop:
             self._cv.wait(timeout=(deadline - now) / NS_PER_S)
         return None
@@ -275,16 +300,18 @@ class Bus:
 
     def __init__(self, scheduler: Scheduler) -> None:
         self._scheduler = scheduler
-        self._exact: dict[str, list[tuple[Callable[[Any], None], str]]] = {}
+        self._exact: dict[str, list[tuple[Callable[[Any], None], str, bool]]] = {}
         self._patterns: list[tuple[str, Callable[[str, Any], None], str]] = []
         self._lock = threading.Lock()
         self.counts: Counter[str] = Counter()
         self.types: dict[str, type] = {}
 
-    def subscribe(self, topic: str, handler: Callable[[Any], None], owner: str = "") -> None:
-        """Deliver every message on exactly ``topic`` to ``handler(msg)``."""
+    def subscribe(self, topic: str, handler: Callable[[Any], None], owner: str = "",
+                  background: bool = False) -> None:
+        """Deliver every message on exactly ``topic`` to ``handler(msg)`` (``background``:
+        in the scheduler's background lane)."""
         with self._lock:
-            self._exact.setdefault(topic, []).append((handler, owner))
+            self._exact.setdefault(topic, []).append((handler, owner, background))
 
     def subscribe_pattern(
         self, pattern: str, handler: Callable[[str, Any], None], owner: str = ""
@@ -306,8 +333,8 @@ class Bus:
             exact = list(self._exact.get(topic, ()))
             patterns = [(h, o) for p, h, o in self._patterns if fnmatch.fnmatchcase(topic, p)]
         call = self._scheduler.call_soon
-        for handler, owner in exact:
-            call(handler, msg, owner=owner)
+        for handler, owner, background in exact:
+            call(handler, msg, owner=owner, background=background)
         for handler, owner in patterns:
             call(handler, topic, msg, owner=owner)
 
@@ -357,8 +384,9 @@ class Component:
     def publish(self, topic: str, msg: Any) -> None:
         self.runtime.bus.publish(topic, msg)
 
-    def subscribe(self, topic: str, handler: Callable[[Any], None]) -> None:
-        self.runtime.bus.subscribe(topic, handler, owner=self.name)
+    def subscribe(self, topic: str, handler: Callable[[Any], None],
+                  background: bool = False) -> None:
+        self.runtime.bus.subscribe(topic, handler, owner=self.name, background=background)
 
     def every(self, period_s: float, fn: Callable[..., Any], *args: Any) -> Handle:
         h = self.runtime.scheduler.call_every(to_ns(period_s), fn, *args, owner=self.name)

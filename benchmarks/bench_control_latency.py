@@ -9,7 +9,9 @@ first ``/<drive>/command`` after that and the first host RPDO on the CAN bus aft
 lockstep handlers take no virtual time, so that chain is the *scheduling* latency (timer
 phases: Drive's 50 Hz tick, the motor driver's control cycle). The CPU the chain costs on
 this machine is measured per handler (the thread's CPU time around every dispatch) and added: the
-detector's own time frame by frame, the other stages' mean per frame. Latency =
+detector's own time frame by frame, the other stages' mean CPU per chain in the dispatches
+between the frame's decode and its RPDO ("other"; a 50 Hz stage's work between two camera
+frames is not on the camera's chain). Latency =
 scheduling + compute ("lat" columns): pessimistic, since compute done while the chain waits
 for a timer is counted on top of the wait, and the stages' mean counts their off-chain work.
 
@@ -32,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import json
 import sys
 import tempfile
 import time
@@ -253,11 +256,15 @@ def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str
     sched = probe.chains_ms()
     det = np.asarray(probe.calls.get(detector, [0.0])) * 1e3
     frames = max(1, len(probe.rows))
-    other = sum(probe.wall.get(s, 0.0) for s in stages) * 1e3 / frames
-    n = min(len(sched), len(det))
-    total = sched[-n:] + det[-n:] + other
+    # until camlat10 "other" was the stages' whole-run CPU over the frames: at 5 camera fps it
+    # also counted nine of every ten 50 Hz control ticks (~10 ms); kept as "_run_mean"
+    run_mean = sum(probe.wall.get(s, 0.0) for s in stages) * 1e3 / frames
     stack_s = sum(w for o, w in probe.wall.items() if not probe.is_sim(o))
     one_core, on_chain = probe.one_core()
+    other = sum(on_chain.get(s, 0.0) for s in stages)
+    n = min(len(sched), len(det))
+    total = sched[-n:] + det[-n:] + other
+    old = sched[-n:] + det[-n:] + run_mean
     return {
         "one_core_p50_ms": float(np.percentile(one_core, 50)),
         "one_core_p99_ms": float(np.percentile(one_core, 99)),
@@ -269,6 +276,9 @@ def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str
         "detector_p50_ms": float(np.percentile(det, 50)),
         "detector_p99_ms": float(np.percentile(det, 99)),
         "other_stages_per_frame_ms": other,
+        "other_stages_run_mean_ms": run_mean,
+        "latency_run_mean_p50_ms": float(np.percentile(old, 50)),
+        "latency_run_mean_p99_ms": float(np.percentile(old, 99)),
         "latency_p50_ms": float(np.percentile(total, 50)),
         "latency_p99_ms": float(np.percentile(total, 99)),
         "stack_cpu_share_pct": 100.0 * stack_s / seconds,
@@ -279,26 +289,35 @@ def measure(label: str, scenario: str, vehicle: Any, seconds: float, sensor: str
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=12.0)
+    ap.add_argument("--only", default="", help="comma-separated chains (lidar, gridmap, camera, "
+                    "leader); default all")
+    ap.add_argument("--json", type=Path, help="also write the figures here")
     a = ap.parse_args()
-    res = {
-        "lidar": measure("lidar", "paddy", paddy_weeder(), a.seconds, "/front_lidar/scan",
-                         "/rows/lidar", "left_drive", "rows_lidar",
-                         ("front_lidar", "lidar_cloud", "rows_follow", "safety", "drive")),
-        "gridmap": measure("gridmap", "strawberry", load_vehicle(ROOT / "configs" /
-                                                                   "strawberry_robot.yaml"),
-                           a.seconds, "/camera/rgbd", "/rows/gridmap", "drive_controller",
-                           "rows_gridmap", ("clock_sync", "ground_plane",
-                                            "rows_follow", "safety", "drive"),
-                           render_scale=0.1),
-        "camera": measure("camera", "paddy", camera_weeder(), a.seconds, "/camera/rgbd",
-                          "/rows/camera", "left_drive", "rows_camera",
-                          ("clock_sync", "rows_follow", "safety", "drive"), render_scale=0.25),
-        "leader": measure("leader", "leader-straight", load_vehicle(ROOT / "configs" /
-                                                                    "follower_tractor.yaml"),
-                          a.seconds, "/camera/rgbd", "/leader", "traction", "leader",
-                          ("clock_sync", "leader_follow", "safety", "drive"), render_scale=0.1,
-                          source="leader"),
+    chains = {
+        "lidar": lambda: measure("lidar", "paddy", paddy_weeder(), a.seconds, "/front_lidar/scan",
+                                 "/rows/lidar", "left_drive", "rows_lidar",
+                                 ("front_lidar", "lidar_cloud", "rows_follow", "safety", "drive")),
+        "gridmap": lambda: measure("gridmap", "strawberry", load_vehicle(ROOT / "configs" /
+                                                                           "strawberry_robot.yaml"),
+                                   a.seconds, "/camera/rgbd", "/rows/gridmap", "drive_controller",
+                                   "rows_gridmap", ("clock_sync", "ground_plane",
+                                                    "rows_follow", "safety", "drive"),
+                                   render_scale=0.1),
+        # ground_plane: on these chains only where it runs before the command goes out
+        "camera": lambda: measure("camera", "paddy", camera_weeder(), a.seconds, "/camera/rgbd",
+                                  "/rows/camera", "left_drive", "rows_camera",
+                                  ("clock_sync", "ground_plane", "rows_follow", "safety", "drive"),
+                                  render_scale=0.25),
+        "leader": lambda: measure("leader", "leader-straight", load_vehicle(ROOT / "configs" /
+                                                                            "follower_tractor.yaml"),
+                                  a.seconds, "/camera/rgbd", "/leader", "traction", "leader",
+                                  ("clock_sync", "ground_plane", "leader_follow", "safety",
+                                   "drive"), render_scale=0.1, source="leader"),
     }
+    only = [c for c in a.only.split(",") if c] or list(chains)
+    res = {name: chains[name]() for name in only}
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1))
     print(f"{'source':8} {'n':>4} {'sched p50':>9} {'sched p99':>9} {'det p50':>8} {'det p99':>8} "
           f"{'other':>6} {'lat p50':>8} {'lat p99':>8} {'1-core p50':>10} {'1-core p99':>10} "
           f"{'stack CPU':>9}")
@@ -308,6 +327,10 @@ def main() -> None:
               f"{r['other_stages_per_frame_ms']:6.1f} {r['latency_p50_ms']:8.1f} "
               f"{r['latency_p99_ms']:8.1f} {r['one_core_p50_ms']:10.1f} {r['one_core_p99_ms']:10.1f} "
               f"{r['stack_cpu_share_pct']:8.1f}%")
+    for src, r in res.items():
+        print(f"{src}: with 'other' as before camlat10 (stages' run CPU / frames "
+              f"{r['other_stages_run_mean_ms']:.1f} ms): lat p50 {r['latency_run_mean_p50_ms']:.1f}"
+              f" p99 {r['latency_run_mean_p99_ms']:.1f}")
     for src, r in res.items():
         print(f"{src}: heaviest handlers (s): {r['owners']}")
     for src, r in res.items():

@@ -213,3 +213,21 @@ def test_nmea_time_of_day_lands_on_the_stack_clock_across_a_date_change(stack):
     assert np.all(np.abs(np.diff(t[10:]) - 100_000_000) < 5_000_000)
     offsets = [float(dict(d.values)["offset_ms"]) for d in diags if d.name == "gnss/fix clock"]
     assert offsets and 24.0 < offsets[-1] < 26.0, offsets[-3:]
+
+
+def test_the_ground_plane_fit_waits_for_the_frames_other_handlers():
+    """The rows a camera frame gives go out before the plane is fitted on it (the detector
+    reads the previous frame's plane); the frame's ground cloud still comes out."""
+    rt = Runtime("lockstep", seed=1, strict=True)
+    order: list[str] = []
+    rt.add(GroundPlaneComponent(rgbd_topic="/fusion/sync/camera/rgbd", mount=CFG))
+    rt.start()  # the plane subscribes first, as fusion's components do in a stack
+    rt.bus.subscribe("/fusion/sync/camera/rgbd", lambda f: rt.bus.publish("/rows/camera", f))
+    rt.bus.subscribe("/rows/camera", lambda f: order.append("rows"))
+    rt.bus.subscribe(GROUND_CLOUD_TOPIC, lambda c: order.append("ground cloud"))
+    image = depth_image(np.random.default_rng(0))
+    rt.bus.publish("/fusion/sync/camera/rgbd", RgbdFrame(
+        0, 0, "camera_optical_frame", np.zeros((400, 640, 3), np.uint8), image, INTR, CFG))
+    rt.run_for(0.01)
+    rt.stop()
+    assert order == ["rows", "ground cloud"]

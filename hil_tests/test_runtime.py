@@ -183,3 +183,39 @@ def test_a_live_run_behind_the_wall_clock_ends_on_time_and_counts_its_late_event
     assert sched.behind["hog"] >= 2 and sched.behind_max_ns > 100_000_000
     assert sched.dispatched["hog"] == hog.ticks
     assert "behind the wall clock" in caplog.text
+
+
+@pytest.mark.parametrize("mode", ["lockstep", "live"])
+def test_a_background_subscriber_runs_after_the_chain_its_message_also_starts(mode):
+    """A frame feeds a slow background handler (queued first, as fusion's ground plane is)
+    and a detector whose estimate becomes a command: the command goes out first, and the
+    background handler still runs before anything due later."""
+    rt = Runtime(mode, strict=True)
+    out: list[str] = []
+
+    def detector(frame: str) -> None:
+        out.append("detector")
+        rt.bus.publish("/rows", frame)
+
+    rt.bus.subscribe("/frame", lambda m: out.append("background"), background=True)
+    rt.bus.subscribe("/frame", detector)
+    rt.bus.subscribe("/rows", lambda m: rt.bus.publish("/command", m))
+    rt.bus.subscribe("/command", lambda m: out.append("command"))
+    start = rt.clock.now_ns()
+    rt.scheduler.call_at(start + NS_PER_MS, rt.bus.publish, "/frame", "f1")
+    rt.scheduler.call_at(start + 30 * NS_PER_MS, out.append, "next tick")
+    rt.run_until(start + 60 * NS_PER_MS)
+    rt.stop()
+    assert out == ["detector", "command", "background", "next tick"]
+
+
+def test_background_events_keep_time_order_and_yield_only_to_due_events():
+    s = LockstepScheduler()
+    out = []
+    s.call_at(20, out.append, "bg 20", background=True)
+    s.call_at(10, out.append, "bg 10", background=True)
+    s.call_at(20, out.append, "fg 20")
+    s.call_at(15, out.append, "fg 15")
+    s.run(until_ns=30)
+    assert out == ["bg 10", "fg 15", "fg 20", "bg 20"]
+    assert s.pending() == 0

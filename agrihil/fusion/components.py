@@ -588,7 +588,12 @@ def rgbd_to_base_points(frame: RgbdFrame) -> np.ndarray:
 
 
 class GroundPlaneComponent(Component):
-    """Ground plane under the camera's cloud; ground-aligned cloud and mount correction out."""
+    """Ground plane under the camera's cloud; ground-aligned cloud and mount correction out.
+
+    Its frames arrive in the runtime's background lane: a camera row detector reads the
+    plane a frame late anyway, so the fit (~12 ms a frame on the rice weeder) runs after that
+    frame's rows have reached the drives. A consumer of this frame's ground cloud (grid-map
+    rows) still gets it: the cloud is published when the fit is done."""
 
     def __init__(self, *, rgbd_topic: str | None = None, cloud_topic: str | None = None,
                  mount: Pose = Pose(), use_gravity: bool = True, name: str = "ground_plane",
@@ -603,9 +608,9 @@ class GroundPlaneComponent(Component):
 
     def on_start(self) -> None:
         if self.rgbd_topic:
-            self.subscribe(self.rgbd_topic, self.on_rgbd)
+            self.subscribe(self.rgbd_topic, self.on_rgbd, background=True)
         if self.cloud_topic:
-            self.subscribe(self.cloud_topic, self.on_cloud)
+            self.subscribe(self.cloud_topic, self.on_cloud, background=True)
         if self.use_gravity:
             self.subscribe(POSE_TOPIC, self.poses.add_estimate)
 
