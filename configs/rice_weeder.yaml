@@ -47,6 +47,10 @@ drive:
   right: right_drive
   max_speed_mps: 0.6
 pipelines: [lidar_cloud, rows_lidar, rows_camera]
+rows_camera:
+  # the rows 0.6 m either side of the axis: the straddled one and its neighbours (rows 0.3 m
+  # apart), 4 lines where 1.2 m gave 11; the line stage's cost follows the fragments
+  roi_half_width_m: 0.6
 control:
   mode: row_following
   row_source: lidar
