@@ -68,10 +68,14 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     h, w = mask.shape
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
     sigma = max(1.0, cfg.sigma_frac * w)
-    # every band's column profile at once: cumulative sums over y, differences at the edges
-    cum = np.vstack([np.zeros((1, w)), np.cumsum(mask > 0, axis=0, dtype=np.float64)])
-    span = np.maximum(np.diff(edges), 1)[:, None]
-    prof = gaussian_filter1d((cum[edges[1:]] - cum[edges[:-1]]) / span, sigma, axis=1,
+    # every band's column profile at once: integer sums over each band's rows (the same
+    # counts as differences of a float cumulative sum, at a third of its cost); an empty
+    # band (an image lower than ``bands`` rows) sums nothing
+    span = np.diff(edges)
+    counts = np.add.reduceat((mask > 0).view(np.uint8), np.minimum(edges[:-1], h - 1), axis=0,
+                             dtype=np.int32)
+    counts[span == 0] = 0
+    prof = gaussian_filter1d(counts / np.maximum(span, 1)[:, None], sigma, axis=1,
                              mode="nearest")
     # one find_peaks call for all bands (its Python overhead is most of its cost on a
     # 320-px profile): the profiles end to end, each followed by a run of a value above any
