@@ -29,10 +29,11 @@ def stereo(z: np.ndarray, rng: np.random.Generator, sigma_px: float = 0.1,
 
 
 def scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True,
-          yaw: float = 0.0) -> np.ndarray:
+          yaw: float = 0.0, side_m: float = 0.0) -> np.ndarray:
     """Optical depth of ground (z = 0), a tractor's rear (a vertical face 2.3 m wide, up to
-    2.75 m, turned ``yaw`` rad counter-clockwise about its centre) and, nearer, a thin 0.8 m
-    post: ray casts in base_link."""
+    2.75 m, turned ``yaw`` rad counter-clockwise about its centre; with ``side_m``, its sides
+    that deep, as a cab's a turned leader shows) and, nearer, a thin 0.8 m post: ray casts
+    in base_link."""
     rays, o = base_rays(INTR, MOUNT)
     rays = rays.astype(np.float64)
     best = np.full(rays.shape[1], np.inf)
@@ -52,6 +53,11 @@ def scene(leader_x: float = 10.0, leader_y: float = 0.3, post: bool = True,
         best = np.where(hit, t, best)
 
     face(leader_x, leader_y, 1.15, 2.75, yaw)
+    if side_m > 0:
+        c, s = math.cos(yaw), math.sin(yaw)
+        for end in (1.15, -1.15):  # a side starts at each end of the rear face, runs forward
+            face(leader_x - s * end + c * side_m / 2, leader_y + c * end + s * side_m / 2,
+                 side_m / 2, 2.75, yaw + math.pi / 2)
     if post:
         face(6.0, -0.55, 0.05, 0.8, 0.0)
     return best.reshape(INTR.height, INTR.width).astype(np.float32)

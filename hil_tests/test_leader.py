@@ -84,9 +84,26 @@ def test_depth_detector_reads_a_turned_leaders_heading_from_its_rear_face() -> N
         assert dets[0].label == CAB_WINDOW and dets[0].yaw_rad is not None
         assert math.degrees(dets[0].yaw_rad) == pytest.approx(deg, abs=1.0)
         pos = locate(depth, dets[0], INTR, MOUNT)
-        # the box's centre ray misses a turned face's centre by perspective: ~0.2·sin(yaw) m
+        # the face's centre from its points in plan view; the box's centre ray missed a
+        # turned face's centre by perspective (its near half spans more pixels): 0.10 m at 30°
         off = math.hypot(pos.base[0] - 9.0, pos.base[1]) if pos is not None else math.inf
-        assert off < 0.02 + 0.2 * abs(math.sin(math.radians(deg)))
+        assert off < 0.02
+
+
+def test_depth_detector_finds_a_turned_cabs_centre_with_its_side_in_view() -> None:
+    """A leader turned 30° either way shows a side face beside its rear (the S-curve's
+    case): the side is cut off, the heading read from the rear alone and the centre taken
+    on the face, not by the box's centre ray (which, with the side left in, missed the centre
+    by 0.13–0.27 m and read the heading up to 11° short)."""
+    for deg in (30.0, -30.0, 35.0):
+        depth = scene(leader_x=8.0, leader_y=0.5 * math.copysign(1, deg), post=False,
+                      yaw=math.radians(deg), side_m=1.5)
+        dets = DepthDetector().detect(frame(depth))
+        assert dets[0].label == CAB_WINDOW and dets[0].yaw_rad is not None
+        assert math.degrees(dets[0].yaw_rad) == pytest.approx(deg, abs=3.0)
+        pos = locate(depth, dets[0], INTR, MOUNT)
+        assert pos is not None
+        assert math.hypot(pos.base[0] - 8.0, pos.base[1] - 0.5 * math.copysign(1, deg)) < 0.03
 
 
 def test_depth_detector_sees_nothing_in_an_empty_corridor() -> None:

@@ -16,7 +16,12 @@ No training and no appearance model, so it finds any vehicle (or anything else b
    x and between ``window_top_m`` and ``window_bottom_m`` below its top (the leader's roof
    is its top), less the cab's side face a turned leader shows (:meth:`DepthDetector._rear`);
 5. from the rear face's points in plan view, the leader's heading relative to base_link
-   (``yaw_rad``: a line fit, the face runs along the leader's y axis).
+   (``yaw_rad``: a line fit, the face runs along the leader's y axis) and, once the side face
+   is cut off, the face's centre (``optical_point``): the middle of the points' extent along
+   that line, at the band's middle height. The box's centre ray misses a turned face's centre
+   by perspective (its nearer half spans more pixels), and a side face left in the box pulls
+   it sideways: on the S-curve (±35° between the two tractors) the ray put the window
+   0.11 m sideways, the face's centre 0.05 m (``measure`` frames in the issue-19 note).
 """
 
 from __future__ import annotations
@@ -28,7 +33,7 @@ import cv2
 import numpy as np
 
 from agrihil.fusion.depth_cloud import depth_to_base_xyz, pixels_to_base_xyz
-from agrihil.messages import RgbdFrame
+from agrihil.messages import RgbdFrame, camera_optical_to_base
 from agrihil.perception.leader.detector import CAB_WINDOW, TRACTOR, Detection
 
 
@@ -49,6 +54,8 @@ class DepthDetectorConfig:
     min_height_m: float = 1.0
     face_depth_m: float = 1.6  # the cab's depth: a turned leader shows a side too
     bins: int = 16  # column strips that tell the rear face from a side face
+    face_bend_deg: float = 25.0  # a segment bent less from the face's direction is rear face
+    corner_deg: float = 50.0  # a one-strip side must bend this much (else: stereo noise)
     # a cab's rear window: its centre ~0.8 m below the roof (seed 004's tractors, ours: 0.8 m);
     # the band stays above the fenders and rear tyres, which are wider than the cab
     window_top_m: float = 0.5
@@ -93,11 +100,28 @@ class DepthDetector:
         if band.sum() < 4:
             return None
         W = frame.intrinsics.width
-        keep = self._rear(x[band], y[band], idx[band] % W)
+        keep, clean = self._rear(x[band], y[band], idx[band] % W)
         box = self._box(idx[band][keep], W, CAB_WINDOW, score=1.0, pct=c.edge_pct)
-        # heading only: the face's centre from these points (tried) is worse on the stereo
-        # depth of a turned cab than the box's centre ray, as the fitted direction runs short
-        return dataclasses.replace(box, yaw_rad=self._face_yaw(x[band][keep], y[band][keep]))
+        fx, fy = x[band][keep], y[band][keep]
+        box = dataclasses.replace(box, yaw_rad=self._face_yaw(fx, fy))
+        # the face's own centre only where the band is one face: with a side face left in,
+        # the points' extent runs along the side too and the ray is the better guess
+        if not clean or box.yaw_rad is None:
+            return box
+        xc, yc = self._face_centre(fx, fy, c.edge_pct)
+        zc = top_z - (c.window_top_m + c.window_bottom_m) / 2
+        p = np.linalg.inv(camera_optical_to_base(frame.mount)) @ np.array([xc, yc, zc, 1.0])
+        return dataclasses.replace(box, optical_point=(float(p[0]), float(p[1]), float(p[2])))
+
+    @staticmethod
+    def _face_centre(x: np.ndarray, y: np.ndarray, pct: float) -> tuple[float, float]:
+        """The plan-view middle of a face's points: on the line x = a + b·y fitted to them,
+        half-way between the ``pct`` and 100 − ``pct`` percentiles of y (stereo noise is
+        along the line of sight, ~x, so y bounds the face)."""
+        b, a = np.polyfit(y.astype(np.float64), x.astype(np.float64), 1)
+        lo, hi = _percentile_sorted(np.sort(y), (pct, 100 - pct))
+        yc = float(lo + hi) / 2
+        return float(a + b * yc), yc
 
     @staticmethod
     def _face_yaw(x: np.ndarray, y: np.ndarray) -> float | None:
@@ -108,44 +132,60 @@ class DepthDetector:
         b = np.polyfit(y.astype(np.float64), x.astype(np.float64), 1)[0]
         return float(-np.arctan(b))
 
-    def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Which band points lie on the rear face, not on a side face a turned leader shows.
+    def _rear(self, x: np.ndarray, y: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Which band points lie on the rear face, not on a side face a turned leader shows,
+        and whether the band was found to be one face (then the kept points are it).
 
         The band is cut into ``bins`` column strips; the mean (x, y) of each traces the
-        visible surface in plan view. A segment between neighbouring strips whose direction is
-        within 45° of base_link's y axis is rear face (a leader turned less than 45° from the
-        follower's heading), steeper is a side; the strips next to a rear segment are rear. A
-        side shows at one end of the band: when the flags split into a rear block (at least
-        half the strips) and a side block (two or more) with at most one stray strip, only the
-        rear block is kept; otherwise every point is."""
-        nb = self.cfg.bins
+        visible surface in plan view. The segments between neighbouring strips run along the
+        rear face (their median direction: the rear face is most of the band) or bend away
+        from it by more than ``face_bend_deg`` (a side, square to the rear; the strip that
+        holds the corner bends part-way); the strips next to a rear segment are rear. A side
+        shows at one end of the band: when the flags split into a rear block (at least half
+        the strips) and a side block with at most one stray strip, only the rear block is
+        kept. A side block of one strip must bend by ``corner_deg`` (a corner, not noise).
+        Else every point is kept, and the band counts as one face only if no segment bends.
+
+        (The rear face was once told by its direction from base_link's y axis, within 45°:
+        at the S-curve's 30–35° between the tractors, the corner strip's mixed direction
+        passed as rear and the whole band, side and all, was kept.)"""
+        c = self.cfg
+        nb = c.bins
         edges = np.linspace(u.min(), u.max() + 1, nb + 1)
         k = np.clip(np.searchsorted(edges, u, side="right") - 1, 0, nb - 1)
         counts = np.bincount(k, minlength=nb)
+        keep_all = np.ones(len(u), bool)
         if (counts < 5).sum() > nb // 4:
-            return np.ones(len(u), bool)
+            return keep_all, False
         xm, ym = _strip_means(x, y, k, counts)
         alpha = np.arctan2(np.diff(xm), -np.diff(ym))  # 0: a face square to base_link x
-        flat = np.abs(alpha) < np.radians(45)
+        finite = np.isfinite(alpha)
+        if finite.sum() < nb // 2:
+            return keep_all, False
+        ref = float(np.median(alpha[finite]))
+        with np.errstate(invalid="ignore"):  # NaN (an empty strip) bends: not rear
+            bend = np.abs((alpha - ref + np.pi / 2) % np.pi - np.pi / 2)
+            flat = bend < np.radians(c.face_bend_deg)
+            corner = bend > np.radians(c.corner_deg)
         rear = np.zeros(nb, bool)  # a strip next to a rear segment
         rear[:-1] |= flat
         rear[1:] |= flat
-        # a side face shows at one end of the band only: rear strips, then side strips (or the
-        # mirror). The split that fits the flags best, one stray strip forgiven, a side of at
-        # least two strips and a rear of at least half; else the whole band is kept
+        # rear strips, then side strips (or the mirror): the split that fits the flags best,
+        # one stray strip forgiven, a rear of at least half; else the whole band is kept
         best = (0, 0, 0)  # (agreement, split, side on the right?)
         # prefix counts of rear and side strips: each split's tally without a pass per split
         r = [0, *np.cumsum(rear).tolist()]
         sd = [i - ri for i, ri in enumerate(r)]
-        for j in range(nb // 2, nb - 1):
-            if sd[nb] - sd[j] >= 2:  # the side block holds two side strips at least
+        for j in range(nb // 2, nb):
+            n_side = nb - j
+            if sd[nb] - sd[j] >= min(n_side, 2) and (n_side >= 2 or corner[-1]):
                 best = max(best, (r[j] + sd[nb] - sd[j], j, 1))
-            if sd[nb - j] >= 2:
-                best = max(best, (r[nb] - r[nb - j] + sd[nb - j], j, 0))
+            if sd[n_side] >= min(n_side, 2) and (n_side >= 2 or corner[0]):
+                best = max(best, (r[nb] - r[n_side] + sd[n_side], j, 0))
         agree, j, side_right = best
         if agree < nb - 1:
-            return np.ones(len(u), bool)
-        return k < j if side_right else k >= nb - j
+            return keep_all, bool(flat[finite].all())
+        return (k < j if side_right else k >= nb - j), True
 
     def _components(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Per point, the label of its connected component on the bird's-eye grid (0 = none)."""
