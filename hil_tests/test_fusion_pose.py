@@ -297,3 +297,68 @@ def test_a_fix_later_than_the_reorder_window_is_refiltered_not_lost():
     after = [t for t in late_poses if t >= 4.5e9]
     assert after and all(np.allclose(late_poses[t].position, poses[t].position, atol=1e-6)
                          for t in after)
+
+
+def _float_drive(seconds: float, heading_error_deg: float, fix_error_m: float):
+    """Straight at 0.5 m/s along +x on RTK float from t = 0 to 5 s, then fixed: the float
+    fixes sit ``fix_error_m`` to the left and the receiver's headings (NMEA HDT, no σ) are
+    ``heading_error_deg`` off, both for the whole float spell, as a float solution's
+    ambiguities hold them, plus white noise. Yields (t, pose estimate, quality)."""
+    rng = np.random.default_rng(4)
+    ekf = PoseEstimator(gnss_lever_arm=LEVER)
+    events = sorted([(k * 0.01, 0) for k in range(int(seconds * 100))]
+                    + [(k * 0.02 + 0.003, 1) for k in range(int(seconds * 50))]
+                    + [(k * 0.1 + 0.005, 2) for k in range(int(seconds * 10))])
+    for t, kind in events:
+        tn = int(round(t * 1e9))
+        if kind == 0:
+            w = (0.0, 0.0, rng.normal(0, math.radians(0.05)))
+            ekf.imu_update(ImuSample(tn, tn, "ahrs", orientation=quat_from_rpy(0, 0, 1.0),
+                                     angular_velocity=w))
+        elif kind == 1:
+            ekf.odom_update(Odometry(tn, 0, 0, 0, 0.5 + rng.normal(0, 0.005), 0.0))
+        else:
+            q = FixQuality.RTK_FLOAT if t < 5.0 else FixQuality.RTK_FIXED
+            off = (fix_error_m, math.radians(heading_error_deg)) if t < 5.0 else (0.0, 0.0)
+            ant = (0.5 * t + rng.normal(0, 0.02), off[0] + rng.normal(0, 0.02), 1.5)
+            ekf.gnss_update(tn, ant, q)
+            ekf.heading_update(tn, off[1] + rng.normal(0, math.radians(0.3)))
+            est = ekf.estimate()
+            if est is not None:
+                yield t, est, q
+
+
+def test_float_heading_and_fixes_error_stays_within_the_stated_sigma():
+    """A float solution's heading 6° off, fixes 0.3 m off: 10 Hz of them are one error, not
+    ten independent ones a second, and HDT states no σ; the old filter said σ_yaw ≈ 0.2°."""
+    from agrihil.messages import rpy_from_quat
+
+    worst_yaw = worst_pos = 0.0
+    for t, est, q in _float_drive(8.0, heading_error_deg=6.0, fix_error_m=0.3):
+        c = est.covariance
+        yaw_err = abs(rpy_from_quat(est.orientation)[2])
+        pos_err = math.hypot(est.position[0] - 0.5 * t, est.position[1])
+        worst_yaw = max(worst_yaw, yaw_err / math.sqrt(c[35]))
+        worst_pos = max(worst_pos, pos_err / math.sqrt(c[0] + c[7]))
+        if q == FixQuality.RTK_FIXED and t > 6.5:  # fixed again: the yaw comes back
+            assert math.degrees(yaw_err) < 1.0, t
+    assert worst_yaw < 3.0, worst_yaw
+    assert worst_pos < 3.0, worst_pos
+
+
+def test_yaw_gone_vague_flags_the_pose_untrusted():
+    """Standing on RTK fixed without AHRS or a heading after the first: the yaw's σ grows
+    on the odometry's yaw rate alone until it is no direction to steer by (> 5°)."""
+    ekf = PoseEstimator(gnss_lever_arm=LEVER)
+    flags = []
+    for k in range(400):  # 40 s at 10 Hz
+        tn = k * 100_000_000
+        ekf.odom_update(Odometry(tn, 0, 0, 0, 0.0, 0.0))
+        ekf.gnss_update(tn, (0.0, 0.0, 1.5), FixQuality.RTK_FIXED)
+        if k == 0:
+            ekf.heading_update(tn, 0.0)
+        est = ekf.estimate()
+        flags.append((k / 10, math.degrees(math.sqrt(est.covariance[35])), est.source))
+    assert all("untrusted" not in s for t, sig, s in flags if 1.0 < t and sig < 4.9)
+    late = [s for t, sig, s in flags if sig > 5.0]
+    assert late and all(s.endswith("untrusted:yaw_uncertain") for s in late)

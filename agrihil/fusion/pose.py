@@ -27,9 +27,14 @@ Trust. The filter starts (position and, when known, yaw set, every cross-covaria
 the covariance stays positive definite) on the first fix of at least ``min_init_quality``;
 only if none comes within ``init_wait_s`` of the first fix does it start on a worse one.
 A pose is flagged ``degraded`` while it cannot be trusted: before a yaw is known, while it
-rests on fixes below ``min_init_quality``, while fixes are being gated (a jump being
+rests on fixes below ``min_init_quality``, while the yaw's σ exceeds 5°, while fixes are being gated (a jump being
 resolved), for ``settle_s`` after a (re)start, and without GNSS for ``gnss_timeout_s``. A
 better fix that disagrees re-anchors the filter at once (a worse one must disagree ten times).
+
+Below RTK fixed, fixes and receiver headings closer together than the GNSS error's
+correlation time (2 s) count as one sample per that time (their σ widened by √(τ/Δt)), and a
+receiver heading without a σ (NMEA HDT) gets one from the fix quality: 10 Hz float headings
+taken as independent 0.3° samples had stated σ_yaw 0.2° with the yaw 11° off.
 
 Without GNSS the filter keeps going on odometry + AHRS with the last learnt bias and scale;
 ``degraded`` is set once the last accepted fix is older than ``gnss_timeout_s`` and the
@@ -73,6 +78,15 @@ QUALITY_RANK = {
     FixQuality.DGPS: 3, FixQuality.RTK_FLOAT: 4, FixQuality.RTK_FIXED: 5, FixQuality.MANUAL: 5,
     FixQuality.SIMULATION: 5,
 }
+
+# Below RTK fixed a receiver's position and heading errors linger for seconds (multipath, a
+# float solution's ambiguities): fixes or headings closer together than this carry one
+# sample's worth of information, not one each. Taking 10 Hz float headings as independent
+# (and HDT's missing σ as 0.3°) shrank σ_yaw to 0.2° while the yaw was 11° off.
+GNSS_ERROR_CORRELATION_S = 2.0
+
+# a yaw this uncertain (3σ ≈ 15°) gives no row direction: the pose is flagged untrusted
+YAW_TRUST_SIGMA_RAD = math.radians(5.0)
 
 ODOM_STALE_NS = NS_PER_S // 2  # wheel odometry older than this no longer drives the prediction
 
@@ -151,6 +165,7 @@ class PoseEstimator:
         self.last_quality = FixQuality.NONE
         self._bad_run = 0
         self._bad_heading_run = 0
+        self._last_correlated_ns: dict[str, int] = {}  # last fix / heading below RTK fixed
         self.stats = PoseStats()
 
     def fork(self) -> PoseEstimator:
@@ -158,6 +173,7 @@ class PoseEstimator:
         it shares no mutable state with this filter, and its counters are its own."""
         f = copy.copy(self)
         f.s, f.P, f.stats, f._track = self.s.copy(), self.P.copy(), PoseStats(), list(self._track)
+        f._last_correlated_ns = dict(self._last_correlated_ns)
         return f
 
     # ---------------------------------------------------------------- prediction
@@ -274,6 +290,8 @@ class PoseEstimator:
         H = np.zeros((2, 5))
         H[0, 0] = H[1, 1] = 1.0
         H[:, 2] = (dR[:2] - lev[:2]) / 1e-6
+        if self._below_fixed():
+            R = R * self._correlation_factor("fix", t_ns) ** 2
         if not self._update(meas - h, H, R, "gnss"):
             if rank > self._anchor_rank:  # a better fix disagrees: trust it, start over from it
                 self.stats.reinit += 1
@@ -352,7 +370,9 @@ class PoseEstimator:
             return False
         yaw_meas = wrap(yaw_grid_rad - (self.heading_offset if of_baseline else 0.0))
         sig = sigma_rad if sigma_rad and math.isfinite(sigma_rad) and sigma_rad > 0 \
-            else self.noise.heading_rad
+            else self._default_heading_sigma()
+        if of_baseline and self._below_fixed():
+            sig *= self._correlation_factor("heading", t_ns)
         if not self._has_heading:
             self._bad_heading_run = 0
             if self._has_position:
@@ -371,6 +391,29 @@ class PoseEstimator:
         H[0, 2] = 1.0
         return self._update(np.array([wrap(yaw_meas - self.s[2])]), H,
                             np.array([[sig ** 2]]), "heading")
+
+    def _default_heading_sigma(self) -> float:
+        """σ of a receiver heading that states none (NMEA HDT): ``heading_rad`` on RTK fixed,
+        worse as the fixes are (a baseline is as good as the relative positions: 15× on
+        float), so a float heading cannot pin the yaw to 0.3°."""
+        q = self.last_quality
+        worse = QUALITY_SIGMA_M.get(q, QUALITY_SIGMA_M[FixQuality.RTK_FIXED]) \
+            / QUALITY_SIGMA_M[FixQuality.RTK_FIXED] if q != FixQuality.NONE else 1.0
+        return self.noise.heading_rad * max(worse, 1.0)
+
+    def _below_fixed(self) -> bool:
+        return QUALITY_RANK[self.last_quality] < QUALITY_RANK[FixQuality.RTK_FIXED]
+
+    def _correlation_factor(self, what: str, t_ns: int) -> float:
+        """How much to widen the σ of a fix or receiver heading below RTK fixed so that those
+        of one correlation time count as one: √(τ/Δt) for inputs Δt apart (1 for the first,
+        or sparse ones). RTK fixed inputs are left as they are: their error is millimetres,
+        and the closed-loop KPIs, all on fixed, are unchanged by this."""
+        last = self._last_correlated_ns.get(what)
+        self._last_correlated_ns[what] = t_ns
+        if last is None or t_ns <= last:
+            return 1.0
+        return math.sqrt(max(1.0, GNSS_ERROR_CORRELATION_S * NS_PER_S / (t_ns - last)))
 
     def heading_msg_update(self, msg: GnssHeading, convergence_rad: float = 0.0) -> bool:
         return self.heading_update(msg.stamp_ns, msg.yaw_rad - convergence_rad, msg.yaw_sigma_rad)
@@ -424,6 +467,8 @@ class PoseEstimator:
             return "no_heading"
         if self._anchor_rank < self.min_rank:
             return "fix_quality"
+        if self.P[2, 2] > YAW_TRUST_SIGMA_RAD ** 2:
+            return "yaw_uncertain"
         if self._bad_run > 0:
             return "gnss_gated"
         if self._trusted_from_ns is not None and self.t_ns is not None \
