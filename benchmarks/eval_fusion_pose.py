@@ -4,8 +4,10 @@ Each scenario runs in lockstep as ``agrihil demo`` runs it (motors where the veh
 drive, fusion on the field's origin so /fusion/pose and /truth/pose share a frame), without
 the recorder. For each scenario it prints the horizontal error of every published pose
 (median, p95, max, from the first pose on: a start-up jump counts), the largest step between
-consecutive poses, the count of negative variances on the covariance diagonal and how many
-poses were flagged ``degraded``; ``trusted_*`` are the same over the poses not flagged.
+consecutive poses, the largest error in units of the pose's stated σ (``*_sigma_max_ratio``: a
+filter honest about itself stays near 3), the count of negative variances on the covariance
+diagonal and how many poses were flagged ``degraded``; ``trusted_*`` are the same over the
+poses not flagged.
 
     python benchmarks/eval_fusion_pose.py [--duration 30] [--scenario rice-paddy ...]
                                           [--root CHECKOUT] [--json]
@@ -64,6 +66,10 @@ def evaluate(name: str, duration_s: float) -> dict[str, float]:
     yaw = np.array([rpy_from_quat(p.orientation)[2] for p in poses])
     true_yaw = np.array([sim.vehicle.pose(ti).rpy[0, 2] for ti in t])
     yaw_err = np.degrees(np.abs((yaw - true_yaw + np.pi) % (2 * np.pi) - np.pi))
+    # honesty: the error in units of the pose's own stated σ (DESIGN: σ must cover the error)
+    cov = np.array([p.covariance for p in poses])
+    yaw_ratio = np.radians(yaw_err) / np.sqrt(np.maximum(cov[:, 35], 1e-18))
+    pos_ratio = err / np.sqrt(np.maximum(cov[:, 0] + cov[:, 7], 1e-18))
     steps = np.hypot(*np.diff(est, axis=0).T) if len(est) > 1 else np.zeros(1)
     neg = sum(1 for p in poses if p.covariance and min(p.covariance[i * 7] for i in range(6)) < 0)
     ok = np.array([not p.degraded for p in poses])
@@ -77,6 +83,8 @@ def evaluate(name: str, duration_s: float) -> dict[str, float]:
             "trusted_pose_error_max_m": round(float(err[ok].max()), 3),
             "trusted_yaw_error_p95_deg": round(float(np.percentile(yaw_err[ok], 95)), 3),
             "trusted_max_step_m": round(float(steps_ok.max()), 3),
+            "trusted_yaw_error_sigma_max_ratio": round(float(yaw_ratio[ok].max()), 2),
+            "trusted_pose_error_sigma_max_ratio": round(float(pos_ratio[ok].max()), 2),
         }
     return {**trusted,
         "pose_error_median_m": round(float(np.median(err)), 3),

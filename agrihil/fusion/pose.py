@@ -27,9 +27,10 @@ Trust. The filter starts (position and, when known, yaw set, every cross-covaria
 the covariance stays positive definite) on the first fix of at least ``min_init_quality``;
 only if none comes within ``init_wait_s`` of the first fix does it start on a worse one.
 A pose is flagged ``degraded`` while it cannot be trusted: before a yaw is known, while it
-rests on fixes below ``min_init_quality``, while the yaw's σ exceeds 5°, while fixes are being gated (a jump being
-resolved), for ``settle_s`` after a (re)start, and without GNSS for ``gnss_timeout_s``. A
-better fix that disagrees re-anchors the filter at once (a worse one must disagree ten times).
+rests on fixes below ``min_init_quality``, while the yaw's σ exceeds 5°, while fixes are
+being gated (a jump being resolved), for ``settle_s`` after a (re)start, and without GNSS for
+``gnss_timeout_s``. A better fix that disagrees re-anchors the filter at once (a worse one
+must disagree ten times).
 
 Below RTK fixed, fixes and receiver headings closer together than the GNSS error's
 correlation time (2 s) count as one sample per that time (their σ widened by √(τ/Δt)), and a
