@@ -27,7 +27,7 @@ import numpy as np
 
 @dataclass
 class TrackConfig:
-    accel_sigma_mps2: float = 0.2  # a tractor's gentle speed and course changes
+    accel_sigma_mps2: float = 0.5  # a tractor starts at ~0.3 m/s²: at 0.2 its speed lagged 0.2 m/s
     # per m² of distance from the camera: an OAK-D's z²·σd/(f·b) = 0.003·z² per pixel, over
     # the ~300 pixels of a shrunk window box at 6–10 m
     sigma_long_m: float = 0.0005
