@@ -197,9 +197,10 @@ def _whole_stack(tmp_path, name: str, duration_s: float) -> dict:
 
 
 def test_the_whole_stack_follows_the_leader(tmp_path) -> None:
-    """Straight: 20 s measured gap RMS 0.22 m, lateral RMS 0.045 m, 13.3 m driven (25 s gave
-    0.20 m / 0.031 m: the leader's start at 5 s weighs more in the shorter run; the camera
-    costs ~1.5 s of CPU per field second)."""
+    """Straight: 20 s measured gap RMS 0.261 m, lateral RMS 0.042 m, 13.3 m driven; the
+    leader's start at 5 s weighs most in this short run (the camera costs ~1.5 s of CPU per
+    field second). It read 0.215 m while fusion's float heading was over-confident: the
+    standing leader then seemed to move up to 0.6 m/s, which closed the start gap early."""
     figs = _whole_stack(tmp_path, "leader-straight", 20.0)
     assert figs["distance_driven_m"] > 12.0
     assert figs["gap_error_rms_m"] <= 0.3  # issue 19
@@ -209,9 +210,9 @@ def test_the_whole_stack_follows_the_leader(tmp_path) -> None:
 def test_the_whole_stack_follows_the_leader_on_the_s_curve(tmp_path) -> None:
     """S-curve (2 m sideways, 30 m wavelength): the follower reaches the leader's start point
     at ~16 s, so 30 s is the shortest run that scores the turn from the crest through the
-    inflection, where the two tractors are 30–35° apart. Measured gap RMS 0.160 m, lateral
-    RMS 0.064 m, max 0.21 m (the follower joining the leader's path at its start point),
-    21.8 m driven. Before the depth detector cut a turned cab's side face off, the window
+    inflection, where the two tractors are 30–35° apart. Measured gap RMS 0.166 m, lateral
+    RMS 0.053 m, max 0.173 m (the follower joining the leader's path at its start point),
+    21.9 m driven. Before the depth detector cut a turned cab's side face off, the window
     came out 0.11 m sideways there and the run gave lateral RMS 0.096 m (max 0.29 m), inside
     the goal by too little to pin."""
     figs = _whole_stack(tmp_path, "leader-s-curve", 30.0)
