@@ -13,7 +13,7 @@ import torch
 from agrihil.perception.rows_camera.deeplab import (DEFAULT_CHECKPOINT, DeepLabConfig,
                                                     DeepLabV3Plus, normalise, row_loss)
 from agrihil.perception.rows_camera.rowdata import IGNORE, crbd_images, label_mask
-from agrihil.perception.rows_camera.train import Sample, TrainConfig, train
+from agrihil.perception.rows_camera.train import Sample, TrainConfig, epoch_indices, train
 
 @pytest.fixture(autouse=True)
 def one_thread():
@@ -157,3 +157,31 @@ def test_onnx_runtime_segments_as_torch_does(realdata: Path):
     p_ort, p_torch = ort.probability(rgb), DeepLabSegmenter(runtime="torch").probability(rgb)
     assert np.abs(p_ort - p_torch).max() < 1e-4
     assert (ort(rgb) > 0).sum() > 1000
+
+
+def test_oversampling_draws_the_named_datasets_images_k_times_an_epoch(tmp_path: Path):
+    rgb, lab = _tiny_sample().rgb, _tiny_sample().label
+    names = ["CRBD/a", "CRDLDv2_test_subset/b", "CRDLDv1_rgbd_test_subset/c", "sim/d"]
+    samples = [Sample(n, rgb, lab) for n in names]
+    counts = np.bincount(epoch_indices(samples, {"CRDLD": 3}), minlength=4)
+    assert counts.tolist() == [1, 3, 3, 1]
+    # the loop draws from that pool: 8 draws at batch 2 are 4 steps an epoch, not 2
+    steps = []
+    train(samples, TrainConfig(epochs=1, batch=2, model=TINY, oversample={"CRDLD": 3}),
+          tmp_path, resume=False, progress=lambda i, n, loss: steps.append(n))
+    assert steps[-1] == 4
+
+
+def test_crop_min_sets_how_far_the_augmentation_zooms_in():
+    from agrihil.perception.rows_camera.train import augment
+
+    lab = np.zeros((48, 64), np.uint8)
+    lab[:, 30:34] = 1  # a 4-px row; a crop of side f widens it to 4 / f
+    s = Sample("tiny/0", np.full((48, 64, 3), 90, np.uint8), lab)
+
+    def widest(crop_min: float) -> float:
+        rng = np.random.default_rng(0)
+        return max(float(augment(s, rng, crop_min)[1].sum(1).mean()) for _ in range(40))
+
+    assert widest(0.8) <= 4 / 0.8 + 0.5
+    assert widest(0.5) > 6.5

@@ -106,8 +106,10 @@ def _card(cmd: str, n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
         f"batch {cfg.batch}, AdamW lr {cfg.lr} one-cycle, weight decay {cfg.weight_decay}, "
         f"seed {cfg.seed}",
         "- loss: dice (centre line) + 0.5 × cross-entropy (seed 000 §3.1)",
-        "- augmentations: horizontal flip, random crop-and-resize 80–100 %, colour jitter "
-        "(brightness ±30 %, contrast ±30 %, saturation ±40 %, hue ±8°)",
+        f"- augmentations: horizontal flip, random crop-and-resize {cfg.crop_min:.0%}–100 %, "
+        "colour jitter (brightness ±30 %, contrast ±30 %, saturation ±40 %, hue ±8°)",
+        "- oversampled per epoch: " + (", ".join(f"{k} ×{v}" for k, v in cfg.oversample.items())
+                                       or "none"),
         f"- loss per epoch: first {hist['loss'][0]:.3f}, last {hist['loss'][-1]:.3f}"
         if hist["loss"] else "- no epoch ran",
         "",
@@ -145,6 +147,11 @@ def row_seg(
     resume: bool = typer.Option(True, "--resume/--fresh", help="Continue from WORK/last.pt"),
     init: Path | None = typer.Option(None, "--init", help="Start from this checkpoint's "
                                      "weights (same width and ASPP; any input size)"),
+    oversample: list[str] = typer.Option([], "--oversample", help="DATASET=K: draw that "
+                                         "dataset's images K times an epoch (CRDLD=3 names "
+                                         "both CRDLD sets); repeatable"),
+    crop_min: float = typer.Option(0.8, "--crop-min", help="Smallest crop side of the "
+                                   "crop-and-resize augmentation (a zoom), 0-1"),
 ) -> None:
     """Train the deeplab row segmenter; progress bar, resumable, seeded; writes OUT + card."""
     from collections import Counter
@@ -166,8 +173,17 @@ def row_seg(
         raise UserError("--epochs and --batch must be >= 1")
     if init is not None and not init.is_file():
         raise UserError(f"--init {init}: no such checkpoint")
+    over = {}
+    for o in oversample:
+        name, _, k = o.partition("=")
+        if not name or not k.isdigit() or int(k) < 1:
+            raise UserError(f"--oversample {o}: expected DATASET=K with K >= 1, e.g. CRDLD=3")
+        over[name] = int(k)
+    if not 0.1 <= crop_min <= 1.0:
+        raise UserError(f"--crop-min {crop_min}: expected a fraction in 0.1-1")
     cfg = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, max_minutes=max_minutes,
-                      model=DeepLabConfig(width=width, input_w=w, input_h=h), init=init)
+                      model=DeepLabConfig(width=width, input_w=w, input_h=h), init=init,
+                      oversample=over, crop_min=crop_min)
     samples = _real(data, (w, h), False, limit) + (_simulated(sim_frames, (w, h))
                                                     if sim_frames > 0 else [])
     held = _real(data, (w, h), True, limit)

@@ -4,9 +4,11 @@ loop with resumable checkpoints, held-out scores, the shipped checkpoint and its
 Deviations from seed 000 §3.1 (300 epochs of SGD at lr 0.007, batch 4, a classification-
 pretrained backbone), because this runs on two shared CPU cores in minutes: Adam with a
 cosine schedule, from scratch, a few dozen epochs, a small input and width multiplier.
-Augmentation: horizontal flip, a random crop-and-resize (80–100 % of each side), colour
-jitter (brightness, contrast, saturation, hue) — the simulated camera's colours are not
-fixed, and the model must not rely on them.
+Augmentation: horizontal flip, a random crop-and-resize (``crop_min``–100 % of each side; a
+small crop is a zoom, i.e. larger leaves and wider rows, as near the camera in CRDLD's
+sugar beet), colour jitter (brightness, contrast, saturation, hue) — the simulated camera's
+colours are not fixed, and the model must not rely on them. ``oversample`` repeats a
+dataset's images within each epoch (CRDLD has 77 training images against CRBD's 141).
 """
 
 from __future__ import annotations
@@ -38,6 +40,10 @@ class TrainConfig:
     # a checkpoint whose weights start the run (a warm start: its architecture, any input
     # size, since the network is fully convolutional); None: from scratch
     init: Path | None = None
+    # dataset prefix (of the part of Sample.name before "/"; "CRDLD" names both CRDLD sets)
+    # -> times each of its images is drawn per epoch; datasets not named are drawn once
+    oversample: dict[str, int] = field(default_factory=dict)
+    crop_min: float = 0.8  # smallest crop side (fraction) of the crop-and-resize
 
 
 @dataclass
@@ -58,12 +64,23 @@ def jitter(rgb: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.clip(out, 0, 255).astype(np.uint8)
 
 
-def augment(s: Sample, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def epoch_indices(samples: Sequence[Sample], oversample: dict[str, int]) -> np.ndarray:
+    """Each sample's index, repeated as often as ``oversample`` says for its dataset."""
+    def times(name: str) -> int:
+        ds = name.split("/")[0]
+        return max([1] + [k for prefix, k in oversample.items() if ds.startswith(prefix)])
+
+    reps = [times(s.name) for s in samples]
+    return np.repeat(np.arange(len(samples)), reps)
+
+
+def augment(s: Sample, rng: np.random.Generator,
+            crop_min: float = 0.8) -> tuple[np.ndarray, np.ndarray]:
     rgb, lab = s.rgb, s.label
     h, w = lab.shape
     if rng.random() < 0.5:
         rgb, lab = rgb[:, ::-1], lab[:, ::-1]
-    f = rng.uniform(0.8, 1.0)
+    f = rng.uniform(crop_min, 1.0)
     ch, cw = int(h * f), int(w * f)
     y0, x0 = int(rng.integers(0, h - ch + 1)), int(rng.integers(0, w - cw + 1))
     rgb = cv2.resize(np.ascontiguousarray(rgb[y0:y0 + ch, x0:x0 + cw]), (w, h),
@@ -127,7 +144,8 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
     if cfg.init is not None:
         model.load_state_dict(load_model(cfg.init).state_dict())
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    steps = max(1, (len(samples) + cfg.batch - 1) // cfg.batch)
+    pool = epoch_indices(samples, cfg.oversample)
+    steps = max(1, (len(pool) + cfg.batch - 1) // cfg.batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps,
                                                 pct_start=0.1)
     rng = np.random.default_rng(cfg.seed)
@@ -146,10 +164,11 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
         if (time.monotonic() - t0) / 60.0 > cfg.max_minutes:
             break
         model.train()
-        order = rng.permutation(len(samples))
+        order = pool[rng.permutation(len(pool))]
         total = 0.0
         for b in range(steps):
-            batch = [augment(samples[i], rng) for i in order[b * cfg.batch:(b + 1) * cfg.batch]]
+            batch = [augment(samples[i], rng, cfg.crop_min)
+                     for i in order[b * cfg.batch:(b + 1) * cfg.batch]]
             x = normalise(np.stack([r for r, _ in batch]))
             y = torch.from_numpy(np.stack([lab for _, lab in batch]).astype(np.int64))
             loss = row_loss(model(x), y)
@@ -160,7 +179,7 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
             total += loss.item() * len(batch)
             if progress:
                 progress(epoch * steps + b + 1, cfg.epochs * steps, loss.item())
-        hist["loss"].append(total / len(samples))
+        hist["loss"].append(total / len(pool))
         hist["epochs_done"] = epoch + 1
         hist["minutes"] = (time.monotonic() - t0) / 60.0
         torch.save({"model": model.state_dict(), "opt": opt.state_dict(),
