@@ -227,15 +227,25 @@ def fit_many(px: np.ndarray, starts: np.ndarray, pad: float) -> list[RowFit]:
 def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     """Per horizontal band, its connected components as fitted fragments. One labelling of
     the whole mask with an empty row inserted between bands (so nothing connects across a
-    band edge) does what one labelling per band did, at one call's overhead."""
+    band edge) does what one labelling per band did, at one call's overhead.
+
+    Only the columns between the mask's first and last set one are labelled (a vehicle's
+    mask is cut to a corridor a third of the image wide): the components, and OpenCV's
+    raster order of their labels, are the same; the crop starts on an even column so
+    the 2 × 2 blocks OpenCV's 8-connected labelling scans fall as on the whole mask."""
     h, w = mask.shape
     pad = cfg.expand_px_frac * w
     min_px = max(3, int(cfg.min_px_frac * h * w))
+    cols = np.flatnonzero(mask.any(axis=0))
+    if not len(cols):
+        return []
+    x0 = int(cols[0]) & ~1
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)[1:-1]
-    split = np.insert(mask, edges, 0, axis=0)
+    split = np.insert(mask[:, x0:int(cols[-1]) + 1], edges, 0, axis=0)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(split, connectivity=8)
     yy, xx = np.nonzero(labels)
     lab = labels[yy, xx]
+    xx = xx + x0  # back to mask x
     yy = yy - np.searchsorted(edges + np.arange(len(edges)), yy, side="right")  # back to mask y
     keep = ((stats[:, cv2.CC_STAT_AREA] >= min_px)
             & (stats[:, cv2.CC_STAT_WIDTH] <= cfg.max_fragment_w_frac * w))
@@ -335,13 +345,20 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     its pixels are joined once, at the end."""
     if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
+    if not lines:
+        return []
     pad = cfg.expand_px_frac * width
     rows = sorted(lines, key=lambda l: l.centroid[1])
     n = len(rows)
     props = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
-    mom = _moments(rows, width)
-    ext = np.array([(r.pixels[:, 0].min(), r.pixels[:, 0].max(), r.y_top, r.y_bottom)
-                    for r in rows]).reshape(-1, 4)
+    # every line's pixels end to end, once: its moments and its x extent by reduceat (a
+    # min and a max per line cost two numpy calls each, ~100 lines a frame)
+    px = np.vstack([r.pixels for r in rows])
+    starts = np.cumsum([0] + [len(r.pixels) for r in rows[:-1]])
+    mom = _moments(px, starts, width)
+    ext = np.column_stack([np.minimum.reduceat(px[:, 0], starts),
+                           np.maximum.reduceat(px[:, 0], starts),
+                           [r.y_top for r in rows], [r.y_bottom for r in rows]])
     parts = [[r.pixels] for r in rows]
     alive = np.ones(n, bool)
     changed = True
@@ -469,17 +486,14 @@ def same_row_one(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) ->
     return np.array(out, bool)
 
 
-def _moments(rows: list[RowFit], width: int) -> np.ndarray:
-    """Per line, the sums a least-squares fit of x(t) needs, t = y/W − 0.5 (a fixed,
-    well-scaled origin, so two lines' sums add up to their union's): n, Σt…Σt⁴, Σx, Σtx,
-    Σt²x, Σx²."""
-    if not rows:
-        return np.zeros((0, 9))
-    px = np.vstack([r.pixels for r in rows])
+def _moments(px: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
+    """Per line (its pixels ``px[starts[k]:starts[k + 1]]``), the sums a least-squares fit
+    of x(t) needs, t = y/W − 0.5 (a fixed, well-scaled origin, so two lines' sums add up to
+    their union's): n, Σt…Σt⁴, Σx, Σtx, Σt²x, Σx²."""
     x, t = px[:, 0], px[:, 1] / width - 0.5
     t2 = t * t
     cols = np.column_stack([np.ones_like(t), t, t2, t2 * t, t2 * t2, x, t * x, t2 * x, x * x])
-    return np.add.reduceat(cols, np.cumsum([0] + [len(r.pixels) for r in rows[:-1]]), axis=0)
+    return np.add.reduceat(cols, starts, axis=0)
 
 
 def _one_curve(m: np.ndarray, y_span: float, cfg: LineConfig, width: int) -> bool:
