@@ -495,14 +495,18 @@ class Rasteriser:
         # RGB8, read back as the image; at step 2 (pass 4 finishes a sample's 2×2 pixels at
         # once) the even and the odd rows, two pixels' bytes per 16-bit RGB texel (RGBA where
         # a driver cannot render to RGB16UI: two bytes of 8 unused)
-        self.colour = [ctx.texture((width, height), 3)]
-        if st == 2:
+        if st != 2:
+            self.colour = [ctx.texture((width, height), 3)]
+            self.finish_fbo = ctx.framebuffer(self.colour)
+        else:
             self.colour = [ctx.texture(self.shaded.size, 3, dtype="u2") for _ in range(2)]
             try:
                 self.finish_fbo = ctx.framebuffer(self.colour)
             except moderngl.Error:
+                for t in self.colour:
+                    t.release()
                 self.colour = [ctx.texture(self.shaded.size, 4, dtype="u2") for _ in range(2)]
-        self.finish_fbo = ctx.framebuffer(self.colour)
+                self.finish_fbo = ctx.framebuffer(self.colour)
         self.prim = ctx.texture((width, height), 1, dtype="u4")
         self.zbuf = ctx.texture((width, height), 1, dtype="f4")
         for t in (self.prim, self.zbuf):

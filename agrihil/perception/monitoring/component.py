@@ -202,6 +202,6 @@ class MonitoringComponent(Component):
         self._pending.clear()
         if self.tracker is not None:
             self.window.add(self.tracker.close())
-            held, self.window.held = self.window.held, []
+            held = self.window.take_all()
             self._publish(max((d.stamp_ns for t in held for d in t.detections), default=0),
                           held)

@@ -50,6 +50,11 @@ class LagWindow:
     def add(self, tracks: list[Tracklet]) -> None:
         self.held += tracks
 
+    def take_all(self) -> list[Tracklet]:
+        """Every held tracklet, taken out (the run ended: nothing more can join them)."""
+        held, self.held = self.held, []
+        return held
+
     def ready(self, now_ns: int, live: list[Tracklet]) -> list[Tracklet]:
         """The held tracklets whose window has passed at data time ``now_ns``, taken out."""
         lag, cap = int(self.cfg.lag_s * 1e9), int(self.cfg.max_hold_s * 1e9)
