@@ -25,7 +25,12 @@ so wall time says little) split into where it goes: ``render_ms`` (rasteriser: s
 geometry and shading passes, read-back), ``stereo_ms`` (contrast, left/right occlusion, the
 disparity model), ``optics_ms`` (motion blur, lens warp: 0 unless the scenario turns them
 on), ``truth_ms`` (labels, instances, visible plants, image rows, leader boxes) and
-``frame_ms`` (all of ``CameraSource.sample``; the rest is per-frame Python).
+``frame_ms`` (all of ``CameraSource.sample``; the rest is per-frame Python). The camera
+source does its CPU work while llvmpipe's threads draw (``Rasteriser.draw_geometry`` /
+``draw_colour`` return at once), so without ``--passes`` the sections' CPU includes the
+rasteriser's threads working beside them: only ``frame_ms`` and the wall figures are clean
+there; ``--passes`` finishes every pass before the next step (no overlap: per-pass and
+per-section figures apart, the frame dearer).
 
     python benchmarks/bench_sim.py [--seconds 5] [--render-scale 1.0] [--only strawberry] [--json]
     python benchmarks/bench_sim.py --camera [--frames 20] [--only maize] [--json]
@@ -154,17 +159,20 @@ class _Passes:
     queues draws and drops a full-screen one that a later opaque draw overwrites, so a pass
     timed without finishing reads 2–3× too cheap (the timing trap of issue 14's note)."""
 
-    PASSES = {"shadow_pass": "_depth_pass", "geometry_pass": "_geometry_pass",
-              "shading_pass": "_shade", "finish_pass": "_finish", "readback": "_read_back"}
+    PASSES = {"shadow_pass": ("_depth_pass",), "geometry_pass": ("_geometry_pass",),
+              "shading_pass": ("_shade",), "finish_pass": ("_finish",),
+              "readback": ("read_geometry", "read_colour")}
 
     def __init__(self) -> None:
         from agrihil.sim import raster
 
         self.cpu: collections.Counter[str] = collections.Counter()
         self.wall: collections.Counter[str] = collections.Counter()
-        self._orig = {attr: getattr(raster.Rasteriser, attr) for attr in self.PASSES.values()}
-        for name, attr in self.PASSES.items():
-            setattr(raster.Rasteriser, attr, self._timed(name, self._orig[attr]))
+        self._orig = {attr: getattr(raster.Rasteriser, attr)
+                      for attrs in self.PASSES.values() for attr in attrs}
+        for name, attrs in self.PASSES.items():
+            for attr in attrs:
+                setattr(raster.Rasteriser, attr, self._timed(name, self._orig[attr]))
 
     def _timed(self, name: str, orig):  # noqa: ANN001, ANN202
         cpu, wall = self.cpu, self.wall
@@ -209,7 +217,8 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
     cam = next(s for s in sim.sources.values() if isinstance(s, sensors.CameraSource))
     cam.sample(int(0.5e9))  # the GL context, the field's upload and the shaders' JIT
     sections = {
-        "render_ms": [(raster.Rasteriser, "render")],
+        "render_ms": [(raster.Rasteriser, m) for m in ("render", "draw_geometry", "read_geometry",
+                                                        "draw_colour", "read_colour")],
         "stereo_ms": [(sensors, "local_contrast"), (sensors, "occluded"),
                       (stereo.StereoModel, "measure")],
         "optics_ms": [(sensors, "motion_blur"), (optics.LensWarp, "colour"),

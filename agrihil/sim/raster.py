@@ -427,6 +427,32 @@ def _write(prog, name: str, data: bytes) -> None:  # noqa: ANN001
         u.write(data)
 
 
+_GL_FLUSH: list = []  # glFlush of the process's libGL, once looked up (empty list: not yet)
+
+
+def _gl_flush() -> None:
+    """``glFlush``: llvmpipe starts rasterising the last queued pass only on a flush (or
+    when it must wait for it), so without one a frame's final pass waits for the read-back
+    and none of the caller's CPU work overlaps it. moderngl wraps only ``glFinish`` (which
+    waits), so this calls the entry point of the libGL the context already loaded
+    (glcontext's EGL backend: ``libGL.so``; GLVND dispatches to the current context). No
+    such library: no flush (the same images, drawn at the read-back)."""
+    if not _GL_FLUSH:
+        import ctypes
+
+        fn = None
+        for name in ("libGL.so.1", "libGL.so"):
+            try:
+                fn = ctypes.CDLL(name).glFlush
+                fn.restype, fn.argtypes = None, []
+                break
+            except (OSError, AttributeError):
+                continue
+        _GL_FLUSH.append(fn)
+    if _GL_FLUSH[0] is not None:
+        _GL_FLUSH[0]()
+
+
 def _gl(M: np.ndarray) -> bytes:
     """A numpy matrix as GLSL wants it (column-major float32)."""
     return np.ascontiguousarray(np.asarray(M, np.float32).T).tobytes()
@@ -539,6 +565,7 @@ class Rasteriser:
         self.tiles: list[np.ndarray] = []  # per part: (first, count, xyz min, xyz max, casts)
         self.prim_index: list[np.ndarray] = []
         self.normal_tab = None
+        self._frame: tuple | None = None  # what draw_geometry drew, for draw_colour
 
     # ------------------------------------------------------------------ geometry
     def add_mesh(self, vertices: np.ndarray, triangles: np.ndarray, material: np.ndarray,
@@ -655,7 +682,18 @@ class Rasteriser:
                shadow_box: tuple[np.ndarray, float] | None = None) -> Buffers:
         """One frame from the optical centre ``c_w`` with rotation ``R_wo`` (world ← optical);
         ``poses[i]`` is the 4×4 world ← body pose of part i (None: skip it; part 0 is
-        always drawn); ``noise_shift`` moves this frame's sensor noise over the noise pool."""
+        always drawn); ``noise_shift`` moves this frame's sensor noise over the noise pool.
+        The four steps below in order; a caller with CPU work of its own does it between
+        them (:class:`agrihil.sim.sensors.CameraSource`), while llvmpipe's threads draw."""
+        self.draw_geometry(c_w, R_wo, poses, light, shadow_box)
+        z, prim, material = self.read_geometry()
+        self.draw_colour(gain_rgb, read_sigma, shot_k, noise_shift)
+        return Buffers(self.read_colour(), z, prim, material)
+
+    def draw_geometry(self, c_w: np.ndarray, R_wo: np.ndarray, poses: list[np.ndarray | None],
+                      light: Light, shadow_box: tuple[np.ndarray, float] | None = None) -> None:
+        """Passes 1 and 2 (shadow map, ids and depth) queued and flushed: they rasterise
+        while the caller goes on (arguments as :meth:`render`)."""
         import moderngl
 
         ctx = self.ctx
@@ -674,9 +712,47 @@ class Rasteriser:
             _write(sp, "light_vp", _gl(light_vp))
             _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
         self._geometry_pass(c_w, R_ow, drawn, models)
+        self._frame = (c_w, R_wo, light, use_shadow, drawn, models)
+        _gl_flush()
+
+    def read_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(z, prim, material) of the frame :meth:`draw_geometry` queued (waits for it)."""
+        W, H = self.W, self.H
+        prim = np.empty((H, W), np.uint32)  # fresh, writable arrays: frames outlive the call
+        z = np.empty((H, W), np.float32)
+        for tex, out in ((self.prim, prim), (self.zbuf, z)):
+            tex.read_into(out)
+        material = (prim >> np.uint32(28)).astype(np.uint8)  # 4× cheaper than a table lookup
+        prim &= np.uint32((1 << ID_BITS) - 1)  # the id alone
+        return z, prim, material
+
+    def draw_colour(self, gain_rgb: tuple[float, float, float], read_sigma: float,
+                    shot_k: float, noise_shift: tuple[int, int]) -> None:
+        """Passes 3 and 4 (shading, finish) of the frame :meth:`draw_geometry` queued, flushed:
+        they rasterise while the caller works on the geometry (arguments as :meth:`render`).
+        Call :meth:`read_geometry` first: llvmpipe makes a read of a texture that a queued
+        pass writes wait for every queued pass."""
+        assert self._frame is not None, "draw_geometry first"
+        c_w, R_wo, light, use_shadow, drawn, models = self._frame
         self._shade(c_w, R_wo, light, gain_rgb, use_shadow, drawn, models)
         self._finish(light, gain_rgb, read_sigma, shot_k, noise_shift)
-        return self._read_back()
+        _gl_flush()
+
+    def read_colour(self) -> np.ndarray:
+        """The (H, W, 3) uint8 image of the frame :meth:`draw_colour` queued (waits for it)."""
+        W, H = self.W, self.H
+        if len(self.colour) == 1:
+            rgb = np.empty((H, W, 3), np.uint8)
+            self.colour[0].read_into(rgb)
+            return rgb
+        w2, h2 = self.colour[0].size  # step 2: even and odd rows, interleaved
+        rows = np.empty((h2, 2, 2 * w2, 3), np.uint8)
+        part = np.empty((h2, w2, 2 * self.colour[0].components), np.uint8)
+        for k, tex in enumerate(self.colour):
+            tex.read_into(part)
+            rows[:, k] = part[..., :6].reshape(h2, 2 * w2, 3)
+        image = rows.reshape(2 * h2, 2 * w2, 3)
+        return image if image.shape[:2] == (H, W) else image[:H, :W].copy()
 
     def _geometry_pass(self, c_w: np.ndarray, R_ow: np.ndarray, drawn: list[int],
                        models: list[np.ndarray]) -> None:
@@ -701,28 +777,6 @@ class Rasteriser:
             for first, count in self._visible_runs(i, main_vp, models[i], self.cull_m, c_w):
                 _set(mp, "prim_offset", off + first)
                 vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
-
-    def _read_back(self) -> Buffers:
-        W, H = self.W, self.H
-        prim = np.empty((H, W), np.uint32)  # fresh, writable arrays: frames outlive the call
-        z = np.empty((H, W), np.float32)
-        for tex, out in ((self.prim, prim), (self.zbuf, z)):
-            tex.read_into(out)
-        material = (prim >> np.uint32(28)).astype(np.uint8)  # 4× cheaper than a table lookup
-        prim &= np.uint32((1 << ID_BITS) - 1)  # the id alone
-        if len(self.colour) == 1:
-            rgb = np.empty((H, W, 3), np.uint8)
-            self.colour[0].read_into(rgb)
-            return Buffers(rgb, z, prim, material)
-        w2, h2 = self.colour[0].size  # step 2: even and odd rows, interleaved
-        rows = np.empty((h2, 2, 2 * w2, 3), np.uint8)
-        part = np.empty((h2, w2, 2 * self.colour[0].components), np.uint8)
-        for k, tex in enumerate(self.colour):
-            tex.read_into(part)
-            rows[:, k] = part[..., :6].reshape(h2, 2 * w2, 3)
-        image = rows.reshape(2 * h2, 2 * w2, 3)
-        return Buffers(image if image.shape[:2] == (H, W) else image[:H, :W].copy(), z, prim,
-                       material)
 
     def _shade(self, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
                gain_rgb: tuple[float, float, float], use_shadow: bool, drawn: list[int],

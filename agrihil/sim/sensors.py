@@ -329,6 +329,7 @@ class CameraSource:
             mat_of = np.concatenate([[Material.NONE], *(p[2] for p in parts)]).astype(np.uint8)
             inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
             self._mat_of, self._inst_of = mat_of[idx], inst_of[idx]
+            self._has_water = bool((mat_of == Material.WATER).any())
             self._raster = r
         return self._raster
 
@@ -381,43 +382,55 @@ class CameraSource:
         box = (c + fwd * reach - np.array([0.0, 0.0, c[2]]), reach + 1.0)
         tex = self.model.texture_noise
         shift = self.rng.integers(0, 512, 2)
-        buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
-                       0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
-        self._adapt(buf.rgb)
-        z_true = buf.z.copy()
-        prim = buf.prim
+        # the rasteriser's passes run on llvmpipe's threads while this thread does the CPU
+        # work each needs no later pass for: the IMU burst during the geometry, the truth
+        # and the occlusion test (depth and ids only) during shading
+        r.draw_geometry(c, R, poses, self._light(), box)
+        imu = self._imu_burst(t_ns)
+        z_true, prim, material = r.read_geometry()
+        r.draw_colour(self._exposure(), 0.05 * tex * self.sky.iso, 0.02 * tex * self.sky.iso,
+                      (int(shift[0]), int(shift[1])))
         z_true[prim == 0] = np.inf
-        material = buf.material
-        contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
-        contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
+        if self.truth is not None:
+            self._publish_frame_truth(t_ns, z_true, prim, material, c, R)
+        rgb = r.read_colour()
+        self._adapt(rgb)
+        contrast = local_contrast(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        if self._has_water:
+            contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         depth, conf = self.stereo.measure(z_true, ~hidden, contrast,
                                           self.normals.normals((3, *z_true.shape)))
-        rgb = buf.rgb
         if self.model.exposure_ms > 0:
             half = self.model.exposure_ms / 2000
             rgb = motion_blur(rgb, z_true, self.render_intr, (c, R), self.camera_pose(t_s - half),
                               self.camera_pose(t_s + half))
         if self.warp is not None:
             rgb = self.warp.colour(rgb)
-            depth, z_true = self.warp.depth(depth), self.warp.depth(z_true)
-            conf, prim = self.warp.nearest(conf), self.warp.nearest(prim)
-            material = np.take(self._mat_of, prim)
+            depth, conf = self.warp.depth(depth), self.warp.nearest(conf)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
                           rgb=rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
-                          confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
+                          confidence=conf, sequence=self.seq, imu=imu)
         self.seq += 1
         self.stamps.append(t_ns)
-        if self.truth is not None:
-            inst = np.take(self._inst_of, prim)
-            self.truth(f"/truth/{self.name}/segmentation", LabelImage(
-                t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
-                self.intr))
-            hits = Hits(z_true.reshape(-1), material.reshape(-1), inst.reshape(-1),
-                        np.zeros((0, 3), np.float32))
-            self._publish_truth(t_ns, z_true.reshape(-1), hits, c, R)
         self._last = (t_ns, frame)
         return frame
+
+    def _publish_frame_truth(self, t_ns: int, z_true: np.ndarray, prim: np.ndarray,
+                             material: np.ndarray, c: np.ndarray, R: np.ndarray) -> None:
+        """Labels, instances, visible plants, image rows and leader boxes of one frame, in
+        the published image's pixels (through the lens warp when there is one)."""
+        assert self.truth is not None
+        if self.warp is not None:
+            z_true, prim = self.warp.depth(z_true), self.warp.nearest(prim)
+            material = np.take(self._mat_of, prim)
+        inst = np.take(self._inst_of, prim)
+        self.truth(f"/truth/{self.name}/segmentation", LabelImage(
+            t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
+            self.intr))
+        hits = Hits(z_true.reshape(-1), material.reshape(-1), inst.reshape(-1),
+                    np.zeros((0, 3), np.float32))
+        self._publish_truth(t_ns, z_true.reshape(-1), hits, c, R)
 
     def _imu_burst(self, t_ns: int) -> tuple[ImuSample, ...]:
         """The camera IMU's samples since the previous frame, on its own fixed-rate grid."""
