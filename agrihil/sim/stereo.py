@@ -64,36 +64,26 @@ class StereoModel:
                 normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(depth float32 with NaN where invalid, confidence uint8) from the true depth ``z``
         (inf or 0 where nothing was hit); ``normals``: (3, H, W) standard normal draws
-        (cost noise, disparity noise, dropouts), e.g. from a :class:`NormalPool`."""
+        (cost noise, disparity noise, dropouts), e.g. from a :class:`NormalPool`. One compiled
+        pass per pixel (:func:`stereo_kernels.measure_pixels`); the cost's exponential stays
+        OpenCV's, so the figures are those of the numpy steps of before, bit for bit."""
+        from agrihil.sim.stereo_kernels import measure_pixels
+
         f32 = np.float32
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            d = f32(self.fb) / z.astype(f32, copy=False)  # inf depth → 0 disparity
-            cost = self.cost(contrast)
-            cost += normals[0] * f32(12.0)
-            np.clip(cost, 0, 255, out=cost)
-            # matching noise rises as texture fades: ×1 on texture, ×3 where the cost is high
-            sig = cost * f32(2.0 * self.sigma_px / 255.0)
-            sig += f32(self.sigma_px)
-            sig *= normals[1]
-            d += sig
-            if self.step_px > 0:
-                d *= f32(1 / self.step_px)
-                np.round(d, out=d)
-                d *= f32(self.step_px)
-            depth = f32(self.fb) / d
-            fin = math.isfinite(self.max_depth_m)
-            min_d = max(self.step_px, self.fb / self.max_depth_m if fin else 0.0)
-            bad = d < f32(min_d)
-            bad |= depth < f32(self.min_depth_m)
-            bad |= cost > f32(self.confidence_threshold)
-            bad |= ~seen_by_both
-            if fin:
-                bad |= depth > f32(self.max_depth_m)
-            if self.hole_ratio > 0:  # P(N > Φ⁻¹(1 − p)) = p
-                bad |= normals[2] > f32(NormalDist().inv_cdf(1.0 - self.hole_ratio))
-        depth[bad] = np.nan
-        conf = cost.astype(np.uint8)
-        conf[~(z > 0) | ~np.isfinite(z)] = 255
+        z = np.ascontiguousarray(z, f32)
+        depth = np.empty(z.shape, f32)
+        conf = np.empty(z.shape, np.uint8)
+        fin = math.isfinite(self.max_depth_m)
+        min_d = max(self.step_px, self.fb / self.max_depth_m if fin else 0.0)
+        hole_q = NormalDist().inv_cdf(1.0 - self.hole_ratio) if self.hole_ratio > 0 else np.inf
+        step = self.step_px if self.step_px > 0 else 0.0
+        measure_pixels(z, np.ascontiguousarray(seen_by_both, bool),
+                       np.ascontiguousarray(self.cost(contrast), f32),
+                       *(np.ascontiguousarray(n, f32) for n in normals[:3]),
+                       f32(self.fb), f32(2.0 * self.sigma_px / 255.0), f32(self.sigma_px),
+                       f32(1 / step) if step else f32(0), f32(step), f32(min_d),
+                       f32(self.min_depth_m), f32(self.max_depth_m if fin else np.inf),
+                       f32(self.confidence_threshold), f32(hole_q), depth, conf)
         return depth, conf
 
 
@@ -130,29 +120,14 @@ def occluded(z: np.ndarray, fx_px: float, baseline_m: float, tol_px: float = 0.2
     pixels to its right is below x(u), and from the left (mirror image) iff the maximum of
     u + d/2 over the pixels to its left is above it.
 
-    Only pixels within (max d − min d)/2 of u can cross over it (x(u') < x(u) needs
-    u' − u < (d(u') − d(u))/2), so the minimum and maximum run over a window of that width
-    of this frame: OpenCV's erode/dilate with a 1×k kernel, the same result as a running
-    minimum over the whole row (numpy's ``minimum.accumulate`` is a scalar loop: twice the
-    time of the whole check)."""
-    import cv2
+    Both running extremes in one compiled pass per row (:func:`stereo_kernels.hidden_rows`;
+    before: OpenCV's erode/dilate over a window of (max d − min d)/2 pixels, the same
+    result, at 4× the time)."""
+    from agrihil.sim.stereo_kernels import hidden_rows
 
-    f32 = np.float32
-    with np.errstate(divide="ignore", invalid="ignore"):
-        half = f32(fx_px * baseline_m / 2) / z.astype(f32, copy=False)
-    half[~((z > 0) & (z < np.inf))] = 0  # nothing there: no disparity
-    k = min(int(math.ceil(float(half.max() - half.min()))) + 1, z.shape[1])
-    kernel = np.ones((1, k), np.uint8)
-    u = np.arange(z.shape[1], dtype=f32)
-    hidden = np.zeros(z.shape, bool)
-    x_r = u - half
-    right_min = cv2.erode(x_r[:, 1:], kernel, anchor=(0, 0))  # min over (u, u + k]
-    x_r -= f32(tol_px)
-    np.less(right_min, x_r[:, :-1], out=hidden[:, :-1])
-    x_l = u + half
-    left_max = cv2.dilate(x_l[:, :-1], kernel, anchor=(k - 1, 0))  # max over [u − k, u)
-    x_l += f32(tol_px)
-    hidden[:, 1:] |= left_max > x_l[:, 1:]
+    hidden = np.empty(z.shape, bool)
+    hidden_rows(np.ascontiguousarray(z, np.float32), np.float32(fx_px * baseline_m / 2),
+                np.float32(tol_px), hidden)
     return hidden
 
 
