@@ -59,10 +59,11 @@ from agrihil.drivers.camera.convert import normalise_distortion
 from agrihil.sim.optics import LensWarp, motion_blur
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
-from agrihil.sim.segmentation import instances_of, labels_of
+from agrihil.sim.camera_truth import frame_truth
+from agrihil.sim.segmentation import LABEL_OF_MATERIAL
 from agrihil.sim.stereo import NormalPool, StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
-from agrihil.sim.world import Hits, Material, World
+from agrihil.sim.world import Material, World
 
 TruthSink = Callable[[str, Any], None]
 G = 9.80665
@@ -330,6 +331,7 @@ class CameraSource:
             inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
             self._mat_of, self._inst_of = mat_of[idx], inst_of[idx]
             self._has_water = bool((mat_of == Material.WATER).any())
+            self._n_inst = int(self._inst_of.max()) + 1  # plant indices that can show
             self._raster = r
         return self._raster
 
@@ -424,13 +426,12 @@ class CameraSource:
         if self.warp is not None:
             z_true, prim = self.warp.depth(z_true), self.warp.nearest(prim)
             material = np.take(self._mat_of, prim)
-        inst = np.take(self._inst_of, prim)
+        labels, instances, area, boxes = frame_truth(
+            prim, z_true, material, self._inst_of, LABEL_OF_MATERIAL, self.intr.fx * self.intr.fy,
+            self._n_inst)
         self.truth(f"/truth/{self.name}/segmentation", LabelImage(
-            t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
-            self.intr))
-        hits = Hits(z_true.reshape(-1), material.reshape(-1), inst.reshape(-1),
-                    np.zeros((0, 3), np.float32))
-        self._publish_truth(t_ns, z_true.reshape(-1), hits, c, R)
+            t_ns, t_ns, f"{self.name}_optical", labels, instances, self.intr))
+        self._publish_truth(t_ns, area, boxes, c, R)
 
     def _imu_burst(self, t_ns: int) -> tuple[ImuSample, ...]:
         """The camera IMU's samples since the previous frame, on its own fixed-rate grid."""
@@ -454,15 +455,14 @@ class CameraSource:
                                packet_counter=int(k) & 0xFFFF)
                      for t, wi, fi, k in zip(ts_ns, w, f, ks))
 
-    def _publish_truth(self, t_ns: int, z: np.ndarray, hits: Any, c: np.ndarray,
+    def _publish_truth(self, t_ns: int, area: np.ndarray,
+                       boxes: list[tuple[int, np.ndarray, int]], c: np.ndarray,
                        R: np.ndarray) -> None:
+        """Visible plants (``area`` per plant: seed 002's A = Σ d²/(fx·fy) over its pixels),
+        image rows and, with a leader, its boxes (:func:`camera_truth.frame_truth`)."""
         assert self.truth is not None
-        # seed 002: visible area A = Σ d²/(fx·fy) over a plant's pixels
-        inst = hits.instance
-        sel = inst >= 0
-        if sel.any():
-            area = np.bincount(inst[sel], weights=z[sel] ** 2 / (self.intr.fx * self.intr.fy))
-            ids = np.flatnonzero(area > 0)
+        ids = np.flatnonzero(area > 0)
+        if len(ids):
             plants = self.world.plants
             self.truth(f"/truth/{self.name}/plants", PointCloud(
                 stamp_ns=t_ns, frame_id="world", points=plants.position[ids].astype(np.float32),
@@ -499,31 +499,20 @@ class CameraSource:
             stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),
             frame_id=f"{self.name}_image"))
         if self.world.leader is not None:
-            self._publish_leader_boxes(t_ns, z, hits)
+            self._publish_leader_boxes(t_ns, boxes)
 
-    def _publish_leader_boxes(self, t_ns: int, z: np.ndarray, hits: Any) -> None:
+    def _publish_leader_boxes(self, t_ns: int, boxes: list[tuple[int, np.ndarray, int]]) -> None:
         """Image boxes of the leader (seed 004 detects its cab): per class, two corners
         (u_min, v_min, z_min) and (u_max, v_max, z_max) in pixels and metres of depth,
         labels = material (cab_window, or tractor for the whole machine), intensities = the
         visible pixel count."""
         assert self.truth is not None
-        W = self.intr.width
-        pts, labels, counts = [], [], []
-        leader = np.isin(hits.material, (Material.TRACTOR_BODY, Material.CAB_WINDOW, Material.TYRE))
-        for label, sel in ((Material.CAB_WINDOW, hits.material == Material.CAB_WINDOW),
-                           (Material.TRACTOR_BODY, leader)):
-            idx = np.flatnonzero(sel)
-            if len(idx) == 0:
-                continue
-            u, v = idx % W, idx // W
-            zz = z[idx]
-            pts += [(u.min(), v.min(), zz.min()), (u.max() + 1, v.max() + 1, zz.max())]
-            labels += [int(label)] * 2
-            counts += [len(idx)] * 2
+        pts = [b[1] for b in boxes]
         self.truth(f"/truth/{self.name}/leader", PointCloud(
             stamp_ns=t_ns, frame_id=f"{self.name}_image",
-            points=np.asarray(pts, np.float32).reshape(-1, 3),
-            intensities=np.asarray(counts, np.float32), labels=np.asarray(labels, np.int32)))
+            points=np.concatenate(pts).astype(np.float32) if pts else np.zeros((0, 3), np.float32),
+            intensities=np.asarray([n for _, _, n in boxes for _ in range(2)], np.float32),
+            labels=np.asarray([cls for cls, _, _ in boxes for _ in range(2)], np.int32)))
 
 
 # --------------------------------------------------------------------------- AHRS
