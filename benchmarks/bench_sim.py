@@ -223,8 +223,7 @@ def bench_camera(name: str, frames: int, render_scale: float | None,
                       (stereo.StereoModel, "measure")],
         "optics_ms": [(sensors, "motion_blur"), (optics.LensWarp, "colour"),
                       (optics.LensWarp, "depth"), (optics.LensWarp, "nearest")],
-        "truth_ms": [(sensors, "labels_of"), (sensors, "instances_of"),
-                     (sensors.CameraSource, "_publish_truth")],
+        "truth_ms": [(sensors.CameraSource, "_publish_frame_truth")],
         "frame_ms": [(sensors.CameraSource, "sample")]}
     sec = _Sections(sections)
     gl = _Passes() if passes else None
