@@ -38,6 +38,10 @@ Passes per frame:
    caller draws from its own generator — so the noise is seeded and the run deterministic).
    Depth, ids and so every truth image stay full resolution and exact.
 
+A frame is drawn in two halves (:meth:`Rasteriser.draw_geometry` → :meth:`read_geometry`,
+:meth:`draw_colour` → :meth:`read_colour`; :meth:`render` does all four), each queued and
+flushed, so a caller's CPU work on depth and ids runs while llvmpipe's threads shade.
+
 Where a frame's time goes (640×400 maize, CPU time): ``benchmarks/bench_sim.py`` and the
 note of issue 14.
 
