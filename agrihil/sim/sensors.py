@@ -59,10 +59,11 @@ from agrihil.drivers.camera.convert import normalise_distortion
 from agrihil.sim.optics import LensWarp, motion_blur
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
-from agrihil.sim.segmentation import instances_of, labels_of
+from agrihil.sim.camera_truth import frame_truth
+from agrihil.sim.segmentation import LABEL_OF_MATERIAL
 from agrihil.sim.stereo import NormalPool, StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
-from agrihil.sim.world import Hits, Material, World
+from agrihil.sim.world import Material, World
 
 TruthSink = Callable[[str, Any], None]
 G = 9.80665
@@ -329,6 +330,8 @@ class CameraSource:
             mat_of = np.concatenate([[Material.NONE], *(p[2] for p in parts)]).astype(np.uint8)
             inst_of = np.concatenate([[-1], *(p[3] for p in parts)]).astype(np.int32)
             self._mat_of, self._inst_of = mat_of[idx], inst_of[idx]
+            self._has_water = bool((mat_of == Material.WATER).any())
+            self._n_inst = int(self._inst_of.max()) + 1  # plant indices that can show
             self._raster = r
         return self._raster
 
@@ -381,43 +384,54 @@ class CameraSource:
         box = (c + fwd * reach - np.array([0.0, 0.0, c[2]]), reach + 1.0)
         tex = self.model.texture_noise
         shift = self.rng.integers(0, 512, 2)
-        buf = r.render(c, R, poses, self._light(), self._exposure(), 0.05 * tex * self.sky.iso,
-                       0.02 * tex * self.sky.iso, (int(shift[0]), int(shift[1])), box)
-        self._adapt(buf.rgb)
-        z_true = buf.z.copy()
-        prim = buf.prim
+        # the rasteriser's passes run on llvmpipe's threads while this thread does the CPU
+        # work each needs no later pass for: the IMU burst during the geometry, the truth
+        # and the occlusion test (depth and ids only) during shading
+        r.draw_geometry(c, R, poses, self._light(), box)
+        imu = self._imu_burst(t_ns)
+        z_true, prim, material = r.read_geometry()
+        r.draw_colour(self._exposure(), 0.05 * tex * self.sky.iso, 0.02 * tex * self.sky.iso,
+                      (int(shift[0]), int(shift[1])))
         z_true[prim == 0] = np.inf
-        material = buf.material
-        contrast = local_contrast(cv2.cvtColor(buf.rgb, cv2.COLOR_RGB2GRAY))
-        contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         hidden = occluded(z_true, self.intr.fx, self.model.baseline_m)
+        if self.truth is not None:
+            self._publish_frame_truth(t_ns, z_true, prim, material, c, R)
+        rgb = r.read_colour()
+        self._adapt(rgb)
+        contrast = local_contrast(cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY))
+        if self._has_water:
+            contrast[material == Material.WATER] *= 0.2  # reflections: the views disagree
         depth, conf = self.stereo.measure(z_true, ~hidden, contrast,
                                           self.normals.normals((3, *z_true.shape)))
-        rgb = buf.rgb
         if self.model.exposure_ms > 0:
             half = self.model.exposure_ms / 2000
             rgb = motion_blur(rgb, z_true, self.render_intr, (c, R), self.camera_pose(t_s - half),
                               self.camera_pose(t_s + half))
         if self.warp is not None:
             rgb = self.warp.colour(rgb)
-            depth, z_true = self.warp.depth(depth), self.warp.depth(z_true)
-            conf, prim = self.warp.nearest(conf), self.warp.nearest(prim)
-            material = np.take(self._mat_of, prim)
+            depth, conf = self.warp.depth(depth), self.warp.nearest(conf)
         frame = RgbdFrame(stamp_ns=t_ns, recv_ns=t_ns, frame_id=f"{self.name}_optical",
                           rgb=rgb, depth=depth, intrinsics=self.intr, mount=self.mount_pose,
-                          confidence=conf, sequence=self.seq, imu=self._imu_burst(t_ns))
+                          confidence=conf, sequence=self.seq, imu=imu)
         self.seq += 1
         self.stamps.append(t_ns)
-        if self.truth is not None:
-            inst = np.take(self._inst_of, prim)
-            self.truth(f"/truth/{self.name}/segmentation", LabelImage(
-                t_ns, t_ns, f"{self.name}_optical", labels_of(material), instances_of(inst),
-                self.intr))
-            hits = Hits(z_true.reshape(-1), material.reshape(-1), inst.reshape(-1),
-                        np.zeros((0, 3), np.float32))
-            self._publish_truth(t_ns, z_true.reshape(-1), hits, c, R)
         self._last = (t_ns, frame)
         return frame
+
+    def _publish_frame_truth(self, t_ns: int, z_true: np.ndarray, prim: np.ndarray,
+                             material: np.ndarray, c: np.ndarray, R: np.ndarray) -> None:
+        """Labels, instances, visible plants, image rows and leader boxes of one frame, in
+        the published image's pixels (through the lens warp when there is one)."""
+        assert self.truth is not None
+        if self.warp is not None:
+            z_true, prim = self.warp.depth(z_true), self.warp.nearest(prim)
+            material = np.take(self._mat_of, prim)
+        labels, instances, area, boxes = frame_truth(
+            prim, z_true, material, self._inst_of, LABEL_OF_MATERIAL, self.intr.fx * self.intr.fy,
+            self._n_inst)
+        self.truth(f"/truth/{self.name}/segmentation", LabelImage(
+            t_ns, t_ns, f"{self.name}_optical", labels, instances, self.intr))
+        self._publish_truth(t_ns, area, boxes, c, R)
 
     def _imu_burst(self, t_ns: int) -> tuple[ImuSample, ...]:
         """The camera IMU's samples since the previous frame, on its own fixed-rate grid."""
@@ -441,15 +455,14 @@ class CameraSource:
                                packet_counter=int(k) & 0xFFFF)
                      for t, wi, fi, k in zip(ts_ns, w, f, ks))
 
-    def _publish_truth(self, t_ns: int, z: np.ndarray, hits: Any, c: np.ndarray,
+    def _publish_truth(self, t_ns: int, area: np.ndarray,
+                       boxes: list[tuple[int, np.ndarray, int]], c: np.ndarray,
                        R: np.ndarray) -> None:
+        """Visible plants (``area`` per plant: seed 002's A = Σ d²/(fx·fy) over its pixels),
+        image rows and, with a leader, its boxes (:func:`camera_truth.frame_truth`)."""
         assert self.truth is not None
-        # seed 002: visible area A = Σ d²/(fx·fy) over a plant's pixels
-        inst = hits.instance
-        sel = inst >= 0
-        if sel.any():
-            area = np.bincount(inst[sel], weights=z[sel] ** 2 / (self.intr.fx * self.intr.fy))
-            ids = np.flatnonzero(area > 0)
+        ids = np.flatnonzero(area > 0)
+        if len(ids):
             plants = self.world.plants
             self.truth(f"/truth/{self.name}/plants", PointCloud(
                 stamp_ns=t_ns, frame_id="world", points=plants.position[ids].astype(np.float32),
@@ -486,31 +499,20 @@ class CameraSource:
             stamp_ns=t_ns, source="truth", rows=tuple(lines), valid=bool(lines),
             frame_id=f"{self.name}_image"))
         if self.world.leader is not None:
-            self._publish_leader_boxes(t_ns, z, hits)
+            self._publish_leader_boxes(t_ns, boxes)
 
-    def _publish_leader_boxes(self, t_ns: int, z: np.ndarray, hits: Any) -> None:
+    def _publish_leader_boxes(self, t_ns: int, boxes: list[tuple[int, np.ndarray, int]]) -> None:
         """Image boxes of the leader (seed 004 detects its cab): per class, two corners
         (u_min, v_min, z_min) and (u_max, v_max, z_max) in pixels and metres of depth,
         labels = material (cab_window, or tractor for the whole machine), intensities = the
         visible pixel count."""
         assert self.truth is not None
-        W = self.intr.width
-        pts, labels, counts = [], [], []
-        leader = np.isin(hits.material, (Material.TRACTOR_BODY, Material.CAB_WINDOW, Material.TYRE))
-        for label, sel in ((Material.CAB_WINDOW, hits.material == Material.CAB_WINDOW),
-                           (Material.TRACTOR_BODY, leader)):
-            idx = np.flatnonzero(sel)
-            if len(idx) == 0:
-                continue
-            u, v = idx % W, idx // W
-            zz = z[idx]
-            pts += [(u.min(), v.min(), zz.min()), (u.max() + 1, v.max() + 1, zz.max())]
-            labels += [int(label)] * 2
-            counts += [len(idx)] * 2
+        pts = [b[1] for b in boxes]
         self.truth(f"/truth/{self.name}/leader", PointCloud(
             stamp_ns=t_ns, frame_id=f"{self.name}_image",
-            points=np.asarray(pts, np.float32).reshape(-1, 3),
-            intensities=np.asarray(counts, np.float32), labels=np.asarray(labels, np.int32)))
+            points=np.concatenate(pts).astype(np.float32) if pts else np.zeros((0, 3), np.float32),
+            intensities=np.asarray([n for _, _, n in boxes for _ in range(2)], np.float32),
+            labels=np.asarray([cls for cls, _, _ in boxes for _ in range(2)], np.int32)))
 
 
 # --------------------------------------------------------------------------- AHRS
