@@ -3,7 +3,8 @@
 - ``.tmg`` (CRBD, Vidović et al. 2016; ``../shared/realdata/CRBD/README.md``): the matrix U of
   240 lines × 3 tab-separated x values (``%f``, each followed by a tab) — on each image row of the 320 × 240 image, the
   0-based columns of three *adjacent* detected rows, left to right. Here: the detected row
-  nearest the image centre at the bottom and its neighbours on either side (when a side has
+  nearest the image centre at the bottom and its neighbours on either side, of the rows that
+  reach the image's lower half (when a side has
   none, it is placed one local row spacing away, the spacing of the other side); rows are
   extended over the whole image height by their own model.
 - ``lines``: ``{"width": W, "height": H, "rows": [{"id": i, "points": [[x, y], ...]}]}`` in the
@@ -20,12 +21,17 @@ import numpy as np
 from agrihil.perception.rows_camera.lines import RowFit
 
 CRBD_W, CRBD_H = 320, 240
+NEAR_FRAC = 0.5  # a row the matrix is built from reaches below this much of the height
 
 
 def crbd_matrix(rows: list[RowFit], width: int, height: int, m: int = 3) -> np.ndarray:
     """U (240, m) for rows fitted on a ``width`` × ``height`` image (scaled to 320 × 240)."""
     sx, sy = CRBD_W / width, CRBD_H / height
     ys = (np.arange(CRBD_H) + 0.5) / sy - 0.5  # CRBD row centres in the source image
+    # rows seen only far away (where rows converge) reach the bottom by extrapolation alone,
+    # often between two real rows: they take part only when no row reaches the lower half
+    low = [r for r in rows if r.y_bottom >= NEAR_FRAC * height]
+    rows = low or rows
     if not rows:
         return np.full((CRBD_H, m), CRBD_W / 2.0)
     xs = np.array([r.x_at(ys) for r in rows]) * sx  # (rows, 240)

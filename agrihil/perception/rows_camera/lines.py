@@ -2,7 +2,10 @@
 
 1. **clean-up and fragments**: the mask is cut into horizontal bands; in each band the
    connected components (OpenCV) of at least ``min_px`` pixels are fragments, each reduced
-   to its centre, one point (mean x) per image row. Banding keeps
+   to its centre, one point (mean x) per image row; a piece whose box is wider than
+   ``max_fragment_w_frac`` of the image is two rows that touch or a weed patch, unless it is
+   one thin run on (almost) every image row: a row far out at the side, 60–75° from the
+   vertical in CRDLD's labels. Banding keeps
    two rows that touch far away (perspective) from becoming one component; the merge below
    puts each row back together.
 2. **least squares** (eqs. 1–3) per fragment. Seed 000 writes y = m·x + b, which cannot hold
@@ -21,8 +24,8 @@
    raised CRDA 0.796 → 0.819, with ΔSlope 20° for curved rows' fragments.) Merged lines are refitted on the union of their pixels, until nothing merges. A
    merge must also leave a row one quadratic explains (RMS ≤ ``merge_rms_frac``·W): far
    off, where rows converge, fragments of two rows pass IoU-Plus but bend like no row.
-4. **direction filter**: lines more than ``max_angle_deg`` from the image vertical are
-   horizontal noise.
+4. **direction filter**: lines more than ``max_angle_deg`` (75°) from the image vertical
+   are horizontal noise.
 5. **second stage** deduplication: lines sharing image rows whose x at their common middle
    y differs by less
    than ``dedup_px_frac``·W and whose angles differ by < ``dedup_deg``: the one covering
@@ -48,6 +51,7 @@ class LineConfig:
     bands: int = 8
     min_px_frac: float = 2e-4  # of the image area: smaller fragments are weeds or noise
     max_fragment_w_frac: float = 0.2  # wider band pieces are rows that touch, or weed patches
+    max_gap_rows_frac: float = 0.1  # ... unless a gap splits no more of their image rows
     expand_px_frac: float = 0.02  # box expansion (of the image width)
     use_iou: bool = True  # eq. 4
     use_h_iou: bool = True  # eq. 5
@@ -59,13 +63,15 @@ class LineConfig:
     # ΔCentroid measured where the two lines meet (``d_junction_px``); False: the shorter
     # line's centroid to the longer's fit (``d_centroid_px``), which misses on curved rows
     dcentroid_junction: bool = True
-    max_angle_deg: float = 60.0  # from the image vertical
+    max_angle_deg: float = 75.0  # from the image vertical (CRDLD labels rows out to 74°)
     second_stage: bool = True
     dedup_px_frac: float = 0.03
     dedup_deg: float = 6.0
     curve_rms_px: float = 1.5
     merge_rms_frac: float = 0.008  # a merged row must fit one quadratic this well (of W)
-    min_rows_frac: float = 0.15  # a final row spans at least this much of the image height
+    # a final row is at least this long (of the image height), along itself: a row far out
+    # at the side crosses few image rows. 0.2, not 0.15: the network's short stray lines
+    min_rows_frac: float = 0.2
 
 
 @dataclass
@@ -105,6 +111,12 @@ class RowFit:
         c2, c1, c0 = (float(c) for c in self.coef)
         yc = min(max(y, self.y_top), self.y_bottom)
         return ((c2 * yc + c1) * yc + c0) + (2 * c2 * yc + c1) * (y - yc)
+
+    @property
+    def length(self) -> float:
+        """Length along the straight fit, in pixels (a row far out at the image's side runs
+        nearly across it: few image rows, but as long as the others)."""
+        return (self.y_bottom - self.y_top) * math.hypot(1.0, self.line[0])
 
     @property
     def slope(self) -> float:
@@ -247,8 +259,7 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     lab = labels[yy, xx]
     xx = xx + x0  # back to mask x
     yy = yy - np.searchsorted(edges + np.arange(len(edges)), yy, side="right")  # back to mask y
-    keep = ((stats[:, cv2.CC_STAT_AREA] >= min_px)
-            & (stats[:, cv2.CC_STAT_WIDTH] <= cfg.max_fragment_w_frac * w))
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
     keep[0] = False
     sel = keep[lab]
     # every kept fragment's pixels grouped by (fragment, image row) in one stable sort, so
@@ -266,6 +277,23 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     cx = np.add.reduceat(xx.astype(float), first) / counts
     cy, clab = yy[first].astype(float), lab[first]
     starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
+    # a box wider than max_fragment_w is rows that touch or a weed patch, unless the piece is
+    # one thin run on each image row: a row far out at the image's side, 60–75° from the
+    # vertical (rows that touch leave a gap between them on most image rows)
+    lim = cfg.max_fragment_w_frac * w
+    thin = stats[clab[starts], cv2.CC_STAT_WIDTH] <= lim
+    if not thin.all():
+        rows_n = np.diff(np.append(starts, len(first)))
+        across = np.maximum.reduceat(xx, first) - np.minimum.reduceat(xx, first) + 1
+        gap = np.add.reduceat((across - counts > 1).astype(float), starts)
+        thin |= ((np.maximum.reduceat(across, starts) <= lim)
+                 & (gap <= cfg.max_gap_rows_frac * rows_n))
+    if not thin.all():
+        ok = np.repeat(thin, rows_n)
+        cx, cy = cx[ok], cy[ok]
+        starts = np.flatnonzero(np.concatenate(([True], clab[ok][1:] != clab[ok][:-1])))
+        if not len(cx):
+            return []
     return fit_many(np.column_stack([cx, cy]), starts, pad)
 
 
@@ -552,7 +580,7 @@ def fit_rows(mask: np.ndarray, cfg: LineConfig | None = None) -> list[RowFit]:
     rows = direction_filter(rows, cfg)
     if cfg.second_stage:
         rows = deduplicate(rows, cfg, w)
-    rows = [r for r in rows if r.y_bottom - r.y_top >= cfg.min_rows_frac * h]
+    rows = [r for r in rows if r.length >= cfg.min_rows_frac * h]
     rows = [fit(r.pixels, cfg, cfg.expand_px_frac * w, curve=True) for r in rows]
     return sorted(rows, key=lambda r: float(r.x_at(r.y_bottom)))
 
