@@ -153,3 +153,49 @@ def test_the_oracle_scores_the_labels_through_the_line_stage(tmp_path, monkeypat
     assert doc["inputs"]["oracle"] and doc["inputs"]["parts"] == ["crbd", "crdld"]
     assert f["crdld_line_fitting_accuracy_pct"] == 100.0 and f["crdld_fp_count"] == 0
     assert f["crbd_crda_mean_ratio"] > 0.9, f["crbd_crda_mean_ratio"]
+
+
+def _eval_json(argv: list[str], monkeypatch, capsys) -> tuple[int, dict | None, str]:
+    monkeypatch.setattr(sys, "argv", ["agrihil", "eval", "camera-rows", *argv])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+        sys.exit(0)
+    out, err = capsys.readouterr()
+    return exc.value.code or 0, json.loads(out) if out.strip() else None, err
+
+
+@needs_real
+def test_a_checkpoint_given_is_the_one_scored(tmp_path, monkeypatch, capsys):
+    # the shipped weights under another name against weights never trained, on the same
+    # architecture: were --checkpoint ignored, both would score as the shipped ones
+    import shutil
+
+    import torch
+
+    from agrihil.perception.rows_camera.deeplab import (
+        DEFAULT_CHECKPOINT, DeepLabV3Plus, load_model, save_checkpoint,
+    )
+
+    data = _small_real_folder(tmp_path, ["crop_row_001"])
+    copy = tmp_path / "copy.pt"
+    shutil.copy(DEFAULT_CHECKPOINT, copy)
+    torch.manual_seed(0)
+    untrained = tmp_path / "untrained.pt"
+    save_checkpoint(untrained, DeepLabV3Plus(load_model(DEFAULT_CHECKPOINT).cfg), {})
+    base = ["--data", str(data), "--method", "deeplab", "--only", "crbd", "--split", "all",
+            "--json"]
+    figs = {}
+    for ck in (copy, untrained):
+        code, doc, _ = _eval_json(base + ["--checkpoint", str(ck)], monkeypatch, capsys)
+        assert code == 0 and doc is not None and doc["inputs"]["checkpoint"] == str(ck)
+        figs[ck.stem] = doc["figures"]["crbd_crda_mean_ratio"]
+    assert figs["copy"] > 0.3 and figs["untrained"] != figs["copy"], figs
+
+
+def test_a_checkpoint_needs_deeplab_and_a_file(tmp_path, monkeypatch, capsys):
+    for argv, words in ((["--checkpoint", str(tmp_path / "none.pt"), "--method", "deeplab"],
+                         "no such file"),
+                        (["--checkpoint", str(tmp_path / "none.pt")], "only with --method")):
+        code, doc, err = _eval_json(["--data", str(tmp_path), *argv], monkeypatch, capsys)
+        assert code == 2 and doc is None
+        assert len(err.strip().splitlines()) == 1 and words in err, err

@@ -16,6 +16,8 @@ simulated truth.
 ``--oracle`` feeds each image's *label* mask (CRBD's comb as ``rowdata.crbd_mask`` draws
 it, CRDLD's label) through the same line stage and scoring in place of the segmenter: what
 the post-processing and the measures lose with a perfect mask, apart from the network.
+``--checkpoint PATH`` (``--method deeplab``) scores a trained candidate in place of the
+shipped checkpoint, so a new one is judged before it replaces the old.
 
 Real data is looked for at ``<repo>/../shared/realdata`` (``--data`` elsewhere); without it
 the real-data parts are skipped with one line.
@@ -283,6 +285,8 @@ def camera_rows(
                               "trained on, see rowdata.py), train, or all"),
     oracle: bool = typer.Option(False, "--oracle", help="Score the label masks through the "
                                 "line stage instead of the segmenter (real data only)"),
+    checkpoint: Path | None = typer.Option(None, "--checkpoint", help="With --method deeplab: "
+                                           "score this checkpoint, not the shipped one"),
 ) -> None:
     """Seed 000 Tables 1–3 and CRBD's CRDA for the camera row detector."""
     from dataclasses import replace
@@ -298,6 +302,11 @@ def camera_rows(
         raise UserError(f"--only {only}: expected one of {', '.join(PARTS)}")
     if split not in SPLITS:
         raise UserError(f"--split {split}: expected one of {', '.join(SPLITS)}")
+    if checkpoint is not None and method != "deeplab":
+        raise UserError(f"--checkpoint {checkpoint}: only with --method deeplab")
+    if checkpoint is not None and not checkpoint.is_file():
+        raise UserError(f"--checkpoint {checkpoint}: no such file; hint: agrihil train "
+                        "row-seg --out writes one")
     if sim_frames < 0 or not 0 < render_scale <= 1:
         raise UserError("--sim-frames must be >= 0 and --render-scale in (0, 1]")
     parts = [only] if only else list(PARTS)
@@ -313,12 +322,18 @@ def camera_rows(
                                                "parts": parts, "split": split,
                                                "sim_frames": sim_frames,
                                                "render_scale": render_scale,
-                                               "oracle": oracle})
+                                               "oracle": oracle,
+                                               "checkpoint": str(checkpoint or "")})
     worst: list = []
+    seg = None  # the method's own segmenter, or the checkpoint's
+    if checkpoint is not None and not oracle:
+        from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+        seg = DeepLabSegmenter(checkpoint)
 
     def detector(c: CameraRowsConfig) -> CameraRowDetector:
         """The method's detector; with --oracle no network is built (labels stand in)."""
-        return CameraRowDetector(c, (lambda rgb: rgb[..., 0] * 0) if oracle else None)
+        return CameraRowDetector(c, (lambda rgb: rgb[..., 0] * 0) if oracle else seg)
 
     if "crbd" in parts:
         for k, v in crbd(data, detector(cfg), worst, split, oracle).items():
@@ -334,7 +349,7 @@ def camera_rows(
     if "tracking" in parts and sim_frames > 0:
         for sky in SKIES:
             seq = simulate(sky, sim_frames, render_scale)
-            det = CameraRowDetector(replace(cfg, track=True))
+            det = detector(replace(cfg, track=True))
             for k, v in track(seq, det).items():
                 figs.add(f"tracking_{k}", v, method=sky)
     figs.print(as_json)
