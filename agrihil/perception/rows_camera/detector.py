@@ -93,6 +93,14 @@ def image_rows(rows: list[RowFit], stamp_ns: int, frame_id: str, height: int) ->
     return RowEstimate(stamp_ns, "camera", out, bool(out), frame_id=frame_id)
 
 
+def median(v: list[float]) -> float:
+    """``np.median`` of a few floats (the same value: the middle one, or the mean of the two
+    middle ones), without its array round trip."""
+    s = sorted(v)
+    n = len(s)
+    return s[n // 2] if n % 2 else (s[n // 2 - 1] + s[n // 2]) / 2
+
+
 class CameraRowDetector:
     def __init__(self, config: CameraRowsConfig | None = None,
                  segment: Segmenter | None = None) -> None:
@@ -205,13 +213,13 @@ class CameraRowDetector:
         closest = min((g.x_near for g in ground.values()), default=math.inf)
         # rows are parallel on the ground: a line across them (plants of neighbouring rows
         # joined, weeds) crosses x = 0 anywhere, and straddled, it turns the vehicle 20–30°
-        along = float(np.median([heading(g) for g in ground.values()])) if ground else 0.0
+        along = median([heading(g) for g in ground.values()]) if ground else 0.0
         near = [g for g in ground.values() if abs(g.y0) <= self.cfg.max_offset_m
                 and g.x_near <= closest + self.cfg.near_band_m
                 and abs(heading(g) - along) <= self.cfg.parallel_tol_rad]
         if not near:
             return RowEstimate(stamp_ns, "camera", lines, False)
         g = min(near, key=lambda g: abs(g.y0))
-        steer = float(np.clip(g.at(self.cfg.lookahead_m) / self.cfg.steering_range_m, -1, 1))
+        steer = min(max(g.at(self.cfg.lookahead_m) / self.cfg.steering_range_m, -1.0), 1.0)
         return RowEstimate(stamp_ns, "camera", lines, True, lateral_offset_m=g.y0,
                            heading_error_rad=heading(g), steering_command=steer)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -33,13 +34,23 @@ class GroundLine:
         return self.y0 + self.slope * x
 
 
+@lru_cache(maxsize=16)
+def optical_to_base(mount: Pose) -> np.ndarray:
+    """``camera_optical_to_base`` of a mount, read-only and kept: a frame projects three times
+    (search region, corridor, rows) through a mount that rarely changes, and building the
+    transform cost a third of each projection."""
+    T = camera_optical_to_base(mount)
+    T.setflags(write=False)
+    return T
+
+
 def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
                      plane: tuple[float, float, float] = (0.0, 0.0, 0.0),
                      max_range_m: float = 15.0) -> np.ndarray:
     """(N, 2) pixels → (N, 3) base_link points on the plane; NaN where the ray misses it
     (above the horizon) or lands beyond ``max_range_m``."""
     uv = np.asarray(uv, float).reshape(-1, 2)
-    T = camera_optical_to_base(mount)
+    T = optical_to_base(mount)
     d_opt = np.column_stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy,
                              np.ones(len(uv))])
     d = d_opt @ T[:3, :3].T
@@ -56,7 +67,7 @@ def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
 
 def ground_to_pixels(p: np.ndarray, intr: CameraIntrinsics, mount: Pose) -> np.ndarray:
     """(N, 3) base_link points → (N, 2) pixels (u, v); NaN for points behind the camera."""
-    T = camera_optical_to_base(mount)
+    T = optical_to_base(mount)
     q = (np.asarray(p, float).reshape(-1, 3) - T[:3, 3]) @ T[:3, :3]  # into the optical frame
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = np.column_stack([intr.fx * q[:, 0] / q[:, 2] + intr.cx,

@@ -338,11 +338,14 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     """IoU-Plus merge until no pair merges (the nearest pair along y first).
 
     The pairwise scan, with :func:`same_row` of every pair computed at once at the start
-    of each pass (:func:`same_row_pairs`, the same tests on arrays) and again for a line
-    against the later ones when it grows (:func:`same_row_one`; a pass reads only those of
-    its row); only pairs that pass are refitted, in the order the scan tries them, so the
-    result is the scan's. A grown line is refitted from its parts' summed moments (:func:`_moments`) and boxes;
-    its pixels are joined once, at the end."""
+    (:func:`same_row_pairs`, the same tests on arrays) and kept current as lines grow: a
+    grown line's verdicts against the later lines at once (:func:`same_row_one`; a pass reads
+    only those of its row), the earlier lines' against it at the next pass (they were
+    scanned already in this one). Only pairs that pass are refitted, in the order the scan
+    tries them, so the result is the scan's. A grown line is refitted from its parts' summed
+    moments (:func:`_moments`) and boxes; its pixels are joined once, at the end. The scan
+    works on Python lists: a line's verdicts, moments and extent are a dozen numbers, where
+    numpy's per-call cost was most of the merge's."""
     if not (cfg.use_iou or cfg.use_h_iou or cfg.use_dslope or cfg.use_dcentroid):
         return list(lines)  # the baseline (Table 2 row A): every fragment is a line
     if not lines:
@@ -350,45 +353,57 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     pad = cfg.expand_px_frac * width
     rows = sorted(lines, key=lambda l: l.centroid[1])
     n = len(rows)
-    props = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
+    props_np = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
+    same = same_row_pairs(props_np, props_np, cfg, width).tolist()
+    props = props_np.tolist()
     # every line's pixels end to end, once: its moments and its x extent by reduceat (a
     # min and a max per line cost two numpy calls each, ~100 lines a frame)
     px = np.vstack([r.pixels for r in rows])
     starts = np.cumsum([0] + [len(r.pixels) for r in rows[:-1]])
-    mom = _moments(px, starts, width)
+    mom = _moments(px, starts, width).tolist()
     ext = np.column_stack([np.minimum.reduceat(px[:, 0], starts),
                            np.maximum.reduceat(px[:, 0], starts),
-                           [r.y_top for r in rows], [r.y_bottom for r in rows]])
+                           [r.y_top for r in rows], [r.y_bottom for r in rows]]).tolist()
     parts = [[r.pixels] for r in rows]
-    alive = np.ones(n, bool)
-    changed = True
-    while changed:
-        changed = False
-        same = same_row_pairs(props, props, cfg, width)
+    alive = [True] * n
+    grown: set[int] = set()  # lines grown in this pass
+    while True:
+        for g in grown:  # the earlier lines' verdicts on what grew: current for this pass
+            if alive[g]:
+                q = props[g]
+                for k in range(g):
+                    if alive[k]:
+                        same[k][g] = _same_row_py(props[k], q, cfg, width)
+        grown = set()
         for i in range(n):
-            j = i
-            while alive[i]:
-                later = np.flatnonzero(same[i, j + 1:] & alive[j + 1:]) + j + 1
-                for j in later:
-                    lo = min(ext[i, 2], ext[j, 2])
-                    hi = max(ext[i, 3], ext[j, 3]) - 1.0  # the pixels' last y
-                    if _one_curve(mom[i] + mom[j], hi - lo, cfg, width):
-                        mom[i] += mom[j]
-                        ext[i] = (min(ext[i, 0], ext[j, 0]), max(ext[i, 1], ext[j, 1]),
-                                  lo, hi + 1.0)
-                        parts[i] += parts[j]
-                        props[i] = _grown_props(mom[i], ext[i], pad, width)
-                        same[i, i + 1:] = same_row_one(props[i], props[i + 1:], cfg, width)
-                        alive[j] = False  # the grown line goes on along the row; the outer
-                        changed = True  # loop comes back for what it reaches only now
-                        break
-                else:
-                    break
+            if not alive[i]:
+                continue
+            verdict = same[i]
+            for j in range(i + 1, n):
+                if not (alive[j] and verdict[j]):
+                    continue
+                ei, ej = ext[i], ext[j]
+                lo = min(ei[2], ej[2])
+                hi = max(ei[3], ej[3]) - 1.0  # the pixels' last y
+                m = [u + v for u, v in zip(mom[i], mom[j])]
+                if _one_curve(m, hi - lo, cfg, width):
+                    mom[i] = m
+                    ext[i] = [min(ei[0], ej[0]), max(ei[1], ej[1]), lo, hi + 1.0]
+                    parts[i] += parts[j]
+                    props[i] = _grown_props(m, ext[i], pad, width)
+                    alive[j] = False  # the grown line goes on along the row; the outer
+                    grown.add(i)  # loop comes back for what it reaches only now
+                    p = props[i]
+                    for k in range(i + 1, n):
+                        if alive[k]:
+                            verdict[k] = _same_row_py(p, props[k], cfg, width)
+        if not grown:
+            break
     return [rows[i] if len(parts[i]) == 1 else _grown_row(props[i], ext[i], parts[i])
-            for i in np.flatnonzero(alive)]
+            for i in range(n) if alive[i]]
 
 
-def _grown_props(m: np.ndarray, ext: np.ndarray, pad: float, width: int) -> np.ndarray:
+def _grown_props(m: list[float], ext: list[float], pad: float, width: int) -> list[float]:
     """:func:`_props` of a merged line from its summed moments (t = y/W − 0.5) and its
     pixels' extent (x min, x max, y top, y bottom): :func:`fit` without the pixels."""
     n, s1, s2, _, _, sx, stx, _, _ = m
@@ -400,13 +415,13 @@ def _grown_props(m: np.ndarray, ext: np.ndarray, pad: float, width: int) -> np.n
     b = xm - a * ym
     x0, x1, y0, y_bottom = ext
     y1 = y_bottom - 1.0
-    return np.array([x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad,
-                     math.degrees(math.atan(a)), xm, ym, a, b, y_bottom - y0])
+    return [x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad,
+            math.degrees(math.atan(a)), xm, ym, a, b, y_bottom - y0]
 
 
-def _grown_row(props: np.ndarray, ext: np.ndarray, parts: list[np.ndarray]) -> RowFit:
-    bx, by, bw, bh, _, cx, cy, a, b, _ = (float(v) for v in props)
-    return RowFit(np.array([a, b]), (a, b), float(ext[2]), float(ext[3]), np.vstack(parts),
+def _grown_row(props: list[float], ext: list[float], parts: list[np.ndarray]) -> RowFit:
+    bx, by, bw, bh, _, cx, cy, a, b, _ = props
+    return RowFit(np.array([a, b]), (a, b), ext[2], ext[3], np.vstack(parts),
                   (bx, by, bw, bh), (cx, cy))
 
 
@@ -448,42 +463,39 @@ def same_row_pairs(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) 
 
 def same_row_one(li: np.ndarray, lj: np.ndarray, cfg: LineConfig, width: int) -> np.ndarray:
     """:func:`same_row_pairs` of one line ``li`` (a row of ``_props``) with every line of
-    ``lj``, (m,): the same arithmetic in plain floats. The merge asks this once per merge
-    for a few dozen lines, where numpy's per-call cost is most of the array version's."""
-    p0, p1, p2, p3, p4, p5, p6, p7, p8, p9 = li.tolist()
-    overlap_test = cfg.use_iou or cfg.use_h_iou
+    ``lj``, (m,): the same arithmetic in plain floats (:func:`_same_row_py`)."""
+    p = li.tolist()
+    return np.array([_same_row_py(p, q, cfg, width) for q in lj.tolist()], bool)
+
+
+def _same_row_py(p: list[float], q: list[float], cfg: LineConfig, width: int) -> bool:
+    """:func:`same_row_pairs` of line ``p`` (as the first) and ``q`` (``_props`` lists), in
+    plain floats: the merge asks this a few hundred times a frame, one pair at a time,
+    where numpy's per-call cost would be most of the array version's."""
+    p0, p1, p2, p3, p4, p5, p6, p7, p8, p9 = p
+    q0, q1, q2, q3, q4, q5, q6, q7, q8, q9 = q
+    if cfg.use_iou or cfg.use_h_iou:
+        if q0 >= p0 + p2 or p0 >= q0 + q2:
+            return False
+        iw = max(0.0, min(q0 + q2, p0 + p2) - max(q0, p0))
+        overlap = False
+        if cfg.use_iou:  # eq. 4, as iou_2d_many
+            inter = iw * max(0.0, min(q1 + q3, p1 + p3) - max(q1, p1))
+            overlap = inter / (q2 * q3 + p2 * p3 - inter) > 0
+        if not overlap and cfg.use_h_iou:  # eq. 5
+            overlap = iw / (p2 + q2 - iw) >= cfg.h_iou_min
+        if not overlap:
+            return False
+    if cfg.use_dslope and not abs(p4 - q4) < cfg.max_dslope_deg:
+        return False
     dc_max = cfg.max_dcentroid_frac * width
-    out = []
-    for q0, q1, q2, q3, q4, q5, q6, q7, q8, q9 in lj.tolist():
-        if overlap_test:
-            if q0 >= p0 + p2 or p0 >= q0 + q2:
-                out.append(False)
-                continue
-            iw = max(0.0, min(q0 + q2, p0 + p2) - max(q0, p0))
-            overlap = False
-            if cfg.use_iou:  # eq. 4, as iou_2d_many
-                inter = iw * max(0.0, min(q1 + q3, p1 + p3) - max(q1, p1))
-                overlap = inter / (q2 * q3 + p2 * p3 - inter) > 0
-            if not overlap and cfg.use_h_iou:  # eq. 5
-                overlap = iw / (p2 + q2 - iw) >= cfg.h_iou_min
-            if not overlap:
-                out.append(False)
-                continue
-        if cfg.use_dslope and not abs(p4 - q4) < cfg.max_dslope_deg:
-            out.append(False)
-            continue
-        if cfg.use_dcentroid and cfg.dcentroid_junction:
-            y = 0.5 * (max(p1, q1) + min(p1 + p3, q1 + q3))
-            if not abs((p7 - q7) * y + p8 - q8) < dc_max:
-                out.append(False)
-                continue
-        elif cfg.use_dcentroid:
-            sx, sy, la, lb = (p5, p6, q7, q8) if p9 <= q9 else (q5, q6, p7, p8)
-            if not abs(sx - (la * sy + lb)) < dc_max:
-                out.append(False)
-                continue
-        out.append(True)
-    return np.array(out, bool)
+    if cfg.use_dcentroid and cfg.dcentroid_junction:
+        y = 0.5 * (max(p1, q1) + min(p1 + p3, q1 + q3))
+        return abs((p7 - q7) * y + p8 - q8) < dc_max
+    if cfg.use_dcentroid:
+        sx, sy, la, lb = (p5, p6, q7, q8) if p9 <= q9 else (q5, q6, p7, p8)
+        return abs(sx - (la * sy + lb)) < dc_max
+    return True
 
 
 def _moments(px: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
@@ -496,14 +508,14 @@ def _moments(px: np.ndarray, starts: np.ndarray, width: int) -> np.ndarray:
     return np.add.reduceat(cols, starts, axis=0)
 
 
-def _one_curve(m: np.ndarray, y_span: float, cfg: LineConfig, width: int) -> bool:
+def _one_curve(m: list[float], y_span: float, cfg: LineConfig, width: int) -> bool:
     """Whether a quadratic x(y) (a line when the pixels span ≤ 20 image rows) explains the
     union of two lines' pixels, from their summed :func:`_moments`: where rows converge far
     away, fragments of two rows pass IoU-Plus, but together they bend like no row. The
     squared residual is Σx² − cᵀb of the normal equations A c = b."""
     if cfg.merge_rms_frac <= 0:
         return True
-    n, s1, s2, s3, s4, sx, stx, st2x, sxx = (float(v) for v in m)
+    n, s1, s2, s3, s4, sx, stx, st2x, sxx = m
     explained = sx * sx / n  # x = mean: every pixel on one image row
     if y_span > 20:  # Cramer's rule on the symmetric 3 × 3 system (numpy's solve costs more)
         m00, m01, m02 = s2 * n - s1 * s1, s3 * n - s2 * s1, s3 * s1 - s2 * s2

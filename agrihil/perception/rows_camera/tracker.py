@@ -10,7 +10,11 @@ more than ``max_cost`` is no match. Track states: ``initial`` (new), ``active`` 
 again), ``inactive`` (missed); a track missed more than ``max_missed`` (3) frames in a row is
 removed, so a row lost for up to three frames keeps its id. A filterpy-style library would
 add a dependency for 20 lines of matrix algebra on a 6-state model, so the filter is written
-out here.
+out here, and in scalars: with H picking the first four states and P, Q, R diagonal at the
+start, eqs. 8–12 never couple more than a position and its velocity, so the 6 × 6 filter is
+two 2-state filters (μx, vx), (μy, vy) and two 1-state ones (a, h). The same products as the
+matrix form, without numpy's per-call cost on 4 × 4 and 6 × 6 matrices (a dozen a track and
+frame, most of the tracker's time).
 """
 
 from __future__ import annotations
@@ -21,11 +25,6 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 
 from agrihil.perception.rows_camera.lines import RowFit, iou_2d_many
-
-# seed 000 eq. 13
-A = np.eye(6)
-A[0, 4] = A[1, 5] = 1.0
-H = np.hstack([np.eye(4), np.zeros((4, 2))])
 
 
 @dataclass
@@ -44,18 +43,22 @@ class TrackerConfig:
 
 @dataclass
 class Track:
+    """One row's filter. ``x`` = (μx, μy, a, h, vx, vy); ``P`` = the covariance's nonzero
+    entries: the (μx, vx) block (p00, p04, p40, p44), the (μy, vy) block likewise, then the
+    variances of a and h."""
+
     id: int
-    x: np.ndarray
-    P: np.ndarray
+    x: list[float]
+    P: list[float]
     state: str = "initial"  # initial | active | inactive
     hits: int = 1
     missed: int = 0
     row: RowFit | None = None  # the last detection matched
 
 
-def measurement(r: RowFit) -> np.ndarray:
+def measurement(r: RowFit) -> list[float]:
     mx, my = r.centroid
-    return np.array([mx, my, r.slope, r.y_bottom - r.y_top])
+    return [mx, my, r.slope, r.y_bottom - r.y_top]
 
 
 def line_boxes(m: np.ndarray) -> np.ndarray:
@@ -76,9 +79,9 @@ class RowTracker:
 
     def __post_init__(self) -> None:
         c = self.cfg
-        self.Q = np.diag([c.q_pos_px, c.q_pos_px, c.q_slope, c.q_extent_px, c.q_vel_px,
-                          c.q_vel_px]) ** 2
-        self.R = np.diag([c.r_pos_px, c.r_pos_px, c.r_slope, c.r_extent_px]) ** 2
+        self.q = [c.q_pos_px ** 2, c.q_pos_px ** 2, c.q_slope ** 2, c.q_extent_px ** 2,
+                  c.q_vel_px ** 2, c.q_vel_px ** 2]  # diag Q
+        self.r = [c.r_pos_px ** 2, c.r_pos_px ** 2, c.r_slope ** 2, c.r_extent_px ** 2]  # diag R
 
     def costs(self, rows: list[RowFit]) -> np.ndarray:
         """Seed 000 eq. 14 of every track (rows) against every detection (columns)."""
@@ -90,34 +93,56 @@ class RowTracker:
         return b1 * (1.0 - iou) + b2 * dist + b3 * np.abs(xt[:, None, 2] - z[None, :, 2])
 
     def _new(self, r: RowFit) -> Track:
-        x = np.zeros(6)
-        x[:4] = measurement(r)
-        P = np.diag([self.cfg.r_pos_px, self.cfg.r_pos_px, self.cfg.r_slope,
-                     self.cfg.r_extent_px, 10.0, 10.0]) ** 2
-        t = Track(self.next_id, x, P, row=r)
+        c = self.cfg
+        t = Track(self.next_id, [*measurement(r), 0.0, 0.0],
+                  [c.r_pos_px ** 2, 0.0, 0.0, 10.0 ** 2, c.r_pos_px ** 2, 0.0, 0.0, 10.0 ** 2,
+                   c.r_slope ** 2, c.r_extent_px ** 2], row=r)
         self.next_id += 1
         return t
+
+    def predict(self, t: Track) -> None:
+        """Eqs. 8–9, x = A x, P = A P Aᵀ + Q, with eq. 13's A: each position moves by its
+        velocity."""
+        x, P, q = t.x, t.P, self.q
+        for k, o in ((0, 0), (1, 4)):  # (μx, vx), (μy, vy): P entries o … o + 3
+            p00, p04, p40, p44 = P[o:o + 4]
+            x[k] = x[k] + x[k + 4]
+            P[o:o + 4] = (p00 + p40 + (p04 + p44) + q[k], p04 + p44, p40 + p44,
+                          p44 + q[k + 4])
+        P[8] += q[2]
+        P[9] += q[3]
+
+    def correct(self, t: Track, z: list[float]) -> None:
+        """Eqs. 10–12: K = P Hᵀ (H P Hᵀ + R)⁻¹, x += K (z − H x), P = (I − K H) P."""
+        x, P, r = t.x, t.P, self.r
+        for k, o in ((0, 0), (1, 4)):
+            p00, p04, p40, p44 = P[o:o + 4]
+            s = p00 + r[k]
+            k0, k1 = p00 / s, p40 / s
+            e = z[k] - x[k]
+            x[k], x[k + 4] = x[k] + k0 * e, x[k + 4] + k1 * e
+            P[o:o + 4] = ((1.0 - k0) * p00, (1.0 - k0) * p04, p40 - k1 * p00, p44 - k1 * p04)
+        for k, o in ((2, 8), (3, 9)):
+            g = P[o] / (P[o] + r[k])
+            x[k] = x[k] + g * (z[k] - x[k])
+            P[o] = (1.0 - g) * P[o]
 
     def update(self, rows: list[RowFit]) -> list[Track]:
         """One frame: predict (eqs. 8–9), assign (eq. 14), correct (eqs. 10–12); the tracks
         that are shown: matched this frame, or missed for at most ``max_missed`` frames
         (their prediction). Each matched row gets its track's id."""
         for t in self.tracks:
-            t.x = A @ t.x  # eq. 8
-            t.P = A @ t.P @ A.T + self.Q  # eq. 9
+            self.predict(t)
         matched_t: set[int] = set()
         matched_r: set[int] = set()
         if self.tracks and rows:
             C = self.costs(rows)
             ti, ri = linear_sum_assignment(C)
-            for i, j in zip(ti, ri):
+            for i, j in zip(ti.tolist(), ri.tolist()):
                 if C[i, j] > self.cfg.max_cost:
                     continue
                 t = self.tracks[i]
-                S = H @ t.P @ H.T + self.R
-                K = t.P @ H.T @ np.linalg.inv(S)  # eq. 10
-                t.x = t.x + K @ (measurement(rows[j]) - H @ t.x)  # eq. 11
-                t.P = (np.eye(6) - K @ H) @ t.P  # eq. 12
+                self.correct(t, measurement(rows[j]))
                 t.state, t.hits, t.missed, t.row = "active", t.hits + 1, 0, rows[j]
                 rows[j].id = t.id
                 matched_t.add(i)
