@@ -216,12 +216,14 @@ def fit_many(px: np.ndarray, starts: np.ndarray, pad: float) -> list[RowFit]:
     b = xm - a * ym
     x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
     y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
-    ends = np.append(starts[1:], len(px))
-    return [RowFit(np.array([a[k], b[k]]), (float(a[k]), float(b[k])), float(y0[k]),
-                   float(y1[k]) + 1.0, px[starts[k]:ends[k]],
-                   (float(x0[k]) - pad, float(y0[k]) - pad, float(x1[k] - x0[k]) + 1 + 2 * pad,
-                    float(y1[k] - y0[k]) + 1 + 2 * pad), (float(xm[k]), float(ym[k])))
-            for k in range(len(starts))]
+    groups = np.split(px, starts[1:])
+    # plain floats, a list per field: indexing numpy scalars cost more than the fits
+    return [RowFit(np.array([ak, bk]), (ak, bk), y0k, y1k + 1.0, g,
+                   (x0k - pad, y0k - pad, x1k - x0k + 1 + 2 * pad, y1k - y0k + 1 + 2 * pad),
+                   (xmk, ymk))
+            for ak, bk, y0k, y1k, x0k, x1k, xmk, ymk, g in zip(
+                a.tolist(), b.tolist(), y0.tolist(), y1.tolist(), x0.tolist(), x1.tolist(),
+                xm.tolist(), ym.tolist(), groups)]
 
 
 def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
@@ -243,7 +245,7 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)[1:-1]
     split = np.insert(mask[:, x0:int(cols[-1]) + 1], edges, 0, axis=0)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(split, connectivity=8)
-    yy, xx = np.nonzero(labels)
+    yy, xx = np.nonzero(split)  # the labelled pixels (nonzero of uint8, not int32 labels)
     lab = labels[yy, xx]
     xx = xx + x0  # back to mask x
     yy = yy - np.searchsorted(edges + np.arange(len(edges)), yy, side="right")  # back to mask y

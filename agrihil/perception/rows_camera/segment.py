@@ -68,13 +68,11 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     h, w = mask.shape
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
     sigma = max(1.0, cfg.sigma_frac * w)
-    # every band's column profile at once: integer sums over each band's rows (the same
-    # counts as differences of a float cumulative sum, at a third of its cost); an empty
-    # band (an image lower than ``bands`` rows) sums nothing
+    # every band's column profile at once: integer sums over each band's rows, from
+    # OpenCV's integral image (the same counts as numpy's reduceat over the band rows, at a
+    # tenth of its cost); an empty band (an image lower than ``bands`` rows) sums nothing
     span = np.diff(edges)
-    counts = np.add.reduceat((mask > 0).view(np.uint8), np.minimum(edges[:-1], h - 1), axis=0,
-                             dtype=np.int32)
-    counts[span == 0] = 0
+    counts = np.diff(np.diff(cv2.integral((mask > 0).view(np.uint8))[edges], axis=0), axis=1)
     prof = gaussian_filter1d(counts / np.maximum(span, 1)[:, None], sigma, axis=1,
                              mode="nearest")
     # one find_peaks call for all bands (its Python overhead is most of its cost on a
@@ -100,18 +98,19 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     hb, hh = (cand // stride)[order], c["peak_heights"][order]
     tied = set(hb[1:][(hb[1:] == hb[:-1]) & (hh[1:] == hh[:-1])].tolist())
     band, x = np.divmod(peaks, stride)
-    split = np.searchsorted(band, np.arange(cfg.bands + 1))
+    split = np.searchsorted(band, np.arange(cfg.bands + 1)).tolist()
+    x = x.astype(np.float64)
     out = []
-    for k in range(cfg.bands):
-        if edges[k + 1] <= edges[k]:
+    for k, (e0, e1) in enumerate(zip(edges[:-1].tolist(), edges[1:].tolist())):
+        if e1 <= e0:
             continue
         if k in tied:
             p = prof[k]
             xs, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
                                height=cfg.min_fill, distance=distance)
+            out.append((0.5 * (e0 + e1), xs.astype(np.float64)))
         else:
-            xs = x[split[k]:split[k + 1]]
-        out.append((0.5 * (edges[k] + edges[k + 1]), xs.astype(np.float64)))
+            out.append((0.5 * (e0 + e1), x[split[k]:split[k + 1]]))
     return out
 
 
