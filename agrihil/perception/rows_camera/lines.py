@@ -164,7 +164,8 @@ def least_squares(px: np.ndarray) -> tuple[float, float]:
 
 
 def _line_and_centroid(x: np.ndarray, y: np.ndarray) -> tuple[float, float, float, float]:
-    xm, ym = float(x.mean()), float(y.mean())  # eq. 3
+    n = len(x)  # means as ndarray.mean takes them (its sum, over n), without its checks
+    xm, ym = float(np.add.reduce(x)) / n, float(np.add.reduce(y)) / n  # eq. 3
     dy = y - ym
     syy = float(dy @ dy)
     a = float((x - xm) @ dy / syy) if syy > 0 else 0.0  # eq. 2
@@ -192,12 +193,13 @@ def fit(px: np.ndarray, cfg: LineConfig, pad: float, curve: bool = False) -> Row
     x, y = px[:, 0].astype(float), px[:, 1].astype(float)
     a, b, xm, ym = _line_and_centroid(x, y)
     coef = np.array([a, b])
-    y0, y1 = float(y.min()), float(y.max())
+    y0, y1 = float(np.minimum.reduce(y)), float(np.maximum.reduce(y))
     if curve and cfg.curve_rms_px > 0 and y1 - y0 > 20:
-        rms = float(np.sqrt(np.mean((x - (a * y + b)) ** 2)))
+        r = x - (a * y + b)
+        rms = math.sqrt(float(np.add.reduce(r * r)) / len(r))
         if rms > cfg.curve_rms_px:
             coef = quadratic(y, x)
-    x0, x1 = float(x.min()), float(x.max())
+    x0, x1 = float(np.minimum.reduce(x)), float(np.maximum.reduce(x))
     return RowFit(coef, (a, b), y0, y1 + 1.0, px,
                   (x0 - pad, y0 - pad, x1 - x0 + 1 + 2 * pad, y1 - y0 + 1 + 2 * pad), (xm, ym))
 
@@ -216,7 +218,8 @@ def fit_many(px: np.ndarray, starts: np.ndarray, pad: float) -> list[RowFit]:
     b = xm - a * ym
     x0, x1 = np.minimum.reduceat(x, starts), np.maximum.reduceat(x, starts)
     y0, y1 = np.minimum.reduceat(y, starts), np.maximum.reduceat(y, starts)
-    groups = np.split(px, starts[1:])
+    cut = starts.tolist() + [len(px)]
+    groups = [px[i:j] for i, j in zip(cut[:-1], cut[1:])]  # np.split's views, without its cost
     # plain floats, a list per field: indexing numpy scalars cost more than the fits
     return [RowFit(np.array([ak, bk]), (ak, bk), y0k, y1k + 1.0, g,
                    (x0k - pad, y0k - pad, x1k - x0k + 1 + 2 * pad, y1k - y0k + 1 + 2 * pad),

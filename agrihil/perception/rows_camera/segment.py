@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -45,14 +46,40 @@ def exg(rgb: np.ndarray) -> np.ndarray:
     return (2.0 * g - r - b) / (r + g + b + 1e-6)  # one division, not three
 
 
+def exg_byte(e: np.ndarray) -> np.ndarray:
+    """ExG [−1, 2] → [0, 255] (uint8), the scale Otsu's threshold works on."""
+    return np.clip((e + 1.0) * 85.0, 0, 255).astype(np.uint8)
+
+
+@cache
+def _exg_byte_table() -> np.ndarray:
+    """:func:`exg_byte` of :func:`exg` for every (2g − r − b, r + g + b): index
+    (2g − r − b + 510)·766 + r + g + b = 1533g − 765(r + b) + 390660, computed with exg's
+    own float32 operations (numerator and sum are exact in float32), so each entry is the
+    byte exg gives; 782 kB, built once (~20 ms, in the detector's warm-up)."""
+    num = np.arange(-510, 511, dtype=np.float32)[:, None]
+    den = np.arange(766, dtype=np.float32)[None, :]
+    return exg_byte(num / (den + np.float32(1e-6))).ravel()
+
+
+def exg8(rgb: np.ndarray) -> np.ndarray:
+    """``exg_byte(exg(rgb))`` by one table look-up per pixel on integer channel sums: the
+    same bytes (every one of the 2²⁴ colours), at 40 % of the float pipeline's cost."""
+    r, g, b = (rgb[..., k].astype(np.int32) for k in range(3))
+    r += b
+    r *= -765
+    g *= 1533
+    g += r
+    g += 390660
+    return np.take(_exg_byte_table(), g)
+
+
 def plant_mask(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
     """ExG, Otsu's threshold (OpenCV), an opening: the vegetation pixels (0/255)."""
     cfg = cfg or ClassicalConfig()
-    e = exg(rgb)
-    e8 = np.clip((e + 1.0) * 85.0, 0, 255).astype(np.uint8)  # [−1, 2] → [0, 255]
-    thr, mask = cv2.threshold(e8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    thr, mask = cv2.threshold(exg8(rgb), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     if thr / 85.0 - 1.0 < cfg.min_exg:
-        mask = (e > cfg.min_exg).astype(np.uint8) * 255
+        mask = (exg(rgb) > cfg.min_exg).astype(np.uint8) * 255
     k = max(1, int(round(cfg.open_frac * rgb.shape[0])))
     if k > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
