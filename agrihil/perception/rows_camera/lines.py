@@ -241,7 +241,7 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     h, w = mask.shape
     pad = cfg.expand_px_frac * w
     min_px = max(3, int(cfg.min_px_frac * h * w))
-    cols = np.flatnonzero(cv2.reduce(mask, 0, cv2.REDUCE_MAX)[0])  # the occupied columns
+    cols = np.flatnonzero(mask.any(axis=0))
     if not len(cols):
         return []
     x0 = int(cols[0]) & ~1
