@@ -51,8 +51,10 @@ def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
     (above the horizon) or lands beyond ``max_range_m``."""
     uv = np.asarray(uv, float).reshape(-1, 2)
     T = optical_to_base(mount)
-    d_opt = np.column_stack([(uv[:, 0] - intr.cx) / intr.fx, (uv[:, 1] - intr.cy) / intr.fy,
-                             np.ones(len(uv))])
+    d_opt = np.empty((len(uv), 3))
+    d_opt[:, 0] = (uv[:, 0] - intr.cx) / intr.fx
+    d_opt[:, 1] = (uv[:, 1] - intr.cy) / intr.fy
+    d_opt[:, 2] = 1.0
     d = d_opt @ T[:3, :3].T
     o = T[:3, 3]
     a, b, c = plane
@@ -60,7 +62,9 @@ def pixels_to_ground(uv: np.ndarray, intr: CameraIntrinsics, mount: Pose,
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (a * o[0] + b * o[1] + c - o[2]) / den
     p = o + t[:, None] * d
-    bad = ~(t > 0) | (np.hypot(p[:, 0], p[:, 1]) > max_range_m)
+    bad = ~(t > 0)
+    if max_range_m < math.inf:  # nothing lies beyond an infinite range (NaN included)
+        bad |= np.hypot(p[:, 0], p[:, 1]) > max_range_m
     p[bad] = np.nan
     return p
 
@@ -152,11 +156,19 @@ def near_top_row(intr: CameraIntrinsics, mount: Pose, plane: tuple[float, float,
     """The topmost image row (of the intrinsics' pixels) whose ground, at the image's left
     edge, centre or right edge, lies within ``far_m`` ahead of base_link (x); rows above it
     see only farther ground or sky. 0 (the whole image) when no row's ground is that near."""
-    v = np.arange(intr.height, dtype=float)
-    uv = np.column_stack([np.repeat([0.0, intr.cx, intr.width - 1.0], len(v)), np.tile(v, 3)])
-    x = pixels_to_ground(uv, intr, mount, plane, max_range_m=math.inf)[:, 0]
+    x = pixels_to_ground(_edge_pixels(intr), intr, mount, plane, max_range_m=math.inf)[:, 0]
     near = np.flatnonzero(x <= far_m)  # NaN (no ground) compares false
     return int((near % intr.height).min()) if len(near) else 0
+
+
+@lru_cache(maxsize=16)
+def _edge_pixels(intr: CameraIntrinsics) -> np.ndarray:
+    """Every image row at the left edge, the centre and the right edge (u, v): the pixels
+    :func:`near_top_row` projects, built once per intrinsics."""
+    v = np.arange(intr.height, dtype=float)
+    uv = np.column_stack([np.repeat([0.0, intr.cx, intr.width - 1.0], len(v)), np.tile(v, 3)])
+    uv.setflags(write=False)
+    return uv
 
 
 def heading(line: GroundLine) -> float:

@@ -19,12 +19,13 @@ frame, most of the tracker's time).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from agrihil.perception.rows_camera.lines import RowFit, iou_2d_many
+from agrihil.perception.rows_camera.lines import RowFit
 
 
 @dataclass
@@ -61,13 +62,12 @@ def measurement(r: RowFit) -> list[float]:
     return [mx, my, r.slope, r.y_bottom - r.y_top]
 
 
-def line_boxes(m: np.ndarray) -> np.ndarray:
-    """The line boxes (x, y, w, h) of (μx, μy, a, h) rows of ``m`` (a track's prediction or
-    a detection): the line's end points at μy ± h/2; (n, 4)."""
-    mx, my, a, h = m[:, 0], m[:, 1], m[:, 2], m[:, 3]
+def line_box(m: list[float]) -> tuple[float, float, float, float]:
+    """The line box (x, y, w, h) of (μx, μy, a, h, …) (a track's prediction or a
+    detection): the line's end points at μy ± h/2."""
+    mx, my, a, h = m[:4]
     x0, x1 = mx - a * h / 2, mx + a * h / 2
-    return np.column_stack([np.minimum(x0, x1), my - h / 2, np.abs(x1 - x0) + 1.0,
-                            np.maximum(h, 1.0)])
+    return min(x0, x1), my - h / 2, abs(x1 - x0) + 1.0, max(h, 1.0)
 
 
 @dataclass
@@ -84,13 +84,25 @@ class RowTracker:
         self.r = [c.r_pos_px ** 2, c.r_pos_px ** 2, c.r_slope ** 2, c.r_extent_px ** 2]  # diag R
 
     def costs(self, rows: list[RowFit]) -> np.ndarray:
-        """Seed 000 eq. 14 of every track (rows) against every detection (columns)."""
+        """Seed 000 eq. 14 of every track (rows) against every detection (columns), in plain
+        floats (a few tracks and rows a frame: numpy's per-call cost was most of it)."""
         b1, b2, b3 = self.cfg.betas
-        xt = np.array([t.x[:4] for t in self.tracks])
-        z = np.array([measurement(r) for r in rows])
-        iou = iou_2d_many(line_boxes(xt), line_boxes(z))
-        dist = np.hypot(xt[:, None, 0] - z[None, :, 0], xt[:, None, 1] - z[None, :, 1]) / self.width
-        return b1 * (1.0 - iou) + b2 * dist + b3 * np.abs(xt[:, None, 2] - z[None, :, 2])
+        z = [measurement(r) for r in rows]
+        zb = [line_box(m) for m in z]
+        out = []
+        for t in self.tracks:
+            x = t.x
+            p0, p1, p2, p3 = line_box(x)
+            line = []
+            for m, (q0, q1, q2, q3) in zip(z, zb):
+                iw = max(0.0, min(p0 + p2, q0 + q2) - max(p0, q0))  # eq. 14's IoU, as iou_2d
+                ih = max(0.0, min(p1 + p3, q1 + q3) - max(p1, q1))
+                inter = iw * ih
+                iou = inter / (p2 * p3 + q2 * q3 - inter)
+                dist = math.hypot(x[0] - m[0], x[1] - m[1]) / self.width
+                line.append(b1 * (1.0 - iou) + b2 * dist + b3 * abs(x[2] - m[2]))
+            out.append(line)
+        return np.array(out)
 
     def _new(self, r: RowFit) -> Track:
         c = self.cfg
