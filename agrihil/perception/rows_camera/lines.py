@@ -377,17 +377,13 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     while True:
         for g in grown:  # the earlier lines' verdicts on what grew: current for this pass
             if alive[g]:
-                q = props[g]
-                for k in range(g):
-                    if alive[k]:
-                        same[k][g] = _same_row_py(props[k], q, cfg, width)
+                _rescore_earlier(same, g, props, alive, cfg, width)
         grown = set()
         for i in range(n):
             if not alive[i]:
                 continue
-            verdict = same[i]
             for j in range(i + 1, n):
-                if not (alive[j] and verdict[j]):
+                if not (alive[j] and same[i][j]):
                     continue
                 ei, ej = ext[i], ext[j]
                 lo = min(ei[2], ej[2])
@@ -400,14 +396,40 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
                     props[i] = _grown_props(m, ext[i], pad, width)
                     alive[j] = False  # the grown line goes on along the row; the outer
                     grown.add(i)  # loop comes back for what it reaches only now
-                    p = props[i]
-                    for k in range(i + 1, n):
-                        if alive[k]:
-                            verdict[k] = _same_row_py(p, props[k], cfg, width)
+                    _rescore_later(same[i], i, props, alive, cfg, width)
         if not grown:
             break
     return [rows[i] if len(parts[i]) == 1 else _grown_row(props[i], ext[i], parts[i])
             for i in range(n) if alive[i]]
+
+
+def _rescore_later(verdict: list[bool], i: int, props: list[list[float]], alive: list[bool],
+                   cfg: LineConfig, width: int) -> None:
+    """Line ``i``'s verdicts (``verdict``, its row of the merge's table) on every later live
+    line, :func:`_same_row_py`; boxes apart in x (most pairs: its first test) without the
+    call."""
+    p = props[i]
+    pl, pr = p[0], p[0] + p[2]
+    x_test = cfg.use_iou or cfg.use_h_iou
+    for k in range(i + 1, len(props)):
+        if alive[k]:
+            q = props[k]
+            verdict[k] = (not (x_test and (q[0] >= pr or pl >= q[0] + q[2]))
+                          and _same_row_py(p, q, cfg, width))
+
+
+def _rescore_earlier(same: list[list[bool]], g: int, props: list[list[float]],
+                     alive: list[bool], cfg: LineConfig, width: int) -> None:
+    """Every earlier live line's verdict on line ``g`` (column ``g`` of the merge's table),
+    as :func:`_rescore_later`."""
+    q = props[g]
+    ql, qr = q[0], q[0] + q[2]
+    x_test = cfg.use_iou or cfg.use_h_iou
+    for k in range(g):
+        if alive[k]:
+            p = props[k]
+            same[k][g] = (not (x_test and (ql >= p[0] + p[2] or p[0] >= qr))
+                          and _same_row_py(p, q, cfg, width))
 
 
 def _grown_props(m: list[float], ext: list[float], pad: float, width: int) -> list[float]:
@@ -573,7 +595,7 @@ def fit_rows(mask: np.ndarray, cfg: LineConfig | None = None) -> list[RowFit]:
         rows = deduplicate(rows, cfg, w)
     rows = [r for r in rows if r.y_bottom - r.y_top >= cfg.min_rows_frac * h]
     rows = [fit(r.pixels, cfg, cfg.expand_px_frac * w, curve=True) for r in rows]
-    return sorted(rows, key=lambda r: float(r.x_at(r.y_bottom)))
+    return sorted(rows, key=lambda r: r.x_at_scalar(r.y_bottom))
 
 
 def ablation_configs(base: LineConfig | None = None) -> dict[str, LineConfig]:
