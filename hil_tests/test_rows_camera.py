@@ -153,6 +153,44 @@ def test_tracker_keeps_ids_through_a_three_frame_dropout_and_drops_after_four():
     assert [r.id for r in rows] == [0, 3, 2] and 1 not in {t.id for t in tr.tracks}
 
 
+def test_the_scalar_kalman_filter_is_eqs_8_to_12_in_matrix_form():
+    # the tracker runs eqs. 8-12 as two 2-state and two 1-state filters: a track fed the
+    # same detections must hold the state and covariance the 6 x 6 form gives
+    c = RowTracker(W).cfg
+    A = np.eye(6)
+    A[0, 4] = A[1, 5] = 1.0  # eq. 13
+    H = np.hstack([np.eye(4), np.zeros((4, 2))])
+    Q = np.diag([c.q_pos_px, c.q_pos_px, c.q_slope, c.q_extent_px, c.q_vel_px, c.q_vel_px]) ** 2
+    R = np.diag([c.r_pos_px, c.r_pos_px, c.r_slope, c.r_extent_px]) ** 2
+    tr = RowTracker(W)
+    rng = np.random.default_rng(2)
+    for k in range(12):  # one row drifting and growing, matched every frame but two
+        x0 = 100 + k + rng.normal(0, 0.3)
+        rows = [] if k in (4, 5) else [_frag(x0, 60 - k, x0 + 5 + k / 9, 200 + k)]
+        tr.update(rows)
+        if k == 0:
+            x = np.array([*rows[0].centroid, rows[0].slope, rows[0].y_bottom - rows[0].y_top,
+                          0.0, 0.0])
+            P = np.diag([c.r_pos_px, c.r_pos_px, c.r_slope, c.r_extent_px, 10.0, 10.0]) ** 2
+            continue
+        x, P = A @ x, A @ P @ A.T + Q  # eqs. 8-9
+        if rows:
+            z = np.array([*rows[0].centroid, rows[0].slope, rows[0].y_bottom - rows[0].y_top])
+            K = P @ H.T @ np.linalg.inv(H @ P @ H.T + R)  # eq. 10
+            x, P = x + K @ (z - H @ x), (np.eye(6) - K @ H) @ P  # eqs. 11-12
+        (t,) = tr.tracks
+        assert t.id == 0 and t.state == ("inactive" if k in (4, 5) else "active")
+        np.testing.assert_allclose(t.x, x, rtol=1e-12, atol=1e-12)
+        p = t.P  # the nonzero entries: (μx, vx) block, (μy, vy) block, var a, var h
+        np.testing.assert_allclose(
+            p, [P[0, 0], P[0, 4], P[4, 0], P[4, 4], P[1, 1], P[1, 5], P[5, 1], P[5, 5],
+                P[2, 2], P[3, 3]], rtol=1e-12, atol=1e-15)
+        off = np.ones((6, 6), bool)
+        off[np.ix_([0, 4], [0, 4])] = off[np.ix_([1, 5], [1, 5])] = False
+        off[2, 2] = off[3, 3] = False
+        assert not P[off].any()  # nothing else couples: the scalar form is the whole filter
+
+
 # --------------------------------------------------------------------------- simulated frame
 
 
@@ -425,3 +463,17 @@ def test_centre_lines_join_each_peak_to_its_nearest_in_the_band_below():
                     cv2.line(want, (round(x), round(ya)), (round(x1), round(yb)), 255,
                              max(1, round(cfg.line_frac * w)))
         assert np.array_equal(centre_lines(m, cfg), want)
+
+
+def test_exg_bytes_from_the_table_are_the_float_pipelines_for_every_colour():
+    # plant_mask thresholds ExG's byte looked up from integer channel sums: it must be the
+    # byte exg's float32 arithmetic gives, for all 2^24 colours (16 slabs of red)
+    from agrihil.perception.rows_camera.segment import exg, exg8, exg_byte
+
+    gb = np.stack(np.meshgrid(np.arange(256), np.arange(256), indexing="ij"), -1)
+    for r0 in range(0, 256, 16):
+        rgb = np.empty((16, 256, 256, 3), np.uint8)
+        rgb[..., 0] = np.arange(r0, r0 + 16)[:, None, None]
+        rgb[..., 1:] = gb
+        img = rgb.reshape(16 * 256, 256, 3)
+        assert np.array_equal(exg8(img), exg_byte(exg(img)))
