@@ -174,7 +174,9 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
     if len(a):  # one polylines call draws each 2-point segment exactly as cv2.line does
         ends = np.column_stack([xs[a], ys[k[a]], xs[j], ys[k[j]]])
         ends = np.rint(ends).astype(np.int32)  # half to even, as round()
-        cv2.polylines(out, list(ends.reshape(-1, 2, 2)), False, 255, thick)
+        # an (N, 2, 2) array is N polylines to OpenCV, as a list of N arrays is, without
+        # N array views made for the list
+        cv2.polylines(out, ends.reshape(-1, 2, 2), False, 255, thick)
     return out
 
 
