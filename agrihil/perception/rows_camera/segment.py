@@ -64,14 +64,15 @@ def _exg_byte_table() -> np.ndarray:
 
 def exg8(rgb: np.ndarray) -> np.ndarray:
     """``exg_byte(exg(rgb))`` by one table look-up per pixel on integer channel sums: the
-    same bytes (every one of the 2²⁴ colours), at 40 % of the float pipeline's cost."""
-    r, g, b = (rgb[..., k].astype(np.int32) for k in range(3))
-    r += b
-    r *= -765
-    g *= 1533
-    g += r
-    g += 390660
-    return np.take(_exg_byte_table(), g)
+    same bytes (every one of the 2²⁴ colours), at 60–80 % of the float pipeline's cost."""
+    r, g, b = cv2.split(rgb)  # contiguous planes (numpy's channel views are strided)
+    rb = cv2.add(r, b, dtype=cv2.CV_32S)  # exact in int32
+    rb *= -765
+    i = g.astype(np.int32)
+    i *= 1533
+    i += rb
+    i += 390660
+    return np.take(_exg_byte_table(), i)
 
 
 def plant_mask(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
