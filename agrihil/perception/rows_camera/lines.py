@@ -346,9 +346,9 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
 
     The pairwise scan, with :func:`same_row` of every pair computed at once at the start
     (:func:`same_row_pairs`, the same tests on arrays) and kept current as lines grow: a
-    grown line's verdicts against the later lines at once (:func:`same_row_one`; a pass reads
-    only those of its row), the earlier lines' against it at the next pass (they were
-    scanned already in this one). Only pairs that pass are refitted, in the order the scan
+    grown line's verdicts on the later lines at once (:func:`_rescore_later`; a pass reads
+    only those of its row), the earlier lines' on it at the next pass
+    (:func:`_rescore_earlier`: they were scanned already in this one). Only pairs that pass are refitted, in the order the scan
     tries them, so the result is the scan's. A grown line is refitted from its parts' summed
     moments (:func:`_moments`) and boxes; its pixels are joined once, at the end. The scan
     works on Python lists: a line's verdicts, moments and extent are a dozen numbers, where

@@ -12,9 +12,10 @@ removed, so a row lost for up to three frames keeps its id. A filterpy-style lib
 add a dependency for 20 lines of matrix algebra on a 6-state model, so the filter is written
 out here, and in scalars: with H picking the first four states and P, Q, R diagonal at the
 start, eqs. 8–12 never couple more than a position and its velocity, so the 6 × 6 filter is
-two 2-state filters (μx, vx), (μy, vy) and two 1-state ones (a, h). The same products as the
-matrix form, without numpy's per-call cost on 4 × 4 and 6 × 6 matrices (a dozen a track and
-frame, most of the tracker's time).
+two 2-state filters (μx, vx), (μy, vy) and two 1-state ones (a, h): the matrix form's
+nonzero products (equal to ~1e-16, the rounding of sums taken in another order), without
+numpy's per-call cost on 4 × 4 and 6 × 6 matrices (a dozen calls a track and frame, most of
+the tracker's time). The association costs are plain floats too.
 """
 
 from __future__ import annotations
