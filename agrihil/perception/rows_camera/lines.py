@@ -344,12 +344,13 @@ def same_row(li: RowFit, lj: RowFit, cfg: LineConfig, width: int) -> bool:
 def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     """IoU-Plus merge until no pair merges (the nearest pair along y first).
 
-    The pairwise scan, with :func:`same_row` of every pair computed at once at the start
-    (:func:`same_row_pairs`, the same tests on arrays) and kept current as lines grow: a
-    grown line's verdicts on the later lines at once (:func:`_rescore_later`; a pass reads
-    only those of its row), the earlier lines' on it at the next pass
-    (:func:`_rescore_earlier`: they were scanned already in this one). Only pairs that pass are refitted, in the order the scan
-    tries them, so the result is the scan's. A grown line is refitted from its parts' summed
+    The pairwise scan, with :func:`same_row` of every pair scored at the start (on arrays,
+    :func:`same_row_pairs`, or on a vehicle's ~15 lines a frame more cheaply in plain
+    floats, :func:`_same_row_py`: the same verdicts) and kept current as lines grow: a grown
+    line's verdicts on the later lines at once (:func:`_rescore_later`; a pass reads only
+    those of its row), the earlier lines' on it at the next pass (:func:`_rescore_earlier`:
+    they were scanned already in this one). Only pairs that pass are refitted, in the order
+    the scan tries them, so the result is the scan's. A grown line is refitted from its parts' summed
     moments (:func:`_moments`) and boxes; its pixels are joined once, at the end. The scan
     works on Python lists: a line's verdicts, moments and extent are a dozen numbers, where
     numpy's per-call cost was most of the merge's."""
@@ -360,9 +361,7 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
     pad = cfg.expand_px_frac * width
     rows = sorted(lines, key=lambda l: l.centroid[1])
     n = len(rows)
-    props_np = np.array([_props(r) for r in rows]).reshape(-1, len(_PROPS))
-    same = same_row_pairs(props_np, props_np, cfg, width).tolist()
-    props = props_np.tolist()
+    props = [list(_props(r)) for r in rows]
     # every line's pixels end to end, once: its moments and its x extent by reduceat (a
     # min and a max per line cost two numpy calls each, ~100 lines a frame)
     px = np.vstack([r.pixels for r in rows])
@@ -373,6 +372,13 @@ def merge(lines: list[RowFit], cfg: LineConfig, width: int) -> list[RowFit]:
                            [r.y_top for r in rows], [r.y_bottom for r in rows]]).tolist()
     parts = [[r.pixels] for r in rows]
     alive = [True] * n
+    if n > 32:  # the array version: on a whole image's ~80 fragments it is the cheaper
+        p = np.array(props)
+        same = same_row_pairs(p, p, cfg, width).tolist()
+    else:  # same[i][j], i < j: IoU-Plus's verdict (only those are read)
+        same = [[False] * n for _ in range(n)]
+        for i in range(n):
+            _rescore_later(same[i], i, props, alive, cfg, width)
     grown: set[int] = set()  # lines grown in this pass
     while True:
         for g in grown:  # the earlier lines' verdicts on what grew: current for this pass
