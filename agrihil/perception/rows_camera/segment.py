@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from functools import cache
 
 import cv2
 import numpy as np
@@ -45,14 +46,41 @@ def exg(rgb: np.ndarray) -> np.ndarray:
     return (2.0 * g - r - b) / (r + g + b + 1e-6)  # one division, not three
 
 
+def exg_byte(e: np.ndarray) -> np.ndarray:
+    """ExG [−1, 2] → [0, 255] (uint8), the scale Otsu's threshold works on."""
+    return np.clip((e + 1.0) * 85.0, 0, 255).astype(np.uint8)
+
+
+@cache
+def _exg_byte_table() -> np.ndarray:
+    """:func:`exg_byte` of :func:`exg` for every (2g − r − b, r + g + b): index
+    (2g − r − b + 510)·766 + r + g + b = 1533g − 765(r + b) + 390660, computed with exg's
+    own float32 operations (numerator and sum are exact in float32), so each entry is the
+    byte exg gives; 782 kB, built once (~20 ms, in the detector's warm-up)."""
+    num = np.arange(-510, 511, dtype=np.float32)[:, None]
+    den = np.arange(766, dtype=np.float32)[None, :]
+    return exg_byte(num / (den + np.float32(1e-6))).ravel()
+
+
+def exg8(rgb: np.ndarray) -> np.ndarray:
+    """``exg_byte(exg(rgb))`` by one table look-up per pixel on integer channel sums: the
+    same bytes (every one of the 2²⁴ colours), at 60–80 % of the float pipeline's cost."""
+    r, g, b = cv2.split(rgb)  # contiguous planes (numpy's channel views are strided)
+    rb = cv2.add(r, b, dtype=cv2.CV_32S)  # exact in int32
+    rb *= -765
+    i = g.astype(np.int32)
+    i *= 1533
+    i += rb
+    i += 390660
+    return np.take(_exg_byte_table(), i)
+
+
 def plant_mask(rgb: np.ndarray, cfg: ClassicalConfig | None = None) -> np.ndarray:
     """ExG, Otsu's threshold (OpenCV), an opening: the vegetation pixels (0/255)."""
     cfg = cfg or ClassicalConfig()
-    e = exg(rgb)
-    e8 = np.clip((e + 1.0) * 85.0, 0, 255).astype(np.uint8)  # [−1, 2] → [0, 255]
-    thr, mask = cv2.threshold(e8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    thr, mask = cv2.threshold(exg8(rgb), 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     if thr / 85.0 - 1.0 < cfg.min_exg:
-        mask = (e > cfg.min_exg).astype(np.uint8) * 255
+        mask = (exg(rgb) > cfg.min_exg).astype(np.uint8) * 255
     k = max(1, int(round(cfg.open_frac * rgb.shape[0])))
     if k > 1:
         mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((k, k), np.uint8))
@@ -68,13 +96,11 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     h, w = mask.shape
     edges = np.linspace(0, h, cfg.bands + 1).round().astype(int)
     sigma = max(1.0, cfg.sigma_frac * w)
-    # every band's column profile at once: integer sums over each band's rows (the same
-    # counts as differences of a float cumulative sum, at a third of its cost); an empty
-    # band (an image lower than ``bands`` rows) sums nothing
+    # every band's column profile at once: integer sums over each band's rows, from
+    # OpenCV's integral image (the same counts as numpy's reduceat over the band rows, at a
+    # tenth of its cost); an empty band (an image lower than ``bands`` rows) sums nothing
     span = np.diff(edges)
-    counts = np.add.reduceat((mask > 0).view(np.uint8), np.minimum(edges[:-1], h - 1), axis=0,
-                             dtype=np.int32)
-    counts[span == 0] = 0
+    counts = np.diff(np.diff(cv2.integral((mask > 0).view(np.uint8))[edges], axis=0), axis=1)
     prof = gaussian_filter1d(counts / np.maximum(span, 1)[:, None], sigma, axis=1,
                              mode="nearest")
     # one find_peaks call for all bands (its Python overhead is most of its cost on a
@@ -100,18 +126,19 @@ def band_peaks(mask: np.ndarray, cfg: ClassicalConfig) -> list[tuple[float, np.n
     hb, hh = (cand // stride)[order], c["peak_heights"][order]
     tied = set(hb[1:][(hb[1:] == hb[:-1]) & (hh[1:] == hh[:-1])].tolist())
     band, x = np.divmod(peaks, stride)
-    split = np.searchsorted(band, np.arange(cfg.bands + 1))
+    split = np.searchsorted(band, np.arange(cfg.bands + 1)).tolist()
+    x = x.astype(np.float64)
     out = []
-    for k in range(cfg.bands):
-        if edges[k + 1] <= edges[k]:
+    for k, (e0, e1) in enumerate(zip(edges[:-1].tolist(), edges[1:].tolist())):
+        if e1 <= e0:
             continue
         if k in tied:
             p = prof[k]
             xs, _ = find_peaks(p, prominence=cfg.prominence * max(p.max(), 1e-6),
                                height=cfg.min_fill, distance=distance)
+            out.append((0.5 * (e0 + e1), xs.astype(np.float64)))
         else:
-            xs = x[split[k]:split[k + 1]]
-        out.append((0.5 * (edges[k] + edges[k + 1]), xs.astype(np.float64)))
+            out.append((0.5 * (e0 + e1), x[split[k]:split[k + 1]]))
     return out
 
 
@@ -148,7 +175,9 @@ def centre_lines(mask: np.ndarray, cfg: ClassicalConfig | None = None) -> np.nda
     if len(a):  # one polylines call draws each 2-point segment exactly as cv2.line does
         ends = np.column_stack([xs[a], ys[k[a]], xs[j], ys[k[j]]])
         ends = np.rint(ends).astype(np.int32)  # half to even, as round()
-        cv2.polylines(out, list(ends.reshape(-1, 2, 2)), False, 255, thick)
+        # an (N, 2, 2) array is N polylines to OpenCV, as a list of N arrays is, without
+        # N array views made for the list
+        cv2.polylines(out, ends.reshape(-1, 2, 2), False, 255, thick)
     return out
 
 
