@@ -10,13 +10,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from agrihil.messages import Pose, camera_optical_to_base
+from agrihil.messages import CameraIntrinsics, Pose, camera_optical_to_base
 from agrihil.perception.monitoring.geometry import (area_m2, back_project, camera_motion,
                                                     depth_share_pct, project, reproject_pixels)
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections, passes
-from agrihil.perception.monitoring.segmenter import ClassicalSegmenter, Instance
+from agrihil.perception.monitoring.segmenter import (ClassicalConfig, ClassicalSegmenter, Instance,
+                                                     stems_on_ground)
 from agrihil.perception.monitoring.tracker import CRITERIA, Detection, Tracker, TrackerConfig
-from hil_tests.monitoring_scene import CROP_RGB, K, MOUNT, WEED_RGB, Disc, base_pose, render
+from hil_tests.monitoring_scene import (CROP_RGB, K, MOUNT, WEED_RGB, Disc, Stalk, base_pose,
+                                       render)
 
 E = camera_optical_to_base(MOUNT)
 
@@ -82,10 +84,20 @@ def test_reprojection_follows_a_known_motion() -> None:
     assert back_project(ui, vi, pi[:, 2], K) == pytest.approx(pi)
 
 
+def _stalk_plant(x: float, y: float, rgb: tuple[int, int, int]) -> list[Disc | Stalk]:
+    """A 30 cm plant: a stalk and two 14 and 10 cm leaf discs up it."""
+    return [Stalk(x, y, 0.01, 0.30, rgb), Disc(x, y, 0.07, 0.18, rgb), Disc(x, y, 0.05, 0.30, rgb)]
+
+
 def test_watershed_splits_touching_plants_and_colour_gives_the_sub_class() -> None:
-    # two 12 cm discs whose edges overlap: one green component, two stems (highest centres)
-    frame = render(base_pose(0.0), [Disc(0.5, 0.06, 0.07, 0.30), Disc(0.5, -0.06, 0.07, 0.30,
-                                                                       WEED_RGB)])
+    # two plants 12 cm apart whose leaves overlap, seen at a slant (the maize camera's 40°):
+    # one green component, two stems (the stalks put the most area over one spot). Flat
+    # discs seen from straight above have no such peak: their area is even over the disc
+    k = CameraIntrinsics(320, 240, 300.0, 300.0, 159.5, 119.5)
+    mount = Pose(0.0, 0.0, 1.0, 0.0, 0.7, 0.0)
+    x = 1.0 / math.tan(0.7)
+    frame = render(base_pose(0.0), _stalk_plant(x, 0.06, CROP_RGB) +
+                   _stalk_plant(x, -0.06, WEED_RGB), k=k, mount=mount)
     seg = ClassicalSegmenter()
     veg, _ = seg.masks(frame.rgb.astype(np.float32))
     import cv2
@@ -93,6 +105,38 @@ def test_watershed_splits_touching_plants_and_colour_gives_the_sub_class() -> No
     insts = seg.segment(frame)
     assert len(insts) == 2
     assert sorted(i.sub_class for i in insts) == ["crop", "weed"]
+
+
+def _plant_on_ground(x: float, core_cm2: float, core_m: float, skirt_cm2: float = 0.0,
+                     skirt_m: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """A plant's visible area placed on the ground, as step 3 sees it: points on a 2.5 mm grid
+    around a stem at (x, 0) with areas of a dense core over the stem plus a broad skirt of
+    leaves (isotropic Gaussians of the given total areas and widths)."""
+    step = 0.0025
+    g = np.arange(-0.3, 0.3 + 1e-9, step)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    r2 = gx ** 2 + gy ** 2
+    dens = sum(a * 1e-4 * np.exp(-r2 / (2 * s * s)) / (2 * math.pi * s * s)
+               for a, s in ((core_cm2, core_m), (skirt_cm2, skirt_m)) if a > 0)
+    area = dens * step ** 2
+    keep = area > 1e-3 * area.max()
+    return np.column_stack([gx[keep] + x, gy[keep]]), area[keep]
+
+
+def test_a_smaller_plant_13_cm_from_a_larger_one_gets_a_stem_of_its_own() -> None:
+    # maize seed 12's short tracks: a 30 cm² plant 13 cm from a 200 cm² one whose leaves reach
+    # over it; smoothed at plant scale its density peak is only a shoulder of the neighbour's
+    # (the old rule, local maxima of that smoothing alone, found one stem from 12 to 13 cm)
+    big = _plant_on_ground(0.0, 100, 0.03, 100, 0.08)
+    small = _plant_on_ground(0.13, 30, 0.02)
+    xy = np.concatenate([big[0], small[0]])
+    area = np.concatenate([big[1], small[1]])
+    stems = stems_on_ground(xy, area, ClassicalConfig())
+    assert len(stems) == 2
+    assert sorted(stems[:, 0]) == pytest.approx([0.0, 0.13], abs=0.02)
+    # one plant as large as both, with the same leaves: still one stem
+    (stem,) = stems_on_ground(*_plant_on_ground(0.0, 130, 0.03, 100, 0.08), ClassicalConfig())
+    assert stem == pytest.approx([0.0, 0.0], abs=0.01)
 
 
 def test_sub_class_follows_the_crop_colour_of_the_frame_not_a_fixed_ratio() -> None:

@@ -16,12 +16,18 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
    (OpenCV) then make the instances, small ones dropped;
 3. touching plants split at their stems: every pixel of a component goes to the ground
    (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
-   and the peaks of that density at least ``min_spacing_m`` apart are the stems — leaves
-   spread from the stem, so seen from above a plant's area is densest over it; each pixel
-   joins the stem nearest on the ground (a Voronoi split in the field, not in the image,
-   where the plants' leaves cross). This replaced a height/distance-transform watershed in
-   the image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
-   without depth a component stays whole;
+   and the peaks of that density are the stems — leaves spread from the stem, so seen from
+   above a plant's area is densest over it; each pixel joins the stem nearest on the ground
+   (a Voronoi split in the field, not in the image, where the plants' leaves cross). This
+   replaced a height/distance-transform watershed in the image, which cut the crossing maize
+   leaves into fragments (30 % of a plant per mask); without depth a component stays whole.
+   The stems are the prominent local maxima of the density smoothed by σ 2 cm: taken
+   highest first, a peak is a stem if toward every stem within ``dip_reach_m`` the density
+   dips to ``stem_dip`` (70 %) of its height or below (a bump on one plant's own slope does
+   not dip). This replaced every local maximum of 11 cm windows of the density smoothed by
+   σ 3 cm, which turned a smaller plant 12–14 cm from a larger one, under its leaves, into a
+   shoulder of the larger one's peak: the plant had no mask of its own for 6–18 frames
+   (maize seed 12: 5 plants never counted);
 4. sub-class by colour: plants by their median red/green ratio against the crop's in the same
    light (weeds are yellower than the crop), fruit by hue (red = ripe, orange = turning). The
    crop's ratio is the median over the frame's plants (the crop outnumbers the weeds in a
@@ -89,9 +95,14 @@ class ClassicalConfig:
     fruit_red_ratio: float = 1.6  # R > ratio·G and R > ratio·B
     min_pixels: int = 30
     speck_px: int = 10  # a colour group smaller than this is noise, not a plant
-    min_spacing_m: float = 0.10  # closest two stems may stand
+    min_spacing_m: float = 0.10  # step 3 bins the ground at a tenth of this
     join_px: int = 4  # closing radius that joins the leaves of one plant into one component
     peak_ratio: float = 0.1  # a stem's area density is at least this share of the densest
+    # step 3: the density smoothed by this many bins; a peak is a stem of its own if the
+    # density dips to stem_dip × its height toward every higher stem within dip_reach_m
+    stem_sigma_bins: float = 2.0
+    stem_dip: float = 0.7
+    dip_reach_m: float = 0.30
     # weed: median R/G above this × the crop's (the frame's median plant); crop and weed
     # albedos differ by ×1.11, rendered by ×1.09 (maize) to ×1.19 (strawberry)
     weed_rg_rel: float = 1.07
@@ -197,8 +208,8 @@ class ClassicalSegmenter:
 
     def _split(self, sub: np.ndarray, ground: np.ndarray | None) -> list[np.ndarray]:
         """One component → its plants: stems are the peaks of the component's visible area
-        seen from above (leaves spread from the stem, so area is densest over it), at least
-        ``min_spacing_m`` apart; every pixel goes to the stem nearest on the ground."""
+        seen from above (leaves spread from the stem, so area is densest over it; see
+        :func:`stems_on_ground`); every pixel goes to the stem nearest on the ground."""
         c = self.cfg
         if ground is None or sub.sum() < 2 * c.min_pixels:
             return [sub]
@@ -207,21 +218,9 @@ class ClassicalSegmenter:
         if ok.sum() < c.min_pixels:
             return [sub]
         xy, area = g[ok, :2].astype(np.float64), g[ok, 2].astype(np.float64)
-        res = c.min_spacing_m / 10
-        lo = xy.min(0)
-        ij = np.floor((xy - lo) / res).astype(int)
-        shape = tuple(ij.max(0) + 1)
-        if max(shape) < 5:
+        stems = stems_on_ground(xy, area, c)
+        if len(stems) <= 1:
             return [sub]
-        dens = np.zeros(shape)
-        np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
-        dens = ndimage.gaussian_filter(dens, sigma=3.0, mode="constant")
-        peaks = (dens >= ndimage.maximum_filter(dens, size=11, mode="constant")) & \
-            (dens > c.peak_ratio * dens.max())
-        pk = np.argwhere(peaks)
-        if len(pk) <= 1:
-            return [sub]
-        stems = lo + (pk + 0.5) * res
         d2 = ((xy[:, None, :] - stems[None]) ** 2).sum(2)
         lab = np.zeros(sub.shape, np.int32)
         vv, uu = np.nonzero(sub)
@@ -231,6 +230,55 @@ class ClassicalSegmenter:
                                                  return_indices=True)
             lab = lab[idx[0], idx[1]]
         return [sub & (lab == j) for j in range(1, len(stems) + 1)]
+
+
+def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> np.ndarray:
+    """(n, 2) stem positions (m) among one component's points on the ground ``xy`` (m) of
+    visible areas ``area`` (m², eq. 5's d²/(fx·fy)), binned at a tenth of ``min_spacing_m``
+    (module doc, step 3): the prominent local maxima of that density, smoothed. Empty: too
+    small to split."""
+    res = cfg.min_spacing_m / 10
+    lo = xy.min(0)
+    ij = np.floor((xy - lo) / res).astype(int)
+    shape = tuple(ij.max(0) + 1)
+    if max(shape) < 5:
+        return np.empty((0, 2))
+    dens = np.zeros(shape)
+    np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
+    dens = ndimage.gaussian_filter(dens, sigma=cfg.stem_sigma_bins, mode="constant")
+    cand = _local_maxima(dens, 5, cfg.peak_ratio)
+    cand = cand[np.argsort(-dens[cand[:, 0], cand[:, 1]], kind="stable")]
+    reach = int(round(cfg.dip_reach_m / res))
+    stems: list[tuple[int, int]] = []
+    for q in cand:  # highest first: a lower peak must dip toward every higher stem near it
+        if _dips_between(dens, q, stems, cfg.stem_dip, reach):
+            stems.append(tuple(q))
+    return lo + (np.array(stems, float).reshape(-1, 2) + 0.5) * res
+
+
+def _local_maxima(dens: np.ndarray, size: int, ratio: float) -> np.ndarray:
+    """(n, 2) bins that are the maximum of their size × size window and above ``ratio`` × the
+    densest bin."""
+    peaks = (dens >= ndimage.maximum_filter(dens, size=size, mode="constant")) & \
+        (dens > ratio * dens.max())
+    return np.argwhere(peaks)
+
+
+def _dips_between(dens: np.ndarray, q: np.ndarray, stems: list[tuple[int, int]], dip: float,
+                  reach: int) -> bool:
+    """Whether, on the straight line from bin ``q`` to every stem within ``reach`` bins, the
+    density falls to ``dip`` × its height at ``q`` or below: q's own peak, not a bump on a
+    neighbour's slope (a relative prominence of at least 1 − dip)."""
+    if not stems:
+        return True
+    st = np.asarray(stems, float)
+    st = st[np.hypot(*(st - q).T) <= reach]
+    if len(st) == 0:
+        return True
+    s = np.linspace(0.0, 1.0, reach + 2)
+    pts = q[None, None, :] + s[None, :, None] * (st - q)[:, None, :]
+    line = ndimage.map_coordinates(dens, pts.reshape(-1, 2).T, order=1).reshape(len(st), -1)
+    return bool((line.min(axis=1) <= dip * dens[q[0], q[1]]).all())
 
 
 def _rg(rgb: np.ndarray, pix: np.ndarray) -> float:
