@@ -22,9 +22,11 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
    replaced a height/distance-transform watershed in the image, which cut the crossing maize
    leaves into fragments (30 % of a plant per mask); without depth a component stays whole.
    The stems are the prominent local maxima of the density smoothed by σ 2 cm: taken
-   highest first, a peak is a stem if toward every stem within ``dip_reach_m`` the density
-   dips to ``stem_dip`` (70 %) of its height or below (a bump on one plant's own slope does
-   not dip). This replaced every local maximum of 11 cm windows of the density smoothed by
+   highest first, a peak is a stem if toward every higher stem within ``dip_reach_m`` the
+   density dips to ``stem_dip`` (70 %) of its height or below (a bump on one plant's own
+   slope does not dip). Hand-written: scipy's ``find_peaks`` prominence is 1-D, and an
+   h-maxima transform's absolute depth cannot serve a 30 cm² and a 200 cm² plant at once.
+   This replaced every local maximum of 11 cm windows of the density smoothed by
    σ 3 cm, which turned a smaller plant 12–14 cm from a larger one, under its leaves, into a
    shoulder of the larger one's peak: the plant had no mask of its own for 6–18 frames
    (maize seed 12: 5 plants never counted);
