@@ -1,7 +1,8 @@
-"""A counted plant's crop/weed class is decided over its track from colour and size
+"""A counted plant's crop/weed class is decided over its track from colour, size and shape
 (perception/monitoring/subclass.py): a small weed whose masks look crop-coloured counts as a
-weed, a large crop whose masks look weed-tinted counts as crop, in the offline report and on
-the live pipeline's path."""
+weed, a large crop whose masks look weed-tinted counts as crop, a crop-coloured weed half the
+crop's size whose masks fill their boxes (the crop's long leaves do not) counts as a weed, in
+the offline report and on the live pipeline's path."""
 
 from __future__ import annotations
 
@@ -18,13 +19,16 @@ W, H = 160, 120
 K = CameraIntrinsics(W, H, 100.0, 100.0, 80.0, 60.0)
 
 
-def _track(tid: int, colour_rel: float, area_cm2: float, start: int) -> Tracklet:
-    """Twelve masks of one plant; the segmenter's per-mask label comes from colour alone
-    (weed above 1.07 × the crop's R/G), as ``ClassicalSegmenter`` labels them."""
+def _track(tid: int, colour_rel: float, area_cm2: float, start: int,
+           pix: np.ndarray | None = None) -> Tracklet:
+    """Twelve masks of one plant (``pix``, default a 20-pixel line); the segmenter's per-mask
+    label comes from colour alone (weed above 1.07 × the crop's R/G), as
+    ``ClassicalSegmenter`` labels them."""
     sub = "weed" if colour_rel > 1.07 else "crop"
     dets = []
-    for n in range(12):
+    if pix is None:
         pix = np.arange(10 * W + 10, 10 * W + 30, dtype=np.int64)
+    for n in range(12):
         inst = Instance(pix, W, "plant", sub, colour_rel=colour_rel)
         dets.append(Detection(inst, (start + n) * 100_000_000, np.ones(len(pix)),
                               area_cm2 * 1e-4, 100.0, np.array([tid * 0.3, 0.0, 0.0]),
@@ -104,3 +108,28 @@ def test_the_report_scores_the_sub_class_per_counted_track_not_per_mask() -> Non
     f = figs.to_dict()["figures"]
     assert f["subclass_accuracy_ratio"] == 1.0  # every track's decided class is right
     assert f["subclass_mask_accuracy_ratio"] == 72 / 96  # the colour vote of 2 tracks is wrong
+
+
+def _box(side: int, diagonals_only: bool) -> np.ndarray:
+    """A side × side mask at (10, 10): filled (box fill 1), or its two diagonals (a plant of
+    long thin leaves: box fill 2 / side)."""
+    v, u = np.mgrid[0:side, 0:side]
+    sel = (u == v) | (u == side - 1 - v) if diagonals_only else np.ones_like(u, bool)
+    return np.sort(((v[sel] + 10) * W + u[sel] + 10).astype(np.int64))
+
+
+def test_a_crop_coloured_weed_half_the_crops_size_counts_as_weed_by_its_compact_shape() -> None:
+    """Colour 1.00 and half the crop's area give s = 0.04, under the threshold: only the shape
+    (its masks fill their boxes, ten times the crop's 0.1) makes it a weed. A crop filling
+    twice the crop's share stays crop."""
+    crops = [_track(i, 0.97 + 0.01 * i, 170 + 5 * i, 20 * i, _box(20, True)) for i in range(6)]
+    weed = _track(10, 1.00, 90, 200, _box(8, False))
+    bushy = _track(11, 1.00, 180, 220, np.unique(np.concatenate(
+        [_box(20, True), _box(20, True) + 1]).astype(np.int64)))  # fill ~0.2
+    field = crops + [weed, bushy]
+    live = SubClassifier()
+    live.observe(field)
+    live.decide(field)
+    classes = _classes(field)
+    assert classes[10] == "weed" and classes[11] == "crop"
+    assert [classes[i] for i in range(6)] == ["crop"] * 6

@@ -16,6 +16,13 @@ Truth (``agrihil sim`` recordings): a crop plant is in a row's true count when i
 band, in at least 10 frames — what a perfect segmenter and tracker would count under the same
 rules; rows with at least ``MIN_ROW_PLANTS`` such plants are scored (μNAE, R²). Area error: each
 counted mask against the true visible area of the plant under it (``/truth/<camera>/plants``).
+Seed 002's truth is one visual count per row for every criterion and setting ("three
+annotators visually counted the presence [...] and ensured that each sweet pepper was only
+counted one time", §3.1; alike for SB20, §3.2), and Table 7 scores the five-frame skips
+against that same count, only "reduc[ing] the minimum tracks parameter to three due to the
+shorter amount of time objects remain in the scene" (§5.2.3). So skip runs and runs without
+the depth filter are scored against this same truth, though a plant in view only in a
+recording's last ~10 frames gives a skip run two of its views.
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
-"""A counted plant's sub-class (crop or weed) decided once over its whole track, from its colour
-and its size.
+"""A counted plant's sub-class (crop or weed) decided once over its whole track, from its colour,
+its size and its shape.
 
 The segmenter labels each mask by colour alone (segmenter step 4: R/G above 1.07 × the frame's
 crop), and a track took the majority of its masks' labels. Colour alone does not separate the
@@ -31,6 +31,17 @@ the wrong class, 79 → 83 right, and the misses and doubles are what is left). 
 filter rice counts more than before (0.145 → 0.182): those runs already overcount, and the crops
 the vote called weeds had hidden part of it (strawberry 0.253 → 0.279).
 
+Shape: colour and size leave maize seed 2's five weeds called crop (s 0.04–0.11: crop-coloured
+and half the crop's size). Those weeds are compact blobs, and the crop's long leaves are not: the
+share of a mask's box its pixels fill (median over the track, the same masks as the colour)
+is, over the run's crop-voted tracks' median F_crop, 0.4–1.4 for every maize crop (seeds 12
+and 2, 177 tracks) and 3.6–4.2 for those five weeds. A track is also a weed when
+F / F_crop > ``fill_ratio`` (2.5, between the two on maize). Held out: the rice-paddy 11
+crops reach 1.4 and strawberry 13's 1.7 (its weeds are sparser than its crop, 0.2–1.7, so the
+rule only looks upward). The counts above are before this rule; with it maize seed 2's
+dynamic radius with reprojection goes 0.056 → 0.022 (five-frame skips 0.065 → 0.045), seed 12
+is unchanged.
+
 Live (the ``monitoring`` pipeline publishes a track when it ends) A_crop is the median over
 the tracks counted so far; until ``min_reference`` tracks have voted crop, the vote stands.
 Fruit tracks, masks without a colour (a learned segmenter) and tracks whose masks mostly fail
@@ -46,7 +57,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from agrihil.perception.monitoring.segmenter import PLANT
+from agrihil.perception.monitoring.segmenter import PLANT, Instance
 from agrihil.perception.monitoring.tracker import Tracklet
 
 
@@ -55,6 +66,7 @@ class SubClassConfig:
     area_weight: float = 0.06
     threshold: float = 0.13
     min_reference: int = 5  # crop-voted tracks before their median area is the reference
+    fill_ratio: float = 2.5  # box fill over the crop's above which a track is a weed
 
 
 def track_features(t: Tracklet, min_share_pct: float = 50.0) -> tuple[float, float]:
@@ -66,6 +78,18 @@ def track_features(t: Tracklet, min_share_pct: float = 50.0) -> tuple[float, flo
     if 2 * len(dets) < len(t.detections) or not np.isfinite(colour).any():
         return float("nan"), float(np.median([d.area_m2 for d in t.detections]))
     return float(np.nanmedian(colour)), float(np.median([d.area_m2 for d in dets]))
+
+
+def box_fill(inst: Instance) -> float:
+    """Share of the mask's box (inclusive) its pixels fill."""
+    u0, v0, u1, v1 = inst.bbox()
+    return len(inst.pixels) / float((u1 - u0 + 1) * (v1 - v0 + 1))
+
+
+def track_fill(t: Tracklet, min_share_pct: float = 50.0) -> float:
+    """Median box fill over the track's masks that pass eq. 9 (all of them when none does)."""
+    dets = [d for d in t.detections if d.depth_share_pct > min_share_pct] or t.detections
+    return float(np.median([box_fill(d.instance) for d in dets]))
 
 
 def weed_score(colour_rel: float, area_m2: float, crop_area_m2: float,
@@ -81,12 +105,15 @@ class SubClassifier:
 
     cfg: SubClassConfig = field(default_factory=SubClassConfig)
     crop_areas: list[float] = field(default_factory=list)
+    crop_fills: list[float] = field(default_factory=list)
 
     def observe(self, tracks: list[Tracklet]) -> None:
-        """Adds the areas of the tracks whose masks' vote says crop to the reference."""
+        """Adds the areas and box fills of the tracks whose masks' vote says crop to the
+        reference."""
         for t in tracks:
             if _plant(t) and t.vote("sub_class") == "crop":
                 self.crop_areas.append(track_features(t)[1])
+                self.crop_fills.append(track_fill(t))
 
     def decide(self, tracks: list[Tracklet]) -> list[Tracklet]:
         """Sets the sub-class of each plant track (when a reference and a colour exist);
@@ -94,12 +121,14 @@ class SubClassifier:
         if len(self.crop_areas) < self.cfg.min_reference:
             return tracks
         ref = float(np.median(self.crop_areas))
+        fill_ref = float(np.median(self.crop_fills))
         for t in tracks:
             if not _plant(t):
                 continue
             colour, area = track_features(t)
             if np.isfinite(colour):
-                weed = weed_score(colour, area, ref, self.cfg) > self.cfg.threshold
+                weed = weed_score(colour, area, ref, self.cfg) > self.cfg.threshold or \
+                    track_fill(t) > self.cfg.fill_ratio * fill_ref
                 t.decided["sub_class"] = "weed" if weed else "crop"
         return tracks
 
