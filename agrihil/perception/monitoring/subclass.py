@@ -38,9 +38,10 @@ is, over the run's crop-voted tracks' median F_crop, 0.4–1.4 for every maize c
 and 2, 177 tracks) and 3.6–4.2 for those five weeds. A track is also a weed when
 F / F_crop > ``fill_ratio`` (2.5, between the two on maize). Held out: the rice-paddy 11
 crops reach 1.4 and strawberry 13's 1.7 (its weeds are sparser than its crop, 0.2–1.7, so the
-rule only looks upward). The counts above are before this rule; with it maize seed 2's
-dynamic radius with reprojection goes 0.056 → 0.022 (five-frame skips 0.065 → 0.045), seed 12
-is unchanged.
+rule only looks upward). The counts above are before this rule; with it (μNAE, dynamic
+radius with reprojection) maize seed 2 goes 0.056 → 0.022 (five-frame skips 0.065 → 0.045),
+seed 12 and both strawberry seeds are unchanged, and rice-paddy 11 goes 0.011 → 0.015: one of
+its two weeds counted as crop is now a weed, and it had cancelled a missed crop in its row.
 
 Live (the ``monitoring`` pipeline publishes a track when it ends) A_crop is the median over
 the tracks counted so far; until ``min_reference`` tracks have voted crop, the vote stands.
