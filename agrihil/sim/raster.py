@@ -409,6 +409,42 @@ def _tile_order(vertices: np.ndarray, triangles: np.ndarray, tile_m: float | Non
     return order, np.column_stack([starts, counts, lo, hi, 1 - key[starts] % 2])
 
 
+def _runs(tiles: np.ndarray) -> list[tuple[int, int]]:
+    """(first triangle, count) of the given tile rows, adjacent ones merged."""
+    if len(tiles) == 0:
+        return []
+    first, count = tiles[:, 0].astype(np.int64), tiles[:, 1].astype(np.int64)
+    brk = np.flatnonzero(first[1:] != first[:-1] + count[:-1]) + 1
+    starts = np.r_[0, brk]
+    ends = np.r_[brk, len(tiles)]
+    return [(int(first[a]), int(first[b - 1] + count[b - 1] - first[a])) for a, b in zip(starts, ends)]
+
+
+def _texel_rect(tiles: np.ndarray, model: np.ndarray, vp: np.ndarray,
+                size: int) -> tuple[int, int, int, int] | None:
+    """(x0, y0, x1, y1) texels of a ``size``² orthographic map (``vp``: clip ← world, affine)
+    that hold the bounding boxes of ``tiles`` (posed by ``model``), a texel of margin; None:
+    no tiles."""
+    if len(tiles) == 0:
+        return None
+    lo, hi = tiles[:, 2:5], tiles[:, 5:8]
+    corners = np.stack([np.where(np.array([i & 1, i & 2, i & 4]) > 0, hi, lo)
+                        for i in range(8)], 1).reshape(-1, 3)
+    xy = (corners @ model[:3, :3].T + model[:3, 3]) @ vp[:2, :3].T + vp[:2, 3]
+    px = (xy * 0.5 + 0.5) * size
+    x0, y0 = np.floor(px.min(0)).astype(int) - 1
+    x1, y1 = np.ceil(px.max(0)).astype(int) + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, size), min(y1, size)
+    return (x0, y0, x1, y1) if x0 < x1 and y0 < y1 else None
+
+
+def _union(a: tuple[int, int, int, int] | None,
+           b: tuple[int, int, int, int] | None) -> tuple[int, int, int, int] | None:
+    if a is None or b is None:
+        return a if b is None else b
+    return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
+
+
 def _mat4(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     M = np.eye(4)
     M[:3, :3] = R
@@ -570,6 +606,8 @@ class Rasteriser:
         self.prim_index: list[np.ndarray] = []
         self.normal_tab = None
         self._frame: tuple | None = None  # what draw_geometry drew, for draw_colour
+        # texels of the shadow map the last pass's casters could write ("all": not cleared yet)
+        self._shadow_rect: tuple[int, int, int, int] | str | None = "all"
 
     # ------------------------------------------------------------------ geometry
     def add_mesh(self, vertices: np.ndarray, triangles: np.ndarray, material: np.ndarray,
@@ -628,11 +666,17 @@ class Rasteriser:
         """(first triangle, count) of the tiles of ``part`` whose bounding sphere meets the
         clip volume of ``vp`` (and lies within ``max_dist`` of ``eye``; only shadow casters
         if ``casters_only``), adjacent ones merged."""
+        return _runs(self._visible_tiles(part, vp, model, max_dist, eye, casters_only))
+
+    def _visible_tiles(self, part: int, vp: np.ndarray, model: np.ndarray,
+                       max_dist: float | None, eye: np.ndarray | None,
+                       casters_only: bool = False) -> np.ndarray:
+        """The rows of ``self.tiles[part]`` :meth:`_visible_runs` draws."""
         t = self.tiles[part]
         if casters_only:
             t = t[t[:, 8] > 0]
         if len(t) <= 1:
-            return [(int(r[0]), int(r[1])) for r in t]
+            return t
         cen = (t[:, 2:5] + t[:, 5:8]) / 2 @ model[:3, :3].T + model[:3, 3]
         rad = np.linalg.norm(t[:, 5:8] - t[:, 2:5], axis=1) / 2
         # the six clip planes as world-space planes (Gribb–Hartmann), normalised
@@ -643,14 +687,7 @@ class Rasteriser:
         keep = (dist > -rad[:, None]).all(1)
         if max_dist is not None and eye is not None:
             keep &= np.linalg.norm(cen - eye, axis=1) - rad < max_dist
-        idx = np.flatnonzero(keep)
-        if len(idx) == 0:
-            return []
-        first, count = t[idx, 0].astype(np.int64), t[idx, 1].astype(np.int64)
-        brk = np.flatnonzero(first[1:] != first[:-1] + count[:-1]) + 1
-        starts = np.r_[0, brk]
-        ends = np.r_[brk, len(idx)]
-        return [(int(first[a]), int(first[b - 1] + count[b - 1] - first[a])) for a, b in zip(starts, ends)]
+        return t[keep]
 
     def _upload_tables(self) -> None:
         t = np.concatenate(self.tables)
@@ -841,17 +878,33 @@ class Rasteriser:
         return fs.replace("#version 330\n", head, 1).replace("KEY_GLSL", _GLSL_KEY)
 
     def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
+        """Pass 1: the sun's shadow map. Cleared only where the casters can have written,
+        last frame or this one (the rest still holds the far plane from before): a full
+        clear of the 1024² map was ~3 of the pass's ~4.5 ms CPU at 640×400 leader-straight,
+        for a leader a few hundred texels across."""
         import moderngl
 
         fbo.use()
         w, h = fbo.size
         self.ctx.viewport = (0, 0, w, h)
-        fbo.clear(depth=1.0)
+        tiles = [self._visible_tiles(i, vp, models[i], None, None, casters_only=True)
+                 for i in drawn]
+        rect = None
+        for i, t in zip(drawn, tiles):
+            rect = _union(rect, _texel_rect(t, models[i], vp, w))
+        if self._shadow_rect == "all":  # never cleared yet
+            fbo.clear(depth=1.0)
+        else:
+            dirty = _union(self._shadow_rect, rect)
+            if dirty is not None:
+                x0, y0, x1, y1 = dirty
+                fbo.clear(depth=1.0, viewport=(x0, y0, x1 - x0, y1 - y0))
+        self._shadow_rect = rect
         _write(self.depth_prog, "view_proj", _gl(vp))
-        for i in drawn:
+        for i, t in zip(drawn, tiles):
             _, dvao, _, _ = self.parts[i]
             _write(self.depth_prog, "model", _gl(models[i]))
-            for first, count in self._visible_runs(i, vp, models[i], None, None, casters_only=True):
+            for first, count in _runs(t):
                 dvao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
 
     def _light_view(self, light: Light, centre: np.ndarray, half: float
