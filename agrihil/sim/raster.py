@@ -14,7 +14,8 @@ the ray caster it replaced, is measured by ``benchmarks/bench_sim.py``.
 Passes per frame:
 
 1. sun shadow map (sunny skies): depth from an orthographic view along the sun over the
-   ground in front of the camera; shading filters it with four hardware-filtered taps
+   ground in front of the camera (cleared only where this frame's or the last frame's
+   casters can have written); shading filters it with four hardware-filtered taps
    spread over the penumbra (soft plant shadows);
 2. geometry: every visible triangle writes only its primitive id (with its surface in the
    top bits) and optical depth (a trivial fragment shader, so overdraw and the partly covered
