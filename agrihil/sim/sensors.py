@@ -59,7 +59,6 @@ from agrihil.drivers.camera.convert import normalise_distortion
 from agrihil.sim.optics import LensWarp, motion_blur
 from agrihil.sim.raster import Light, Rasteriser
 from agrihil.sim.scenario import QUALITY, Illumination, Scenario
-from agrihil.sim.camera_truth import frame_truth
 from agrihil.sim.segmentation import LABEL_OF_MATERIAL
 from agrihil.sim.stereo import NormalPool, StereoModel, local_contrast, occluded
 from agrihil.sim.vehicle import SimVehicle
@@ -422,6 +421,9 @@ class CameraSource:
                              material: np.ndarray, c: np.ndarray, R: np.ndarray) -> None:
         """Labels, instances, visible plants, image rows and leader boxes of one frame, in
         the published image's pixels (through the lens warp when there is one)."""
+        # numba loads here, with the first camera frame, not with every simulated sensor (0.4 s)
+        from agrihil.sim.camera_truth import frame_truth
+
         assert self.truth is not None
         if self.warp is not None:
             z_true, prim = self.warp.depth(z_true), self.warp.nearest(prim)
