@@ -8,13 +8,13 @@ TORCH  := torch==2.13.0
 
 .PHONY: demo test bench clean-venv
 
-$(STAMP): pyproject.toml scripts/system-deps.sh
+$(STAMP): pyproject.toml scripts/system-deps.sh scripts/pip-install.sh
 	@scripts/system-deps.sh
 	@test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	@# torch first: pip takes the CPU build from local disk, and the project's range then admits it.
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q $(TORCH)
-	$(BIN)/python -m pip install -q -e '.[dev]'
+	@scripts/pip-install.sh $(BIN)/python --upgrade pip
+	@scripts/pip-install.sh $(BIN)/python $(TORCH)
+	@scripts/pip-install.sh $(BIN)/python -e '.[dev]'
 	@touch $(STAMP)
 
 demo: $(STAMP)
