@@ -16,7 +16,8 @@ Passes per frame:
 1. sun shadow map (sunny skies): depth from an orthographic view along the sun over the
    ground in front of the camera (cleared only where this frame's or the last frame's
    casters can have written); shading filters it with four hardware-filtered taps
-   spread over the penumbra (soft plant shadows);
+   spread over the penumbra (soft plant shadows), in the rectangles of the image whose taps
+   can reach a caster (elsewhere every tap reads "lit": the shader runs without them);
 2. geometry: every visible triangle writes only its primitive id (with its surface in the
    top bits) and optical depth (a trivial fragment shader, so overdraw and the partly covered
    pixel blocks of small leaf triangles cost little);
@@ -63,6 +64,7 @@ from agrihil.errors import UserError
 
 MAT_TEX_W = 4096  # per-triangle table width (rows as needed)
 ID_BITS = 20  # prim's bits for the triangle (the rest: its surface, see _GLSL_KEY)
+Rect = tuple[int, int, int, int]  # x0, y0, x1, y1: pixels x0 <= x < x1, y0 <= y < y1
 
 
 @dataclass(frozen=True)
@@ -446,6 +448,31 @@ def _union(a: tuple[int, int, int, int] | None,
     return min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3])
 
 
+def _split(rects: list[Rect], W: int, H: int) -> tuple[list[Rect], list[Rect]]:
+    """The ``W`` × ``H`` pixels inside any of ``rects`` and those outside all of them, each as
+    disjoint rectangles: bands between the rectangles' top and bottom edges, the covered
+    x-intervals of each band merged, and a band joined to the one above where both have
+    the same intervals."""
+    ys = sorted({0, H, *(r[1] for r in rects), *(r[3] for r in rects)})
+    bands: list[tuple[int, int, list[tuple[int, int]], list[tuple[int, int]]]] = []
+    for y0, y1 in zip(ys[:-1], ys[1:]):
+        cover: list[tuple[int, int]] = []
+        for x0, x1 in sorted((r[0], r[2]) for r in rects if r[1] <= y0 and y1 <= r[3]):
+            if cover and x0 <= cover[-1][1]:
+                cover[-1] = (cover[-1][0], max(cover[-1][1], x1))
+            else:
+                cover.append((x0, x1))
+        edges = [0, *(x for iv in cover for x in iv), W]
+        gaps = [(u, v) for u, v in zip(edges[0::2], edges[1::2]) if u < v]
+        if bands and bands[-1][2] == cover and bands[-1][1] == y0:
+            bands[-1] = (bands[-1][0], y1, cover, gaps)
+        else:
+            bands.append((y0, y1, cover, gaps))
+    inside = [(u, y0, v, y1) for y0, y1, cover, _ in bands for u, v in cover]
+    outside = [(u, y0, v, y1) for y0, y1, _, gaps in bands for u, v in gaps]
+    return inside, outside
+
+
 def _mat4(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     M = np.eye(4)
     M[:3, :3] = R
@@ -588,6 +615,10 @@ class Rasteriser:
         self.shadow.filter = (ctx.LINEAR, ctx.LINEAR)
         self.shadow.repeat_x = self.shadow.repeat_y = False
         self.noise_seed = int(noise_rng.integers(0, 1 << 32))
+        for prog, _ in self.shade.values():  # the shading's uniforms that never change
+            for name, value in (("Kinv", self.K), ("normal_tab", 0), ("shadow_map", 1),
+                                ("prim_tex", 2), ("z_tex", 3), ("noise_seed", self.noise_seed)):
+                _set(prog, name, value)
         gauss = np.zeros((512, 512, 4), np.uint8)
         gauss[..., :3] = np.clip((noise_rng.standard_normal((512, 512, 3)) + 4) / 8 * 255 + 0.5,
                                  0, 255).astype(np.uint8)
@@ -604,6 +635,7 @@ class Rasteriser:
         self.normals = np.zeros((0, 4), np.float16)  # the table as uploaded (world frame)
         self.posed: list[np.ndarray] = []  # per part: the rotation its normals hold
         self.tiles: list[np.ndarray] = []  # per part: (first, count, xyz min, xyz max, casts)
+        self.boxes: list[np.ndarray] = []  # per part: its bounding box's 8 corners (body frame)
         self.prim_index: list[np.ndarray] = []
         self.normal_tab = None
         self._frame: tuple | None = None  # what draw_geometry drew, for draw_colour
@@ -630,6 +662,7 @@ class Rasteriser:
         if len(triangles) == 0:
             self.parts.append((None, None, offset, 0))
             self.tiles.append(np.zeros((0, 9)))
+            self.boxes.append(np.zeros((8, 3)))
             return len(self.parts) - 1
         triangles = np.asarray(triangles)
         casts = np.ones(len(triangles), bool) if casts_shadow is None else np.asarray(casts_shadow, bool)
@@ -637,6 +670,8 @@ class Rasteriser:
         triangles, material, plant = triangles[order], np.asarray(material)[order], np.asarray(plant)[order]
         self.prim_index.append(order + sum(len(p) for p in self.prim_index))
         self.tiles.append(tiles)
+        lo, hi = tiles[:, 2:5].min(0), tiles[:, 5:8].max(0)
+        self.boxes.append(np.where(np.array([[k & 1, k & 2, k & 4] for k in range(8)]) > 0, hi, lo))
         # three vertices of its own per triangle (no index buffer), so a flat attribute can
         # carry the triangle's surface into prim's top bits
         corners = np.asarray(vertices, np.float64)[triangles]  # (T, 3, 3)
@@ -746,16 +781,20 @@ class Rasteriser:
         drawn = [i for i, (_, _, _, n) in enumerate(self.parts)
                  if n and (i == 0 or (i < len(poses) and poses[i] is not None))]
         use_shadow = light.shadows and shadow_box is not None
+        tapped: list[Rect] = []
         if use_shadow:
             assert shadow_box is not None
             light_vp, texel = self._light_view(light, *shadow_box)
             self._depth_pass(self.shadow_fbo, light_vp, drawn, models)
             sp = self.shade[True][0]
+            r_tex = max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel)
             _write(sp, "light_vp", _gl(light_vp))
-            _set(sp, "shadow_r", max(1.0 / self.shadow_size, light.penumbra * 0.3 * texel))
+            _set(sp, "shadow_r", r_tex)
         self._geometry_pass(c_w, R_ow, drawn, models)
-        self._frame = (c_w, R_wo, light, use_shadow, drawn, models)
         _gl_flush()
+        if use_shadow:  # after the flush: while llvmpipe draws
+            tapped = self._tapped_pixels(light_vp, r_tex, drawn, models, c_w, R_ow)
+        self._frame = (c_w, R_wo, light, tapped, drawn, models)
 
     def read_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z, prim, material) of the frame :meth:`draw_geometry` queued (waits for it)."""
@@ -775,8 +814,8 @@ class Rasteriser:
         Call :meth:`read_geometry` first: llvmpipe makes a read of a texture that a queued
         pass writes wait for every queued pass."""
         assert self._frame is not None, "draw_geometry first"
-        c_w, R_wo, light, use_shadow, drawn, models = self._frame
-        self._shade(c_w, R_wo, light, gain_rgb, use_shadow, drawn, models)
+        c_w, R_wo, light, tapped, drawn, models = self._frame
+        self._shade(c_w, R_wo, light, gain_rgb, tapped, drawn, models)
         self._finish(light, gain_rgb, read_sigma, shot_k, noise_shift)
         _gl_flush()
 
@@ -821,33 +860,44 @@ class Rasteriser:
                 vao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
 
     def _shade(self, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
-               gain_rgb: tuple[float, float, float], use_shadow: bool, drawn: list[int],
+               gain_rgb: tuple[float, float, float], tapped: list[Rect], drawn: list[int],
                models: list[np.ndarray]) -> None:
         """The colour (gamma 2, before noise) of every ``shade_step``-th pixel from the geometry buffers,
         once per pixel: the heavy shader does not run for hidden fragments nor for the idle
         lanes of the small triangles' partial pixel blocks (llvmpipe shades in blocks), and at
         step 2 on a quarter of the pixels (the colour of a surface varies slowly; its edges
-        come back sharp in :meth:`_finish`)."""
+        come back sharp in :meth:`_finish`). Only the pixels in the rectangles ``tapped`` read
+        the shadow map, the rest run the shader without it (:meth:`_tapped_pixels`)."""
         import moderngl
 
-        sp, quad = self.shade[use_shadow]
-        for name, value in (("sky_zenith", light.zenith_rgb), ("sky_horizon", light.horizon_rgb),
-                            ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
-                            ("sun_rgb", light.sun_rgb),
-                            ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w)),
-                            ("Kinv", self.K), ("normal_tab", 0), ("shadow_map", 1),
-                            ("prim_tex", 2), ("z_tex", 3),
-                            ("noise_seed", self.noise_seed)):
-            _set(sp, name, value)
-        _write(sp, "R_wo", _gl(R_wo))
         self._pose_normals(drawn, models)
         assert self.normal_tab is not None
         for loc, tex in enumerate((self.normal_tab, self.shadow, self.prim, self.zbuf)):
             tex.use(location=loc)
         self.ctx.disable(moderngl.DEPTH_TEST)
         self.shaded_fbo.use()
-        self.ctx.viewport = (0, 0, *self.shaded.size)
-        quad.render(moderngl.TRIANGLE_STRIP)
+        W, H = self.shaded.size
+        self.ctx.viewport = (0, 0, W, H)
+        inside, outside = _split(tapped, W, H)
+        for taps, rects in ((False, outside), (True, inside)):
+            if rects:
+                self._shade_program(taps, c_w, R_wo, light, gain_rgb)
+            for x0, y0, x1, y1 in rects:
+                self.ctx.scissor = (x0, y0, x1 - x0, y1 - y0)
+                self.shade[taps][1].render(moderngl.TRIANGLE_STRIP)
+        self.ctx.scissor = None
+
+    def _shade_program(self, taps: bool, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
+                       gain_rgb: tuple[float, float, float]) -> None:
+        """This frame's uniforms of the shading program with (``taps``) or without the
+        shadow map."""
+        sp = self.shade[taps][0]
+        for name, value in (("sky_zenith", light.zenith_rgb), ("sky_horizon", light.horizon_rgb),
+                            ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
+                            ("sun_rgb", light.sun_rgb),
+                            ("sky_rgb", light.sky_rgb), ("c_w", tuple(float(v) for v in c_w))):
+            _set(sp, name, value)
+        _write(sp, "R_wo", _gl(R_wo))
 
     def _finish(self, light: Light, gain_rgb: tuple[float, float, float], read_sigma: float,
                 shot_k: float, noise_shift: tuple[int, int]) -> None:
@@ -907,6 +957,47 @@ class Rasteriser:
             _write(self.depth_prog, "model", _gl(models[i]))
             for first, count in _runs(t):
                 dvao.render(moderngl.TRIANGLES, vertices=3 * count, first=3 * first)
+
+    def _tapped_pixels(self, vp: np.ndarray, r_tex: float, drawn: list[int],
+                       models: list[np.ndarray], c_w: np.ndarray, R_ow: np.ndarray) -> list[Rect]:
+        """Rectangles of the shading pass's pixels that hold every pixel whose shadow taps can
+        reach this frame's casters. Everywhere else the map holds its cleared far plane,
+        every tap gives exactly 1 (lit), and the shader without the taps gives the same
+        colour: a leader's shadow covers a part of the image, and the taps were ~40 % of
+        pass 3's cost there. (A branch in the shader would not do: llvmpipe runs both sides.)
+
+        The world points whose taps can meet the casters' texels form a prism along the sun
+        over their rectangle, widened by the taps' reach. A surface that shows one lies in
+        both the prism and a drawn part's bounding box: per part, the image of the prism
+        between the box's lowest and highest z, and of the box itself, bound it."""
+        rect = self._shadow_rect
+        if not isinstance(rect, tuple) or not drawn:
+            return []
+        size = self.shadow_size
+        m = r_tex * size + 2.0  # the taps' spread, their bilinear neighbour, the normal offset
+        x0, y0, x1, y1 = (np.array(rect, float) + (-m, -m, m, m)) / size * 2 - 1
+        ends = np.array([[x, y, d, 1.0] for x in (x0, x1) for y in (y0, y1) for d in (-1, 1)]
+                        ) @ np.linalg.inv(vp)[:3].T
+        a, b = ends[0::2], ends[1::2]  # each prism edge as a line along the sun
+        boxes = np.stack([self.boxes[i] @ models[i][:3, :3].T + models[i][:3, 3] for i in drawn])
+        z = np.stack([boxes[:, :, 2].min(1) - 0.01, boxes[:, :, 2].max(1) + 0.01], 1)
+        t = (z[:, :, None] - a[:, 2]) / (b[:, 2] - a[:, 2])  # (part, z, edge)
+        prisms = (a + t[..., None] * (b - a)).reshape(len(drawn), 8, 3)
+        q = (np.stack([prisms, boxes]) - c_w) @ R_ow.T  # (prism | box, part, corner, xyz)
+        W, H = self.shaded.size
+        fx, fy, cx, cy = self.K
+        st = self.shade_step  # this pass's pixel (i, j) shades image pixel (st·i, st·j)
+        zq = np.maximum(q[..., 2], self.near)
+        u, v = (fx * q[..., 0] / zq + cx) / st, (fy * q[..., 1] / zq + cy) / st
+        behind = (q[..., 2] <= self.near).any(2)  # reaches behind the camera: all of the image
+        lo = np.where(behind[..., None], 0, np.floor(np.stack([u.min(2), v.min(2)], -1)) - 1)
+        hi = np.where(behind[..., None], (W, H), np.ceil(np.stack([u.max(2), v.max(2)], -1)) + 2)
+        # prism ∩ box, out to whole 8×8 blocks (llvmpipe rasterises in blocks; and the
+        # rectangles of the parts then share their edges: fewer, larger draws), clipped
+        lo = np.maximum(np.floor(lo.max(0) / 8) * 8, 0)
+        hi = np.minimum(np.ceil(hi.min(0) / 8) * 8, (W, H))
+        return [(int(p[0]), int(p[1]), int(r[0]), int(r[1])) for p, r in zip(lo, hi)
+                if p[0] < r[0] and p[1] < r[1]]
 
     def _light_view(self, light: Light, centre: np.ndarray, half: float
                     ) -> tuple[np.ndarray, float]:
