@@ -27,7 +27,9 @@ Passes per frame:
    specular sheen, leaf veins and per-plant hue: seeded value noise from an integer hash,
    computed in the shader — on llvmpipe a filtered texture fetch per pixel costs more than
    the arithmetic), water mirroring
-   the sky, the sky itself (elevation gradient and sun halo) where no triangle was, exposure,
+   the sky, the sky itself (elevation gradient and sun halo) where no triangle was (at the
+   top of each column strip where only sky shows, a program that computes the sky alone),
+   exposure,
    white balance, gamma 2, and each sample's surface key (material, plant). The shader is
    branch-free (per-material constants in uniform
    arrays): llvmpipe executes both sides of a branch that differs within a pixel block, so
@@ -239,6 +241,12 @@ void main() {
     vec2 uv = vec2(px);
     vec3 d = R_wo * vec3((uv.x - Kinv.z) / Kinv.x, (uv.y - Kinv.w) / Kinv.y, 1.0);
     vec3 view = normalize(d);
+#ifdef SKY_ONLY
+    // rows where every sample is sky: its colour alone, as below (where n = 0, so r = view)
+    uvec3 cs = uvec3(sqrt(min(sky_colour(view) * gain_rgb, 1.0)) * 255.0 + 0.5);
+    colour = cs.r | (cs.g << 8) | (cs.b << 16);
+    return;
+#endif
     uint p1 = texelFetch(prim_tex, px, 0).r;
     bool sky = p1 == 0u;
     uint pid = triangle_of(p1);
@@ -473,6 +481,40 @@ def _split(rects: list[Rect], W: int, H: int) -> tuple[list[Rect], list[Rect]]:
     return inside, outside
 
 
+def _skyline(solid: np.ndarray, strips: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Column strips of an image (``solid``: True where a surface shows) as their x edges
+    (``strips`` + 1, whole 8-pixel blocks), and per strip the rows from the top that show
+    nothing but sky."""
+    H, W = solid.shape
+    width = -(-W // (8 * strips)) * 8
+    edges = np.r_[np.arange(0, W, width), W]
+    cols = np.add.reduceat(solid, edges[:-1], axis=1) > 0  # (H, strips): a surface shows
+    tops = np.where(cols.any(0), np.argmax(cols, axis=0), H)
+    return edges, tops
+
+
+def _below(rects: list[Rect], edges: np.ndarray, tops: np.ndarray,
+           bottoms: np.ndarray | None = None) -> list[Rect]:
+    """The parts of ``rects`` in each column strip (x ``edges``) from row ``tops`` on (and
+    above ``bottoms``), the pieces of a rectangle that start on the same row joined."""
+    out: list[Rect] = []
+    for x0, y0, x1, y1 in rects:
+        last = None
+        for k in range(len(tops)):
+            u0, u1 = max(x0, int(edges[k])), min(x1, int(edges[k + 1]))
+            v0 = max(y0, int(tops[k]))
+            v1 = y1 if bottoms is None else min(y1, int(bottoms[k]))
+            if u0 >= u1 or v0 >= v1:
+                continue
+            if last is not None and last[2] == u0 and last[1] == v0 and last[3] == v1:
+                last = (last[0], v0, u1, v1)
+                out[-1] = last
+            else:
+                last = (u0, v0, u1, v1)
+                out.append(last)
+    return out
+
+
 def _mat4(R: np.ndarray, p: np.ndarray) -> np.ndarray:
     M = np.eye(4)
     M[:3, :3] = R
@@ -562,9 +604,10 @@ class Rasteriser:
         self.mesh_prog = ctx.program(vertex_shader=_VS_MESH, fragment_shader=_FS_GEOM)
         self.depth_prog = ctx.program(vertex_shader=_VS_DEPTH, fragment_shader=_FS_DEPTH)
         quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], np.float32).tobytes())
-        self.shade: dict[bool, tuple[object, object]] = {}  # shadows? -> (program, quad)
-        for shadows in (False, True):
-            fs = self._source(_FS_SHADE, shadows)
+        # shadow taps? (True, False; "sky": the rows of sky alone) -> (program, quad)
+        self.shade: dict[bool | str, tuple[object, object]] = {}
+        for shadows in (False, True, "sky"):
+            fs = self._source(_FS_SHADE, shadows is True, sky=shadows == "sky")
             prog = ctx.program(vertex_shader=_VS_QUAD, fragment_shader=fs)
             for name, data in (("albedo", np.asarray(albedo, np.float32)[:16].tobytes()),
                                ("tex_u", _material_table(_TEX_U, (0, 0, 0, 0))),
@@ -641,6 +684,9 @@ class Rasteriser:
         self._frame: tuple | None = None  # what draw_geometry drew, for draw_colour
         # texels of the shadow map the last pass's casters could write ("all": not cleared yet)
         self._shadow_rect: tuple[int, int, int, int] | str | None = "all"
+        # the shading pass's column strips and the top rows of each that show sky alone
+        # (read_geometry; None: not looked)
+        self._skyline: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ geometry
     def add_mesh(self, vertices: np.ndarray, triangles: np.ndarray, material: np.ndarray,
@@ -795,6 +841,7 @@ class Rasteriser:
         if use_shadow:  # after the flush: while llvmpipe draws
             tapped = self._tapped_pixels(light_vp, r_tex, drawn, models, c_w, R_ow)
         self._frame = (c_w, R_wo, light, tapped, drawn, models)
+        self._skyline = None  # until read_geometry has looked
 
     def read_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(z, prim, material) of the frame :meth:`draw_geometry` queued (waits for it)."""
@@ -803,6 +850,7 @@ class Rasteriser:
         z = np.empty((H, W), np.float32)
         for tex, out in ((self.prim, prim), (self.zbuf, z)):
             tex.read_into(out)
+        self._skyline = _skyline(prim[::self.shade_step, ::self.shade_step])
         material = (prim >> np.uint32(28)).astype(np.uint8)  # 4× cheaper than a table lookup
         prim &= np.uint32((1 << ID_BITS) - 1)  # the id alone
         return z, prim, material
@@ -867,7 +915,9 @@ class Rasteriser:
         lanes of the small triangles' partial pixel blocks (llvmpipe shades in blocks), and at
         step 2 on a quarter of the pixels (the colour of a surface varies slowly; its edges
         come back sharp in :meth:`_finish`). Only the pixels in the rectangles ``tapped`` read
-        the shadow map, the rest run the shader without it (:meth:`_tapped_pixels`)."""
+        the shadow map, the rest run the shader without it (:meth:`_tapped_pixels`); the top
+        of each column strip where :meth:`read_geometry` found sky alone (a leader scene's
+        upper ~40 %) run only the sky's colour."""
         import moderngl
 
         self._pose_normals(drawn, models)
@@ -878,8 +928,11 @@ class Rasteriser:
         self.shaded_fbo.use()
         W, H = self.shaded.size
         self.ctx.viewport = (0, 0, W, H)
+        edges, tops = self._skyline if self._skyline is not None else (np.array([0, W]), [0])
         inside, outside = _split(tapped, W, H)
-        for taps, rects in ((False, outside), (True, inside)):
+        sky = _below([(0, 0, W, H)], edges, np.zeros_like(tops), tops)
+        for taps, rects in (("sky", sky), (False, _below(outside, edges, tops)),
+                            (True, _below(inside, edges, tops))):
             if rects:
                 self._shade_program(taps, c_w, R_wo, light, gain_rgb)
             for x0, y0, x1, y1 in rects:
@@ -887,10 +940,10 @@ class Rasteriser:
                 self.shade[taps][1].render(moderngl.TRIANGLE_STRIP)
         self.ctx.scissor = None
 
-    def _shade_program(self, taps: bool, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
+    def _shade_program(self, taps: bool | str, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
                        gain_rgb: tuple[float, float, float]) -> None:
         """This frame's uniforms of the shading program with (``taps``) or without the
-        shadow map."""
+        shadow map, or of the sky's (``"sky"``)."""
         sp = self.shade[taps][0]
         for name, value in (("sky_zenith", light.zenith_rgb), ("sky_horizon", light.horizon_rgb),
                             ("sun_dir", light.sun_dir), ("gain_rgb", gain_rgb),
@@ -921,11 +974,12 @@ class Rasteriser:
         self.ctx.viewport = (0, 0, *self.colour[0].size)
         self.finish_quad.render(moderngl.TRIANGLE_STRIP)
 
-    def _source(self, fs: str, shadows: bool) -> str:
+    def _source(self, fs: str, shadows: bool, sky: bool = False) -> str:
         """A fragment shader with this rasteriser's shading step (a constant: llvmpipe has no
         vector integer division) and the shared GLSL."""
         head = (f"#version 330\n#extension GL_ARB_texture_gather : require\n"
-                f"#define STEP {self.shade_step}\n" + ("#define SHADOWS\n" if shadows else ""))
+                f"#define STEP {self.shade_step}\n" + ("#define SHADOWS\n" if shadows else "")
+                + ("#define SKY_ONLY\n" if sky else ""))
         return fs.replace("#version 330\n", head, 1).replace("KEY_GLSL", _GLSL_KEY)
 
     def _depth_pass(self, fbo, vp: np.ndarray, drawn: list[int], models: list[np.ndarray]) -> None:
