@@ -488,7 +488,7 @@ def _skyline(solid: np.ndarray, strips: int = 8) -> tuple[np.ndarray, np.ndarray
     H, W = solid.shape
     width = -(-W // (8 * strips)) * 8
     edges = np.r_[np.arange(0, W, width), W]
-    cols = np.add.reduceat(solid, edges[:-1], axis=1) > 0  # (H, strips): a surface shows
+    cols = np.logical_or.reduceat(solid, edges[:-1], axis=1)  # (H, strips): a surface shows
     tops = np.where(cols.any(0), np.argmax(cols, axis=0), H)
     return edges, tops
 
@@ -850,7 +850,7 @@ class Rasteriser:
         z = np.empty((H, W), np.float32)
         for tex, out in ((self.prim, prim), (self.zbuf, z)):
             tex.read_into(out)
-        self._skyline = _skyline(prim[::self.shade_step, ::self.shade_step])
+        self._skyline = _skyline(prim[::self.shade_step, ::self.shade_step] != 0)
         material = (prim >> np.uint32(28)).astype(np.uint8)  # 4× cheaper than a table lookup
         prim &= np.uint32((1 << ID_BITS) - 1)  # the id alone
         return z, prim, material
