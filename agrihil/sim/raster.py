@@ -493,6 +493,16 @@ def _skyline(solid: np.ndarray, strips: int = 8) -> tuple[np.ndarray, np.ndarray
     return edges, tops
 
 
+def _rect_triangles(rects: list[Rect], W: int, H: int) -> bytes:
+    """Pixel rectangles of a ``W`` × ``H`` target as two triangles each, in clip
+    coordinates: they cover exactly the pixels whose centres are inside (whole pixels: no
+    centre lies on an edge, and the shared diagonal's pixels go to one triangle)."""
+    r = np.asarray(rects, np.float64) / (W, H, W, H) * 2 - 1
+    x0, y0, x1, y1 = r.T
+    tri = np.stack([x0, y0, x1, y0, x0, y1, x1, y0, x1, y1, x0, y1], 1)
+    return tri.astype(np.float32).tobytes()
+
+
 def _below(rects: list[Rect], edges: np.ndarray, tops: np.ndarray,
            bottoms: np.ndarray | None = None) -> list[Rect]:
     """The parts of ``rects`` in each column strip (x ``edges``) from row ``tops`` on (and
@@ -604,8 +614,8 @@ class Rasteriser:
         self.mesh_prog = ctx.program(vertex_shader=_VS_MESH, fragment_shader=_FS_GEOM)
         self.depth_prog = ctx.program(vertex_shader=_VS_DEPTH, fragment_shader=_FS_DEPTH)
         quad = ctx.buffer(np.array([-1, -1, 1, -1, -1, 1, 1, 1], np.float32).tobytes())
-        # shadow taps? (True, False; "sky": the rows of sky alone) -> (program, quad)
-        self.shade: dict[bool | str, tuple[object, object]] = {}
+        # shadow taps? (True, False; "sky": the rows of sky alone) -> (program, vao, buffer)
+        self.shade: dict[bool | str, tuple[object, object, object]] = {}
         for shadows in (False, True, "sky"):
             fs = self._source(_FS_SHADE, shadows is True, sky=shadows == "sky")
             prog = ctx.program(vertex_shader=_VS_QUAD, fragment_shader=fs)
@@ -615,7 +625,10 @@ class Rasteriser:
                                ("tex_amp", _material_table(_TEX_AMP, (1, 0, 1, 0))),
                                ("surface", _material_table(_SURFACE, (1, 0, 0, 0)))):
                 _write(prog, name, data)
-            self.shade[shadows] = (prog, ctx.vertex_array(prog, [(quad, "2f", "xy")]))
+            # the rectangles it shades this frame, as triangles (a buffer per program: one
+            # draw each, where a scissored quad per rectangle cost ~0.15 ms of state each)
+            rects = ctx.buffer(reserve=64 * 6 * 8, dynamic=True)  # grows as needed
+            self.shade[shadows] = (prog, ctx.vertex_array(prog, [(rects, "2f", "xy")]), rects)
         st = self.shade_step
         self.shaded = ctx.texture((-(-width // st), -(-height // st)), 1, dtype="u4")  # RGBA8 as R32UI
         self.shaded.filter = (ctx.NEAREST, ctx.NEAREST)
@@ -658,7 +671,7 @@ class Rasteriser:
         self.shadow.filter = (ctx.LINEAR, ctx.LINEAR)
         self.shadow.repeat_x = self.shadow.repeat_y = False
         self.noise_seed = int(noise_rng.integers(0, 1 << 32))
-        for prog, _ in self.shade.values():  # the shading's uniforms that never change
+        for prog, *_ in self.shade.values():  # the shading's uniforms that never change
             for name, value in (("Kinv", self.K), ("normal_tab", 0), ("shadow_map", 1),
                                 ("prim_tex", 2), ("z_tex", 3), ("noise_seed", self.noise_seed)):
                 _set(prog, name, value)
@@ -931,14 +944,19 @@ class Rasteriser:
         edges, tops = self._skyline if self._skyline is not None else (np.array([0, W]), [0])
         inside, outside = _split(tapped, W, H)
         sky = _below([(0, 0, W, H)], edges, np.zeros_like(tops), tops)
-        for taps, rects in (("sky", sky), (False, _below(outside, edges, tops)),
-                            (True, _below(inside, edges, tops))):
-            if rects:
-                self._shade_program(taps, c_w, R_wo, light, gain_rgb)
-            for x0, y0, x1, y1 in rects:
-                self.ctx.scissor = (x0, y0, x1 - x0, y1 - y0)
-                self.shade[taps][1].render(moderngl.TRIANGLE_STRIP)
-        self.ctx.scissor = None
+        # the sky last: drawn first, it made the next program's draw cost ~1 ms more of
+        # llvmpipe's state work on this thread (measured)
+        for taps, rects in ((False, _below(outside, edges, tops)),
+                            (True, _below(inside, edges, tops)), ("sky", sky)):
+            if not rects:
+                continue
+            self._shade_program(taps, c_w, R_wo, light, gain_rgb)
+            _, vao, buf = self.shade[taps]
+            data = _rect_triangles(rects, W, H)
+            if len(data) > buf.size:  # type: ignore[attr-defined]
+                buf.orphan(len(data))  # type: ignore[attr-defined]
+            buf.write(data)  # type: ignore[attr-defined]
+            vao.render(moderngl.TRIANGLES, vertices=6 * len(rects))
 
     def _shade_program(self, taps: bool | str, c_w: np.ndarray, R_wo: np.ndarray, light: Light,
                        gain_rgb: tuple[float, float, float]) -> None:
