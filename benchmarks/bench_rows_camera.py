@@ -9,7 +9,9 @@ are both printed. Goal (issue 16): classical ≥ 30 FPS, deeplab ≥ 10 FPS on t
 seed 000: 18.7 FPS on an RTX 3090 (DeepLabv3+, Table 3). ``deeplab`` runs the shipped
 checkpoint through eager torch, TorchScript (traced, frozen), ONNX Runtime and OpenCV's DNN
 module side by side, at each of ``--threads`` (torch's, ONNX Runtime's and OpenCV's thread
-count alike), so the faster runtime can be picked (``DeepLabSegmenter``'s default).
+count alike), so the faster runtime can be picked (``DeepLabSegmenter``'s default); ``--checkpoint`` times
+another checkpoint (a training candidate: its input size and strides) instead of the shipped
+one.
 ``classical_control`` and ``deeplab_control`` are the vehicle's pipeline
 (``CameraRowsConfig.for_control`` with the vehicle config's region of interest: the ground
 within ``roi_far_m`` ahead and ``roi_half_width_m`` either side), on the rendered frame only: it needs the camera mount.
@@ -18,7 +20,7 @@ Medians over ``--repeats`` of wall clock and of process CPU time (the machine is
 under load the CPU time is the figure that says what one free core would do).
 
     OMP_NUM_THREADS=1 python benchmarks/bench_rows_camera.py [--repeats 30] [--threads 1,2]
-        [--json]
+        [--checkpoint CKPT] [--json]
 """
 
 from __future__ import annotations
@@ -82,7 +84,7 @@ def measure(rgb: np.ndarray, repeats: int, det: CameraRowDetector) -> dict[str, 
             "work_width_count": min(w, det.cfg.work_width or w), "rows_count": len(r.rows)}
 
 
-def _detector(method: str, threads: int) -> CameraRowDetector:
+def _detector(method: str, threads: int, checkpoint: Path | None = None) -> CameraRowDetector:
     """classical, deeplab_<runtime> (torch, torchscript, onnxruntime, opencv),
     classical_control or deeplab_control."""
     if method == "classical":
@@ -93,10 +95,11 @@ def _detector(method: str, threads: int) -> CameraRowDetector:
         rc = RowsCameraConfig()
         return CameraRowDetector(CameraRowsConfig.for_control(
             method.removesuffix("_control"), rc.roi_far_m, rc.roi_half_width_m))
-    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+    from agrihil.perception.rows_camera.deeplab import DEFAULT_CHECKPOINT, DeepLabSegmenter
 
     return CameraRowDetector(CameraRowsConfig(segmentation="deeplab"),
-                             DeepLabSegmenter(runtime=method.split("_", 1)[1], threads=threads))
+                             DeepLabSegmenter(checkpoint or DEFAULT_CHECKPOINT,
+                                              runtime=method.split("_", 1)[1], threads=threads))
 
 
 def main() -> None:
@@ -107,11 +110,14 @@ def main() -> None:
                                          "deeplab_onnxruntime,deeplab_opencv,"
                                          "classical_control,deeplab_control")
     ap.add_argument("--threads", default="1,2", help="thread counts, comma-separated")
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="deeplab checkpoint to time (default: the shipped one)")
     a = ap.parse_args()
     methods = a.methods.split(",")
     counts = [int(t) for t in a.threads.split(",")]
     figs = Figures("bench rows_camera", inputs={"repeats": a.repeats, "methods": methods,
-                                                "threads": counts})
+                                                "threads": counts,
+                                                "checkpoint": str(a.checkpoint or "")})
     images = _images()
     import cv2
     import torch
@@ -123,7 +129,7 @@ def main() -> None:
             for name, rgb in images.items():
                 if m.endswith("_control") and not name.startswith("sim"):
                     continue  # the region of interest needs the camera's mount
-                for k, v in measure(rgb, a.repeats, _detector(m, t)).items():
+                for k, v in measure(rgb, a.repeats, _detector(m, t, a.checkpoint)).items():
                     figs.add(k, v, method=f"{m}_t{t}_{name}")
     figs.add("seed_000_rtx3090_fps", 18.7)
     figs.print(a.json)

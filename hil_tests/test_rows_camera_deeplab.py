@@ -185,3 +185,28 @@ def test_crop_min_sets_how_far_the_augmentation_zooms_in():
 
     assert widest(0.8) <= 4 / 0.8 + 0.5
     assert widest(0.5) > 6.5
+
+
+def test_finer_strides_halve_the_feature_grids_and_keep_every_weight():
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    seed = DeepLabV3Plus(TINY).eval()  # output stride 16, skip from stride 4 (seed 000)
+    fine = DeepLabV3Plus(replace(TINY, output_stride=8, skip_stride=2)).eval()
+    fine.load_state_dict(seed.state_dict())  # strict: a checkpoint warm-starts either
+    x = torch.randn(1, 3, 48, 64)
+    with torch.no_grad():
+        (s4, d16), (s2, d8) = seed.backbone(x), fine.backbone(x)
+        assert fine(x).shape == (1, 2, 48, 64)
+    assert s4.shape[2:] == (12, 16) and d16.shape[2:] == (3, 4)
+    assert s2.shape[2:] == (24, 32) and d8.shape[2:] == (6, 8)
+    with pytest.raises(ValueError, match="output stride 4"):
+        DeepLabV3Plus(replace(TINY, output_stride=4))
+
+
+def test_training_can_be_limited_to_the_named_real_datasets(realdata: Path):
+    from agrihil.commands.train_rowseg import _real
+
+    got = _real(realdata, (64, 48), False, 3, ["CRDLDv1"])
+    assert [s.name.split("/")[0] for s in got] == ["CRDLDv1_rgbd_test_subset"] * 3
+    assert got[0].rgb.shape == (48, 64, 3)

@@ -18,7 +18,8 @@ DEFAULT_OUT = ROOT / "agrihil" / "models" / "rowseg_deeplab.pt"
 SKIES = ("sunny", "cloudy", "overcast")
 
 
-def _real(data: Path, size: tuple[int, int], heldout: bool, limit: int | None) -> list:
+def _real(data: Path, size: tuple[int, int], heldout: bool, limit: int | None,
+          datasets: list[str] | None = None) -> list:
     import cv2
 
     from agrihil.perception.rows_camera.rowdata import all_images, label_mask, read_rgb
@@ -26,7 +27,8 @@ def _real(data: Path, size: tuple[int, int], heldout: bool, limit: int | None) -
 
     out = []
     for it in all_images(data):
-        if it.heldout != heldout:
+        if it.heldout != heldout or (datasets and not any(it.dataset.startswith(d)
+                                                           for d in datasets)):
             continue
         rgb = read_rgb(it.image)
         if rgb is None:
@@ -101,7 +103,8 @@ def _card(cmd: str, n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
         "## Training",
         "",
         f"- input {m.input_w} × {m.input_h} (RGB, ImageNet mean/std), width multiplier "
-        f"{m.width}, ASPP {m.aspp_channels} ch rates {list(m.aspp_rates)}, output stride 16",
+        f"{m.width}, ASPP {m.aspp_channels} ch rates {list(m.aspp_rates)}, output stride "
+        f"{m.output_stride}, decoder skip from stride {m.skip_stride}",
         f"- epochs {hist['epochs_done']} of {cfg.epochs} ({hist['minutes']:.1f} min, 1 thread), "
         f"batch {cfg.batch}, AdamW lr {cfg.lr} one-cycle, weight decay {cfg.weight_decay}, "
         f"seed {cfg.seed}",
@@ -141,12 +144,20 @@ def row_seg(
     width: float = typer.Option(0.35, "--width", help="MobileNetV2 width multiplier"),
     input_size: str = typer.Option("256x192", "--input", help="Network input WxH (multiples "
                                    "of 16)"),
+    output_stride: int = typer.Option(16, "--output-stride", help="Deep features' stride: "
+                                      "16 (seed 000) or 8"),
+    skip_stride: int = typer.Option(4, "--skip-stride", help="Decoder's shallow features' "
+                                    "stride: 4 (seed 000) or 2"),
     sim_frames: int = typer.Option(30, "--sim-frames", help="Simulated rice-paddy frames"),
+    dataset: list[str] = typer.Option([], "--dataset", help="Train on this real dataset only "
+                                      "(a name prefix: CRBD, CRDLD, ...; repeatable; e.g. an "
+                                      "over-fit test); all by default"),
     limit: int | None = typer.Option(None, "--limit", help="At most this many real images "
                                      "per split (smoke runs)"),
     resume: bool = typer.Option(True, "--resume/--fresh", help="Continue from WORK/last.pt"),
     init: Path | None = typer.Option(None, "--init", help="Start from this checkpoint's "
-                                     "weights (same width and ASPP; any input size)"),
+                                     "weights (same width and ASPP; any input size and "
+                                     "strides)"),
     oversample: list[str] = typer.Option([], "--oversample", help="DATASET=K: draw that "
                                          "dataset's images K times an epoch (CRDLD=3 names "
                                          "both CRDLD sets); repeatable"),
@@ -179,12 +190,17 @@ def row_seg(
         if not name or not k.isdigit() or int(k) < 1:
             raise UserError(f"--oversample {o}: expected DATASET=K with K >= 1, e.g. CRDLD=3")
         over[name] = int(k)
+    if output_stride not in (8, 16) or skip_stride not in (2, 4):
+        raise UserError(f"--output-stride {output_stride} --skip-stride {skip_stride}: "
+                        "expected 16 or 8, and 4 or 2")
     if not 0.1 <= crop_min <= 1.0:
         raise UserError(f"--crop-min {crop_min}: expected a fraction in 0.1-1")
     cfg = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, max_minutes=max_minutes,
-                      model=DeepLabConfig(width=width, input_w=w, input_h=h), init=init,
+                      model=DeepLabConfig(width=width, input_w=w, input_h=h,
+                                        output_stride=output_stride, skip_stride=skip_stride),
+                      init=init,
                       oversample=over, crop_min=crop_min)
-    samples = _real(data, (w, h), False, limit) + (_simulated(sim_frames, (w, h))
+    samples = _real(data, (w, h), False, limit, dataset) + (_simulated(sim_frames, (w, h))
                                                     if sim_frames > 0 else [])
     held = _real(data, (w, h), True, limit)
     with Progress(TextColumn("row-seg"), BarColumn(), MofNCompleteColumn(),

@@ -5,11 +5,13 @@ Written in plain torch because torchvision (which has both) is not installed her
 PyPI wheel does not pair with the CPU torch the Makefile installs from disk. The backbone is
 MobileNetV2's inverted residuals (expand 1×1, depthwise 3×3, linear 1×1 projection, residual
 when shapes allow) with a width multiplier, run at output stride 16 (the last stride-2 stage
-dilated instead); the stride-4 features are the decoder's shallow input. ASPP: a 1×1 branch,
-three dilated 3×3 branches, image pooling; fused by a 1×1 conv. Decoder: the ASPP output
-upsampled ×4, concatenated with the reduced shallow features, two 3×3 convs, a classifier
-and another ×4 upsampling to the input size (seed 000 Fig. 4). Two classes: background and
-centre line.
+dilated instead) or 8 (the last two); the stride-4 features (or, finer, the stride-2 ones)
+are the decoder's shallow input. ASPP: a 1×1 branch, three dilated 3×3 branches, image
+pooling; fused by a 1×1 conv. Decoder: the ASPP output upsampled to the shallow features
+(×4 at the seed's strides 16 and 4), concatenated with them reduced, two 3×3 convs, a
+classifier and another upsampling to the input size (×4, seed 000 Fig. 4). Two classes:
+background and centre line. Neither stride changes a weight's shape, so a checkpoint
+warm-starts a network with other strides.
 """
 
 from __future__ import annotations
@@ -40,6 +42,8 @@ class DeepLabConfig:
     decoder_channels: int = 64
     input_w: int = 256
     input_h: int = 192
+    output_stride: int = 16  # 16 (seed 000) or 8: the deep features' stride
+    skip_stride: int = 4  # 4 (seed 000) or 2: the shallow features' stride
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -81,10 +85,14 @@ _STAGES = ((1, 16, 1, 1), (6, 24, 2, 2), (6, 32, 3, 2), (6, 64, 4, 2), (6, 96, 3
 
 
 class MobileNetV2(nn.Module):
-    """Features at stride 4 (shallow) and stride 16 (deep, the last stride-2 stage dilated)."""
+    """Shallow features at ``skip_stride`` (4 or 2) and deep ones at ``output_stride`` (16 or
+    8: the stride-2 stages past it dilated instead)."""
 
-    def __init__(self, width: float):
+    def __init__(self, width: float, output_stride: int = 16, skip_stride: int = 4):
         super().__init__()
+        if output_stride not in (8, 16) or skip_stride not in (2, 4):
+            raise ValueError(f"deeplab: output stride {output_stride} (8 or 16), skip stride "
+                             f"{skip_stride} (2 or 4)")
         c = _div8(32 * width)
         shallow: list[nn.Module] = [_cbr(3, c, 3, 2)]
         deep: list[nn.Module] = []
@@ -92,7 +100,7 @@ class MobileNetV2(nn.Module):
         for k, (t, ch, n, s) in enumerate(_STAGES):
             cout = _div8(ch * width)
             first_dilation = dilation
-            if s == 2 and stride == 16:  # output stride 16: dilate the rest instead
+            if s == 2 and stride == output_stride:  # dilate the rest instead
                 s, dilation = 1, dilation * 2
             stride *= s
             for i in range(n):
@@ -102,12 +110,16 @@ class MobileNetV2(nn.Module):
                 c = cout
         self.shallow = nn.Sequential(*shallow)
         self.deep = nn.Sequential(*deep)
-        self.shallow_channels = _div8(24 * width)
+        # shallow[:2] (the stem and stage 0) ends at stride 2; the module layout stays the
+        # same for either skip, so checkpoints load across them
+        self.fine = skip_stride == 2
+        self.shallow_channels = _div8((16 if self.fine else 24) * width)
         self.deep_channels = c
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        s = self.shallow(x)
-        return s, self.deep(s)
+        s2 = self.shallow[:2](x)
+        s4 = self.shallow[2:](s2)
+        return (s2 if self.fine else s4), self.deep(s4)
 
 
 class ASPP(nn.Module):
@@ -132,7 +144,7 @@ class DeepLabV3Plus(nn.Module):
     def __init__(self, cfg: DeepLabConfig | None = None):
         super().__init__()
         self.cfg = cfg or DeepLabConfig()
-        self.backbone = MobileNetV2(self.cfg.width)
+        self.backbone = MobileNetV2(self.cfg.width, self.cfg.output_stride, self.cfg.skip_stride)
         self.aspp = ASPP(self.backbone.deep_channels, self.cfg.aspp_channels, self.cfg.aspp_rates)
         self.reduce = _cbr(self.backbone.shallow_channels, self.cfg.shallow_channels, 1)
         d = self.cfg.decoder_channels
@@ -143,9 +155,9 @@ class DeepLabV3Plus(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shallow, deep = self.backbone(x)
         a = F.interpolate(self.aspp(deep), size=shallow.shape[2:], mode="bilinear",
-                          align_corners=False)  # ×4
+                          align_corners=False)  # ×4 (seed 000), ×8 or ×2
         y = self.classifier(self.decoder(torch.cat([a, self.reduce(shallow)], 1)))
-        return F.interpolate(y, size=x.shape[2:], mode="bilinear", align_corners=False)  # ×4
+        return F.interpolate(y, size=x.shape[2:], mode="bilinear", align_corners=False)  # ×4 or ×2
 
 
 def row_loss(logits: torch.Tensor, target: torch.Tensor, ce_weight: float = 0.5,
