@@ -210,3 +210,17 @@ def test_training_can_be_limited_to_the_named_real_datasets(realdata: Path):
     got = _real(realdata, (64, 48), False, 3, ["CRDLDv1"])
     assert [s.name.split("/")[0] for s in got] == ["CRDLDv1_rgbd_test_subset"] * 3
     assert got[0].rgb.shape == (48, 64, 3)
+
+
+def test_a_warm_start_chain_keeps_every_command_that_rebuilds_it():
+    from agrihil.commands.train_rowseg import rebuild_chain
+
+    first = rebuild_chain(None, "train A")
+    second = rebuild_chain({"command": "train A", "rebuild": first}, "train B --init A.pt")
+    third = rebuild_chain({"command": "train B --init A.pt", "rebuild": second},
+                          "train C --init B.pt")
+    assert third == ["train A", "train B --init A.pt", "train C --init B.pt"]
+    # a checkpoint from before the chain was kept names its own command and its init's
+    old = {"command": "train D --init C.pt", "init_command": "train C --init B.pt"}
+    assert rebuild_chain(old, "train E")[-3:] == ["train C --init B.pt",
+                                                   "train D --init C.pt", "train E"]

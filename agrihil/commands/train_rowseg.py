@@ -63,18 +63,29 @@ def _simulated(frames: int, size: tuple[int, int]) -> list:
     return out
 
 
-def _card(cmd: str, n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
-          runtime_note: str, init_cmd: str | None = None) -> str:
-    rebuild = [f"    {cmd}"]
-    if init_cmd is not None:  # a warm start: the run that built --init comes first
-        rebuild = [f"    {init_cmd}", "", "then, with its --out as --init:", "", *rebuild]
+def rebuild_chain(init_meta: dict | None, cmd: str) -> list[str]:
+    """The commands that rebuild a checkpoint, first to last: those that built ``--init``
+    (its meta's ``rebuild``; checkpoints older than that field name only their own command
+    and their init's), then ``cmd``."""
+    if init_meta is None:
+        return [cmd]
+    chain = init_meta.get("rebuild") or [c for c in (init_meta.get("init_command"),
+                                                     init_meta.get("command")) if c]
+    return [*chain, cmd]
+
+
+def _card(chain: list[str], n_train: dict, n_held: dict, cfg, hist: dict, held: dict,
+          runtime_note: str) -> str:
+    rebuild = [f"    {chain[0]}"]
+    for c in chain[1:]:  # warm starts: each run's --init is the --out of the one before
+        rebuild += ["", "then, with its --out as --init:", "", f"    {c}"]
     lines = [
         "# rowseg_deeplab — crop-row centre-line segmenter (seed 000 §2.3)",
         "",
         "DeepLabv3+ with a MobileNetV2 backbone (plain torch, `agrihil/perception/rows_camera/"
         "deeplab.py`), two classes (background, row centre line), trained on this CPU, "
-        + ("from scratch, then warm-started from that checkpoint (Rebuild)"
-           if init_cmd is not None else "from scratch") +
+        + (f"from scratch, then warm-started {len(chain) - 1} time(s), each run from the one "
+           "before (Rebuild)" if len(chain) > 1 else "from scratch") +
         ". Used by `method: deeplab` / `--method deeplab`.",
         "",
         "## Rebuild",
@@ -219,16 +230,15 @@ def row_seg(
     note = ("Runtime: ONNX Runtime on the CPU (the network exported to ONNX when the segmenter "
             "is built), TorchScript where onnxruntime is missing; eager torch, TorchScript, "
             "ONNX Runtime and OpenCV DNN are timed by `benchmarks/bench_rows_camera.py`.")
-    init_cmd = None
+    init_meta = None
     if init is not None:
         import torch
 
-        init_cmd = str(torch.load(init, map_location="cpu", weights_only=True)["meta"]
-                       .get("command", f"(unknown: {init})"))
+        init_meta = dict(torch.load(init, map_location="cpu", weights_only=True)["meta"])
+    chain = rebuild_chain(init_meta, cmd)
     meta = {"epochs_done": hist["epochs_done"], "heldout": by, "command": cmd,
-            "init_command": init_cmd}
-    ship(model, out, _card(cmd, dict(n_train), dict(n_held), cfg, hist, by, note, init_cmd),
-         meta)
+            "init_command": chain[-2] if len(chain) > 1 else None, "rebuild": chain}
+    ship(model, out, _card(chain, dict(n_train), dict(n_held), cfg, hist, by, note), meta)
     for k, s in by.items():
         print(f"held-out {k}: IoU {s['iou_ratio']:.3f}  dice {s['dice_ratio']:.3f}  "
               f"F1@2px {s['f1_2px_ratio']:.3f}")
