@@ -10,7 +10,8 @@ import pytest
 from agrihil.drivers.camera.frames import (R_BODY_OPTICAL, base_to_optical, optical_frame_id,
                                            optical_to_base)
 from agrihil.fusion.depth_cloud import (CloudSettings, Roi, backproject, depth_to_base,
-                                        pixel_rays, rgbd_to_cloud, voxel_downsample)
+                                        depth_to_base_xyz, pixel_rays, rgbd_to_cloud,
+                                        voxel_downsample)
 from agrihil.messages import CameraIntrinsics, Pose, RgbdFrame
 
 OAK_640 = CameraIntrinsics(640, 400, 401.0, 401.5, 318.7, 201.3)
@@ -197,3 +198,37 @@ def test_rgbd_to_cloud_applies_roi_and_voxels_in_base_link():
     # straddle two layers), and each voxel holds one centroid
     cols = {tuple(c) for c in np.floor(p[:, :2] / 0.1).astype(int)}
     assert len(cols) <= 16 * 11 and len(p) <= 2 * len(cols)
+
+
+@pytest.mark.parametrize("roi,leaf_m,max_depth_m", [
+    (Roi(), 0.05, 20.0),
+    (Roi(0.1, 2.7, -1.3, 1.7, -0.05, 0.3), 0.02, math.inf),
+    (Roi(0.1, 2.7, -1.3, 1.7, -math.inf, math.inf), None, 3.3),
+])
+def test_the_compiled_roi_and_voxel_passes_give_the_numpy_steps_points_bit_for_bit(roi, leaf_m, max_depth_m):
+    # a noisy, holed ground seen through a pitched mount, with depths exactly on the bounds:
+    # the one-pass kernel must keep the same pixels and round the same float32 coordinates
+    rng = np.random.default_rng(7)
+    mount = Pose(0.1, 0.02, 0.9, 0.01, math.radians(28.0), 0.03)
+    depth = (_plane_depth(OAK_640, 2.0, 0.6)[0]
+             + rng.normal(0, 0.3, (400, 640))).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    depth[rng.random(depth.shape) < 0.01] = np.float32(0.2)
+    depth[rng.random(depth.shape) < 0.01] = np.float32(max_depth_m if max_depth_m < 99 else 20)
+    rgb = rng.integers(0, 256, (400, 640, 3), dtype=np.uint8)
+    frame = RgbdFrame(1, 1, "camera_optical_frame", rgb, depth, OAK_640, mount)
+    settings = CloudSettings(roi=roi, leaf_m=leaf_m, max_depth_m=max_depth_m)
+    x, y, z, index = depth_to_base_xyz(depth, OAK_640, mount, min_depth_m=0.2,
+                                       max_depth_m=max_depth_m)
+    keep = roi.mask_xyz(x, y, z)
+    want = np.stack([x[keep], y[keep], z[keep]], axis=1)
+    want_rgb = rgb.reshape(-1, 3)[index[keep]]
+    if leaf_m is not None:
+        # float64 points take the numpy steps (float32 ones the compiled voxel index): the
+        # same values, so the same floors and float64 sums
+        want, want_rgb, _ = voxel_downsample(want.astype(np.float64), leaf_m, want_rgb)
+        want = want.astype(np.float32)
+    got = rgbd_to_cloud(frame, settings)
+    assert len(want) > 1000
+    assert got.points.dtype == want.dtype and np.array_equal(got.points, want)
+    assert np.array_equal(got.colors, want_rgb)

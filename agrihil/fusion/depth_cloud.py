@@ -260,15 +260,29 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
     voxels in ascending order of their (i, j, k) index. Voxel ``(i, j, k)`` spans
     ``origin + [i, i+1)·leaf`` etc.; ``origin`` defaults to (0, 0, 0).
     """
+    # per coordinate on contiguous columns: reductions over an (N, 3) array's axis 0 are
+    # strided and several times slower
+    return _voxel_columns([np.ascontiguousarray(points[:, a]) for a in range(3)], leaf_m,
+                          colors, origin)
+
+
+def _voxel_columns(cols: list[np.ndarray], leaf_m: float, colors: np.ndarray | None,
+                   origin: np.ndarray | tuple[float, float, float] | None,
+                   ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """:func:`voxel_downsample` of points given as three contiguous x, y, z columns."""
     if leaf_m <= 0:
         raise ValueError(f"voxel leaf size must be positive, got {leaf_m}")
-    if len(points) == 0:
+    if len(cols[0]) == 0:
         return (np.zeros((0, 3), np.float32), None if colors is None else
                 np.zeros((0, 3), np.uint8), np.zeros(0, np.int64))
     o = None if origin is None else np.asarray(origin, dtype=np.float64)
-    # per coordinate on contiguous columns: reductions over an (N, 3) array's axis 0 are
-    # strided and several times slower
-    cols = [np.ascontiguousarray(points[:, a]) for a in range(3)]
+    if o is None and all(c.dtype == np.float32 and c.flags.c_contiguous for c in cols):
+        from agrihil.fusion.depth_cloud_kernels import voxel_index
+
+        idx = [np.empty(len(c), np.int64) for c in cols]
+        for c, i in zip(cols, idx):
+            voxel_index(c, 1.0 / leaf_m, i)  # the loop below, compiled: the same integers
+        return _centroids(cols, idx, colors)
     idx = []
     for a in range(3):
         # no copy of float64 columns and no subtraction of a zero origin: the same floors
@@ -277,7 +291,13 @@ def voxel_downsample(points: np.ndarray, leaf_m: float, colors: np.ndarray | Non
         i = np.floor(f, out=f).astype(np.int64)
         i -= i.min()
         idx.append(i)
-    inverse, counts = _group(idx, len(points))
+    return _centroids(cols, idx, colors)
+
+
+def _centroids(cols: list[np.ndarray], idx: list[np.ndarray], colors: np.ndarray | None,
+               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+    """Centroids, mean colours and counts of the voxels at integer coordinates ``idx``."""
+    inverse, counts = _group(idx, len(cols[0]))
     m = len(counts)
     # sums in float64 (bincount's weights): float32 over ~10^4 points per voxel loses ~0.1 mm
     cent = np.empty((m, 3), dtype=np.float32)
@@ -309,17 +329,44 @@ class CloudSettings:
 
 def rgbd_to_cloud(frame: RgbdFrame, settings: CloudSettings = CloudSettings()) -> PointCloud:
     """One RGB-D frame → a base_link cloud: back-project, mount, ROI, voxel centroids."""
-    x, y, z, index = depth_to_base_xyz(frame.depth, frame.intrinsics, frame.mount,
-                                       stride=settings.stride, min_depth_m=settings.min_depth_m,
-                                       max_depth_m=settings.max_depth_m)
-    if settings.roi is not None:
-        keep = settings.roi.mask_xyz(x, y, z)
-        x, y, z, index = x[keep], y[keep], z[keep], index[keep]
-    pts = np.stack([x, y, z], axis=1)
+    if settings.roi is not None and settings.stride == 1 and frame.depth.dtype == np.float32:
+        x, y, z, index = _roi_xyz(frame, settings)  # one compiled pass, the same points
+    else:
+        x, y, z, index = depth_to_base_xyz(frame.depth, frame.intrinsics, frame.mount,
+                                           stride=settings.stride,
+                                           min_depth_m=settings.min_depth_m,
+                                           max_depth_m=settings.max_depth_m)
+        if settings.roi is not None:
+            keep = settings.roi.mask_xyz(x, y, z)
+            x, y, z, index = x[keep], y[keep], z[keep], index[keep]
     colors = None
     if settings.colors and frame.rgb is not None and frame.rgb.ndim == 3 \
             and frame.rgb.shape[:2] == frame.depth.shape:
         colors = frame.rgb.reshape(-1, 3)[index]
-    if settings.leaf_m is not None:
-        pts, colors, _ = voxel_downsample(pts, settings.leaf_m, colors)
+    if settings.leaf_m is not None:  # from the columns: no (N, 3) stack to split again
+        pts, colors, _ = _voxel_columns([x, y, z], settings.leaf_m, colors, None)
+    else:
+        pts = np.stack([x, y, z], axis=1)
     return PointCloud(frame.stamp_ns, BASE_FRAME, pts, colors=colors)
+
+
+def _roi_xyz(frame: RgbdFrame, settings: CloudSettings
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`depth_to_base_xyz` then the ROI (a float32 depth, stride 1) in one numba pass:
+    kept x, y, z (float32) and flat pixel indices, as the numpy steps give them."""
+    from agrihil.fusion.depth_cloud_kernels import roi_points
+
+    _check_shape(frame.depth, frame.intrinsics)
+    rays, o = base_rays(frame.intrinsics, frame.mount)
+    roi = settings.roi
+    assert roi is not None
+    f32 = np.float32  # NumPy 2 compares a float32 array with a Python float in float32
+    lo = np.array([roi.x_min, roi.y_min, roi.z_min], f32)
+    hi = np.array([roi.x_max, roi.y_max, roi.z_max], f32)
+    n_px = frame.depth.size
+    x, y, z = (np.empty(n_px, f32) for _ in range(3))
+    index = np.empty(n_px, np.int64)
+    n = roi_points(np.ascontiguousarray(frame.depth).ravel(), rays, o,
+                   f32(max(settings.min_depth_m, 0.0)), f32(settings.max_depth_m), lo, hi,
+                   roi.z_min > -math.inf, roi.z_max < math.inf, x, y, z, index)
+    return x[:n], y[:n], z[:n], index[:n]
