@@ -79,3 +79,26 @@ def test_the_live_bus_bridge_draws_the_path_up_to_its_last_pose():
     rt.stop()
     last = rec.strips[-1].strips.as_arrow_array()
     assert len(rec.strips) == 3 and len(last[0]) == 15
+
+
+def test_the_viewer_draws_a_full_size_frame_at_half_size_with_matching_intrinsics():
+    import numpy as np
+
+    from agrihil.commands.sim_cmd import viewer_frame
+    from agrihil.messages import CameraIntrinsics, RgbdFrame
+
+    intr = CameraIntrinsics(640, 360, 465.6, 465.6, 319.5, 179.5)
+    rgb = np.arange(360 * 640 * 3, dtype=np.uint32).reshape(360, 640, 3).astype(np.uint8)
+    depth = np.random.default_rng(3).uniform(0.5, 9.0, (360, 640)).astype(np.float32)
+    frame = RgbdFrame(1, 1, "camera_optical_frame", rgb, depth, intr)
+    small = viewer_frame(frame, 320)
+    assert small.rgb.shape == (180, 320, 3) and small.depth.shape == (180, 320)
+    k = small.intrinsics
+    assert (k.width, k.height) == (320, 180)
+    # a point in view lands on the small image's pixel that was sampled from its full pixel
+    p = np.array([0.4, -0.2, 3.0])
+    u, v = intr.fx * p[0] / p[2] + intr.cx, intr.fy * p[1] / p[2] + intr.cy
+    us, vs = k.fx * p[0] / p[2] + k.cx, k.fy * p[1] / p[2] + k.cy
+    assert np.allclose([us, vs], [u / 2, v / 2])
+    assert small.depth[90, 160] == depth[180, 320] and (small.rgb[90, 160] == rgb[180, 320]).all()
+    assert viewer_frame(small, 320) is small  # already small enough: the same frame

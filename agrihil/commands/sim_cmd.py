@@ -372,12 +372,30 @@ _NOT_DRAWN = ("/raw", "/diagnostics", "/state", "/command", "/heading", "/agrihi
 _PER_FRAME = ("PoseEstimate", "Odometry", "SteeringCommand", "RowEstimate", "LeaderEstimate")
 
 
+def viewer_frame(frame: Any, max_width_px: int) -> Any:
+    """The RGB-D frame the viewer draws: every s-th pixel of colour and depth (s the smallest
+    that brings the width to ``max_width_px``), the intrinsics scaled with it. Not averaged:
+    a depth mean across an edge is a point in mid-air."""
+    import dataclasses
+
+    s = -(-frame.intrinsics.width // max_width_px)
+    if s <= 1:
+        return frame
+    i = frame.intrinsics
+    small = dataclasses.replace(i, width=-(-i.width // s), height=-(-i.height // s),
+                                fx=i.fx / s, fy=i.fy / s, cx=i.cx / s, cy=i.cy / s)
+    conf = None if frame.confidence is None else frame.confidence[::s, ::s]
+    return dataclasses.replace(frame, rgb=frame.rgb[::s, ::s], depth=frame.depth[::s, ::s],
+                               intrinsics=small, confidence=conf)
+
+
 def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 2.0, pose_hz: float = 5.0,
-                cloud_hz: float = 1.0) -> Any:
+                cloud_hz: float = 1.0, camera_width_px: int = 320) -> Any:
     """Like ``agrihil.logging.view.bus_bridge``, but for a simulated run, decimated to what a
     viewer needs (each rerun log call costs about a millisecond of CPU, here and in rerun's
-    threads; logging everything was half the demo's time): camera images (colour and depth,
-    already rendered small) at ``camera_hz``, poses, rows, the leader and commands at
+    threads; logging everything was half the demo's time): camera images (colour and depth)
+    at ``camera_hz`` and at most ``camera_width_px`` wide (``viewer_frame``: at render scale
+    0.5 the full frames made run.rrd 111 MB for 60 s), poses, rows, the leader and commands at
     ``pose_hz`` (the control rate of the demo's 5 fps camera), stereo clouds at ``cloud_hz``
     and at most 20 000 points each, the truth's field once; the path strips once a second
     (``RerunSink``). Wire traffic, diagnostics, IMU/motor plots of every sample are not
@@ -412,6 +430,8 @@ def view_bridge(rec: Any, vehicle: Any, camera_hz: float = 2.0, pose_hz: float =
                 if last is not None and msg.stamp_ns - last < 1e9 / hz - 1e6:
                     return
                 self.last_frame[topic] = msg.stamp_ns
+            if kind == "RgbdFrame":
+                msg = viewer_frame(msg, camera_width_px)
             try:
                 encoded = rosmsgs.encode(msg)
             except Exception:  # types without a ROS mapping are not drawn
