@@ -22,7 +22,8 @@ at base_link's origin (voxel ``i`` spans ``[i·leaf, (i+1)·leaf)``) so voxels d
 between frames; pass ``origin=`` to anchor it elsewhere (open3d anchors at the cloud's minimum
 minus half a leaf, which the benchmark uses to check both give the same centroids).
 
-Imports only messages, numpy and OpenCV (fusion layer).
+Imports only messages, numpy, OpenCV and (for its compiled passes, ``depth_cloud_kernels``) numba
+(fusion layer).
 """
 
 from __future__ import annotations
