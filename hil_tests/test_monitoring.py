@@ -16,9 +16,10 @@ from agrihil.perception.monitoring.geometry import (area_m2, back_project, camer
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections, passes
 from agrihil.perception.monitoring.segmenter import (ClassicalConfig, ClassicalSegmenter, Instance,
                                                      stems_on_ground)
-from agrihil.perception.monitoring.tracker import CRITERIA, Detection, Tracker, TrackerConfig
+from agrihil.perception.monitoring.tracker import (CRITERIA, Detection, Tracker, TrackerConfig,
+                                                   in_view)
 from hil_tests.monitoring_scene import (CROP_RGB, K, MOUNT, WEED_RGB, Disc, Stalk, base_pose,
-                                       render)
+                                       render, scene)
 
 E = camera_optical_to_base(MOUNT)
 
@@ -137,6 +138,26 @@ def test_a_smaller_plant_13_cm_from_a_larger_one_gets_a_stem_of_its_own() -> Non
     # one plant as large as both, with the same leaves: still one stem
     (stem,) = stems_on_ground(*_plant_on_ground(0.0, 130, 0.03, 100, 0.08), ClassicalConfig())
     assert stem == pytest.approx([0.0, 0.0], abs=0.01)
+
+
+def test_a_large_plant_cut_by_the_border_keeps_its_leaves_so_its_neighbour_is_in_view() -> None:
+    # strawberry seed 13 plants 131/132: a large plant cut by the image's right edge, a small
+    # one ahead of it whose stem is nearer the large plant's outer leaves than the large
+    # plant's own. The nearest stem gave the small plant those leaves up to the border, so
+    # its mask never passed the field-of-view check; the density's valley keeps them home
+    k = CameraIntrinsics(300, 240, 300.0, 300.0, 159.5, 119.5)
+    mount = Pose(0.0, 0.0, 1.0, 0.0, 0.7, 0.0)
+    big = [Stalk(1.1, -0.64, 0.01, 0.30), Disc(1.1, -0.64, 0.14, 0.18),
+           Disc(1.1, -0.64, 0.1, 0.30)]
+    small = [Stalk(1.3, -0.6, 0.008, 0.12), Disc(1.3, -0.6, 0.04, 0.10)]
+    frame, inst = scene(base_pose(0.0), big + small, k=k, mount=mount)
+    plant = np.array([0] + [1] * len(big) + [2] * len(small))[inst].ravel()
+    masks = {int(np.bincount(plant[m.pixels]).argmax()): m
+             for m in ClassicalSegmenter().segment(frame)}
+    assert sorted(masks) == [1, 2]
+    assert not in_view(masks[1].bbox(), k, 1)  # cut by the border
+    assert in_view(masks[2].bbox(), k, 1)
+    assert np.mean(plant[masks[2].pixels] == 2) > 0.9
 
 
 def test_sub_class_follows_the_crop_colour_of_the_frame_not_a_fixed_ratio() -> None:

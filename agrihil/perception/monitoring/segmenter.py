@@ -17,10 +17,20 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
 3. touching plants split at their stems: every pixel of a component goes to the ground
    (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
    and the peaks of that density are the stems — leaves spread from the stem, so seen from
-   above a plant's area is densest over it; each pixel joins the stem nearest on the ground
-   (a Voronoi split in the field, not in the image, where the plants' leaves cross). This
-   replaced a height/distance-transform watershed in the image, which cut the crossing maize
-   leaves into fragments (30 % of a plant per mask); without depth a component stays whole.
+   above a plant's area is densest over it; each pixel joins the stem whose basin of that
+   density holds it on the ground (the stem its bin reaches by steepest ascent: a split in
+   the field, not in the image, where the plants' leaves cross). A basin's border follows the
+   density's valley between two plants, so a large plant keeps its leaves that reach past the
+   midpoint toward a small one. Hand-written: scipy's ``watershed_ift`` floods by the highest
+   point on the way, which ties every bin below the two plants' saddle and hands them out in
+   queue order (a 30 cm² plant 16 cm from a 200 cm² one took 144 cm² of it; steepest ascent
+   7 cm², the nearest stem 17 cm²). This replaced the nearest stem (a Voronoi split), which
+   gave a large plant's outer leaves to its smaller neighbour: on
+   strawberry seed 13 plant 131, cut by the image's edge, lent 326 pixels to plant 132, whose
+   mask then touched the border and never passed the field-of-view check (22 frames, never
+   counted). The Voronoi split itself replaced a height/distance-transform watershed in the
+   image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
+   without depth a component stays whole.
    The stems are the prominent local maxima of the density smoothed by σ 2 cm: taken
    highest first, a peak is a stem if toward every higher stem within ``dip_reach_m`` the
    density dips to ``stem_dip`` (70 %) of its height or below (a bump on one plant's own
@@ -211,7 +221,8 @@ class ClassicalSegmenter:
     def _split(self, sub: np.ndarray, ground: np.ndarray | None) -> list[np.ndarray]:
         """One component → its plants: stems are the peaks of the component's visible area
         seen from above (leaves spread from the stem, so area is densest over it; see
-        :func:`stems_on_ground`); every pixel goes to the stem nearest on the ground."""
+        :func:`stems_on_ground`); every pixel goes to the stem whose basin of that density
+        holds it on the ground (:func:`stem_basins`)."""
         c = self.cfg
         if ground is None or sub.sum() < 2 * c.min_pixels:
             return [sub]
@@ -223,10 +234,9 @@ class ClassicalSegmenter:
         stems = stems_on_ground(xy, area, c)
         if len(stems) <= 1:
             return [sub]
-        d2 = ((xy[:, None, :] - stems[None]) ** 2).sum(2)
         lab = np.zeros(sub.shape, np.int32)
         vv, uu = np.nonzero(sub)
-        lab[vv[ok], uu[ok]] = np.argmin(d2, axis=1) + 1
+        lab[vv[ok], uu[ok]] = stem_basins(xy, area, stems, c) + 1
         if not ok.all():  # pixels without depth: the label of the nearest pixel with one
             idx = ndimage.distance_transform_edt(lab == 0, return_distances=False,
                                                  return_indices=True)
@@ -239,15 +249,9 @@ def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> n
     visible areas ``area`` (m², eq. 5's d²/(fx·fy)), binned at a tenth of ``min_spacing_m``
     (module doc, step 3): the prominent local maxima of that density, smoothed. Empty: too
     small to split."""
-    res = cfg.min_spacing_m / 10
-    lo = xy.min(0)
-    ij = np.floor((xy - lo) / res).astype(int)
-    shape = tuple(ij.max(0) + 1)
-    if max(shape) < 5:
+    dens, ij, lo, res = _density(xy, area, cfg)
+    if max(dens.shape) < 5:
         return np.empty((0, 2))
-    dens = np.zeros(shape)
-    np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
-    dens = ndimage.gaussian_filter(dens, sigma=cfg.stem_sigma_bins, mode="constant")
     cand = _local_maxima(dens, 5, cfg.peak_ratio)
     cand = cand[np.argsort(-dens[cand[:, 0], cand[:, 1]], kind="stable")]
     reach = int(round(cfg.dip_reach_m / res))
@@ -256,6 +260,55 @@ def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> n
         if _dips_between(dens, q, stems, cfg.stem_dip, reach):
             stems.append(tuple(q))
     return lo + (np.array(stems, float).reshape(-1, 2) + 0.5) * res
+
+
+def stem_basins(xy: np.ndarray, area: np.ndarray, stems: np.ndarray,
+                cfg: ClassicalConfig) -> np.ndarray:
+    """Index into ``stems`` (n, 2) of each point ``xy``: the stem its bin climbs to on the
+    smoothed area density (the one :func:`stems_on_ground` finds the stems in), every bin
+    stepping to its highest 8-neighbour until none is higher (module doc, step 3). A bin
+    that tops out on a peak which is not a stem goes to the stem nearest that peak."""
+    dens, ij, lo, res = _density(xy, area, cfg)
+    top = _climb(dens)
+    w = dens.shape[1]
+    label = np.full(dens.size, -1)
+    sij = np.clip(np.floor((stems - lo) / res).astype(int), 0, np.array(dens.shape) - 1)
+    label[sij[:, 0] * w + sij[:, 1]] = np.arange(len(stems))
+    top = top[ij[:, 0] * w + ij[:, 1]]
+    other = np.unique(top[label[top] < 0])
+    peaks = lo + (np.column_stack([other // w, other % w]) + 0.5) * res
+    label[other] = np.argmin(((peaks[:, None] - stems[None]) ** 2).sum(2), axis=1)
+    return label[top]
+
+
+def _climb(dens: np.ndarray) -> np.ndarray:
+    """Per bin (flat index), the flat index of the local maximum that steepest ascent over the
+    8-neighbours reaches from it (pointer jumping: log₂ of the longest path in rounds)."""
+    h, w = dens.shape
+    pad = np.pad(dens, 1, constant_values=-np.inf)
+    steps = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+    around = np.stack([pad[1 + a:1 + a + h, 1 + b:1 + b + w] for a, b in steps])
+    best = np.where(around.max(0) > dens, np.argmax(around, 0), steps.index((0, 0)))
+    da, db = np.array(steps).T
+    ii, jj = np.mgrid[0:h, 0:w]
+    ptr = ((ii + da[best]) * w + jj + db[best]).ravel()
+    while True:
+        nxt = ptr[ptr]
+        if np.array_equal(nxt, ptr):
+            return ptr
+        ptr = nxt
+
+
+def _density(xy: np.ndarray, area: np.ndarray,
+             cfg: ClassicalConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The visible area ``area`` at ``xy`` binned at a tenth of ``min_spacing_m`` and smoothed:
+    (density, each point's bin, the grid's origin (m), the bin size (m))."""
+    res = cfg.min_spacing_m / 10
+    lo = xy.min(0)
+    ij = np.floor((xy - lo) / res).astype(int)
+    dens = np.zeros(tuple(ij.max(0) + 1))
+    np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
+    return ndimage.gaussian_filter(dens, sigma=cfg.stem_sigma_bins, mode="constant"), ij, lo, res
 
 
 def _local_maxima(dens: np.ndarray, size: int, ratio: float) -> np.ndarray:
