@@ -28,7 +28,10 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
    gave a large plant's outer leaves to its smaller neighbour: on
    strawberry seed 13 plant 131, cut by the image's edge, lent 326 pixels to plant 132, whose
    mask then touched the border and never passed the field-of-view check (22 frames, never
-   counted). The Voronoi split itself replaced a height/distance-transform watershed in the
+   counted; dynamic radius with reprojection, seed 13: μNAE 0.052 → 0.024, maize seed 12 0.040
+   → 0.030). Held out, strawberry seed 7 got worse (0.028 → 0.053): a large plant's leaf tip
+   with a density peak of its own now keeps only the tip, whose centre stands 8.7 cm along the
+   row from the plant's, past splits.py's 8 cm, so it counts twice. The Voronoi split itself replaced a height/distance-transform watershed in the
    image, which cut the crossing maize leaves into fragments (30 % of a plant per mask);
    without depth a component stays whole.
    The stems are the prominent local maxima of the density smoothed by σ 2 cm: taken
