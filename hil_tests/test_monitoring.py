@@ -15,7 +15,7 @@ from agrihil.perception.monitoring.geometry import (area_m2, back_project, camer
                                                     depth_share_pct, project, reproject_pixels)
 from agrihil.perception.monitoring.measure import FilterConfig, frame_detections, passes
 from agrihil.perception.monitoring.segmenter import (ClassicalConfig, ClassicalSegmenter, Instance,
-                                                     stems_on_ground)
+                                                     stem_basins, stems_on_ground)
 from agrihil.perception.monitoring.tracker import (CRITERIA, Detection, Tracker, TrackerConfig,
                                                    in_view)
 from hil_tests.monitoring_scene import (CROP_RGB, K, MOUNT, WEED_RGB, Disc, Stalk, base_pose,
@@ -158,6 +158,36 @@ def test_a_large_plant_cut_by_the_border_keeps_its_leaves_so_its_neighbour_is_in
     assert not in_view(masks[1].bbox(), k, 1)  # cut by the border
     assert in_view(masks[2].bbox(), k, 1)
     assert np.mean(plant[masks[2].pixels] == 2) > 0.9
+
+
+def _blob(g: np.ndarray, centre: list[float], sigma: float, area_m2: float) -> np.ndarray:
+    w = np.exp(-((g - centre) ** 2).sum(1) / (2 * sigma ** 2))
+    return area_m2 * w / w.sum()
+
+
+def test_a_leaf_tip_with_a_peak_of_its_own_stays_with_its_plant_and_the_small_plant_apart() -> None:
+    # strawberry seed 7 plant 255's kind: a large plant (here 370 cm², its stem at 0) whose leaf
+    # curls a quarter turn out to a denser tip 16 cm away; the straight line from tip to stem
+    # crosses bare ground, so the tip passes as a stem, but along its leaf the density stays
+    # above 90 % of the tip's peak and the tip holds under a tenth of the plant's area. A
+    # small plant (40 cm²) 15 cm the other way has a valley between them: it stays apart
+    g = np.mgrid[-0.3:0.3:0.002, -0.3:0.3:0.002].reshape(2, -1).T
+    r, th = np.hypot(*g.T), np.arctan2(g[:, 1], g[:, 0])
+    on_leaf = (r >= 0.03) & (r <= 0.16)
+    leaf = np.where(on_leaf, np.exp(-((th - 1.6 * (r - 0.03) / 0.13) * r) ** 2 / 2e-4), 0.0)
+    tip = [0.16 * np.cos(1.6), 0.16 * np.sin(1.6)]
+    area = (_blob(g, [0.0, 0.0], 0.04, 0.03) + 0.006 * leaf / leaf.sum()
+            + _blob(g, tip, 0.012, 0.001) + _blob(g, [0.0, -0.15], 0.02, 0.004))
+    keep = area > 1e-9
+    xy, area = g[keep], area[keep]
+    cfg = ClassicalConfig()
+    stems = stems_on_ground(xy, area, cfg)
+    assert len(stems) == 3  # the tip is a peak prominent on the straight line
+    lab = stem_basins(xy, area, stems, cfg)
+    at = lambda p: lab[np.argmin(((xy - p) ** 2).sum(1))]  # noqa: E731
+    assert at(tip) == at([0.0, 0.0]) != at([0.0, -0.15])
+    assert area[lab == at([0.0, -0.15])].sum() == pytest.approx(0.004, rel=0.05)
+    assert area[lab == at([0.0, 0.0])].sum() == pytest.approx(0.037, rel=0.05)
 
 
 def test_sub_class_follows_the_crop_colour_of_the_frame_not_a_fixed_ratio() -> None:
