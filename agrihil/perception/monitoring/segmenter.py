@@ -17,8 +17,35 @@ behind the same call. :class:`ClassicalSegmenter` needs no training:
 3. touching plants split at their stems: every pixel of a component goes to the ground
    (depth, intrinsics and mount), its visible area (eq. 5's d²/(fx·fy)) is binned from above,
    and the peaks of that density are the stems — leaves spread from the stem, so seen from
-   above a plant's area is densest over it; each pixel joins the stem nearest on the ground
-   (a Voronoi split in the field, not in the image, where the plants' leaves cross). This
+   above a plant's area is densest over it; each pixel joins the stem whose basin of that
+   density holds it on the ground (the stem its bin reaches by steepest ascent: a split in
+   the field, not in the image, where the plants' leaves cross). A basin's border follows the
+   density's valley between two plants, so a large plant keeps its leaves that reach past the
+   midpoint toward a small one. Hand-written: scipy's ``watershed_ift`` floods by the highest
+   point on the way, which ties every bin below the two plants' saddle and hands them out in
+   queue order (a 30 cm² plant 16 cm from a 200 cm² one took 144 cm² of it; steepest ascent
+   7 cm², the nearest stem 17 cm²). This replaced the nearest stem (a Voronoi split), which
+   gave a large plant's outer leaves to its smaller neighbour: on
+   strawberry seed 13 plant 131, cut by the image's edge, lent 326 pixels to plant 132, whose
+   mask then touched the border and never passed the field-of-view check (22 frames, never
+   counted; dynamic radius with reprojection, seed 13: μNAE 0.052 → 0.024, maize seed 12 0.040
+   → 0.030). Held out, strawberry seed 7 got worse (0.028 → 0.053): a large plant's leaf tip
+   with a density peak of its own kept only the tip, whose centre stands 8.7 cm along the
+   row from the plant's, past splits.py's 8 cm, so it counted twice. So the stems' basins
+   (a peak that is not a stem goes with the stem nearest it) then join, lowest peak first,
+   the neighbour over their highest saddle when that saddle stands above ``tip_saddle``
+   (90 %) of the peak and the basin holds less than ``tip_share`` (a tenth) of the
+   neighbour's area: the tip's leaf is a ridge back to its plant, while the stem test's
+   straight line crosses bare ground beside it. Both values were chosen on the tuning seeds'
+   frames (maize 12, strawberry 13; every stem basin beside a higher one, against the
+   simulator's plant ids): on strawberry 13 such a join is right (both basins one plant) 55
+   times and wrong 3, on maize 12 wrong 13 times (pieces of 10-40 cm²); at 70 % and any area
+   it joined 497 different maize plants for 61 right. Masks per plant-frame, branch → this:
+   maize 12 doubles 547 → 545, plant-frames with no mask 215 → 217; strawberry 13 1105 →
+   1066, 65 → 66. Strawberry 7 and rice 11 were held out: seed 7 was only scored, never
+   used to choose a value (dynamic radius with reprojection 0.053 → 0.028, skips 0.081 →
+   0.056; two earlier forms of this join with the same values, non-stem peaks joining by
+   saddle or basins joining per peak, scored 0.079 and 0.053 there). The Voronoi split itself
    replaced a height/distance-transform watershed in the image, which cut the crossing maize
    leaves into fragments (30 % of a plant per mask); without depth a component stays whole.
    The stems are the prominent local maxima of the density smoothed by σ 2 cm: taken
@@ -105,6 +132,10 @@ class ClassicalConfig:
     stem_sigma_bins: float = 2.0
     stem_dip: float = 0.7
     dip_reach_m: float = 0.30
+    # a stem's basin joins its neighbour (a leaf tip) over a saddle above tip_saddle × its
+    # peak when it holds less than tip_share of the neighbour's area (step 3)
+    tip_saddle: float = 0.9
+    tip_share: float = 0.1
     # weed: median R/G above this × the crop's (the frame's median plant); crop and weed
     # albedos differ by ×1.11, rendered by ×1.09 (maize) to ×1.19 (strawberry)
     weed_rg_rel: float = 1.07
@@ -211,7 +242,8 @@ class ClassicalSegmenter:
     def _split(self, sub: np.ndarray, ground: np.ndarray | None) -> list[np.ndarray]:
         """One component → its plants: stems are the peaks of the component's visible area
         seen from above (leaves spread from the stem, so area is densest over it; see
-        :func:`stems_on_ground`); every pixel goes to the stem nearest on the ground."""
+        :func:`stems_on_ground`); every pixel goes to the stem whose basin of that density
+        holds it on the ground (:func:`stem_basins`)."""
         c = self.cfg
         if ground is None or sub.sum() < 2 * c.min_pixels:
             return [sub]
@@ -223,10 +255,9 @@ class ClassicalSegmenter:
         stems = stems_on_ground(xy, area, c)
         if len(stems) <= 1:
             return [sub]
-        d2 = ((xy[:, None, :] - stems[None]) ** 2).sum(2)
         lab = np.zeros(sub.shape, np.int32)
         vv, uu = np.nonzero(sub)
-        lab[vv[ok], uu[ok]] = np.argmin(d2, axis=1) + 1
+        lab[vv[ok], uu[ok]] = stem_basins(xy, area, stems, c) + 1
         if not ok.all():  # pixels without depth: the label of the nearest pixel with one
             idx = ndimage.distance_transform_edt(lab == 0, return_distances=False,
                                                  return_indices=True)
@@ -239,15 +270,9 @@ def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> n
     visible areas ``area`` (m², eq. 5's d²/(fx·fy)), binned at a tenth of ``min_spacing_m``
     (module doc, step 3): the prominent local maxima of that density, smoothed. Empty: too
     small to split."""
-    res = cfg.min_spacing_m / 10
-    lo = xy.min(0)
-    ij = np.floor((xy - lo) / res).astype(int)
-    shape = tuple(ij.max(0) + 1)
-    if max(shape) < 5:
+    dens, ij, lo, res = _density(xy, area, cfg)
+    if max(dens.shape) < 5:
         return np.empty((0, 2))
-    dens = np.zeros(shape)
-    np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
-    dens = ndimage.gaussian_filter(dens, sigma=cfg.stem_sigma_bins, mode="constant")
     cand = _local_maxima(dens, 5, cfg.peak_ratio)
     cand = cand[np.argsort(-dens[cand[:, 0], cand[:, 1]], kind="stable")]
     reach = int(round(cfg.dip_reach_m / res))
@@ -256,6 +281,94 @@ def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> n
         if _dips_between(dens, q, stems, cfg.stem_dip, reach):
             stems.append(tuple(q))
     return lo + (np.array(stems, float).reshape(-1, 2) + 0.5) * res
+
+
+def stem_basins(xy: np.ndarray, area: np.ndarray, stems: np.ndarray,
+                cfg: ClassicalConfig) -> np.ndarray:
+    """Index into ``stems`` (n, 2) of each point ``xy``: the stem its bin climbs to on the
+    smoothed area density (the one :func:`stems_on_ground` finds the stems in), every bin
+    stepping to its highest 8-neighbour until none is higher; a peak that is not a stem goes
+    with the stem nearest it. A leaf tip's basin then joins its plant's over their saddle
+    (:func:`_join_basins`; module doc, step 3)."""
+    dens, ij, lo, res = _density(xy, area, cfg)
+    w = dens.shape[1]
+    flat = ij[:, 0] * w + ij[:, 1]
+    sij = np.clip(np.floor((stems - lo) / res).astype(int), 0, np.array(dens.shape) - 1)
+    sflat = sij[:, 0] * w + sij[:, 1]
+    top = _climb(dens)
+    peaks = np.union1d(top[flat], sflat)
+    stem_of = np.full(len(peaks), -1)
+    stem_of[np.searchsorted(peaks, sflat)] = np.arange(len(stems))
+    other = stem_of < 0  # a peak that is not a stem: the stem nearest it
+    at = lo + (np.column_stack([peaks // w, peaks % w]) + 0.5) * res
+    stem_of[other] = np.argmin(((at[other][:, None] - stems[None]) ** 2).sum(2), 1)
+    label = stem_of[np.searchsorted(peaks, top[flat])]
+    grid = np.full(dens.size, -1)
+    grid[flat] = label
+    grid[sflat] = np.arange(len(stems))
+    mass = np.bincount(label, weights=area, minlength=len(stems))
+    return _join_basins(dens, grid.reshape(dens.shape), dens.ravel()[sflat], mass, cfg)[label]
+
+
+def _join_basins(dens: np.ndarray, basin: np.ndarray, height: np.ndarray, mass: np.ndarray,
+                 cfg: ClassicalConfig) -> np.ndarray:
+    """Basins (``basin``: per bin, an index into the peaks' ``height`` and area ``mass``; -1
+    empty), lowest peak first, each into the neighbour over its highest saddle (the higher of
+    the lower sides of the touching bin pairs) if that saddle stands above ``tip_saddle`` ×
+    its peak and it holds less than ``tip_share`` of the neighbour's area: a large plant's
+    leaf tip with a peak of its own, whose leaf is a ridge back to the plant (module doc,
+    step 3). Per basin, the basin it ends in."""
+    n = len(height)
+    sad = np.full((n, n), -np.inf)
+    for a, b, da, db in ((basin[1:], basin[:-1], dens[1:], dens[:-1]),
+                         (basin[:, 1:], basin[:, :-1], dens[:, 1:], dens[:, :-1]),
+                         (basin[1:, 1:], basin[:-1, :-1], dens[1:, 1:], dens[:-1, :-1]),
+                         (basin[1:, :-1], basin[:-1, 1:], dens[1:, :-1], dens[:-1, 1:])):
+        cut = (a != b) & (a >= 0) & (b >= 0)
+        np.maximum.at(sad, (a[cut], b[cut]), np.minimum(da, db)[cut])
+    sad = np.maximum(sad, sad.T)
+    owner, mass = np.arange(n), mass.copy()
+    for k in np.argsort(height, kind="stable"):
+        j = int(np.argmax(sad[k]))
+        if (not np.isfinite(sad[k, j]) or sad[k, j] <= cfg.tip_saddle * height[k]
+                or mass[k] >= cfg.tip_share * mass[j]):
+            continue
+        owner[owner == k] = j
+        mass[j] += mass[k]
+        sad[j] = np.maximum(sad[j], sad[k])
+        sad[:, j] = sad[j]
+        sad[k], sad[:, k], sad[j, j] = -np.inf, -np.inf, -np.inf
+    return owner
+
+
+def _climb(dens: np.ndarray) -> np.ndarray:
+    """Per bin (flat index), the flat index of the local maximum that steepest ascent over the
+    8-neighbours reaches from it (pointer jumping: log₂ of the longest path in rounds)."""
+    h, w = dens.shape
+    pad = np.pad(dens, 1, constant_values=-np.inf)
+    steps = [(a, b) for a in (-1, 0, 1) for b in (-1, 0, 1)]
+    around = np.stack([pad[1 + a:1 + a + h, 1 + b:1 + b + w] for a, b in steps])
+    best = np.where(around.max(0) > dens, np.argmax(around, 0), steps.index((0, 0)))
+    da, db = np.array(steps).T
+    ii, jj = np.mgrid[0:h, 0:w]
+    ptr = ((ii + da[best]) * w + jj + db[best]).ravel()
+    while True:
+        nxt = ptr[ptr]
+        if np.array_equal(nxt, ptr):
+            return ptr
+        ptr = nxt
+
+
+def _density(xy: np.ndarray, area: np.ndarray,
+             cfg: ClassicalConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """The visible area ``area`` at ``xy`` binned at a tenth of ``min_spacing_m`` and smoothed:
+    (density, each point's bin, the grid's origin (m), the bin size (m))."""
+    res = cfg.min_spacing_m / 10
+    lo = xy.min(0)
+    ij = np.floor((xy - lo) / res).astype(int)
+    dens = np.zeros(tuple(ij.max(0) + 1))
+    np.add.at(dens, (ij[:, 0], ij[:, 1]), area)
+    return ndimage.gaussian_filter(dens, sigma=cfg.stem_sigma_bins, mode="constant"), ij, lo, res
 
 
 def _local_maxima(dens: np.ndarray, size: int, ratio: float) -> np.ndarray:
