@@ -86,3 +86,17 @@ def test_unknown_command_as_a_user_types_it():
                        text=True)
     assert r.returncode == 2
     assert r.stderr.splitlines()[0] == "error: agrihil: No such command 'nosuchcmd'."
+
+
+@pytest.mark.parametrize("argv", [["demo", "--render-scale", "0"],
+                                  ["sim", "maize", "--out", "unused", "--render-scale", "1.5"]])
+def test_a_render_scale_outside_0_to_1_is_one_line_and_exit_2(argv, tmp_path, monkeypatch,
+                                                              capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["agrihil", *argv])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    err = capsys.readouterr().err
+    assert exc.value.code == 2, err
+    assert err.strip().splitlines()[0].startswith("error: --render-scale")
+    assert not (tmp_path / "runs").exists() and not (tmp_path / "unused").exists()

@@ -84,6 +84,7 @@ def sim(
         raise UserError("name a scenario (agrihil sim --list) or a scenario YAML file")
     if out is None:
         raise UserError("--out DIR is required (the recording directory)")
+    _check_render_scale(render_scale)
     figs = run_recorded(scenario, vehicle, duration, out, motion=motion, seed=seed,
                         render_scale=render_scale, command="sim", rrd=False, view=False,
                         progress=not as_json, fusion=fusion)
@@ -118,6 +119,7 @@ def demo(
     """Run the built-in simulated field closed loop and record it (the project's main job).
 
     A built-in scenario (strawberry, about 60 s of field time) runs through every emulator at the wire and every driver; the vehicle's stack (fusion, its row pipeline, the row follower and the safety supervisor, armed at start) steers the emulated motor controllers over the lockstep CAN bus. Writes DIR/run.mcap (every message), DIR/run.rrd (the detected rows, the vehicle path and the camera over the truth, decimated for a viewer, opening in a layout of its own) and DIR/summary.json (KPIs against the truth, safety events, per-device figures), and prints the KPI table."""
+    _check_render_scale(render_scale)  # before an earlier demo is replaced
     if out.exists() and (out / "summary.json").exists():
         shutil.rmtree(out)  # an earlier demo: replace it
     figs = run_recorded(scenario, None, duration, out, motion="auto", seed=None,
@@ -134,6 +136,15 @@ def demo(
 
 
 # --------------------------------------------------------------------------- shared
+
+
+def _check_render_scale(render_scale: float | None) -> None:
+    """``--render-scale`` is a fraction of the camera's configured resolution: (0, 1]. The
+    scenario file's own field is checked by its model; the option reaches the camera through
+    ``model_copy``, which does not validate, and 0 rendered a camera a pixel wide."""
+    if render_scale is not None and not 0 < render_scale <= 1:
+        raise UserError(f"--render-scale {render_scale}: must be in (0, 1], a fraction of the "
+                        "camera's configured resolution (1 = full size, 0.5 = half)")
 
 
 def run_recorded(scenario_ref: str, vehicle_ref: str | None, duration: float | None, out: Path,
