@@ -252,12 +252,13 @@ class ClassicalSegmenter:
         if ok.sum() < c.min_pixels:
             return [sub]
         xy, area = g[ok, :2].astype(np.float64), g[ok, 2].astype(np.float64)
-        stems = stems_on_ground(xy, area, c)
+        density = _density(xy, area, c)  # both steps below read the same one
+        stems = stems_on_ground(xy, area, c, density)
         if len(stems) <= 1:
             return [sub]
         lab = np.zeros(sub.shape, np.int32)
         vv, uu = np.nonzero(sub)
-        lab[vv[ok], uu[ok]] = stem_basins(xy, area, stems, c) + 1
+        lab[vv[ok], uu[ok]] = stem_basins(xy, area, stems, c, density) + 1
         if not ok.all():  # pixels without depth: the label of the nearest pixel with one
             idx = ndimage.distance_transform_edt(lab == 0, return_distances=False,
                                                  return_indices=True)
@@ -265,12 +266,17 @@ class ClassicalSegmenter:
         return [sub & (lab == j) for j in range(1, len(stems) + 1)]
 
 
-def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> np.ndarray:
+# the smoothed area density, each point's bin, the grid's origin (m), the bin size (m)
+Density = tuple[np.ndarray, np.ndarray, np.ndarray, float]
+
+
+def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig,
+                    density: Density | None = None) -> np.ndarray:
     """(n, 2) stem positions (m) among one component's points on the ground ``xy`` (m) of
     visible areas ``area`` (m², eq. 5's d²/(fx·fy)), binned at a tenth of ``min_spacing_m``
     (module doc, step 3): the prominent local maxima of that density, smoothed. Empty: too
-    small to split."""
-    dens, ij, lo, res = _density(xy, area, cfg)
+    small to split. ``density``: :func:`_density` of the same points, if already built."""
+    dens, ij, lo, res = density or _density(xy, area, cfg)
     if max(dens.shape) < 5:
         return np.empty((0, 2))
     cand = _local_maxima(dens, 5, cfg.peak_ratio)
@@ -284,13 +290,13 @@ def stems_on_ground(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> n
 
 
 def stem_basins(xy: np.ndarray, area: np.ndarray, stems: np.ndarray,
-                cfg: ClassicalConfig) -> np.ndarray:
+                cfg: ClassicalConfig, density: Density | None = None) -> np.ndarray:
     """Index into ``stems`` (n, 2) of each point ``xy``: the stem its bin climbs to on the
     smoothed area density (the one :func:`stems_on_ground` finds the stems in), every bin
     stepping to its highest 8-neighbour until none is higher; a peak that is not a stem goes
     with the stem nearest it. A leaf tip's basin then joins its plant's over their saddle
-    (:func:`_join_basins`; module doc, step 3)."""
-    dens, ij, lo, res = _density(xy, area, cfg)
+    (:func:`_join_basins`; module doc, step 3). ``density`` as in :func:`stems_on_ground`."""
+    dens, ij, lo, res = density or _density(xy, area, cfg)
     w = dens.shape[1]
     flat = ij[:, 0] * w + ij[:, 1]
     sij = np.clip(np.floor((stems - lo) / res).astype(int), 0, np.array(dens.shape) - 1)
@@ -359,8 +365,7 @@ def _climb(dens: np.ndarray) -> np.ndarray:
         ptr = nxt
 
 
-def _density(xy: np.ndarray, area: np.ndarray,
-             cfg: ClassicalConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+def _density(xy: np.ndarray, area: np.ndarray, cfg: ClassicalConfig) -> Density:
     """The visible area ``area`` at ``xy`` binned at a tenth of ``min_spacing_m`` and smoothed:
     (density, each point's bin, the grid's origin (m), the bin size (m))."""
     res = cfg.min_spacing_m / 10
