@@ -55,23 +55,30 @@ def measure_pixels(z: np.ndarray, seen: np.ndarray, cost: np.ndarray, n_cost: np
     """:meth:`agrihil.sim.stereo.StereoModel.measure` per pixel: ``cost`` the matching cost
     from contrast (0..255 before noise), ``step`` 0 for continuous disparity, ``max_z`` inf
     for no range limit, ``hole_q`` inf for no dropouts; writes ``depth`` (NaN = invalid) and
-    ``conf``."""
-    H, W = z.shape
-    for v in range(H):
-        for u in range(W):
-            zz = z[v, u]
-            d = fb / zz  # inf depth → 0 disparity
-            c = cost[v, u] + n_cost[v, u] * np.float32(12.0)
-            c = min(max(c, np.float32(0.0)), np.float32(255.0))
-            # matching noise rises as texture fades: ×1 on texture, ×3 where the cost is high
-            s = c * sig_slope
-            s += sig0
-            s *= n_disp[v, u]
-            d += s
-            if step > 0:
-                d = np.float32(np.rint(d * inv_step)) * step
-            dz = fb / d
-            bad = ((d < min_d) or (dz < min_z) or (c > threshold) or not seen[v, u]
-                   or (dz > max_z) or (n_hole[v, u] > hole_q))
-            depth[v, u] = np.float32(np.nan) if bad else dz
-            conf[v, u] = np.uint8(255) if not ((zz > 0) and np.isfinite(zz)) else np.uint8(c)
+    ``conf`` (both C-contiguous: written through flat views)."""
+    # one flat loop with no branch that depends on the data (`|` for `or`, the step test
+    # hoisted): LLVM vectorises it, where the short-circuit `or` chain inside two loops ran
+    # a pixel at a time on mispredicted branches (640×400: ~1.3–2.9 ms, now ~0.35; the same
+    # float32 operations in the same order, so the same bits)
+    zf, sf, cf = z.ravel(), seen.ravel(), cost.ravel()
+    ncf, ndf, nhf = n_cost.ravel(), n_disp.ravel(), n_hole.ravel()
+    df, of = depth.ravel(), conf.ravel()
+    quantise = step > 0
+    for i in range(zf.size):
+        zz = zf[i]
+        d = fb / zz  # inf depth → 0 disparity
+        c = cf[i] + ncf[i] * np.float32(12.0)
+        c = min(max(c, np.float32(0.0)), np.float32(255.0))
+        # matching noise rises as texture fades: ×1 on texture, ×3 where the cost is high
+        s = c * sig_slope
+        s += sig0
+        s *= ndf[i]
+        d += s
+        if quantise:
+            d = np.float32(np.rint(d * inv_step)) * step
+        dz = fb / d
+        bad = ((d < min_d) | (dz < min_z) | (c > threshold) | (not sf[i])
+               | (dz > max_z) | (nhf[i] > hole_q))
+        df[i] = np.float32(np.nan) if bad else dz
+        hit = (zz > 0) & (zz < _F32_INF)  # finite and in front (NaN: neither)
+        of[i] = np.uint8(c) if hit else np.uint8(255)
