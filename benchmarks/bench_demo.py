@@ -1,7 +1,7 @@
 """What `agrihil demo` costs: CPU of the whole run, of its build, and per component.
 
-The demo's own run (``run_recorded`` exactly as ``agrihil demo`` calls it: strawberry, render
-scale 0.1 unless ``--render-scale``, camera 5 fps, closed loop, run.mcap and run.rrd written) for ``--duration`` seconds
+The demo's own run (``run_recorded`` exactly as ``agrihil demo`` calls it: strawberry, the
+perception resolution (640x400) unless ``--render-scale``, camera 5 fps, closed loop, run.mcap and run.rrd written) for ``--duration`` seconds
 of field time, and the figures:
 
 - ``cpu_s``: CPU of this process (all its threads: llvmpipe's, rerun's), from before the
@@ -43,8 +43,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--no-rrd", action="store_true")
-    ap.add_argument("--render-scale", type=float, default=0.1,
-                    help="camera render size (the demo's default 0.1; 0.5 is 640x360)")
+    ap.add_argument("--render-scale", type=float, default=None,
+                    help="camera render size as a fraction of the colour resolution (default: "
+                         "the demo's, the perception resolution 640x400; 0.1 is 128x72)")
     ap.add_argument("--profile", type=Path, default=None,
                     help="also write a cProfile of the run there (pstats file)")
     ap.add_argument("--json", action="store_true")

@@ -16,6 +16,7 @@ import pytest
 from agrihil.config import load_vehicle
 from agrihil.drivers.canopen_motor import cia402, roboteq
 from agrihil.drivers.canopen_motor.options import ROBOTEQ_EDS, SERVO_EDS, SHIPPED_EDS_DIR, find_eds
+from agrihil.logging.bagio import iter_messages
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -40,10 +41,15 @@ def _run(repo: Path, *args: str, timeout: float = 120) -> subprocess.CompletedPr
 
 @pytest.mark.slow
 def test_demo_runs_from_a_copy_without_shared(tmp_path):
+    """...and, with no option, renders the camera at the perception resolution (issue 14: the
+    stereo pair's 640x400, not a fraction of it)."""
     repo = _copy_alone(tmp_path)
     r = _run(repo, "-m", "agrihil", "demo", "--duration", "1")
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     assert "not found" not in r.stderr
+    frames = [m.msg for m in iter_messages(repo / "runs" / "demo", ["/camera/rgbd/color",
+                                                                    "/camera/rgbd/depth"])]
+    assert frames and {(f.width, f.height) for f in frames} == {(640, 400)}
 
 
 def test_realdata_tests_skip_with_a_reason_without_shared(tmp_path):

@@ -105,11 +105,11 @@ def demo(
     out: Path = typer.Option(Path("runs/demo"), "--out", help="Output directory: run.mcap, "
                              "run.rrd, summary.json (replaced if it holds an earlier demo)"),
     view: bool = typer.Option(False, "--view", help="Also open a rerun viewer on the run."),
-    render_scale: float = typer.Option(0.1, "--render-scale", help="Camera render size as a "
-                                       "fraction of the configured resolution (speed vs "
-                                       "detail; `agrihil sim` renders the perception "
-                                       "resolution, 640x400, which is slower than real time "
-                                       "on a 2-core CPU)"),
+    render_scale: float | None = typer.Option(None, "--render-scale", help="Camera render "
+                                              "size as a fraction of the configured colour "
+                                              "resolution (default: the perception "
+                                              "resolution, the stereo pair's 640x400; 0.1 is "
+                                              "about twice as fast and coarse)"),
     camera_fps: float = typer.Option(5.0, "--camera-fps", help="Camera frame rate (the "
                                      "config's 30 fps costs six times the CPU; seed 003 "
                                      "steered on every third of its camera's ~10 clouds a "
