@@ -316,6 +316,49 @@ def test_counter_on_a_scripted_sequence_with_an_object_leaving_and_reentering(cr
     assert len(tr.counted()) == 3 and len(tr.finished) == 4
 
 
+def _bar(u0: int, v0: int, u1: int, v1: int, along_m: float) -> Detection:
+    vv, uu = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+    pix = np.sort((vv * K.width + uu).ravel()).astype(np.int64)
+    return Detection(Instance(pix, K.width, "plant", "crop"), 0, np.ones(len(pix)), 0.0, 100.0,
+                     np.zeros(3), np.eye(4), base_xyz=np.array([along_m, 0.0, 0.0]))
+
+
+def _merged_run(b_along_m: float) -> Tracker:
+    """Two plants of a row (A upright, B across below it, 12 cm apart unless told) with masks
+    of their own in frames 0 and 4 and one merged mask in frames 1–3, while a third plant C
+    enters the view inside B's radius; the camera stands still, five-frame skips' 3 matches."""
+    tr = Tracker(TrackerConfig("dynamic_radius_reprojection", min_matches=3), K, E)
+    for n in range(5):
+        a, b = _bar(50, 20, 59, 69, 0.30), _bar(40, 72, 79, 81, b_along_m)
+        if n in (0, 4):
+            dets = [a, b]
+        else:  # A's bar reaching down to B's, and B's: one mask
+            down = _bar(50, 20, 59, 71, 0.30)
+            merged = np.union1d(down.instance.pixels, b.instance.pixels)
+            dets = [replace(down, instance=replace(down.instance, pixels=merged))]
+        if n > 0:
+            dets.append(_bar(64, 86, 71, 93, 0.10))
+        tr.update(n, np.eye(4), dets)
+    tr.close()
+    return tr
+
+
+def test_a_plant_merged_into_its_neighbours_mask_for_some_frames_keeps_its_tracklet() -> None:
+    # the segmenter merges a plant with its neighbour in some frames (maize seed 12 plant 1008:
+    # a mask of its own every other frame); with five-frame skips its tracklet had 2 of the 3
+    # matches and took a new plant's mask inside its radius meanwhile. Now it is seen in the
+    # merge's first frame (then A's moved mask holds B's too) and keeps its own masks
+    tr = _merged_run(0.18)
+    counted = tr.counted()
+    assert len(counted) == 3
+    b = next(t for t in counted if t.detections[0].base_xyz[0] == 0.18)
+    assert [d.base_xyz[0] for d in b.detections] == [0.18, 0.18] and b.hidden == 1
+    c = next(t for t in counted if t.detections[0].base_xyz[0] == 0.10)
+    assert len(c.detections) == 4
+    # two pieces of one plant (4 cm apart along the row, splits.py's case) are not two plants
+    assert all(t.hidden == 0 for t in _merged_run(0.26).finished)
+
+
 def test_masks_touching_the_border_are_not_in_view() -> None:
     tr = Tracker(TrackerConfig(), K, E)
     assert tr.in_fov(_det(80, 60).instance)

@@ -13,7 +13,12 @@ Criteria:
   larger side of the tracklet mask's bounding box × ``radius_weight`` (1.0, the seed's best),
   the closest centre first;
 - either ``…_reprojection`` (§4.3.3, eqs. 7–8): the tracklet's last mask is first moved into
-  the current frame with the vehicle's motion and its depth.
+  the current frame with the vehicle's motion and its depth. Where a mask then holds two
+  plants' tracklets (the segmenter merged them in this frame), the one Φ pairs with it takes
+  it and the other is seen without a mask (:class:`_Merged`): a tracklet counts by its masks
+  and those frames. Not the seed's: with five-frame skips a plant merged with its neighbour
+  in one of its few frames missed the 3 matches, and its tracklet took a new plant's mask
+  within its radius meanwhile (maize seed 12, plants 1008 and 1012).
 
 Hand-written: Algorithm 1 is a dozen lines, and its greedy order and FOV rule are the seed's
 (a Hungarian assignment, ``scipy.optimize.linear_sum_assignment``, would be a different
@@ -73,6 +78,7 @@ class Tracklet:
     detections: list[Detection] = field(default_factory=list)
     # classes decided over the whole track (subclass.py), which override the masks' vote
     decided: dict[str, str] = field(default_factory=dict)
+    hidden: int = 0  # frames its plant was seen inside a neighbour's mask (_Merged)
 
     @property
     def last(self) -> Detection:
@@ -97,6 +103,10 @@ class TrackerConfig:
     min_matches: int = 10  # masks before a tracklet counts (3 with skips)
     radius_weight: float = 1.0
     fov_margin_px: int = 1  # a mask this close to the border is not fully visible
+    # reprojection: a mask holds a tracklet's plant when this share of the tracklet's moved
+    # mask lies inside it, and two plants when their moved masks overlap less (_Merged)
+    merged_share: float = 0.5
+    merged_apart_m: float = 0.08  # two plants of a row stand further apart (splits.py's along_m)
 
     def __post_init__(self) -> None:
         if self.criterion not in CRITERIA:
@@ -129,12 +139,17 @@ class Tracker:
         if motion_base is not None:
             world_base = motion_base
         if self.live:
-            pairs = self._greedy(self._scores(world_base, dets))
+            priors = self._priors(world_base)
+            merged = _Merged(self, priors, dets, world_base) if self.reproject else None
+            pairs, hidden = self._greedy(self._scores(priors, dets), merged)
             used = set()
             for ti, mi in pairs:
                 self.live[ti].detections.append(dets[mi])
                 self.live[ti].last_frame = frame
                 used.add(mi)
+            for ti in hidden:  # seen inside a neighbour's mask: its own last mask stays its prior
+                self.live[ti].hidden += 1
+                self.live[ti].last_frame = frame
             dets = [d for i, d in enumerate(dets) if i not in used]
         for d in dets:
             self.live.append(Tracklet(self._next_id, frame, [d]))
@@ -148,7 +163,7 @@ class Tracker:
         return [t for t in ended if self.counts(t)]
 
     def counts(self, t: Tracklet) -> bool:
-        return len(t.detections) >= self.cfg.min_matches
+        return len(t.detections) + t.hidden >= self.cfg.min_matches
 
     def counted(self) -> list[Tracklet]:
         return [t for t in self.finished + self.live if self.counts(t)]
@@ -193,7 +208,12 @@ class Tracker:
         ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
         return vv[ok].astype(np.int64) * W + uu[ok]  # row-major nonzero: sorted, unique
 
-    def _scores(self, world_base: np.ndarray, dets: list[Detection]) -> np.ndarray:
+    def _priors(self, world_base: np.ndarray) -> list[np.ndarray]:
+        """Every live tracklet's last mask in the current frame (:meth:`_prior`)."""
+        motions: dict[bytes, np.ndarray] = {}
+        return [self._prior(t, world_base, motions) for t in self.live]
+
+    def _scores(self, priors: list[np.ndarray], dets: list[Detection]) -> np.ndarray:
         """Score matrix (tracklets × masks), higher is better, -inf where Φ rejects the pair."""
         s = np.full((len(self.live), len(dets)), -np.inf)
         if not dets:
@@ -202,9 +222,7 @@ class Tracker:
         new = [d.instance.pixels for d in dets]
         centres = np.array([[np.mean(p % W), np.mean(p // W)] for p in new])
         boxes = np.array([d.instance.bbox() for d in dets])
-        motions: dict[bytes, np.ndarray] = {}
-        for ti, t in enumerate(self.live):
-            prior = self._prior(t, world_base, motions)
+        for ti, prior in enumerate(priors):
             if len(prior) == 0:
                 continue
             if self.iou:
@@ -226,16 +244,83 @@ class Tracker:
         return s
 
     @staticmethod
-    def _greedy(s: np.ndarray) -> list[tuple[int, int]]:
-        """Algorithm 1's while-loop: the best remaining pair, then both leave the pool."""
+    def _greedy(s: np.ndarray, merged: _Merged | None = None
+                ) -> tuple[list[tuple[int, int]], list[int]]:
+        """Algorithm 1's while-loop: the best remaining pair, then both leave the pool; and
+        with ``merged``, every tracklet whose plant the pair's mask also holds leaves it too
+        (returned second: seen, merged with the pair's plant)."""
         s = s.copy()
-        pairs = []
+        pairs: list[tuple[int, int]] = []
+        hidden: list[int] = []
         while s.size and np.isfinite(s).any():
-            ti, mi = np.unravel_index(int(np.argmax(s)), s.shape)
-            pairs.append((int(ti), int(mi)))
+            ti, mi = (int(i) for i in np.unravel_index(int(np.argmax(s)), s.shape))
+            pairs.append((ti, mi))
             s[ti, :] = -np.inf
             s[:, mi] = -np.inf
-        return pairs
+            for tj in merged.others(ti, mi) if merged else ():
+                if tj not in hidden and all(tj != t for t, _ in pairs):
+                    hidden.append(tj)
+                    s[tj, :] = -np.inf
+        return pairs, hidden
+
+
+class _Merged:
+    """Which tracklets a mask holds, with reprojection. The segmenter sometimes merges two
+    plants of a row into one mask for a frame: the density between their stems dips to the
+    stem test's line in one frame and not in the next (maize seed 12 plant 1008 has a mask of
+    its own in every other frame, and shares its neighbour's between). A mask holds a
+    tracklet's plant when most (``merged_share``) of the tracklet's moved mask lies inside it.
+    Once Φ pairs a tracklet with a mask, each other tracklet the mask holds whose moved mask
+    overlaps the pair's by less than that share and stands at least ``merged_apart_m`` from it
+    along the row (two plants, not two pieces of one, which splits.py joins) is seen in this
+    frame without a mask: it leaves the pool (no neighbour's mask within its radius), does not
+    end, and its own last mask stays its prior (the merged one would put it between the two
+    plants). Only a merge's first frame: after it the pair's moved mask is the merged one,
+    which holds the other's too.
+
+    The share is "most"; the 8 cm are splits.py's (the simulated rows' closest plants stand
+    8.4 cm apart). Chosen on the tuning seeds (maize 12, strawberry 13): a share of 0.3 and
+    0.5 gave maize 12 the same counts, 0.7 none of the gain; without the distance test two
+    leaves of one plant were seen as two plants (maize 12 skips 0.045 → 0.068)."""
+
+    def __init__(self, tracker: Tracker, priors: list[np.ndarray], dets: list[Detection],
+                 world_base: np.ndarray) -> None:
+        self.cfg, self.priors, self.dets = tracker.cfg, priors, dets
+        self.along = [_along(t.last, world_base) for t in tracker.live]
+        W = tracker.k.width
+        self.boxes = [(p % W, p // W) for p in priors]
+        self.inside: dict[tuple[int, int], bool] = {}
+
+    def holds(self, ti: int, mi: int) -> bool:
+        """Whether mask ``mi`` holds most of tracklet ``ti``'s moved mask."""
+        if (ti, mi) not in self.inside:
+            p, m = self.priors[ti], self.dets[mi].instance.pixels
+            self.inside[ti, mi] = len(p) > 0 and _common(m, p) >= self.cfg.merged_share * len(p)
+        return self.inside[ti, mi]
+
+    def others(self, ti: int, mi: int) -> list[int]:
+        """The tracklets besides ``ti`` whose plants mask ``mi`` holds too (class doc)."""
+        if not self.holds(ti, mi):
+            return []
+        u0, v0, u1, v1 = self.dets[mi].instance.bbox()
+        out = []
+        for tj, p in enumerate(self.priors):
+            if tj == ti or len(p) == 0 or \
+                    abs(self.along[tj] - self.along[ti]) < self.cfg.merged_apart_m:
+                continue
+            pu, pv = self.boxes[tj]
+            if pu.max() < u0 or pu.min() > u1 or pv.max() < v0 or pv.min() > v1:
+                continue
+            if self.holds(tj, mi) and _common(self.priors[ti], p) < \
+                    self.cfg.merged_share * min(len(p), len(self.priors[ti])):
+                out.append(tj)
+        return out
+
+
+def _along(d: Detection, world_base: np.ndarray) -> float:
+    """Where a mask's plant stands along the driving direction (base_link x) in the frame of
+    ``world_base`` (the odometry's, as reprojection moves masks)."""
+    return float((np.linalg.solve(world_base, d.moved_base) @ np.append(d.base_xyz, 1.0))[0])
 
 
 def _common(a: np.ndarray, b: np.ndarray) -> int:
