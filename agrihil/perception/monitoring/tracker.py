@@ -279,9 +279,13 @@ class _Merged:
     which holds the other's too.
 
     The share is "most"; the 8 cm are splits.py's (the simulated rows' closest plants stand
-    8.4 cm apart). Chosen on the tuning seeds (maize 12, strawberry 13): a share of 0.3 and
-    0.5 gave maize 12 the same counts, 0.7 none of the gain; without the distance test two
-    leaves of one plant were seen as two plants (maize 12 skips 0.045 → 0.068)."""
+    8.4 cm apart). Checked on the tuning seeds (maize 12, strawberry 13), five-frame skips of
+    maize 12: share 0.3 → 0.055, 0.5 → 0.045, 0.7 → 0.071 (no gain); no distance test → 0.055.
+    Of maize 12's such frames 22 of 26 are two plants (full rate), the rest two pieces of one
+    plant 10–14 cm apart; strawberry 13: 3 of 3. Held out, strawberry seed 7 got worse (skips
+    0.056 → 0.081): a leaf tip of plant 255, 10–13 % of its plant's area and 10–12 cm from
+    it, is seen as a plant of its own in 3 frames and counts. Nothing here tells it from a
+    small plant beside a large one (maize 12's smallest right case: 15 %)."""
 
     def __init__(self, tracker: Tracker, priors: list[np.ndarray], dets: list[Detection],
                  world_base: np.ndarray) -> None:
