@@ -290,9 +290,12 @@ class _Merged:
     def __init__(self, tracker: Tracker, priors: list[np.ndarray], dets: list[Detection],
                  world_base: np.ndarray) -> None:
         self.cfg, self.priors, self.dets = tracker.cfg, priors, dets
-        self.along = [_along(t.last, world_base) for t in tracker.live]
+        inv = np.linalg.inv(world_base)
+        self.along = np.array([_along(t.last, inv) for t in tracker.live])
         W = tracker.k.width
-        self.boxes = [(p % W, p // W) for p in priors]
+        # (u0, v0, u1, v1) of each moved mask; an empty one holds nothing (holds())
+        self.boxes = np.array([((p % W).min(), p[0] // W, (p % W).max(), p[-1] // W)
+                               if len(p) else (0, 0, -1, -1) for p in priors]).reshape(-1, 4)
         self.inside: dict[tuple[int, int], bool] = {}
 
     def holds(self, ti: int, mi: int) -> bool:
@@ -307,24 +310,21 @@ class _Merged:
         if not self.holds(ti, mi):
             return []
         u0, v0, u1, v1 = self.dets[mi].instance.bbox()
-        out = []
-        for tj, p in enumerate(self.priors):
-            if tj == ti or len(p) == 0 or \
-                    abs(self.along[tj] - self.along[ti]) < self.cfg.merged_apart_m:
-                continue
-            pu, pv = self.boxes[tj]
-            if pu.max() < u0 or pu.min() > u1 or pv.max() < v0 or pv.min() > v1:
-                continue
-            if self.holds(tj, mi) and _common(self.priors[ti], p) < \
-                    self.cfg.merged_share * min(len(p), len(self.priors[ti])):
-                out.append(tj)
-        return out
+        b = self.boxes
+        near = (np.abs(self.along - self.along[ti]) >= self.cfg.merged_apart_m) & \
+            (b[:, 0] <= u1) & (b[:, 2] >= u0) & (b[:, 1] <= v1) & (b[:, 3] >= v0)
+        near[ti] = False
+        p = self.priors[ti]
+        return [int(tj) for tj in np.flatnonzero(near) if self.holds(int(tj), mi) and
+                _common(p, self.priors[tj]) < self.cfg.merged_share * min(len(p),
+                                                                          len(self.priors[tj]))]
 
 
-def _along(d: Detection, world_base: np.ndarray) -> float:
-    """Where a mask's plant stands along the driving direction (base_link x) in the frame of
-    ``world_base`` (the odometry's, as reprojection moves masks)."""
-    return float((np.linalg.solve(world_base, d.moved_base) @ np.append(d.base_xyz, 1.0))[0])
+def _along(d: Detection, base_world: np.ndarray) -> float:
+    """Where a mask's plant stands along the driving direction (base_link x) in the current
+    frame's base_link (``base_world``: its inverse pose in the odometry's frame, in which
+    reprojection moves masks)."""
+    return float(base_world[0] @ (d.moved_base @ np.append(d.base_xyz, 1.0)))
 
 
 def _common(a: np.ndarray, b: np.ndarray) -> int:
