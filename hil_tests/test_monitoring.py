@@ -17,7 +17,7 @@ from agrihil.perception.monitoring.measure import FilterConfig, frame_detections
 from agrihil.perception.monitoring.segmenter import (ClassicalConfig, ClassicalSegmenter, Instance,
                                                      stem_basins, stems_on_ground)
 from agrihil.perception.monitoring.tracker import (CRITERIA, Detection, Tracker, TrackerConfig,
-                                                   in_view)
+                                                   Tracklet, in_view)
 from hil_tests.monitoring_scene import (CROP_RGB, K, MOUNT, WEED_RGB, Disc, Stalk, base_pose,
                                        render, scene)
 
@@ -343,18 +343,21 @@ def _merged_run(b_along_m: float) -> Tracker:
     return tr
 
 
-def test_a_plant_merged_into_its_neighbours_mask_for_some_frames_keeps_its_tracklet() -> None:
-    # the segmenter merges a plant with its neighbour in some frames (maize seed 12 plant 1008:
-    # a mask of its own every other frame); with five-frame skips its tracklet had 2 of the 3
-    # matches and took a new plant's mask inside its radius meanwhile. Now it is seen in the
-    # merge's first frame (then A's moved mask holds B's too) and keeps its own masks
+def _along_of(t: Tracklet) -> list[float]:
+    return [float(d.base_xyz[0]) for d in t.detections]
+
+
+def test_a_plant_merged_into_its_neighbours_mask_takes_no_new_plants_mask() -> None:
+    # the segmenter merges a plant with its neighbour in some frames (maize seed 12 plant
+    # 1012); its tracklet took a new plant's mask inside its radius meanwhile, and the new
+    # plant had no tracklet of its own. Now B is seen in the merge's first frame (then A's
+    # moved mask holds B's too) and keeps its own masks; C gets its tracklet
     tr = _merged_run(0.18)
-    counted = tr.counted()
-    assert len(counted) == 3
-    b = next(t for t in counted if t.detections[0].base_xyz[0] == 0.18)
-    assert [d.base_xyz[0] for d in b.detections] == [0.18, 0.18] and b.hidden == 1
-    c = next(t for t in counted if t.detections[0].base_xyz[0] == 0.10)
-    assert len(c.detections) == 4
+    lives = sorted(_along_of(t) for t in tr.finished)
+    assert lives == [[0.1] * 4, [0.18, 0.18], [0.3] * 5]
+    b = next(t for t in tr.finished if t.detections[0].base_xyz[0] == 0.18)
+    assert b.hidden == 1 and not tr.counts(b)  # 2 masks of the 3 skips ask for
+    assert Tracker(replace(tr.cfg, merged_counts=True), K, E).counts(b)
     # two pieces of one plant (4 cm apart along the row, splits.py's case) are not two plants
     assert all(t.hidden == 0 for t in _merged_run(0.26).finished)
 

@@ -15,10 +15,9 @@ Criteria:
 - either ``…_reprojection`` (§4.3.3, eqs. 7–8): the tracklet's last mask is first moved into
   the current frame with the vehicle's motion and its depth. Where a mask then holds two
   plants' tracklets (the segmenter merged them in this frame), the one Φ pairs with it takes
-  it and the other is seen without a mask (:class:`_Merged`): a tracklet counts by its masks
-  and those frames. Not the seed's: with five-frame skips a plant merged with its neighbour
-  in one of its few frames missed the 3 matches, and its tracklet took a new plant's mask
-  within its radius meanwhile (maize seed 12, plants 1008 and 1012).
+  it and the other is seen without a mask (:class:`_Merged`): it takes no other mask. Not
+  the seed's: with five-frame skips the tracklet of a plant merged into its neighbour's mask
+  took a new plant's mask within its radius meanwhile (maize seed 12, plant 1012).
 
 Hand-written: Algorithm 1 is a dozen lines, and its greedy order and FOV rule are the seed's
 (a Hungarian assignment, ``scipy.optimize.linear_sum_assignment``, would be a different
@@ -107,6 +106,7 @@ class TrackerConfig:
     # mask lies inside it, and two plants when their moved masks overlap less (_Merged)
     merged_share: float = 0.5
     merged_apart_m: float = 0.08  # two plants of a row stand further apart (splits.py's along_m)
+    merged_counts: bool = False  # a frame seen in a merged mask counts as a match (_Merged)
 
     def __post_init__(self) -> None:
         if self.criterion not in CRITERIA:
@@ -163,7 +163,8 @@ class Tracker:
         return [t for t in ended if self.counts(t)]
 
     def counts(self, t: Tracklet) -> bool:
-        return len(t.detections) + t.hidden >= self.cfg.min_matches
+        seen = t.hidden if self.cfg.merged_counts else 0
+        return len(t.detections) + seen >= self.cfg.min_matches
 
     def counted(self) -> list[Tracklet]:
         return [t for t in self.finished + self.live if self.counts(t)]
@@ -278,14 +279,18 @@ class _Merged:
     plants). Only a merge's first frame: after it the pair's moved mask is the merged one,
     which holds the other's too.
 
+    Those frames do not count toward ``min_matches`` unless ``merged_counts``.
+
     The share is "most"; the 8 cm are splits.py's (the simulated rows' closest plants stand
-    8.4 cm apart). Checked on the tuning seeds (maize 12, strawberry 13), five-frame skips of
-    maize 12: share 0.3 → 0.055, 0.5 → 0.045, 0.7 → 0.071 (no gain); no distance test → 0.055.
-    Of maize 12's such frames 22 of 26 are two plants (full rate), the rest two pieces of one
-    plant 10–14 cm apart; strawberry 13: 3 of 3. Held out, strawberry seed 7 got worse (skips
-    0.056 → 0.081): a leaf tip of plant 255, 10–13 % of its plant's area and 10–12 cm from
-    it, is seen as a plant of its own in 3 frames and counts. Nothing here tells it from a
-    small plant beside a large one (maize 12's smallest right case: 15 %)."""
+    8.4 cm apart). On the tuning seeds (maize 12, strawberry 13) maize 12's five-frame skips
+    go 0.071 → 0.058 (plant 1012 counted; strawberry 13 unchanged), with ``merged_counts``
+    0.045 (plant 1008 too: a mask of its own in 2 of its 5 skip frames). Of maize 12's such
+    frames 22 of 26 are two plants (full rate), the rest two pieces of one plant 10–14 cm
+    apart; strawberry 13: 3 of 3. Held out, strawberry seed 7 with ``merged_counts`` got
+    worse (skips 0.056 → 0.081): a leaf tip of plant 255, 10–13 % of its plant's area and
+    10–12 cm from it, seen as a plant in 3 frames, counts; nothing here tells it from a small
+    plant beside a large one (maize 12's smallest right case: 15 %). So ``merged_counts`` is
+    off: a choice seed 7 made, though no value was chosen on it."""
 
     def __init__(self, tracker: Tracker, priors: list[np.ndarray], dets: list[Detection],
                  world_base: np.ndarray) -> None:
