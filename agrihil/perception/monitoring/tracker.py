@@ -283,8 +283,9 @@ class _Merged:
 
     The share is "most"; the 8 cm are splits.py's (the simulated rows' closest plants stand
     8.4 cm apart). On the tuning seeds (maize 12, strawberry 13) maize 12's five-frame skips
-    go 0.071 → 0.058 (plant 1012 counted; strawberry 13 unchanged), with ``merged_counts``
-    0.045 (plant 1008 too: a mask of its own in 2 of its 5 skip frames). Of maize 12's such
+    go 0.071 → 0.058 (plant 1012 counted; strawberry 13 unchanged); a share of 0.3: 0.068,
+    0.7: 0.071; without the distance test 0.058 too. With ``merged_counts`` 0.045 (plant
+    1008 too: a mask of its own in 2 of its 5 skip frames). Of maize 12's such
     frames 22 of 26 are two plants (full rate), the rest two pieces of one plant 10–14 cm
     apart; strawberry 13: 3 of 3. Held out, strawberry seed 7 with ``merged_counts`` got
     worse (skips 0.056 → 0.081): a leaf tip of plant 255, 10–13 % of its plant's area and
