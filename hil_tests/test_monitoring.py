@@ -17,7 +17,7 @@ from agrihil.perception.monitoring.measure import FilterConfig, frame_detections
 from agrihil.perception.monitoring.segmenter import (ClassicalConfig, ClassicalSegmenter, Instance,
                                                      stem_basins, stems_on_ground)
 from agrihil.perception.monitoring.tracker import (CRITERIA, Detection, Tracker, TrackerConfig,
-                                                   in_view)
+                                                   Tracklet, in_view)
 from hil_tests.monitoring_scene import (CROP_RGB, K, MOUNT, WEED_RGB, Disc, Stalk, base_pose,
                                        render, scene)
 
@@ -314,6 +314,52 @@ def test_counter_on_a_scripted_sequence_with_an_object_leaving_and_reentering(cr
     lengths = sorted(len(t.detections) for t in ended)
     assert lengths == [12, 12, 18]
     assert len(tr.counted()) == 3 and len(tr.finished) == 4
+
+
+def _bar(u0: int, v0: int, u1: int, v1: int, along_m: float) -> Detection:
+    vv, uu = np.mgrid[v0:v1 + 1, u0:u1 + 1]
+    pix = np.sort((vv * K.width + uu).ravel()).astype(np.int64)
+    return Detection(Instance(pix, K.width, "plant", "crop"), 0, np.ones(len(pix)), 0.0, 100.0,
+                     np.zeros(3), np.eye(4), base_xyz=np.array([along_m, 0.0, 0.0]))
+
+
+def _merged_run(b_along_m: float) -> Tracker:
+    """Two plants of a row (A upright, B across below it, 12 cm apart unless told) with masks
+    of their own in frames 0 and 4 and one merged mask in frames 1–3, while a third plant C
+    enters the view inside B's radius; the camera stands still, five-frame skips' 3 matches."""
+    tr = Tracker(TrackerConfig("dynamic_radius_reprojection", min_matches=3), K, E)
+    for n in range(5):
+        a, b = _bar(50, 20, 59, 69, 0.30), _bar(40, 72, 79, 81, b_along_m)
+        if n in (0, 4):
+            dets = [a, b]
+        else:  # A's bar reaching down to B's, and B's: one mask
+            down = _bar(50, 20, 59, 71, 0.30)
+            merged = np.union1d(down.instance.pixels, b.instance.pixels)
+            dets = [replace(down, instance=replace(down.instance, pixels=merged))]
+        if n > 0:
+            dets.append(_bar(64, 86, 71, 93, 0.10))
+        tr.update(n, np.eye(4), dets)
+    tr.close()
+    return tr
+
+
+def _along_of(t: Tracklet) -> list[float]:
+    return [float(d.base_xyz[0]) for d in t.detections]
+
+
+def test_a_plant_merged_into_its_neighbours_mask_takes_no_new_plants_mask() -> None:
+    # the segmenter merges a plant with its neighbour in some frames (maize seed 12 plant
+    # 1012); its tracklet took a new plant's mask inside its radius meanwhile, and the new
+    # plant had no tracklet of its own. Now B is seen in the merge's first frame (then A's
+    # moved mask holds B's too) and keeps its own masks; C gets its tracklet
+    tr = _merged_run(0.18)
+    lives = sorted(_along_of(t) for t in tr.finished)
+    assert lives == [[0.1] * 4, [0.18, 0.18], [0.3] * 5]
+    b = next(t for t in tr.finished if t.detections[0].base_xyz[0] == 0.18)
+    assert b.hidden == 1 and not tr.counts(b)  # 2 masks of the 3 skips ask for
+    assert Tracker(replace(tr.cfg, merged_counts=True), K, E).counts(b)
+    # two pieces of one plant (4 cm apart along the row, splits.py's case) are not two plants
+    assert all(t.hidden == 0 for t in _merged_run(0.26).finished)
 
 
 def test_masks_touching_the_border_are_not_in_view() -> None:

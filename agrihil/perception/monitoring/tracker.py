@@ -13,7 +13,11 @@ Criteria:
   larger side of the tracklet mask's bounding box × ``radius_weight`` (1.0, the seed's best),
   the closest centre first;
 - either ``…_reprojection`` (§4.3.3, eqs. 7–8): the tracklet's last mask is first moved into
-  the current frame with the vehicle's motion and its depth.
+  the current frame with the vehicle's motion and its depth. Where a mask then holds two
+  plants' tracklets (the segmenter merged them in this frame), the one Φ pairs with it takes
+  it and the other is seen without a mask (:class:`_Merged`): it takes no other mask. Not
+  the seed's: with five-frame skips the tracklet of a plant merged into its neighbour's mask
+  took a new plant's mask within its radius meanwhile (maize seed 12, plant 1012).
 
 Hand-written: Algorithm 1 is a dozen lines, and its greedy order and FOV rule are the seed's
 (a Hungarian assignment, ``scipy.optimize.linear_sum_assignment``, would be a different
@@ -73,6 +77,7 @@ class Tracklet:
     detections: list[Detection] = field(default_factory=list)
     # classes decided over the whole track (subclass.py), which override the masks' vote
     decided: dict[str, str] = field(default_factory=dict)
+    hidden: int = 0  # frames its plant was seen inside a neighbour's mask (_Merged)
 
     @property
     def last(self) -> Detection:
@@ -97,6 +102,11 @@ class TrackerConfig:
     min_matches: int = 10  # masks before a tracklet counts (3 with skips)
     radius_weight: float = 1.0
     fov_margin_px: int = 1  # a mask this close to the border is not fully visible
+    # reprojection: a mask holds a tracklet's plant when this share of the tracklet's moved
+    # mask lies inside it, and two plants when their moved masks overlap less (_Merged)
+    merged_share: float = 0.5
+    merged_apart_m: float = 0.08  # two plants of a row stand further apart (splits.py's along_m)
+    merged_counts: bool = False  # a frame seen in a merged mask counts as a match (_Merged)
 
     def __post_init__(self) -> None:
         if self.criterion not in CRITERIA:
@@ -129,12 +139,17 @@ class Tracker:
         if motion_base is not None:
             world_base = motion_base
         if self.live:
-            pairs = self._greedy(self._scores(world_base, dets))
+            priors = self._priors(world_base)
+            merged = _Merged(self, priors, dets, world_base) if self.reproject else None
+            pairs, hidden = self._greedy(self._scores(priors, dets), merged)
             used = set()
             for ti, mi in pairs:
                 self.live[ti].detections.append(dets[mi])
                 self.live[ti].last_frame = frame
                 used.add(mi)
+            for ti in hidden:  # seen inside a neighbour's mask: its own last mask stays its prior
+                self.live[ti].hidden += 1
+                self.live[ti].last_frame = frame
             dets = [d for i, d in enumerate(dets) if i not in used]
         for d in dets:
             self.live.append(Tracklet(self._next_id, frame, [d]))
@@ -148,7 +163,8 @@ class Tracker:
         return [t for t in ended if self.counts(t)]
 
     def counts(self, t: Tracklet) -> bool:
-        return len(t.detections) >= self.cfg.min_matches
+        seen = t.hidden if self.cfg.merged_counts else 0
+        return len(t.detections) + seen >= self.cfg.min_matches
 
     def counted(self) -> list[Tracklet]:
         return [t for t in self.finished + self.live if self.counts(t)]
@@ -193,7 +209,12 @@ class Tracker:
         ok = (uu >= 0) & (uu < W) & (vv >= 0) & (vv < H)
         return vv[ok].astype(np.int64) * W + uu[ok]  # row-major nonzero: sorted, unique
 
-    def _scores(self, world_base: np.ndarray, dets: list[Detection]) -> np.ndarray:
+    def _priors(self, world_base: np.ndarray) -> list[np.ndarray]:
+        """Every live tracklet's last mask in the current frame (:meth:`_prior`)."""
+        motions: dict[bytes, np.ndarray] = {}
+        return [self._prior(t, world_base, motions) for t in self.live]
+
+    def _scores(self, priors: list[np.ndarray], dets: list[Detection]) -> np.ndarray:
         """Score matrix (tracklets × masks), higher is better, -inf where Φ rejects the pair."""
         s = np.full((len(self.live), len(dets)), -np.inf)
         if not dets:
@@ -202,9 +223,7 @@ class Tracker:
         new = [d.instance.pixels for d in dets]
         centres = np.array([[np.mean(p % W), np.mean(p // W)] for p in new])
         boxes = np.array([d.instance.bbox() for d in dets])
-        motions: dict[bytes, np.ndarray] = {}
-        for ti, t in enumerate(self.live):
-            prior = self._prior(t, world_base, motions)
+        for ti, prior in enumerate(priors):
             if len(prior) == 0:
                 continue
             if self.iou:
@@ -226,16 +245,92 @@ class Tracker:
         return s
 
     @staticmethod
-    def _greedy(s: np.ndarray) -> list[tuple[int, int]]:
-        """Algorithm 1's while-loop: the best remaining pair, then both leave the pool."""
+    def _greedy(s: np.ndarray, merged: _Merged | None = None
+                ) -> tuple[list[tuple[int, int]], list[int]]:
+        """Algorithm 1's while-loop: the best remaining pair, then both leave the pool; and
+        with ``merged``, every tracklet whose plant the pair's mask also holds leaves it too
+        (returned second: seen, merged with the pair's plant)."""
         s = s.copy()
-        pairs = []
+        pairs: list[tuple[int, int]] = []
+        hidden: list[int] = []
         while s.size and np.isfinite(s).any():
-            ti, mi = np.unravel_index(int(np.argmax(s)), s.shape)
-            pairs.append((int(ti), int(mi)))
+            ti, mi = (int(i) for i in np.unravel_index(int(np.argmax(s)), s.shape))
+            pairs.append((ti, mi))
             s[ti, :] = -np.inf
             s[:, mi] = -np.inf
-        return pairs
+            for tj in merged.others(ti, mi) if merged else ():
+                if tj not in hidden and all(tj != t for t, _ in pairs):
+                    hidden.append(tj)
+                    s[tj, :] = -np.inf
+        return pairs, hidden
+
+
+class _Merged:
+    """Which tracklets a mask holds, with reprojection. The segmenter sometimes merges two
+    plants of a row into one mask for a frame: the density between their stems dips to the
+    stem test's line in one frame and not in the next (maize seed 12 plant 1008 has a mask of
+    its own in every other frame, and shares its neighbour's between). A mask holds a
+    tracklet's plant when most (``merged_share``) of the tracklet's moved mask lies inside it.
+    Once Φ pairs a tracklet with a mask, each other tracklet the mask holds whose moved mask
+    overlaps the pair's by less than that share and stands at least ``merged_apart_m`` from it
+    along the row (two plants, not two pieces of one, which splits.py joins) is seen in this
+    frame without a mask: it leaves the pool (no neighbour's mask within its radius), does not
+    end, and its own last mask stays its prior (the merged one would put it between the two
+    plants). Only a merge's first frame: after it the pair's moved mask is the merged one,
+    which holds the other's too.
+
+    Those frames do not count toward ``min_matches`` unless ``merged_counts``.
+
+    The share is "most"; the 8 cm are splits.py's (the simulated rows' closest plants stand
+    8.4 cm apart). On the tuning seeds (maize 12, strawberry 13) maize 12's five-frame skips
+    go 0.071 → 0.058 (plant 1012 counted; strawberry 13 unchanged); a share of 0.3: 0.068,
+    0.7: 0.071; without the distance test 0.058 too. With ``merged_counts`` 0.045 (plant
+    1008 too: a mask of its own in 2 of its 5 skip frames). Of maize 12's such
+    frames 22 of 26 are two plants (full rate), the rest two pieces of one plant 10–14 cm
+    apart; strawberry 13: 3 of 3. Held out, strawberry seed 7 with ``merged_counts`` got
+    worse (skips 0.056 → 0.081): a leaf tip of plant 255, 10–13 % of its plant's area and
+    10–12 cm from it, seen as a plant in 3 frames, counts; nothing here tells it from a small
+    plant beside a large one (maize 12's smallest right case: 15 %). So ``merged_counts`` is
+    off: a choice seed 7 made, though no value was chosen on it."""
+
+    def __init__(self, tracker: Tracker, priors: list[np.ndarray], dets: list[Detection],
+                 world_base: np.ndarray) -> None:
+        self.cfg, self.priors, self.dets = tracker.cfg, priors, dets
+        inv = np.linalg.inv(world_base)
+        self.along = np.array([_along(t.last, inv) for t in tracker.live])
+        W = tracker.k.width
+        # (u0, v0, u1, v1) of each moved mask; an empty one holds nothing (holds())
+        self.boxes = np.array([((p % W).min(), p[0] // W, (p % W).max(), p[-1] // W)
+                               if len(p) else (0, 0, -1, -1) for p in priors]).reshape(-1, 4)
+        self.inside: dict[tuple[int, int], bool] = {}
+
+    def holds(self, ti: int, mi: int) -> bool:
+        """Whether mask ``mi`` holds most of tracklet ``ti``'s moved mask."""
+        if (ti, mi) not in self.inside:
+            p, m = self.priors[ti], self.dets[mi].instance.pixels
+            self.inside[ti, mi] = len(p) > 0 and _common(m, p) >= self.cfg.merged_share * len(p)
+        return self.inside[ti, mi]
+
+    def others(self, ti: int, mi: int) -> list[int]:
+        """The tracklets besides ``ti`` whose plants mask ``mi`` holds too (class doc)."""
+        if not self.holds(ti, mi):
+            return []
+        u0, v0, u1, v1 = self.dets[mi].instance.bbox()
+        b = self.boxes
+        near = (np.abs(self.along - self.along[ti]) >= self.cfg.merged_apart_m) & \
+            (b[:, 0] <= u1) & (b[:, 2] >= u0) & (b[:, 1] <= v1) & (b[:, 3] >= v0)
+        near[ti] = False
+        p = self.priors[ti]
+        return [int(tj) for tj in np.flatnonzero(near) if self.holds(int(tj), mi) and
+                _common(p, self.priors[tj]) < self.cfg.merged_share * min(len(p),
+                                                                          len(self.priors[tj]))]
+
+
+def _along(d: Detection, base_world: np.ndarray) -> float:
+    """Where a mask's plant stands along the driving direction (base_link x) in the current
+    frame's base_link (``base_world``: its inverse pose in the odometry's frame, in which
+    reprojection moves masks)."""
+    return float(base_world[0] @ (d.moved_base @ np.append(d.base_xyz, 1.0)))
 
 
 def _common(a: np.ndarray, b: np.ndarray) -> int:
