@@ -224,3 +224,49 @@ def test_a_warm_start_chain_keeps_every_command_that_rebuilds_it():
     old = {"command": "train D --init C.pt", "init_command": "train C --init B.pt"}
     assert rebuild_chain(old, "train E")[-3:] == ["train C --init B.pt",
                                                    "train D --init C.pt", "train E"]
+
+
+def test_a_thickened_label_widens_the_line_and_keeps_the_ignored_pixels():
+    from agrihil.perception.rows_camera.rowdata import thicken
+
+    lab = np.zeros((20, 30), np.uint8)
+    lab[:, 10] = 1  # a 1-px row
+    lab[:5] = IGNORE
+    out = thicken(lab, 3)
+    assert out[10].tolist().count(1) == 3 and out[10, 9] == out[10, 11] == 1
+    assert (out[:5] == IGNORE).all()  # an ignored pixel stays ignored beside a line
+    assert out[10, 13] == 0 and (thicken(lab, 1) == lab).all()
+
+
+def test_the_trainer_fits_the_thickened_label_with_the_weighted_loss(tmp_path: Path,
+                                                                      monkeypatch):
+    import agrihil.perception.rows_camera.train as tr
+
+    seen = []
+
+    def spy(logits, target, ce_weight=0.5, ignore=255, pos_weight=1.0):
+        seen.append(((target == 1).float().mean().item(), ce_weight, pos_weight))
+        return row_loss(logits, target, ce_weight, ignore, pos_weight)
+
+    monkeypatch.setattr(tr, "row_loss", spy)
+    s = _tiny_sample()  # 3-px lines
+    for px in (0, 7):
+        train([s], TrainConfig(epochs=1, batch=1, model=TINY, label_px=px, ce_weight=1.0,
+                               pos_weight=4.0), tmp_path / str(px), resume=False)
+    (thin, ce, pw), (thick, _, _) = seen
+    assert (ce, pw) == (1.0, 4.0)
+    assert thick > 1.8 * thin  # 3 px → 7 px (a crop-and-resize keeps the ratio)
+
+
+def test_the_centre_line_class_weight_scales_its_cross_entropy():
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    logits = torch.randn(1, 2, 8, 8)
+    t = torch.zeros(1, 8, 8, dtype=torch.long)
+    t[0, :, 3] = 1
+    dice = row_loss(logits, t, ce_weight=0.0).item()
+    ce = F.cross_entropy(logits, t, weight=torch.tensor([1.0, 5.0])).item()
+    assert row_loss(logits, t, 1.0, pos_weight=5.0).item() == pytest.approx(dice + ce, rel=1e-5)
+    assert row_loss(logits, t, 1.0, pos_weight=5.0).item() != pytest.approx(
+        row_loss(logits, t, 1.0).item(), rel=1e-3)

@@ -119,7 +119,11 @@ def _card(chain: list[str], n_train: dict, n_held: dict, cfg, hist: dict, held: 
         f"- epochs {hist['epochs_done']} of {cfg.epochs} ({hist['minutes']:.1f} min, 1 thread), "
         f"batch {cfg.batch}, AdamW lr {cfg.lr} one-cycle, weight decay {cfg.weight_decay}, "
         f"seed {cfg.seed}",
-        "- loss: dice (centre line) + 0.5 × cross-entropy (seed 000 §3.1)",
+        f"- loss: dice (centre line) + {cfg.ce_weight} × cross-entropy (seed 000 §3.1), "
+        f"centre-line class weight {cfg.pos_weight} in the cross-entropy",
+        "- target: centre lines as drawn (Data)" if cfg.label_px <= 1 else
+        f"- target: centre lines widened to {cfg.label_px} px at the input size "
+        "(`rowdata.thicken`)",
         f"- augmentations: horizontal flip, random crop-and-resize {cfg.crop_min:.0%}–100 %, "
         "colour jitter (brightness ±30 %, contrast ±30 %, saturation ±40 %, hue ±8°)",
         "- oversampled per epoch: " + (", ".join(f"{k} ×{v}" for k, v in cfg.oversample.items())
@@ -174,6 +178,15 @@ def row_seg(
                                          "both CRDLD sets); repeatable"),
     crop_min: float = typer.Option(0.8, "--crop-min", help="Smallest crop side of the "
                                    "crop-and-resize augmentation (a zoom), 0-1"),
+    aspp_channels: int = typer.Option(64, "--aspp-channels", help="ASPP (and its projection's) "
+                                      "channels"),
+    label_px: int = typer.Option(0, "--label-px", help="Train on centre lines widened to this "
+                                 "many pixels at the input size (0: as drawn, ~2-3 px at 160 "
+                                 "wide)"),
+    ce_weight: float = typer.Option(0.5, "--ce-weight", help="Cross-entropy's weight beside "
+                                    "the dice loss"),
+    pos_weight: float = typer.Option(1.0, "--pos-weight", help="Centre-line class weight in "
+                                     "the cross-entropy"),
 ) -> None:
     """Train the deeplab row segmenter; progress bar, resumable, seeded; writes OUT + card."""
     from collections import Counter
@@ -206,11 +219,15 @@ def row_seg(
                         "expected 16 or 8, and 4 or 2")
     if not 0.1 <= crop_min <= 1.0:
         raise UserError(f"--crop-min {crop_min}: expected a fraction in 0.1-1")
+    if aspp_channels < 8 or not 0 <= label_px <= 15 or ce_weight < 0 or pos_weight <= 0:
+        raise UserError(f"--aspp-channels {aspp_channels} --label-px {label_px} --ce-weight "
+                        f"{ce_weight} --pos-weight {pos_weight}: expected >= 8, 0-15, >= 0, > 0")
     cfg = TrainConfig(epochs=epochs, batch=batch, lr=lr, seed=seed, max_minutes=max_minutes,
                       model=DeepLabConfig(width=width, input_w=w, input_h=h,
+                                        aspp_channels=aspp_channels,
                                         output_stride=output_stride, skip_stride=skip_stride),
-                      init=init,
-                      oversample=over, crop_min=crop_min)
+                      init=init, oversample=over, crop_min=crop_min, label_px=label_px,
+                      ce_weight=ce_weight, pos_weight=pos_weight)
     samples = _real(data, (w, h), False, limit, dataset) + (_simulated(sim_frames, (w, h))
                                                     if sim_frames > 0 else [])
     held = _real(data, (w, h), True, limit)

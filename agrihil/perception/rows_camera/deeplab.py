@@ -161,15 +161,19 @@ class DeepLabV3Plus(nn.Module):
 
 
 def row_loss(logits: torch.Tensor, target: torch.Tensor, ce_weight: float = 0.5,
-             ignore: int = 255) -> torch.Tensor:
+             ignore: int = 255, pos_weight: float = 1.0) -> torch.Tensor:
     """Seed 000 §3.1: dice loss on the centre-line class (main) + cross-entropy (auxiliary).
-    ``target`` (N, H, W) holds 0, 1 or ``ignore`` (pixels no label speaks for)."""
+    ``target`` (N, H, W) holds 0, 1 or ``ignore`` (pixels no label speaks for).
+    ``pos_weight``: the centre-line class's weight in the cross-entropy (1: unweighted; the
+    line is ~2 % of the pixels, so plain cross-entropy mostly rewards background)."""
     valid = (target != ignore).float()
     p = logits.softmax(1)[:, 1] * valid
     t = (target == 1).float()
     inter = (p * t).sum((1, 2))
     dice = 1.0 - (2.0 * inter + 1.0) / (p.sum((1, 2)) + t.sum((1, 2)) + 1.0)
-    return dice.mean() + ce_weight * F.cross_entropy(logits, target.long(), ignore_index=ignore)
+    w = None if pos_weight == 1.0 else torch.tensor([1.0, pos_weight], device=logits.device)
+    return dice.mean() + ce_weight * F.cross_entropy(logits, target.long(), weight=w,
+                                                     ignore_index=ignore)
 
 
 def normalise(rgb: np.ndarray) -> torch.Tensor:

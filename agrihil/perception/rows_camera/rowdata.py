@@ -91,6 +91,21 @@ def label_mask(item: LabelledImage, width: int, height: int) -> np.ndarray:
     return (f > 0.2).astype(np.uint8)
 
 
+def thicken(label: np.ndarray, px: int) -> np.ndarray:
+    """``label`` with its centre lines widened to about ``px`` pixels (a ``px`` × ``px``
+    dilation of the line class; ``IGNORE`` stays ignored). ``px`` ≤ 1: unchanged. A wider
+    target is easier for a stride-4 decoder to hit; the line stage takes one mean x per image
+    row and fragment, so a band fits the same line as its centre as long as neighbouring
+    rows stay apart (label masks through the line stage: CRDLD 98.3 % at 1, 98.1 % at 3,
+    95.0 % at 5 px on 160 × 128, all images)."""
+    if px <= 1:
+        return label
+    line = cv2.dilate((label == 1).astype(np.uint8), np.ones((px, px), np.uint8)) > 0
+    out = label.copy()
+    out[line & (label != IGNORE)] = 1
+    return out
+
+
 def read_rgb(path: Path) -> np.ndarray | None:
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     return None if bgr is None else cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)

@@ -25,7 +25,7 @@ import torch
 
 from agrihil.perception.rows_camera.deeplab import (DeepLabConfig, DeepLabV3Plus, load_model,
                                                     normalise, row_loss, save_checkpoint)
-from agrihil.perception.rows_camera.rowdata import IGNORE
+from agrihil.perception.rows_camera.rowdata import IGNORE, thicken
 
 
 @dataclass
@@ -44,6 +44,9 @@ class TrainConfig:
     # -> times each of its images is drawn per epoch; datasets not named are drawn once
     oversample: dict[str, int] = field(default_factory=dict)
     crop_min: float = 0.8  # smallest crop side (fraction) of the crop-and-resize
+    label_px: int = 0  # centre lines widened to this many pixels (rowdata.thicken); 0: as drawn
+    ce_weight: float = 0.5  # cross-entropy's weight beside dice (seed 000 §3.1: auxiliary)
+    pos_weight: float = 1.0  # the centre-line class's weight in the cross-entropy
 
 
 @dataclass
@@ -149,6 +152,8 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=cfg.epochs * steps,
                                                 pct_start=0.1)
     rng = np.random.default_rng(cfg.seed)
+    if cfg.label_px > 1:
+        samples = [Sample(s.name, s.rgb, thicken(s.label, cfg.label_px)) for s in samples]
     hist: dict = {"epochs_done": 0, "loss": [], "minutes": 0.0}
     last = work / "last.pt"
     if resume and last.exists():
@@ -171,7 +176,7 @@ def _train(samples: Sequence[Sample], cfg: TrainConfig, work: Path, resume: bool
                      for i in order[b * cfg.batch:(b + 1) * cfg.batch]]
             x = normalise(np.stack([r for r, _ in batch]))
             y = torch.from_numpy(np.stack([lab for _, lab in batch]).astype(np.int64))
-            loss = row_loss(model(x), y)
+            loss = row_loss(model(x), y, cfg.ce_weight, pos_weight=cfg.pos_weight)
             opt.zero_grad()
             loss.backward()
             opt.step()
