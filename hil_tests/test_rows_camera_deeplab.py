@@ -270,3 +270,25 @@ def test_the_centre_line_class_weight_scales_its_cross_entropy():
     assert row_loss(logits, t, 1.0, pos_weight=5.0).item() == pytest.approx(dice + ce, rel=1e-5)
     assert row_loss(logits, t, 1.0, pos_weight=5.0).item() != pytest.approx(
         row_loss(logits, t, 1.0).item(), rel=1e-3)
+
+
+def test_the_train_command_builds_the_asked_aspp_and_writes_the_target_and_loss_on_the_card(
+        realdata: Path, tmp_path: Path):
+    from typer.testing import CliRunner
+
+    from agrihil.cli import app
+    from agrihil.perception.rows_camera.deeplab import load_model
+
+    out = tmp_path / "c.pt"
+    args = ["train", "row-seg", "--data", str(realdata), "--out", str(out), "--work",
+            str(tmp_path / "w"), "--input", "64x48", "--sim-frames", "0", "--limit", "1",
+            "--max-minutes", "0", "--fresh"]  # no time to train: the network as built
+    r = CliRunner().invoke(app, [*args, "--aspp-channels", "16", "--label-px", "3",
+                                 "--ce-weight", "1.0", "--pos-weight", "5"])
+    assert r.exit_code == 0, r.output
+    assert load_model(out).aspp.project[0].out_channels == 16
+    card = out.with_suffix(".md").read_text()
+    assert "1.0 × cross-entropy" in card and "class weight 5.0" in card
+    assert "widened to 3 px" in card
+    r = CliRunner().invoke(app, [*args, "--pos-weight", "0"])
+    assert "--pos-weight 0" in str(r.exception)  # a UserError: one line, exit 2 from agrihil
