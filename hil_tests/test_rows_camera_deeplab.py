@@ -230,12 +230,15 @@ def test_a_thickened_label_widens_the_line_and_keeps_the_ignored_pixels():
     from agrihil.perception.rows_camera.rowdata import thicken
 
     lab = np.zeros((20, 30), np.uint8)
-    lab[:, 10] = 1  # a 1-px row
+    lab[:15, 10] = 1  # a 1-px row that ends at image row 14
     lab[:5] = IGNORE
     out = thicken(lab, 3)
     assert out[10].tolist().count(1) == 3 and out[10, 9] == out[10, 11] == 1
     assert (out[:5] == IGNORE).all()  # an ignored pixel stays ignored beside a line
     assert out[10, 13] == 0 and (thicken(lab, 1) == lab).all()
+    # widened along the image row only, where the line stage averages: a square dilation
+    # would also lengthen the row and thicken a near-horizontal one across image rows
+    assert (out[:, 10] == lab[:, 10]).all()
 
 
 def test_the_trainer_fits_the_thickened_label_with_the_weighted_loss(tmp_path: Path,

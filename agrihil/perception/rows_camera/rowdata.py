@@ -92,15 +92,17 @@ def label_mask(item: LabelledImage, width: int, height: int) -> np.ndarray:
 
 
 def thicken(label: np.ndarray, px: int) -> np.ndarray:
-    """``label`` with its centre lines widened to about ``px`` pixels (a ``px`` × ``px``
-    dilation of the line class; ``IGNORE`` stays ignored). ``px`` ≤ 1: unchanged. A wider
-    target is easier for a stride-4 decoder to hit; the line stage takes one mean x per image
-    row and fragment, so a band fits the same line as its centre as long as neighbouring
-    rows stay apart (label masks through the line stage: CRDLD 98.3 % at 1, 98.1 % at 3,
-    95.0 % at 5 px on 160 × 128, all images)."""
+    """``label`` with its centre lines widened to about ``px`` pixels along each image row
+    (a 1 × ``px`` dilation of the line class; ``IGNORE`` stays ignored). ``px`` ≤ 1:
+    unchanged. A wider target is easier for a stride-4 decoder to hit; the line stage takes
+    one mean x per image row and fragment, so a band widened along the image row fits the
+    same line as its centre while neighbouring rows stay apart. The 160 × 128 training
+    labels through the line stage (all CRDLD images): 98.3 % as drawn, 98.1 % at 3 px,
+    95.0 % at 5 px; a ``px`` × ``px`` dilation instead: 93.6 % at 3, 80.8 % at 5 (it also
+    lengthens the lines and thickens near-horizontal ones across the image rows)."""
     if px <= 1:
         return label
-    line = cv2.dilate((label == 1).astype(np.uint8), np.ones((px, px), np.uint8)) > 0
+    line = cv2.dilate((label == 1).astype(np.uint8), np.ones((1, px), np.uint8)) > 0
     out = label.copy()
     out[line & (label != IGNORE)] = 1
     return out
