@@ -18,7 +18,7 @@ from agrihil.perception.rows_camera.lines import (
     same_row, same_row_one, same_row_pairs,
 )
 from agrihil.perception.rows_camera.segment import ClassicalConfig, band_peaks
-from agrihil.perception.rows_camera.tracker import RowTracker
+from agrihil.perception.rows_camera.tracker import RowTracker, TrackerConfig
 
 W = 320
 CFG = LineConfig()
@@ -151,6 +151,46 @@ def test_tracker_keeps_ids_through_a_three_frame_dropout_and_drops_after_four():
     rows = _rows_at([106, 186, 266])  # frame 13
     tr.update(rows)
     assert [r.id for r in rows] == [0, 3, 2] and 1 not in {t.id for t in tr.tracks}
+
+
+def _three_rows_then(tr: RowTracker, split: list[RowFit]) -> list[int]:
+    """Rows 0-2 drifting 2 px a frame for five frames, then ``split`` (frame 5); the ids
+    of frame 5's rows that are kept."""
+    for k in range(5):
+        tr.update(_rows_at([80 + 2 * k, 160 + 2 * k, 240 + 2 * k]))
+    tr.update(split)
+    return [r.id for r in split]
+
+
+def test_a_second_line_on_a_tracked_row_is_no_new_track_that_takes_the_row_over():
+    # issue #16: the line stage hands over row 1 as its upper part and a line whose lower
+    # end is on the row but whose top bends off (joined to a stray piece); the Hungarian
+    # gives the track the piece, and the bent line, born as a new track, took the row the
+    # next frame (an ID switch)
+    for suppress in (True, False):
+        tr = RowTracker(W, TrackerConfig(suppress_duplicates=suppress))
+        piece, bent = _frag(170, 60, 172.5, 140), _frag(176, 60, 175, 220)
+        split = [_frag(90, 60, 95, 220), piece, bent, _frag(250, 60, 255, 220)]
+        ids = _three_rows_then(tr, split)
+        rows = _rows_at([92, 172, 252])  # frame 6: row 1 whole again
+        tr.update(rows)
+        if suppress:
+            assert ids == [0, 1, 2] and all(r is not bent for r in split)  # dropped
+            assert [r.id for r in rows] == [0, 1, 2] and len(tr.tracks) == 3
+        else:  # seed 000's births: the switch
+            assert ids == [0, 1, 3, 2] and [r.id for r in rows] == [0, 3, 2]
+
+
+def test_a_new_row_beside_a_tracked_one_is_still_born():
+    # slanted rows at the image side: their boxes overlap, so eq. 14 costs a neighbour
+    # below max_cost; apart where they end near the camera, the new row is a row
+    tr = RowTracker(W)
+    for k in range(5):
+        tr.update([_frag(130 + k, 60, 2 + k, 220)])
+    rows = [_frag(135, 60, 7, 220), _frag(155, 60, 55, 220)]
+    assert tr.costs(rows)[0, 1] < tr.cfg.max_cost
+    tr.update(rows)
+    assert [r.id for r in rows] == [0, 1]
 
 
 def test_the_scalar_kalman_filter_is_eqs_8_to_12_in_matrix_form():

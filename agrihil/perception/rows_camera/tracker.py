@@ -16,6 +16,17 @@ two 2-state filters (μx, vx), (μy, vy) and two 1-state ones (a, h): the matrix
 nonzero products (equal to ~1e-16, the rounding of sums taken in another order), without
 numpy's per-call cost on 4 × 4 and 6 × 6 matrices (a dozen calls a track and frame, most of
 the tracker's time). The association costs are plain floats too.
+
+Births: seed 000 starts a track on every detection left unmatched. When the line stage hands
+over one row as two lines (a piece of it, and the rest joined to a stray piece where rows
+converge — a segmenter whose mask bridges rows far off does this), the Hungarian gives the
+row's track one of them and the other, born a new track, took the row over the next
+frame: an ID switch (issue #16: every switch of the SEVENTH checkpoint on the simulated
+paddies). So an unmatched detection that a track matched this frame would also accept
+(cost ≤ ``max_cost``) and that meets that track's detection at the lower end of the image
+rows they share (within ``dup_px_frac``·W: near the camera rows lie furthest apart, far off
+they converge) is that row again: it is dropped, not born (``suppress_duplicates``; False is
+seed 000's tracker).
 """
 
 from __future__ import annotations
@@ -34,6 +45,8 @@ class TrackerConfig:
     betas: tuple[float, float, float] = (0.5, 0.3, 0.2)  # seed 000 eq. 14
     max_cost: float = 0.45
     max_missed: int = 3
+    suppress_duplicates: bool = True  # an unmatched second line on a matched row: no birth
+    dup_px_frac: float = 0.03  # of W; the line stage's second-stage distance (dedup_px_frac)
     q_pos_px: float = 2.0  # process noise per frame (px, slope, px)
     q_slope: float = 0.02
     q_extent_px: float = 5.0
@@ -140,16 +153,23 @@ class RowTracker:
             x[k] = x[k] + g * (z[k] - x[k])
             P[o] = (1.0 - g) * P[o]
 
+    def duplicate(self, r: RowFit, seen: RowFit) -> bool:
+        """``r`` lies on the row of ``seen`` (a detection matched this frame): the two
+        share image rows and meet at the lower end of them."""
+        top, bottom = max(r.y_top, seen.y_top), min(r.y_bottom, seen.y_bottom)
+        return bottom > top and (abs(r.x_at_scalar(bottom) - seen.x_at_scalar(bottom))
+                                 < self.cfg.dup_px_frac * self.width)
+
     def update(self, rows: list[RowFit]) -> list[Track]:
         """One frame: predict (eqs. 8–9), assign (eq. 14), correct (eqs. 10–12); the tracks
         that are shown: matched this frame, or missed for at most ``max_missed`` frames
-        (their prediction). Each matched row gets its track's id."""
+        (their prediction). Each matched row gets its track's id; a duplicate of a matched
+        row (see the module docstring) is removed from ``rows``."""
         for t in self.tracks:
             self.predict(t)
-        matched_t: set[int] = set()
-        matched_r: set[int] = set()
-        if self.tracks and rows:
-            C = self.costs(rows)
+        matched: dict[int, int] = {}  # track index -> row index
+        C = self.costs(rows) if self.tracks and rows else np.zeros((len(self.tracks), 0))
+        if C.size:
             ti, ri = linear_sum_assignment(C)
             for i, j in zip(ti.tolist(), ri.tolist()):
                 if C[i, j] > self.cfg.max_cost:
@@ -158,16 +178,25 @@ class RowTracker:
                 self.correct(t, measurement(rows[j]))
                 t.state, t.hits, t.missed, t.row = "active", t.hits + 1, 0, rows[j]
                 rows[j].id = t.id
-                matched_t.add(i)
-                matched_r.add(j)
+                matched[i] = j
         for i, t in enumerate(self.tracks):
-            if i not in matched_t:
+            if i not in matched:
                 t.missed += 1
                 t.state = "inactive"
         self.tracks = [t for t in self.tracks if t.missed <= self.cfg.max_missed]
+        taken = set(matched.values())
+        drop = set()
         for j, r in enumerate(rows):
-            if j not in matched_r:
-                t = self._new(r)
-                r.id = t.id
-                self.tracks.append(t)
+            if j in taken:
+                continue
+            if self.cfg.suppress_duplicates and any(
+                    C[i, j] <= self.cfg.max_cost and self.duplicate(r, rows[m])
+                    for i, m in matched.items()):
+                drop.add(j)
+                continue
+            t = self._new(r)
+            r.id = t.id
+            self.tracks.append(t)
+        if drop:
+            rows[:] = [r for j, r in enumerate(rows) if j not in drop]
         return list(self.tracks)
