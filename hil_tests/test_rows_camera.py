@@ -181,6 +181,15 @@ def test_a_second_line_on_a_tracked_row_is_no_new_track_that_takes_the_row_over(
             assert ids == [0, 1, 3, 2] and [r.id for r in rows] == [0, 3, 2]
 
 
+def test_of_two_lines_on_a_new_row_only_the_longer_is_born():
+    tr = RowTracker(W)
+    piece, whole = _frag(101, 60, 103, 140), _frag(100, 60, 105, 220)
+    rows = [piece, whole, _frag(160, 60, 165, 220)]
+    tr.update(rows)
+    assert len(rows) == 2 and rows[0] is whole  # the piece dropped, the whole row born
+    assert [r.id for r in rows] == [0, 1] and len(tr.tracks) == 2
+
+
 def test_a_new_row_beside_a_tracked_one_is_still_born():
     # slanted rows at the image side: their boxes overlap, so eq. 14 costs a neighbour
     # below max_cost; apart where they end near the camera, the new row is a row

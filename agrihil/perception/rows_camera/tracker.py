@@ -19,14 +19,16 @@ the tracker's time). The association costs are plain floats too.
 
 Births: seed 000 starts a track on every detection left unmatched. When the line stage hands
 over one row as two lines (a piece of it, and the rest joined to a stray piece where rows
-converge — a segmenter whose mask bridges rows far off does this), the Hungarian gives the
-row's track one of them and the other, born a new track, took the row over the next
-frame: an ID switch (issue #16: every switch of the SEVENTH checkpoint on the simulated
-paddies). So an unmatched detection that a track matched this frame would also accept
-(cost ≤ ``max_cost``) and that meets that track's detection at the lower end of the image
-rows they share (within ``dup_px_frac``·W: near the camera rows lie furthest apart, far off
-they converge) is that row again: it is dropped, not born (``suppress_duplicates``; False is
-seed 000's tracker).
+converge — a segmenter whose mask bridges rows far off does this; their angles differ by
+more than the second stage's 6°), the Hungarian gives the row's track one of them and the
+other, born a new track, took the row over the next frame: an ID switch (issue #16: every
+switch of the SEVENTH checkpoint on the simulated paddies, and the shipped one's on other
+seeds). So an unmatched line that meets a line held this frame — matched by a track, or
+born before it (the longer first) — at the lower end of the image rows the two share
+(within ``dup_px_frac``·W: near the camera rows lie furthest apart, far off they converge)
+is that row again: it is dropped, not born (``suppress_duplicates``; False is seed 000's
+tracker). No eq. 14 cost is asked: the bent line's box, centred on its pixels' centroid,
+costs more than ``max_cost`` against the row's own track as often as not.
 """
 
 from __future__ import annotations
@@ -160,6 +162,17 @@ class RowTracker:
         return bottom > top and (abs(r.x_at_scalar(bottom) - seen.x_at_scalar(bottom))
                                  < self.cfg.dup_px_frac * self.width)
 
+    def unique(self, rows: list[RowFit], new: list[int], held: list[RowFit]) -> list[int]:
+        """Of the unmatched ``rows[j]``, j in ``new``, those on no row ``held`` this frame
+        (by a matched track, or by a longer new line: of two lines on a row seen for the
+        first time the longer is born, as the second stage keeps the larger)."""
+        keep = []
+        for j in sorted(new, key=lambda j: -rows[j].coverage):
+            if not any(self.duplicate(rows[j], k) for k in held):
+                keep.append(j)
+                held.append(rows[j])
+        return sorted(keep)
+
     def update(self, rows: list[RowFit]) -> list[Track]:
         """One frame: predict (eqs. 8–9), assign (eq. 14), correct (eqs. 10–12); the tracks
         that are shown: matched this frame, or missed for at most ``max_missed`` frames
@@ -185,18 +198,14 @@ class RowTracker:
                 t.state = "inactive"
         self.tracks = [t for t in self.tracks if t.missed <= self.cfg.max_missed]
         taken = set(matched.values())
-        drop = set()
-        for j, r in enumerate(rows):
-            if j in taken:
-                continue
-            if self.cfg.suppress_duplicates and any(
-                    C[i, j] <= self.cfg.max_cost and self.duplicate(r, rows[m])
-                    for i, m in matched.items()):
-                drop.add(j)
-                continue
-            t = self._new(r)
-            r.id = t.id
+        new = [j for j in range(len(rows)) if j not in taken]
+        if self.cfg.suppress_duplicates:
+            new = self.unique(rows, new, [rows[j] for j in taken])
+        for j in new:
+            t = self._new(rows[j])
+            rows[j].id = t.id
             self.tracks.append(t)
-        if drop:
-            rows[:] = [r for j, r in enumerate(rows) if j not in drop]
+        if len(taken) + len(new) < len(rows):
+            keep = taken | set(new)
+            rows[:] = [r for j, r in enumerate(rows) if j in keep]
         return list(self.tracks)
