@@ -16,6 +16,19 @@ two 2-state filters (μx, vx), (μy, vy) and two 1-state ones (a, h): the matrix
 nonzero products (equal to ~1e-16, the rounding of sums taken in another order), without
 numpy's per-call cost on 4 × 4 and 6 × 6 matrices (a dozen calls a track and frame, most of
 the tracker's time). The association costs are plain floats too.
+
+Births: seed 000 starts a track on every detection left unmatched. When the line stage hands
+over one row as two lines (a piece of it, and the rest joined to a stray piece where rows
+converge — a segmenter whose mask bridges rows far off does this; their angles differ by
+more than the second stage's 6°), the Hungarian gives the row's track one of them and the
+other, born a new track, took the row over the next frame: an ID switch (issue #16: every
+switch of the SEVENTH checkpoint on the simulated paddies, and the shipped one's on other
+seeds). So an unmatched line that meets a line held this frame — matched by a track, or
+born before it (the longer first) — at the lower end of the image rows the two share
+(within ``dup_px_frac``·W: near the camera rows lie furthest apart, far off they converge)
+is that row again: it is dropped, not born (``suppress_duplicates``; False is seed 000's
+tracker). No eq. 14 cost is asked: the bent line's box, centred on its pixels' centroid,
+costs more than ``max_cost`` against the row's own track as often as not.
 """
 
 from __future__ import annotations
@@ -34,6 +47,8 @@ class TrackerConfig:
     betas: tuple[float, float, float] = (0.5, 0.3, 0.2)  # seed 000 eq. 14
     max_cost: float = 0.45
     max_missed: int = 3
+    suppress_duplicates: bool = True  # an unmatched second line on a matched row: no birth
+    dup_px_frac: float = 0.03  # of W; the line stage's second-stage distance (dedup_px_frac)
     q_pos_px: float = 2.0  # process noise per frame (px, slope, px)
     q_slope: float = 0.02
     q_extent_px: float = 5.0
@@ -140,16 +155,34 @@ class RowTracker:
             x[k] = x[k] + g * (z[k] - x[k])
             P[o] = (1.0 - g) * P[o]
 
+    def duplicate(self, r: RowFit, seen: RowFit) -> bool:
+        """``r`` lies on the row of ``seen`` (a detection matched this frame): the two
+        share image rows and meet at the lower end of them."""
+        top, bottom = max(r.y_top, seen.y_top), min(r.y_bottom, seen.y_bottom)
+        return bottom > top and (abs(r.x_at_scalar(bottom) - seen.x_at_scalar(bottom))
+                                 < self.cfg.dup_px_frac * self.width)
+
+    def unique(self, rows: list[RowFit], new: list[int], held: list[RowFit]) -> list[int]:
+        """Of the unmatched ``rows[j]``, j in ``new``, those on no row ``held`` this frame
+        (by a matched track, or by a longer new line: of two lines on a row seen for the
+        first time the longer is born, as the second stage keeps the larger)."""
+        keep = []
+        for j in sorted(new, key=lambda j: -rows[j].coverage):
+            if not any(self.duplicate(rows[j], k) for k in held):
+                keep.append(j)
+                held.append(rows[j])
+        return sorted(keep)
+
     def update(self, rows: list[RowFit]) -> list[Track]:
         """One frame: predict (eqs. 8–9), assign (eq. 14), correct (eqs. 10–12); the tracks
         that are shown: matched this frame, or missed for at most ``max_missed`` frames
-        (their prediction). Each matched row gets its track's id."""
+        (their prediction). Each matched row gets its track's id; a duplicate of a matched
+        row (see the module docstring) is removed from ``rows``."""
         for t in self.tracks:
             self.predict(t)
-        matched_t: set[int] = set()
-        matched_r: set[int] = set()
-        if self.tracks and rows:
-            C = self.costs(rows)
+        matched: dict[int, int] = {}  # track index -> row index
+        C = self.costs(rows) if self.tracks and rows else np.zeros((len(self.tracks), 0))
+        if C.size:
             ti, ri = linear_sum_assignment(C)
             for i, j in zip(ti.tolist(), ri.tolist()):
                 if C[i, j] > self.cfg.max_cost:
@@ -158,16 +191,21 @@ class RowTracker:
                 self.correct(t, measurement(rows[j]))
                 t.state, t.hits, t.missed, t.row = "active", t.hits + 1, 0, rows[j]
                 rows[j].id = t.id
-                matched_t.add(i)
-                matched_r.add(j)
+                matched[i] = j
         for i, t in enumerate(self.tracks):
-            if i not in matched_t:
+            if i not in matched:
                 t.missed += 1
                 t.state = "inactive"
         self.tracks = [t for t in self.tracks if t.missed <= self.cfg.max_missed]
-        for j, r in enumerate(rows):
-            if j not in matched_r:
-                t = self._new(r)
-                r.id = t.id
-                self.tracks.append(t)
+        taken = set(matched.values())
+        new = [j for j in range(len(rows)) if j not in taken]
+        if self.cfg.suppress_duplicates:
+            new = self.unique(rows, new, [rows[j] for j in taken])
+        for j in new:
+            t = self._new(rows[j])
+            rows[j].id = t.id
+            self.tracks.append(t)
+        if len(taken) + len(new) < len(rows):
+            keep = taken | set(new)
+            rows[:] = [r for j, r in enumerate(rows) if j in keep]
         return list(self.tracks)
