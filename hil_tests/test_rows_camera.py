@@ -110,6 +110,19 @@ def test_the_array_iou_plus_agrees_with_the_pairwise_one_in_every_ablation():
             assert want.any() and not want.all()  # both verdicts occur
 
 
+def test_a_row_leaving_the_image_sideways_keeps_its_angle():
+    """A wide stroke cut by the image's right side: the image rows where it touches the side
+    have their centre pulled inwards, and counted they lean the row towards the vertical."""
+    mask = np.zeros((240, W), np.uint8)
+    cv2.line(mask, (100, -40), (420, 216), 255, 21)
+    true = math.degrees(math.atan(320 / 256))
+    (row,) = fit_rows(mask, CFG)
+    assert CFG.drop_border_runs and abs(row.angle_deg - true) < 0.2
+    assert row.y_bottom < 130  # the image rows on the side are left out
+    (kept,) = fit_rows(mask, replace(CFG, drop_border_runs=False))
+    assert abs(kept.angle_deg - true) > 1.0
+
+
 def test_second_stage_keeps_the_larger_of_two_lines_on_one_row():
     big, small = _frag(100, 0, 110, 240), _frag(104, 0, 114, 240)
     small.pixels = small.pixels[::3]  # covers a third as many pixels

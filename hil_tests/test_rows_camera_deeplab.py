@@ -133,6 +133,24 @@ def test_the_shipped_checkpoint_finds_the_rows_of_a_held_out_crbd_image(realdata
     assert precision > 0.6 and recall > 0.6, (precision, recall)
 
 
+def test_the_mirrored_view_makes_the_probability_mirror_symmetric(realdata: Path):
+    """With ``flip`` the segmenter averages its view of the image and of its mirror, so a
+    mirrored image gets the mirrored probability; a single view does not (the network is
+    not symmetric), and the average is the mean of the two single views."""
+    from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+
+    item = next(i for i in crbd_images(realdata) if i.heldout)
+    rgb = cv2.cvtColor(cv2.imread(str(item.image)), cv2.COLOR_BGR2RGB)
+    mirror = np.ascontiguousarray(rgb[:, ::-1])
+    both, one = DeepLabSegmenter(runtime="torch"), DeepLabSegmenter(runtime="torch", flip=False)
+    assert both.flip and not one.flip
+    p, q = both.probability(rgb), both.probability(mirror)
+    assert np.abs(q[:, ::-1] - p).max() < 1e-3
+    a, b = one.probability(rgb), one.probability(mirror)[:, ::-1]
+    assert np.abs(a - b).max() > 0.05
+    assert np.abs(0.5 * (a + b) - p).max() < 1e-2  # resized before, not after, the mean
+
+
 def test_a_warm_start_begins_from_the_given_checkpoints_weights(tmp_path: Path):
     from agrihil.perception.rows_camera.deeplab import load_model, save_checkpoint
 

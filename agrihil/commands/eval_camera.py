@@ -17,7 +17,9 @@ simulated truth.
 it, CRDLD's label) through the same line stage and scoring in place of the segmenter: what
 the post-processing and the measures lose with a perfect mask, apart from the network.
 ``--checkpoint PATH`` (``--method deeplab``) scores a trained candidate in place of the
-shipped checkpoint, so a new one is judged before it replaces the old.
+shipped checkpoint, so a new one is judged before it replaces the old; ``--no-flip`` scores
+the network's single view of each image, without the mirrored one the segmenter averages in
+by default.
 
 Real data is looked for at ``<repo>/../shared/realdata`` (``--data`` elsewhere); without it
 the real-data parts are skipped with one line.
@@ -287,6 +289,9 @@ def camera_rows(
                                 "line stage instead of the segmenter (real data only)"),
     checkpoint: Path | None = typer.Option(None, "--checkpoint", help="With --method deeplab: "
                                            "score this checkpoint, not the shipped one"),
+    flip: bool = typer.Option(True, "--flip/--no-flip", help="With --method deeplab: average "
+                              "the network's view of the image and of its mirror (the "
+                              "default), or score one view"),
 ) -> None:
     """Seed 000 Tables 1–3 and CRBD's CRDA for the camera row detector."""
     from dataclasses import replace
@@ -323,13 +328,14 @@ def camera_rows(
                                                "sim_frames": sim_frames,
                                                "render_scale": render_scale,
                                                "oracle": oracle,
-                                               "checkpoint": str(checkpoint or "")})
+                                               "checkpoint": str(checkpoint or ""),
+                                               "flip": flip})
     worst: list = []
     seg = None  # the method's own segmenter, or the checkpoint's
-    if checkpoint is not None and not oracle:
-        from agrihil.perception.rows_camera.deeplab import DeepLabSegmenter
+    if method == "deeplab" and (checkpoint is not None or not flip) and not oracle:
+        from agrihil.perception.rows_camera.deeplab import DEFAULT_CHECKPOINT, DeepLabSegmenter
 
-        seg = DeepLabSegmenter(checkpoint)
+        seg = DeepLabSegmenter(checkpoint or DEFAULT_CHECKPOINT, flip=flip)
 
     def detector(c: CameraRowsConfig) -> CameraRowDetector:
         """The method's detector; with --oracle no network is built (labels stand in)."""

@@ -218,13 +218,18 @@ def default_runtime() -> str:
 class DeepLabSegmenter:
     """The ``deeplab`` segmenter: RGB (any size) → 0/255 centre-line mask of the same size.
     The image is resized to the network's input, the centre-line probability resized back
-    and thresholded. ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
+    and thresholded. With ``flip`` (the default) the network also sees the image mirrored
+    left to right, in the same batch, and the two probabilities, the mirror's mirrored back,
+    are averaged: a field's rows mirror into rows, so the network (trained with random flips)
+    errs differently on the two, and the mean keeps what both see. On CRDLD's held-out images
+    it raised line-fitting accuracy 65.5 → 71.9 % and cut the mean angle error 1.88 → 1.72°,
+    for twice the network's time (``benchmarks/bench_rows_camera.py``, ``_single``). ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
     ``torchscript`` (traced and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
     on the network exported to ONNX in memory when the segmenter is built; the same masks);
     ``benchmarks/bench_rows_camera.py`` times them all at one and two threads."""
 
     def __init__(self, path: Path = DEFAULT_CHECKPOINT, runtime: str = "auto",
-                 threshold: float = 0.5, threads: int | None = None):
+                 threshold: float = 0.5, threads: int | None = None, flip: bool = True):
         if runtime not in RUNTIMES:
             raise ValueError(f"deeplab runtime {runtime!r}: expected one of {', '.join(RUNTIMES)}")
         if threads:
@@ -235,8 +240,9 @@ class DeepLabSegmenter:
         self.size = (self.model.cfg.input_w, self.model.cfg.input_h)
         self.threshold = threshold
         self.runtime = runtime
+        self.flip = flip
         self.run: Callable[[torch.Tensor], torch.Tensor] = self.model
-        ex = torch.zeros(1, 3, self.size[1], self.size[0])
+        ex = torch.zeros(2 if flip else 1, 3, self.size[1], self.size[0])
         if runtime == "torchscript":
             with torch.no_grad():
                 self.run = torch.jit.optimize_for_inference(
@@ -247,9 +253,11 @@ class DeepLabSegmenter:
     def probability(self, rgb: np.ndarray) -> np.ndarray:
         """Centre-line probability (H, W) float32 at the image's own size."""
         small = cv2.resize(rgb, self.size, interpolation=cv2.INTER_AREA)
+        batch = np.stack([small, small[:, ::-1]]) if self.flip else small
         with torch.no_grad():
-            logit = self.run(normalise(small))[0]
-        p = (logit[1] - logit[0]).sigmoid().numpy()  # softmax over two classes
+            logit = self.run(normalise(batch))
+        p = (logit[:, 1] - logit[:, 0]).sigmoid().numpy()  # softmax over two classes
+        p = 0.5 * (p[0] + p[1, :, ::-1]) if self.flip else p[0]
         return cv2.resize(p, (rgb.shape[1], rgb.shape[0]), interpolation=cv2.INTER_LINEAR)
 
     def __call__(self, rgb: np.ndarray) -> np.ndarray:

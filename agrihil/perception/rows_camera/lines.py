@@ -52,6 +52,7 @@ class LineConfig:
     min_px_frac: float = 2e-4  # of the image area: smaller fragments are weeds or noise
     max_fragment_w_frac: float = 0.2  # wider band pieces are rows that touch, or weed patches
     max_gap_rows_frac: float = 0.1  # ... unless a gap splits no more of their image rows
+    drop_border_runs: bool = True  # image rows where a fragment touches the image's side
     expand_px_frac: float = 0.02  # box expansion (of the image width)
     use_iou: bool = True  # eq. 4
     use_h_iou: bool = True  # eq. 5
@@ -289,18 +290,30 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     # vertical (rows that touch leave a gap between them on most image rows)
     lim = cfg.max_fragment_w_frac * w
     thin = stats[clab[starts], cv2.CC_STAT_WIDTH] <= lim
+    rows_n = np.diff(np.append(starts, len(first)))
+    xmin, xmax = np.minimum.reduceat(xx, first), np.maximum.reduceat(xx, first)
     if not thin.all():
-        rows_n = np.diff(np.append(starts, len(first)))
-        across = np.maximum.reduceat(xx, first) - np.minimum.reduceat(xx, first) + 1
+        across = xmax - xmin + 1
         gap = np.add.reduceat((across - counts > 1).astype(float), starts)
         thin |= ((np.maximum.reduceat(across, starts) <= lim)
                  & (gap <= cfg.max_gap_rows_frac * rows_n))
-    if not thin.all():
-        ok = np.repeat(thin, rows_n)
-        cx, cy = cx[ok], cy[ok]
-        starts = np.flatnonzero(np.concatenate(([True], clab[ok][1:] != clab[ok][:-1])))
+    ok = np.repeat(thin, rows_n)
+    if cfg.drop_border_runs:
+        # a run cut by the image's side has its mean pulled inwards: a row leaving the
+        # image sideways would lean towards the vertical (CRDLD's outer rows by 5–10°)
+        ok &= (xmin > 0) & (xmax < w - 1)
+    if not ok.all():
+        cx, cy, clab = cx[ok], cy[ok], clab[ok]
         if not len(cx):
             return []
+        starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
+        n_pts = np.diff(np.append(starts, len(cx)))
+        if (n_pts < 2).any():  # a fragment left with one point has no direction
+            keep = np.repeat(n_pts >= 2, n_pts)
+            cx, cy, clab = cx[keep], cy[keep], clab[keep]
+            if not len(cx):
+                return []
+            starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
     return fit_many(np.column_stack([cx, cy]), starts, pad)
 
 
