@@ -9,7 +9,9 @@ are both printed. Goal (issue 16): classical ≥ 30 FPS, deeplab ≥ 10 FPS on t
 seed 000: 18.7 FPS on an RTX 3090 (DeepLabv3+, Table 3). ``deeplab`` runs the shipped
 checkpoint through eager torch, TorchScript (traced, frozen), ONNX Runtime and OpenCV's DNN
 module side by side, at each of ``--threads`` (torch's, ONNX Runtime's and OpenCV's thread
-count alike), so the faster runtime can be picked (``DeepLabSegmenter``'s default); ``--checkpoint`` times
+count alike), so the faster runtime can be picked (``DeepLabSegmenter``'s default);
+``deeplab_onnxruntime_single`` is the network's one view, without the mirrored one the
+segmenter averages in by default (what that view costs); ``--checkpoint`` times
 another checkpoint (a training candidate: its input size and strides) instead of the shipped
 one.
 ``classical_control`` and ``deeplab_control`` are the vehicle's pipeline
@@ -85,7 +87,8 @@ def measure(rgb: np.ndarray, repeats: int, det: CameraRowDetector) -> dict[str, 
 
 
 def _detector(method: str, threads: int, checkpoint: Path | None = None) -> CameraRowDetector:
-    """classical, deeplab_<runtime> (torch, torchscript, onnxruntime, opencv),
+    """classical, deeplab_<runtime> (torch, torchscript, onnxruntime, opencv; with
+    ``_single`` the network's one view, without the mirrored one averaged in),
     classical_control or deeplab_control."""
     if method == "classical":
         return CameraRowDetector()
@@ -97,9 +100,11 @@ def _detector(method: str, threads: int, checkpoint: Path | None = None) -> Came
             method.removesuffix("_control"), rc.roi_far_m, rc.roi_half_width_m))
     from agrihil.perception.rows_camera.deeplab import DEFAULT_CHECKPOINT, DeepLabSegmenter
 
+    runtime = method.split("_", 1)[1].removesuffix("_single")
     return CameraRowDetector(CameraRowsConfig(segmentation="deeplab"),
-                             DeepLabSegmenter(checkpoint or DEFAULT_CHECKPOINT,
-                                              runtime=method.split("_", 1)[1], threads=threads))
+                             DeepLabSegmenter(checkpoint or DEFAULT_CHECKPOINT, runtime=runtime,
+                                              threads=threads,
+                                              flip=not method.endswith("_single")))
 
 
 def main() -> None:
@@ -107,7 +112,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=30)
     ap.add_argument("--json", action="store_true")
     ap.add_argument("--methods", default="classical,deeplab_torch,deeplab_torchscript,"
-                                         "deeplab_onnxruntime,deeplab_opencv,"
+                                         "deeplab_onnxruntime,deeplab_onnxruntime_single,"
+                                         "deeplab_opencv,"
                                          "classical_control,deeplab_control")
     ap.add_argument("--threads", default="1,2", help="thread counts, comma-separated")
     ap.add_argument("--checkpoint", type=Path, default=None,

@@ -222,8 +222,10 @@ class DeepLabSegmenter:
     left to right, in the same batch, and the two probabilities, the mirror's mirrored back,
     are averaged: a field's rows mirror into rows, so the network (trained with random flips)
     errs differently on the two, and the mean keeps what both see. On CRDLD's held-out images
-    it raised line-fitting accuracy 65.5 → 71.9 % and cut the mean angle error 1.88 → 1.72°,
-    for twice the network's time (``benchmarks/bench_rows_camera.py``, ``_single``). ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
+    (``agrihil eval camera-rows --method deeplab [--no-flip]``) line-fitting accuracy 69.1 →
+    71.2 %, angle error mean 1.81 → 1.66°, max 20.1 → 6.6°; CRBD's CRDA 0.754 → 0.750 (straight
+    rows better, curved worse); for twice the network's time
+    (``benchmarks/bench_rows_camera.py``, ``deeplab_onnxruntime_single``). ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
     ``torchscript`` (traced and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
     on the network exported to ONNX in memory when the segmenter is built; the same masks);
     ``benchmarks/bench_rows_camera.py`` times them all at one and two threads."""
