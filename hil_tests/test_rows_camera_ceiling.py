@@ -49,9 +49,11 @@ def test_the_direction_filter_keeps_side_rows_out_to_75_degrees():
 
 def test_a_row_is_kept_by_its_length_not_by_the_image_rows_it_spans():
     # 55° from the vertical over 40 image rows (0.125·H, under min_rows_frac) is 70 px long
-    # (0.22·H); a vertical stub of 40 image rows is 40 px long: noise
+    # (0.22·H); a vertical stub of 40 image rows is 40 px long: noise. The side row starts
+    # 2 px in from the image's side: the image rows where a row touches the side are left
+    # out (``drop_border_runs``), which would take this one just under the length
     mask = np.zeros((W, W), np.uint8)
-    _stroke(mask, 0, 200, 40 * np.tan(np.radians(55)), 239)
+    _stroke(mask, 2, 200, 2 + 40 * np.tan(np.radians(55)), 239)
     _stroke(mask, 250, 120, 250, 159)
     _stroke(mask, 160, 0, 160, W - 1)
     rows = fit_rows(mask, CFG)

@@ -5,7 +5,12 @@
    to its centre, one point (mean x) per image row; a piece whose box is wider than
    ``max_fragment_w_frac`` of the image is two rows that touch or a weed patch, unless it is
    one thin run on (almost) every image row: a row far out at the side, 60–75° from the
-   vertical in CRDLD's labels. Banding keeps
+   vertical in CRDLD's labels. An image row where a fragment touches the image's left or
+   right side is left out (``drop_border_runs``): the side cuts the run, its mean is pulled
+   inwards and leans a row leaving the image sideways towards the vertical (on the network's
+   held-out CRDLD masks line-fitting accuracy 65.5 → 69.1 %, angle error max 20.1 → 11.6° on
+   the training split's; centring such runs from their inner end instead kept the image rows
+   but left 51–64° outliers). Banding keeps
    two rows that touch far away (perspective) from becoming one component; the merge below
    puts each row back together.
 2. **least squares** (eqs. 1–3) per fragment. Seed 000 writes y = m·x + b, which cannot hold
