@@ -222,9 +222,9 @@ class DeepLabSegmenter:
     left to right, in the same batch, and the two probabilities, the mirror's mirrored back,
     are averaged: a field's rows mirror into rows, so the network (trained with random flips)
     errs differently on the two, and the mean keeps what both see. On CRDLD's held-out images
-    (``agrihil eval camera-rows --method deeplab [--no-flip]``) line-fitting accuracy 69.1 →
-    71.2 %, angle error mean 1.81 → 1.66°, max 20.1 → 6.6°; CRBD's CRDA 0.754 → 0.750 (straight
-    rows better, curved worse); for twice the network's time
+    (``agrihil eval camera-rows --method deeplab [--no-flip]``, the shipped checkpoint)
+    line-fitting accuracy 71.9 → 73.4 %, angle error max 15.1 → 9.6°, false lines 9 → 5; CRBD's
+    CRDA 0.781 → 0.773 (straight rows better, curved worse); for 2.3 times the network's time
     (``benchmarks/bench_rows_camera.py``, ``deeplab_onnxruntime_single``). ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
     ``torchscript`` (traced and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
     on the network exported to ONNX in memory when the segmenter is built; the same masks);
