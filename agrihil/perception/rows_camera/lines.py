@@ -7,10 +7,10 @@
    one thin run on (almost) every image row: a row far out at the side, 60–75° from the
    vertical in CRDLD's labels. An image row where a fragment touches the image's left or
    right side is left out (``drop_border_runs``): the side cuts the run, its mean is pulled
-   inwards and leans a row leaving the image sideways towards the vertical (on the network's
-   held-out CRDLD masks line-fitting accuracy 65.5 → 69.1 %, angle error max 20.1 → 11.6° on
-   the training split's; centring such runs from their inner end instead kept the image rows
-   but left 51–64° outliers). Banding keeps
+   inwards and leans a row leaving the image sideways towards the vertical (SEVENTH's masks,
+   one view: CRDLD line-fitting accuracy 65.5 → 69.1 % held out, 79.2 → 78.6 % on the
+   training split, whose mean angle error fell 1.82 → 1.18°; centring such runs from their
+   inner end instead kept the image rows but left 51–64° outliers). Banding keeps
    two rows that touch far away (perspective) from becoming one component; the merge below
    puts each row back together.
 2. **least squares** (eqs. 1–3) per fragment. Seed 000 writes y = m·x + b, which cannot hold
@@ -305,7 +305,7 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
     ok = np.repeat(thin, rows_n)
     if cfg.drop_border_runs:
         # a run cut by the image's side has its mean pulled inwards: a row leaving the
-        # image sideways would lean towards the vertical (CRDLD's outer rows by 5–10°)
+        # image sideways would lean towards the vertical (1.4° on a 21 px synthetic stroke)
         ok &= (xmin > 0) & (xmax < w - 1)
     if not ok.all():
         cx, cy, clab = cx[ok], cy[ok], clab[ok]
