@@ -225,8 +225,9 @@ class DeepLabSegmenter:
     (``agrihil eval camera-rows --method deeplab [--no-flip]``, the shipped checkpoint)
     line-fitting accuracy 71.9 → 73.4 %, angle error max 15.1 → 9.6°, false lines 9 → 5; CRBD's
     CRDA 0.781 → 0.773 (straight rows better, curved worse); for 2.3 times the network's time
-    (``benchmarks/bench_rows_camera.py``, ``deeplab_onnxruntime_single``). ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``,
-    ``torchscript`` (traced and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
+    (``benchmarks/bench_rows_camera.py``, ``deeplab_onnxruntime_single``).
+    ``runtime``: ``auto`` (:func:`default_runtime`), eager ``torch``, ``torchscript`` (traced
+    and frozen), ``onnxruntime`` or ``opencv`` (OpenCV's DNN; both
     on the network exported to ONNX in memory when the segmenter is built; the same masks);
     ``benchmarks/bench_rows_camera.py`` times them all at one and two threads."""
 

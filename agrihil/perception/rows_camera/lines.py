@@ -307,18 +307,13 @@ def fragments(mask: np.ndarray, cfg: LineConfig) -> list[RowFit]:
         # a run cut by the image's side has its mean pulled inwards: a row leaving the
         # image sideways would lean towards the vertical (1.4° on a 21 px synthetic stroke)
         ok &= (xmin > 0) & (xmax < w - 1)
+        left = np.add.reduceat(ok.astype(np.int64), starts)
+        ok &= np.repeat((left >= 2) | (left == rows_n), rows_n)  # one point: no direction
     if not ok.all():
         cx, cy, clab = cx[ok], cy[ok], clab[ok]
         if not len(cx):
             return []
         starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
-        n_pts = np.diff(np.append(starts, len(cx)))
-        if (n_pts < 2).any():  # a fragment left with one point has no direction
-            keep = np.repeat(n_pts >= 2, n_pts)
-            cx, cy, clab = cx[keep], cy[keep], clab[keep]
-            if not len(cx):
-                return []
-            starts = np.flatnonzero(np.concatenate(([True], clab[1:] != clab[:-1])))
     return fit_many(np.column_stack([cx, cy]), starts, pad)
 
 
